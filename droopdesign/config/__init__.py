@@ -1,0 +1,26 @@
+"""Config loading and validation (the only place user input is checked)."""
+
+from droopdesign.config.loader import load_config, parse_config
+from droopdesign.config.types import (
+    VOLTAGE_BASIS_SCALE,
+    BusSpec,
+    Config,
+    InverterSpec,
+    LineSpec,
+    LoadSpec,
+    OperatingPointSpec,
+    SystemSpec,
+)
+
+__all__ = [
+    "VOLTAGE_BASIS_SCALE",
+    "BusSpec",
+    "Config",
+    "InverterSpec",
+    "LineSpec",
+    "LoadSpec",
+    "OperatingPointSpec",
+    "SystemSpec",
+    "load_config",
+    "parse_config",
+]

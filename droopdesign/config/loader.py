@@ -1,0 +1,231 @@
+"""Load and validate a droopdesign TOML config (SPEC §6), once, at the boundary."""
+
+from __future__ import annotations
+
+import tomllib
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+from droopdesign.config.reader import TableReader
+from droopdesign.config.types import (
+    OPERATING_POINT_MODES,
+    VOLTAGE_BASIS_SCALE,
+    BusSpec,
+    Config,
+    InverterSpec,
+    LineSpec,
+    LoadSpec,
+    OperatingPointSpec,
+    SystemSpec,
+)
+from droopdesign.errors import ConfigError, InputError
+
+GAIN_KEYS = ("kp", "kv", "wf")
+
+
+def load_config(path: str | Path) -> Config:
+    """Read, parse and validate a config file.
+
+    Parameters
+    ----------
+    path : str or Path
+        The TOML file.
+
+    Returns
+    -------
+    Config
+
+    Raises
+    ------
+    ConfigError
+        With the file, the dotted key and the rule broken in its message.
+    """
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError("", f"cannot read config file: {exc.strerror or exc}", source) from None
+    except UnicodeDecodeError:
+        raise ConfigError("", "config file is not valid UTF-8 text", source) from None
+    return parse_config(text, source)
+
+
+def parse_config(text: str, source: str = "<string>") -> Config:
+    """Parse and validate config text; `source` names it in messages."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("", f"malformed TOML: {exc}", source) from None
+    try:
+        return _build(data, source)
+    except InputError as exc:
+        raise exc.with_file(source) from None
+
+
+def _build(data: dict[str, Any], source: str) -> Config:
+    root = TableReader(data)
+    system = _system(root.table("system"))
+    droop = root.table("droop", required=False)
+    defaults: dict[str, float] = {}
+    basis = "line_to_line_rms"
+    if droop is not None:
+        for k in GAIN_KEYS:
+            if droop.has(k):
+                defaults[k] = droop.number(k, gt=0.0)
+        basis = droop.choice("voltage_basis", tuple(VOLTAGE_BASIS_SCALE), default=basis)
+        droop.finish()
+    op = _operating_point(root.table("operating_point", required=False))
+    buses = tuple(_bus(r) for r in root.tables("buses"))
+    lines = tuple(_line(r) for r in root.tables("lines", required=False))
+    inverters = tuple(_inverter(r, defaults, op.mode) for r in root.tables("inverters"))
+    root.finish()
+
+    _check_topology(buses, lines, inverters)
+    return Config(
+        source=source,
+        system=system,
+        voltage_basis=basis,
+        operating_point=op,
+        buses=buses,
+        lines=lines,
+        inverters=inverters,
+    )
+
+
+def _system(r: TableReader) -> SystemSpec:
+    spec = SystemSpec(
+        name=r.string("name", default="unnamed system"),
+        frequency_hz=r.number("frequency_hz", gt=0.0),
+        voltage_v=r.number("voltage_v", gt=0.0),
+    )
+    r.finish()
+    return spec
+
+
+def _operating_point(r: TableReader | None) -> OperatingPointSpec:
+    if r is None:
+        return OperatingPointSpec()
+    spec = OperatingPointSpec(
+        mode=r.choice("mode", OPERATING_POINT_MODES),
+        max_residual_rel=r.number(
+            "max_residual_rel", default=OperatingPointSpec.max_residual_rel, gt=0.0
+        ),
+    )
+    r.finish()
+    return spec
+
+
+def _bus(r: TableReader) -> BusSpec:
+    name = r.string("name")
+    load = None
+    lr = r.table("load", required=False)
+    if lr is not None:
+        load = LoadSpec(p_w=lr.number("p_w", ge=0.0), q_var=lr.number("q_var"))
+        lr.finish()
+    r.finish()
+    return BusSpec(name=name, load=load)
+
+
+def _line(r: TableReader) -> LineSpec:
+    frm = r.string("from")
+    to = r.string("to")
+    name = r.string("name", default=f"{frm}-{to}")
+    spec = LineSpec(
+        name=name,
+        from_bus=frm,
+        to_bus=to,
+        r_ohm=r.number("r_ohm", ge=0.0),
+        x_ohm=r.number("x_ohm", ge=0.0),
+        b_siemens=r.number("b_siemens", default=0.0, ge=0.0),
+    )
+    if spec.r_ohm == 0.0 and spec.x_ohm == 0.0:
+        raise r.error(
+            "x_ohm", "r_ohm and x_ohm are both 0 (a zero-impedance line; merge the two buses)"
+        )
+    if frm == to:
+        raise r.error("to", f"a line must join two different buses, both ends are {frm!r}")
+    r.finish()
+    return spec
+
+
+def _inverter(r: TableReader, defaults: dict[str, float], mode: str) -> InverterSpec:
+    name = r.string("name")
+    bus = r.string("bus")
+    gains = {}
+    for k in GAIN_KEYS:
+        if r.has(k):
+            gains[k] = r.number(k, gt=0.0)
+        elif k in defaults:
+            gains[k] = defaults[k]
+        else:
+            raise r.error(k, f"required key is missing (and [droop] has no {k} to inherit)")
+    p_w = r.number("p_w")
+    q_var = r.number("q_var")
+    e0_v = f0_hz = None
+    if mode == "droop":
+        e0_v = r.number("e0_v", default=None, gt=0.0)
+        f0_hz = r.number("f0_hz", default=None, gt=0.0)
+    else:
+        for k in ("e0_v", "f0_hz"):
+            if r.contains(k):
+                raise r.error(k, "only used with operating_point.mode = 'droop'")
+    r.finish()
+    return InverterSpec(name=name, bus=bus, p_w=p_w, q_var=q_var, e0_v=e0_v, f0_hz=f0_hz, **gains)
+
+
+def _check_topology(
+    buses: tuple[BusSpec, ...], lines: tuple[LineSpec, ...], inverters: tuple[InverterSpec, ...]
+) -> None:
+    _unique("buses", [b.name for b in buses])
+    _unique("lines", [ln.name for ln in lines])
+    _unique("inverters", [inv.name for inv in inverters])
+    if not buses:
+        raise ConfigError("buses", "at least one bus is required")
+    if not inverters:
+        raise ConfigError("inverters", "at least one inverter is required")
+    names = {b.name for b in buses}
+    known = ", ".join(repr(n) for n in sorted(names))
+    for i, ln in enumerate(lines):
+        for end, bus in (("from", ln.from_bus), ("to", ln.to_bus)):
+            if bus not in names:
+                raise ConfigError(f"lines[{i}].{end}", f"unknown bus {bus!r} (buses: {known})")
+    owner: dict[str, str] = {}
+    for i, inv in enumerate(inverters):
+        if inv.bus not in names:
+            raise ConfigError(f"inverters[{i}].bus", f"unknown bus {inv.bus!r} (buses: {known})")
+        if inv.bus in owner:
+            raise ConfigError(
+                f"inverters[{i}].bus",
+                f"bus {inv.bus!r} already has inverter {owner[inv.bus]!r} "
+                "(one ideal voltage source per bus)",
+            )
+        owner[inv.bus] = inv.name
+    # connectivity (breadth-first from the first bus)
+    adj: dict[str, set[str]] = {b.name: set() for b in buses}
+    for ln in lines:
+        adj[ln.from_bus].add(ln.to_bus)
+        adj[ln.to_bus].add(ln.from_bus)
+    start = buses[0].name
+    seen = {start}
+    todo = deque([start])
+    while todo:
+        for nb in adj[todo.popleft()]:
+            if nb not in seen:
+                seen.add(nb)
+                todo.append(nb)
+    if len(seen) != len(buses):
+        cut = ", ".join(repr(b.name) for b in buses if b.name not in seen)
+        raise ConfigError(
+            "lines", f"network is not connected: bus(es) {cut} cannot be reached from bus {start!r}"
+        )
+
+
+def _unique(table: str, names: list[str]) -> None:
+    seen: dict[str, int] = {}
+    for i, n in enumerate(names):
+        if n in seen:
+            raise ConfigError(
+                f"{table}[{i}].name", f"duplicate name {n!r} (also {table}[{seen[n]}])"
+            )
+        seen[n] = i

@@ -1,0 +1,175 @@
+"""A strict reader for one TOML table: typed getters that record every allowed key.
+
+Every getter takes a key, checks type, finiteness and range, and raises `ConfigError` naming the
+dotted key path and the rule. `finish()` rejects keys nobody asked for, suggesting the closest
+allowed key ("did you mean").
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+from droopdesign.errors import ConfigError
+
+_MISSING = object()
+
+_TYPE_NAMES = {
+    bool: "a boolean",
+    int: "an integer",
+    float: "a float",
+    str: "a string",
+    dict: "a table",
+    list: "an array",
+}
+
+
+def _describe(value: Any) -> str:
+    for t, name in _TYPE_NAMES.items():
+        if type(value) is t:
+            shown = repr(value) if not isinstance(value, (dict, list)) else ""
+            return f"{name} {shown}".strip()
+    return type(value).__name__
+
+
+class TableReader:
+    """Typed, strict access to one TOML table.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed table.
+    path : str
+        Dotted key path of this table, used in messages (``""`` for the document root).
+    """
+
+    def __init__(self, data: dict[str, Any], path: str = "") -> None:
+        self._data = data
+        self._path = path
+        self._allowed: list[str] = []
+
+    # -- helpers -----------------------------------------------------------------------------
+    def key(self, name: str) -> str:
+        """Dotted path of `name` inside this table."""
+        return f"{self._path}.{name}" if self._path else name
+
+    def error(self, name: str, rule: str) -> ConfigError:
+        """A `ConfigError` for key `name` of this table."""
+        return ConfigError(self.key(name), rule)
+
+    def contains(self, name: str) -> bool:
+        """Whether `name` is present, without allowing it."""
+        return name in self._data
+
+    def has(self, name: str) -> bool:
+        """Whether `name` is present (and marks it as allowed)."""
+        self._allowed.append(name)
+        return name in self._data
+
+    def _present(self, name: str, default: Any) -> bool:
+        self._allowed.append(name)
+        if name in self._data:
+            return True
+        if default is _MISSING:
+            raise self.error(name, "required key is missing")
+        return False
+
+    def _get(self, name: str, default: Any) -> Any:
+        self._allowed.append(name)
+        if name in self._data:
+            return self._data[name]
+        if default is _MISSING:
+            raise self.error(name, "required key is missing")
+        return default
+
+    # -- typed getters -----------------------------------------------------------------------
+    def number(
+        self,
+        name: str,
+        default: Any = _MISSING,
+        *,
+        gt: float | None = None,
+        ge: float | None = None,
+        le: float | None = None,
+    ) -> float:
+        """A finite float (integers accepted) obeying the given bounds."""
+        if not self._present(name, default):
+            return default
+        value = self._data[name]
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(name, f"must be a number, got {_describe(value)}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise self.error(name, f"must be a finite number, got {value}")
+        if gt is not None and not value > gt:
+            raise self.error(name, f"must be > {gt:g}, got {value:g}")
+        if ge is not None and not value >= ge:
+            raise self.error(name, f"must be ≥ {ge:g}, got {value:g}")
+        if le is not None and not value <= le:
+            raise self.error(name, f"must be ≤ {le:g}, got {value:g}")
+        return value
+
+    def string(self, name: str, default: Any = _MISSING, *, nonempty: bool = True) -> str:
+        """A string (non-empty unless told otherwise)."""
+        if not self._present(name, default):
+            return default
+        value = self._data[name]
+        if not isinstance(value, str):
+            raise self.error(name, f"must be a string, got {_describe(value)}")
+        if nonempty and not value.strip():
+            raise self.error(name, "must be a non-empty string")
+        return value
+
+    def choice(self, name: str, choices: Sequence[str], default: Any = _MISSING) -> str:
+        """One of `choices`, with a "did you mean" for near misses."""
+        if not self._present(name, default):
+            return default
+        value = self._data[name]
+        if not isinstance(value, str):
+            raise self.error(name, f"must be one of {_quote(choices)}, got {_describe(value)}")
+        if value not in choices:
+            hint = _did_you_mean(value, choices)
+            raise self.error(name, f"must be one of {_quote(choices)}, got {value!r}{hint}")
+        return value
+
+    def table(self, name: str, *, required: bool = True) -> TableReader | None:
+        """A sub-table as a new reader (``None`` when optional and absent)."""
+        value = self._get(name, _MISSING if required else None)
+        if value is None:
+            return None
+        if not isinstance(value, dict):
+            raise self.error(name, f"must be a table, got {_describe(value)}")
+        return TableReader(value, self.key(name))
+
+    def tables(self, name: str, *, required: bool = True) -> Iterator[TableReader]:
+        """The entries of an array of tables (``[[name]]``) as readers, in file order."""
+        value = self._get(name, _MISSING if required else [])
+        if not isinstance(value, list):
+            raise self.error(
+                name, f"must be an array of tables ([[{name}]]), got {_describe(value)}"
+            )
+        for i, item in enumerate(value):
+            if not isinstance(item, dict):
+                raise ConfigError(
+                    f"{self.key(name)}[{i}]", f"must be a table, got {_describe(item)}"
+                )
+            yield TableReader(item, f"{self.key(name)}[{i}]")
+
+    def finish(self) -> None:
+        """Reject every key of this table that no getter asked for."""
+        for name in self._data:
+            if name not in self._allowed:
+                hint = _did_you_mean(name, self._allowed)
+                allowed = _quote(sorted(set(self._allowed)))
+                raise self.error(name, f"unknown key{hint} (allowed here: {allowed})")
+
+
+def _quote(names: Sequence[str]) -> str:
+    return ", ".join(repr(n) for n in names)
+
+
+def _did_you_mean(name: str, candidates: Sequence[str]) -> str:
+    close = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""

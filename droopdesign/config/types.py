@@ -1,0 +1,140 @@
+"""Validated configuration values (frozen; built only by `droopdesign.config.load_config`)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+#: Scale c with E_basis = c * |V_line-to-line-rms| for each supported ``voltage_basis``.
+VOLTAGE_BASIS_SCALE: dict[str, float] = {
+    "line_to_line_rms": 1.0,
+    "phase_rms": 1.0 / math.sqrt(3.0),
+    "phase_peak": math.sqrt(2.0) / math.sqrt(3.0),
+}
+
+OPERATING_POINT_MODES = ("dispatch", "droop")
+
+
+@dataclass(frozen=True)
+class SystemSpec:
+    """The ``[system]`` table.
+
+    Attributes
+    ----------
+    name : str
+    frequency_hz : float
+        Nominal frequency f0 (Hz); line reactances are given at this frequency.
+    voltage_v : float
+        Nominal line-to-line rms voltage (V); constant-impedance loads are sized at it.
+    """
+
+    name: str
+    frequency_hz: float
+    voltage_v: float
+
+    @property
+    def omega_rad_s(self) -> float:
+        """Nominal angular frequency 2*pi*f0 (rad/s)."""
+        return 2.0 * math.pi * self.frequency_hz
+
+
+@dataclass(frozen=True)
+class LoadSpec:
+    """A constant-impedance load sized at the nominal voltage: p_w (W, ≥ 0), q_var (var)."""
+
+    p_w: float
+    q_var: float
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    """One ``[[buses]]`` entry."""
+
+    name: str
+    load: LoadSpec | None
+
+
+@dataclass(frozen=True)
+class LineSpec:
+    """One ``[[lines]]`` entry: series R + jX per phase (ohm), optional total shunt B (S)."""
+
+    name: str
+    from_bus: str
+    to_bus: str
+    r_ohm: float
+    x_ohm: float
+    b_siemens: float
+
+
+@dataclass(frozen=True)
+class InverterSpec:
+    """One ``[[inverters]]`` entry with its gains resolved against ``[droop]``.
+
+    Attributes
+    ----------
+    p_w, q_var : float
+        ``dispatch`` mode: the dispatched three-phase P (W) and Q (var).
+        ``droop`` mode: the droop set-points P0 (W) and Q0 (var).
+    kp : float
+        Frequency droop gain (rad/s per W), > 0.
+    kv : float
+        Voltage droop gain (V per var, V in the configured voltage basis), > 0.
+    wf : float
+        Power-measurement low-pass corner (rad/s), > 0.
+    e0_v : float or None
+        ``droop`` mode voltage set-point E0 in the voltage basis (V); None means nominal.
+    f0_hz : float or None
+        ``droop`` mode frequency set-point (Hz); None means the system frequency.
+    """
+
+    name: str
+    bus: str
+    p_w: float
+    q_var: float
+    kp: float
+    kv: float
+    wf: float
+    e0_v: float | None = None
+    f0_hz: float | None = None
+
+
+@dataclass(frozen=True)
+class OperatingPointSpec:
+    """The ``[operating_point]`` table.
+
+    Attributes
+    ----------
+    mode : {"dispatch", "droop"}
+    max_residual_rel : float
+        ``dispatch`` mode: largest accepted power-flow residual, as a fraction of the largest
+        dispatched apparent power; a larger one means the dispatch has no solution.
+    """
+
+    mode: str = "dispatch"
+    max_residual_rel: float = 0.05
+
+
+@dataclass(frozen=True)
+class Config:
+    """A validated droopdesign configuration.
+
+    Attributes
+    ----------
+    source : str
+        Where it was read from (used in messages).
+    voltage_basis : str
+        Quantity E in the voltage droop law (see `VOLTAGE_BASIS_SCALE`).
+    """
+
+    source: str
+    system: SystemSpec
+    voltage_basis: str
+    operating_point: OperatingPointSpec
+    buses: tuple[BusSpec, ...]
+    lines: tuple[LineSpec, ...]
+    inverters: tuple[InverterSpec, ...]
+
+    @property
+    def basis_scale(self) -> float:
+        """c in E_basis = c * |V_LL,rms| for this config's voltage basis."""
+        return VOLTAGE_BASIS_SCALE[self.voltage_basis]

@@ -1,0 +1,316 @@
+"""Operating point of the droop system, in both modes of SPEC §3.
+
+- ``dispatch`` (the paper's): each inverter's P and Q are given. The voltage magnitudes and
+  angles (2n − 1 unknowns, one angle is the reference) are fitted to the 2n powers by least
+  squares, because published data is rounded; the residual is reported. The set-points are then
+  taken as the realized powers and voltages, so the point is an exact equilibrium of the model.
+- ``droop``: set-points E0, ω0, P0, Q0 are given; the droop power flow (one common frequency ω*)
+  is solved by Newton's method, vectorized over a batch of gains.
+
+Voltages are line-to-line rms phasors (V) in a frame rotating at ω*, with the first inverter's
+angle as reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from droopdesign._arrays import frozen
+from droopdesign.errors import OperatingPointError
+from droopdesign.model.system import DroopSystem
+
+#: An operating point whose inverter voltages leave this band (× nominal) is rejected.
+VOLTAGE_BAND = (0.5, 1.5)
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    """An exact equilibrium of the droop model.
+
+    Attributes
+    ----------
+    mode : str
+    e : ndarray of complex, shape (n,)
+        Inverter voltage phasors (V, line-to-line rms), first inverter at angle 0.
+    bus_voltages : ndarray of complex, shape (n_bus,)
+    omega_rad_s : float
+        Equilibrium (common) angular frequency ω* (rad/s).
+    p_w, q_var : ndarray, shape (n,)
+        Realized three-phase powers (W, var) at the equilibrium.
+    p0_w, q0_var, e0_ll_v, omega0 : ndarray, shape (n,)
+        Set-points for which this is an exact equilibrium: P0 (W), Q0 (var), E0 as a
+        line-to-line rms magnitude (V), ω0 (rad/s).
+    residual_p_w, residual_q_var : ndarray, shape (n,)
+        ``dispatch``: dispatched minus realized power. ``droop``: the power-flow mismatch.
+    iterations : int
+    """
+
+    mode: str
+    e: np.ndarray
+    bus_voltages: np.ndarray
+    omega_rad_s: float
+    p_w: np.ndarray
+    q_var: np.ndarray
+    p0_w: np.ndarray
+    q0_var: np.ndarray
+    e0_ll_v: np.ndarray
+    omega0: np.ndarray
+    residual_p_w: np.ndarray
+    residual_q_var: np.ndarray
+    iterations: int
+
+
+def injections(e: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Three-phase complex power S = e·conj(Y e) (VA) injected at each node; e has shape (..., n)."""
+    return e * np.conj(e @ y.T)
+
+
+def polar_jacobian(e: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Derivatives of S = e·conj(Y e) with respect to the angles and magnitudes of e.
+
+    Returns
+    -------
+    ds_dtheta, ds_dmag : ndarray of complex, shape (..., n, n)
+        ``[..., i, j]`` = ∂S_i/∂θ_j (VA/rad) and ∂S_i/∂|e_j| (VA/V).
+    """
+    n = e.shape[-1]
+    eye = np.eye(n)
+    cur = e @ y.T
+    unit = e / np.abs(e)
+    ds_dtheta = 1j * e[..., :, None] * np.conj(eye * cur[..., None, :] - y * e[..., None, :])
+    ds_dmag = (
+        e[..., :, None] * np.conj(y * unit[..., None, :])
+        + eye * (np.conj(cur) * unit)[..., None, :]
+    )
+    return ds_dtheta, ds_dmag
+
+
+def operating_point(system: DroopSystem) -> OperatingPoint:
+    """Solve the operating point of `system` with its configured gains.
+
+    Raises
+    ------
+    OperatingPointError
+        If no operating point exists (no power-flow solution, or voltages outside 0.5–1.5 pu).
+    """
+    if system.mode == "dispatch":
+        return _dispatch(system)
+    res = solve_droop_batch(system, system.gains.kp[None, :], system.gains.kv[None, :])
+    if not res.converged[0]:
+        raise OperatingPointError(
+            "operating_point",
+            "the droop power flow has no solution (Newton did not converge); check the "
+            "set-points p_w, q_var, e0_v, f0_hz against the loads and lines",
+        )
+    e = res.e[0]
+    _check_band(system, e)
+    s = injections(e, system.network.y_reduced)
+    c = system.basis_scale
+    return OperatingPoint(
+        mode="droop",
+        e=frozen(e),
+        bus_voltages=frozen(system.network.bus_voltages(e)),
+        omega_rad_s=float(res.omega[0]),
+        p_w=frozen(s.real),
+        q_var=frozen(s.imag),
+        p0_w=system.p_set_w,
+        q0_var=system.q_set_var,
+        e0_ll_v=frozen(system.e0_basis_v / c),
+        omega0=system.omega0,
+        residual_p_w=frozen(res.residual[0, : system.n]),
+        residual_q_var=frozen(res.residual[0, system.n :]),
+        iterations=int(res.iterations),
+    )
+
+
+def _check_band(system: DroopSystem, e: np.ndarray) -> None:
+    pu = np.abs(e) / system.network.voltage_v
+    lo, hi = VOLTAGE_BAND
+    bad = np.flatnonzero((pu < lo) | (pu > hi))
+    if bad.size:
+        k = int(bad[0])
+        raise OperatingPointError(
+            f"inverters[{k}]",
+            f"the operating point puts inverter {system.network.inverter_names[k]!r} at "
+            f"{pu[k]:.3f} pu voltage (outside {lo}–{hi} pu): no usable operating point",
+        )
+
+
+def _unpack(u: np.ndarray, n: int) -> np.ndarray:
+    theta = np.concatenate([np.zeros(u.shape[:-1] + (1,)), u[..., : n - 1]], axis=-1)
+    return u[..., n - 1 : 2 * n - 1] * np.exp(1j * theta)
+
+
+def _dispatch(system: DroopSystem) -> OperatingPoint:
+    n = system.n
+    y = system.network.y_reduced
+    pd, qd = system.p_set_w, system.q_set_var
+
+    def residual(u: np.ndarray) -> np.ndarray:
+        s = injections(_unpack(u, n), y)
+        return np.concatenate([s.real - pd, s.imag - qd])
+
+    def jacobian(u: np.ndarray) -> np.ndarray:
+        dth, dmag = polar_jacobian(_unpack(u, n), y)
+        return np.block([[dth.real[:, 1:], dmag.real], [dth.imag[:, 1:], dmag.imag]])
+
+    u0 = np.concatenate([np.zeros(n - 1), np.full(n, system.network.voltage_v)])
+    sol = least_squares(
+        residual, u0, jac=jacobian, method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15
+    )
+    e = _unpack(sol.x, n)
+    s = injections(e, y)
+    r = np.concatenate([pd - s.real, qd - s.imag])
+    scale = float(np.max(np.abs(pd + 1j * qd)))
+    worst = int(np.argmax(np.abs(r)))
+    if not np.all(np.isfinite(sol.x)) or np.abs(r[worst]) > system.max_residual_rel * scale:
+        k = worst % n
+        what = "p_w" if worst < n else "q_var"
+        unit = "W" if worst < n else "var"
+        raise OperatingPointError(
+            f"inverters[{k}].{what}",
+            f"the dispatch has no power-flow solution: the best fit misses inverter "
+            f"{system.network.inverter_names[k]!r} by {r[worst]:.4g} {unit} "
+            f"(> operating_point.max_residual_rel = {system.max_residual_rel:g} of the largest "
+            f"dispatched |S| = {scale:.4g} VA)",
+        )
+    _check_band(system, e)
+    return OperatingPoint(
+        mode="dispatch",
+        e=frozen(e),
+        bus_voltages=frozen(system.network.bus_voltages(e)),
+        omega_rad_s=system.omega_nom,
+        p_w=frozen(s.real),
+        q_var=frozen(s.imag),
+        p0_w=frozen(s.real),
+        q0_var=frozen(s.imag),
+        e0_ll_v=frozen(np.abs(e)),
+        omega0=frozen(np.full(n, system.omega_nom)),
+        residual_p_w=frozen(r[:n]),
+        residual_q_var=frozen(r[n:]),
+        iterations=int(sol.nfev),
+    )
+
+
+@dataclass(frozen=True)
+class DroopBatch:
+    """Result of a batched droop power flow.
+
+    Attributes
+    ----------
+    e : ndarray of complex, shape (batch, n)
+    omega : ndarray, shape (batch,)
+        Common frequency ω* (rad/s).
+    converged : ndarray of bool, shape (batch,)
+        Newton converged and every voltage lies in `VOLTAGE_BAND`.
+    residual : ndarray, shape (batch, 2n)
+        Final mismatch [P (W); Q (var)].
+    iterations : int
+    """
+
+    e: np.ndarray
+    omega: np.ndarray
+    converged: np.ndarray
+    residual: np.ndarray
+    iterations: int
+
+
+def solve_droop_batch(
+    system: DroopSystem, kp: np.ndarray, kv: np.ndarray, *, max_iter: int = 50
+) -> DroopBatch:
+    """Solve the droop power flow for a batch of gains with one vectorized Newton iteration.
+
+    Unknowns per design: the angles of inverters 2..n, all voltage magnitudes, and ω*. Equations:
+    (ω0_i − ω*)/kp_i = P_i − P0_i and (E0_i − c·|e_i|)/kv_i = Q_i − Q0_i (in W and var).
+
+    Parameters
+    ----------
+    system : DroopSystem
+    kp : ndarray, shape (batch, n)
+        Frequency droop gains (rad/s per W).
+    kv : ndarray, shape (batch, n)
+        Voltage droop gains (V per var, in the system's voltage basis).
+    max_iter : int
+        Newton iterations at most.
+    """
+    kp = np.asarray(kp, float)
+    kv_ll = np.asarray(kv, float) / system.basis_scale
+    batch, n = kp.shape
+    y = system.network.y_reduced
+    e0 = np.broadcast_to(system.e0_basis_v / system.basis_scale, (batch, n))
+    w0 = system.omega0
+    p0, q0 = system.p_set_w, system.q_set_var
+    s_base = system.network.voltage_v**2 * float(np.max(np.abs(y)))
+    tol = 1e-10 * s_base
+
+    def unknowns_to_state(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return _unpack(u, n), u[:, 2 * n - 1]
+
+    def mismatch(u: np.ndarray) -> np.ndarray:
+        e, w = unknowns_to_state(u)
+        s = injections(e, y)
+        fp = (w0 - w[:, None]) / kp - (s.real - p0)
+        fq = (e0 - np.abs(e)) / kv_ll - (s.imag - q0)
+        return np.concatenate([fp, fq], axis=1)
+
+    # initial guess: flat voltages at E0, frequency balancing the flat-start load
+    e_flat = e0.astype(complex)
+    p_flat = injections(e_flat, y).real.sum(axis=1)
+    inv_kp = 1.0 / kp
+    w_init = ((w0 * inv_kp).sum(axis=1) - (p_flat - p0.sum())) / inv_kp.sum(axis=1)
+    u = np.concatenate([np.zeros((batch, n - 1)), e0, w_init[:, None]], axis=1)
+    f = mismatch(u)
+    norm = np.max(np.abs(f), axis=1)
+    it = 0
+    for it in range(1, max_iter + 1):
+        active = norm > tol
+        if not active.any():
+            break
+        e, _ = unknowns_to_state(u)
+        dth, dmag = polar_jacobian(e, y)
+        jac = np.zeros((batch, 2 * n, 2 * n))
+        jac[:, :n, : n - 1] = -dth.real[:, :, 1:]
+        jac[:, :n, n - 1 : 2 * n - 1] = -dmag.real
+        jac[:, :n, -1] = -inv_kp
+        jac[:, n:, : n - 1] = -dth.imag[:, :, 1:]
+        jac[:, n:, n - 1 : 2 * n - 1] = -dmag.imag - np.eye(n) / kv_ll[:, :, None]
+        step = _batched_solve(jac, -f)
+        alpha = np.ones(batch)
+        for _ in range(30):  # backtracking per design
+            trial = u + alpha[:, None] * step
+            with np.errstate(all="ignore"):
+                f_trial = mismatch(trial)
+            n_trial = np.max(np.abs(f_trial), axis=1)
+            worse = ~(n_trial < norm) & active & np.isfinite(step).all(axis=1)
+            if not worse.any():
+                break
+            alpha = np.where(worse, alpha / 2, alpha)
+        improved = (n_trial < norm) & active
+        u = np.where(improved[:, None], trial, u)
+        f = np.where(improved[:, None], f_trial, f)
+        norm = np.where(improved, n_trial, norm)
+        if not improved[active].any():
+            break
+    e, w = unknowns_to_state(u)
+    pu = np.abs(e) / system.network.voltage_v
+    ok = (norm <= tol) & np.all((pu > VOLTAGE_BAND[0]) & (pu < VOLTAGE_BAND[1]), axis=1)
+    return DroopBatch(
+        e=frozen(e), omega=frozen(w), converged=frozen(ok), residual=frozen(f), iterations=it
+    )
+
+
+def _batched_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve a[k] x[k] = b[k]; singular systems give NaN rows instead of raising."""
+    try:
+        return np.linalg.solve(a, b[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        out = np.full_like(b, np.nan)
+        for k in range(a.shape[0]):
+            try:
+                out[k] = np.linalg.solve(a[k], b[k])
+            except np.linalg.LinAlgError:
+                pass
+        return out

@@ -1,0 +1,119 @@
+"""Bus admittance matrix and its Kron reduction onto the inverter buses.
+
+Conventions (SPEC §2): per-phase impedances in ohm; single-phase equivalent on the line-to-line
+rms voltage, so S = V·conj(I) with I = Y·V is the three-phase total power. Reactances are taken
+at the nominal frequency (the quasi-static network is frequency independent).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from droopdesign._arrays import frozen
+from droopdesign.config import Config
+from droopdesign.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Network:
+    """A network reduced to the inverter buses.
+
+    Attributes
+    ----------
+    bus_names : tuple of str
+        Buses in config order.
+    inverter_names : tuple of str
+        Inverters in config order (this is the order of every per-inverter array).
+    inverter_bus : ndarray of int, shape (n,)
+        Index into `bus_names` of each inverter's bus.
+    other_bus : ndarray of int, shape (n_other,)
+        Indices of the buses without an inverter (eliminated by Kron reduction).
+    ybus : ndarray of complex, shape (n_bus, n_bus)
+        Bus admittance matrix (S), loads included as constant admittances.
+    y_reduced : ndarray of complex, shape (n, n)
+        Kron-reduced admittance seen by the inverters: I_inv = y_reduced @ V_inv.
+    recover : ndarray of complex, shape (n_other, n)
+        Voltages of the eliminated buses: V_other = recover @ V_inv.
+    voltage_v : float
+        Nominal line-to-line rms voltage (V).
+    """
+
+    bus_names: tuple[str, ...]
+    inverter_names: tuple[str, ...]
+    inverter_bus: np.ndarray
+    other_bus: np.ndarray
+    ybus: np.ndarray
+    y_reduced: np.ndarray
+    recover: np.ndarray
+    voltage_v: float
+
+    @property
+    def n_inverters(self) -> int:
+        return len(self.inverter_names)
+
+    def bus_voltages(self, v_inv: np.ndarray) -> np.ndarray:
+        """All bus voltages (V, LL rms phasors) from the inverter-bus voltages `v_inv`."""
+        v = np.zeros(len(self.bus_names), dtype=complex)
+        v[self.inverter_bus] = v_inv
+        v[self.other_bus] = self.recover @ v_inv
+        return v
+
+
+def build_ybus(config: Config) -> np.ndarray:
+    """Bus admittance matrix (S) of `config`: pi-section lines and constant-impedance loads."""
+    index = {b.name: k for k, b in enumerate(config.buses)}
+    y = np.zeros((len(index), len(index)), dtype=complex)
+    for ln in config.lines:
+        a, b = index[ln.from_bus], index[ln.to_bus]
+        ys = 1.0 / complex(ln.r_ohm, ln.x_ohm)
+        ysh = 0.5j * ln.b_siemens
+        y[a, a] += ys + ysh
+        y[b, b] += ys + ysh
+        y[a, b] -= ys
+        y[b, a] -= ys
+    v2 = config.system.voltage_v**2
+    for k, bus in enumerate(config.buses):
+        if bus.load is not None:
+            y[k, k] += complex(bus.load.p_w, -bus.load.q_var) / v2  # y = conj(S)/V^2
+    return y
+
+
+def build_network(config: Config) -> Network:
+    """Build the Kron-reduced network of a validated config.
+
+    Raises
+    ------
+    ConfigError
+        If the load-only part of the network is singular (cannot be eliminated).
+    """
+    ybus = build_ybus(config)
+    index = {b.name: k for k, b in enumerate(config.buses)}
+    inv = np.array([index[i.bus] for i in config.inverters], dtype=int)
+    other = np.array([k for k in range(len(index)) if k not in set(inv.tolist())], dtype=int)
+    yaa = ybus[np.ix_(inv, inv)]
+    if other.size:
+        ybb = ybus[np.ix_(other, other)]
+        yba = ybus[np.ix_(other, inv)]
+        if np.linalg.cond(ybb) > 1e12:
+            raise ConfigError(
+                "buses",
+                "the buses without an inverter form a singular network (resonance or floating "
+                "part) and cannot be eliminated by Kron reduction",
+            )
+        recover = -np.linalg.solve(ybb, yba)
+        yred = yaa + ybus[np.ix_(inv, other)] @ recover
+    else:
+        recover = np.zeros((0, inv.size), dtype=complex)
+        yred = yaa
+    return Network(
+        bus_names=tuple(b.name for b in config.buses),
+        inverter_names=tuple(i.name for i in config.inverters),
+        inverter_bus=frozen(inv),
+        other_bus=frozen(other),
+        ybus=frozen(ybus),
+        y_reduced=frozen(yred),
+        recover=frozen(recover),
+        voltage_v=config.system.voltage_v,
+    )
