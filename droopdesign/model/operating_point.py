@@ -242,19 +242,12 @@ def solve_droop_batch(
     y = system.network.y_reduced
     e0 = np.broadcast_to(system.e0_basis_v / system.basis_scale, (batch, n))
     w0 = system.omega0
-    p0, q0 = system.p_set_w, system.q_set_var
+    p0 = system.p_set_w
     s_base = system.network.voltage_v**2 * float(np.max(np.abs(y)))
     tol = 1e-10 * s_base
 
-    def unknowns_to_state(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return _unpack(u, n), u[:, 2 * n - 1]
-
     def mismatch(u: np.ndarray) -> np.ndarray:
-        e, w = unknowns_to_state(u)
-        s = injections(e, y)
-        fp = (w0 - w[:, None]) / kp - (s.real - p0)
-        fq = (e0 - np.abs(e)) / kv_ll - (s.imag - q0)
-        return np.concatenate([fp, fq], axis=1)
+        return droop_mismatch(system, u, kp, kv_ll)
 
     # initial guess: flat voltages at E0, frequency balancing the flat-start load
     e_flat = e0.astype(complex)
@@ -264,20 +257,13 @@ def solve_droop_batch(
     u = np.concatenate([np.zeros((batch, n - 1)), e0, w_init[:, None]], axis=1)
     f = mismatch(u)
     norm = np.max(np.abs(f), axis=1)
-    it = 0
-    for it in range(1, max_iter + 1):
+    iterations = 0
+    for _ in range(max_iter):
+        iterations += 1
         active = norm > tol
         if not active.any():
             break
-        e, _ = unknowns_to_state(u)
-        dth, dmag = polar_jacobian(e, y)
-        jac = np.zeros((batch, 2 * n, 2 * n))
-        jac[:, :n, : n - 1] = -dth.real[:, :, 1:]
-        jac[:, :n, n - 1 : 2 * n - 1] = -dmag.real
-        jac[:, :n, -1] = -inv_kp
-        jac[:, n:, : n - 1] = -dth.imag[:, :, 1:]
-        jac[:, n:, n - 1 : 2 * n - 1] = -dmag.imag - np.eye(n) / kv_ll[:, :, None]
-        step = _batched_solve(jac, -f)
+        step = _batched_solve(droop_jacobian(system, u, kp, kv_ll), -f)
         alpha = np.ones(batch)
         for _ in range(30):  # backtracking per design
             trial = u + alpha[:, None] * step
@@ -294,12 +280,55 @@ def solve_droop_batch(
         norm = np.where(improved, n_trial, norm)
         if not improved[active].any():
             break
-    e, w = unknowns_to_state(u)
+    e, w = _unpack(u, n), u[:, 2 * n - 1]
     pu = np.abs(e) / system.network.voltage_v
     ok = (norm <= tol) & np.all((pu > VOLTAGE_BAND[0]) & (pu < VOLTAGE_BAND[1]), axis=1)
     return DroopBatch(
-        e=frozen(e), omega=frozen(w), converged=frozen(ok), residual=frozen(f), iterations=it
+        e=frozen(e),
+        omega=frozen(w),
+        converged=frozen(ok),
+        residual=frozen(f),
+        iterations=iterations,
     )
+
+
+def droop_unknowns(e: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """Newton unknowns u = [θ_2..θ_n (rad), |e_1|..|e_n| (V), ω* (rad/s)] of a batch."""
+    theta = np.angle(e * np.conj(e[:, :1]))
+    return np.concatenate([theta[:, 1:], np.abs(e), np.asarray(omega)[:, None]], axis=1)
+
+
+def droop_mismatch(
+    system: DroopSystem, u: np.ndarray, kp: np.ndarray, kv_ll: np.ndarray
+) -> np.ndarray:
+    """Droop power-flow mismatch F(u), shape (batch, 2n): [W; var].
+
+    F_P = (ω0 − ω*)/kp − (P − P0),  F_Q = (E0 − |e|)/kv' − (Q − Q0), E0 and kv' against the
+    line-to-line rms magnitude.
+    """
+    n = system.n
+    e, w = _unpack(u, n), u[:, 2 * n - 1]
+    s = injections(e, system.network.y_reduced)
+    e0 = system.e0_basis_v / system.basis_scale
+    fp = (system.omega0 - w[:, None]) / kp - (s.real - system.p_set_w)
+    fq = (e0 - np.abs(e)) / kv_ll - (s.imag - system.q_set_var)
+    return np.concatenate([fp, fq], axis=1)
+
+
+def droop_jacobian(
+    system: DroopSystem, u: np.ndarray, kp: np.ndarray, kv_ll: np.ndarray
+) -> np.ndarray:
+    """∂F/∂u of `droop_mismatch`, shape (batch, 2n, 2n)."""
+    n = system.n
+    batch = u.shape[0]
+    dth, dmag = polar_jacobian(_unpack(u, n), system.network.y_reduced)
+    jac = np.zeros((batch, 2 * n, 2 * n))
+    jac[:, :n, : n - 1] = -dth.real[:, :, 1:]
+    jac[:, :n, n - 1 : 2 * n - 1] = -dmag.real
+    jac[:, :n, -1] = -1.0 / kp
+    jac[:, n:, : n - 1] = -dth.imag[:, :, 1:]
+    jac[:, n:, n - 1 : 2 * n - 1] = -dmag.imag - np.eye(n) / kv_ll[:, :, None]
+    return jac
 
 
 def _batched_solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:

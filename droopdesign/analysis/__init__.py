@@ -1,0 +1,23 @@
+"""Analysis: modes, margins, participation factors, sensitivities, batched evaluation."""
+
+from droopdesign.analysis.batch import BatchResult, deflate, evaluate_batch, householder
+from droopdesign.analysis.modes import Modes, damping_ratio, modal_analysis, mode_order
+from droopdesign.analysis.sensitivity import (
+    GAIN_NAMES,
+    eigen_sensitivities,
+    state_matrix_derivatives,
+)
+
+__all__ = [
+    "GAIN_NAMES",
+    "BatchResult",
+    "Modes",
+    "damping_ratio",
+    "deflate",
+    "eigen_sensitivities",
+    "evaluate_batch",
+    "householder",
+    "modal_analysis",
+    "mode_order",
+    "state_matrix_derivatives",
+]

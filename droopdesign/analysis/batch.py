@@ -1,0 +1,159 @@
+"""Batched evaluation: A and its eigenvalues for a stack of designs in one vectorized call.
+
+The structural zero mode is removed exactly rather than guessed: with v0 the structural right
+null vector (A·v0 = 0) and H the Householder reflector mapping v0/|v0| to the first unit vector,
+H·A·H has a zero first column, so eig(A) = {0} ∪ eig((H·A·H)[1:, 1:]). Only the deflated
+(3n − 1)-square block goes to LAPACK.
+
+In ``dispatch`` mode the operating point does not depend on the gains and A is affine in
+(wf, kp·wf, kv·wf): both A and the deflated block are one matrix product of a coefficient
+matrix with a precomputed basis. In ``droop`` mode the batch's power flows are solved together
+(a vectorized Newton) and A is assembled for every design at once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from droopdesign._arrays import frozen
+from droopdesign.analysis.modes import damping_ratio
+from droopdesign.model import (
+    AffineStateMatrix,
+    DroopSystem,
+    OperatingPoint,
+    operating_point,
+    solve_droop_batch,
+    state_matrix,
+    structural_vector,
+)
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Eigen-analysis of a batch of designs.
+
+    Attributes
+    ----------
+    a : ndarray, shape (batch, 3n, 3n) or None
+        State matrices (NaN where no operating point was found); None unless requested.
+    eigenvalues : ndarray of complex, shape (batch, 3n)
+        Column 0 is the structural zero mode (exactly 0); the rest in LAPACK order.
+    ok : ndarray of bool, shape (batch,)
+        An operating point was found (always True in ``dispatch`` mode).
+    min_damping : ndarray, shape (batch,)
+        Smallest damping ratio over the non-structural modes (NaN where not ok).
+    decay_rate : ndarray, shape (batch,)
+        −max Re λ over the non-structural modes (1/s).
+    """
+
+    a: np.ndarray | None
+    eigenvalues: np.ndarray
+    ok: np.ndarray
+    min_damping: np.ndarray
+    decay_rate: np.ndarray
+
+    @property
+    def structural(self) -> np.ndarray:
+        """Mask (batch, 3n) of the structural mode."""
+        mask = np.zeros(self.eigenvalues.shape, bool)
+        mask[:, 0] = True
+        return mask
+
+
+def householder(v: np.ndarray) -> np.ndarray:
+    """Unit vectors u (..., m) with (I − 2uuᵀ)·v/|v| = e_1 (v must not be parallel to e_1)."""
+    vh = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    u = vh.copy()
+    u[..., 0] -= 1.0
+    return u / np.linalg.norm(u, axis=-1, keepdims=True)
+
+
+def deflate(a: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(H·A·H)[1:, 1:] with H = I − 2uuᵀ, batched over the leading axes of `a` and `u`."""
+    au = np.einsum("...ij,...j->...i", a, u)
+    ua = np.einsum("...i,...ij->...j", u, a)
+    uau = np.einsum("...i,...i->...", u, au)
+    hah = (
+        a
+        - 2 * u[..., :, None] * ua[..., None, :]
+        - 2 * au[..., :, None] * u[..., None, :]
+        + 4 * uau[..., None, None] * u[..., :, None] * u[..., None, :]
+    )
+    return hah[..., 1:, 1:]
+
+
+def _broadcast_gains(system: DroopSystem, *gains: np.ndarray) -> list[np.ndarray]:
+    n = system.n
+    out = []
+    for g in gains:
+        g = np.asarray(g, float)
+        if g.ndim == 1:
+            g = g[:, None]
+        out.append(g)
+    out = np.broadcast_arrays(*out)
+    if out[0].ndim != 2 or out[0].shape[1] not in (1, n):
+        raise ValueError(f"gains must have shape (batch,) or (batch, {n}), got {out[0].shape}")
+    return [np.broadcast_to(g, (g.shape[0], n)) for g in out]
+
+
+def evaluate_batch(
+    system: DroopSystem,
+    kp: np.ndarray,
+    kv: np.ndarray,
+    wf: np.ndarray,
+    *,
+    op: OperatingPoint | None = None,
+    return_a: bool = True,
+) -> BatchResult:
+    """A and its eigenvalues for a batch of designs.
+
+    Parameters
+    ----------
+    system : DroopSystem
+    kp, kv, wf : ndarray, shape (batch, n) or (batch,)
+        Gains per design: kp (rad/s per W), kv (V per var, voltage basis), wf (rad/s). A 1-D
+        array is one value shared by every inverter.
+    op : OperatingPoint, optional
+        ``dispatch`` mode: the (gain-independent) operating point, solved if not given.
+    return_a : bool
+        Also return the stack of A (one more matrix product).
+    """
+    kp, kv, wf = _broadcast_gains(system, kp, kv, wf)
+    kv_ll = kv / system.basis_scale
+    batch, n = kp.shape
+    m = 3 * n
+    y = system.network.y_reduced
+    if system.mode == "dispatch":
+        op = op if op is not None else operating_point(system)
+        aff = AffineStateMatrix.at(op.e, y)
+        coeff = aff.coefficients(kp, kv_ll, wf)
+        u = householder(structural_vector(op.e))
+        psi = deflate(aff.basis, u).reshape(aff.basis.shape[0], -1)
+        block = (coeff @ psi).reshape(batch, m - 1, m - 1)
+        a = aff.evaluate(kp, kv_ll, wf) if return_a else None
+        ok = np.ones(batch, bool)
+    else:
+        sol = solve_droop_batch(system, kp, kv)
+        ok = np.asarray(sol.converged)
+        e = np.where(ok[:, None], sol.e, 1.0)
+        a_all = state_matrix(e, y, kp, kv_ll, wf)
+        block = deflate(a_all, householder(structural_vector(e)))
+        block[~ok] = 0.0
+        a = np.where(ok[:, None, None], a_all, np.nan) if return_a else None
+    lam = np.empty((batch, m), complex)
+    lam[:, 0] = 0.0
+    lam[:, 1:] = np.linalg.eigvals(block)
+    lam[~ok] = np.nan
+    rest = lam[:, 1:]
+    with np.errstate(invalid="ignore"):
+        min_damping = np.min(damping_ratio(rest), axis=1)
+        decay = -np.max(rest.real, axis=1)
+    return BatchResult(
+        a=None if a is None else frozen(a),
+        eigenvalues=frozen(lam),
+        ok=frozen(ok),
+        min_damping=frozen(min_damping),
+        decay_rate=frozen(decay),
+    )

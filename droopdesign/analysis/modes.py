@@ -1,0 +1,138 @@
+"""Modal analysis of A: eigenvalues, damping, frequencies, participation factors.
+
+The structural zero eigenvalue (a common rotation of every voltage phasor, present in any network
+without an infinite bus) is identified by its right eigenvector and excluded from every margin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from droopdesign._arrays import frozen
+from droopdesign.model.state_matrix import structural_vector
+
+
+@dataclass(frozen=True)
+class Modes:
+    """Modes of one state matrix, least damped (largest real part) first.
+
+    Attributes
+    ----------
+    eigenvalues : ndarray of complex, shape (m,)
+        λ (1/s).
+    structural : ndarray of bool, shape (m,)
+        True for the structural zero mode (common angle shift).
+    damping : ndarray, shape (m,)
+        ζ = −Re λ / |λ| (NaN for the structural mode).
+    freq_hz : ndarray, shape (m,)
+        Damped oscillation frequency |Im λ| / 2π (Hz).
+    natural_freq_hz : ndarray, shape (m,)
+        |λ| / 2π (Hz).
+    right, left : ndarray of complex, shape (m, m)
+        Right and left eigenvectors (columns) in A's states, scaled so left[:, k]ᴴ·right[:, k] = 1.
+    participation : ndarray, shape (m, m)
+        [state, mode] normalized participation factors |p| / Σ|p| in the polar states of
+        `participation_states` ([ω, angle, |E|] per inverter), so each mode's column sums to 1.
+    participation_states : tuple of str
+    """
+
+    eigenvalues: np.ndarray
+    structural: np.ndarray
+    damping: np.ndarray
+    freq_hz: np.ndarray
+    natural_freq_hz: np.ndarray
+    right: np.ndarray
+    left: np.ndarray
+    participation: np.ndarray
+    participation_states: tuple[str, ...]
+
+    @property
+    def min_damping(self) -> float:
+        """Smallest damping ratio over the non-structural modes."""
+        return float(np.min(self.damping[~self.structural]))
+
+    @property
+    def decay_rate(self) -> float:
+        """−max Re λ over the non-structural modes (1/s); positive means stable."""
+        return float(-np.max(self.eigenvalues.real[~self.structural]))
+
+    def dominant_states(self, k: int, count: int = 2) -> list[tuple[str, float]]:
+        """The `count` states with the largest participation in mode `k`."""
+        order = np.argsort(-self.participation[:, k])[:count]
+        return [(self.participation_states[j], float(self.participation[j, k])) for j in order]
+
+
+def damping_ratio(lam: np.ndarray) -> np.ndarray:
+    """ζ = −Re λ / |λ| (NaN where λ = 0)."""
+    lam = np.asarray(lam)
+    mag = np.abs(lam)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(mag > 0, -lam.real / np.where(mag > 0, mag, 1.0), np.nan)
+
+
+def mode_order(lam: np.ndarray) -> np.ndarray:
+    """Indices sorting modes by real part descending, +Im before −Im within a pair."""
+    scale = max(float(np.max(np.abs(lam))), 1.0)
+    re = np.round(lam.real / scale, 10)
+    return np.lexsort((-lam.imag, -re))
+
+
+def polar_transform(e: np.ndarray) -> np.ndarray:
+    """T with [Δω, Δangle (rad), Δ|e| (V)] = T·[Δω, Δe_d, Δe_q] per inverter, shape (3n, 3n)."""
+    n = e.size
+    t = np.zeros((3 * n, 3 * n))
+    mag = np.abs(e)
+    c, s = e.real / mag, e.imag / mag
+    for i in range(n):
+        r = 3 * i
+        t[r, r] = 1.0
+        t[r + 1, r + 1], t[r + 1, r + 2] = -s[i] / mag[i], c[i] / mag[i]
+        t[r + 2, r + 1], t[r + 2, r + 2] = c[i], s[i]
+    return t
+
+
+def modal_analysis(a: np.ndarray, e: np.ndarray, inverter_names: tuple[str, ...]) -> Modes:
+    """Eigen-decomposition of A with damping, frequencies and participation factors.
+
+    Parameters
+    ----------
+    a : ndarray, shape (3n, 3n)
+        State matrix in the states [ω, e_d, e_q] per inverter.
+    e : ndarray of complex, shape (n,)
+        Equilibrium voltages (V, LL rms), which define the structural mode and the polar states.
+    inverter_names : tuple of str
+    """
+    lam, vl, vr = scipy.linalg.eig(a, left=True, right=True)
+    order = mode_order(lam)
+    lam, vl, vr = lam[order], vl[:, order], vr[:, order]
+    scale = np.einsum("ik,ik->k", vl.conj(), vr)
+    vl = vl / scale.conj()[None, :]  # now vl[:, k]^H vr[:, k] = 1
+
+    v0 = structural_vector(e)
+    align = np.abs(vr.conj().T @ v0) / (np.linalg.norm(vr, axis=0) * np.linalg.norm(v0))
+    structural = np.zeros(lam.size, bool)
+    structural[int(np.argmax(align))] = True
+
+    t = polar_transform(e)
+    right_p = t @ vr
+    left_p = np.linalg.solve(t.T, vl.conj()).conj()  # rows of left_p^H = vl^H T^-1
+    part = np.abs(left_p.conj() * right_p)
+    part = part / part.sum(axis=0, keepdims=True)
+    names = tuple(f"{inv}.{s}" for inv in inverter_names for s in ("omega", "angle", "E"))
+
+    damping = damping_ratio(lam)
+    damping[structural] = np.nan
+    return Modes(
+        eigenvalues=frozen(lam),
+        structural=frozen(structural),
+        damping=frozen(damping),
+        freq_hz=frozen(np.abs(lam.imag) / (2 * np.pi)),
+        natural_freq_hz=frozen(np.abs(lam) / (2 * np.pi)),
+        right=frozen(vr),
+        left=frozen(vl),
+        participation=frozen(part),
+        participation_states=names,
+    )
