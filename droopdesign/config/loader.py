@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import tomllib
+from dataclasses import replace
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -77,7 +78,7 @@ def _build(data: dict[str, Any], source: str) -> Config:
         droop.finish()
     op = _operating_point(root.table("operating_point", required=False))
     buses = tuple(_bus(r) for r in root.tables("buses"))
-    lines = tuple(_line(r) for r in root.tables("lines", required=False))
+    lines = _name_parallel_lines([_line(r) for r in root.tables("lines", required=False)])
     inverters = tuple(_inverter(r, defaults, op.mode) for r in root.tables("inverters"))
     root.finish()
 
@@ -127,9 +128,10 @@ def _bus(r: TableReader) -> BusSpec:
     return BusSpec(name=name, load=load)
 
 
-def _line(r: TableReader) -> LineSpec:
+def _line(r: TableReader) -> tuple[LineSpec, bool]:
     frm = r.string("from")
     to = r.string("to")
+    explicit = r.contains("name")
     name = r.string("name", default=f"{frm}-{to}")
     spec = LineSpec(
         name=name,
@@ -146,7 +148,23 @@ def _line(r: TableReader) -> LineSpec:
     if frm == to:
         raise r.error("to", f"a line must join two different buses, both ends are {frm!r}")
     r.finish()
-    return spec
+    return spec, explicit
+
+
+def _name_parallel_lines(lines: list[tuple[LineSpec, bool]]) -> tuple[LineSpec, ...]:
+    """Give parallel lines without an explicit name distinct default names ("a-b", "a-b#2")."""
+    taken = {spec.name for spec, explicit in lines if explicit}
+    out = []
+    for spec, explicit in lines:
+        if not explicit:
+            name, k = spec.name, 1
+            while name in taken:
+                k += 1
+                name = f"{spec.name}#{k}"
+            spec = replace(spec, name=name)
+        taken.add(spec.name)
+        out.append(spec)
+    return tuple(out)
 
 
 def _inverter(r: TableReader, defaults: dict[str, float], mode: str) -> InverterSpec:

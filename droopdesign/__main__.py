@@ -1,0 +1,7 @@
+"""``python -m droopdesign``."""
+
+import sys
+
+from droopdesign.cli.main import main
+
+sys.exit(main())

@@ -1,0 +1,73 @@
+"""Command-line interface (SPEC §7). Holds no numerics: it parses arguments, calls the pipeline
+and the report layer, and maps errors to exit codes (0 ok, 2 bad input, 1 internal error)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from droopdesign import __version__
+from droopdesign.errors import DroopDesignError, InputError
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="droopdesign",
+        description="Design and stability analysis of droop-controlled grid-forming inverters.",
+    )
+    p.add_argument("--version", action="version", version=f"droopdesign {__version__}")
+    p.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    sub = p.add_subparsers(dest="command", required=True)
+    a = sub.add_parser(
+        "analyze",
+        help="operating point, state matrix, eigenvalues, damping, participation, sensitivities",
+    )
+    a.add_argument("config", help="TOML config file")
+    a.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    a.add_argument(
+        "--out",
+        metavar="DIR",
+        help="folder for analysis.json and analysis.md (default results/<config name>/)",
+    )
+    return p
+
+
+def _analyze(args: argparse.Namespace) -> int:
+    from droopdesign.pipeline import analyze_file
+    from droopdesign.report import analysis_dict, analysis_markdown, analysis_text, dumps
+    from droopdesign.report.files import write_atomic
+
+    an = analyze_file(args.config)
+    out = Path(args.out) if args.out else Path("results") / Path(args.config).stem
+    data = dumps(analysis_dict(an))
+    write_atomic(out / "analysis.json", data)
+    write_atomic(out / "analysis.md", analysis_markdown(an))
+    if args.json:
+        sys.stdout.write(data)
+    else:
+        sys.stdout.write(analysis_text(an))
+        sys.stdout.write(f"\nwrote {out / 'analysis.json'} and {out / 'analysis.md'}\n")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``droopdesign`` command; returns the exit code."""
+    args = _parser().parse_args(argv)
+    try:
+        if args.command == "analyze":
+            return _analyze(args)
+        raise AssertionError(args.command)  # argparse allows only known commands
+    except InputError as exc:
+        print(f"droopdesign: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except (DroopDesignError, Exception) as exc:  # noqa: BLE001 - one line, never a traceback
+        if args.debug:
+            raise
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"droopdesign: internal error: {type(exc).__name__}: {msg} (rerun with --debug)", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
