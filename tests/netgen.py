@@ -57,7 +57,12 @@ def random_network_doc(rng: np.random.Generator, mode: str, n_inv: int | None = 
         lines.append((int(a), int(b)))
     line_docs = []
     for a, b in lines:
-        ln = {"from": names[a], "to": names[b], "r_ohm": rng.uniform(0.05, 2.0), "x_ohm": rng.uniform(0.2, 4.0)}
+        ln = {
+            "from": names[a],
+            "to": names[b],
+            "r_ohm": rng.uniform(0.05, 2.0),
+            "x_ohm": rng.uniform(0.2, 4.0),
+        }
         if rng.random() < 0.3:
             ln["b_siemens"] = rng.uniform(0.0, 2e-4)
         line_docs.append(ln)

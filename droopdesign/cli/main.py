@@ -65,7 +65,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.debug:
             raise
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"droopdesign: internal error: {type(exc).__name__}: {msg} (rerun with --debug)", file=sys.stderr)
+        print(
+            f"droopdesign: internal error: {type(exc).__name__}: {msg} (rerun with --debug)",
+            file=sys.stderr,
+        )
         return 1
 
 

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import tomllib
-from dataclasses import replace
 from collections import deque
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ from droopdesign.config.types import (
 from droopdesign.errors import ConfigError, InputError
 
 GAIN_KEYS = ("kp", "kv", "wf")
+TOP_LEVEL = ("system", "droop", "operating_point", "buses", "lines", "inverters")
 
 
 def load_config(path: str | Path) -> Config:
@@ -66,6 +67,7 @@ def parse_config(text: str, source: str = "<string>") -> Config:
 
 def _build(data: dict[str, Any], source: str) -> Config:
     root = TableReader(data)
+    root.expect(TOP_LEVEL)
     system = _system(root.table("system"))
     droop = root.table("droop", required=False)
     defaults: dict[str, float] = {}

@@ -68,12 +68,21 @@ class TableReader:
         self._allowed.append(name)
         return name in self._data
 
+    def _missing(self, name: str) -> ConfigError:
+        """Error for a missing required key; a near-miss key present is named instead."""
+        close = difflib.get_close_matches(
+            name, [k for k in self._data if k != name], n=1, cutoff=0.6
+        )
+        if close:
+            return self.error(close[0], f"unknown key; did you mean {name!r}?")
+        return self.error(name, "required key is missing")
+
     def _present(self, name: str, default: Any) -> bool:
         self._allowed.append(name)
         if name in self._data:
             return True
         if default is _MISSING:
-            raise self.error(name, "required key is missing")
+            raise self._missing(name)
         return False
 
     def _get(self, name: str, default: Any) -> Any:
@@ -81,8 +90,13 @@ class TableReader:
         if name in self._data:
             return self._data[name]
         if default is _MISSING:
-            raise self.error(name, "required key is missing")
+            raise self._missing(name)
         return default
+
+    def expect(self, names: Sequence[str]) -> None:
+        """Declare the allowed keys up front and reject any other key now."""
+        self._allowed.extend(names)
+        self.finish()
 
     # -- typed getters -----------------------------------------------------------------------
     def number(
@@ -136,7 +150,12 @@ class TableReader:
 
     def table(self, name: str, *, required: bool = True) -> TableReader | None:
         """A sub-table as a new reader (``None`` when optional and absent)."""
-        value = self._get(name, _MISSING if required else None)
+        if required and name not in self._data:
+            self._allowed.append(name)
+            if self._missing(name).key != self.key(name):
+                raise self._missing(name)
+            raise self.error(name, f"required table [{self.key(name)}] is missing")
+        value = self._get(name, None)
         if value is None:
             return None
         if not isinstance(value, dict):
@@ -145,7 +164,10 @@ class TableReader:
 
     def tables(self, name: str, *, required: bool = True) -> Iterator[TableReader]:
         """The entries of an array of tables (``[[name]]``) as readers, in file order."""
-        value = self._get(name, _MISSING if required else [])
+        if required and name not in self._data:
+            self._allowed.append(name)
+            raise self.error(name, f"at least one [[{self.key(name)}]] entry is required")
+        value = self._get(name, [])
         if not isinstance(value, list):
             raise self.error(
                 name, f"must be an array of tables ([[{name}]]), got {_describe(value)}"
