@@ -36,7 +36,8 @@ def random_network_doc(rng: np.random.Generator, mode: str, n_inv: int | None = 
     """A random connected network: 1–8 inverters, 0–3 load-only buses, heterogeneous gains.
 
     ``dispatch`` mode gets a dispatch computed from a random voltage profile (so a power-flow
-    solution exists); ``droop`` mode gets set-points near the load share.
+    solution exists); ``droop`` mode gets set-points near the load share. The same generator
+    state gives the same network in both modes.
     """
     n_inv = int(rng.integers(1, 9)) if n_inv is None else n_inv
     n_extra = int(rng.integers(0, 4))
@@ -71,19 +72,22 @@ def random_network_doc(rng: np.random.Generator, mode: str, n_inv: int | None = 
     total_q = sum(b.get("load", {}).get("q_var", 0.0) for b in buses)
     invs = []
     for i in range(n_inv):
-        inv = {
-            "name": f"G{i}",
-            "bus": names[int(inv_bus[i])],
-            "kp": 10 ** rng.uniform(-4.3, -3.3),
-            "kv": 10 ** rng.uniform(-4.3, -3.0),
-            "wf": rng.uniform(20, 200),
-        }
-        if mode == "droop":
+        invs.append(
+            {
+                "name": f"G{i}",
+                "bus": names[int(inv_bus[i])],
+                "kp": 10 ** rng.uniform(-4.3, -3.3),
+                "kv": 10 ** rng.uniform(-4.3, -3.0),
+                "wf": rng.uniform(20, 200),
+            }
+        )
+    # everything above is the network; only what follows depends on the mode
+    if mode == "droop":
+        for inv in invs:
             inv["p_w"] = total_p / n_inv * rng.uniform(0.8, 1.2)
             inv["q_var"] = total_q / n_inv * rng.uniform(0.8, 1.2)
             inv["e0_v"] = V_NOM * rng.uniform(0.99, 1.02)
             inv["f0_hz"] = F_NOM + rng.uniform(-0.05, 0.05)
-        invs.append(inv)
     doc = {
         "system": {"name": "random", "frequency_hz": F_NOM, "voltage_v": V_NOM},
         "droop": {"kp": 5e-4, "kv": 5e-4, "wf": 75.4},

@@ -15,7 +15,7 @@ from droopdesign.model import equilibrium_state, phasor_rhs
 from droopdesign.pipeline import run_analysis
 
 ROOT = Path(__file__).resolve().parents[1]
-N_RANDOM = 60
+N_RANDOM = 55
 
 
 def _cases() -> list[tuple[str, dict]]:
@@ -25,10 +25,10 @@ def _cases() -> list[tuple[str, dict]]:
         cases.append((name, doc))
         droop = {**doc, "operating_point": {"mode": "droop"}}
         cases.append((f"{name}-droop", droop))
-    rng = np.random.default_rng(20261213)
-    for k in range(N_RANDOM):
-        mode = ("dispatch", "droop")[k % 2]
-        cases.append((f"random{k}-{mode}", random_network_doc(rng, mode)))
+    for k in range(N_RANDOM):  # each random network in both operating-point modes
+        for mode in ("dispatch", "droop"):
+            rng = np.random.default_rng([20261213, k])
+            cases.append((f"random{k}-{mode}", random_network_doc(rng, mode)))
     return cases
 
 

@@ -1,15 +1,18 @@
 """Analysis: modes, margins, participation factors, sensitivities, batched evaluation."""
 
-from droopdesign.analysis.batch import BatchResult, deflate, evaluate_batch, householder
-from droopdesign.analysis.modes import Modes, damping_ratio, modal_analysis, mode_order
-from droopdesign.analysis.sensitivity import (
-    GAIN_NAMES,
-    eigen_sensitivities,
-    state_matrix_derivatives,
+from droopdesign.analysis.batch import (
+    BatchEvaluator,
+    BatchResult,
+    deflate,
+    evaluate_batch,
+    householder,
 )
+from droopdesign.analysis.modes import Modes, damping_ratio, modal_analysis, mode_order
+from droopdesign.analysis.sensitivity import GAIN_NAMES, eigen_sensitivities
 
 __all__ = [
     "GAIN_NAMES",
+    "BatchEvaluator",
     "BatchResult",
     "Modes",
     "damping_ratio",
@@ -19,5 +22,4 @@ __all__ = [
     "householder",
     "modal_analysis",
     "mode_order",
-    "state_matrix_derivatives",
 ]

@@ -98,6 +98,73 @@ def _broadcast_gains(system: DroopSystem, *gains: np.ndarray) -> list[np.ndarray
     return [np.broadcast_to(g, (g.shape[0], n)) for g in out]
 
 
+@dataclass(frozen=True)
+class BatchEvaluator:
+    """A prepared batched evaluator: the per-system work done once, then many batches.
+
+    Build it with `BatchEvaluator.prepare`. In ``dispatch`` mode it holds the operating point
+    and the affine bases of A and of its deflated block; in ``droop`` mode only the system
+    (the operating point moves with the gains and is solved per batch).
+    """
+
+    system: DroopSystem
+    op: OperatingPoint | None
+    affine: AffineStateMatrix | None
+    deflated_basis: np.ndarray | None
+
+    @classmethod
+    def prepare(cls, system: DroopSystem, op: OperatingPoint | None = None) -> BatchEvaluator:
+        """Prepare `system` (``dispatch`` mode: `op` is solved if not given)."""
+        if system.mode != "dispatch":
+            return cls(system=system, op=None, affine=None, deflated_basis=None)
+        op = op if op is not None else operating_point(system)
+        aff = AffineStateMatrix.at(op.e, system.network.y_reduced)
+        u = householder(structural_vector(op.e))
+        psi = deflate(aff.basis, u).reshape(aff.basis.shape[0], -1)
+        return cls(system=system, op=op, affine=aff, deflated_basis=frozen(psi))
+
+    def evaluate(
+        self, kp: np.ndarray, kv: np.ndarray, wf: np.ndarray, *, return_a: bool = True
+    ) -> BatchResult:
+        """A and its eigenvalues for gains of shape (batch, n) or (batch,) (shared).
+
+        kp in rad/s per W, kv in V per var (voltage basis), wf in rad/s.
+        """
+        system = self.system
+        kp, kv, wf = _broadcast_gains(system, kp, kv, wf)
+        kv_ll = kv / system.basis_scale
+        batch, n = kp.shape
+        m = 3 * n
+        if self.affine is not None:
+            coeff = self.affine.coefficients(kp, kv_ll, wf)
+            block = (coeff @ self.deflated_basis).reshape(batch, m - 1, m - 1)
+            a = self.affine.evaluate(kp, kv_ll, wf) if return_a else None
+            ok = np.ones(batch, bool)
+        else:
+            sol = solve_droop_batch(system, kp, kv)
+            ok = np.asarray(sol.converged)
+            e = np.where(ok[:, None], sol.e, 1.0)
+            a_all = state_matrix(e, system.network.y_reduced, kp, kv_ll, wf)
+            block = deflate(a_all, householder(structural_vector(e)))
+            block[~ok] = 0.0
+            a = np.where(ok[:, None, None], a_all, np.nan) if return_a else None
+        lam = np.empty((batch, m), complex)
+        lam[:, 0] = 0.0
+        lam[:, 1:] = np.linalg.eigvals(block)
+        lam[~ok] = np.nan
+        rest = lam[:, 1:]
+        with np.errstate(invalid="ignore"):
+            min_damping = np.min(damping_ratio(rest), axis=1)
+            decay = -np.max(rest.real, axis=1)
+        return BatchResult(
+            a=None if a is None else frozen(a),
+            eigenvalues=frozen(lam),
+            ok=frozen(ok),
+            min_damping=frozen(min_damping),
+            decay_rate=frozen(decay),
+        )
+
+
 def evaluate_batch(
     system: DroopSystem,
     kp: np.ndarray,
@@ -107,7 +174,7 @@ def evaluate_batch(
     op: OperatingPoint | None = None,
     return_a: bool = True,
 ) -> BatchResult:
-    """A and its eigenvalues for a batch of designs.
+    """A and its eigenvalues for a batch of designs (prepares a `BatchEvaluator` and runs it).
 
     Parameters
     ----------
@@ -120,40 +187,4 @@ def evaluate_batch(
     return_a : bool
         Also return the stack of A (one more matrix product).
     """
-    kp, kv, wf = _broadcast_gains(system, kp, kv, wf)
-    kv_ll = kv / system.basis_scale
-    batch, n = kp.shape
-    m = 3 * n
-    y = system.network.y_reduced
-    if system.mode == "dispatch":
-        op = op if op is not None else operating_point(system)
-        aff = AffineStateMatrix.at(op.e, y)
-        coeff = aff.coefficients(kp, kv_ll, wf)
-        u = householder(structural_vector(op.e))
-        psi = deflate(aff.basis, u).reshape(aff.basis.shape[0], -1)
-        block = (coeff @ psi).reshape(batch, m - 1, m - 1)
-        a = aff.evaluate(kp, kv_ll, wf) if return_a else None
-        ok = np.ones(batch, bool)
-    else:
-        sol = solve_droop_batch(system, kp, kv)
-        ok = np.asarray(sol.converged)
-        e = np.where(ok[:, None], sol.e, 1.0)
-        a_all = state_matrix(e, y, kp, kv_ll, wf)
-        block = deflate(a_all, householder(structural_vector(e)))
-        block[~ok] = 0.0
-        a = np.where(ok[:, None, None], a_all, np.nan) if return_a else None
-    lam = np.empty((batch, m), complex)
-    lam[:, 0] = 0.0
-    lam[:, 1:] = np.linalg.eigvals(block)
-    lam[~ok] = np.nan
-    rest = lam[:, 1:]
-    with np.errstate(invalid="ignore"):
-        min_damping = np.min(damping_ratio(rest), axis=1)
-        decay = -np.max(rest.real, axis=1)
-    return BatchResult(
-        a=None if a is None else frozen(a),
-        eigenvalues=frozen(lam),
-        ok=frozen(ok),
-        min_damping=frozen(min_damping),
-        decay_rate=frozen(decay),
-    )
+    return BatchEvaluator.prepare(system, op).evaluate(kp, kv, wf, return_a=return_a)

@@ -19,59 +19,24 @@ from droopdesign.model.operating_point import droop_jacobian, droop_unknowns
 GAIN_NAMES = ("kp", "kv", "wf")
 
 
-def state_matrix_derivatives(system: DroopSystem, op: OperatingPoint) -> np.ndarray:
-    """dA/dg for every gain: shape (n, 3, 3n, 3n), g in (kp_i, kv_i, wf_i).
-
-    Units: 1/s per gain unit (kp in rad/s/W, kv in V/var of the voltage basis, wf in rad/s).
-    """
-    n = system.n
-    g = system.gains
-    c = system.basis_scale
-    kv_ll = g.kv / c
-    y = system.network.y_reduced
-    _, w, p, v = state_matrix_parts(op.e.real, op.e.imag, y)
-    out = np.zeros((n, 3, 3 * n, 3 * n))
-    for i in range(n):
-        rows = slice(3 * i, 3 * i + 3)
-        out[i, 0, rows] = g.wf[i] * p[rows]
-        out[i, 1, rows] = g.wf[i] / c * v[rows]
-        out[i, 2, rows] = w[rows] + g.kp[i] * p[rows] + kv_ll[i] * v[rows]
-    if system.mode == "droop":
-        out[:, :2] += _operating_point_part(system, op)
-    return out
+def _modal_diag(left: np.ndarray, x: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Row contributions conj(L) * (X @ R): summing rows r gives w_kᴴ·X[r-rows]·v_k, (m, m)."""
+    return left.conj() * (x @ right)
 
 
-def _operating_point_part(system: DroopSystem, op: OperatingPoint) -> np.ndarray:
-    """(∂A/∂e*)·(de*/dg) for g in (kp_i, kv_i): shape (n, 2, 3n, 3n)."""
-    n = system.n
-    g = system.gains
-    c = system.basis_scale
-    kv_ll = g.kv / c
-    u = droop_unknowns(op.e[None, :], np.array([op.omega_rad_s]))
-    jac = droop_jacobian(system, u, g.kp[None], kv_ll[None])[0]
-    e0 = system.e0_basis_v / c
-    # ∂F/∂kp_i and ∂F/∂kv_i (F from droop_mismatch), columns of a (2n, 2n) matrix
-    dfdg = np.zeros((2 * n, 2 * n))
-    idx = np.arange(n)
-    dfdg[idx, idx] = -(system.omega0 - op.omega_rad_s) / g.kp**2
-    dfdg[n + idx, n + idx] = -(e0 - np.abs(op.e)) / kv_ll**2 / c
-    du = -np.linalg.solve(jac, dfdg)  # (2n unknowns, 2n gains)
-    dtheta = np.vstack([np.zeros((1, 2 * n)), du[: n - 1]])
-    dmag = du[n - 1 : 2 * n - 1]
-    unit = op.e / np.abs(op.e)
-    de = (1j * op.e)[:, None] * dtheta + unit[:, None] * dmag  # (n, 2n)
-    h = 1e-20 * float(np.max(np.abs(op.e)))
-    ed = op.e.real[None, :] + 1j * h * de.real.T  # (2n, n)
-    eq = op.e.imag[None, :] + 1j * h * de.imag.T
-    a0, w, p, v = state_matrix_parts(ed, eq, system.network.y_reduced)
-    rows = lambda x: np.repeat(x, 3)[:, None]  # noqa: E731
-    a = a0 + rows(g.wf) * w + rows(g.kp * g.wf) * p + rows(kv_ll * g.wf) * v
-    da = a.imag / h  # (2n, 3n, 3n)
-    return np.stack([da[:n], da[n:]], axis=1)
+def _block_sum(c: np.ndarray, n: int) -> np.ndarray:
+    """Sum the (3n, m) row contributions over each inverter's three rows: (n, m)."""
+    return c.reshape(n, 3, -1).sum(axis=1)
 
 
-def eigen_sensitivities(system: DroopSystem, op: OperatingPoint, modes: Modes) -> np.ndarray:
+def eigen_sensitivities(
+    system: DroopSystem, op: OperatingPoint, modes: Modes, *, chunk: int = 16
+) -> np.ndarray:
     """∂λ_k/∂g for every mode and gain.
+
+    The gain-direct part costs three m×m matrix products, since ∂A/∂g_i lives on inverter i's
+    rows only; the operating-point part (``droop`` mode) one product per gain, in chunks of
+    `chunk` gains.
 
     Returns
     -------
@@ -79,7 +44,53 @@ def eigen_sensitivities(system: DroopSystem, op: OperatingPoint, modes: Modes) -
         ``[k, i, j]`` = ∂λ_k / ∂g_j of inverter i, g = (kp, kv, wf) as in `GAIN_NAMES`
         (1/s per rad/s/W, per V/var, per rad/s). The structural mode's row is 0.
     """
-    da = state_matrix_derivatives(system, op)
-    sens = np.einsum("ak,gjab,bk->kgj", modes.left.conj(), da, modes.right)
-    sens[modes.structural] = 0.0
+    n = system.n
+    g = system.gains
+    c = system.basis_scale
+    kv_ll = g.kv / c
+    left, right = np.asarray(modes.left), np.asarray(modes.right)
+    _, w, p, v = state_matrix_parts(op.e.real, op.e.imag, system.network.y_reduced)
+    s_w, s_p, s_v = (_block_sum(_modal_diag(left, x, right), n) for x in (w, p, v))
+    sens = np.empty((left.shape[1], n, 3), complex)
+    sens[:, :, 0] = (g.wf[:, None] * s_p).T
+    sens[:, :, 1] = (g.wf[:, None] / c * s_v).T
+    sens[:, :, 2] = (s_w + g.kp[:, None] * s_p + kv_ll[:, None] * s_v).T
+    if system.mode == "droop":
+        for lo in range(0, 2 * n, chunk):
+            da = _operating_point_part(system, op, range(lo, min(lo + chunk, 2 * n)))
+            for k, gi in enumerate(range(lo, min(lo + chunk, 2 * n))):
+                sens[:, gi % n, gi // n] += _modal_diag(left, da[k], right).sum(axis=0)
+    sens[np.asarray(modes.structural)] = 0.0
     return frozen(sens)
+
+
+def _operating_point_part(system: DroopSystem, op: OperatingPoint, gains: range) -> np.ndarray:
+    """(∂A/∂e*)·(de*/dg) for the gains indexed kp_0..kp_{n-1}, kv_0..kv_{n-1}: (len, 3n, 3n)."""
+    n = system.n
+    g = system.gains
+    c = system.basis_scale
+    kv_ll = g.kv / c
+    u = droop_unknowns(op.e[None, :], np.array([op.omega_rad_s]))
+    jac = droop_jacobian(system, u, g.kp[None], kv_ll[None])[0]
+    e0 = system.e0_basis_v / c
+    # ∂F/∂g (F from droop_mismatch) for the requested gains, columns of a (2n, len) matrix
+    idx = np.array(list(gains))
+    dfdg = np.zeros((2 * n, idx.size))
+    for k, gi in enumerate(idx):
+        i = gi % n
+        if gi < n:
+            dfdg[i, k] = -(system.omega0[i] - op.omega_rad_s) / g.kp[i] ** 2
+        else:
+            dfdg[n + i, k] = -(e0[i] - np.abs(op.e[i])) / kv_ll[i] ** 2 / c
+    du = -np.linalg.solve(jac, dfdg)  # (2n unknowns, len)
+    dtheta = np.vstack([np.zeros((1, idx.size)), du[: n - 1]])
+    dmag = du[n - 1 : 2 * n - 1]
+    unit = op.e / np.abs(op.e)
+    de = (1j * op.e)[:, None] * dtheta + unit[:, None] * dmag  # (n, len)
+    h = 1e-20 * float(np.max(np.abs(op.e)))
+    ed = op.e.real[None, :] + 1j * h * de.real.T  # (len, n)
+    eq = op.e.imag[None, :] + 1j * h * de.imag.T
+    a0, w, p, v = state_matrix_parts(ed, eq, system.network.y_reduced)
+    rows = lambda x: np.repeat(x, 3)[:, None]  # noqa: E731
+    a = a0 + rows(g.wf) * w + rows(g.kp * g.wf) * p + rows(kv_ll * g.wf) * v
+    return a.imag / h
