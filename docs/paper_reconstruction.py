@@ -20,7 +20,12 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from droopdesign.config import load_config
-from droopdesign.model import operating_point, state_matrix_parts, system_from_config
+from droopdesign.model import (
+    combine_parts,
+    operating_point,
+    state_matrix_parts,
+    system_from_config,
+)
 from droopdesign.pipeline import run_analysis
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,11 +53,11 @@ def paper_literal_eigenvalues(case: str, v0: float = V0_LITERAL) -> np.ndarray:
     """Eigenvalues of the paper-literal model (eq. 15's Q sign, voltage level v0)."""
     system = system_from_config(load_config(ROOT / "configs" / f"{case}.toml"))
     op = operating_point(system)
-    a0, w, p, v = state_matrix_parts(op.e.real, op.e.imag, system.network.y_reduced)
+    parts = state_matrix_parts(op.e.real, op.e.imag, system.network.y_reduced)
     g = system.gains
     alpha = v0 / system.network.voltage_v
-    rows = lambda x: np.repeat(x, 3)[:, None]  # noqa: E731
-    a = a0 + rows(g.wf) * w + rows(g.kp * alpha**2 * g.wf) * p - rows(g.kv * alpha * g.wf) * v
+    # eq. 15's Q is −Q: the voltage-droop part enters with the opposite sign
+    a = combine_parts(parts, g.kp * alpha**2, -g.kv * alpha, g.wf)
     return np.linalg.eigvals(a)
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from droopdesign._arrays import frozen
 from droopdesign.analysis.modes import Modes
-from droopdesign.model import DroopSystem, OperatingPoint, state_matrix_parts
+from droopdesign.model import DroopSystem, OperatingPoint, combine_parts, state_matrix_parts
 from droopdesign.model.operating_point import droop_jacobian, droop_unknowns
 
 GAIN_NAMES = ("kp", "kv", "wf")
@@ -90,7 +90,5 @@ def _operating_point_part(system: DroopSystem, op: OperatingPoint, gains: range)
     h = 1e-20 * float(np.max(np.abs(op.e)))
     ed = op.e.real[None, :] + 1j * h * de.real.T  # (len, n)
     eq = op.e.imag[None, :] + 1j * h * de.imag.T
-    a0, w, p, v = state_matrix_parts(ed, eq, system.network.y_reduced)
-    rows = lambda x: np.repeat(x, 3)[:, None]  # noqa: E731
-    a = a0 + rows(g.wf) * w + rows(g.kp * g.wf) * p + rows(kv_ll * g.wf) * v
+    a = combine_parts(state_matrix_parts(ed, eq, system.network.y_reduced), g.kp, kv_ll, g.wf)
     return a.imag / h

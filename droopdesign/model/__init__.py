@@ -11,6 +11,7 @@ from droopdesign.model.operating_point import (
 from droopdesign.model.phasor import equilibrium_state, phasor_rhs
 from droopdesign.model.state_matrix import (
     AffineStateMatrix,
+    combine_parts,
     state_matrix,
     state_matrix_parts,
     structural_vector,
@@ -19,6 +20,7 @@ from droopdesign.model.system import DroopSystem, Gains, system_from_config
 
 __all__ = [
     "AffineStateMatrix",
+    "combine_parts",
     "DroopBatch",
     "DroopSystem",
     "Gains",

@@ -125,7 +125,17 @@ def state_matrix(
     -------
     ndarray, shape (..., 3n, 3n)
     """
-    a0, w, p, v = state_matrix_parts(np.real(e), np.imag(e), y)
+    return combine_parts(state_matrix_parts(np.real(e), np.imag(e), y), kp, kv_ll, wf)
+
+
+def combine_parts(
+    parts: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    kp: np.ndarray,
+    kv_ll: np.ndarray,
+    wf: np.ndarray,
+) -> np.ndarray:
+    """A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v from `state_matrix_parts`."""
+    a0, w, p, v = parts
     return a0 + _rows(wf) * w + _rows(kp * wf) * p + _rows(kv_ll * wf) * v
 
 
