@@ -10,20 +10,25 @@ from typing import Any
 
 from droopdesign.config.reader import TableReader
 from droopdesign.config.types import (
+    EVENT_KINDS,
     OPERATING_POINT_MODES,
+    PHASOR_SOLVERS,
+    SIMULATION_BACKENDS,
     VOLTAGE_BASIS_SCALE,
     BusSpec,
     Config,
+    EventSpec,
     InverterSpec,
     LineSpec,
     LoadSpec,
     OperatingPointSpec,
+    SimulationSpec,
     SystemSpec,
 )
 from droopdesign.errors import ConfigError, InputError
 
 GAIN_KEYS = ("kp", "kv", "wf")
-TOP_LEVEL = ("system", "droop", "operating_point", "buses", "lines", "inverters")
+TOP_LEVEL = ("system", "droop", "operating_point", "buses", "lines", "inverters", "simulation")
 
 
 def load_config(path: str | Path) -> Config:
@@ -82,9 +87,13 @@ def _build(data: dict[str, Any], source: str) -> Config:
     buses = tuple(_bus(r) for r in root.tables("buses"))
     lines = _name_parallel_lines([_line(r) for r in root.tables("lines", required=False)])
     inverters = tuple(_inverter(r, defaults, op.mode) for r in root.tables("inverters"))
+    sim = root.table("simulation", required=False)
+    simulation = None if sim is None else _simulation(sim)
     root.finish()
 
     _check_topology(buses, lines, inverters)
+    if simulation is not None:
+        _check_events(simulation, buses, lines, inverters)
     return Config(
         source=source,
         system=system,
@@ -93,7 +102,76 @@ def _build(data: dict[str, Any], source: str) -> Config:
         buses=buses,
         lines=lines,
         inverters=inverters,
+        simulation=simulation,
     )
+
+
+def _simulation(r: TableReader) -> SimulationSpec:
+    d = SimulationSpec()
+    spec = SimulationSpec(
+        backend=r.choice("backend", SIMULATION_BACKENDS, default=d.backend),
+        solver=r.choice("solver", PHASOR_SOLVERS, default=d.solver),
+        t_end_s=r.number("t_end_s", default=d.t_end_s, gt=0.0),
+        dt_s=r.number("dt_s", default=d.dt_s, gt=0.0),
+        rtol=r.number("rtol", default=d.rtol, gt=0.0, le=1e-2),
+        atol=r.number("atol", default=d.atol, gt=0.0),
+    )
+    if spec.dt_s > spec.t_end_s:
+        raise r.error("dt_s", f"must be ≤ t_end_s = {spec.t_end_s:g}, got {spec.dt_s:g}")
+    if spec.t_end_s / spec.dt_s > 2e6:
+        raise r.error("dt_s", f"gives {spec.t_end_s / spec.dt_s:.3g} output points (at most 2e6)")
+    events = []
+    for er in r.tables("events", required=False):
+        t_s = er.number("t_s", ge=0.0)
+        if t_s >= spec.t_end_s:
+            raise er.error("t_s", f"must be < simulation.t_end_s = {spec.t_end_s:g}, got {t_s:g}")
+        present = [k for k in EVENT_KINDS if er.contains(k)]
+        if len(present) != 1:
+            raise er.error(
+                "t_s" if not present else present[1],
+                "an event needs exactly one of "
+                + ", ".join(repr(k) for k in EVENT_KINDS)
+                + (f", got {', '.join(present)}" if present else ""),
+            )
+        kind = present[0]
+        if kind == "trip":
+            if er.boolean("trip") is not True:
+                raise er.error("trip", "must be true (a line trip)")
+            value, target = 1.0, er.string("line")
+        elif kind == "load_scale":
+            value, target = er.number(kind, ge=0.0), er.string("bus")
+        else:
+            value, target = er.number(kind), er.string("inverter")
+            if kind.endswith("_rel") and value <= -1.0:
+                raise er.error(kind, f"must be > -1 (a relative step), got {value:g}")
+        er.finish()
+        events.append(EventSpec(t_s=t_s, kind=kind, target=target, value=value))
+    r.finish()
+    return replace(spec, events=tuple(sorted(events, key=lambda e: e.t_s)))
+
+
+def _check_events(
+    sim: SimulationSpec,
+    buses: tuple[BusSpec, ...],
+    lines: tuple[LineSpec, ...],
+    inverters: tuple[InverterSpec, ...],
+) -> None:
+    names = {
+        "inverter": {i.name for i in inverters},
+        "bus": {b.name for b in buses},
+        "line": {ln.name for ln in lines},
+    }
+    for k, ev in enumerate(sim.events):
+        what = "line" if ev.kind == "trip" else "bus" if ev.kind == "load_scale" else "inverter"
+        if ev.target not in names[what]:
+            known = ", ".join(repr(n) for n in sorted(names[what]))
+            raise ConfigError(
+                f"simulation.events[{k}].{what}", f"unknown {what} {ev.target!r} ({what}s: {known})"
+            )
+        if ev.kind == "load_scale" and next(b for b in buses if b.name == ev.target).load is None:
+            raise ConfigError(
+                f"simulation.events[{k}].bus", f"bus {ev.target!r} has no load to scale"
+            )
 
 
 def _system(r: TableReader) -> SystemSpec:

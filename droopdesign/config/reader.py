@@ -125,6 +125,15 @@ class TableReader:
             raise self.error(name, f"must be ≤ {le:g}, got {value:g}")
         return value
 
+    def boolean(self, name: str, default: Any = _MISSING) -> bool:
+        """A TOML boolean."""
+        if not self._present(name, default):
+            return default
+        value = self._data[name]
+        if not isinstance(value, bool):
+            raise self.error(name, f"must be true or false, got {_describe(value)}")
+        return value
+
     def string(self, name: str, default: Any = _MISSING, *, nonempty: bool = True) -> str:
         """A string (non-empty unless told otherwise)."""
         if not self._present(name, default):

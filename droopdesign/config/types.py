@@ -114,6 +114,61 @@ class OperatingPointSpec:
     max_residual_rel: float = 0.05
 
 
+SIMULATION_BACKENDS = ("phasor",)
+PHASOR_SOLVERS = ("cvodes", "scipy")
+EVENT_KINDS = ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var", "load_scale", "trip")
+
+
+@dataclass(frozen=True)
+class EventSpec:
+    """One ``[[simulation.events]]`` entry: at `t_s`, change one thing.
+
+    Attributes
+    ----------
+    t_s : float
+        Event time (s), 0 ≤ t_s < t_end_s.
+    kind : str
+        ``p_step_rel`` / ``q_step_rel``: the inverter's P0 / Q0 set-point changes by `value` times
+        its value at the operating point (0.1 = +10 %); ``p_step_w`` / ``q_step_var``: by `value`
+        W / var; ``load_scale``: the bus's load is scaled by `value`; ``trip``: the line opens.
+    target : str
+        Inverter name (set-point steps), bus name (load_scale) or line name (trip).
+    value : float
+    """
+
+    t_s: float
+    kind: str
+    target: str
+    value: float
+
+
+@dataclass(frozen=True)
+class SimulationSpec:
+    """The ``[simulation]`` table: a scenario for a nonlinear time-domain run.
+
+    Attributes
+    ----------
+    backend : str
+        Simulator name (``phasor``).
+    solver : str
+        ``phasor``: ``cvodes`` (casadi/SUNDIALS, the fast path) or ``scipy`` (solve_ivp DOP853).
+    t_end_s, dt_s : float
+        End time and output step (s); the run starts at t = 0 from the computed equilibrium.
+    rtol, atol : float
+        Integrator tolerances (atol in state units: rad/s and V).
+    events : tuple of EventSpec
+        In time order.
+    """
+
+    backend: str = "phasor"
+    solver: str = "cvodes"
+    t_end_s: float = 1.0
+    dt_s: float = 5e-4
+    rtol: float = 1e-8
+    atol: float = 1e-6
+    events: tuple[EventSpec, ...] = ()
+
+
 @dataclass(frozen=True)
 class Config:
     """A validated droopdesign configuration.
@@ -133,6 +188,7 @@ class Config:
     buses: tuple[BusSpec, ...]
     lines: tuple[LineSpec, ...]
     inverters: tuple[InverterSpec, ...]
+    simulation: SimulationSpec | None = None
 
     @property
     def basis_scale(self) -> float:

@@ -1,8 +1,9 @@
 """The nonlinear phasor model whose linearization at an equilibrium is `state_matrix`.
 
-State x (length 3n), per inverter [ω_i (rad/s, absolute), e_d,i (V), e_q,i (V)], the voltage
-phasor in a frame rotating at ``omega_frame`` (the equilibrium frequency ω*). The network is
-algebraic (quasi-static): I = Y_red·e.
+State x (length 3n), per inverter [Δω_i = ω_i − ω* (rad/s), e_d,i (V), e_q,i (V)], the
+voltage phasor in a frame rotating at the equilibrium frequency ω* (so x is exactly the state of
+A, not only its deviation; keeping ω relative to ω* also keeps integrator tolerances meaningful).
+The network is algebraic (quasi-static): I = Y_red·e.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from droopdesign.model.system import DroopSystem
 def equilibrium_state(op: OperatingPoint) -> np.ndarray:
     """The state vector of an operating point, shape (3n,)."""
     x = np.empty(3 * op.e.size)
-    x[0::3] = op.omega_rad_s
+    x[0::3] = 0.0
     x[1::3] = op.e.real
     x[2::3] = op.e.imag
     return x
@@ -31,7 +32,7 @@ def phasor_rhs(x: np.ndarray, system: DroopSystem, op: OperatingPoint) -> np.nda
     system : DroopSystem
         Supplies the network and the gains (kp rad/s/W, kv V/var in the voltage basis, wf rad/s).
     op : OperatingPoint
-        Supplies the set-points P0, Q0, E0 (LL rms), ω0 and the frame frequency ω*.
+            Supplies the set-points P0, Q0, E0 (LL rms), ω0 and the frame frequency ω*.
     """
     g = system.gains
     kv_ll = g.kv / system.basis_scale
@@ -39,9 +40,9 @@ def phasor_rhs(x: np.ndarray, system: DroopSystem, op: OperatingPoint) -> np.nda
     e = ed + 1j * eq
     s = injections(e, system.network.y_reduced)
     mag = np.abs(e)
-    dw = -g.wf * (w - op.omega0) - g.kp * g.wf * (s.real - op.p0_w)
+    dw = -g.wf * (w + op.omega_rad_s - op.omega0) - g.kp * g.wf * (s.real - op.p0_w)
     dmag = -g.wf * (mag - op.e0_ll_v) - kv_ll * g.wf * (s.imag - op.q0_var)
-    de = (e / mag) * dmag + 1j * (w - op.omega_rad_s) * e
+    de = (e / mag) * dmag + 1j * w * e
     out = np.empty_like(x)
     out[0::3] = dw
     out[1::3] = de.real

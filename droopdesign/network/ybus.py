@@ -7,6 +7,7 @@ at the nominal frequency (the quasi-static network is frequency independent).
 
 from __future__ import annotations
 
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,6 +39,8 @@ class Network:
         Voltages of the eliminated buses: V_other = recover @ V_inv.
     voltage_v : float
         Nominal line-to-line rms voltage (V).
+    load_admittance : ndarray of complex, shape (n_bus,)
+        Constant-impedance load admittance of each bus (S); a load draws |V|²·conj(y).
     """
 
     bus_names: tuple[str, ...]
@@ -48,6 +51,7 @@ class Network:
     y_reduced: np.ndarray
     recover: np.ndarray
     voltage_v: float
+    load_admittance: np.ndarray
 
     @property
     def n_inverters(self) -> int:
@@ -61,11 +65,26 @@ class Network:
         return v
 
 
-def build_ybus(config: Config) -> np.ndarray:
-    """Bus admittance matrix (S) of `config`: pi-section lines and constant-impedance loads."""
+def build_ybus(
+    config: Config,
+    *,
+    load_scale: Mapping[str, float] | None = None,
+    tripped: Collection[str] = (),
+) -> np.ndarray:
+    """Bus admittance matrix (S) of `config`: pi-section lines and constant-impedance loads.
+
+    Parameters
+    ----------
+    load_scale : mapping of bus name to float, optional
+        Scale factor of each named bus's load (simulation events).
+    tripped : collection of str
+        Names of open lines.
+    """
     index = {b.name: k for k, b in enumerate(config.buses)}
     y = np.zeros((len(index), len(index)), dtype=complex)
     for ln in config.lines:
+        if ln.name in tripped:
+            continue
         a, b = index[ln.from_bus], index[ln.to_bus]
         ys = 1.0 / complex(ln.r_ohm, ln.x_ohm)
         ysh = 0.5j * ln.b_siemens
@@ -73,22 +92,24 @@ def build_ybus(config: Config) -> np.ndarray:
         y[b, b] += ys + ysh
         y[a, b] -= ys
         y[b, a] -= ys
-    v2 = config.system.voltage_v**2
-    for k, bus in enumerate(config.buses):
-        if bus.load is not None:
-            y[k, k] += complex(bus.load.p_w, -bus.load.q_var) / v2  # y = conj(S)/V^2
+    y[np.diag_indices(len(index))] += load_admittances(config, load_scale)
     return y
 
 
-def build_network(config: Config) -> Network:
-    """Build the Kron-reduced network of a validated config.
+def build_network(
+    config: Config,
+    *,
+    load_scale: Mapping[str, float] | None = None,
+    tripped: Collection[str] = (),
+) -> Network:
+    """Build the Kron-reduced network of a validated config (see `build_ybus` for the options).
 
     Raises
     ------
     ConfigError
         If the load-only part of the network is singular (cannot be eliminated).
     """
-    ybus = build_ybus(config)
+    ybus = build_ybus(config, load_scale=load_scale, tripped=tripped)
     index = {b.name: k for k, b in enumerate(config.buses)}
     inv = np.array([index[i.bus] for i in config.inverters], dtype=int)
     other = np.array([k for k in range(len(index)) if k not in set(inv.tolist())], dtype=int)
@@ -116,4 +137,17 @@ def build_network(config: Config) -> Network:
         y_reduced=frozen(yred),
         recover=frozen(recover),
         voltage_v=config.system.voltage_v,
+        load_admittance=frozen(load_admittances(config, load_scale)),
+    )
+
+
+def load_admittances(config: Config, load_scale: Mapping[str, float] | None = None) -> np.ndarray:
+    """y = s·conj(S_load)/V_nom² of every bus (S), s the bus's load scale (default 1)."""
+    scale = load_scale or {}
+    v2 = config.system.voltage_v**2
+    return np.array(
+        [
+            scale.get(b.name, 1.0) * complex(b.load.p_w, -b.load.q_var) / v2 if b.load else 0j
+            for b in config.buses
+        ]
     )
