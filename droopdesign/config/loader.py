@@ -11,9 +11,10 @@ from typing import Any
 from droopdesign.config.reader import TableReader
 from droopdesign.config.types import (
     EVENT_KINDS,
+    MEASUREMENTS,
     OPERATING_POINT_MODES,
-    PHASOR_SOLVERS,
     SIMULATION_BACKENDS,
+    SIMULATION_SOLVERS,
     VOLTAGE_BASIS_SCALE,
     BusSpec,
     Config,
@@ -108,9 +109,28 @@ def _build(data: dict[str, Any], source: str) -> Config:
 
 def _simulation(r: TableReader) -> SimulationSpec:
     d = SimulationSpec()
+    backend = r.choice("backend", SIMULATION_BACKENDS, default=d.backend)
+    measurement = r.choice("measurement", MEASUREMENTS, default=d.measurement)
+    if backend == "phasor" and measurement != "lowpass":
+        raise r.error(
+            "measurement", "the phasor backend models the low-pass only; use backend = 'emt'"
+        )
+    epll = d.epll
+    er = r.table("epll", required=False)
+    if er is not None:
+        de = EpllSpec()
+        epll = EpllSpec(
+            a0_v=er.number("a0_v", default=de.a0_v, gt=0.0),
+            k1=er.number("k1", default=de.k1, gt=0.0),
+            xi=er.number("xi", default=de.xi, gt=0.0),
+            wn_rad_s=er.number("wn_rad_s", default=de.wn_rad_s, gt=0.0),
+        )
+        er.finish()
     spec = SimulationSpec(
-        backend=r.choice("backend", SIMULATION_BACKENDS, default=d.backend),
-        solver=r.choice("solver", PHASOR_SOLVERS, default=d.solver),
+        backend=backend,
+        solver=r.choice("solver", SIMULATION_SOLVERS, default=d.solver),
+        measurement=measurement,
+        epll=epll,
         t_end_s=r.number("t_end_s", default=d.t_end_s, gt=0.0),
         dt_s=r.number("dt_s", default=d.dt_s, gt=0.0),
         rtol=r.number("rtol", default=d.rtol, gt=0.0, le=1e-2),

@@ -114,8 +114,9 @@ class OperatingPointSpec:
     max_residual_rel: float = 0.05
 
 
-SIMULATION_BACKENDS = ("phasor",)
-PHASOR_SOLVERS = ("cvodes", "scipy")
+SIMULATION_BACKENDS = ("phasor", "emt")
+SIMULATION_SOLVERS = ("cvodes", "scipy")
+MEASUREMENTS = ("lowpass", "epll")
 EVENT_KINDS = ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var", "load_scale", "trip")
 
 
@@ -143,15 +144,51 @@ class EventSpec:
 
 
 @dataclass(frozen=True)
+class EpllSpec:
+    """Enhanced-PLL parameters (paper §III): A0·k3 = 2·ξ·ωn, A0·k2 = ωn².
+
+    Attributes
+    ----------
+    a0_v : float
+        Design amplitude A0 (V) the gains are normalized by (paper: 480·√2).
+    k1 : float
+        Amplitude-loop gain (1/s).
+    xi : float
+        Damping ratio ξ of the phase/frequency loop.
+    wn_rad_s : float
+        Natural frequency ωn of the phase/frequency loop (rad/s).
+    """
+
+    a0_v: float = 480.0 * math.sqrt(2.0)
+    k1: float = 200.0
+    xi: float = 0.85
+    wn_rad_s: float = 200.0
+
+    @property
+    def k2(self) -> float:
+        """Frequency-loop gain ωn²/A0."""
+        return self.wn_rad_s**2 / self.a0_v
+
+    @property
+    def k3(self) -> float:
+        """Phase-loop gain 2ξωn/A0."""
+        return 2.0 * self.xi * self.wn_rad_s / self.a0_v
+
+
+@dataclass(frozen=True)
 class SimulationSpec:
     """The ``[simulation]`` table: a scenario for a nonlinear time-domain run.
 
     Attributes
     ----------
     backend : str
-        Simulator name (``phasor``).
+        Simulator name: ``phasor`` or ``emt``.
     solver : str
-        ``phasor``: ``cvodes`` (casadi/SUNDIALS, the fast path) or ``scipy`` (solve_ivp DOP853).
+        ``cvodes`` (casadi/SUNDIALS, the fast path) or ``scipy`` (solve_ivp, the independent one).
+    measurement : str
+        ``emt`` only: ``lowpass`` (instantaneous three-phase p, q through the first-order low-pass
+        at wf, what A assumes) or ``epll`` (the paper's enhanced PLLs, then the low-pass).
+    epll : EpllSpec
     t_end_s, dt_s : float
         End time and output step (s); the run starts at t = 0 from the computed equilibrium.
     rtol, atol : float
@@ -162,6 +199,8 @@ class SimulationSpec:
 
     backend: str = "phasor"
     solver: str = "cvodes"
+    measurement: str = "lowpass"
+    epll: EpllSpec = EpllSpec()
     t_end_s: float = 1.0
     dt_s: float = 5e-4
     rtol: float = 1e-8

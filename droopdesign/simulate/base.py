@@ -65,8 +65,14 @@ def _phasor(solver: str) -> Simulator:
     return PhasorSimulator(solver=solver)
 
 
+def _emt(solver: str) -> Simulator:
+    from droopdesign.simulate.emt import EmtSimulator
+
+    return EmtSimulator(solver=solver)
+
+
 #: name -> factory(solver) of every available backend.
-REGISTRY: dict[str, Callable[[str], Simulator]] = {"phasor": _phasor}
+REGISTRY: dict[str, Callable[[str], Simulator]] = {"phasor": _phasor, "emt": _emt}
 
 
 def get_simulator(backend: str, solver: str) -> Simulator:
