@@ -18,6 +18,7 @@ from droopdesign.config.types import (
     VOLTAGE_BASIS_SCALE,
     BusSpec,
     Config,
+    EpllSpec,
     EventSpec,
     InverterSpec,
     LineSpec,
