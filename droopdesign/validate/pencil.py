@@ -1,0 +1,86 @@
+"""Mode identification from sampled responses: the matrix pencil method (Hua & Sarkar, 1990).
+
+Several signals that share the same poles (the outputs of one linear(ized) system after a step)
+are identified together: their Hankel matrices are stacked, the signal subspace is taken from an
+SVD, and the poles are the eigenvalues of the shifted-subspace pencil.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from droopdesign._arrays import frozen
+
+
+@dataclass(frozen=True)
+class IdentifiedModes:
+    """Modes identified from sampled signals.
+
+    Attributes
+    ----------
+    eigenvalues : ndarray of complex, shape (M,)
+        Continuous-time poles λ = ln(z)/dt (1/s), strongest first.
+    amplitudes : ndarray of complex, shape (n_signals, M)
+        Complex residues: signal s ≈ Σ_m amplitudes[s, m]·exp(λ_m·t).
+    energy : ndarray, shape (M,)
+        Share of the (normalized) signal energy carried by each mode; sums to ≈ 1.
+    singular_values : ndarray
+        Of the stacked Hankel matrix, normalized by the largest (to judge the model order).
+    """
+
+    eigenvalues: np.ndarray
+    amplitudes: np.ndarray
+    energy: np.ndarray
+    singular_values: np.ndarray
+
+
+def matrix_pencil(
+    signals: np.ndarray, dt: float, *, order: int | None = None, rel_tol: float = 1e-6
+) -> IdentifiedModes:
+    """Identify common poles of `signals` sampled every `dt` seconds.
+
+    Parameters
+    ----------
+    signals : ndarray, shape (n_signals, N) or (N,)
+        Uniformly sampled responses (remove any known offset first, or let a pole at 0 take it).
+    dt : float
+        Sample interval (s).
+    order : int, optional
+        Number of modes; by default, the singular values above `rel_tol` times the largest.
+    rel_tol : float
+        Relative singular-value threshold for the automatic order.
+    """
+    y = np.atleast_2d(np.asarray(signals, dtype=float))
+    n_sig, n = y.shape
+    if n < 8:
+        raise ValueError(f"matrix pencil needs at least 8 samples, got {n}")
+    norms = np.linalg.norm(y, axis=1)
+    norms[norms == 0] = 1.0
+    yn = y / norms[:, None]
+    pencil = n // 3
+    rows = n - pencil
+    idx = np.arange(rows)[:, None] + np.arange(pencil + 1)[None, :]
+    hankel = np.vstack([s[idx] for s in yn])
+    _, sv, vh = np.linalg.svd(hankel, full_matrices=False)
+    sv_rel = sv / sv[0]
+    m = int(np.sum(sv_rel > rel_tol)) if order is None else int(order)
+    m = max(1, min(m, pencil))
+    v = vh[:m].conj().T  # (pencil + 1, m)
+    z = np.linalg.eigvals(np.linalg.pinv(v[:-1]) @ v[1:])
+    lam = np.log(z.astype(complex)) / dt
+    vander = z[None, :] ** np.arange(n)[:, None]
+    coef, *_ = np.linalg.lstsq(vander, yn.T.astype(complex), rcond=None)  # (m, n_sig)
+    energy = np.array(
+        [np.sum(np.abs(coef[k]) ** 2) * np.sum(np.abs(vander[:, k]) ** 2) for k in range(m)]
+    )
+    energy = energy / max(energy.sum(), 1e-300)
+    order_ = np.argsort(-energy)
+    amps = (coef * norms[None, :]).T  # (n_sig, m), in the signals' units
+    return IdentifiedModes(
+        eigenvalues=frozen(lam[order_]),
+        amplitudes=frozen(amps[:, order_]),
+        energy=frozen(energy[order_]),
+        singular_values=frozen(sv_rel),
+    )

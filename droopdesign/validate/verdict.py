@@ -1,0 +1,251 @@
+"""The validation verdict of a design: does the nonlinear run do what the linear model promised?
+
+From one simulated scenario:
+(a) the run finished and settled (every output flat over the final window);
+(b) the settled outputs equal the equilibrium the model predicts for the final set-points and
+    network (a droop power flow from the same E0, ω0 with the new P0, Q0);
+(c) settling time (2 % band) and overshoot of every inverter output after the last event;
+(d) the modes identified from the response after the last event (matrix pencil) agree with the
+    eigenvalues of A at the new equilibrium, for the well-excited modes;
+(e) pass or fail, with every number behind it. A failed or diverging run is a ``fail``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from droopdesign.analysis import modal_analysis
+from droopdesign.config import Config, SimulationSpec
+from droopdesign.errors import InputError
+from droopdesign.model import DroopSystem, OperatingPoint, operating_point, state_matrix
+from droopdesign.simulate import SimulationResult
+from droopdesign.simulate.phasor import segments
+from droopdesign.validate.pencil import matrix_pencil
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    """Thresholds of the verdict (fractions of each output's step unless said otherwise).
+
+    Attributes
+    ----------
+    settle_band : float
+        Band for "settled" and for the settling time (0.02 = 2 % of the step).
+    equilibrium : float
+        Largest accepted |final − predicted| (0.01 = 1 % of the step).
+    mode_rel : float
+        Largest accepted |λ_identified − λ_A| / |λ_A| for a well-excited mode.
+    mode_energy : float
+        Share of the response energy that makes a mode "well excited".
+    floor_rel : float
+        Absolute floor of every tolerance, relative to the output's scale (nominal |S|, V, f).
+    final_window_s : float
+        Length of the final window that must be flat (s).
+    """
+
+    settle_band: float = 0.02
+    equilibrium: float = 0.01
+    mode_rel: float = 0.05
+    mode_energy: float = 0.05
+    floor_rel: float = 1e-5
+    final_window_s: float = 0.05
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Pass or fail, with every number behind it (see the module docstring)."""
+
+    passed: bool
+    reasons: tuple[str, ...]
+    simulation_status: str
+    settled: bool
+    equilibrium_error: dict[str, float]
+    settling_time_s: dict[str, float]
+    overshoot_pct: dict[str, float]
+    predicted: dict[str, float]
+    final: dict[str, float]
+    identified_modes: list[dict[str, Any]]
+    model_eigenvalues: list[complex]
+    tolerances: Tolerances = field(default_factory=Tolerances)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict."""
+        return {
+            "verdict": "pass" if self.passed else "fail",
+            "reasons": list(self.reasons),
+            "simulation_status": self.simulation_status,
+            "settled": self.settled,
+            "equilibrium_error_rel_step": self.equilibrium_error,
+            "settling_time_s": self.settling_time_s,
+            "overshoot_pct": self.overshoot_pct,
+            "predicted_final": self.predicted,
+            "simulated_final": self.final,
+            "identified_modes": self.identified_modes,
+            "model_eigenvalues": [{"re": z.real, "im": z.imag} for z in self.model_eigenvalues],
+            "tolerances": self.tolerances.__dict__,
+        }
+
+
+def _scales(system: DroopSystem, names: list[str]) -> dict[str, float]:
+    s_scale = float(max(np.max(np.abs(system.p_set_w + 1j * system.q_set_var)), 1.0))
+    out = {}
+    for name in names:
+        if name.endswith(".f_hz"):
+            out[name] = system.omega_nom / (2 * np.pi)
+        elif name.endswith("_v"):
+            out[name] = system.network.voltage_v
+        else:
+            out[name] = s_scale
+    return out
+
+
+def predicted_equilibrium(
+    config: Config, system: DroopSystem, op: OperatingPoint, scenario: SimulationSpec
+) -> tuple[DroopSystem, OperatingPoint]:
+    """The equilibrium after every event: droop power flow with the final set-points/network."""
+    last = segments(config, system, op, scenario)[-1]
+    new = replace(
+        system,
+        mode="droop",
+        network=last.network,
+        p_set_w=last.p0_w,
+        q_set_var=last.q0_var,
+        e0_basis_v=np.asarray(op.e0_ll_v) * system.basis_scale,
+        omega0=op.omega0,
+    )
+    return new, operating_point(new)
+
+
+def _fail(status: str, reasons: list[str], tol: Tolerances) -> Verdict:
+    return Verdict(False, tuple(reasons), status, False, {}, {}, {}, {}, {}, [], [], tol)
+
+
+def validate_run(
+    config: Config,
+    system: DroopSystem,
+    op: OperatingPoint,
+    scenario: SimulationSpec,
+    result: SimulationResult,
+    tol: Tolerances | None = None,
+) -> Verdict:
+    """The verdict of `result`, a run of `scenario` from `op` (never raises for a bad design)."""
+    tol = tol or Tolerances()
+    if result.status != "ok":
+        return _fail(result.status, [f"simulation {result.status}: {result.message}"], tol)
+    t = result.t_s
+    names = [
+        k
+        for k in result.outputs
+        if k.split(".")[0] in system.network.inverter_names
+        and k.split(".")[1] in ("p_w", "q_var", "v_ll_v", "f_hz")
+    ]
+    scales = _scales(system, names)
+    t_event = max([ev.t_s for ev in scenario.events], default=0.0)
+    i_event = int(np.searchsorted(t, t_event, side="right")) - 1
+    try:
+        new_sys, new_op = predicted_equilibrium(config, system, op, scenario)
+    except InputError as exc:
+        return _fail(result.status, [f"no equilibrium for the final set-points: {exc.rule}"], tol)
+    inv = {n: i for i, n in enumerate(system.network.inverter_names)}
+    predicted = {}
+    for name in names:
+        i, q = inv[name.split(".")[0]], name.split(".")[1]
+        predicted[name] = float(
+            {
+                "p_w": new_op.p_w[i],
+                "q_var": new_op.q_var[i],
+                "v_ll_v": abs(new_op.e[i]),
+                "f_hz": new_op.omega_rad_s / (2 * np.pi),
+            }[q]
+        )
+    reasons: list[str] = []
+    final, eq_err, t_settle, overshoot = {}, {}, {}, {}
+    window = t >= t[-1] - tol.final_window_s
+    settled = True
+    for name in names:
+        y = result.outputs[name]
+        y_end = float(y[-1])
+        final[name] = y_end
+        step = abs(predicted[name] - float(y[i_event]))
+        floor = tol.floor_rel * scales[name]
+        ref = max(step, floor)
+        if np.max(np.abs(y[window] - y_end)) > tol.settle_band * ref + floor:
+            settled = False
+            reasons.append(f"{name} not settled in the final {tol.final_window_s:g} s")
+        eq_err[name] = abs(y_end - predicted[name]) / ref
+        if abs(y_end - predicted[name]) > tol.equilibrium * ref + floor:
+            reasons.append(
+                f"{name} settles at {y_end:.6g}, the model predicts {predicted[name]:.6g} "
+                f"({eq_err[name] * 100:.2f} % of the step)"
+            )
+        post = y[i_event:]
+        outside = np.flatnonzero(np.abs(post - y_end) > tol.settle_band * ref + floor)
+        t_settle[name] = float(t[i_event + outside[-1] + 1] - t_event) if outside.size else 0.0
+        direction = np.sign(y_end - float(y[i_event])) or 1.0
+        overshoot[name] = float(max(0.0, np.max((post - y_end) * direction)) / ref * 100)
+
+    g = new_sys.gains
+    a = state_matrix(new_op.e, new_sys.network.y_reduced, g.kp, g.kv / new_sys.basis_scale, g.wf)
+    modes = modal_analysis(a, new_op.e, new_sys.network.inverter_names)
+    lam_a = np.asarray(modes.eigenvalues)[~np.asarray(modes.structural)]
+    identified = _identify(result, names, i_event, final, lam_a, tol)
+    for m in identified:
+        if m["well_excited"] and m["rel_error"] > tol.mode_rel:
+            reasons.append(
+                f"identified mode {m['re']:.2f}{m['im']:+.2f}j is {m['rel_error'] * 100:.1f} % "
+                f"from the nearest eigenvalue of A"
+            )
+    return Verdict(
+        passed=not reasons,
+        reasons=tuple(reasons),
+        simulation_status=result.status,
+        settled=settled,
+        equilibrium_error=eq_err,
+        settling_time_s=t_settle,
+        overshoot_pct=overshoot,
+        predicted=predicted,
+        final=final,
+        identified_modes=identified,
+        model_eigenvalues=[complex(z) for z in lam_a],
+        tolerances=tol,
+    )
+
+
+def _identify(
+    result: SimulationResult,
+    names: list[str],
+    i_event: int,
+    final: dict[str, float],
+    lam_a: np.ndarray,
+    tol: Tolerances,
+) -> list[dict[str, Any]]:
+    """Matrix pencil on the post-event responses, each mode matched to the nearest λ of A."""
+    t = result.t_s
+    if t.size - i_event < 40:
+        return []
+    dt = float(t[i_event + 1] - t[i_event])
+    stride = max(1, (t.size - i_event) // 600)
+    start = i_event + 1
+    sig = np.array([result.outputs[n][start::stride] - final[n] for n in names])
+    sig = sig[np.max(np.abs(sig), axis=1) > 0]
+    if sig.size == 0:
+        return []
+    ident = matrix_pencil(sig, dt * stride, order=min(lam_a.size, sig.shape[1] // 4))
+    out = []
+    for lam, energy in zip(ident.eigenvalues, ident.energy, strict=True):
+        k = int(np.argmin(np.abs(lam_a - lam)))
+        out.append(
+            {
+                "re": float(lam.real),
+                "im": float(lam.imag),
+                "energy": float(energy),
+                "nearest_re": float(lam_a[k].real),
+                "nearest_im": float(lam_a[k].imag),
+                "rel_error": float(abs(lam - lam_a[k]) / abs(lam_a[k])),
+                "well_excited": bool(energy >= tol.mode_energy),
+            }
+        )
+    return out

@@ -1,0 +1,88 @@
+"""Mode identification (matrix pencil) and the validation verdict."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from netgen import random_network_doc, to_toml
+
+from droopdesign.config import SimulationSpec, parse_config
+from droopdesign.config.types import EventSpec
+from droopdesign.model import operating_point, system_from_config
+from droopdesign.simulate import get_simulator
+from droopdesign.validate import matrix_pencil, validate_run
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER_STEPS = (EventSpec(0.5, "p_step_rel", "DG2", 0.10), EventSpec(0.5, "q_step_rel", "DG3", 0.10))
+
+
+def test_pencil_recovers_known_modes_from_noisy_signals():
+    dt = 1e-3
+    t = np.arange(500) * dt
+    lam = np.array([-36.5 + 132j, -36.8 + 73.2j, -91.8 + 0j, -5.0 + 20j])
+    rng = np.random.default_rng(0)
+    sig = []
+    for _ in range(5):
+        c = rng.standard_normal(4) + 1j * rng.standard_normal(4)
+        sig.append(np.real(np.exp(np.outer(t, lam)) @ c))
+    sig = np.array(sig)
+    sig += 1e-3 * np.std(sig) * rng.standard_normal(sig.shape)
+    ident = matrix_pencil(sig, dt, order=7)
+    expected = np.concatenate([lam, np.conj(lam[[0, 1, 3]])])
+    for z in expected:
+        assert np.min(np.abs(ident.eigenvalues - z)) < 0.01 * abs(z), (z, ident.eigenvalues)
+
+
+def _paper(case: str):
+    doc = tomllib.loads((ROOT / "configs" / f"{case}.toml").read_text())
+    cfg = parse_config(to_toml(doc))
+    system = system_from_config(cfg)
+    return cfg, system, operating_point(system)
+
+
+@pytest.mark.parametrize("case", ["paper_case1", "paper_case2"])
+def test_paper_scenario_passes_and_modes_match_a(case):
+    cfg, system, op = _paper(case)
+    scenario = SimulationSpec(t_end_s=1.0, dt_s=5e-4, events=PAPER_STEPS, rtol=1e-10, atol=1e-9)
+    res = get_simulator("phasor", "cvodes").run(cfg, system, op, scenario)
+    v = validate_run(cfg, system, op, scenario, res)
+    assert v.passed, v.reasons
+    assert max(v.equilibrium_error.values()) < 1e-4  # settles on the predicted equilibrium
+    strong = [m for m in v.identified_modes if m["well_excited"]]
+    assert len(strong) >= 3
+    for m in strong:  # the dominant identified modes are eigenvalues of A, to 5 %
+        assert m["rel_error"] < 0.05, m
+    # the well-excited oscillatory pair of case I/II: −36.8 ± 73.2j
+    assert any(abs(complex(m["re"], abs(m["im"])) - complex(-36.9, 73.1)) < 1.5 for m in strong)
+    assert all(0.0 <= ts < 0.5 for ts in v.settling_time_s.values())
+    assert max(v.settling_time_s.values()) > 0.01  # the steps are resolved, not instantaneous
+
+
+def test_unstable_design_fails_without_exception():
+    doc = random_network_doc(np.random.default_rng(14), "dispatch")
+    doc["droop"] = {"kp": 0.1, "kv": 0.028, "wf": 75.4}
+    for inv in doc["inverters"]:
+        for k in ("kp", "kv", "wf"):
+            inv.pop(k)
+    cfg = parse_config(to_toml(doc))
+    system = system_from_config(cfg)
+    op = operating_point(system)
+    scenario = SimulationSpec(
+        t_end_s=0.5, dt_s=1e-3, events=(EventSpec(0.05, "p_step_rel", "G0", 0.05),)
+    )
+    res = get_simulator("phasor", "cvodes").run(cfg, system, op, scenario)
+    v = validate_run(cfg, system, op, scenario, res)
+    assert not v.passed and v.reasons
+    assert v.to_dict()["verdict"] == "fail"
+
+
+def test_run_too_short_to_settle_fails():
+    cfg, system, op = _paper("paper_case1")
+    scenario = SimulationSpec(t_end_s=0.53, dt_s=5e-4, events=PAPER_STEPS)
+    res = get_simulator("phasor", "scipy").run(cfg, system, op, scenario)
+    v = validate_run(cfg, system, op, scenario, res)
+    assert not v.passed and not v.settled
+    assert any("not settled" in r for r in v.reasons)
