@@ -9,6 +9,8 @@ F_NOM = 60.0
 
 
 def _toml_value(v: object) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
     if isinstance(v, str):
         return f'"{v}"'
     if isinstance(v, dict):
@@ -16,19 +18,26 @@ def _toml_value(v: object) -> str:
     return repr(float(v))
 
 
+def _table(path: str, body: dict, array: bool) -> list[str]:
+    out = [f"[[{path}]]" if array else f"[{path}]"]
+    subtables = []
+    for k, x in body.items():
+        if isinstance(x, list):
+            subtables += [line for item in x for line in _table(f"{path}.{k}", item, True)]
+        else:
+            out.append(f"{k} = {_toml_value(x)}")
+    return out + [""] + subtables
+
+
 def to_toml(doc: dict) -> str:
-    """Serialize the subset of TOML the configs use (tables and arrays of tables)."""
+    """Serialize the subset of TOML the configs use (tables, arrays of tables, inline tables)."""
     out = []
     for key, val in doc.items():
         if isinstance(val, list):
             for item in val:
-                out.append(f"[[{key}]]")
-                out += [f"{k} = {_toml_value(x)}" for k, x in item.items()]
-                out.append("")
+                out += _table(key, item, True)
         else:
-            out.append(f"[{key}]")
-            out += [f"{k} = {_toml_value(x)}" for k, x in val.items()]
-            out.append("")
+            out += _table(key, val, False)
     return "\n".join(out)
 
 

@@ -171,6 +171,31 @@ BAD = [
         "buses[2].load: must be a table",
     ),
     (
+        "event-unknown-inverter",
+        _sub('inverter = "DG2"', 'inverter = "DG9"'),
+        "simulation.events[0].inverter: unknown inverter 'DG9'",
+    ),
+    (
+        "event-two-kinds",
+        _sub("p_step_rel = 0.10", "p_step_rel = 0.10\nq_step_rel = 0.1"),
+        "simulation.events[0].q_step_rel: an event needs exactly one of",
+    ),
+    (
+        "event-after-end",
+        _sub("t_s = 0.5", "t_s = 2.0"),
+        "simulation.events[0].t_s: must be < simulation.t_end_s = 1, got 2",
+    ),
+    (
+        "simulation-unknown-key",
+        _sub("dt_s = 0.0001", "dts = 0.0001"),
+        "simulation.dts: unknown key; did you mean 'dt_s'",
+    ),
+    (
+        "phasor-with-epll",
+        _sub('backend = "emt"', 'backend = "phasor"'),
+        "simulation.measurement: the phasor backend models the low-pass only",
+    ),
+    (
         "droop-no-solution",
         lambda t: _sub('mode = "dispatch"', 'mode = "droop"')(
             _sub("kv = 0.0005", "kv = 50.0")(re.sub(r"q_var = \d+\.0\n", "q_var = 0.0\n", t))
@@ -208,3 +233,32 @@ def test_readme_quick_start_matches_ci():
     assert len(cmds) == 2
     assert "analyze configs/paper_case1.toml" in cmds[0]
     assert cmds[1] in (ROOT / ".ci" / "run").read_text()
+
+
+def test_simulate_phasor_writes_verdict_timeseries_and_figures(tmp_path):
+    r = run_cli(
+        "simulate",
+        "configs/paper_case1.toml",
+        "--backend",
+        "phasor",
+        "--out",
+        str(tmp_path),
+        "--json",
+    )
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["verdict"] == "pass" and data["backend"] == "phasor/cvodes"
+    assert data["measurement"] == "lowpass" and data["notes"]  # the override is said, not silent
+    assert json.loads((tmp_path / "verdict.json").read_text())["verdict"] == "pass"
+    header = (tmp_path / "timeseries.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "t_s" and "DG2.f_hz" in header and "load@3.q_var" in header
+    for fig in ("power_inverters.png", "power_loads.png", "voltage.png", "frequency.png"):
+        assert (tmp_path / fig).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_simulate_without_scenario_is_bad_input(tmp_path):
+    cfg = tmp_path / "nosim.toml"
+    cfg.write_text(CASE1[: CASE1.index("# The paper's scenario")])
+    r = run_cli("simulate", str(cfg), "--out", str(tmp_path / "out"))
+    assert r.returncode == 2
+    assert "simulation: required table [simulation] is missing" in r.stderr

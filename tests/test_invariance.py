@@ -19,6 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _relabel(doc: dict, rng: np.random.Generator) -> dict:
     doc = copy.deepcopy(doc)
+    doc.pop("simulation", None)  # the scenario names inverters; this test is about the network
     bus_map = {b["name"]: f"node-{rng.integers(1e9)}-{k}" for k, b in enumerate(doc["buses"])}
     inv_map = {i["name"]: f"unit{k}x" for k, i in enumerate(doc["inverters"])}
     for b in doc["buses"]:

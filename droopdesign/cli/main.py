@@ -30,7 +30,41 @@ def _parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="folder for analysis.json and analysis.md (default results/<config name>/)",
     )
+    s = sub.add_parser(
+        "simulate",
+        help="nonlinear time-domain run of the config's [simulation] scenario, with a verdict",
+    )
+    s.add_argument("config", help="TOML config file with a [simulation] table")
+    s.add_argument("--backend", choices=("phasor", "emt"), help="override simulation.backend")
+    s.add_argument("--solver", choices=("cvodes", "scipy"), help="override simulation.solver")
+    s.add_argument("--json", action="store_true", help="print the verdict as one JSON object")
+    s.add_argument(
+        "--out",
+        metavar="DIR",
+        help="folder for timeseries.csv, verdict.json and figures "
+        "(default results/<config name>/simulate_<backend>/)",
+    )
     return p
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from droopdesign.config import load_config
+    from droopdesign.pipeline import run_simulation
+    from droopdesign.report import dumps, simulation_dict, simulation_text, write_simulation
+
+    run = run_simulation(load_config(args.config), backend=args.backend, solver=args.solver)
+    out = (
+        Path(args.out)
+        if args.out
+        else Path("results") / Path(args.config).stem / f"simulate_{run.scenario.backend}"
+    )
+    paths = write_simulation(run, out)
+    if args.json:
+        sys.stdout.write(dumps(simulation_dict(run)))
+    else:
+        sys.stdout.write(simulation_text(run))
+        sys.stdout.write(f"wrote {len(paths)} files to {out}/\n")
+    return 0
 
 
 def _analyze(args: argparse.Namespace) -> int:
@@ -57,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "analyze":
             return _analyze(args)
+        if args.command == "simulate":
+            return _simulate(args)
         raise AssertionError(args.command)  # argparse allows only known commands
     except InputError as exc:
         print(f"droopdesign: error: {exc}", file=sys.stderr)

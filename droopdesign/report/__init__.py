@@ -1,7 +1,13 @@
-"""Report: export of results (JSON, text, Markdown), written atomically."""
+"""Report: export of results (JSON, CSV, text, Markdown, figures), written atomically."""
 
 from droopdesign.report.analysis import analysis_dict, analysis_markdown, analysis_text
 from droopdesign.report.files import dumps, json_safe, write_atomic
+from droopdesign.report.simulation import (
+    simulation_dict,
+    simulation_text,
+    timeseries_csv,
+    write_simulation,
+)
 
 __all__ = [
     "analysis_dict",
@@ -9,5 +15,9 @@ __all__ = [
     "analysis_text",
     "dumps",
     "json_safe",
+    "simulation_dict",
+    "simulation_text",
+    "timeseries_csv",
     "write_atomic",
+    "write_simulation",
 ]

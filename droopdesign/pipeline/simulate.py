@@ -1,0 +1,74 @@
+"""The ``simulate`` job: config → operating point → nonlinear run → validation verdict."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+from droopdesign.config import Config, SimulationSpec
+from droopdesign.errors import ConfigError, InputError
+from droopdesign.model import DroopSystem, OperatingPoint, operating_point, system_from_config
+from droopdesign.simulate import SimulationResult, get_simulator
+from droopdesign.validate import Verdict, validate_run
+
+
+@dataclass(frozen=True)
+class SimulationRun:
+    """A simulated scenario with its verdict; `wall_s` is the simulator's wall time (s)."""
+
+    config: Config
+    system: DroopSystem
+    op: OperatingPoint
+    scenario: SimulationSpec
+    result: SimulationResult
+    verdict: Verdict
+    wall_s: float
+    notes: tuple[str, ...] = ()
+
+
+def scenario_for(
+    config: Config, backend: str | None = None, solver: str | None = None
+) -> tuple[SimulationSpec, tuple[str, ...]]:
+    """The config's scenario with command-line overrides applied, and notes on what changed."""
+    if config.simulation is None:
+        raise ConfigError(
+            "simulation",
+            "required table [simulation] is missing (simulate needs a scenario)",
+            config.source,
+        )
+    sc = config.simulation
+    notes: list[str] = []
+    if backend is not None and backend != sc.backend:
+        sc = replace(sc, backend=backend)
+        notes.append(f"backend {backend!r} (command line) instead of the config's")
+    if sc.backend == "phasor" and sc.measurement != "lowpass":
+        sc = replace(sc, measurement="lowpass")
+        notes.append("the phasor backend models the measurement as the first-order low-pass")
+    if solver is not None and solver != sc.solver:
+        sc = replace(sc, solver=solver)
+        notes.append(f"solver {solver!r} (command line) instead of the config's")
+    return sc, tuple(notes)
+
+
+def run_simulation(
+    config: Config, backend: str | None = None, solver: str | None = None
+) -> SimulationRun:
+    """Simulate the config's scenario and judge it.
+
+    Raises
+    ------
+    InputError
+        No ``[simulation]`` table, no operating point, or a network the backend cannot model.
+    """
+    scenario, notes = scenario_for(config, backend, solver)
+    try:
+        system = system_from_config(config)
+        op = operating_point(system)
+        sim = get_simulator(scenario.backend, scenario.solver)
+        t0 = time.perf_counter()
+        result = sim.run(config, system, op, scenario)
+        wall = time.perf_counter() - t0
+    except InputError as exc:
+        raise exc.with_file(config.source) from None
+    verdict = validate_run(config, system, op, scenario, result)
+    return SimulationRun(config, system, op, scenario, result, verdict, wall, notes)

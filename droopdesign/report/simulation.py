@@ -1,0 +1,153 @@
+"""Export a `SimulationRun`: time series (CSV), verdict (JSON) and paper-like figures (PNG)."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from droopdesign import __version__
+from droopdesign.pipeline import SimulationRun
+from droopdesign.report.files import dumps, write_atomic
+
+
+def timeseries_csv(run: SimulationRun) -> str:
+    """All outputs as CSV, first column ``t_s``."""
+    res = run.result
+    names = list(res.outputs)
+    data = np.column_stack([res.t_s] + [res.outputs[k] for k in names])
+    buf = io.StringIO()
+    np.savetxt(buf, data, delimiter=",", header=",".join(["t_s", *names]), comments="", fmt="%.10g")
+    return buf.getvalue()
+
+
+def simulation_dict(run: SimulationRun) -> dict[str, Any]:
+    """The verdict and the run's metadata as a JSON-ready dict."""
+    sc = run.scenario
+    return {
+        "droopdesign_version": __version__,
+        "config": run.config.source,
+        "system": run.config.system.name,
+        "backend": run.result.backend,
+        "measurement": sc.measurement,
+        "status": run.result.status,
+        "message": run.result.message,
+        "wall_time_s": run.wall_s,
+        "notes": list(run.notes),
+        "scenario": {
+            "t_end_s": sc.t_end_s,
+            "dt_s": sc.dt_s,
+            "rtol": sc.rtol,
+            "atol": sc.atol,
+            "events": [e.__dict__ for e in sc.events],
+            "initialization": "from the computed equilibrium (t = 0), set-point steps at the event times",
+        },
+        **run.verdict.to_dict(),
+    }
+
+
+def _figures(run: SimulationRun, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    res = run.result
+    t = res.t_s
+    invs = run.system.network.inverter_names
+    loads = sorted({k.split(".")[0] for k in res.outputs if k.startswith("load@")})
+    title = f"{run.config.system.name}: {res.backend}"
+    paths = []
+
+    def save(fig, name: str) -> None:
+        fig.suptitle(title)
+        fig.tight_layout()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=110)
+        plt.close(fig)
+        path = out / name
+        tmp = path.with_suffix(".png.tmp")
+        tmp.write_bytes(buf.getvalue())
+        tmp.replace(path)
+        paths.append(path)
+
+    for group, label, fname in (
+        (invs, "inverter", "power_inverters.png"),
+        (loads, "load", "power_loads.png"),
+    ):
+        if not group:
+            continue
+        fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        for name in group:
+            ax[0].plot(t, res.outputs[f"{name}.p_w"] / 1e3, label=name)
+            ax[1].plot(t, res.outputs[f"{name}.q_var"] / 1e3, label=name)
+        ax[0].set_ylabel("P (kW)")
+        ax[1].set_ylabel("Q (kvar)")
+        ax[1].set_xlabel("t (s)")
+        ax[0].legend(loc="best", fontsize=8)
+        ax[0].set_title(f"real and reactive power of each {label}")
+        save(fig, fname)
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    peak = np.sqrt(2.0 / 3.0)
+    for name in invs:
+        ax.plot(t, res.outputs[f"{name}.v_ll_v"] * peak, label=f"{name} commanded")
+        if f"{name}.epll_v_amp_v" in res.outputs:
+            ax.plot(t, res.outputs[f"{name}.epll_v_amp_v"], "--", label=f"{name} E-PLL")
+    ax.set_ylabel("phase-to-neutral peak (V)")
+    ax.set_xlabel("t (s)")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title("voltage amplitude of each inverter")
+    save(fig, "voltage.png")
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for name in invs:
+        ax.plot(t, res.outputs[f"{name}.f_hz"], label=f"{name} droop")
+        if f"{name}.epll_f_hz" in res.outputs:
+            ax.plot(t, res.outputs[f"{name}.epll_f_hz"], "--", label=f"{name} E-PLL")
+    ax.set_ylabel("frequency (Hz)")
+    ax.set_xlabel("t (s)")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title("frequency of each inverter")
+    save(fig, "frequency.png")
+    return paths
+
+
+def write_simulation(run: SimulationRun, out: str | Path) -> list[Path]:
+    """Write timeseries.csv, verdict.json and the figures to `out`; returns the paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [
+        write_atomic(out / "timeseries.csv", timeseries_csv(run)),
+        write_atomic(out / "verdict.json", dumps(simulation_dict(run))),
+    ]
+    return paths + _figures(run, out)
+
+
+def simulation_text(run: SimulationRun) -> str:
+    """A short readable summary: status, verdict, reasons, equilibrium errors, slowest settling."""
+    v = run.verdict
+    lines = [
+        f"{run.config.system.name} ({run.config.source}): {run.result.backend}, "
+        f"measurement {run.scenario.measurement}, {run.result.t_s.size} samples in {run.wall_s:.2f} s",
+        *(f"note: {n}" for n in run.notes),
+        f"simulation status: {run.result.status} {run.result.message}".rstrip(),
+        f"verdict: {'PASS' if v.passed else 'FAIL'}",
+    ]
+    lines += [f"  - {r}" for r in v.reasons]
+    if v.equilibrium_error:
+        worst = max(v.equilibrium_error, key=v.equilibrium_error.get)
+        lines.append(
+            f"largest deviation from the predicted equilibrium: {worst} {v.equilibrium_error[worst] * 100:.3g} % of its step"
+        )
+        slow = max(v.settling_time_s, key=v.settling_time_s.get)
+        lines.append(f"slowest settling (2 % band): {slow} {v.settling_time_s[slow] * 1e3:.1f} ms")
+    strong = [m for m in v.identified_modes if m["well_excited"]]
+    for m in strong:
+        lines.append(
+            f"identified mode {m['re']:9.3f} {m['im']:+9.3f}j  (A: {m['nearest_re']:.3f} "
+            f"{m['nearest_im']:+.3f}j, {m['rel_error'] * 100:.2f} %, energy {m['energy']:.2f})"
+        )
+    return "\n".join(lines) + "\n"
