@@ -119,12 +119,13 @@ class PhasorSimulator:
         status, message = "ok", ""
         vmax = DIVERGENCE_PU * system.network.voltage_v
         segs_list = segments(config, system, op, scenario)
+        cache: dict = {}  # casadi integrators of this run, by (network, relative output grid)
         for k, seg in enumerate(segs_list):
             tout = grid[(grid > seg.t0 + 1e-12) & (grid <= seg.t1 + 1e-12)]
             if tout.size == 0 or tout[-1] < seg.t1 - 1e-12:
                 tout = np.append(tout, seg.t1)  # land exactly on the event time
             try:
-                xk = self._integrate(system, op, seg, x, tout, scenario)
+                xk = self._integrate(system, op, seg, x, tout, scenario, cache)
             except RuntimeError as exc:
                 status, message = (
                     "failed",
@@ -169,16 +170,28 @@ class PhasorSimulator:
         x0: np.ndarray,
         tout: np.ndarray,
         scenario: SimulationSpec,
+        cache: dict,
     ) -> np.ndarray:
         y = seg.network.y_reduced
         if self.solver == "cvodes":
-            x, par, rhs = _casadi_rhs(system, op, y)
-            opts = {"abstol": scenario.atol, "reltol": scenario.rtol, "max_num_steps": 1_000_000}
-            f = ca.integrator(
-                "phasor", "cvodes", {"x": x, "p": par, "ode": rhs}, seg.t0, list(tout), opts
-            )
+            # the model is autonomous: integrate on the grid relative to the segment start, and
+            # reuse the integrator for segments with the same network and relative grid
+            rel = np.round(tout - seg.t0, 12)
+            key = (id(seg.network), rel.tobytes())
+            f = cache.get(key)
+            if f is None:
+                x, par, rhs = _casadi_rhs(system, op, y)
+                opts = {
+                    "abstol": scenario.atol,
+                    "reltol": scenario.rtol,
+                    "max_num_steps": 1_000_000,
+                }
+                f = ca.integrator(
+                    "phasor", "cvodes", {"x": x, "p": par, "ode": rhs}, 0.0, list(rel), opts
+                )
+                cache[key] = f
             res = f(x0=x0, p=np.concatenate([seg.p0_w, seg.q0_var]))
-            return np.array(res["xf"]).T
+            return res["xf"].full().T
         s = replace(system, network=seg.network)
         o = replace(op, p0_w=seg.p0_w, q0_var=seg.q0_var)
         sol = solve_ivp(
