@@ -130,7 +130,7 @@ class EventSpec:
         Event time (s), 0 ≤ t_s < t_end_s.
     kind : str
         ``p_step_rel`` / ``q_step_rel``: the inverter's P0 / Q0 set-point changes by `value` times
-        its value at the operating point (0.1 = +10 %); ``p_step_w`` / ``q_step_var``: by `value`
+        the magnitude of its value at the operating point (0.1 = +10 %); ``p_step_w`` / ``q_step_var``: by `value`
         W / var; ``load_scale``: the bus's load is scaled by `value`; ``trip``: the line opens.
     target : str
         Inverter name (set-point steps), bus name (load_scale) or line name (trip).
