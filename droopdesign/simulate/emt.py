@@ -1,0 +1,819 @@
+"""The ``emt`` backend: three-phase instantaneous (abc) simulation of the droop-controlled network.
+
+Circuit (SPEC §2 conventions: the network data is per phase in ohm, on a line-to-line rms base)
+------------------------------------------------------------------------------------------------
+- Inverter k is an ideal three-phase voltage source at its bus,
+  v_k,ph = √(2/3)·E_k·cos(ω*·t + δ_k − ph·2π/3), ph = 0, 1, 2 for phases a, b, c; E_k (V) is the
+  line-to-line rms magnitude commanded by the droop law. A phasor X of the single-phase
+  equivalent maps to x_a(t) = √2·Re(X/√3·e^{jω*t}) (voltages) and the phase current to
+  i_a(t) = √2·Re(I_eq/√3·e^{jω*t}) with I_eq = Y·V_LL, phases b and c lagging by 2π/3.
+- Lines: series R-L per phase (L = X/ω_nom, ω_nom = 2π·system.frequency_hz); with b_siemens > 0
+  a pi section, C = B/ω_nom in total, half at each end. A line with x_ohm = 0 is a resistor.
+- Loads: constant impedances sized at the nominal voltage, y = conj(S)/V_nom² (as the phasor
+  model); Z = 1/y = R + jX is an R-L branch to the neutral when q_var > 0 (L = X/ω_nom), a
+  resistor when q_var = 0, a series R-C branch when q_var < 0 (C = 1/(ω_nom·|X|)) and a shunt
+  capacitor when p_w = 0 and q_var < 0. Load-scale events scale y; a line trip opens the line
+  and its shunt capacitors.
+- Buses with shunt capacitance and no inverter carry their node voltage as a state. At an
+  inverter bus the capacitance sits across the ideal source: its current C·dv/dt is computed
+  exactly from the source's analytic derivative (with dE/dt from the droop law) and is part of
+  the inverter's current. Other buses have algebraic node voltages, solved from KCL: at a bus
+  with a resistive branch from Σ i = 0, otherwise from Σ di/dt = 0 over its inductive branches
+  (one precomputed linear solve per network). Σ i = 0 at the latter buses is a linear invariant
+  of the ODE; at a line trip the inductive currents are projected back onto it with the
+  inductance-weighted least-squares correction (flux conservation through the switching).
+
+The three phases share one per-phase linear network, assembled once per segment as
+dz/dt = A·z + B·u, i_inv = C·z + D·u + C_src·du/dt, with z the per-phase network state
+[inductive branch currents (A), capacitor-node voltages (V), series-load-capacitor voltages (V)]
+and u the source phase voltages.
+
+Controller (the phasor model's, `droopdesign.model.phasor`)
+-----------------------------------------------------------
+Per inverter Δω = ω − ω* (rad/s), E (V, line-to-line rms) and δ (rad)::
+
+    dΔω/dt = −wf·(Δω + ω* − ω0) − kp·wf·(P − P0)        dδ/dt = Δω
+    dE/dt  = −wf·(E − E0)       − (kv/c)·wf·(Q − Q0)
+
+This is ω = ω0 − kp·(P_m − P0), E = E0 − (kv/c)·(Q_m − Q0) with P_m, Q_m the first-order
+low-pass (corner wf) of P, Q, so the low-pass needs no extra states. P and Q are, per
+``scenario.measurement``:
+
+- ``lowpass``: the instantaneous three-phase powers p = Σ v_ph·i_ph and
+  q = (1/√3)·[(v_b − v_c)·i_a + (v_c − v_a)·i_b + (v_a − v_b)·i_c]; for a balanced set with the
+  current lagging the voltage by φ, q = 3·V·I·sin φ > 0 (an inverter supplying an inductive load),
+  the sign of the phasor model's Q = Im(V·conj(I)). The dE/dt part of a source-bus capacitor's
+  current contributes exactly nothing to q (Σ sin θ_ph·cos θ_ph = 0 for a balanced source), so q
+  is evaluated without it and dE/dt has no algebraic loop.
+- ``epll``: two E-PLLs per inverter (`droopdesign.simulate.epll`, paper eqs. 25–28 with the
+  error factor), one on the phase-a voltage at the inverter bus with the gains of
+  ``scenario.epll`` (k2 = ωn²/A0, k3 = 2ξωn/A0), one on the phase-a inverter current with the
+  same k1, ξ, ωn but k2, k3 normalized by the operating point's phase-current peak
+  √(2/3)·|S|/|E| (A) instead of A0, so that its loop has the design ωn at the operating point.
+  Â is an rms amplitude (the E-PLL's model is √2·Â·cos φ̂), so
+  P = 3·Â_v·Â_i·cos(φ̂_v − φ̂_i) and Q = 3·Â_v·Â_i·sin(φ̂_v − φ̂_i).
+
+Initialization
+--------------
+The run starts at t = 0 from the computed equilibrium `op` (not, as in the paper, after 500 ms
+from zero): Δω = 0, E and δ from `op.e`; the network state is the exact periodic steady state of
+the abc circuit driven by the equilibrium source voltages at ω* (the phasor solution
+(jω*·I − A)⁻¹·B·U), and the E-PLLs are locked onto the resulting phase-a voltage and current
+(Â = rms amplitude, Δω̂ = 0, ψ̂ = phase). In ``dispatch`` mode ω* = ω_nom and this is an exact
+equilibrium of the EMT model; in ``droop`` mode the reactances at ω* ≠ ω_nom differ slightly
+from the quasi-static network's, and the run drifts to the EMT model's own nearby equilibrium.
+
+State vector (``SimulationResult.states``)
+------------------------------------------
+[Δω, E, δ] per inverter (3n), then z for phase a, b, c (3·n_z), then for ``epll`` per inverter
+[Â_v (V rms), Δω̂_v, ψ̂_v, Â_i (A rms), Δω̂_i, ψ̂_i] (6n), with Δω̂ = ω̂ − ω* and ψ̂ = φ̂ − ω*·t;
+see `EmtSimulator.state_names`.
+
+Solvers: ``cvodes`` (a casadi SX right-hand side integrated by SUNDIALS CVODES, BDF, one
+integrator per segment) and ``scipy`` (an independent numpy right-hand side integrated by
+`scipy.integrate.solve_ivp`: DOP853, or Radau when the network is stiff, see `STIFF_RAD_S`).
+A run is stopped and marked ``diverged`` when an inverter voltage leaves ``DIVERGENCE_PU`` ×
+nominal or its frequency deviation exceeds ``DIVERGENCE_FREQ_REL`` × nominal; a solver failure
+is ``failed``, with the trajectory up to the failure.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from droopdesign.config import Config, SimulationSpec
+from droopdesign.errors import ConfigError
+from droopdesign.model import DroopSystem, OperatingPoint
+from droopdesign.simulate.base import SimulationResult
+from droopdesign.simulate.epll import EpllGains, epll_rhs
+from droopdesign.simulate.phasor import DIVERGENCE_PU, Segment, segments
+
+SQ23 = math.sqrt(2.0 / 3.0)
+SQ3 = math.sqrt(3.0)
+SQ2 = math.sqrt(2.0)
+#: Phase shifts of phases a, b, c (rad).
+PHASE_SHIFT = np.array([0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0])
+#: ``scipy`` solver: a network with an eigenvalue beyond this (rad/s; e.g. the L-C resonance of
+#: a pi section) is integrated with the implicit Radau method instead of DOP853.
+STIFF_RAD_S = 2e4
+#: A run whose frequency deviation exceeds this fraction of the nominal is marked ``diverged``.
+DIVERGENCE_FREQ_REL = 0.5
+
+
+@dataclass(frozen=True)
+class _Branch:
+    """A per-phase branch from bus `a` to bus `b` (−1: the neutral)."""
+
+    kind: str  # "line" or "load"
+    index: int  # line index, or bus index of a load
+    a: int
+    b: int
+    state: int  # index of its current in z (inductive) or −1 (resistive)
+    series_cap: int  # index of its series-capacitor voltage in z, or −1
+
+
+@dataclass(frozen=True)
+class _Topology:
+    """What stays fixed over a run: buses, branch types and the layout of z."""
+
+    n_bus: int
+    src_bus: np.ndarray  # (n,) bus of each inverter
+    cap_bus: np.ndarray  # buses whose voltage is a state (no inverter, shunt capacitance)
+    branches: tuple[_Branch, ...]
+    shunt_load_bus: tuple[int, ...]  # buses whose load is a pure shunt capacitor
+    load_bus: tuple[int, ...]  # buses with a load (output order)
+    n_ind: int
+    n_sc: int
+
+    @property
+    def n_z(self) -> int:
+        return self.n_ind + self.cap_bus.size + self.n_sc
+
+
+@dataclass(frozen=True)
+class EmtNetwork:
+    """The per-phase linear network of one segment.
+
+    dz/dt = a·z + b·u; inverter currents i = c·z + d·u + diag(c_src)·du/dt (A, flowing out of the
+    source into the network); bus voltages v = ez·z + eu·u (V, phase); load currents
+    i_load = hz·z + hu·u + hd·du/dt (A). ``kcl`` (rows over z) are the current invariants
+    Σ i = 0 of the buses whose voltage follows from Σ di/dt = 0; ``inductance`` (H, 0 where z is
+    not the current of a closed branch) weights their projection; ``current`` marks the entries
+    of z that are inductive branch currents, ``active`` those of closed branches.
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    d: np.ndarray
+    c_src: np.ndarray
+    ez: np.ndarray
+    eu: np.ndarray
+    hz: np.ndarray
+    hu: np.ndarray
+    hd: np.ndarray
+    kcl: np.ndarray
+    inductance: np.ndarray
+    current: np.ndarray
+    active: np.ndarray
+
+    def steady_state(self, omega: float, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Phasors (phase-a, rms) of z and of the inverter currents driven by source phasors `u`
+        (V, phase-a rms) at `omega` (rad/s)."""
+        z = np.linalg.solve(1j * omega * np.eye(self.a.shape[0]) - self.a, self.b @ u)
+        return z, self.c @ z + self.d @ u + self.c_src * (1j * omega * u)
+
+    def project(self, z: np.ndarray) -> np.ndarray:
+        """z (n_z, 3) with open branches' currents zeroed and the KCL invariants restored."""
+        z = np.where((self.current & ~self.active)[:, None], 0.0, z)
+        if self.kcl.shape[0] == 0:
+            return z
+        w = np.divide(1.0, self.inductance, out=np.zeros_like(self.inductance), where=self.active)
+        kw = self.kcl * w[None, :]
+        return z - kw.T @ np.linalg.solve(kw @ self.kcl.T, self.kcl @ z)
+
+
+def _topology(config: Config, system: DroopSystem) -> _Topology:
+    net = system.network
+    n_bus = len(net.bus_names)
+    index = {b: k for k, b in enumerate(net.bus_names)}
+    src = np.asarray(net.inverter_bus, int)
+    y_load = np.asarray(net.load_admittance)
+    cap = np.zeros(n_bus)  # > 0 where a bus has shunt capacitance (only the sign is used)
+    for ln in config.lines:
+        cap[index[ln.from_bus]] += ln.b_siemens
+        cap[index[ln.to_bus]] += ln.b_siemens
+    branches: list[_Branch] = []
+    n_ind = 0
+    rc_loads: list[int] = []
+    shunt: list[int] = []
+    for i, ln in enumerate(config.lines):
+        a, b = index[ln.from_bus], index[ln.to_bus]
+        if ln.x_ohm > 0:
+            branches.append(_Branch("line", i, a, b, n_ind, -1))
+            n_ind += 1
+        else:
+            branches.append(_Branch("line", i, a, b, -1, -1))
+    for k, y in enumerate(y_load):
+        if y == 0:
+            continue
+        if y.imag < 0:  # q > 0: R-L
+            branches.append(_Branch("load", k, k, -1, n_ind, -1))
+            n_ind += 1
+        elif y.imag == 0:  # resistor
+            branches.append(_Branch("load", k, k, -1, -1, -1))
+        elif y.real > 0:  # q < 0 with p > 0: series R-C
+            rc_loads.append(len(branches))
+            branches.append(_Branch("load", k, k, -1, -1, 0))
+        else:  # pure capacitor
+            shunt.append(k)
+            cap[k] += y.imag
+    cap_bus = np.array([k for k in range(n_bus) if cap[k] > 0 and k not in set(src.tolist())])
+    cap_bus = cap_bus.astype(int)
+    n_cap = cap_bus.size
+    for j, ib in enumerate(rc_loads):  # series capacitors come after the capacitor nodes
+        br = branches[ib]
+        branches[ib] = _Branch(br.kind, br.index, br.a, br.b, -1, n_ind + n_cap + j)
+    return _Topology(
+        n_bus=n_bus,
+        src_bus=src,
+        cap_bus=cap_bus,
+        branches=tuple(branches),
+        shunt_load_bus=tuple(shunt),
+        load_bus=tuple(k for k, b in enumerate(config.buses) if b.load is not None),
+        n_ind=n_ind,
+        n_sc=len(rc_loads),
+    )
+
+
+def _emt_network(
+    config: Config,
+    topo: _Topology,
+    load_y: np.ndarray,
+    tripped: set[str],
+    omega_nom: float,
+    event_key: str = "simulation.events",
+) -> EmtNetwork:
+    """Assemble the per-phase matrices of one segment (see `EmtNetwork`)."""
+    n = topo.src_bus.size
+    nb, nz, n_ind = topo.n_bus, topo.n_z, topo.n_ind
+    src_of = {int(s): k for k, s in enumerate(topo.src_bus)}
+    cap_of = {int(s): k for k, s in enumerate(topo.cap_bus)}
+    flt = [k for k in range(nb) if k not in src_of and k not in cap_of]
+    flt_of = {k: j for j, k in enumerate(flt)}
+    nf = len(flt)
+    nw = nz + n + nf
+    # node voltages over w = [z, u, v_float]
+    vw = np.zeros((nb, nw))
+    for k in range(nb):
+        if k in src_of:
+            vw[k, nz + src_of[k]] = 1.0
+        elif k in cap_of:
+            vw[k, n_ind + cap_of[k]] = 1.0
+        else:
+            vw[k, nz + n + flt_of[k]] = 1.0
+    # node capacitances of this segment
+    index = {b.name: k for k, b in enumerate(config.buses)}
+    cap = np.zeros(nb)
+    for ln in config.lines:
+        if ln.name not in tripped:
+            for bus in (ln.from_bus, ln.to_bus):
+                cap[index[bus]] += 0.5 * ln.b_siemens / omega_nom
+    for k in topo.shunt_load_bus:
+        cap[k] += load_y[k].imag / omega_nom
+    for k in topo.cap_bus:
+        if cap[k] <= 0:
+            raise ConfigError(
+                event_key,
+                f"emt: bus {config.buses[k].name!r} loses all its shunt capacitance "
+                "(a trip or load scale to 0 changes the circuit's state set; not supported)",
+            )
+    inductance = np.zeros(nz)
+    current = np.zeros(nz, bool)
+    active = np.zeros(nz, bool)
+    cur_rows: list[np.ndarray | None] = []
+    ddt_rows: dict[int, np.ndarray] = {}
+    has_res = np.zeros(nb, bool)
+    incs: list[np.ndarray] = []
+    for br in topo.branches:
+        inc = np.zeros(nb)
+        inc[br.a] = 1.0
+        if br.b >= 0:
+            inc[br.b] = -1.0
+        incs.append(inc)
+        if br.kind == "line":
+            ln = config.lines[br.index]
+            on = ln.name not in tripped
+            r, x = ln.r_ohm, ln.x_ohm
+        else:
+            y = load_y[br.index]
+            on = y != 0
+            zl = 1.0 / y if on else 0j
+            r, x = zl.real, zl.imag
+        if br.state >= 0:
+            current[br.state] = True
+            inductance[br.state] = x / omega_nom if on else 0.0
+        if not on:
+            cur_rows.append(None)
+            continue
+        drop = inc @ vw
+        if br.state >= 0:
+            active[br.state] = True
+            row = np.zeros(nw)
+            row[br.state] = 1.0
+            cur_rows.append(row)
+            ddt = drop.copy()
+            ddt[br.state] -= r
+            ddt_rows[br.state] = ddt / (x / omega_nom)
+        else:
+            row = drop.copy()
+            if br.series_cap >= 0:
+                row[br.series_cap] -= 1.0
+            cur_rows.append(row / r)
+            has_res[br.a] = True
+            if br.b >= 0:
+                has_res[br.b] = True
+
+    def leaving(k: int) -> np.ndarray:
+        """Net branch current leaving bus k (row over w)."""
+        out = np.zeros(nw)
+        for inc, row in zip(incs, cur_rows, strict=True):
+            if row is not None and inc[k] != 0:
+                out += inc[k] * row
+        return out
+
+    kcl_rows = []
+    m = np.zeros((nf, nw))
+    for k in flt:
+        if has_res[k]:
+            m[flt_of[k]] = leaving(k)
+        else:
+            row = np.zeros(nw)
+            kc = np.zeros(nz)
+            for inc, br in zip(incs, topo.branches, strict=True):
+                if br.state >= 0 and active[br.state] and inc[k] != 0:
+                    row += inc[k] * ddt_rows[br.state]
+                    kc[br.state] = inc[k]
+            m[flt_of[k]] = row
+            if kc.any():
+                kcl_rows.append(kc)
+    if nf:
+        mf = m[:, nz + n :]
+        if not np.all(np.isfinite(mf)) or np.linalg.cond(mf) > 1e12:
+            raise ConfigError(
+                "buses",
+                "emt: the buses without inverter or capacitance have no determined voltage "
+                "(a bus left without branches, or a floating part of the network)",
+            )
+        f = -np.linalg.solve(mf, m[:, : nz + n])
+    else:
+        f = np.zeros((0, nz + n))
+
+    def sub(row: np.ndarray) -> np.ndarray:
+        return row[: nz + n] + row[nz + n :] @ f
+
+    full = np.zeros((nz, nz + n))
+    for state, ddt in ddt_rows.items():
+        full[state] = sub(ddt)
+    for j, k in enumerate(topo.cap_bus):
+        full[n_ind + j] = -sub(leaving(int(k))) / cap[k]
+    for br, row in zip(topo.branches, cur_rows, strict=True):
+        if br.series_cap >= 0 and row is not None:
+            zl = 1.0 / load_y[br.index]
+            c_s = 1.0 / (omega_nom * -zl.imag)
+            full[br.series_cap] = sub(row) / c_s
+    inv = np.array([sub(leaving(int(s))) for s in topo.src_bus])
+    vbus = np.array([sub(vw[k]) for k in range(nb)])
+    nl = len(topo.load_bus)
+    hl = np.zeros((nl, nz + n))
+    hd = np.zeros((nl, n))
+    for j, k in enumerate(topo.load_bus):
+        if k in topo.shunt_load_bus:
+            c_load = load_y[k].imag / omega_nom
+            if k in src_of:
+                hd[j, src_of[k]] = c_load
+            else:
+                hl[j] = c_load * full[n_ind + cap_of[k]]
+        else:
+            for br, row in zip(topo.branches, cur_rows, strict=True):
+                if br.kind == "load" and br.index == k and row is not None:
+                    hl[j] = sub(row)
+    return EmtNetwork(
+        a=full[:, :nz],
+        b=full[:, nz:],
+        c=inv[:, :nz],
+        d=inv[:, nz:],
+        c_src=cap[topo.src_bus],
+        ez=vbus[:, :nz],
+        eu=vbus[:, nz:],
+        hz=hl[:, :nz],
+        hu=hl[:, nz:],
+        hd=hd,
+        kcl=np.array(kcl_rows).reshape(-1, nz),
+        inductance=inductance,
+        current=current,
+        active=active,
+    )
+
+
+@dataclass(frozen=True)
+class _Model:
+    """Constants of one run."""
+
+    n: int
+    n_z: int
+    epll: bool
+    omega_star: float
+    omega0: np.ndarray
+    e0: np.ndarray
+    kp: np.ndarray
+    kv: np.ndarray  # against the line-to-line rms magnitude
+    wf: np.ndarray
+    gains_v: EpllGains
+    gains_i: EpllGains
+
+    @property
+    def n_x(self) -> int:
+        return 3 * self.n + 3 * self.n_z + (6 * self.n if self.epll else 0)
+
+
+def _np_eval(
+    mdl: _Model, net: EmtNetwork, t: np.ndarray, x: np.ndarray, par: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Right-hand side and signals, numpy, vectorized over the rows of `x` (N, n_x) at `t` (N,)."""
+    n, nz = mdl.n, mdl.n_z
+    dw, e, dl = x[:, 0 : 3 * n : 3], x[:, 1 : 3 * n : 3], x[:, 2 : 3 * n : 3]
+    th = mdl.omega_star * t[:, None, None] + dl[:, :, None] - PHASE_SHIFT
+    cs, sn = np.cos(th), np.sin(th)
+    u = SQ23 * e[:, :, None] * cs  # (N, n, 3)
+    ud0 = -SQ23 * (e * (mdl.omega_star + dw))[:, :, None] * sn
+    z = x[:, 3 * n : 3 * n + 3 * nz].reshape(-1, 3, nz).transpose(0, 2, 1)  # (N, nz, 3)
+    dz = net.a @ z + net.b @ u
+    iq = net.c @ z + net.d @ u + net.c_src[:, None] * ud0
+    q = _inst_q(u, iq)  # exact: the dE/dt part of a source capacitor's current adds nothing
+    p0, q0 = par[:, :n], par[:, n:]
+    if mdl.epll:
+        xe = x[:, 3 * n + 3 * nz :]
+        av, wv, pv, ai, wi, pi_ = (xe[:, j::6] for j in range(6))
+        pm = 3.0 * av * ai * np.cos(pv - pi_)
+        qm = 3.0 * av * ai * np.sin(pv - pi_)
+    else:
+        qm = q
+    de = -mdl.wf * (e - mdl.e0) - mdl.kv * mdl.wf * (qm - q0)
+    ud = ud0 + SQ23 * de[:, :, None] * cs
+    cur = iq + net.c_src[:, None] * SQ23 * de[:, :, None] * cs
+    p = np.sum(u * cur, axis=2)
+    if not mdl.epll:
+        pm = p
+    ddw = -mdl.wf * (dw + mdl.omega_star - mdl.omega0) - mdl.kp * mdl.wf * (pm - p0)
+    out = np.empty_like(x)
+    out[:, 0 : 3 * n : 3] = ddw
+    out[:, 1 : 3 * n : 3] = de
+    out[:, 2 : 3 * n : 3] = dw
+    out[:, 3 * n : 3 * n + 3 * nz] = dz.transpose(0, 2, 1).reshape(-1, 3 * nz)
+    if mdl.epll:
+        ref = mdl.omega_star * t[:, None]
+        dv = epll_rhs(u[:, :, 0], av, wv, pv, ref, mdl.gains_v)
+        di = epll_rhs(cur[:, :, 0], ai, wi, pi_, ref, mdl.gains_i)
+        for j, d in enumerate((*dv, *di)):
+            out[:, 3 * n + 3 * nz + j :: 6] = d
+    vb = net.ez @ z + net.eu @ u  # (N, n_bus, 3)
+    il = net.hz @ z + net.hu @ u + net.hd @ ud  # (N, n_load, 3)
+    return {"dx": out, "p": p, "q": q, "v_bus": vb, "i_load": il}
+
+
+def _inst_q(v: np.ndarray, i: np.ndarray) -> np.ndarray:
+    """Instantaneous three-phase q (var) of phase arrays (..., 3)."""
+    return np.sum((np.roll(v, -1, axis=-1) - np.roll(v, -2, axis=-1)) * i, axis=-1) / SQ3
+
+
+def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """(t, x, p, dx/dt) as casadi SX, p = [P0 (W); Q0 (var)]."""
+    n, nz = mdl.n, mdl.n_z
+    t = ca.SX.sym("t")
+    x = ca.SX.sym("x", mdl.n_x)
+    par = ca.SX.sym("p", 2 * n)
+    dw, e, dl = x[0 : 3 * n : 3], x[1 : 3 * n : 3], x[2 : 3 * n : 3]
+    ws = mdl.omega_star
+    th = [ws * t + dl - float(s) for s in PHASE_SHIFT]
+    cs = [ca.cos(a) for a in th]
+    u = ca.horzcat(*[SQ23 * e * c for c in cs])
+    ud0 = ca.horzcat(*[-SQ23 * e * (ws + dw) * ca.sin(a) for a in th])
+    z = ca.reshape(x[3 * n : 3 * n + 3 * nz], nz, 3)
+    dz = ca.mtimes(ca.DM(net.a), z) + ca.mtimes(ca.DM(net.b), u)
+    csrc = ca.DM(np.diag(net.c_src))
+    iq = ca.mtimes(ca.DM(net.c), z) + ca.mtimes(ca.DM(net.d), u) + ca.mtimes(csrc, ud0)
+    q = sum((u[:, (k + 1) % 3] - u[:, (k + 2) % 3]) * iq[:, k] for k in range(3)) / SQ3
+    p0, q0 = par[:n], par[n:]
+    wf, kp, kv = ca.DM(mdl.wf), ca.DM(mdl.kp), ca.DM(mdl.kv)
+    if mdl.epll:
+        xe = x[3 * n + 3 * nz :]
+        av, wv, pv, ai, wi, pi_ = (xe[j::6] for j in range(6))
+        pm = 3.0 * av * ai * ca.cos(pv - pi_)
+        qm = 3.0 * av * ai * ca.sin(pv - pi_)
+    else:
+        qm = q
+    de = -wf * (e - ca.DM(mdl.e0)) - kv * wf * (qm - q0)
+    cur = iq + ca.mtimes(csrc, ca.horzcat(*[SQ23 * de * c for c in cs]))
+    p = sum(u[:, k] * cur[:, k] for k in range(3))
+    if not mdl.epll:
+        pm = p
+    ddw = -wf * (dw + ws - ca.DM(mdl.omega0)) - kp * wf * (pm - p0)
+    parts = [ca.reshape(ca.horzcat(ddw, de, dw).T, 3 * n, 1), ca.reshape(dz, 3 * nz, 1)]
+    if mdl.epll:
+        gv = EpllGains(ca.DM(mdl.gains_v.k1), ca.DM(mdl.gains_v.k2), ca.DM(mdl.gains_v.k3))
+        gi = EpllGains(ca.DM(mdl.gains_i.k1), ca.DM(mdl.gains_i.k2), ca.DM(mdl.gains_i.k3))
+        dv = epll_rhs(u[:, 0], av, wv, pv, ws * t, gv, xp=ca)
+        di = epll_rhs(cur[:, 0], ai, wi, pi_, ws * t, gi, xp=ca)
+        parts.append(ca.reshape(ca.horzcat(*dv, *di).T, 6 * n, 1))
+    return t, x, par, ca.vertcat(*parts)
+
+
+class EmtSimulator:
+    """The ``emt`` backend (see the module docstring); `solver` is ``cvodes`` or ``scipy``."""
+
+    name = "emt"
+
+    def __init__(self, solver: str = "cvodes") -> None:
+        if solver not in ("cvodes", "scipy"):
+            raise ValueError(f"emt solver must be 'cvodes' or 'scipy', got {solver!r}")
+        self.solver = solver
+
+    @staticmethod
+    def state_names(config: Config, system: DroopSystem, measurement: str) -> tuple[str, ...]:
+        """Names of the entries of the state vector (see the module docstring)."""
+        topo = _topology(config, system)
+        names = [
+            f"{inv}.{s}" for inv in system.network.inverter_names for s in ("dw", "E", "delta")
+        ]
+        z = [""] * topo.n_z
+        for br in topo.branches:
+            label = (
+                config.lines[br.index].name
+                if br.kind == "line"
+                else f"load@{config.buses[br.index].name}"
+            )
+            if br.state >= 0:
+                z[br.state] = f"i[{label}]"
+            if br.series_cap >= 0:
+                z[br.series_cap] = f"v_series_cap[{label}]"
+        for j, k in enumerate(topo.cap_bus):
+            z[topo.n_ind + j] = f"v[{config.buses[int(k)].name}]"
+        names += [f"{ph}.{s}" for ph in "abc" for s in z]
+        if measurement == "epll":
+            names += [
+                f"{inv}.epll_{s}"
+                for inv in system.network.inverter_names
+                for s in ("v_amp", "v_dw", "v_psi", "i_amp", "i_dw", "i_psi")
+            ]
+        return tuple(names)
+
+    def run(
+        self,
+        config: Config,
+        system: DroopSystem,
+        op: OperatingPoint,
+        scenario: SimulationSpec,
+        initial_state: np.ndarray | None = None,
+    ) -> SimulationResult:
+        """Simulate `scenario` from the equilibrium `op` (or from `initial_state`, shape (n_x,)).
+
+        Raises
+        ------
+        ConfigError
+            For a circuit the EMT model cannot represent (see the module docstring).
+        """
+        topo = _topology(config, system)
+        w_nom = config.system.omega_rad_s
+        mdl = _model(config, system, op, scenario, topo)
+        base = _emt_network(config, topo, np.asarray(system.network.load_admittance), set(), w_nom)
+        x = _initial_state(mdl, base, op) if initial_state is None else np.array(initial_state)
+        if x.shape != (mdl.n_x,):
+            raise ValueError(f"initial_state must have shape ({mdl.n_x},), got {x.shape}")
+        grid = np.arange(0.0, scenario.t_end_s + 0.5 * scenario.dt_s, scenario.dt_s)
+        segs = segments(config, system, op, scenario)
+        nets = []
+        for k, seg in enumerate(segs):
+            tripped = {
+                ev.target for ev in scenario.events if ev.kind == "trip" and ev.t_s <= seg.t0
+            }
+            same = k > 0 and seg.network is segs[k - 1].network
+            nets.append(
+                nets[-1]
+                if same
+                else _emt_network(
+                    config, topo, np.asarray(seg.network.load_admittance), tripped, w_nom
+                )
+            )
+        ts, xs, seg_idx = [np.array([0.0])], [x[None, :]], [0]
+        status, message = "ok", ""
+        for k, (seg, net) in enumerate(zip(segs, nets, strict=True)):
+            x = _reinit(mdl, net, x)
+            tout = grid[(grid > seg.t0 + 1e-12) & (grid <= seg.t1 + 1e-12)]
+            if tout.size == 0 or tout[-1] < seg.t1 - 1e-12:
+                tout = np.append(tout, seg.t1)
+            xk, err = self._integrate(mdl, net, seg, x, tout, scenario)
+            bad = _bad_rows(mdl, xk, system.network.voltage_v, w_nom)
+            if bad.any() or err:
+                j = int(np.argmax(bad)) if bad.any() else xk.shape[0]
+                ts.append(tout[:j])
+                xs.append(xk[:j])
+                seg_idx += [k] * j
+                if bad.any():
+                    status = "diverged"
+                    message = (
+                        f"voltage left {DIVERGENCE_PU:g} pu or frequency left "
+                        f"{DIVERGENCE_FREQ_REL:g} × nominal at t = {tout[j]:.4g} s"
+                    )
+                else:
+                    status, message = "failed", err
+                break
+            ts.append(tout)
+            xs.append(xk)
+            seg_idx += [k] * tout.size
+            x = xk[-1]
+        t = np.concatenate(ts)
+        states = np.concatenate(xs)
+        keep = np.isin(t, grid)
+        outputs = _outputs(config, system, mdl, segs, nets, topo, np.array(seg_idx), t, states)
+        return SimulationResult(
+            backend=f"emt/{self.solver}",
+            status=status,
+            t_s=t[keep],
+            outputs={name: v[keep] for name, v in outputs.items()},
+            states=states[keep],
+            message=message,
+        )
+
+    def _integrate(
+        self,
+        mdl: _Model,
+        net: EmtNetwork,
+        seg: Segment,
+        x0: np.ndarray,
+        tout: np.ndarray,
+        scenario: SimulationSpec,
+    ) -> tuple[np.ndarray, str]:
+        """States at `tout` (rows) and an error message ('' on success); on a solver failure the
+        rows up to the last good chunk are returned."""
+        par = np.concatenate([seg.p0_w, seg.q0_var])
+        if self.solver == "scipy":
+            return _integrate_scipy(mdl, net, seg, x0, tout, par, scenario)
+        t, x, p, rhs = _casadi_rhs(mdl, net)
+        dae = {"t": t, "x": x, "p": p, "ode": rhs}
+        opts = {"abstol": scenario.atol, "reltol": scenario.rtol, "max_num_steps": 1_000_000}
+        try:
+            f = ca.integrator("emt", "cvodes", dae, seg.t0, list(tout), opts)
+            return np.array(f(x0=x0, p=par)["xf"]).T, ""
+        except RuntimeError as exc:
+            first = str(exc).strip().splitlines()[-1] if str(exc).strip() else repr(exc)
+            err = f"cvodes failed in [{seg.t0:g}, {seg.t1:g}] s: {first}"
+        # locate the failure: integrate chunk by chunk and keep what succeeded
+        rows = [np.empty((0, x0.size))]
+        t0, xc = seg.t0, x0
+        for chunk in np.array_split(tout, min(20, tout.size)):
+            try:
+                f = ca.integrator("emt", "cvodes", dae, t0, list(chunk), opts)
+                xk = np.array(f(x0=xc, p=par)["xf"]).T
+            except RuntimeError:
+                break
+            rows.append(xk)
+            t0, xc = chunk[-1], xk[-1]
+        return np.concatenate(rows), err
+
+
+def _integrate_scipy(
+    mdl: _Model,
+    net: EmtNetwork,
+    seg: Segment,
+    x0: np.ndarray,
+    tout: np.ndarray,
+    par: np.ndarray,
+    scenario: SimulationSpec,
+) -> tuple[np.ndarray, str]:
+    pr = par[None, :]
+    vmax = 1e3 * DIVERGENCE_PU * np.max(mdl.e0)
+
+    def rhs(t: float, y: np.ndarray) -> np.ndarray:
+        return _np_eval(mdl, net, np.array([t]), y[None, :], pr)["dx"][0]
+
+    def blowup(_t: float, y: np.ndarray) -> float:
+        return vmax - np.max(np.abs(y[1 : 3 * mdl.n : 3]))
+
+    blowup.terminal = True  # type: ignore[attr-defined]
+    stiff = net.a.size and np.max(np.abs(np.linalg.eigvals(net.a))) > STIFF_RAD_S
+    sol = solve_ivp(
+        rhs,
+        (seg.t0, seg.t1),
+        x0,
+        method="Radau" if stiff else "DOP853",
+        t_eval=tout,
+        rtol=scenario.rtol,
+        atol=scenario.atol,
+        events=blowup,
+    )
+    if sol.status == -1:
+        return sol.y.T, f"scipy failed in [{seg.t0:g}, {seg.t1:g}] s: {sol.message}"
+    if sol.status == 1:  # blow-up: return what was reached (the caller marks it diverged)
+        return sol.y.T, "" if sol.y.shape[1] else "scipy: blow-up before the first output"
+    return sol.y.T, ""
+
+
+def _model(
+    config: Config,
+    system: DroopSystem,
+    op: OperatingPoint,
+    scenario: SimulationSpec,
+    topo: _Topology,
+) -> _Model:
+    g = system.gains
+    spec = scenario.epll
+    s = np.abs(op.p_w + 1j * op.q_var)
+    i_peak = SQ23 * s / np.abs(op.e)
+    floor = np.max(i_peak) if np.max(i_peak) > 0 else 1.0
+    i_peak = np.where(i_peak > 1e-9 * floor, i_peak, floor)
+    gi = EpllGains.from_spec(spec, 1.0)
+    return _Model(
+        n=system.n,
+        n_z=topo.n_z,
+        epll=scenario.measurement == "epll",
+        omega_star=float(op.omega_rad_s),
+        omega0=np.asarray(op.omega0, float),
+        e0=np.asarray(op.e0_ll_v, float),
+        kp=np.asarray(g.kp, float),
+        kv=np.asarray(g.kv, float) / system.basis_scale,
+        wf=np.asarray(g.wf, float),
+        gains_v=EpllGains.from_spec(spec),
+        gains_i=EpllGains(k1=spec.k1, k2=gi.k2 / i_peak, k3=gi.k3 / i_peak),
+    )
+
+
+def _initial_state(mdl: _Model, net: EmtNetwork, op: OperatingPoint) -> np.ndarray:
+    """The equilibrium `op` with the circuit in periodic steady state and the E-PLLs locked."""
+    n = mdl.n
+    e = np.asarray(op.e)
+    u = e / SQ3  # phase-a rms phasors
+    zph, iph = net.steady_state(mdl.omega_star, u)
+    x = np.empty(mdl.n_x)
+    x[0 : 3 * n : 3] = 0.0
+    x[1 : 3 * n : 3] = np.abs(e)
+    x[2 : 3 * n : 3] = np.angle(e)
+    z = SQ2 * np.real(zph[:, None] * np.exp(-1j * PHASE_SHIFT)[None, :])  # (nz, 3)
+    x[3 * n : 3 * n + 3 * mdl.n_z] = z.T.reshape(-1)
+    if mdl.epll:
+        xe = np.empty((n, 6))
+        xe[:, 0], xe[:, 1], xe[:, 2] = np.abs(u), 0.0, np.angle(u)
+        xe[:, 3], xe[:, 4], xe[:, 5] = np.abs(iph), 0.0, np.angle(iph)
+        x[3 * n + 3 * mdl.n_z :] = xe.reshape(-1)
+    return x
+
+
+def _reinit(mdl: _Model, net: EmtNetwork, x: np.ndarray) -> np.ndarray:
+    """Apply a segment's circuit to the state: open branches carry no current, KCL holds."""
+    n, nz = mdl.n, mdl.n_z
+    x = x.copy()
+    z = x[3 * n : 3 * n + 3 * nz].reshape(3, nz).T
+    x[3 * n : 3 * n + 3 * nz] = net.project(z).T.reshape(-1)
+    return x
+
+
+def _bad_rows(mdl: _Model, xk: np.ndarray, v_nom: float, w_nom: float) -> np.ndarray:
+    n = mdl.n
+    if xk.shape[0] == 0:
+        return np.zeros(0, bool)
+    return (
+        ~np.isfinite(xk).all(axis=1)
+        | (np.abs(xk[:, 1 : 3 * n : 3]).max(axis=1) > DIVERGENCE_PU * v_nom)
+        | (np.abs(xk[:, 0 : 3 * n : 3]).max(axis=1) > DIVERGENCE_FREQ_REL * w_nom)
+    )
+
+
+def _outputs(
+    config: Config,
+    system: DroopSystem,
+    mdl: _Model,
+    segs: list[Segment],
+    nets: list[EmtNetwork],
+    topo: _Topology,
+    seg_idx: np.ndarray,
+    t: np.ndarray,
+    states: np.ndarray,
+) -> dict[str, np.ndarray]:
+    n, nl = mdl.n, len(topo.load_bus)
+    p = np.empty((t.size, n))
+    q = np.empty((t.size, n))
+    pl = np.empty((t.size, nl))
+    ql = np.empty((t.size, nl))
+    for k, (seg, net) in enumerate(zip(segs, nets, strict=True)):
+        rows = seg_idx == k
+        if not rows.any():
+            continue
+        par = np.broadcast_to(np.concatenate([seg.p0_w, seg.q0_var]), (int(rows.sum()), 2 * n))
+        with np.errstate(all="ignore"):
+            ev = _np_eval(mdl, net, t[rows], states[rows], par)
+            v = ev["v_bus"][:, list(topo.load_bus), :]
+            il = ev["i_load"]
+            p[rows] = ev["p"]
+            q[rows] = ev["q"]
+            pl[rows] = np.sum(v * il, axis=-1)
+            ql[rows] = _inst_q(v, il)
+    out: dict[str, np.ndarray] = {}
+    for i, name in enumerate(system.network.inverter_names):
+        out[f"{name}.f_hz"] = (states[:, 3 * i] + mdl.omega_star) / (2 * np.pi)
+        out[f"{name}.v_ll_v"] = states[:, 3 * i + 1].copy()
+        out[f"{name}.p_w"] = p[:, i]
+        out[f"{name}.q_var"] = q[:, i]
+        if mdl.epll:
+            off = 3 * n + 3 * mdl.n_z + 6 * i
+            out[f"{name}.epll_f_hz"] = (states[:, off + 1] + mdl.omega_star) / (2 * np.pi)
+            out[f"{name}.epll_v_amp_v"] = SQ2 * states[:, off]
+    for j, k in enumerate(topo.load_bus):
+        bus = config.buses[k].name
+        out[f"load@{bus}.p_w"] = pl[:, j]
+        out[f"load@{bus}.q_var"] = ql[:, j]
+    return out
