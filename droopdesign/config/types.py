@@ -150,7 +150,11 @@ class EpllSpec:
     Attributes
     ----------
     a0_v : float
-        Design amplitude A0 (V) the gains are normalized by (paper: 480·√2).
+        Design amplitude A0 (V): the peak of the measured signal at which the phase/frequency
+        loop has the design ξ and ωn (its averaged loop is s² + x̂·k3·s + x̂·k2 for an input of
+        peak x̂). The paper's 480·√2 is a line-to-line peak; on the phase voltage it measures
+        (peak 480·√(2/3) = 392 V) the loop then runs at ωn ≈ 152 rad/s, ξ ≈ 0.65. Use
+        480·√(2/3) for the design values on the phase voltage.
     k1 : float
         Amplitude-loop gain (1/s).
     xi : float
@@ -192,7 +196,7 @@ class SimulationSpec:
     t_end_s, dt_s : float
         End time and output step (s); the run starts at t = 0 from the computed equilibrium.
     rtol, atol : float
-        Integrator tolerances (atol in state units: rad/s and V).
+        Integrator tolerances (atol in state units: rad/s, V and, for ``emt``, A).
     events : tuple of EventSpec
         In time order.
     """

@@ -136,7 +136,10 @@ def simulation_text(run: SimulationRun) -> str:
         f"simulation status: {run.result.status} {run.result.message}".rstrip(),
         f"verdict: {'PASS' if v.passed else 'FAIL'}",
     ]
-    lines += [f"  - {r}" for r in v.reasons]
+    shown = 8
+    lines += [f"  - {r}" for r in v.reasons[:shown]]
+    if len(v.reasons) > shown:
+        lines.append(f"  - ... and {len(v.reasons) - shown} more (verdict.json)")
     if v.equilibrium_error:
         worst = max(v.equilibrium_error, key=v.equilibrium_error.get)
         lines.append(

@@ -27,9 +27,12 @@ class SimulationResult:
         Output times (s).
     outputs : dict of str to ndarray (N,)
         Named signals: ``<inverter>.f_hz`` (Hz), ``<inverter>.v_ll_v`` (|V|, V LL rms),
-        ``<inverter>.p_w`` (W), ``<inverter>.q_var`` (var), ``load@<bus>.p_w``, ``load@<bus>.q_var``.
-    states : ndarray, shape (N, 3n)
-        The model states ([Δω, e_d, e_q] per inverter for ``phasor``, Δω = ω − ω*).
+        ``<inverter>.p_w`` (W), ``<inverter>.q_var`` (var), ``load@<bus>.p_w``, ``load@<bus>.q_var``;
+        ``emt`` with ``epll`` adds ``<inverter>.epll_f_hz`` (Hz) and ``<inverter>.epll_v_amp_v``
+        (the voltage E-PLL's amplitude, phase-to-neutral peak, V).
+    states : ndarray, shape (N, n_states)
+        The backend's states: ``phasor`` [Δω, e_d, e_q] per inverter (Δω = ω − ω*); ``emt``
+        see `droopdesign.simulate.emt.EmtSimulator.state_names`.
     message : str
     """
 

@@ -172,11 +172,16 @@ def validate_run(
         step = abs(predicted[name] - float(y[i_event]))
         floor = tol.floor_rel * scales[name]
         ref = max(step, floor)
-        if np.max(np.abs(y[window] - y_end)) > tol.settle_band * ref + floor:
+        spread = float(np.max(np.abs(y[window] - y_end)))
+        flat = spread <= tol.settle_band * ref + floor
+        if not flat:
             settled = False
-            reasons.append(f"{name} not settled in the final {tol.final_window_s:g} s")
+            reasons.append(
+                f"{name} not settled: it still moves by {spread / ref * 100:.3g} % of its step "
+                f"in the final {tol.final_window_s:g} s"
+            )
         eq_err[name] = abs(y_end - predicted[name]) / ref
-        if abs(y_end - predicted[name]) > tol.equilibrium * ref + floor:
+        if flat and abs(y_end - predicted[name]) > tol.equilibrium * ref + floor:
             reasons.append(
                 f"{name} settles at {y_end:.6g}, the model predicts {predicted[name]:.6g} "
                 f"({eq_err[name] * 100:.2f} % of the step)"
@@ -192,6 +197,12 @@ def validate_run(
     modes = modal_analysis(a, new_op.e, new_sys.network.inverter_names)
     lam_a = np.asarray(modes.eigenvalues)[~np.asarray(modes.structural)]
     identified = _identify(result, names, i_event, final, lam_a, tol)
+    growing = [m for m in identified if m["well_excited"] and m["re"] > 0 and m["im"] >= 0]
+    reasons[:0] = [
+        f"unstable: the response grows with the identified mode {m['re']:.2f} ± {m['im']:.2f}j "
+        f"(1/s; A's nearest eigenvalue {m['nearest_re']:.2f} ± {abs(m['nearest_im']):.2f}j)"
+        for m in growing
+    ]
     for m in identified:
         if m["well_excited"] and m["rel_error"] > tol.mode_rel:
             reasons.append(
