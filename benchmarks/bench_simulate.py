@@ -36,19 +36,32 @@ def main() -> None:
         ("emt", "scipy", "lowpass"),
     ]
     for rtol, atol in ((1e-6, 1e-6), (1e-8, 1e-6), (1e-10, 1e-8)):
-        print(f"\npaper case I, 1 s, steps at 0.5 s, rtol {rtol:g}, atol {atol:g}, output every 0.1 ms")
+        print(
+            f"\npaper case I, 1 s, steps at 0.5 s, rtol {rtol:g}, atol {atol:g}, output every 0.1 ms"
+        )
         base = None
         for backend, solver, meas in runs:
-            sc = dataclasses.replace(cfg.simulation, backend=backend, solver=solver, measurement=meas, rtol=rtol, atol=atol)
+            sc = dataclasses.replace(
+                cfg.simulation,
+                backend=backend,
+                solver=solver,
+                measurement=meas,
+                rtol=rtol,
+                atol=atol,
+            )
             try:
                 sim = get_simulator(backend, solver)
                 res = sim.run(cfg, system, op, sc)
             except Exception as exc:  # noqa: BLE001 - a benchmark reports what is missing
                 print(f"  {backend}/{solver} ({meas}): not available ({type(exc).__name__}: {exc})")
                 continue
-            t = best_of(lambda sim=sim, sc=sc: sim.run(cfg, system, op, sc), 3 if backend == "phasor" else 1)
+            t = best_of(
+                lambda sim=sim, sc=sc: sim.run(cfg, system, op, sc), 3 if backend == "phasor" else 1
+            )
             base = base or t
-            print(f"  {backend}/{solver:6s} ({meas:7s}): {t:8.3f} s   {t / base:7.3f}x scipy phasor   status {res.status}")
+            print(
+                f"  {backend}/{solver:6s} ({meas:7s}): {t:8.3f} s   {t / base:7.3f}x scipy phasor   status {res.status}"
+            )
 
 
 if __name__ == "__main__":
