@@ -94,6 +94,25 @@ def _casadi_rhs(
     return x, par, rhs
 
 
+def _call_integrator(f: ca.Function, x0: np.ndarray, p: np.ndarray, n_out: int) -> np.ndarray:
+    """Evaluate a casadi integrator into numpy memory (no DM conversion): shape (n_out, n_x).
+
+    Raises
+    ------
+    RuntimeError
+        If the integrator fails (casadi's message).
+    """
+    x0 = np.ascontiguousarray(x0, dtype=float)
+    p = np.ascontiguousarray(p, dtype=float)
+    out = np.zeros((n_out, x0.size))  # row-major (n_out, n_x) is casadi's column-major (n_x, n_out)
+    buf, evaluate = f.buffer()
+    buf.set_arg(f.name_in().index("x0"), memoryview(x0))
+    buf.set_arg(f.name_in().index("p"), memoryview(p))
+    buf.set_res(f.name_out().index("xf"), memoryview(out))
+    evaluate()  # raises RuntimeError when CVODES fails
+    return out
+
+
 class PhasorSimulator:
     """The ``phasor`` backend (see the module docstring); `solver` is ``cvodes`` or ``scipy``."""
 
@@ -190,8 +209,7 @@ class PhasorSimulator:
                     "phasor", "cvodes", {"x": x, "p": par, "ode": rhs}, 0.0, list(rel), opts
                 )
                 cache[key] = f
-            res = f(x0=x0, p=np.concatenate([seg.p0_w, seg.q0_var]))
-            return res["xf"].full().T
+            return _call_integrator(f, x0, np.concatenate([seg.p0_w, seg.q0_var]), rel.size)
         s = replace(system, network=seg.network)
         o = replace(op, p0_w=seg.p0_w, q0_var=seg.q0_var)
         sol = solve_ivp(
