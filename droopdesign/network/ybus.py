@@ -111,8 +111,34 @@ def build_network(
     """
     ybus = build_ybus(config, load_scale=load_scale, tripped=tripped)
     index = {b.name: k for k, b in enumerate(config.buses)}
-    inv = np.array([index[i.bus] for i in config.inverters], dtype=int)
-    other = np.array([k for k in range(len(index)) if k not in set(inv.tolist())], dtype=int)
+    return reduce_network(
+        ybus,
+        bus_names=tuple(b.name for b in config.buses),
+        inverter_names=tuple(i.name for i in config.inverters),
+        inverter_bus=np.array([index[i.bus] for i in config.inverters], dtype=int),
+        voltage_v=config.system.voltage_v,
+        load_admittance=load_admittances(config, load_scale),
+    )
+
+
+def reduce_network(
+    ybus: np.ndarray,
+    *,
+    bus_names: tuple[str, ...],
+    inverter_names: tuple[str, ...],
+    inverter_bus: np.ndarray,
+    voltage_v: float,
+    load_admittance: np.ndarray,
+) -> Network:
+    """Kron-reduce a bus admittance matrix (S) onto the inverter buses.
+
+    Raises
+    ------
+    ConfigError
+        If the buses without an inverter form a singular network.
+    """
+    inv = np.asarray(inverter_bus, dtype=int)
+    other = np.array([k for k in range(ybus.shape[0]) if k not in set(inv.tolist())], dtype=int)
     yaa = ybus[np.ix_(inv, inv)]
     if other.size:
         ybb = ybus[np.ix_(other, other)]
@@ -129,15 +155,15 @@ def build_network(
         recover = np.zeros((0, inv.size), dtype=complex)
         yred = yaa
     return Network(
-        bus_names=tuple(b.name for b in config.buses),
-        inverter_names=tuple(i.name for i in config.inverters),
+        bus_names=bus_names,
+        inverter_names=inverter_names,
         inverter_bus=frozen(inv),
         other_bus=frozen(other),
         ybus=frozen(ybus),
         y_reduced=frozen(yred),
         recover=frozen(recover),
-        voltage_v=config.system.voltage_v,
-        load_admittance=frozen(load_admittances(config, load_scale)),
+        voltage_v=voltage_v,
+        load_admittance=frozen(load_admittance),
     )
 
 
