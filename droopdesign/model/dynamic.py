@@ -1,0 +1,383 @@
+"""The ``dynamic_network`` fidelity level: lines and loads as R-L branches with their own dynamics.
+
+Where the quasi-static model (the paper's) treats the network as algebraic, I = Y·V, this level
+keeps every branch current as a state, in the frame rotating at the equilibrium frequency ω*:
+
+    L_b·di_b/dt = v_a − v_b − (R_b + j·ω*·L_b)·i_b          (branch b from node a to node b)
+    C_k·dv_k/dt = Σ_b inc(k, b)·i_b − j·ω*·C_k·v_k          (bus k without an inverter)
+
+with L = X/ω_nom (reactances are given at the nominal frequency). Lines are R-L branches (a
+line with x_ohm = 0 is a resistor, an algebraic current); a load y = conj(S)/V_nom² is the series
+branch Z = 1/y = R + jX to the neutral (R-L for q_var > 0, a resistor for q_var = 0). Every bus
+without an inverter carries a shunt capacitance, the pi sections' B/2 of its lines plus a small
+``node_capacitance_f`` (documented treatment of otherwise algebraic nodes: it adds fast
+node–branch resonances, far above the droop modes; `tests/test_dynamic.py` shows its effect on
+the droop modes vanishes as it shrinks). The inverters are ideal voltage sources at their buses,
+with the controller of the quasi-static model, their P and Q now computed from the branch
+currents: S_i = e_i·conj(i_inv,i).
+
+Not modelled yet (a clear `ConfigError` says so): capacitive loads (q_var < 0) and pi-section
+shunt capacitance at an inverter bus.
+
+The equilibrium of this level is the droop power flow on the network *at ω** (reactances ω*·L,
+node shunts j·ω*·C), so it is exact for the dynamic model; in ``droop`` mode ω* is found by a
+fixed-point iteration. In ``dispatch`` mode ω* = ω_nom and only the small node capacitances
+separate it from the quasi-static operating point.
+
+State vector: [Δω, e_d, e_q] per inverter (as the quasi-static A), then [i_d, i_q] per R-L
+branch, then [v_d, v_q] per bus without an inverter. A is affine in (wf, kp·wf, kv·wf) exactly
+as the quasi-static A: the gains only scale the inverters' rows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from droopdesign._arrays import frozen
+from droopdesign.config import Config
+from droopdesign.errors import ConfigError, OperatingPointError
+from droopdesign.model.operating_point import OperatingPoint, operating_point
+from droopdesign.model.state_matrix import AffineStateMatrix
+from droopdesign.model.system import DroopSystem
+from droopdesign.network import reduce_network
+
+#: Default shunt capacitance (F) added at every bus without an inverter.
+NODE_CAPACITANCE_F = 1e-6
+
+GROUND = -1
+
+
+@dataclass(frozen=True)
+class Branch:
+    """A series R-L (or R, when l_h = 0) element from bus `a` to bus `b` (GROUND = −1)."""
+
+    name: str
+    a: int
+    b: int
+    r_ohm: float
+    l_h: float
+
+
+@dataclass(frozen=True)
+class DynamicNetwork:
+    """Branches and node capacitances of the dynamic-network level (see the module docstring).
+
+    Attributes
+    ----------
+    inverter_bus : ndarray of int, shape (n,)
+    node_bus : ndarray of int, shape (k,)
+        Buses without an inverter (capacitor nodes), in bus order.
+    node_c_f : ndarray, shape (k,)
+        Their shunt capacitance (F).
+    branches : tuple of Branch
+    epsilon : float
+        Scale of every L·di/dt and C·dv/dt term (1 is physical; ε → 0 gives the quasi-static
+        limit with the same impedances).
+    """
+
+    bus_names: tuple[str, ...]
+    inverter_names: tuple[str, ...]
+    inverter_bus: np.ndarray
+    node_bus: np.ndarray
+    node_c_f: np.ndarray
+    branches: tuple[Branch, ...]
+    voltage_v: float
+    omega_nom: float
+    epsilon: float = 1.0
+
+    @property
+    def rl(self) -> tuple[Branch, ...]:
+        """Branches with inductance (those whose current is a state)."""
+        return tuple(b for b in self.branches if b.l_h > 0)
+
+    def ybus(self, omega: float) -> np.ndarray:
+        """Bus admittance matrix (S) of the same elements at angular frequency `omega` (rad/s)."""
+        nb = len(self.bus_names)
+        y = np.zeros((nb, nb), complex)
+        for br in self.branches:
+            g = 1.0 / complex(br.r_ohm, omega * br.l_h)
+            for p, q in ((br.a, br.b), (br.b, br.a)):
+                if p != GROUND:
+                    y[p, p] += g
+                    if q != GROUND:
+                        y[p, q] -= g
+        y[self.node_bus, self.node_bus] += 1j * omega * self.node_c_f
+        return y
+
+
+def dynamic_network(
+    config: Config, node_capacitance_f: float = NODE_CAPACITANCE_F, epsilon: float = 1.0
+) -> DynamicNetwork:
+    """The branches of `config` for the dynamic-network level.
+
+    Raises
+    ------
+    ConfigError
+        For an element this level does not model yet (capacitive load, shunt B at an inverter bus).
+    """
+    index = {b.name: k for k, b in enumerate(config.buses)}
+    inv_bus = np.array([index[i.bus] for i in config.inverters], dtype=int)
+    w_nom = config.system.omega_rad_s
+    is_inv = np.zeros(len(index), bool)
+    is_inv[inv_bus] = True
+    cap = np.zeros(len(index))
+    branches = []
+    for k, ln in enumerate(config.lines):
+        a, b = index[ln.from_bus], index[ln.to_bus]
+        if ln.b_siemens > 0 and (is_inv[a] or is_inv[b]):
+            raise ConfigError(
+                f"lines[{k}].b_siemens",
+                "dynamic_network does not model shunt capacitance at an inverter bus yet "
+                "(set it to 0 or use fidelity = 'quasi_static')",
+            )
+        cap[[a, b]] += 0.5 * ln.b_siemens / w_nom
+        branches.append(Branch(ln.name, a, b, ln.r_ohm, ln.x_ohm / w_nom))
+    v2 = config.system.voltage_v**2
+    for k, bus in enumerate(config.buses):
+        if bus.load is None or (bus.load.p_w == 0 and bus.load.q_var == 0):
+            continue
+        if bus.load.q_var < 0:
+            raise ConfigError(
+                f"buses[{k}].load.q_var",
+                "dynamic_network models loads as R-L branches: q_var must be ≥ 0 "
+                "(capacitive loads are not modelled yet)",
+            )
+        z = v2 / complex(bus.load.p_w, -bus.load.q_var)  # 1/y with y = conj(S)/V²
+        branches.append(Branch(f"load@{bus.name}", k, GROUND, z.real, z.imag / w_nom))
+    node_bus = np.flatnonzero(~is_inv)
+    return DynamicNetwork(
+        bus_names=tuple(b.name for b in config.buses),
+        inverter_names=tuple(i.name for i in config.inverters),
+        inverter_bus=frozen(inv_bus),
+        node_bus=frozen(node_bus),
+        node_c_f=frozen(cap[node_bus] + node_capacitance_f),
+        branches=tuple(branches),
+        voltage_v=config.system.voltage_v,
+        omega_nom=w_nom,
+        epsilon=epsilon,
+    )
+
+
+@dataclass(frozen=True)
+class LinearNetwork:
+    """Complex linear maps of the network part, with z = (e, i_RL, v_node):
+
+    d(i_RL, v_node)/dt = F·z and i_inv = H·z (currents out of the inverters, A).
+    """
+
+    f: np.ndarray
+    h: np.ndarray
+    n: int
+    n_rl: int
+    n_node: int
+
+
+def linear_network(net: DynamicNetwork, omega: float) -> LinearNetwork:
+    """The linear network operator in the frame rotating at `omega` (rad/s)."""
+    n, k = net.inverter_bus.size, net.node_bus.size
+    rl = net.rl
+    n_rl = len(rl)
+    size = n + n_rl + k
+    pos = {int(b): j for j, b in enumerate(net.inverter_bus)}
+    pos.update({int(b): n + n_rl + j for j, b in enumerate(net.node_bus)})
+
+    def voltage_row(bus: int) -> np.ndarray:
+        row = np.zeros(size, complex)
+        if bus != GROUND:
+            row[pos[bus]] = 1.0
+        return row
+
+    f = np.zeros((n_rl + k, size), complex)
+    h = np.zeros((n, size), complex)
+    node_row = {int(b): n_rl + j for j, b in enumerate(net.node_bus)}
+    eps = net.epsilon
+    j_rl = 0
+    for br in net.branches:
+        dv = voltage_row(br.a) - voltage_row(br.b)
+        if br.l_h > 0:
+            cur = np.zeros(size, complex)
+            cur[n + j_rl] = 1.0
+            f[j_rl] = (dv - complex(br.r_ohm, omega * br.l_h) * cur) / (eps * br.l_h)
+            j_rl += 1
+        else:
+            cur = dv / br.r_ohm
+        for bus, sign in ((br.a, -1.0), (br.b, 1.0)):  # current leaves a, enters b
+            if bus in node_row:
+                f[node_row[bus]] += sign * cur
+            elif bus != GROUND:
+                h[pos[bus]] -= sign * cur
+    for j, c in enumerate(net.node_c_f):
+        f[n_rl + j] /= eps * c
+        f[n_rl + j, n + n_rl + j] -= 1j * omega / eps
+    return LinearNetwork(f=f, h=h, n=n, n_rl=n_rl, n_node=k)
+
+
+def _realify(m: np.ndarray) -> np.ndarray:
+    """The real (2p × 2q) matrix, interleaved (re, im), of a complex (p × q) matrix."""
+    out = np.zeros((2 * m.shape[0], 2 * m.shape[1]))
+    out[0::2, 0::2], out[0::2, 1::2] = m.real, -m.imag
+    out[1::2, 0::2], out[1::2, 1::2] = m.imag, m.real
+    return out
+
+
+@dataclass(frozen=True)
+class DynamicModel:
+    """The dynamic-network model at its equilibrium.
+
+    Attributes
+    ----------
+    system : DroopSystem
+        With the network at ω* (Kron-reduced; used for the operating point).
+    op : OperatingPoint
+        The equilibrium of this level.
+    x0 : ndarray, shape (m,)
+        The equilibrium state.
+    affine : AffineStateMatrix
+        A = Σ coeff·basis over (1, wf, kp·wf, kv'·wf) per inverter.
+    state_names : tuple of str
+    """
+
+    network: DynamicNetwork
+    linear: LinearNetwork
+    system: DroopSystem
+    op: OperatingPoint
+    x0: np.ndarray
+    affine: AffineStateMatrix
+    state_names: tuple[str, ...]
+
+    def state_matrix(self) -> np.ndarray:
+        """A at the system's gains."""
+        g = self.system.gains
+        return self.affine.evaluate(g.kp, g.kv / self.system.basis_scale, g.wf)
+
+    def structural_vector(self) -> np.ndarray:
+        """Right null vector of A: every phasor rotated by the same angle."""
+        v = np.zeros_like(self.x0)
+        n = self.system.n
+        v[1 : 3 * n : 3], v[2 : 3 * n : 3] = -self.x0[2 : 3 * n : 3], self.x0[1 : 3 * n : 3]
+        v[3 * n :: 2], v[3 * n + 1 :: 2] = -self.x0[3 * n + 1 :: 2], self.x0[3 * n :: 2]
+        return v
+
+    def rhs(self, x: np.ndarray) -> np.ndarray:
+        """The nonlinear model dx/dt whose Jacobian at `x0` is A (numpy, complex arithmetic)."""
+        n = self.system.n
+        g, op = self.system.gains, self.op
+        z = np.concatenate(
+            [x[1 : 3 * n : 3] + 1j * x[2 : 3 * n : 3], x[3 * n :: 2] + 1j * x[3 * n + 1 :: 2]]
+        )
+        e, dw = z[:n], x[0 : 3 * n : 3]
+        s = e * np.conj(self.linear.h @ z)
+        mag = np.abs(e)
+        ddw = -g.wf * (dw + op.omega_rad_s - op.omega0) - g.kp * g.wf * (s.real - op.p0_w)
+        dmag = -g.wf * (mag - op.e0_ll_v) - g.kv / self.system.basis_scale * g.wf * (
+            s.imag - op.q0_var
+        )
+        de = (e / mag) * dmag + 1j * dw * e
+        dnet = self.linear.f @ z
+        out = np.empty_like(x)
+        out[0 : 3 * n : 3], out[1 : 3 * n : 3], out[2 : 3 * n : 3] = ddw, de.real, de.imag
+        out[3 * n :: 2], out[3 * n + 1 :: 2] = dnet.real, dnet.imag
+        return out
+
+
+def dynamic_operating_point(
+    system: DroopSystem, net: DynamicNetwork, max_iter: int = 20
+) -> tuple[DroopSystem, OperatingPoint]:
+    """Equilibrium of the dynamic level: the power flow on the network at ω* (fixed point on ω*)."""
+    omega = system.omega_nom
+    for _ in range(max_iter):
+        red = reduce_network(
+            net.ybus(omega),
+            bus_names=net.bus_names,
+            inverter_names=net.inverter_names,
+            inverter_bus=net.inverter_bus,
+            voltage_v=net.voltage_v,
+            load_admittance=system.network.load_admittance,
+        )
+        sys_w = replace(system, network=red)
+        op = operating_point(sys_w)
+        if abs(op.omega_rad_s - omega) <= 1e-12 * omega:
+            return sys_w, op
+        omega = op.omega_rad_s
+    raise OperatingPointError(
+        "operating_point", "the dynamic-network equilibrium frequency did not converge"
+    )
+
+
+def build_dynamic_model(
+    config: Config,
+    system: DroopSystem,
+    node_capacitance_f: float = NODE_CAPACITANCE_F,
+    epsilon: float = 1.0,
+) -> DynamicModel:
+    """The dynamic-network model of `config` at its own equilibrium (see the module docstring)."""
+    net = dynamic_network(config, node_capacitance_f, epsilon)
+    sys_w, op = dynamic_operating_point(system, net)
+    w = op.omega_rad_s
+    lin = linear_network(net, w)
+    n, n_rl, k = lin.n, lin.n_rl, lin.n_node
+    m = 3 * n + 2 * (n_rl + k)
+    # equilibrium: e from the power flow, node voltages by Kron recovery, branch currents by Ohm
+    v_bus = sys_w.network.bus_voltages(op.e)
+    i_rl = np.array(
+        [
+            (v_bus[b.a] - (v_bus[b.b] if b.b != GROUND else 0)) / complex(b.r_ohm, w * b.l_h)
+            for b in net.rl
+        ],
+        complex,
+    )
+    z0 = np.concatenate([op.e, i_rl, v_bus[net.node_bus]])
+    x0 = np.zeros(m)
+    x0[1 : 3 * n : 3], x0[2 : 3 * n : 3] = op.e.real, op.e.imag
+    x0[3 * n :: 2], x0[3 * n + 1 :: 2] = z0[n:].real, z0[n:].imag
+
+    # real maps from the state x to z (interleaved re, im)
+    kz = np.zeros((2 * (n + n_rl + k), m))
+    for i in range(n):
+        kz[2 * i, 3 * i + 1] = kz[2 * i + 1, 3 * i + 2] = 1.0
+    kz[2 * n :, 3 * n :] = np.eye(2 * (n_rl + k))
+    f_real = _realify(lin.f) @ kz  # network rows
+    h_real = _realify(lin.h) @ kz  # inverter currents (2n × m)
+    cur = lin.h @ z0
+    e = op.e
+    jp = np.zeros((n, m))
+    jq = np.zeros((n, m))
+    for i in range(n):
+        jp[i] = e[i].real * h_real[2 * i] + e[i].imag * h_real[2 * i + 1]
+        jq[i] = e[i].imag * h_real[2 * i] - e[i].real * h_real[2 * i + 1]
+        jp[i, 3 * i + 1] += cur[i].real
+        jp[i, 3 * i + 2] += cur[i].imag
+        jq[i, 3 * i + 1] += -cur[i].imag
+        jq[i, 3 * i + 2] += cur[i].real
+    mag = np.abs(e)
+    cs, sn = e.real / mag, e.imag / mag
+    basis = np.zeros((1 + 3 * n, m, m))
+    basis[0, 3 * n :] = f_real
+    for i in range(n):
+        om, d, q = 3 * i, 3 * i + 1, 3 * i + 2
+        basis[0, d, om], basis[0, q, om] = -e[i].imag, e[i].real
+        w_i = basis[1 + i]
+        w_i[om, om] = -1.0
+        w_i[d, d], w_i[d, q], w_i[q, d], w_i[q, q] = (
+            -(cs[i] ** 2),
+            -cs[i] * sn[i],
+            -cs[i] * sn[i],
+            -(sn[i] ** 2),
+        )
+        basis[1 + n + i, om] = -jp[i]
+        basis[1 + 2 * n + i, d] = -cs[i] * jq[i]
+        basis[1 + 2 * n + i, q] = -sn[i] * jq[i]
+    names = [f"{inv}.{s}" for inv in net.inverter_names for s in ("omega", "e_d", "e_q")]
+    names += [f"{b.name}.{s}" for b in net.rl for s in ("i_d", "i_q")]
+    names += [f"bus:{net.bus_names[b]}.{s}" for b in net.node_bus for s in ("v_d", "v_q")]
+    return DynamicModel(
+        network=net,
+        linear=lin,
+        system=sys_w,
+        op=op,
+        x0=frozen(x0),
+        affine=AffineStateMatrix(basis=frozen(basis)),
+        state_names=tuple(names),
+    )
