@@ -99,6 +99,8 @@ def random_network_doc(rng: np.random.Generator, mode: str, n_inv: int | None = 
             inv["f0_hz"] = F_NOM + rng.uniform(-0.05, 0.05)
     doc = {
         "system": {"name": "random", "frequency_hz": F_NOM, "voltage_v": V_NOM},
+        # capacitive loads and pi sections at inverter buses are beyond the dynamic level (yet)
+        "model": {"fidelity": "quasi_static"},
         "droop": {"kp": 5e-4, "kv": 5e-4, "wf": 75.4},
         "operating_point": {"mode": mode},
         "buses": buses,

@@ -34,10 +34,16 @@ def test_analyze_paper_case_writes_table_and_files(tmp_path):
     assert "structural" in r.stdout and "min damping ratio" in r.stdout
     data = json.loads((out / "analysis.json").read_text())
     assert (out / "analysis.md").read_text().startswith("# Analysis: Paper case I")
-    lams = [complex(e["re"], e["im"]) for e in data["eigenvalues"] if not e["structural"]]
+    qs = data["levels"]["quasi_static"]["eigenvalues"]
+    lams = [complex(e["re"], e["im"]) for e in qs if not e["structural"]]
     assert len(lams) == 8
     # the least-damped pair of the S = V·I* model (SPEC §3: near −36.5 ± 132.0j)
     assert any(abs(z - complex(-36.49, 132.04)) < 0.05 for z in lams)
+    # the configured level is dynamic_network: 9 + 2·(3 lines + 3 loads) states
+    assert data["model"]["fidelity"] == "dynamic_network" and len(data["eigenvalues"]) == 21
+    dyn = [complex(e["re"], e["im"]) for e in data["eigenvalues"]]
+    assert any(abs(z - complex(-28.72, 145.83)) < 0.05 for z in dyn)
+    assert data["trust"]["trusted"] is False and "WARNING" in r.stdout
 
 
 def test_analyze_json_object(tmp_path):
@@ -46,7 +52,7 @@ def test_analyze_json_object(tmp_path):
     data = json.loads(r.stdout)
     for key in ("eigenvalues", "states", "operating_point", "margins", "sensitivities"):
         assert key in data
-    assert len(data["states"]) == 9 and data["states"][0] == "DG1.omega"
+    assert len(data["states"]) == 21 and data["states"][0] == "DG1.omega"
     eig = data["eigenvalues"]
     assert set(eig[0]) >= {"re", "im", "damping", "freq_hz", "structural"}
     assert sum(e["structural"] for e in eig) == 1
@@ -169,6 +175,21 @@ BAD = [
         "load-not-table",
         _sub("load = { p_w = 7025.0, q_var = 3462.0 }", "load = 7025.0"),
         "buses[2].load: must be a table",
+    ),
+    (
+        "bad-fidelity",
+        _sub("[droop]", '[model]\nfidelity = "dynamic"\n\n[droop]'),
+        "model.fidelity: must be one of 'quasi_static', 'dynamic_network', 'dynamic_network_epll', got 'dynamic'; did you mean",
+    ),
+    (
+        "epll-fidelity-not-yet",
+        _sub("[droop]", '[model]\nfidelity = "dynamic_network_epll"\n\n[droop]'),
+        "model.fidelity: 'dynamic_network_epll' is not available yet",
+    ),
+    (
+        "dynamic-capacitive-load",
+        _sub("q_var = 6128.0", "q_var = -6128.0"),
+        "buses[0].load.q_var: dynamic_network models loads as R-L branches",
     ),
     (
         "event-unknown-inverter",

@@ -192,3 +192,42 @@ def test_affine_basis_matches_rebuild_with_other_gains():
     rebuilt = build_dynamic_model(cfg, dataclasses.replace(system, gains=gains))
     a = dm.affine.evaluate(np.asarray(gains.kp), np.asarray(gains.kv), np.asarray(gains.wf))
     np.testing.assert_allclose(a, rebuilt.state_matrix(), rtol=0, atol=1e-9 * np.max(np.abs(a)))
+
+
+@pytest.mark.parametrize(
+    ("gains", "trusted", "dynamic_unstable"),
+    [
+        ({}, False, False),  # the paper's gains: 36.5 vs 28.7 1/s
+        ({"wf": 200.0}, False, False),  # quasi-static 97.6 1/s, dynamic 2.9 1/s
+        ({"kp": 0.001}, False, True),  # quasi-static stable, dynamic unstable
+        ({"kp": 0.0001, "wf": 20.0}, True, False),  # weak droop, slow measurement: agree
+    ],
+)
+def test_trust_verdict(gains, trusted, dynamic_unstable):
+    from droopdesign.pipeline import run_analysis
+
+    cfg, _ = _paper(**gains)
+    an = run_analysis(cfg)
+    assert an.fidelity == "dynamic_network"
+    assert an.trust.trusted is trusted, an.trust.reason
+    assert (an.trust.decay_dynamic < 0) is dynamic_unstable
+    # the compared mode is one the droop states take part in, at both levels
+    for modes, lam in (
+        (an.modes, an.trust.least_damped_quasi_static),
+        (an.dynamic.modes, an.trust.least_damped_dynamic),
+    ):
+        k = int(np.argmin(np.abs(np.asarray(modes.eigenvalues) - lam)))
+        assert modes.group_participation[k][:2].sum() >= 0.1
+
+
+def test_mode_labels_at_paper_gains():
+    from droopdesign.pipeline import run_analysis
+
+    cfg, _ = _paper()
+    modes = run_analysis(cfg).dynamic.modes
+    lam = np.asarray(modes.eigenvalues)
+    label = {round(z.real, 1): modes.labels[k] for k, z in enumerate(lam) if z.imag >= 0}
+    assert label[-28.7] == "droop" and label[-33.6] == "droop"  # the two droop pairs
+    assert label[-117.8] == "voltage"
+    assert label[-680.3] == "network"  # a load branch's own mode
+    np.testing.assert_allclose(np.asarray(modes.group_participation).sum(axis=1), 1.0)

@@ -14,6 +14,11 @@ import scipy.linalg
 from droopdesign._arrays import frozen
 from droopdesign.model.state_matrix import structural_vector
 
+#: Mode labels, from the states that participate most.
+MODE_GROUPS = ("droop", "voltage", "network")
+#: A mode is a droop/voltage mode for margins when those states carry this share of it.
+DROOP_SHARE = 0.1
+
 
 @dataclass(frozen=True)
 class Modes:
@@ -37,6 +42,11 @@ class Modes:
         [state, mode] normalized participation factors |p| / Σ|p| in the polar states of
         `participation_states` ([ω, angle, |E|] per inverter), so each mode's column sums to 1.
     participation_states : tuple of str
+    labels : tuple of str
+        Per mode, the group with the largest participation: ``droop`` (frequency and angle
+        states), ``voltage`` (|E| states) or ``network`` (branch and node states).
+    group_participation : ndarray, shape (m, 3)
+        Each mode's participation summed per group, in the order of `MODE_GROUPS`.
     """
 
     eigenvalues: np.ndarray
@@ -48,6 +58,29 @@ class Modes:
     left: np.ndarray
     participation: np.ndarray
     participation_states: tuple[str, ...]
+    labels: tuple[str, ...] = ()
+    group_participation: np.ndarray | None = None
+
+    def selected(
+        self, groups: tuple[str, ...] = ("droop", "voltage"), min_share: float = DROOP_SHARE
+    ) -> np.ndarray:
+        """Mask of the non-structural modes in which the states of `groups` take part.
+
+        A mode counts when the participation of those states adds up to at least `min_share`
+        (so a network mode that the droop states visibly take part in counts too).
+        """
+        cols = [MODE_GROUPS.index(g) for g in groups]
+        share = np.asarray(self.group_participation)[:, cols].sum(axis=1)
+        return (share >= min_share) & ~np.asarray(self.structural)
+
+    def margins(
+        self, groups: tuple[str, ...] = ("droop", "voltage"), min_share: float = DROOP_SHARE
+    ) -> tuple[float, float]:
+        """(minimum damping ratio, decay rate 1/s) over the modes `selected` by `groups`."""
+        sel = self.selected(groups, min_share)
+        if not sel.any():
+            return float("nan"), float("nan")
+        return float(np.min(self.damping[sel])), float(-np.max(self.eigenvalues.real[sel]))
 
     @property
     def min_damping(self) -> float:
@@ -94,16 +127,29 @@ def polar_transform(e: np.ndarray) -> np.ndarray:
     return t
 
 
-def modal_analysis(a: np.ndarray, e: np.ndarray, inverter_names: tuple[str, ...]) -> Modes:
-    """Eigen-decomposition of A with damping, frequencies and participation factors.
+def modal_analysis(
+    a: np.ndarray,
+    e: np.ndarray,
+    inverter_names: tuple[str, ...],
+    *,
+    structural: np.ndarray | None = None,
+    extra_states: tuple[str, ...] = (),
+) -> Modes:
+    """Eigen-decomposition of A with damping, frequencies, participation factors and labels.
 
     Parameters
     ----------
-    a : ndarray, shape (3n, 3n)
-        State matrix in the states [ω, e_d, e_q] per inverter.
+    a : ndarray, shape (m, m)
+        State matrix whose first 3n states are [ω, e_d, e_q] per inverter.
     e : ndarray of complex, shape (n,)
-        Equilibrium voltages (V, LL rms), which define the structural mode and the polar states.
+        Equilibrium voltages (V, LL rms), which define the polar states (and, by default, the
+        structural mode).
     inverter_names : tuple of str
+    structural : ndarray, shape (m,), optional
+        The structural right null vector of `a` (default: `structural_vector(e)`, for m = 3n).
+    extra_states : tuple of str
+        Names of the states after the first 3n (network states of the dynamic levels); they
+        count as ``network`` in the mode labels.
     """
     lam, vl, vr = scipy.linalg.eig(a, left=True, right=True)
     order = mode_order(lam)
@@ -111,23 +157,29 @@ def modal_analysis(a: np.ndarray, e: np.ndarray, inverter_names: tuple[str, ...]
     scale = np.einsum("ik,ik->k", vl.conj(), vr)
     vl = vl / scale.conj()[None, :]  # now vl[:, k]^H vr[:, k] = 1
 
-    v0 = structural_vector(e)
+    v0 = structural_vector(e) if structural is None else np.asarray(structural)
     align = np.abs(vr.conj().T @ v0) / (np.linalg.norm(vr, axis=0) * np.linalg.norm(v0))
-    structural = np.zeros(lam.size, bool)
-    structural[int(np.argmax(align))] = True
+    is_structural = np.zeros(lam.size, bool)
+    is_structural[int(np.argmax(align))] = True
 
-    t = polar_transform(e)
+    n3 = 3 * e.size
+    t = np.eye(a.shape[0])
+    t[:n3, :n3] = polar_transform(e)
     right_p = t @ vr
     left_p = np.linalg.solve(t.T, vl.conj()).conj()  # rows of left_p^H = vl^H T^-1
     part = np.abs(left_p.conj() * right_p)
     part = part / part.sum(axis=0, keepdims=True)
     names = tuple(f"{inv}.{s}" for inv in inverter_names for s in ("omega", "angle", "E"))
+    names += tuple(extra_states)
+    group = np.array(["droop", "droop", "voltage"] * e.size + ["network"] * (a.shape[0] - n3))
+    shares = np.stack([part[group == g].sum(axis=0) for g in MODE_GROUPS])  # (groups, modes)
+    labels = tuple(MODE_GROUPS[k] for k in np.argmax(shares, axis=0))
 
     damping = damping_ratio(lam)
-    damping[structural] = np.nan
+    damping[is_structural] = np.nan
     return Modes(
         eigenvalues=frozen(lam),
-        structural=frozen(structural),
+        structural=frozen(is_structural),
         damping=frozen(damping),
         freq_hz=frozen(np.abs(lam.imag) / (2 * np.pi)),
         natural_freq_hz=frozen(np.abs(lam) / (2 * np.pi)),
@@ -135,4 +187,6 @@ def modal_analysis(a: np.ndarray, e: np.ndarray, inverter_names: tuple[str, ...]
         left=frozen(vl),
         participation=frozen(part),
         participation_states=names,
+        labels=labels,
+        group_participation=frozen(shares.T),
     )

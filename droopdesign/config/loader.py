@@ -11,6 +11,7 @@ from typing import Any
 from droopdesign.config.reader import TableReader
 from droopdesign.config.types import (
     EVENT_KINDS,
+    FIDELITY_LEVELS,
     MEASUREMENTS,
     OPERATING_POINT_MODES,
     SIMULATION_BACKENDS,
@@ -23,6 +24,7 @@ from droopdesign.config.types import (
     InverterSpec,
     LineSpec,
     LoadSpec,
+    ModelSpec,
     OperatingPointSpec,
     SimulationSpec,
     SystemSpec,
@@ -30,7 +32,16 @@ from droopdesign.config.types import (
 from droopdesign.errors import ConfigError, InputError
 
 GAIN_KEYS = ("kp", "kv", "wf")
-TOP_LEVEL = ("system", "droop", "operating_point", "buses", "lines", "inverters", "simulation")
+TOP_LEVEL = (
+    "system",
+    "model",
+    "droop",
+    "operating_point",
+    "buses",
+    "lines",
+    "inverters",
+    "simulation",
+)
 
 
 def load_config(path: str | Path) -> Config:
@@ -76,6 +87,7 @@ def _build(data: dict[str, Any], source: str) -> Config:
     root = TableReader(data)
     root.expect(TOP_LEVEL)
     system = _system(root.table("system"))
+    model = _model(root.table("model", required=False))
     droop = root.table("droop", required=False)
     defaults: dict[str, float] = {}
     basis = "line_to_line_rms"
@@ -105,7 +117,27 @@ def _build(data: dict[str, Any], source: str) -> Config:
         lines=lines,
         inverters=inverters,
         simulation=simulation,
+        model=model,
     )
+
+
+def _model(r: TableReader | None) -> ModelSpec:
+    d = ModelSpec()
+    if r is None:
+        return d
+    fidelity = r.choice("fidelity", FIDELITY_LEVELS, default=d.fidelity)
+    if fidelity == "dynamic_network_epll":
+        raise r.error(
+            "fidelity",
+            "'dynamic_network_epll' is not available yet; use 'dynamic_network' or 'quasi_static'",
+        )
+    spec = ModelSpec(
+        fidelity=fidelity,
+        node_capacitance_f=r.number("node_capacitance_f", default=d.node_capacitance_f, gt=0.0),
+        trust_threshold=r.number("trust_threshold", default=d.trust_threshold, gt=0.0),
+    )
+    r.finish()
+    return spec
 
 
 def _simulation(r: TableReader) -> SimulationSpec:

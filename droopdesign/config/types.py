@@ -13,6 +13,29 @@ VOLTAGE_BASIS_SCALE: dict[str, float] = {
 }
 
 OPERATING_POINT_MODES = ("dispatch", "droop")
+FIDELITY_LEVELS = ("quasi_static", "dynamic_network", "dynamic_network_epll")
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """The ``[model]`` table: which small-signal model `analyze` (and later design) trusts.
+
+    Attributes
+    ----------
+    fidelity : str
+        ``dynamic_network`` (default): lines and loads as R-L branches with their dynamics;
+        ``quasi_static``: the paper's algebraic network. ``dynamic_network_epll`` is reserved
+        (not available yet). `analyze` computes both available levels and compares them.
+    node_capacitance_f : float
+        Shunt capacitance (F) the dynamic level adds at every bus without an inverter.
+    trust_threshold : float
+        The quasi-static model is flagged as not trustworthy when its decay rate of the
+        least-damped droop/voltage mode differs from the dynamic one by more than this fraction.
+    """
+
+    fidelity: str = "dynamic_network"
+    node_capacitance_f: float = 1e-6
+    trust_threshold: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -232,6 +255,7 @@ class Config:
     lines: tuple[LineSpec, ...]
     inverters: tuple[InverterSpec, ...]
     simulation: SimulationSpec | None = None
+    model: ModelSpec = ModelSpec()
 
     @property
     def basis_scale(self) -> float:

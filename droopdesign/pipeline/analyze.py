@@ -1,4 +1,5 @@
-"""The ``analyze`` job: config → operating point → A → modes, margins, sensitivities."""
+"""The ``analyze`` job: config → operating point → A → modes, margins, sensitivities, and the
+comparison of the model fidelity levels (the trust verdict)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 from droopdesign._arrays import frozen
 from droopdesign.analysis import Modes, eigen_sensitivities, modal_analysis
 from droopdesign.config import Config, load_config
-from droopdesign.errors import InputError
+from droopdesign.errors import ConfigError, InputError
 from droopdesign.model import (
     DroopSystem,
     OperatingPoint,
@@ -18,16 +19,72 @@ from droopdesign.model import (
     state_matrix,
     system_from_config,
 )
+from droopdesign.model.dynamic import DynamicModel, build_dynamic_model
+
+
+@dataclass(frozen=True)
+class DynamicAnalysis:
+    """The ``dynamic_network`` level of one config.
+
+    Attributes
+    ----------
+    model : DynamicModel
+        Its equilibrium, state names and affine A.
+    a : ndarray, shape (m, m)
+    modes : Modes
+        Labelled ``droop``, ``voltage`` or ``network``.
+    sensitivities : ndarray of complex, shape (m, n, 3) or None
+        ∂λ/∂(kp_i, kv_i, wf_i) (``dispatch`` mode; None in ``droop`` mode, not available yet).
+    """
+
+    model: DynamicModel
+    a: np.ndarray
+    modes: Modes
+    sensitivities: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class Trust:
+    """May the quasi-static (paper's) model be trusted for this network and these gains?
+
+    Attributes
+    ----------
+    trusted : bool or None
+        None when the dynamic level could not be computed (`reason` says why).
+    decay_quasi_static, decay_dynamic : float
+        Decay rate (1/s) of the least-damped droop/voltage mode at each level.
+    damping_quasi_static, damping_dynamic : float
+        Minimum damping ratio over the droop/voltage modes at each level.
+    relative_difference : float
+        |decay_qs − decay_dyn| / |decay_dyn|.
+    threshold : float
+    reason : str
+    """
+
+    trusted: bool | None
+    decay_quasi_static: float
+    decay_dynamic: float
+    damping_quasi_static: float
+    damping_dynamic: float
+    least_damped_quasi_static: complex
+    least_damped_dynamic: complex
+    relative_difference: float
+    threshold: float
+    reason: str
 
 
 @dataclass(frozen=True)
 class Analysis:
     """Everything ``analyze`` computes for one config.
 
+    `a`, `modes` and `sensitivities` are the quasi-static (paper's) level, always computed;
+    `dynamic` is the ``dynamic_network`` level when the network can be modelled at it; `fidelity`
+    names the level the config trusts (`primary_modes`).
+
     Attributes
     ----------
     a : ndarray, shape (3n, 3n)
-        State matrix in the states ``system.state_names()``.
+        Quasi-static state matrix in the states ``system.state_names()``.
     sensitivities : ndarray of complex, shape (3n, n, 3)
         ∂λ_k/∂(kp_i, kv_i, wf_i), see `droopdesign.analysis.eigen_sensitivities`.
     """
@@ -38,15 +95,117 @@ class Analysis:
     a: np.ndarray
     modes: Modes
     sensitivities: np.ndarray
+    fidelity: str = "quasi_static"
+    dynamic: DynamicAnalysis | None = None
+    trust: Trust | None = None
+
+    @property
+    def primary_modes(self) -> Modes:
+        """The modes of the level named by ``[model] fidelity``."""
+        return self.dynamic.modes if self.fidelity == "dynamic_network" else self.modes
+
+    @property
+    def primary_sensitivities(self) -> np.ndarray | None:
+        """The sensitivities of that level (None where not available)."""
+        return (
+            self.dynamic.sensitivities if self.fidelity == "dynamic_network" else self.sensitivities
+        )
+
+    @property
+    def primary_states(self) -> tuple[str, ...]:
+        """The state names of that level."""
+        if self.fidelity == "dynamic_network":
+            return self.dynamic.model.state_names
+        return self.system.state_names()
+
+
+def _dynamic(config: Config, system: DroopSystem) -> DynamicAnalysis:
+    dm = build_dynamic_model(config, system, node_capacitance_f=config.model.node_capacitance_f)
+    a = dm.state_matrix()
+    n = system.n
+    modes = modal_analysis(
+        a,
+        dm.op.e,
+        system.network.inverter_names,
+        structural=dm.structural_vector(),
+        extra_states=dm.state_names[3 * n :],
+    )
+    sens = None
+    if system.mode == "dispatch":  # the equilibrium does not move with the gains
+        g = system.gains
+        basis = np.asarray(dm.affine.basis)
+        left, right = np.asarray(modes.left), np.asarray(modes.right)
+
+        def along(x: np.ndarray) -> np.ndarray:
+            return np.einsum("ak,ab,bk->k", left.conj(), x, right)
+
+        sens = np.empty((a.shape[0], n, 3), complex)
+        c = system.basis_scale
+        for i in range(n):
+            s_w, s_p, s_v = (along(basis[1 + t * n + i]) for t in range(3))
+            sens[:, i, 0] = g.wf[i] * s_p
+            sens[:, i, 1] = g.wf[i] / c * s_v
+            sens[:, i, 2] = s_w + g.kp[i] * s_p + g.kv[i] / c * s_v
+        sens[np.asarray(modes.structural)] = 0.0
+        sens = frozen(sens)
+    return DynamicAnalysis(model=dm, a=frozen(a), modes=modes, sensitivities=sens)
+
+
+def _least_damped(modes: Modes) -> complex:
+    sel = modes.selected()
+    lam = np.asarray(modes.eigenvalues)[sel]
+    return complex(lam[np.argmax(lam.real)]) if lam.size else complex("nan")
+
+
+def trust_verdict(qs: Modes, dyn: Modes, threshold: float) -> Trust:
+    """Compare the least-damped droop/voltage modes of the two levels."""
+    z_qs, d_qs = qs.margins()
+    z_dy, d_dy = dyn.margins()
+    rel = abs(d_qs - d_dy) / max(abs(d_dy), 1e-12)
+    if (d_qs > 0) != (d_dy > 0):
+        trusted, reason = (
+            False,
+            (
+                f"the quasi-static model says {'stable' if d_qs > 0 else 'unstable'} "
+                f"(decay rate {d_qs:.3g} 1/s), the dynamic network says "
+                f"{'stable' if d_dy > 0 else 'unstable'} ({d_dy:.3g} 1/s)"
+            ),
+        )
+    elif rel > threshold:
+        trusted, reason = (
+            False,
+            (
+                f"the quasi-static decay rate {d_qs:.3g} 1/s differs from the dynamic network's "
+                f"{d_dy:.3g} 1/s by {rel * 100:.0f} % (> {threshold * 100:.0f} %)"
+            ),
+        )
+    else:
+        trusted, reason = (
+            True,
+            (f"the decay rates agree within {rel * 100:.1f} % ({d_qs:.3g} vs {d_dy:.3g} 1/s)"),
+        )
+    return Trust(
+        trusted,
+        d_qs,
+        d_dy,
+        z_qs,
+        z_dy,
+        _least_damped(qs),
+        _least_damped(dyn),
+        rel,
+        threshold,
+        reason,
+    )
 
 
 def run_analysis(config: Config) -> Analysis:
-    """Analyze a validated config.
+    """Analyze a validated config at every available fidelity level.
 
     Raises
     ------
     InputError
-        With the config's file attached, if no operating point exists.
+        With the config's file attached, if no operating point exists, or if ``[model]
+        fidelity = "dynamic_network"`` and the network has an element that level cannot model.
     """
     try:
         system = system_from_config(config)
@@ -56,6 +215,24 @@ def run_analysis(config: Config) -> Analysis:
     g = system.gains
     a = state_matrix(op.e, system.network.y_reduced, g.kp, g.kv / system.basis_scale, g.wf)
     modes = modal_analysis(a, op.e, system.network.inverter_names)
+    dynamic, trust = None, None
+    try:
+        dynamic = _dynamic(config, system)
+    except InputError as exc:
+        if config.model.fidelity == "dynamic_network":
+            rule = f"{exc.rule} — or set [model] fidelity = 'quasi_static'"
+            raise ConfigError(exc.key, rule, config.source) from None
+        trust = Trust(
+            None,
+            *([float("nan")] * 4),
+            complex("nan"),
+            complex("nan"),
+            float("nan"),
+            config.model.trust_threshold,
+            f"dynamic level not computed: {exc.rule}",
+        )
+    if dynamic is not None:
+        trust = trust_verdict(modes, dynamic.modes, config.model.trust_threshold)
     return Analysis(
         config=config,
         system=system,
@@ -63,6 +240,9 @@ def run_analysis(config: Config) -> Analysis:
         a=frozen(a),
         modes=modes,
         sensitivities=eigen_sensitivities(system, op, modes),
+        fidelity=config.model.fidelity,
+        dynamic=dynamic,
+        trust=trust,
     )
 
 

@@ -7,12 +7,44 @@ from typing import Any
 import numpy as np
 
 from droopdesign import __version__
-from droopdesign.analysis import GAIN_NAMES
+from droopdesign.analysis import GAIN_NAMES, Modes
 from droopdesign.pipeline import Analysis
 
 
 def _c(z: complex) -> dict[str, float]:
     return {"re": float(z.real), "im": float(z.imag)}
+
+
+def _eigen_list(m: Modes) -> list[dict[str, Any]]:
+    return [
+        {
+            "re": float(lam.real),
+            "im": float(lam.imag),
+            "damping": float(m.damping[k]),
+            "freq_hz": float(m.freq_hz[k]),
+            "natural_freq_hz": float(m.natural_freq_hz[k]),
+            "structural": bool(m.structural[k]),
+            "label": m.labels[k] if m.labels else None,
+            "dominant_states": [
+                {"state": s, "participation": p} for s, p in m.dominant_states(k, 3)
+            ],
+        }
+        for k, lam in enumerate(m.eigenvalues)
+    ]
+
+
+def _margins(m: Modes) -> dict[str, float]:
+    z_dv, d_dv = m.margins()
+    return {
+        "min_damping": m.min_damping,
+        "decay_rate_1_s": m.decay_rate,
+        "droop_voltage_min_damping": z_dv,
+        "droop_voltage_decay_rate_1_s": d_dv,
+    }
+
+
+def _level(m: Modes) -> dict[str, Any]:
+    return {"eigenvalues": _eigen_list(m), "margins": _margins(m)}
 
 
 def analysis_dict(an: Analysis) -> dict[str, Any]:
@@ -22,23 +54,9 @@ def analysis_dict(an: Analysis) -> dict[str, Any]:
     |Im λ|/2π), ``natural_freq_hz``, ``structural``, ``dominant_states``), ``states``,
     ``operating_point``, ``margins``, ``participation``, ``sensitivities``, ``a_matrix``.
     """
-    m, op, sysm = an.modes, an.op, an.system
+    m, op, sysm = an.primary_modes, an.op, an.system
     names = sysm.network.inverter_names
-    eig = []
-    for k, lam in enumerate(m.eigenvalues):
-        eig.append(
-            {
-                "re": float(lam.real),
-                "im": float(lam.imag),
-                "damping": float(m.damping[k]),
-                "freq_hz": float(m.freq_hz[k]),
-                "natural_freq_hz": float(m.natural_freq_hz[k]),
-                "structural": bool(m.structural[k]),
-                "dominant_states": [
-                    {"state": s, "participation": p} for s, p in m.dominant_states(k, 3)
-                ],
-            }
-        )
+    eig = _eigen_list(m)
     inverters = []
     for i, name in enumerate(names):
         inverters.append(
@@ -62,20 +80,46 @@ def analysis_dict(an: Analysis) -> dict[str, Any]:
         {"name": b, "v_ll_rms_v": float(abs(v)), "angle_deg": float(np.degrees(np.angle(v)))}
         for b, v in zip(sysm.network.bus_names, op.bus_voltages, strict=True)
     ]
-    sens = []
-    for k in range(m.eigenvalues.size):
-        sens.append(
+    sens = None
+    s_arr = an.primary_sensitivities
+    if s_arr is not None:
+        sens = [
             {
-                inv: {g: _c(an.sensitivities[k, i, j]) for j, g in enumerate(GAIN_NAMES)}
+                inv: {g: _c(s_arr[k, i, j]) for j, g in enumerate(GAIN_NAMES)}
                 for i, inv in enumerate(names)
             }
-        )
+            for k in range(m.eigenvalues.size)
+        ]
+    levels: dict[str, Any] = {"quasi_static": _level(an.modes)}
+    levels["dynamic_network"] = None if an.dynamic is None else _level(an.dynamic.modes)
+    trust = None
+    if an.trust is not None:
+        tr = an.trust
+        trust = {
+            "trusted": tr.trusted,
+            "reason": tr.reason,
+            "decay_rate_1_s": {
+                "quasi_static": tr.decay_quasi_static,
+                "dynamic_network": tr.decay_dynamic,
+            },
+            "min_damping": {
+                "quasi_static": tr.damping_quasi_static,
+                "dynamic_network": tr.damping_dynamic,
+            },
+            "least_damped": {
+                "quasi_static": _c(tr.least_damped_quasi_static),
+                "dynamic_network": _c(tr.least_damped_dynamic),
+            },
+            "relative_difference": tr.relative_difference,
+            "threshold": tr.threshold,
+        }
+    a_primary = an.dynamic.a if an.fidelity == "dynamic_network" else an.a
     return {
         "droopdesign_version": __version__,
         "config": an.config.source,
         "system": an.config.system.name,
-        "model": {"fidelity": "quasi_static", "voltage_basis": an.config.voltage_basis},
-        "states": list(sysm.state_names()),
+        "model": {"fidelity": an.fidelity, "voltage_basis": an.config.voltage_basis},
+        "states": list(an.primary_states),
         "operating_point": {
             "mode": op.mode,
             "frequency_hz": op.omega_rad_s / (2 * np.pi),
@@ -87,7 +131,9 @@ def analysis_dict(an: Analysis) -> dict[str, Any]:
             "buses": buses,
         },
         "eigenvalues": eig,
-        "margins": {"min_damping": m.min_damping, "decay_rate_1_s": m.decay_rate},
+        "margins": _margins(m),
+        "levels": levels,
+        "trust": trust,
         "participation_states": list(m.participation_states),
         "participation": m.participation.T.tolist(),
         "sensitivities": sens,
@@ -96,21 +142,21 @@ def analysis_dict(an: Analysis) -> dict[str, Any]:
             "kv": "(1/s) per (V/var)",
             "wf": "(1/s) per (rad/s)",
         },
-        "a_matrix": an.a.tolist(),
+        "a_matrix": np.asarray(a_primary).tolist(),
     }
 
 
-def _eig_rows(an: Analysis) -> list[list[str]]:
-    m = an.modes
+def _eig_rows(m: Modes) -> list[list[str]]:
     rows = []
     for k, lam in enumerate(m.eigenvalues):
         sign = "+" if lam.imag >= 0 else "-"
         lam_s = f"{lam.real:10.4f} {sign} {abs(lam.imag):9.4f}i"
         if m.structural[k]:
-            rows.append([f"λ{k + 1}", lam_s, "—", "—", "structural (common angle)"])
+            rows.append([f"λ{k + 1}", lam_s, "—", "—", "structural", "common angle"])
             continue
         dom = ", ".join(f"{s} {p:.2f}" for s, p in m.dominant_states(k, 2))
-        rows.append([f"λ{k + 1}", lam_s, f"{m.damping[k]:.4f}", f"{m.freq_hz[k]:.3f}", dom])
+        label = m.labels[k] if m.labels else ""
+        rows.append([f"λ{k + 1}", lam_s, f"{m.damping[k]:.4f}", f"{m.freq_hz[k]:.3f}", label, dom])
     return rows
 
 
@@ -141,53 +187,91 @@ def _op_rows(an: Analysis) -> list[list[str]]:
     ]
 
 
-_EIG_HEADER = ["mode", "eigenvalue (1/s)", "damping", "freq (Hz)", "dominant states"]
+_EIG_HEADER = ["mode", "eigenvalue (1/s)", "damping", "freq (Hz)", "label", "dominant states"]
 _OP_HEADER = ["inverter", "|V| (V LL rms)", "angle (deg)", "P (W)", "Q (var)", "residual P/Q"]
 
 
+def _trust_lines(an: Analysis) -> list[str]:
+    tr = an.trust
+    if tr is None:
+        return []
+    if tr.trusted is None:
+        return [f"fidelity check: {tr.reason}"]
+    head = (
+        "the quasi-static (paper's) model can be trusted here"
+        if tr.trusted
+        else (
+            "WARNING: the quasi-static (paper's) model is NOT safe for this network and these gains"
+        )
+    )
+    return [
+        f"fidelity check: {head}: {tr.reason}.",
+        f"  least-damped droop/voltage mode: quasi_static {tr.least_damped_quasi_static.real:.3f} "
+        f"± {abs(tr.least_damped_quasi_static.imag):.3f}j (ζ {tr.damping_quasi_static:.4f}), "
+        f"dynamic_network {tr.least_damped_dynamic.real:.3f} ± {abs(tr.least_damped_dynamic.imag):.3f}j "
+        f"(ζ {tr.damping_dynamic:.4f})",
+    ]
+
+
 def analysis_text(an: Analysis) -> str:
-    """A readable report: operating point, eigenvalue table (like the paper's Table II), margins."""
+    """A readable report: operating point, eigenvalue table (like the paper's Table II, at the
+    configured fidelity level), margins, and the fidelity check."""
     op = an.op
+    m = an.primary_modes
+    z_dv, d_dv = m.margins()
     head = (
         f"{an.config.system.name} ({an.config.source})\n"
         f"operating point: {op.mode} mode, f = {op.omega_rad_s / (2 * np.pi):.6f} Hz, "
-        f"model quasi_static, voltage basis {an.config.voltage_basis}\n"
+        f"model {an.fidelity}, voltage basis {an.config.voltage_basis}\n"
     )
     return (
         head
         + "\n"
         + _table(_OP_HEADER, _op_rows(an), False)
         + "\n\n"
-        + _table(_EIG_HEADER, _eig_rows(an), False)
-        + f"\n\nmin damping ratio {an.modes.min_damping:.4f}, decay rate "
-        + f"{an.modes.decay_rate:.4f} 1/s (structural mode excluded)\n"
+        + _table(_EIG_HEADER, _eig_rows(m), False)
+        + f"\n\nmin damping ratio {m.min_damping:.4f}, decay rate {m.decay_rate:.4f} 1/s "
+        + f"(structural mode excluded); droop/voltage modes: {z_dv:.4f}, {d_dv:.4f} 1/s\n"
+        + "".join(line + "\n" for line in _trust_lines(an))
     )
 
 
 def analysis_markdown(an: Analysis) -> str:
     """The same report as Markdown, with the eigenvalue sensitivities of every mode."""
-    m = an.modes
+    m = an.primary_modes
     names = an.system.network.inverter_names
-    sens_header = ["mode"] + [f"∂Re λ/∂{g} {inv}" for inv in names for g in GAIN_NAMES]
-    sens_rows = []
-    for k in range(m.eigenvalues.size):
-        if m.structural[k]:
-            continue
-        sens_rows.append(
-            [f"λ{k + 1}"]
-            + [f"{an.sensitivities[k, i, j].real:.4g}" for i in range(len(names)) for j in range(3)]
-        )
+    sens = an.primary_sensitivities
     op = an.op
-    return (
+    out = (
         f"# Analysis: {an.config.system.name}\n\n"
-        f"Config `{an.config.source}`; droopdesign {__version__}; model quasi_static; "
+        f"Config `{an.config.source}`; droopdesign {__version__}; model `{an.fidelity}`; "
         f"voltage basis `{an.config.voltage_basis}`.\n\n"
         f"## Operating point ({op.mode} mode, f = {op.omega_rad_s / (2 * np.pi):.6f} Hz)\n\n"
         + _table(_OP_HEADER, _op_rows(an), True)
-        + "\n\n## Eigenvalues\n\n"
-        + _table(_EIG_HEADER, _eig_rows(an), True)
+        + f"\n\n## Eigenvalues ({an.fidelity})\n\n"
+        + _table(_EIG_HEADER, _eig_rows(m), True)
         + f"\n\nMinimum damping ratio **{m.min_damping:.4f}**, decay rate "
         + f"**{m.decay_rate:.4f} 1/s** (structural mode excluded).\n\n"
+    )
+    lines = _trust_lines(an)
+    if lines:
+        out += "## Fidelity check\n\n" + "\n".join(lines) + "\n\n"
+    if an.fidelity != "quasi_static":
+        out += (
+            "## Eigenvalues (quasi_static, the paper's model)\n\n"
+            + _table(_EIG_HEADER, _eig_rows(an.modes), True)
+            + "\n\n"
+        )
+    if sens is None:
+        return out + "Eigenvalue sensitivities: not available at this level in droop mode yet.\n"
+    sens_header = ["mode"] + [f"∂Re λ/∂{g} {inv}" for inv in names for g in GAIN_NAMES]
+    sens_rows = [
+        [f"λ{k + 1}"] + [f"{sens[k, i, j].real:.4g}" for i in range(len(names)) for j in range(3)]
+        for k in range(m.eigenvalues.size)
+        if not m.structural[k]
+    ]
+    return (
+        out
         + "## Eigenvalue sensitivities (real part)\n\n"
         + "Units: (1/s) per (rad/s/W) for kp, per (V/var) for kv, per (rad/s) for wf.\n\n"
         + _table(sens_header, sens_rows, True)
