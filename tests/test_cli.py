@@ -188,7 +188,9 @@ BAD = [
     ),
     (
         "dynamic-capacitive-load",
-        _sub("q_var = 6128.0", "q_var = -6128.0"),
+        lambda t: _sub('mode = "dispatch"', 'mode = "droop"')(
+            _sub("q_var = 6128.0", "q_var = -500.0")(t)
+        ),
         "buses[0].load.q_var: dynamic_network models loads as R-L branches",
     ),
     (
