@@ -86,3 +86,48 @@ def test_run_too_short_to_settle_fails():
     v = validate_run(cfg, system, op, scenario, res)
     assert not v.passed and not v.settled
     assert any("not settled" in r for r in v.reasons)
+
+
+def test_single_inverter_and_no_event_runs_pass():
+    """Outputs that barely move carry only solver noise: they must not fail the verdict."""
+    doc = {
+        "system": {"name": "one", "frequency_hz": 60.0, "voltage_v": 480.0},
+        "model": {"fidelity": "quasi_static"},
+        "droop": {"kp": 5e-4, "kv": 5e-4, "wf": 75.4},
+        "buses": [{"name": "a", "load": {"p_w": 8000.0, "q_var": 3000.0}}],
+        "inverters": [{"name": "G", "bus": "a", "p_w": 8000.0, "q_var": 3000.0}],
+    }
+    cfg = parse_config(to_toml(doc))
+    system = system_from_config(cfg)
+    op = operating_point(system)
+    for events in ((EventSpec(0.1, "p_step_rel", "G", 0.1),), ()):
+        scenario = SimulationSpec(t_end_s=0.5, dt_s=5e-4, events=events)
+        res = get_simulator("phasor", "cvodes").run(cfg, system, op, scenario)
+        v = validate_run(cfg, system, op, scenario, res)
+        assert v.passed, (events, v.reasons)
+
+
+def test_islanding_trip_is_reported_as_such():
+    doc = {
+        "system": {"name": "two", "frequency_hz": 60.0, "voltage_v": 480.0},
+        "model": {"fidelity": "quasi_static"},
+        "droop": {"kp": 5e-4, "kv": 5e-4, "wf": 75.4},
+        "buses": [
+            {"name": "a", "load": {"p_w": 5000.0, "q_var": 1000.0}},
+            {"name": "b", "load": {"p_w": 6000.0, "q_var": 2000.0}},
+        ],
+        "lines": [{"from": "a", "to": "b", "r_ohm": 0.5, "x_ohm": 1.0}],
+        "inverters": [
+            {"name": "A", "bus": "a", "p_w": 5600.0, "q_var": 1600.0},
+            {"name": "B", "bus": "b", "p_w": 5400.0, "q_var": 1400.0},
+        ],
+        "operating_point": {"mode": "droop"},
+    }
+    cfg = parse_config(to_toml(doc))
+    system = system_from_config(cfg)
+    op = operating_point(system)
+    scenario = SimulationSpec(t_end_s=0.4, dt_s=1e-3, events=(EventSpec(0.1, "trip", "a-b", 1.0),))
+    res = get_simulator("phasor", "cvodes").run(cfg, system, op, scenario)
+    assert res.status == "ok"
+    v = validate_run(cfg, system, op, scenario, res)
+    assert not v.passed and "2 islands" in v.reasons[0]

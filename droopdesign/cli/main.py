@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 from droopdesign import __version__
@@ -88,6 +89,8 @@ def _analyze(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``droopdesign`` command; returns the exit code."""
     args = _parser().parse_args(argv)
+    if not args.debug:  # numerical warnings would break "one line on stderr"; results say enough
+        warnings.simplefilter("ignore", RuntimeWarning)
     try:
         if args.command == "analyze":
             return _analyze(args)
@@ -97,6 +100,13 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"droopdesign: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except OSError as exc:  # an output folder that cannot be written is bad input too
+        where = exc.filename or getattr(args, "out", None) or "output"
+        print(
+            f"droopdesign: error: --out {where}: cannot write results: {exc.strerror or exc}",
+            file=sys.stderr,
+        )
+        return 2
     except (DroopDesignError, Exception) as exc:  # noqa: BLE001 - one line, never a traceback
         if args.debug:
             raise

@@ -32,6 +32,8 @@ from droopdesign.config.types import (
 from droopdesign.errors import ConfigError, InputError
 
 GAIN_KEYS = ("kp", "kv", "wf")
+#: Smallest accepted line impedance magnitude (ohm); below it the admittances lose meaning.
+MIN_IMPEDANCE_OHM = 1e-6
 TOP_LEVEL = (
     "system",
     "model",
@@ -230,8 +232,8 @@ def _check_events(
 def _system(r: TableReader) -> SystemSpec:
     spec = SystemSpec(
         name=r.string("name", default="unnamed system"),
-        frequency_hz=r.number("frequency_hz", gt=0.0),
-        voltage_v=r.number("voltage_v", gt=0.0),
+        frequency_hz=r.number("frequency_hz", gt=0.0, le=1e6),
+        voltage_v=r.number("voltage_v", ge=1.0),
     )
     r.finish()
     return spec
@@ -277,6 +279,11 @@ def _line(r: TableReader) -> tuple[LineSpec, bool]:
     if spec.r_ohm == 0.0 and spec.x_ohm == 0.0:
         raise r.error(
             "x_ohm", "r_ohm and x_ohm are both 0 (a zero-impedance line; merge the two buses)"
+        )
+    if abs(complex(spec.r_ohm, spec.x_ohm)) < MIN_IMPEDANCE_OHM:
+        raise r.error(
+            "x_ohm",
+            f"|r_ohm + j·x_ohm| must be ≥ {MIN_IMPEDANCE_OHM:g} ohm (a near-zero line; merge the buses)",
         )
     if frm == to:
         raise r.error("to", f"a line must join two different buses, both ends are {frm!r}")

@@ -244,7 +244,16 @@ def solve_droop_batch(
     w0 = system.omega0
     p0 = system.p_set_w
     s_base = system.network.voltage_v**2 * float(np.max(np.abs(y)))
-    tol = 1e-10 * s_base
+    # per-equation tolerance (W, var): 1e-10 of the power scale, but never below what one ulp
+    # of ω or |e| means after division by a (tiny) gain
+    eps = np.finfo(float).eps
+    tol = np.concatenate(
+        [
+            np.maximum(1e-10 * s_base, 8 * eps * np.abs(w0) / kp),
+            np.maximum(1e-10 * s_base, 8 * eps * np.abs(e0) / kv_ll),
+        ],
+        axis=1,
+    )
 
     def mismatch(u: np.ndarray) -> np.ndarray:
         return droop_mismatch(system, u, kp, kv_ll)
@@ -256,11 +265,11 @@ def solve_droop_batch(
     w_init = ((w0 * inv_kp).sum(axis=1) - (p_flat - p0.sum())) / inv_kp.sum(axis=1)
     u = np.concatenate([np.zeros((batch, n - 1)), e0, w_init[:, None]], axis=1)
     f = mismatch(u)
-    norm = np.max(np.abs(f), axis=1)
+    norm = np.max(np.abs(f) / tol, axis=1)  # converged where ≤ 1
     iterations = 0
     for _ in range(max_iter):
         iterations += 1
-        active = norm > tol
+        active = norm > 1.0
         if not active.any():
             break
         step = _batched_solve(droop_jacobian(system, u, kp, kv_ll), -f)
@@ -269,7 +278,7 @@ def solve_droop_batch(
             trial = u + alpha[:, None] * step
             with np.errstate(all="ignore"):
                 f_trial = mismatch(trial)
-            n_trial = np.max(np.abs(f_trial), axis=1)
+            n_trial = np.max(np.abs(f_trial) / tol, axis=1)
             worse = ~(n_trial < norm) & active & np.isfinite(step).all(axis=1)
             if not worse.any():
                 break
@@ -282,7 +291,7 @@ def solve_droop_batch(
             break
     e, w = _unpack(u, n), u[:, 2 * n - 1]
     pu = np.abs(e) / system.network.voltage_v
-    ok = (norm <= tol) & np.all((pu > VOLTAGE_BAND[0]) & (pu < VOLTAGE_BAND[1]), axis=1)
+    ok = (norm <= 1.0) & np.all((pu > VOLTAGE_BAND[0]) & (pu < VOLTAGE_BAND[1]), axis=1)
     return DroopBatch(
         e=frozen(e),
         omega=frozen(w),

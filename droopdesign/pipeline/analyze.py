@@ -214,6 +214,12 @@ def run_analysis(config: Config) -> Analysis:
         raise exc.with_file(config.source) from None
     g = system.gains
     a = state_matrix(op.e, system.network.y_reduced, g.kp, g.kv / system.basis_scale, g.wf)
+    if not np.all(np.isfinite(a)):
+        raise ConfigError(
+            "droop",
+            "the state matrix is not finite: a gain or network value is out of range",
+            config.source,
+        )
     modes = modal_analysis(a, op.e, system.network.inverter_names)
     dynamic, trust = None, None
     try:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +42,7 @@ def simulation_dict(run: SimulationRun) -> dict[str, Any]:
             "dt_s": sc.dt_s,
             "rtol": sc.rtol,
             "atol": sc.atol,
-            "events": [e.__dict__ for e in sc.events],
+            "events": [asdict(e) for e in sc.events],
             "initialization": "from the computed equilibrium (t = 0), set-point steps at the event times",
         },
         **run.verdict.to_dict(),
@@ -67,11 +68,7 @@ def _figures(run: SimulationRun, out: Path) -> list[Path]:
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=110)
         plt.close(fig)
-        path = out / name
-        tmp = path.with_suffix(".png.tmp")
-        tmp.write_bytes(buf.getvalue())
-        tmp.replace(path)
-        paths.append(path)
+        paths.append(write_atomic(out / name, buf.getvalue()))
 
     for group, label, fname in (
         (invs, "inverter", "power_inverters.png"),

@@ -37,7 +37,12 @@ class IdentifiedModes:
 
 
 def matrix_pencil(
-    signals: np.ndarray, dt: float, *, order: int | None = None, rel_tol: float = 1e-6
+    signals: np.ndarray,
+    dt: float,
+    *,
+    order: int | None = None,
+    rel_tol: float = 1e-6,
+    scales: np.ndarray | None = None,
 ) -> IdentifiedModes:
     """Identify common poles of `signals` sampled every `dt` seconds.
 
@@ -51,12 +56,15 @@ def matrix_pencil(
         Number of modes; by default, the singular values above `rel_tol` times the largest.
     rel_tol : float
         Relative singular-value threshold for the automatic order.
+    scales : ndarray, shape (n_signals,), optional
+        Divide each signal by this before identification (e.g. the size of its step), so that
+        a signal that barely moves weighs little. By default each signal is scaled to unit norm.
     """
     y = np.atleast_2d(np.asarray(signals, dtype=float))
     n_sig, n = y.shape
     if n < 8:
         raise ValueError(f"matrix pencil needs at least 8 samples, got {n}")
-    norms = np.linalg.norm(y, axis=1)
+    norms = np.linalg.norm(y, axis=1) if scales is None else np.asarray(scales, float).copy()
     norms[norms == 0] = 1.0
     yn = y / norms[:, None]
     pencil = n // 3

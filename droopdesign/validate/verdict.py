@@ -12,7 +12,7 @@ From one simulated scenario:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -85,7 +85,7 @@ class Verdict:
             "simulated_final": self.final,
             "identified_modes": self.identified_modes,
             "model_eigenvalues": [{"re": z.real, "im": z.imag} for z in self.model_eigenvalues],
-            "tolerances": self.tolerances.__dict__,
+            "tolerances": asdict(self.tolerances),
         }
 
 
@@ -119,6 +119,26 @@ def predicted_equilibrium(
     return new, operating_point(new)
 
 
+def inverter_islands(config: Config, scenario: SimulationSpec) -> list[list[str]]:
+    """The groups of inverters still connected to each other after every line trip."""
+    tripped = {ev.target for ev in scenario.events if ev.kind == "trip"}
+    parent = {b.name: b.name for b in config.buses}
+
+    def find(x: str) -> str:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for ln in config.lines:
+        if ln.name not in tripped:
+            parent[find(ln.from_bus)] = find(ln.to_bus)
+    groups: dict[str, list[str]] = {}
+    for inv in config.inverters:
+        groups.setdefault(find(inv.bus), []).append(inv.name)
+    return list(groups.values())
+
+
 def _fail(status: str, reasons: list[str], tol: Tolerances) -> Verdict:
     return Verdict(False, tuple(reasons), status, False, {}, {}, {}, {}, {}, [], [], tol)
 
@@ -145,6 +165,17 @@ def validate_run(
     scales = _scales(system, names)
     t_event = max([ev.t_s for ev in scenario.events], default=0.0)
     i_event = int(np.searchsorted(t, t_event, side="right")) - 1
+    islands = inverter_islands(config, scenario)
+    if len(islands) > 1:
+        return _fail(
+            result.status,
+            [
+                f"the events split the inverters into {len(islands)} islands "
+                f"({'; '.join(', '.join(i) for i in islands)}); the verdict does not cover "
+                "islanded operation yet (one droop power flow per island)"
+            ],
+            tol,
+        )
     try:
         new_sys, new_op = predicted_equilibrium(config, system, op, scenario)
     except InputError as exc:
@@ -162,7 +193,7 @@ def validate_run(
             }[q]
         )
     reasons: list[str] = []
-    final, eq_err, t_settle, overshoot = {}, {}, {}, {}
+    final, eq_err, t_settle, overshoot, refs, floors = {}, {}, {}, {}, {}, {}
     window = t >= t[-1] - tol.final_window_s
     settled = True
     for name in names:
@@ -172,6 +203,7 @@ def validate_run(
         step = abs(predicted[name] - float(y[i_event]))
         floor = tol.floor_rel * scales[name]
         ref = max(step, floor)
+        refs[name], floors[name] = ref, floor
         spread = float(np.max(np.abs(y[window] - y_end)))
         flat = spread <= tol.settle_band * ref + floor
         if not flat:
@@ -196,8 +228,15 @@ def validate_run(
     a = state_matrix(new_op.e, new_sys.network.y_reduced, g.kp, g.kv / new_sys.basis_scale, g.wf)
     modes = modal_analysis(a, new_op.e, new_sys.network.inverter_names)
     lam_a = np.asarray(modes.eigenvalues)[~np.asarray(modes.structural)]
-    identified = _identify(result, names, i_event, final, lam_a, tol)
-    growing = [m for m in identified if m["well_excited"] and m["re"] > 0 and m["im"] >= 0]
+    identified = _identify(result, names, i_event, final, refs, floors, lam_a, tol)
+    window_s = max(float(t[-1] - t_event), 1e-9)
+    growing = [
+        m
+        for m in identified
+        if m["well_excited"]
+        and m["im"] >= 0
+        and m["re"] > max(1.0 / window_s, 1e-3 * abs(complex(m["re"], m["im"])))
+    ]
     reasons[:0] = [
         f"unstable: the response grows with the identified mode {m['re']:.2f} ± {m['im']:.2f}j "
         f"(1/s; A's nearest eigenvalue {m['nearest_re']:.2f} ± {abs(m['nearest_im']):.2f}j)"
@@ -230,6 +269,8 @@ def _identify(
     names: list[str],
     i_event: int,
     final: dict[str, float],
+    refs: dict[str, float],
+    floors: dict[str, float],
     lam_a: np.ndarray,
     tol: Tolerances,
 ) -> list[dict[str, Any]]:
@@ -241,10 +282,19 @@ def _identify(
     stride = max(1, (t.size - i_event) // 600)
     start = i_event + 1
     sig = np.array([result.outputs[n][start::stride] - final[n] for n in names])
-    sig = sig[np.max(np.abs(sig), axis=1) > 0]
+    ref = np.array([refs[n] for n in names])
+    moving = np.max(np.abs(sig), axis=1) > tol.settle_band * ref + 10 * np.array(
+        [floors[n] for n in names]
+    )
+    sig, ref = sig[moving], ref[moving]  # an output that barely moves carries only solver noise
     if sig.size == 0:
         return []
-    ident = matrix_pencil(sig, dt * stride, order=min(lam_a.size, sig.shape[1] // 4))
+    ident = matrix_pencil(
+        sig,
+        dt * stride,
+        order=min(lam_a.size, sig.shape[1] // 4),
+        scales=ref * np.sqrt(sig.shape[1]),
+    )
     out = []
     for lam, energy in zip(ident.eigenvalues, ident.energy, strict=True):
         k = int(np.argmin(np.abs(lam_a - lam)))
