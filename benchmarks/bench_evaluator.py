@@ -92,6 +92,23 @@ def bench_batch(sizes: list[int]) -> None:
             f"{b:>8} {t_full * us:>13.2f} us {t_floor * us:>12.2f} us {t_full / t_floor:>7.2f}"
             f" {t_noa * us:>6.2f} us {t_noa / t_floor:>7.2f}"
         )
+    from droopdesign.model.dynamic import build_dynamic_model
+
+    ev_dyn = BatchEvaluator.prepare(
+        system, dynamic=build_dynamic_model(load_config("configs/paper_case1.toml"), system)
+    )
+    m = ev_dyn.affine.basis.shape[-1]
+    for b in (10_000,):
+        kp = 10 ** rng.uniform(-4, -3, (b, 3))
+        kv = 10 ** rng.uniform(-4, -3, (b, 3))
+        wf = rng.uniform(20, 200, (b, 3))
+        stack = np.array(ev_dyn.evaluate(kp, kv, wf).a)
+        t_dyn = best_of(lambda: ev_dyn.evaluate(kp, kv, wf), 3)  # noqa: B023
+        t_floor = best_of(lambda: np.linalg.eigvals(stack), 3)  # noqa: B023
+        print(
+            f"dynamic_network level ({m}x{m}), batch {b}: {t_dyn * 1e6 / b:.2f} us/design, "
+            f"{t_dyn / t_floor:.2f}x the eigvals floor on the same {m}x{m} stack"
+        )
     dsys = system_from_config(
         parse_config(open("configs/paper_case1.toml").read().replace('"dispatch"', '"droop"'))
     )

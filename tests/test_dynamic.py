@@ -190,7 +190,7 @@ def test_affine_basis_matches_rebuild_with_other_gains():
     dm = build_dynamic_model(cfg, system)
     gains = Gains(kp=[4e-4, 6e-4, 5e-4], kv=[3e-4, 7e-4, 5e-4], wf=[60.0, 90.0, 75.4])
     rebuilt = build_dynamic_model(cfg, dataclasses.replace(system, gains=gains))
-    a = dm.affine.evaluate(np.asarray(gains.kp), np.asarray(gains.kv), np.asarray(gains.wf))
+    a = dm.affine().evaluate(np.asarray(gains.kp), np.asarray(gains.kv), np.asarray(gains.wf))
     np.testing.assert_allclose(a, rebuilt.state_matrix(), rtol=0, atol=1e-9 * np.max(np.abs(a)))
 
 
@@ -231,3 +231,50 @@ def test_mode_labels_at_paper_gains():
     assert label[-117.8] == "voltage"
     assert label[-680.3] == "network"  # a load branch's own mode
     np.testing.assert_allclose(np.asarray(modes.group_participation).sum(axis=1), 1.0)
+
+
+def test_batched_dynamic_evaluation_equals_rebuilds():
+    from droopdesign.analysis import BatchEvaluator
+
+    cfg, system = _paper()
+    dm = build_dynamic_model(cfg, system)
+    ev = BatchEvaluator.prepare(system, dynamic=dm)
+    rng = np.random.default_rng(4)
+    kp = 10 ** rng.uniform(-4, -3, (6, 3))
+    kv = 10 ** rng.uniform(-4, -3, (6, 3))
+    wf = rng.uniform(20, 250, (6, 3))
+    res = ev.evaluate(kp, kv, wf)
+    assert res.eigenvalues.shape == (6, 21)
+    for b in range(6):
+        ref = build_dynamic_model(
+            cfg, dataclasses.replace(system, gains=Gains(kp=kp[b], kv=kv[b], wf=wf[b]))
+        )
+        lam = np.linalg.eigvals(ref.state_matrix())
+        lam = lam[np.argsort(np.abs(lam))][1:]  # drop the structural zero
+        got, want = match(res.eigenvalues[b, 1:], lam)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-8 * np.max(np.abs(want)))
+
+
+def test_dynamic_sensitivities_match_central_differences():
+    from droopdesign.pipeline import run_analysis
+
+    cfg, system = _paper()
+    an = run_analysis(cfg)
+    lam = np.asarray(an.dynamic.modes.eigenvalues)
+    keep = ~np.asarray(an.dynamic.modes.structural)
+    base = np.array([system.gains.kp, system.gains.kv, system.gains.wf])
+    for i in range(system.n):
+        for j in range(3):
+            h = 1e-5 * base[j, i]
+            vals = []
+            for sign in (1.0, -1.0):
+                b = base.copy()
+                b[j, i] += sign * h
+                rebuilt = build_dynamic_model(cfg, dataclasses.replace(system, gains=Gains(*b)))
+                pert = np.linalg.eigvals(rebuilt.state_matrix())
+                vals.append(pert[np.argmin(np.abs(pert[None, :] - lam[:, None]), axis=1)])
+            fd = (vals[0] - vals[1]) / (2 * h)
+            got = an.dynamic.sensitivities[:, i, j]
+            np.testing.assert_allclose(
+                got[keep], fd[keep], rtol=0, atol=1e-6 * np.max(np.abs(fd[keep]))
+            )

@@ -19,6 +19,7 @@ import numpy as np
 
 from droopdesign._arrays import frozen
 from droopdesign.analysis.modes import damping_ratio
+from droopdesign.errors import ConfigError
 from droopdesign.model import (
     AffineStateMatrix,
     DroopSystem,
@@ -28,6 +29,7 @@ from droopdesign.model import (
     state_matrix,
     structural_vector,
 )
+from droopdesign.model.dynamic import DynamicModel
 
 
 @dataclass(frozen=True)
@@ -36,9 +38,9 @@ class BatchResult:
 
     Attributes
     ----------
-    a : ndarray, shape (batch, 3n, 3n) or None
+    a : ndarray, shape (batch, m, m) or None (m = 3n at the quasi-static level)
         State matrices (NaN where no operating point was found); None unless requested.
-    eigenvalues : ndarray of complex, shape (batch, 3n)
+    eigenvalues : ndarray of complex, shape (batch, m)
         Column 0 is the structural zero mode (exactly 0); the rest in LAPACK order.
     ok : ndarray of bool, shape (batch,)
         An operating point was found (always True in ``dispatch`` mode).
@@ -113,8 +115,30 @@ class BatchEvaluator:
     deflated_basis: np.ndarray | None
 
     @classmethod
-    def prepare(cls, system: DroopSystem, op: OperatingPoint | None = None) -> BatchEvaluator:
-        """Prepare `system` (``dispatch`` mode: `op` is solved if not given)."""
+    def prepare(
+        cls,
+        system: DroopSystem,
+        op: OperatingPoint | None = None,
+        *,
+        dynamic: DynamicModel | None = None,
+    ) -> BatchEvaluator:
+        """Prepare `system` (``dispatch`` mode: `op` is solved if not given).
+
+        With `dynamic` (a `DynamicModel` of the same system), the batch is evaluated at the
+        ``dynamic_network`` level: its affine A and structural vector (``dispatch`` mode only,
+        where the equilibrium does not move with the gains).
+        """
+        if dynamic is not None:
+            if system.mode != "dispatch":
+                raise ConfigError(
+                    "operating_point.mode",
+                    "batched dynamic_network evaluation needs dispatch mode (in droop mode the "
+                    "equilibrium moves with the gains; not available yet)",
+                )
+            aff = dynamic.affine()
+            u = householder(dynamic.structural_vector())
+            psi = deflate(aff.basis, u).reshape(aff.basis.shape[0], -1)
+            return cls(system=system, op=dynamic.op, affine=aff, deflated_basis=frozen(psi))
         if system.mode != "dispatch":
             return cls(system=system, op=None, affine=None, deflated_basis=None)
         op = op if op is not None else operating_point(system)
@@ -134,7 +158,7 @@ class BatchEvaluator:
         kp, kv, wf = _broadcast_gains(system, kp, kv, wf)
         kv_ll = kv / system.basis_scale
         batch, n = kp.shape
-        m = 3 * n
+        m = 3 * n if self.affine is None else self.affine.basis.shape[-1]
         if self.affine is not None:
             coeff = self.affine.coefficients(kp, kv_ll, wf)
             block = (coeff @ self.deflated_basis).reshape(batch, m - 1, m - 1)

@@ -40,7 +40,7 @@ from droopdesign.config import Config
 from droopdesign.errors import ConfigError, OperatingPointError
 from droopdesign.model.operating_point import OperatingPoint, operating_point
 from droopdesign.model.state_matrix import AffineStateMatrix
-from droopdesign.model.system import DroopSystem
+from droopdesign.model.system import DroopSystem, Gains
 from droopdesign.network import reduce_network
 
 #: Default shunt capacitance (F) added at every bus without an inverter.
@@ -234,8 +234,9 @@ class DynamicModel:
         The equilibrium of this level.
     x0 : ndarray, shape (m,)
         The equilibrium state.
-    affine : AffineStateMatrix
-        A = Σ coeff·basis over (1, wf, kp·wf, kv'·wf) per inverter.
+    parts : tuple of 4 ndarrays, shape (m, m)
+        (a0, w, p, v) with A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v, where rows(g)
+        scales inverter i's three rows by g_i (w, p, v are zero on the network rows).
     state_names : tuple of str
     """
 
@@ -244,13 +245,38 @@ class DynamicModel:
     system: DroopSystem
     op: OperatingPoint
     x0: np.ndarray
-    affine: AffineStateMatrix
+    parts: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     state_names: tuple[str, ...]
 
-    def state_matrix(self) -> np.ndarray:
-        """A at the system's gains."""
-        g = self.system.gains
-        return self.affine.evaluate(g.kp, g.kv / self.system.basis_scale, g.wf)
+    def state_matrix(self, gains: Gains | None = None) -> np.ndarray:
+        """A at `gains` (default: the system's), shape (m, m)."""
+        g = gains or self.system.gains
+        n = self.system.n
+        a0, w, p, v = self.parts
+        kv_ll = np.asarray(g.kv) / self.system.basis_scale
+
+        def rows(x: np.ndarray) -> np.ndarray:
+            out = np.zeros((a0.shape[0], 1))
+            out[: 3 * n, 0] = np.repeat(x, 3)
+            return out
+
+        return a0 + rows(g.wf) * w + rows(g.kp * g.wf) * p + rows(kv_ll * g.wf) * v
+
+    def affine(self) -> AffineStateMatrix:
+        """The per-inverter affine basis (1 + 3n, m, m) for batched evaluation.
+
+        Its size grows as n·m²: meant for small networks (a few inverters).
+        """
+        n = self.system.n
+        a0, w, p, v = self.parts
+        m = a0.shape[0]
+        basis = np.zeros((1 + 3 * n, m, m))
+        basis[0] = a0
+        for i in range(n):
+            rows = slice(3 * i, 3 * i + 3)
+            for t, part in enumerate((w, p, v)):
+                basis[1 + t * n + i, rows] = part[rows]
+        return AffineStateMatrix(basis=frozen(basis))
 
     def structural_vector(self) -> np.ndarray:
         """Right null vector of A: every phasor rotated by the same angle."""
@@ -353,22 +379,17 @@ def build_dynamic_model(
         jq[i, 3 * i + 2] += cur[i].real
     mag = np.abs(e)
     cs, sn = e.real / mag, e.imag / mag
-    basis = np.zeros((1 + 3 * n, m, m))
-    basis[0, 3 * n :] = f_real
+    a0, w_part, p_part, v_part = (np.zeros((m, m)) for _ in range(4))
+    a0[3 * n :] = f_real
     for i in range(n):
         om, d, q = 3 * i, 3 * i + 1, 3 * i + 2
-        basis[0, d, om], basis[0, q, om] = -e[i].imag, e[i].real
-        w_i = basis[1 + i]
-        w_i[om, om] = -1.0
-        w_i[d, d], w_i[d, q], w_i[q, d], w_i[q, q] = (
-            -(cs[i] ** 2),
-            -cs[i] * sn[i],
-            -cs[i] * sn[i],
-            -(sn[i] ** 2),
-        )
-        basis[1 + n + i, om] = -jp[i]
-        basis[1 + 2 * n + i, d] = -cs[i] * jq[i]
-        basis[1 + 2 * n + i, q] = -sn[i] * jq[i]
+        a0[d, om], a0[q, om] = -e[i].imag, e[i].real
+        w_part[om, om] = -1.0
+        w_part[d, d], w_part[d, q] = -(cs[i] ** 2), -cs[i] * sn[i]
+        w_part[q, d], w_part[q, q] = -cs[i] * sn[i], -(sn[i] ** 2)
+        p_part[om] = -jp[i]
+        v_part[d] = -cs[i] * jq[i]
+        v_part[q] = -sn[i] * jq[i]
     names = [f"{inv}.{s}" for inv in net.inverter_names for s in ("omega", "e_d", "e_q")]
     names += [f"{b.name}.{s}" for b in net.rl for s in ("i_d", "i_q")]
     names += [f"bus:{net.bus_names[b]}.{s}" for b in net.node_bus for s in ("v_d", "v_q")]
@@ -378,6 +399,6 @@ def build_dynamic_model(
         system=sys_w,
         op=op,
         x0=frozen(x0),
-        affine=AffineStateMatrix(basis=frozen(basis)),
+        parts=tuple(frozen(x) for x in (a0, w_part, p_part, v_part)),
         state_names=tuple(names),
     )

@@ -133,19 +133,20 @@ def _dynamic(config: Config, system: DroopSystem) -> DynamicAnalysis:
     sens = None
     if system.mode == "dispatch":  # the equilibrium does not move with the gains
         g = system.gains
-        basis = np.asarray(dm.affine.basis)
         left, right = np.asarray(modes.left), np.asarray(modes.right)
+        rows = 3 * n  # the gain parts live on the inverters' rows only
 
-        def along(x: np.ndarray) -> np.ndarray:
-            return np.einsum("ak,ab,bk->k", left.conj(), x, right)
+        def per_inverter(x: np.ndarray) -> np.ndarray:
+            """w_kᴴ·X_i·v_k for every inverter i (n, m): one product over the inverter rows."""
+            contrib = left[:rows].conj() * (np.asarray(x)[:rows] @ right)
+            return contrib.reshape(n, 3, -1).sum(axis=1)
 
-        sens = np.empty((a.shape[0], n, 3), complex)
+        s_w, s_p, s_v = (per_inverter(x) for x in dm.parts[1:])
         c = system.basis_scale
-        for i in range(n):
-            s_w, s_p, s_v = (along(basis[1 + t * n + i]) for t in range(3))
-            sens[:, i, 0] = g.wf[i] * s_p
-            sens[:, i, 1] = g.wf[i] / c * s_v
-            sens[:, i, 2] = s_w + g.kp[i] * s_p + g.kv[i] / c * s_v
+        sens = np.empty((a.shape[0], n, 3), complex)
+        sens[:, :, 0] = (g.wf[:, None] * s_p).T
+        sens[:, :, 1] = (g.wf[:, None] / c * s_v).T
+        sens[:, :, 2] = (s_w + g.kp[:, None] * s_p + (g.kv / c)[:, None] * s_v).T
         sens[np.asarray(modes.structural)] = 0.0
         sens = frozen(sens)
     return DynamicAnalysis(model=dm, a=frozen(a), modes=modes, sensitivities=sens)
