@@ -30,7 +30,7 @@ def best_of(fn, repeats: int) -> float:
     return min(times)
 
 
-def synthetic_config(n_inv: int, seed: int = 0) -> str:
+def synthetic_config(n_inv: int, seed: int = 0, model: str = "") -> str:
     """A meshed feeder: n_inv inverter buses with loads, n_inv // 3 load-only buses."""
     rng = np.random.default_rng(seed)
     nb = n_inv + n_inv // 3
@@ -41,6 +41,8 @@ def synthetic_config(n_inv: int, seed: int = 0) -> str:
         "[droop]\nkp = 0.0005\nkv = 0.0005\nwf = 75.4",
         '[operating_point]\nmode = "dispatch"',
     ]
+    if model:
+        out.append(f"[model]\n{model}")
     for k in range(nb):
         out.append(
             f'[[buses]]\nname = "b{k}"\nload = {{ p_w = {rng.uniform(2e3, 1.2e4):.1f}, q_var = {rng.uniform(5e2, 5e3):.1f} }}'
@@ -125,14 +127,24 @@ def bench_batch(sizes: list[int]) -> None:
     )
 
 
-def bench_analyze(sizes: list[int]) -> None:
+def bench_analyze(sizes: list[int], dynamic_sizes: list[int]) -> None:
     print("\nanalyze (operating point, A, eigenvectors, participation, sensitivities)")
-    print(f"{'inverters':>10} {'states':>7} {'analyze':>10}")
+    print(
+        f"{'inverters':>10} {'states':>7} {'quasi_static only':>18} {'both levels':>12} {'dyn states':>11}"
+    )
     for n in sizes:
-        cfg = parse_config(synthetic_config(n))
+        qs = parse_config(
+            synthetic_config(n, model='fidelity = "quasi_static"\ncompare_levels = false')
+        )
         reps = 3 if n <= 100 else 1
-        t = best_of(lambda: run_analysis(cfg), reps)  # noqa: B023
-        print(f"{n:>10} {3 * n:>7} {t:>8.3f} s")
+        t_qs = best_of(lambda: run_analysis(qs), reps)  # noqa: B023
+        both, m = "", ""
+        if n in dynamic_sizes:
+            cfg = parse_config(synthetic_config(n))
+            t_both = best_of(lambda: run_analysis(cfg), 1)  # noqa: B023
+            an = run_analysis(cfg)
+            both, m = f"{t_both:>10.3f} s", f"{len(an.dynamic.model.state_names):>11}"
+        print(f"{n:>10} {3 * n:>7} {t_qs:>16.3f} s {both:>12} {m}")
 
 
 def main() -> None:
@@ -141,10 +153,10 @@ def main() -> None:
     args = ap.parse_args()
     if args.quick:
         bench_batch([1, 100, 10_000])
-        bench_analyze([3, 10, 30])
+        bench_analyze([3, 10, 30], [3, 10, 30])
     else:
         bench_batch([1, 100, 10_000, 100_000])
-        bench_analyze([3, 10, 30, 100, 300])
+        bench_analyze([3, 10, 30, 100, 300], [3, 10, 30, 100])
 
 
 if __name__ == "__main__":

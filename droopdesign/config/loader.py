@@ -137,7 +137,13 @@ def _model(r: TableReader | None) -> ModelSpec:
         fidelity=fidelity,
         node_capacitance_f=r.number("node_capacitance_f", default=d.node_capacitance_f, gt=0.0),
         trust_threshold=r.number("trust_threshold", default=d.trust_threshold, gt=0.0),
+        compare_levels=r.boolean("compare_levels", default=d.compare_levels),
     )
+    if spec.fidelity == "dynamic_network" and not spec.compare_levels:
+        raise r.error(
+            "compare_levels",
+            "false needs fidelity = 'quasi_static' (the dynamic level is the primary one)",
+        )
     r.finish()
     return spec
 

@@ -31,11 +31,15 @@ class ModelSpec:
     trust_threshold : float
         The quasi-static model is flagged as not trustworthy when its decay rate of the
         least-damped droop/voltage mode differs from the dynamic one by more than this fraction.
+    compare_levels : bool
+        With ``fidelity = "quasi_static"``: also compute the dynamic level for the trust verdict
+        (default true; false saves its dense eigen-decomposition on very large networks).
     """
 
     fidelity: str = "dynamic_network"
     node_capacitance_f: float = 1e-6
     trust_threshold: float = 0.2
+    compare_levels: bool = True
 
 
 @dataclass(frozen=True)

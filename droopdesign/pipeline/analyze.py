@@ -224,7 +224,8 @@ def run_analysis(config: Config) -> Analysis:
     modes = modal_analysis(a, op.e, system.network.inverter_names)
     dynamic, trust = None, None
     try:
-        dynamic = _dynamic(config, system)
+        if config.model.compare_levels:
+            dynamic = _dynamic(config, system)
     except InputError as exc:
         if config.model.fidelity == "dynamic_network":
             rule = f"{exc.rule} — or set [model] fidelity = 'quasi_static'"
