@@ -278,3 +278,16 @@ def test_dynamic_sensitivities_match_central_differences():
             np.testing.assert_allclose(
                 got[keep], fd[keep], rtol=0, atol=1e-6 * np.max(np.abs(fd[keep]))
             )
+
+
+def test_compare_levels_switch():
+    from droopdesign.errors import ConfigError
+    from droopdesign.pipeline import run_analysis
+
+    doc = tomllib.loads((ROOT / "configs" / "paper_case1.toml").read_text())
+    doc["model"] = {"fidelity": "quasi_static", "compare_levels": False}
+    an = run_analysis(parse_config(to_toml(doc)))
+    assert an.dynamic is None and an.trust is None and an.primary_modes is an.modes
+    doc["model"] = {"fidelity": "dynamic_network", "compare_levels": False}
+    with pytest.raises(ConfigError, match="model.compare_levels"):
+        parse_config(to_toml(doc))
