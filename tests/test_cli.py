@@ -270,7 +270,8 @@ def test_simulate_phasor_writes_verdict_timeseries_and_figures(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     data = json.loads(r.stdout)
-    assert data["verdict"] == "pass" and data["backend"] == "phasor/cvodes"
+    assert data["verdict"] == "pass" and data["backend"] == "phasor/cvodes (dynamic_network)"
+    assert data["model_level"] == "dynamic_network"
     assert data["measurement"] == "lowpass" and data["notes"]  # the override is said, not silent
     assert json.loads((tmp_path / "verdict.json").read_text())["verdict"] == "pass"
     header = (tmp_path / "timeseries.csv").read_text().splitlines()[0].split(",")

@@ -104,7 +104,7 @@ def _build(data: dict[str, Any], source: str) -> Config:
     lines = _name_parallel_lines([_line(r) for r in root.tables("lines", required=False)])
     inverters = tuple(_inverter(r, defaults, op.mode) for r in root.tables("inverters"))
     sim = root.table("simulation", required=False)
-    simulation = None if sim is None else _simulation(sim)
+    simulation = None if sim is None else _simulation(sim, model)
     root.finish()
 
     _check_topology(buses, lines, inverters)
@@ -148,7 +148,7 @@ def _model(r: TableReader | None) -> ModelSpec:
     return spec
 
 
-def _simulation(r: TableReader) -> SimulationSpec:
+def _simulation(r: TableReader, model: ModelSpec) -> SimulationSpec:
     d = SimulationSpec()
     backend = r.choice("backend", SIMULATION_BACKENDS, default=d.backend)
     measurement = r.choice("measurement", MEASUREMENTS, default=d.measurement)
@@ -167,8 +167,10 @@ def _simulation(r: TableReader) -> SimulationSpec:
             wn_rad_s=er.number("wn_rad_s", default=de.wn_rad_s, gt=0.0),
         )
         er.finish()
+    fidelity = r.choice("fidelity", ("quasi_static", "dynamic_network"), default=model.fidelity)
     spec = SimulationSpec(
         backend=backend,
+        fidelity=fidelity,
         solver=r.choice("solver", SIMULATION_SOLVERS, default=d.solver),
         measurement=measurement,
         epll=epll,

@@ -219,6 +219,10 @@ class SimulationSpec:
     measurement : str
         ``emt`` only: ``lowpass`` (instantaneous three-phase p, q through the first-order low-pass
         at wf, what A assumes) or ``epll`` (the paper's enhanced PLLs, then the low-pass).
+    fidelity : str
+        ``phasor`` only: the model it integrates, ``quasi_static`` (algebraic network, the model
+        of the quasi-static A) or ``dynamic_network`` (R-L branch dynamics, the model of the
+        dynamic A). In a config it defaults to ``[model] fidelity``.
     epll : EpllSpec
     t_end_s, dt_s : float
         End time and output step (s); the run starts at t = 0 from the computed equilibrium.
@@ -231,6 +235,7 @@ class SimulationSpec:
     backend: str = "phasor"
     solver: str = "cvodes"
     measurement: str = "lowpass"
+    fidelity: str = "quasi_static"
     epll: EpllSpec = EpllSpec()
     t_end_s: float = 1.0
     dt_s: float = 5e-4

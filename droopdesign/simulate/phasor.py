@@ -131,7 +131,25 @@ class PhasorSimulator:
         scenario: SimulationSpec,
         initial_state: np.ndarray | None = None,
     ) -> SimulationResult:
-        """Simulate `scenario` from the equilibrium `op` (or from `initial_state`, shape (3n,))."""
+        """Simulate `scenario` from the equilibrium `op` (or from `initial_state`, shape (3n,)).
+
+        At ``scenario.fidelity = "dynamic_network"`` the dynamic-network model is integrated
+        instead, from its own equilibrium (see `droopdesign.simulate.phasor_dynamic`).
+        """
+        if scenario.fidelity == "dynamic_network":
+            from droopdesign.simulate.phasor_dynamic import dynamic_outputs, run_dynamic_phasor
+
+            dm, t, states, status, message = run_dynamic_phasor(
+                config, system, scenario, self.solver, initial_state
+            )
+            return SimulationResult(
+                backend=f"phasor/{self.solver} (dynamic_network)",
+                status=status,
+                t_s=t,
+                outputs=dynamic_outputs(dm, states),
+                states=states,
+                message=message,
+            )
         grid = np.arange(0.0, scenario.t_end_s + 0.5 * scenario.dt_s, scenario.dt_s)
         x = equilibrium_state(op) if initial_state is None else np.asarray(initial_state, float)
         ts, xs, segs = [np.array([0.0])], [x[None, :]], [0]

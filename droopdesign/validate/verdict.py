@@ -21,6 +21,7 @@ from droopdesign.analysis import modal_analysis
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.errors import InputError
 from droopdesign.model import DroopSystem, OperatingPoint, operating_point, state_matrix
+from droopdesign.model.dynamic import build_dynamic_model
 from droopdesign.simulate import SimulationResult
 from droopdesign.simulate.phasor import segments
 from droopdesign.validate.pencil import matrix_pencil
@@ -70,6 +71,7 @@ class Verdict:
     identified_modes: list[dict[str, Any]]
     model_eigenvalues: list[complex]
     tolerances: Tolerances = field(default_factory=Tolerances)
+    model_level: str = "quasi_static"
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -84,6 +86,7 @@ class Verdict:
             "predicted_final": self.predicted,
             "simulated_final": self.final,
             "identified_modes": self.identified_modes,
+            "model_level": self.model_level,
             "model_eigenvalues": [{"re": z.real, "im": z.imag} for z in self.model_eigenvalues],
             "tolerances": asdict(self.tolerances),
         }
@@ -176,8 +179,17 @@ def validate_run(
             ],
             tol,
         )
+    # the model the run is judged against: the scenario's fidelity level where it applies
+    dynamic_level = scenario.fidelity == "dynamic_network" and all(
+        ev.kind in ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var") for ev in scenario.events
+    )
     try:
         new_sys, new_op = predicted_equilibrium(config, system, op, scenario)
+        if dynamic_level:
+            dm = build_dynamic_model(
+                config, new_sys, node_capacitance_f=config.model.node_capacitance_f
+            )
+            new_op = dm.op
     except InputError as exc:
         return _fail(result.status, [f"no equilibrium for the final set-points: {exc.rule}"], tol)
     inv = {n: i for i, n in enumerate(system.network.inverter_names)}
@@ -225,11 +237,22 @@ def validate_run(
         overshoot[name] = float(max(0.0, np.max((post - y_end) * direction)) / ref * 100)
 
     g = new_sys.gains
-    a = state_matrix(new_op.e, new_sys.network.y_reduced, g.kp, g.kv / new_sys.basis_scale, g.wf)
-    modes = modal_analysis(a, new_op.e, new_sys.network.inverter_names)
+    if dynamic_level:
+        modes = modal_analysis(
+            dm.state_matrix(),
+            new_op.e,
+            new_sys.network.inverter_names,
+            structural=dm.structural_vector(),
+            extra_states=dm.state_names[3 * new_sys.n :],
+        )
+    else:
+        a = state_matrix(
+            new_op.e, new_sys.network.y_reduced, g.kp, g.kv / new_sys.basis_scale, g.wf
+        )
+        modes = modal_analysis(a, new_op.e, new_sys.network.inverter_names)
     lam_a = np.asarray(modes.eigenvalues)[~np.asarray(modes.structural)]
-    identified = _identify(result, names, i_event, final, refs, floors, lam_a, tol)
     window_s = max(float(t[-1] - t_event), 1e-9)
+    identified = _identify(result, names, i_event, predicted, refs, floors, lam_a, tol, window_s)
     growing = [
         m
         for m in identified
@@ -261,6 +284,7 @@ def validate_run(
         identified_modes=identified,
         model_eigenvalues=[complex(z) for z in lam_a],
         tolerances=tol,
+        model_level="dynamic_network" if dynamic_level else "quasi_static",
     )
 
 
@@ -268,20 +292,23 @@ def _identify(
     result: SimulationResult,
     names: list[str],
     i_event: int,
-    final: dict[str, float],
+    predicted: dict[str, float],
     refs: dict[str, float],
     floors: dict[str, float],
     lam_a: np.ndarray,
     tol: Tolerances,
+    window_s: float,
 ) -> list[dict[str, Any]]:
-    """Matrix pencil on the post-event responses, each mode matched to the nearest λ of A."""
+    """Matrix pencil on the post-event responses about the predicted equilibrium, each mode
+    matched to the nearest λ of A. A pole slower than the window only fits an offset and is
+    never "well excited"."""
     t = result.t_s
     if t.size - i_event < 40:
         return []
     dt = float(t[i_event + 1] - t[i_event])
     stride = max(1, (t.size - i_event) // 600)
     start = i_event + 1
-    sig = np.array([result.outputs[n][start::stride] - final[n] for n in names])
+    sig = np.array([result.outputs[n][start::stride] - predicted[n] for n in names])
     ref = np.array([refs[n] for n in names])
     moving = np.max(np.abs(sig), axis=1) > tol.settle_band * ref + 10 * np.array(
         [floors[n] for n in names]
@@ -306,7 +333,7 @@ def _identify(
                 "nearest_re": float(lam_a[k].real),
                 "nearest_im": float(lam_a[k].imag),
                 "rel_error": float(abs(lam - lam_a[k]) / abs(lam_a[k])),
-                "well_excited": bool(energy >= tol.mode_energy),
+                "well_excited": bool(energy >= tol.mode_energy and abs(lam) >= 1.0 / window_s),
             }
         )
     return out

@@ -1,0 +1,190 @@
+"""The ``phasor`` backend at the ``dynamic_network`` fidelity: the nonlinear model of the
+dynamic A (R-L branch currents and node voltages as states, `droopdesign.model.dynamic`).
+
+In the frame rotating at the initial equilibrium frequency ω*, the branch equations
+L·di/dt = Δv − (R + j·ω*·L)·i are the exact dynamic-phasor form of the R-L circuit, so this
+model follows the three-phase EMT run (low-pass measurement) through transients and frequency
+changes. It starts at its own equilibrium (`DynamicModel.x0`). Set-point steps only: load steps
+and line trips change the state vector and are not supported at this level yet.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import casadi as ca
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from droopdesign.config import Config, SimulationSpec
+from droopdesign.errors import ConfigError
+from droopdesign.model import DroopSystem
+from droopdesign.model.dynamic import GROUND, DynamicModel, build_dynamic_model
+
+SETPOINT_EVENTS = ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var")
+
+
+def _realify(m: np.ndarray) -> np.ndarray:
+    out = np.zeros((2 * m.shape[0], 2 * m.shape[1]))
+    out[0::2, 0::2], out[0::2, 1::2] = m.real, -m.imag
+    out[1::2, 0::2], out[1::2, 1::2] = m.imag, m.real
+    return out
+
+
+def _z_map(dm: DynamicModel) -> np.ndarray:
+    """Real (2·(n + n_rl + k) × m) map from the state x to the interleaved complex z."""
+    n, m = dm.system.n, dm.x0.size
+    kz = np.zeros((m - n, m))
+    for i in range(n):
+        kz[2 * i, 3 * i + 1] = kz[2 * i + 1, 3 * i + 2] = 1.0
+    kz[2 * n :, 3 * n :] = np.eye(m - 3 * n)
+    return kz
+
+
+def casadi_dynamic_rhs(dm: DynamicModel) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """(x, p, dx/dt) of the dynamic model as casadi SX, p = [P0 (n); Q0 (n)]."""
+    n, m = dm.system.n, dm.x0.size
+    g, op = dm.system.gains, dm.op
+    kz = _z_map(dm)
+    f_real = ca.DM(_realify(dm.linear.f) @ kz)
+    h_real = ca.DM(_realify(dm.linear.h) @ kz)
+    x = ca.SX.sym("x", m)
+    par = ca.SX.sym("p", 2 * n)
+    cur = ca.mtimes(h_real, x)
+    i_d, i_q = cur[0::2], cur[1::2]
+    dw = x[0 : 3 * n : 3]
+    ed, eq = x[1 : 3 * n : 3], x[2 : 3 * n : 3]
+    p = ed * i_d + eq * i_q
+    q = eq * i_d - ed * i_q
+    mag = ca.sqrt(ed * ed + eq * eq)
+    wf, kp, kv = ca.DM(g.wf), ca.DM(g.kp), ca.DM(g.kv / dm.system.basis_scale)
+    ddw = -wf * (dw + ca.DM(op.omega_rad_s - op.omega0)) - kp * wf * (p - par[:n])
+    dmag = -wf * (mag - ca.DM(op.e0_ll_v)) - kv * wf * (q - par[n:])
+    ded = ed / mag * dmag - eq * dw
+    deq = eq / mag * dmag + ed * dw
+    inv = ca.reshape(ca.horzcat(ddw, ded, deq).T, 3 * n, 1)
+    return x, par, ca.vertcat(inv, ca.mtimes(f_real, x))
+
+
+def run_dynamic_phasor(
+    config: Config,
+    system: DroopSystem,
+    scenario: SimulationSpec,
+    solver: str,
+    initial_state: np.ndarray | None = None,
+) -> tuple[DynamicModel, np.ndarray, np.ndarray, str, str]:
+    """Integrate the dynamic-network model through the scenario's set-point steps.
+
+    Returns (model, t (N,), states (N, m), status, message).
+
+    Raises
+    ------
+    ConfigError
+        For an event this level cannot simulate yet (load step, line trip).
+    """
+    for k, ev in enumerate(scenario.events):
+        if ev.kind not in SETPOINT_EVENTS:
+            raise ConfigError(
+                f"simulation.events[{k}]",
+                f"{ev.kind} events are not supported by the phasor backend at fidelity "
+                "'dynamic_network' yet (use [simulation] fidelity = 'quasi_static' or backend 'emt')",
+            )
+    dm = build_dynamic_model(config, system, node_capacitance_f=config.model.node_capacitance_f)
+    names = system.network.inverter_names
+    p0, q0 = np.array(dm.op.p0_w), np.array(dm.op.q0_var)
+    grid = np.arange(0.0, scenario.t_end_s + 0.5 * scenario.dt_s, scenario.dt_s)
+    x = np.array(dm.x0 if initial_state is None else initial_state, float)
+    ts, xs = [np.array([0.0])], [x[None, :]]
+    times = sorted({e.t_s for e in scenario.events if e.t_s > 0} | {scenario.t_end_s})
+    t0, status, message = 0.0, "ok", ""
+    pending = list(scenario.events)
+    built = None
+    for t1 in times:
+        for ev in [e for e in pending if e.t_s <= t0]:
+            pending.remove(ev)
+            i = names.index(ev.target)
+            arr, base = (p0, dm.op.p0_w) if ev.kind.startswith("p_") else (q0, dm.op.q0_var)
+            arr[i] += ev.value * abs(base[i]) if ev.kind.endswith("_rel") else ev.value
+        tout = grid[(grid > t0 + 1e-12) & (grid <= t1 + 1e-12)]
+        if tout.size == 0 or tout[-1] < t1 - 1e-12:
+            tout = np.append(tout, t1)
+        try:
+            if solver == "cvodes":
+                if built is None:
+                    built = casadi_dynamic_rhs(dm)
+                xx, par, rhs = built
+                opts = {
+                    "abstol": scenario.atol,
+                    "reltol": scenario.rtol,
+                    "max_num_steps": 1_000_000,
+                }
+                f = ca.integrator(
+                    "phasor_dyn",
+                    "cvodes",
+                    {"x": xx, "p": par, "ode": rhs},
+                    0.0,
+                    list(tout - t0),
+                    opts,
+                )
+                xk = np.array(f(x0=x, p=np.concatenate([p0, q0]))["xf"].full()).T
+            else:
+                seg = replace(dm, op=replace(dm.op, p0_w=p0.copy(), q0_var=q0.copy()))
+                sol = solve_ivp(
+                    lambda _t, y, m=seg: m.rhs(y),
+                    (t0, t1),
+                    x,
+                    method="DOP853",
+                    t_eval=tout,
+                    rtol=scenario.rtol,
+                    atol=scenario.atol,
+                )
+                if sol.status != 0:
+                    raise RuntimeError(sol.message)
+                xk = sol.y.T
+        except RuntimeError as exc:
+            status, message = (
+                "failed",
+                f"{solver} failed in [{t0:g}, {t1:g}] s: {str(exc).splitlines()[0]}",
+            )
+            break
+        if not np.isfinite(xk).all():
+            status, message = "diverged", f"non-finite state after t = {t0:g} s"
+            break
+        ts.append(tout)
+        xs.append(xk)
+        x, t0 = xk[-1], t1
+    t = np.concatenate(ts)
+    states = np.concatenate(xs)
+    keep = np.isin(t, grid)
+    return dm, t[keep], states[keep], status, message
+
+
+def dynamic_outputs(dm: DynamicModel, states: np.ndarray) -> dict[str, np.ndarray]:
+    """Named outputs (as the quasi-static phasor backend's) from dynamic-model states."""
+    n = dm.system.n
+    kz = _z_map(dm)
+    zr = states @ kz.T
+    z = zr[:, 0::2] + 1j * zr[:, 1::2]  # (N, n + n_rl + k)
+    e = z[:, :n]
+    cur = z @ dm.linear.h.T
+    s = e * np.conj(cur)
+    out: dict[str, np.ndarray] = {}
+    for i, name in enumerate(dm.system.network.inverter_names):
+        out[f"{name}.f_hz"] = (states[:, 3 * i] + dm.op.omega_rad_s) / (2 * np.pi)
+        out[f"{name}.v_ll_v"] = np.abs(e[:, i])
+        out[f"{name}.p_w"] = s[:, i].real
+        out[f"{name}.q_var"] = s[:, i].imag
+    net = dm.network
+    v_bus = np.zeros((states.shape[0], len(net.bus_names)), complex)
+    v_bus[:, net.inverter_bus] = e
+    rl_index = {b.name: j for j, b in enumerate(net.rl)}
+    v_bus[:, net.node_bus] = z[:, n + len(net.rl) :]
+    for br in net.branches:
+        if not br.name.startswith("load@") or br.b != GROUND:
+            continue
+        v = v_bus[:, br.a]
+        i_load = z[:, n + rl_index[br.name]] if br.name in rl_index else v / br.r_ohm
+        s_load = v * np.conj(i_load)
+        out[f"{br.name}.p_w"] = s_load.real
+        out[f"{br.name}.q_var"] = s_load.imag
+    return out
