@@ -29,8 +29,13 @@ def _paper(case: str = "paper_case1", **droop) -> tuple:
 
 
 def _dynamic_doc(seed: int, mode: str) -> dict:
-    """A random network the dynamic level models: inductive loads, shunt B only away from inverters."""
-    doc = random_network_doc(np.random.default_rng([77, seed]), mode)
+    """A random network the dynamic level models: inductive loads, shunt B only away from inverters.
+
+    ``dispatch`` mode takes the dispatch from the droop power flow of the same network, so that
+    it has an exact solution.
+    """
+    doc = random_network_doc(np.random.default_rng([77, seed]), "droop")
+    doc["model"] = {"fidelity": "dynamic_network"}
     inv_buses = {i["bus"] for i in doc["inverters"]}
     for b in doc["buses"]:
         if "load" in b:
@@ -38,14 +43,14 @@ def _dynamic_doc(seed: int, mode: str) -> dict:
     for ln in doc["lines"]:
         if ln["from"] in inv_buses or ln["to"] in inv_buses:
             ln.pop("b_siemens", None)
-    if mode == "dispatch":  # recompute a feasible dispatch for the modified loads
-        doc = random_network_doc(np.random.default_rng([77, seed]), "droop")
-        for b in doc["buses"]:
-            if "load" in b:
-                b["load"]["q_var"] = abs(b["load"]["q_var"])
-        for ln in doc["lines"]:
-            if ln["from"] in inv_buses or ln["to"] in inv_buses:
-                ln.pop("b_siemens", None)
+    if mode == "dispatch":
+        from droopdesign.model import operating_point
+
+        op = operating_point(system_from_config(parse_config(to_toml(doc))))
+        doc["operating_point"] = {"mode": "dispatch"}
+        for k, inv in enumerate(doc["inverters"]):
+            inv.pop("e0_v"), inv.pop("f0_hz")
+            inv["p_w"], inv["q_var"] = float(op.p_w[k]), float(op.q_var[k])
     return doc
 
 

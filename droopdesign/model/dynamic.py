@@ -214,12 +214,22 @@ def linear_network(net: DynamicNetwork, omega: float) -> LinearNetwork:
     return LinearNetwork(f=f, h=h, n=n, n_rl=n_rl, n_node=k)
 
 
-def _realify(m: np.ndarray) -> np.ndarray:
+def realify(m: np.ndarray) -> np.ndarray:
     """The real (2p × 2q) matrix, interleaved (re, im), of a complex (p × q) matrix."""
     out = np.zeros((2 * m.shape[0], 2 * m.shape[1]))
     out[0::2, 0::2], out[0::2, 1::2] = m.real, -m.imag
     out[1::2, 0::2], out[1::2, 1::2] = m.imag, m.real
     return out
+
+
+def state_to_z(n: int, m: int) -> np.ndarray:
+    """Real map (2·(n + n_rl + k) × m) from the state x to z = (e, i_RL, v_node), interleaved
+    (re, im): the inverter voltages sit at [e_d, e_q] of each [Δω, e_d, e_q] block."""
+    kz = np.zeros((m - n, m))
+    for i in range(n):
+        kz[2 * i, 3 * i + 1] = kz[2 * i + 1, 3 * i + 2] = 1.0
+    kz[2 * n :, 3 * n :] = np.eye(m - 3 * n)
+    return kz
 
 
 @dataclass(frozen=True)
@@ -359,13 +369,9 @@ def build_dynamic_model(
     x0[1 : 3 * n : 3], x0[2 : 3 * n : 3] = op.e.real, op.e.imag
     x0[3 * n :: 2], x0[3 * n + 1 :: 2] = z0[n:].real, z0[n:].imag
 
-    # real maps from the state x to z (interleaved re, im)
-    kz = np.zeros((2 * (n + n_rl + k), m))
-    for i in range(n):
-        kz[2 * i, 3 * i + 1] = kz[2 * i + 1, 3 * i + 2] = 1.0
-    kz[2 * n :, 3 * n :] = np.eye(2 * (n_rl + k))
-    f_real = _realify(lin.f) @ kz  # network rows
-    h_real = _realify(lin.h) @ kz  # inverter currents (2n × m)
+    kz = state_to_z(n, m)
+    f_real = realify(lin.f) @ kz  # network rows
+    h_real = realify(lin.h) @ kz  # inverter currents (2n × m)
     cur = lin.h @ z0
     e = op.e
     jp = np.zeros((n, m))

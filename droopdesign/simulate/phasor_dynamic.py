@@ -19,26 +19,19 @@ from scipy.integrate import solve_ivp
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem
-from droopdesign.model.dynamic import GROUND, DynamicModel, build_dynamic_model
+from droopdesign.model.dynamic import (
+    GROUND,
+    DynamicModel,
+    build_dynamic_model,
+    realify,
+    state_to_z,
+)
 
 SETPOINT_EVENTS = ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var")
 
 
-def _realify(m: np.ndarray) -> np.ndarray:
-    out = np.zeros((2 * m.shape[0], 2 * m.shape[1]))
-    out[0::2, 0::2], out[0::2, 1::2] = m.real, -m.imag
-    out[1::2, 0::2], out[1::2, 1::2] = m.imag, m.real
-    return out
-
-
 def _z_map(dm: DynamicModel) -> np.ndarray:
-    """Real (2·(n + n_rl + k) × m) map from the state x to the interleaved complex z."""
-    n, m = dm.system.n, dm.x0.size
-    kz = np.zeros((m - n, m))
-    for i in range(n):
-        kz[2 * i, 3 * i + 1] = kz[2 * i + 1, 3 * i + 2] = 1.0
-    kz[2 * n :, 3 * n :] = np.eye(m - 3 * n)
-    return kz
+    return state_to_z(dm.system.n, dm.x0.size)
 
 
 def casadi_dynamic_rhs(dm: DynamicModel) -> tuple[ca.SX, ca.SX, ca.SX]:
@@ -46,8 +39,8 @@ def casadi_dynamic_rhs(dm: DynamicModel) -> tuple[ca.SX, ca.SX, ca.SX]:
     n, m = dm.system.n, dm.x0.size
     g, op = dm.system.gains, dm.op
     kz = _z_map(dm)
-    f_real = ca.DM(_realify(dm.linear.f) @ kz)
-    h_real = ca.DM(_realify(dm.linear.h) @ kz)
+    f_real = ca.DM(realify(dm.linear.f) @ kz)
+    h_real = ca.DM(realify(dm.linear.h) @ kz)
     x = ca.SX.sym("x", m)
     par = ca.SX.sym("p", 2 * n)
     cur = ca.mtimes(h_real, x)
