@@ -286,3 +286,56 @@ def test_simulate_without_scenario_is_bad_input(tmp_path):
     r = run_cli("simulate", str(cfg), "--out", str(tmp_path / "out"))
     assert r.returncode == 2
     assert "simulation: required table [simulation] is missing" in r.stderr
+
+
+def test_trip_that_floats_a_bus_names_the_event(tmp_path):
+    text = """
+[system]
+frequency_hz = 60.0
+voltage_v = 480.0
+[model]
+fidelity = "quasi_static"
+[droop]
+kp = 0.0005
+kv = 0.0005
+wf = 75.4
+[[buses]]
+name = "a"
+load = { p_w = 5000.0, q_var = 1000.0 }
+[[buses]]
+name = "b"
+load = { p_w = 5000.0, q_var = 1000.0 }
+[[buses]]
+name = "c"
+[[lines]]
+from = "a"
+to = "b"
+r_ohm = 0.5
+x_ohm = 1.0
+[[lines]]
+from = "b"
+to = "c"
+r_ohm = 0.5
+x_ohm = 1.0
+[[inverters]]
+name = "A"
+bus = "a"
+p_w = 5000.0
+q_var = 1000.0
+[[inverters]]
+name = "B"
+bus = "b"
+p_w = 5000.0
+q_var = 1000.0
+[simulation]
+t_end_s = 0.2
+[[simulation.events]]
+t_s = 0.1
+trip = true
+line = "b-c"
+"""
+    cfg = tmp_path / "float.toml"
+    cfg.write_text(text)
+    r = run_cli("simulate", str(cfg), "--out", str(tmp_path / "out"))
+    assert r.returncode == 2, r.stderr
+    assert "simulation.events[0]: after this event the network cannot be reduced" in r.stderr

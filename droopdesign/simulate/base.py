@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Protocol
 
 import numpy as np
 
+from droopdesign._arrays import frozen
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
@@ -39,9 +41,16 @@ class SimulationResult:
     backend: str
     status: str
     t_s: np.ndarray
-    outputs: dict[str, np.ndarray]
+    outputs: Mapping[str, np.ndarray]
     states: np.ndarray
     message: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "t_s", frozen(self.t_s))
+        object.__setattr__(self, "states", frozen(self.states))
+        object.__setattr__(
+            self, "outputs", MappingProxyType({k: frozen(v) for k, v in self.outputs.items()})
+        )
 
 
 class Simulator(Protocol):

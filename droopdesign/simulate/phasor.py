@@ -17,6 +17,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from droopdesign.config import Config, SimulationSpec
+from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint, equilibrium_state, injections, phasor_rhs
 from droopdesign.network import Network, build_network
 from droopdesign.simulate.base import SimulationResult
@@ -51,7 +52,9 @@ def segments(
     pending = list(scenario.events)
     for t_next in [*times, scenario.t_end_s]:
         changed = False
+        last = None
         for ev in [e for e in pending if e.t_s <= t]:
+            last = scenario.events.index(ev)
             pending.remove(ev)
             if ev.kind in ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var"):
                 i = names.index(ev.target)
@@ -65,7 +68,13 @@ def segments(
                 tripped.add(ev.target)
                 changed = True
         if changed:
-            net = build_network(config, load_scale=scale, tripped=tripped)
+            try:
+                net = build_network(config, load_scale=scale, tripped=tripped)
+            except ConfigError as exc:
+                raise ConfigError(
+                    f"simulation.events[{last}]",
+                    f"after this event the network cannot be reduced: {exc.rule}",
+                ) from None
         out.append(Segment(t, t_next, p0.copy(), q0.copy(), net))
         t = t_next
     return out
