@@ -296,3 +296,47 @@ def test_compare_levels_switch():
     doc["model"] = {"fidelity": "dynamic_network", "compare_levels": False}
     with pytest.raises(ConfigError, match="model.compare_levels"):
         parse_config(to_toml(doc))
+
+
+@pytest.mark.parametrize("backend", ["phasor", "emt"])
+def test_verdict_on_network_with_load_only_buses(backend):
+    """Both backends are judged against the matching equilibrium (node capacitance or none)."""
+    from droopdesign.model import operating_point
+    from droopdesign.validate import validate_run
+
+    doc = _dynamic_doc(3, "dispatch")
+    assert any(b["name"] not in {i["bus"] for i in doc["inverters"]} for b in doc["buses"])
+    cfg = parse_config(to_toml(doc))
+    system = system_from_config(cfg)
+    op = operating_point(system)
+    sc = SimulationSpec(
+        backend=backend,
+        fidelity="dynamic_network",
+        t_end_s=0.6,
+        dt_s=5e-4,
+        rtol=1e-9,
+        atol=1e-7,
+        events=(EventSpec(0.1, "p_step_rel", "G0", 0.1),),
+    )
+    res = get_simulator(backend, "cvodes").run(cfg, system, op, sc)
+    v = validate_run(cfg, system, op, sc, res)
+    assert v.model_level == "dynamic_network"
+    assert v.passed, v.reasons
+    assert max(v.equilibrium_error.values()) < 1e-3
+
+
+def test_trust_verdict_sees_a_slow_network_mode():
+    """One inverter feeding a purely inductive load through a resistor: a barely damped network
+    mode that the quasi-static model cannot have."""
+    from droopdesign.pipeline import run_analysis
+
+    doc = {
+        "system": {"name": "one", "frequency_hz": 60.0, "voltage_v": 480.0},
+        "droop": {"kp": 5e-4, "kv": 5e-4, "wf": 75.4},
+        "operating_point": {"mode": "droop"},
+        "buses": [{"name": "a"}, {"name": "b", "load": {"p_w": 0.0, "q_var": 5000.0}}],
+        "lines": [{"from": "a", "to": "b", "r_ohm": 0.05, "x_ohm": 0.0}],
+        "inverters": [{"name": "G", "bus": "a", "p_w": 0.0, "q_var": 5000.0}],
+    }
+    an = run_analysis(parse_config(to_toml(doc)))
+    assert an.trust.trusted is False and "network mode" in an.trust.reason

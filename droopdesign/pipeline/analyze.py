@@ -159,11 +159,33 @@ def _least_damped(modes: Modes) -> complex:
 
 
 def trust_verdict(qs: Modes, dyn: Modes, threshold: float) -> Trust:
-    """Compare the least-damped droop/voltage modes of the two levels."""
+    """Compare the least-damped droop/voltage modes of the two levels.
+
+    Not trusted either when the dynamic level's least-damped mode of all (a network mode the
+    droop states barely take part in, which the quasi-static model cannot have) decays slower
+    than the quasi-static margin by more than the threshold.
+    """
     z_qs, d_qs = qs.margins()
     z_dy, d_dy = dyn.margins()
     rel = abs(d_qs - d_dy) / max(abs(d_dy), 1e-12)
-    if (d_qs > 0) != (d_dy > 0):
+    d_all = dyn.decay_rate
+    if not (np.isfinite(d_qs) and np.isfinite(d_dy)):
+        trusted, reason = None, "no droop/voltage mode to compare"
+    elif d_all < (1.0 - threshold) * d_qs and d_all < d_dy:
+        k = int(
+            np.argmax(
+                np.where(np.asarray(dyn.structural), -np.inf, np.asarray(dyn.eigenvalues).real)
+            )
+        )
+        lam = complex(dyn.eigenvalues[k])
+        trusted, reason = (
+            False,
+            (
+                f"the dynamic network has a slower {dyn.labels[k]} mode {lam.real:.3g} ± "
+                f"{abs(lam.imag):.3g}j 1/s than the quasi-static margin {d_qs:.3g} 1/s"
+            ),
+        )
+    elif (d_qs > 0) != (d_dy > 0):
         trusted, reason = (
             False,
             (

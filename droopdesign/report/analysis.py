@@ -15,6 +15,11 @@ def _c(z: complex) -> dict[str, float]:
     return {"re": float(z.real), "im": float(z.imag)}
 
 
+def _op(an: Analysis):
+    """The operating point of the configured level (each level has its exact equilibrium)."""
+    return an.dynamic.model.op if an.fidelity == "dynamic_network" else an.op
+
+
 def _eigen_list(m: Modes) -> list[dict[str, Any]]:
     return [
         {
@@ -54,7 +59,7 @@ def analysis_dict(an: Analysis) -> dict[str, Any]:
     |Im λ|/2π), ``natural_freq_hz``, ``structural``, ``dominant_states``), ``states``,
     ``operating_point``, ``margins``, ``participation``, ``sensitivities``, ``a_matrix``.
     """
-    m, op, sysm = an.primary_modes, an.op, an.system
+    m, op, sysm = an.primary_modes, _op(an), an.system
     names = sysm.network.inverter_names
     eig = _eigen_list(m)
     inverters = []
@@ -173,7 +178,7 @@ def _table(header: list[str], rows: list[list[str]], markdown: bool) -> str:
 
 
 def _op_rows(an: Analysis) -> list[list[str]]:
-    op = an.op
+    op = _op(an)
     return [
         [
             name,
@@ -216,7 +221,7 @@ def _trust_lines(an: Analysis) -> list[str]:
 def analysis_text(an: Analysis) -> str:
     """A readable report: operating point, eigenvalue table (like the paper's Table II, at the
     configured fidelity level), margins, and the fidelity check."""
-    op = an.op
+    op = _op(an)
     m = an.primary_modes
     z_dv, d_dv = m.margins()
     head = (
@@ -241,7 +246,7 @@ def analysis_markdown(an: Analysis) -> str:
     m = an.primary_modes
     names = an.system.network.inverter_names
     sens = an.primary_sensitivities
-    op = an.op
+    op = _op(an)
     out = (
         f"# Analysis: {an.config.system.name}\n\n"
         f"Config `{an.config.source}`; droopdesign {__version__}; model `{an.fidelity}`; "

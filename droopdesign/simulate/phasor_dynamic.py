@@ -26,8 +26,11 @@ from droopdesign.model.dynamic import (
     realify,
     state_to_z,
 )
+from droopdesign.simulate.phasor import DIVERGENCE_PU
 
 SETPOINT_EVENTS = ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var")
+#: Spectral radius of A (1/s) above which the scipy path uses an implicit method.
+STIFF_RAD_S = 2e4
 
 
 def _z_map(dm: DynamicModel) -> np.ndarray:
@@ -92,6 +95,11 @@ def run_dynamic_phasor(
     t0, status, message = 0.0, "ok", ""
     pending = list(scenario.events)
     built = None
+    # an explicit method for non-stiff networks; load-only buses with small node capacitance
+    # make the network stiff (fast node-branch modes), for which scipy gets Radau
+    radius = float(np.max(np.abs(np.linalg.eigvals(dm.state_matrix()))))
+    method = "DOP853" if radius < STIFF_RAD_S else "Radau"
+    v_max = DIVERGENCE_PU * system.network.voltage_v
     for t1 in times:
         for ev in [e for e in pending if e.t_s <= t0]:
             pending.remove(ev)
@@ -126,7 +134,7 @@ def run_dynamic_phasor(
                     lambda _t, y, m=seg: m.rhs(y),
                     (t0, t1),
                     x,
-                    method="DOP853",
+                    method=method,
                     t_eval=tout,
                     rtol=scenario.rtol,
                     atol=scenario.atol,
@@ -140,8 +148,16 @@ def run_dynamic_phasor(
                 f"{solver} failed in [{t0:g}, {t1:g}] s: {str(exc).splitlines()[0]}",
             )
             break
-        if not np.isfinite(xk).all():
-            status, message = "diverged", f"non-finite state after t = {t0:g} s"
+        mag = np.abs(xk[:, 1 : 3 * system.n : 3] + 1j * xk[:, 2 : 3 * system.n : 3])
+        bad = ~np.isfinite(xk).all(axis=1) | (mag.max(axis=1) > v_max)
+        if bad.any():
+            j = int(np.argmax(bad))
+            ts.append(tout[:j])
+            xs.append(xk[:j])
+            status, message = (
+                "diverged",
+                f"voltage left {DIVERGENCE_PU:g} pu at t = {tout[j]:.4g} s",
+            )
             break
         ts.append(tout)
         xs.append(xk)

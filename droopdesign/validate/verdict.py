@@ -21,7 +21,11 @@ from droopdesign.analysis import modal_analysis
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.errors import InputError
 from droopdesign.model import DroopSystem, OperatingPoint, operating_point, state_matrix
-from droopdesign.model.dynamic import build_dynamic_model
+from droopdesign.model.dynamic import (
+    build_dynamic_model,
+    dynamic_network,
+    dynamic_operating_point,
+)
 from droopdesign.simulate import SimulationResult
 from droopdesign.simulate.phasor import segments
 from droopdesign.validate.pencil import matrix_pencil
@@ -184,12 +188,22 @@ def validate_run(
         ev.kind in ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var") for ev in scenario.events
     )
     try:
-        new_sys, new_op = predicted_equilibrium(config, system, op, scenario)
+        if dynamic_level and "(dynamic_network)" in result.backend:
+            # the dynamic phasor run starts at its own equilibrium (with the node capacitances):
+            # its set-points are the base of the steps, and the same network predicts the end
+            c_node = config.model.node_capacitance_f
+            base = build_dynamic_model(config, system, node_capacitance_f=c_node).op
+        else:
+            # EMT (or quasi-static) runs start at `op`; EMT has no fictitious node capacitance
+            c_node, base = 0.0, op
+        new_sys, new_op = predicted_equilibrium(config, system, base, scenario)
         if dynamic_level:
+            new_op = dynamic_operating_point(
+                new_sys, dynamic_network(config, node_capacitance_f=c_node)
+            )[1]
             dm = build_dynamic_model(
                 config, new_sys, node_capacitance_f=config.model.node_capacitance_f
             )
-            new_op = dm.op
     except InputError as exc:
         return _fail(result.status, [f"no equilibrium for the final set-points: {exc.rule}"], tol)
     inv = {n: i for i, n in enumerate(system.network.inverter_names)}
@@ -240,7 +254,7 @@ def validate_run(
     if dynamic_level:
         modes = modal_analysis(
             dm.state_matrix(),
-            new_op.e,
+            dm.op.e,
             new_sys.network.inverter_names,
             structural=dm.structural_vector(),
             extra_states=dm.state_names[3 * new_sys.n :],
@@ -316,12 +330,10 @@ def _identify(
     sig, ref = sig[moving], ref[moving]  # an output that barely moves carries only solver noise
     if sig.size == 0:
         return []
-    ident = matrix_pencil(
-        sig,
-        dt * stride,
-        order=min(lam_a.size, sig.shape[1] // 4),
-        scales=ref * np.sqrt(sig.shape[1]),
-    )
+    # model order: the modes of A that the sampling resolves (below a quarter of the sample rate)
+    resolvable = int(np.sum(np.abs(lam_a) < 0.25 * np.pi / (dt * stride)))
+    order = max(2, min(resolvable, sig.shape[1] // 4))
+    ident = matrix_pencil(sig, dt * stride, order=order, scales=ref * np.sqrt(sig.shape[1]))
     out = []
     for lam, energy in zip(ident.eigenvalues, ident.energy, strict=True):
         k = int(np.argmin(np.abs(lam_a - lam)))
