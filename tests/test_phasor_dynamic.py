@@ -95,3 +95,33 @@ def test_network_events_not_supported_yet(paper):
     )
     with pytest.raises(ConfigError, match=r"simulation.events\[0\]"):
         get_simulator("phasor", "cvodes").run(cfg, system, op, sc)
+
+
+def test_cvodes_and_scipy_agree_on_a_stiff_network():
+    """Load-only buses with small node capacitance make the dynamic network stiff (scipy: Radau)."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from netgen import to_toml
+    from test_dynamic import _dynamic_doc
+
+    from droopdesign.config import parse_config
+
+    cfg = parse_config(to_toml(_dynamic_doc(3, "dispatch")))
+    system = system_from_config(cfg)
+    op = operating_point(system)
+    sc = SimulationSpec(
+        fidelity="dynamic_network",
+        t_end_s=0.3,
+        dt_s=1e-3,
+        rtol=1e-10,
+        atol=1e-9,
+        events=(EventSpec(0.05, "p_step_rel", "G0", 0.1),),
+    )
+    a = get_simulator("phasor", "cvodes").run(cfg, system, op, sc)
+    b = get_simulator("phasor", "scipy").run(cfg, system, op, sc)
+    assert a.status == b.status == "ok"
+    for name in a.outputs:
+        if name.endswith(("p_w", "q_var", "v_ll_v")) and not name.startswith("load"):
+            span = np.ptp(b.outputs[name])
+            assert np.max(np.abs(a.outputs[name] - b.outputs[name])) <= 1e-4 * span, name
