@@ -28,24 +28,27 @@ def main() -> None:
     cfg = load_config("configs/paper_case1.toml")
     system = system_from_config(cfg)
     op = operating_point(system)
-    runs = [
-        ("phasor", "scipy", "lowpass"),
-        ("phasor", "cvodes", "lowpass"),
-        ("emt", "cvodes", "lowpass"),
-        ("emt", "cvodes", "epll"),
-        ("emt", "scipy", "lowpass"),
+    runs = [  # (backend, solver, measurement, phasor fidelity)
+        ("phasor", "scipy", "lowpass", "quasi_static"),
+        ("phasor", "cvodes", "lowpass", "quasi_static"),
+        ("phasor", "scipy", "lowpass", "dynamic_network"),
+        ("phasor", "cvodes", "lowpass", "dynamic_network"),
+        ("emt", "cvodes", "lowpass", "dynamic_network"),
+        ("emt", "cvodes", "epll", "dynamic_network"),
+        ("emt", "scipy", "lowpass", "dynamic_network"),
     ]
     for rtol, atol in ((1e-6, 1e-6), (1e-8, 1e-6), (1e-10, 1e-8)):
         print(
             f"\npaper case I, 1 s, steps at 0.5 s, rtol {rtol:g}, atol {atol:g}, output every 0.1 ms"
         )
         base = None
-        for backend, solver, meas in runs:
+        for backend, solver, meas, fid in runs:
             sc = dataclasses.replace(
                 cfg.simulation,
                 backend=backend,
                 solver=solver,
                 measurement=meas,
+                fidelity=fid,
                 rtol=rtol,
                 atol=atol,
             )
@@ -60,7 +63,8 @@ def main() -> None:
             )
             base = base or t
             print(
-                f"  {backend}/{solver:6s} ({meas:7s}): {t:8.3f} s   {t / base:7.3f}x scipy phasor   status {res.status}"
+                f"  {backend}/{solver:6s} ({meas:7s}, {fid:15s}): {t:8.3f} s   "
+                f"{t / base:7.3f}x quasi-static scipy phasor   status {res.status}"
             )
 
 

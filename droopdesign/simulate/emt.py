@@ -91,7 +91,7 @@ from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
 from droopdesign.simulate.base import SimulationResult
 from droopdesign.simulate.epll import EpllGains, epll_rhs
-from droopdesign.simulate.phasor import DIVERGENCE_PU, Segment, segments
+from droopdesign.simulate.phasor import DIVERGENCE_PU, Segment, segment_times, segments
 
 SQ23 = math.sqrt(2.0 / 3.0)
 SQ3 = math.sqrt(3.0)
@@ -594,9 +594,7 @@ class EmtSimulator:
         status, message = "ok", ""
         for k, (seg, net) in enumerate(zip(segs, nets, strict=True)):
             x = _reinit(mdl, net, x)
-            tout = grid[(grid > seg.t0 + 1e-12) & (grid <= seg.t1 + 1e-12)]
-            if tout.size == 0 or tout[-1] < seg.t1 - 1e-12:
-                tout = np.append(tout, seg.t1)
+            tout = segment_times(grid, seg.t0, seg.t1)
             xk, err = self._integrate(mdl, net, seg, x, tout, scenario)
             bad = _bad_rows(mdl, xk, system.network.voltage_v, w_nom)
             if bad.any() or err:

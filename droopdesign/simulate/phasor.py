@@ -80,6 +80,14 @@ def segments(
     return out
 
 
+def segment_times(grid: np.ndarray, t0: float, t1: float) -> np.ndarray:
+    """The output times in (t0, t1], ending exactly on t1 (an event time need not be on the grid)."""
+    tout = grid[(grid > t0 + 1e-12) & (grid <= t1 + 1e-12)]
+    if tout.size == 0 or tout[-1] < t1 - 1e-12:
+        tout = np.append(tout, t1)
+    return tout
+
+
 def _casadi_rhs(
     system: DroopSystem, op: OperatingPoint, y: np.ndarray
 ) -> tuple[ca.SX, ca.SX, ca.SX]:
@@ -103,7 +111,7 @@ def _casadi_rhs(
     return x, par, rhs
 
 
-def _call_integrator(f: ca.Function, x0: np.ndarray, p: np.ndarray, n_out: int) -> np.ndarray:
+def call_integrator(f: ca.Function, x0: np.ndarray, p: np.ndarray, n_out: int) -> np.ndarray:
     """Evaluate a casadi integrator into numpy memory (no DM conversion): shape (n_out, n_x).
 
     Raises
@@ -167,9 +175,7 @@ class PhasorSimulator:
         segs_list = segments(config, system, op, scenario)
         cache: dict = {}  # casadi integrators of this run, by (network, relative output grid)
         for k, seg in enumerate(segs_list):
-            tout = grid[(grid > seg.t0 + 1e-12) & (grid <= seg.t1 + 1e-12)]
-            if tout.size == 0 or tout[-1] < seg.t1 - 1e-12:
-                tout = np.append(tout, seg.t1)  # land exactly on the event time
+            tout = segment_times(grid, seg.t0, seg.t1)
             try:
                 xk = self._integrate(system, op, seg, x, tout, scenario, cache)
             except RuntimeError as exc:
@@ -236,7 +242,7 @@ class PhasorSimulator:
                     "phasor", "cvodes", {"x": x, "p": par, "ode": rhs}, 0.0, list(rel), opts
                 )
                 cache[key] = f
-            return _call_integrator(f, x0, np.concatenate([seg.p0_w, seg.q0_var]), rel.size)
+            return call_integrator(f, x0, np.concatenate([seg.p0_w, seg.q0_var]), rel.size)
         s = replace(system, network=seg.network)
         o = replace(op, p0_w=seg.p0_w, q0_var=seg.q0_var)
         sol = solve_ivp(

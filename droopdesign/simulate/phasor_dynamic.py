@@ -26,7 +26,12 @@ from droopdesign.model.dynamic import (
     realify,
     state_to_z,
 )
-from droopdesign.simulate.phasor import DIVERGENCE_PU
+from droopdesign.simulate.phasor import (
+    DIVERGENCE_PU,
+    call_integrator,
+    segment_times,
+    segments,
+)
 
 SETPOINT_EVENTS = ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var")
 #: Spectral radius of A (1/s) above which the scipy path uses an implicit method.
@@ -86,52 +91,46 @@ def run_dynamic_phasor(
                 "'dynamic_network' yet (use [simulation] fidelity = 'quasi_static' or backend 'emt')",
             )
     dm = build_dynamic_model(config, system, node_capacitance_f=config.model.node_capacitance_f)
-    names = system.network.inverter_names
-    p0, q0 = np.array(dm.op.p0_w), np.array(dm.op.q0_var)
     grid = np.arange(0.0, scenario.t_end_s + 0.5 * scenario.dt_s, scenario.dt_s)
     x = np.array(dm.x0 if initial_state is None else initial_state, float)
     ts, xs = [np.array([0.0])], [x[None, :]]
-    times = sorted({e.t_s for e in scenario.events if e.t_s > 0} | {scenario.t_end_s})
-    t0, status, message = 0.0, "ok", ""
-    pending = list(scenario.events)
-    built = None
+    status, message = "ok", ""
+    cache: dict = {}  # casadi integrators of this run, by relative output grid
     # an explicit method for non-stiff networks; load-only buses with small node capacitance
     # make the network stiff (fast node-branch modes), for which scipy gets Radau
     radius = float(np.max(np.abs(np.linalg.eigvals(dm.state_matrix()))))
     method = "DOP853" if radius < STIFF_RAD_S else "Radau"
     v_max = DIVERGENCE_PU * system.network.voltage_v
-    for t1 in times:
-        for ev in [e for e in pending if e.t_s <= t0]:
-            pending.remove(ev)
-            i = names.index(ev.target)
-            arr, base = (p0, dm.op.p0_w) if ev.kind.startswith("p_") else (q0, dm.op.q0_var)
-            arr[i] += ev.value * abs(base[i]) if ev.kind.endswith("_rel") else ev.value
-        tout = grid[(grid > t0 + 1e-12) & (grid <= t1 + 1e-12)]
-        if tout.size == 0 or tout[-1] < t1 - 1e-12:
-            tout = np.append(tout, t1)
+    # set-point steps only, so the segments' networks are never rebuilt; the steps are taken
+    # relative to this level's own equilibrium set-points
+    for seg in segments(config, system, dm.op, scenario):
+        t0, t1 = seg.t0, seg.t1
+        tout = segment_times(grid, t0, t1)
         try:
             if solver == "cvodes":
-                if built is None:
-                    built = casadi_dynamic_rhs(dm)
-                xx, par, rhs = built
-                opts = {
-                    "abstol": scenario.atol,
-                    "reltol": scenario.rtol,
-                    "max_num_steps": 1_000_000,
-                }
-                f = ca.integrator(
-                    "phasor_dyn",
-                    "cvodes",
-                    {"x": xx, "p": par, "ode": rhs},
-                    0.0,
-                    list(tout - t0),
-                    opts,
-                )
-                xk = np.array(f(x0=x, p=np.concatenate([p0, q0]))["xf"].full()).T
+                rel = np.round(tout - t0, 12)
+                f = cache.get(rel.tobytes())
+                if f is None:
+                    xx, par, rhs = casadi_dynamic_rhs(dm)
+                    opts = {
+                        "abstol": scenario.atol,
+                        "reltol": scenario.rtol,
+                        "max_num_steps": 1_000_000,
+                    }
+                    f = ca.integrator(
+                        "phasor_dyn",
+                        "cvodes",
+                        {"x": xx, "p": par, "ode": rhs},
+                        0.0,
+                        list(rel),
+                        opts,
+                    )
+                    cache[rel.tobytes()] = f
+                xk = call_integrator(f, x, np.concatenate([seg.p0_w, seg.q0_var]), rel.size)
             else:
-                seg = replace(dm, op=replace(dm.op, p0_w=p0.copy(), q0_var=q0.copy()))
+                model = replace(dm, op=replace(dm.op, p0_w=seg.p0_w, q0_var=seg.q0_var))
                 sol = solve_ivp(
-                    lambda _t, y, m=seg: m.rhs(y),
+                    lambda _t, y, m=model: m.rhs(y),
                     (t0, t1),
                     x,
                     method=method,
@@ -161,7 +160,7 @@ def run_dynamic_phasor(
             break
         ts.append(tout)
         xs.append(xk)
-        x, t0 = xk[-1], t1
+        x = xk[-1]
     t = np.concatenate(ts)
     states = np.concatenate(xs)
     keep = np.isin(t, grid)
