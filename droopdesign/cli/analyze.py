@@ -1,0 +1,41 @@
+"""``droopdesign analyze CONFIG``: operating point, A, eigenvalues, participation, sensitivities."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the ``analyze`` command."""
+    a = sub.add_parser(
+        "analyze",
+        help="operating point, state matrix, eigenvalues, damping, participation, sensitivities",
+    )
+    a.add_argument("config", help="TOML config file")
+    a.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    a.add_argument(
+        "--out",
+        metavar="DIR",
+        help="folder for analysis.json and analysis.md (default results/<config name>/)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``analyze``; returns the exit code."""
+    from droopdesign.pipeline import analyze_file
+    from droopdesign.report import analysis_dict, analysis_markdown, analysis_text, dumps
+    from droopdesign.report.files import write_atomic
+
+    an = analyze_file(args.config)
+    out = Path(args.out) if args.out else Path("results") / Path(args.config).stem
+    data = dumps(analysis_dict(an))
+    write_atomic(out / "analysis.json", data)
+    write_atomic(out / "analysis.md", analysis_markdown(an))
+    if args.json:
+        sys.stdout.write(data)
+    else:
+        sys.stdout.write(analysis_text(an))
+        sys.stdout.write(f"\nwrote {out / 'analysis.json'} and {out / 'analysis.md'}\n")
+    return 0
