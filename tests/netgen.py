@@ -15,6 +15,10 @@ def _toml_value(v: object) -> str:
         return f'"{v}"'
     if isinstance(v, dict):
         return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, int):
+        return repr(v)
     return repr(float(v))
 
 
@@ -22,7 +26,7 @@ def _table(path: str, body: dict, array: bool) -> list[str]:
     out = [f"[[{path}]]" if array else f"[{path}]"]
     subtables = []
     for k, x in body.items():
-        if isinstance(x, list):
+        if isinstance(x, list) and x and all(isinstance(i, dict) for i in x):
             subtables += [line for item in x for line in _table(f"{path}.{k}", item, True)]
         else:
             out.append(f"{k} = {_toml_value(x)}")
@@ -33,7 +37,7 @@ def to_toml(doc: dict) -> str:
     """Serialize the subset of TOML the configs use (tables, arrays of tables, inline tables)."""
     out = []
     for key, val in doc.items():
-        if isinstance(val, list):
+        if isinstance(val, list) and all(isinstance(i, dict) for i in val):
             for item in val:
                 out += _table(key, item, True)
         else:

@@ -93,6 +93,10 @@ class TableReader:
             raise self._missing(name)
         return default
 
+    def value(self, name: str, default: Any = _MISSING) -> Any:
+        """The raw value of `name` (marks it as allowed); for keys of more than one type."""
+        return self._get(name, default)
+
     def expect(self, names: Sequence[str]) -> None:
         """Declare the allowed keys up front and reject any other key now."""
         self._allowed.extend(names)

@@ -17,10 +17,12 @@ from droopdesign.model.state_matrix import (
     structural_vector,
 )
 from droopdesign.model.system import DroopSystem, Gains, system_from_config
+from droopdesign.model.uncertainty import droop_equivalent, perturbed
 
 __all__ = [
     "AffineStateMatrix",
     "combine_parts",
+    "droop_equivalent",
     "DroopBatch",
     "DroopSystem",
     "Gains",
@@ -28,6 +30,7 @@ __all__ = [
     "equilibrium_state",
     "injections",
     "operating_point",
+    "perturbed",
     "phasor_rhs",
     "polar_jacobian",
     "solve_droop_batch",

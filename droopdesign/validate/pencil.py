@@ -71,7 +71,8 @@ def matrix_pencil(
     rows = n - pencil
     idx = np.arange(rows)[:, None] + np.arange(pencil + 1)[None, :]
     hankel = np.vstack([s[idx] for s in yn])
-    _, sv, vh = np.linalg.svd(hankel, full_matrices=False)
+    # the SVD of the tall Hankel matrix through its R factor: same σ and right vectors, cheaper
+    _, sv, vh = np.linalg.svd(np.linalg.qr(hankel, mode="r"), full_matrices=False)
     sv_rel = sv / sv[0]
     m = int(np.sum(sv_rel > rel_tol)) if order is None else int(order)
     m = max(1, min(m, pencil))

@@ -1,0 +1,47 @@
+"""``droopdesign design CONFIG``: gains from the [design] table, re-checked and validated."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+#: Exit code of a design run that finished but did not produce a validated design
+#: (infeasible specification, a failed check, unstable on the dynamic level, failed validation).
+EXIT_NOT_DESIGNED = 3
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the ``design`` command."""
+    d = sub.add_parser(
+        "design",
+        help="design the gains of the [design] table, re-check them and validate by simulation",
+    )
+    d.add_argument("config", help="TOML config file with a [design] table")
+    d.add_argument("--json", action="store_true", help="print the design record as JSON")
+    d.add_argument(
+        "--out",
+        metavar="DIR",
+        help="folder for design.json, figures and validation runs "
+        "(default results/<config name>/design/)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``design``; exit 0 for a validated design, 3 when none was found (see the record)."""
+    from droopdesign.config import load_config
+    from droopdesign.pipeline.design import run_design
+    from droopdesign.report.design import design_dict, design_text, write_design
+    from droopdesign.report.files import dumps
+
+    out = Path(args.out) if args.out else Path("results") / Path(args.config).stem / "design"
+    config = load_config(args.config)
+    out.mkdir(parents=True, exist_ok=True)
+    result = run_design(config, workdir=out)
+    paths = write_design(result, out)
+    if args.json:
+        sys.stdout.write(dumps(design_dict(result)))
+    else:
+        sys.stdout.write(design_text(result))
+        sys.stdout.write(f"wrote {len(paths)} files to {out}/\n")
+    return 0 if result.passed else EXIT_NOT_DESIGNED

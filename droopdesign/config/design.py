@@ -1,0 +1,351 @@
+"""The ``[design]`` table: design variables, droop specifications, objective, method (SPEC §5).
+
+A gain is either fixed (a number: the droop slope an engineer must deliver) or a band
+``[lo, hi]`` to design within; ``per_inverter`` names the gains that may differ between
+inverters (the others are shared). With ``inverters[].rating_va`` given, the droop slopes can be
+stated as specifications instead of gains: ``frequency_droop_hz`` (the steady-state frequency
+deviation at rated power, kp_i = 2π·Δf / S_rated,i) and ``voltage_droop_v`` (the voltage
+deviation at rated reactive power, kv_i = ΔV / S_rated,i); both make the inverters share power
+by rating (kp_i·S_rated,i equal).
+
+Example::
+
+    [design]
+    objective = "max_damping"     # max_damping | max_decay | region | place | pareto
+    method = "ipopt"              # ipopt | scipy | optuna | lmi
+    kp = 0.0005                   # rad/s per W: fixed (the paper's slope) ...
+    kv = 0.0005                   # V per var
+    wf = [20.0, 300.0]            # rad/s: ... or a band
+    per_inverter = ["wf"]
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from droopdesign.config.reader import TableReader
+from droopdesign.errors import ConfigError
+
+DESIGN_OBJECTIVES = ("max_damping", "max_decay", "region", "place", "pareto")
+DESIGN_METHODS = ("ipopt", "scipy", "optuna", "lmi")
+OPTUNA_SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
+VALIDATION_BACKENDS = ("phasor", "emt")
+#: Figures a Pareto front can trade (each maximized or minimized as named in `PARETO_SENSE`).
+PARETO_OBJECTIVES = ("min_damping", "decay_rate", "kp", "kv", "wf")
+PARETO_SENSE = {"min_damping": 1, "decay_rate": 1, "kp": 1, "kv": 1, "wf": -1}
+GAIN_UNITS = {"kp": "rad/s per W", "kv": "V per var", "wf": "rad/s"}
+
+
+@dataclass(frozen=True)
+class GainSpec:
+    """How one gain (kp, kv or wf) enters the design.
+
+    gain_i = ratio_i · u_k, with u the design variable (k = 0 when shared, k = i when per
+    inverter) in the units of `key` (the gain's own, or Hz / V for the droop specifications).
+
+    Attributes
+    ----------
+    gain : {"kp", "kv", "wf"}
+    key : str
+        The config key that set it (``design.kp``, ``design.frequency_droop_hz``, or
+        ``inverters`` when the gain is fixed at the config's per-inverter values).
+    lo, hi : tuple of float
+        Bounds of u, one entry when shared, n when per inverter; lo == hi when fixed.
+    ratio : tuple of float, length n
+        gain_i / u_k (1 for gains given directly; 2π/S_rated,i or 1/S_rated,i for specs).
+    unit : str
+        Unit of u.
+    """
+
+    gain: str
+    key: str
+    lo: tuple[float, ...]
+    hi: tuple[float, ...]
+    ratio: tuple[float, ...]
+    unit: str
+
+    @property
+    def fixed(self) -> bool:
+        """True when the gain is not a design variable."""
+        return all(a == b for a, b in zip(self.lo, self.hi, strict=True))
+
+    @property
+    def per_inverter(self) -> bool:
+        """True when every inverter has its own variable."""
+        return len(self.lo) > 1
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    """A validated ``[design]`` table.
+
+    Attributes
+    ----------
+    objective : str
+        ``max_damping`` (maximize the minimum damping ratio of the counted modes),
+        ``max_decay`` (maximize −max Re λ, 1/s), ``region`` (every counted mode with
+        Re λ ≤ −σ_min and ζ ≥ ζ_min, least change from the config's gains), ``place``
+        (counted modes nearest to `targets`) or ``pareto`` (the front of `pareto`).
+    method : str
+        Design method (registry name).
+    fidelity : str
+        Model level the design runs on (default: ``[model] fidelity``).
+    seed : int
+    min_share : float
+        A mode counts when the droop and voltage states carry at least this share of its
+        participation; network modes no gain moves are reported, not optimized.
+    gains : tuple of GainSpec
+        kp, kv, wf in that order.
+    sigma_min : float
+        ``region``: required decay rate (1/s).
+    zeta_min : float
+        ``region``: required damping ratio.
+    targets : tuple of complex
+        ``place``: target eigenvalues (1/s), upper half-plane (conjugates implied).
+    starts : int
+        ``ipopt``: number of starts (the config's gains first, then Latin-hypercube points).
+    trials : int
+        ``optuna``: trials in the study; ``scipy``: population size factor is fixed, this is
+        the maximum number of generations.
+    sampler : str
+        ``optuna``: tpe | cmaes | nsga2 | random (``pareto`` needs nsga2 or random).
+    storage : str or None
+        ``optuna``: an RDB URL (``sqlite:///x.db``) or a journal file path; None means a
+        journal file in the run's output folder.
+    pareto : tuple of str
+        ``pareto``: the two figures traded (from `PARETO_OBJECTIVES`).
+    load_step_rel : float
+        Load step (fraction of every load) for the sharing and regulation figures.
+    validate : tuple of str
+        Simulation backends that validate the design (EMT is added for ``quasi_static``).
+    robust_load_pct, robust_impedance_pct : float or None
+        Polytope of operating points for the LMI certificate (each load ±%, each line
+        impedance ±%); None: no certificate (``lmi`` method: 10 % each).
+    max_vertices : int
+        Largest number of polytope vertices used by the LMI certificate.
+    lmi_iterations : int
+        ``lmi`` method: outer iterations of the iterative LMI improvement.
+    """
+
+    objective: str
+    method: str
+    fidelity: str
+    seed: int
+    min_share: float
+    gains: tuple[GainSpec, GainSpec, GainSpec]
+    sigma_min: float = 0.0
+    zeta_min: float = 0.0
+    targets: tuple[complex, ...] = ()
+    starts: int = 6
+    trials: int = 200
+    sampler: str = "tpe"
+    storage: str | None = None
+    pareto: tuple[str, ...] = ("min_damping", "kp")
+    load_step_rel: float = 0.1
+    validate: tuple[str, ...] = ("phasor",)
+    robust_load_pct: float | None = None
+    robust_impedance_pct: float | None = None
+    max_vertices: int = 64
+    lmi_iterations: int = 8
+
+    def gain(self, name: str) -> GainSpec:
+        """The `GainSpec` of kp, kv or wf."""
+        return self.gains[("kp", "kv", "wf").index(name)]
+
+    @property
+    def n_variables(self) -> int:
+        """Number of free design variables."""
+        return sum(0 if g.fixed else len(g.lo) for g in self.gains)
+
+
+def _integer(r: TableReader, name: str, default: int, lo: int) -> int:
+    value = r.value(name, default)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise r.error(name, f"must be an integer, got {value!r}")
+    if value < lo:
+        raise r.error(name, f"must be ≥ {lo}, got {value}")
+    return value
+
+
+def _number_or_band(r: TableReader, name: str) -> tuple[float, float] | None:
+    """A positive number (fixed) or a band [lo, hi] with 0 < lo < hi; None when absent."""
+    if not r.has(name):
+        return None
+    value = r.value(name)
+
+    def positive(x: Any, where: str) -> float:
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise r.error(name, f"{where} must be a finite number, got {x!r}")
+        if x <= 0:
+            raise r.error(name, f"{where} must be > 0, got {x!r}")
+        return float(x)
+
+    if isinstance(value, list):
+        if len(value) != 2:
+            raise r.error(name, f"a band must be [lo, hi] (2 numbers), got {len(value)} entries")
+        lo, hi = positive(value[0], "lo"), positive(value[1], "hi")
+        if not lo < hi:
+            raise r.error(name, f"a band needs lo < hi, got [{lo:g}, {hi:g}]")
+        return lo, hi
+    x = positive(value, "the value")
+    return x, x
+
+
+def parse_design(
+    r: TableReader,
+    *,
+    inverter_gains: dict[str, tuple[float, ...]],
+    ratings_va: tuple[float | None, ...],
+    default_fidelity: str,
+    fidelity_levels: tuple[str, ...],
+) -> DesignSpec:
+    """Parse a ``[design]`` table.
+
+    Parameters
+    ----------
+    r : TableReader
+        The ``design`` table.
+    inverter_gains : dict
+        kp, kv, wf of every inverter from the config (the values of gains the table leaves out).
+    ratings_va : tuple
+        ``inverters[].rating_va`` (None where not given).
+    default_fidelity : str
+        ``[model] fidelity``.
+    fidelity_levels : tuple of str
+        The accepted levels.
+    """
+    n = len(ratings_va)
+    objective = r.choice("objective", DESIGN_OBJECTIVES, default="max_damping")
+    method = r.choice("method", DESIGN_METHODS, default="ipopt")
+    fidelity = r.choice("fidelity", fidelity_levels, default=default_fidelity)
+    if fidelity == "dynamic_network_epll":
+        raise r.error("fidelity", "the dynamic_network_epll level is not available yet")
+    seed = _integer(r, "seed", 0, 0)
+    min_share = r.number("count_min_share", default=0.1, gt=0.0, le=1.0)
+
+    per_inv = r.value("per_inverter", [])
+    if not isinstance(per_inv, list) or not all(isinstance(x, str) for x in per_inv):
+        raise r.error("per_inverter", f"must be an array of gain names, got {per_inv!r}")
+    for x in per_inv:
+        if x not in ("kp", "kv", "wf"):
+            raise r.error("per_inverter", f"unknown gain {x!r} (allowed: 'kp', 'kv', 'wf')")
+
+    specs = {"kp": "frequency_droop_hz", "kv": "voltage_droop_v"}
+    gains = []
+    for g in ("kp", "kv", "wf"):
+        direct = _number_or_band(r, g)
+        spec_key = specs.get(g)
+        via = _number_or_band(r, spec_key) if spec_key else None
+        if direct is not None and via is not None:
+            raise r.error(spec_key, f"give either {g} or {spec_key}, not both")
+        if via is not None:
+            missing = [i for i, s in enumerate(ratings_va) if s is None]
+            if missing:
+                raise ConfigError(
+                    f"inverters[{missing[0]}].rating_va",
+                    f"required by design.{spec_key} (the droop at rated power needs ratings)",
+                )
+            if g in per_inv:
+                raise r.error("per_inverter", f"{spec_key} shares power by rating: {g} is shared")
+            factor = 2 * math.pi if g == "kp" else 1.0
+            ratio = tuple(factor / s for s in ratings_va)  # type: ignore[operator]
+            unit = "Hz at rated power" if g == "kp" else "V at rated reactive power"
+            gains.append(GainSpec(g, f"design.{spec_key}", (via[0],), (via[1],), ratio, unit))
+        elif direct is not None:
+            k = n if g in per_inv else 1
+            gains.append(
+                GainSpec(
+                    g, f"design.{g}", (direct[0],) * k, (direct[1],) * k, (1.0,) * n, GAIN_UNITS[g]
+                )
+            )
+        else:
+            if g in per_inv:
+                raise r.error("per_inverter", f"{g} is listed but design.{g} gives no band")
+            vals = inverter_gains[g]
+            gains.append(GainSpec(g, "inverters", vals, vals, (1.0,) * n, GAIN_UNITS[g]))
+
+    sigma_min = r.number("sigma_min", default=0.0, ge=0.0)
+    zeta_min = r.number("zeta_min", default=0.0, ge=0.0, le=1.0)
+    if objective == "region" and not (r.contains("sigma_min") or r.contains("zeta_min")):
+        raise r.error("sigma_min", "objective 'region' needs sigma_min and/or zeta_min")
+    targets: list[complex] = []
+    raw_t = r.value("targets", [])
+    if not isinstance(raw_t, list):
+        raise r.error("targets", "must be an array of [re, im] pairs (1/s)")
+    for k, t in enumerate(raw_t):
+        if (
+            not isinstance(t, list)
+            or len(t) != 2
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in t)
+        ):
+            raise ConfigError(f"{r.key('targets')}[{k}]", f"must be [re, im] (1/s), got {t!r}")
+        if t[1] < 0:
+            raise ConfigError(f"{r.key('targets')}[{k}]", "give the upper half-plane (im ≥ 0)")
+        targets.append(complex(float(t[0]), float(t[1])))
+    if objective == "place" and not targets:
+        raise r.error("targets", "objective 'place' needs target eigenvalues [[re, im], ...]")
+
+    starts = _integer(r, "starts", 6, 1)
+    trials = _integer(r, "trials", 200, 1)
+    default_sampler = "nsga2" if objective == "pareto" else "tpe"
+    sampler = r.choice("sampler", OPTUNA_SAMPLERS, default=default_sampler)
+    storage = r.string("storage", default=None)
+    raw_p = r.value("pareto", ["min_damping", "kp"])
+    if (
+        not isinstance(raw_p, list)
+        or len(raw_p) != 2
+        or not all(isinstance(x, str) and x in PARETO_OBJECTIVES for x in raw_p)
+        or raw_p[0] == raw_p[1]
+    ):
+        raise r.error(
+            "pareto", f"must be two different names of {PARETO_OBJECTIVES}, got {raw_p!r}"
+        )
+    if objective == "pareto":
+        if method != "optuna":
+            raise r.error("method", "objective 'pareto' needs method = 'optuna'")
+        if sampler not in ("nsga2", "random"):
+            raise r.error("sampler", "objective 'pareto' needs sampler 'nsga2' or 'random'")
+    load_step = r.number("load_step_rel", default=0.1, gt=-0.9, le=2.0)
+    raw_v = r.value("validate", ["phasor"])
+    if not isinstance(raw_v, list) or not all(x in VALIDATION_BACKENDS for x in raw_v):
+        raise r.error("validate", f"must be an array of {VALIDATION_BACKENDS}, got {raw_v!r}")
+    validate = list(dict.fromkeys(["phasor", *raw_v]))
+    if fidelity == "quasi_static" and "emt" not in validate:
+        validate.append("emt")  # a quasi-static design is always re-checked by EMT
+    robust = r.table("robust", required=False)
+    load_pct = imp_pct = None
+    max_vertices = 64
+    if robust is not None:
+        load_pct = robust.number("load_pct", default=10.0, ge=0.0, le=90.0)
+        imp_pct = robust.number("impedance_pct", default=10.0, ge=0.0, le=90.0)
+        max_vertices = _integer(robust, "max_vertices", 64, 1)
+        robust.finish()
+    lmi_iter = _integer(r, "lmi_iterations", 8, 1)
+    r.finish()
+    spec = DesignSpec(
+        objective=objective,
+        method=method,
+        fidelity=fidelity,
+        seed=seed,
+        min_share=min_share,
+        gains=tuple(gains),  # type: ignore[arg-type]
+        sigma_min=sigma_min,
+        zeta_min=zeta_min,
+        targets=tuple(targets),
+        starts=starts,
+        trials=trials,
+        sampler=sampler,
+        storage=storage,
+        pareto=tuple(raw_p),
+        load_step_rel=load_step,
+        validate=tuple(validate),
+        robust_load_pct=load_pct,
+        robust_impedance_pct=imp_pct,
+        max_vertices=max_vertices,
+        lmi_iterations=lmi_iter,
+    )
+    if spec.n_variables == 0 and objective != "pareto":
+        raise r.error("wf", "no design variable: give at least one gain as a band [lo, hi]")
+    return spec

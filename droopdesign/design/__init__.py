@@ -1,0 +1,1 @@
+"""Design: gains that meet the droop specifications with the best damping margin (SPEC §5)."""

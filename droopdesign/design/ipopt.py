@@ -1,0 +1,267 @@
+"""casadi/IPOPT on the epigraph form, with analytic eigenvalue sensitivities, multi-start.
+
+``max_damping`` (and ``max_decay``) is a max-min of the damping ratios (decay rates) of the
+counted modes, not smooth where the least-damped mode changes. Its epigraph form is smooth:
+
+    maximize t  subject to  ζ_k(z) ≥ t  for the K least-damped counted modes,  0 ≤ z ≤ 1,
+
+with one constraint per slot; ``region`` minimizes |z − z_config|² subject to
+−Re λ_k ≥ σ_min and ζ_k ≥ ζ_min on every slot; ``place`` minimizes the placement loss. The slot
+values and their Jacobian come from `DesignProblem.slots` (∂λ = wᴴ·∂A·v), wrapped as a casadi
+`Callback` with an analytic Jacobian; IPOPT runs with a limited-memory Hessian. Starts: the
+config's gains, then the best points of a screened Latin hypercube (seeded, one batch). Where
+the best start stops without converging (IPOPT stalls where two eigenvalues coalesce, a point
+at which the eigenvalues are not differentiable), a bounded Nelder–Mead polish on the same
+objective follows, and is kept only if it improves.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import scipy.optimize
+
+from droopdesign.design.base import MethodResult, latin_hypercube
+from droopdesign.design.problem import DesignProblem
+
+CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+def _polish(problem: DesignProblem, z0: np.ndarray) -> tuple[np.ndarray, int]:
+    """Bounded Nelder–Mead on the problem's loss from `z0`: (z, evaluations)."""
+    res = scipy.optimize.minimize(
+        lambda z: float(problem.evaluate(z).loss[0]),
+        z0,
+        method="Nelder-Mead",
+        bounds=[(0.0, 1.0)] * problem.d,
+        options={"xatol": 1e-8, "fatol": 1e-11, "maxiter": 100 * problem.d},
+    )
+    return np.clip(res.x, 0.0, 1.0), int(res.nfev)
+
+
+class _Cached:
+    """Slot values and Jacobian at the last z, padded/truncated to a fixed count K."""
+
+    def __init__(self, problem: DesignProblem, k: int | None = None) -> None:
+        self.problem = problem
+        self.k = k
+        self.z: np.ndarray | None = None
+        self.values = self.jac = np.zeros(0)
+        self.count = 0
+        self.trace: list[tuple[int, float]] = []
+
+    def at(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        z = np.asarray(z, float).ravel()
+        if self.z is None or not np.array_equal(z, self.z):
+            vals, jac = self.problem.slots(z)
+            self.count += 1
+            if self.k is None:
+                self.k = vals.size
+            if vals.size < self.k:  # pad with the last (largest) slot
+                pad = self.k - vals.size
+                vals = np.concatenate([vals, np.repeat(vals[-1:], pad)])
+                jac = np.concatenate([jac, np.repeat(jac[-1:], pad, axis=0)])
+            self.z, self.values, self.jac = z, vals[: self.k], jac[: self.k]
+            self.trace.append((self.count, self._loss(z, self.values)))
+        return self.values, self.jac
+
+    def _loss(self, z: np.ndarray, vals: np.ndarray) -> float:
+        obj = self.problem.spec.objective
+        if obj in ("max_damping", "max_decay"):
+            return float(-vals.min())
+        if obj == "region":
+            feasible = vals.min() >= -1e-6
+            return float(np.sum((z - self.problem.z_nominal) ** 2)) if feasible else np.inf
+        return float(vals[0])
+
+
+class _Slots(ca.Callback):
+    def __init__(self, name: str, cache: _Cached, d: int) -> None:
+        ca.Callback.__init__(self)
+        self._cache, self._d = cache, d
+        self._jac_fn: _SlotsJacobian | None = None
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return 1
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._d, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._cache.k, 1)
+
+    def eval(self, arg: list) -> list:
+        vals, _ = self._cache.at(np.array(arg[0]))
+        return [ca.DM(vals)]
+
+    def has_jacobian(self) -> bool:
+        return True
+
+    def get_jacobian(self, name: str, inames: list, onames: list, opts: dict) -> ca.Function:
+        self._jac_fn = _SlotsJacobian(name, self._cache, self._d, opts)
+        return self._jac_fn
+
+
+class _SlotsJacobian(ca.Callback):
+    def __init__(self, name: str, cache: _Cached, d: int, opts: dict) -> None:
+        ca.Callback.__init__(self)
+        self._cache, self._d = cache, d
+        self.construct(name, opts)
+
+    def get_n_in(self) -> int:
+        return 2
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._d, 1) if i == 0 else ca.Sparsity.dense(self._cache.k, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._cache.k, self._d)
+
+    def eval(self, arg: list) -> list:
+        _, jac = self._cache.at(np.array(arg[0]))
+        return [ca.DM(jac)]
+
+
+@dataclass(frozen=True)
+class IpoptMethod:
+    """casadi/IPOPT, epigraph form, analytic gradients, multi-start (``design.starts``)."""
+
+    name: str = "ipopt"
+    objectives: frozenset[str] = frozenset({"max_damping", "max_decay", "region", "place"})
+    needs: frozenset[str] = frozenset({"gradients"})
+    max_iter: int = 150
+    tol: float = 1e-7
+    #: Latin-hypercube points screened per variable and start (one batch) to pick the starts.
+    screen: int = 64
+    #: At most this many screened points.
+    max_screen: int = 2048
+
+    def solve(self, problem: DesignProblem, *, workdir: Path | None = None) -> MethodResult:
+        """Run IPOPT from every start; the best final design (feasible first) wins."""
+        spec = problem.spec
+        d = problem.d
+        rng = np.random.default_rng(spec.seed)
+        starts = [np.asarray(problem.z_nominal)]
+        total = 0
+        if spec.starts > 1:  # screen a Latin hypercube in one batch, start from its best
+            pool = latin_hypercube(min(self.screen * d * spec.starts, self.max_screen), d, rng)
+            ev = problem.evaluate(pool)
+            total += len(pool)
+            order = np.lexsort((ev.loss, np.where(ev.violation <= 1e-6, 0.0, ev.violation)))
+            starts += list(pool[order[: spec.starts - 1]])
+        trace: list[tuple[int, float]] = []
+        finals, statuses = [], []
+        for k, z0 in enumerate(starts):
+            cache = _Cached(problem)
+            cache.at(z0)
+            z_opt, status = self._one(problem, cache, z0, f"slots{k}")
+            total_before = total
+            total += cache.count
+            trace += [(total_before + c, v) for c, v in cache.trace]
+            finals.append(z_opt)
+            statuses.append(status)
+        ev = problem.evaluate(np.array(finals))
+        viol = np.where(ev.violation <= 1e-6, 0.0, ev.violation)
+        total += len(finals)
+        if spec.objective == "region" and np.all(viol > 0):
+            # no start reached the region: find the least largest violation instead (the best
+            # margin there is), from the least-violating final point
+            k0 = int(np.argmin(viol))
+            cache = _Cached(problem)
+            cache.at(finals[k0])
+            z_lv, status = self._one(problem, cache, finals[k0], "least_violation", True)
+            total += cache.count
+            finals.append(z_lv)
+            statuses.append(f"{status} (least violation)")
+            ev = problem.evaluate(np.array(finals))
+            viol = np.where(ev.violation <= 1e-6, 0.0, ev.violation)
+        best = min(range(len(finals)), key=lambda b: (viol[b], ev.loss[b]))
+        if statuses[best] not in CONVERGED and spec.objective != "region":
+            # IPOPT stalls at a nonsmooth point (two eigenvalues coalescing): polish there
+            polished, count = _polish(problem, np.asarray(ev.z[best]))
+            total += count
+            ev_p = problem.evaluate(polished)
+            if ev_p.loss[0] < ev.loss[best]:
+                finals[best] = polished
+                statuses[best] += " + Nelder-Mead polish"
+                ev = problem.evaluate(np.array(finals))
+            trace.append((total, float(min(ev_p.loss[0], ev.loss[best]))))
+        hist = np.array(trace, float)
+        hist[:, 1] = np.minimum.accumulate(np.where(np.isfinite(hist[:, 1]), hist[:, 1], np.inf))
+        ok = sum(s in CONVERGED for s in statuses)
+        return MethodResult(
+            z=np.array(ev.z[best]),
+            loss=float(ev.loss[best]),
+            violation=float(viol[best]),
+            history=hist,
+            evaluations=total,
+            message=f"IPOPT from {len(starts)} starts: {ok} converged; best start {best} "
+            f"({statuses[best]})",
+            info={"statuses": statuses, "start_losses": [float(x) for x in ev.loss]},
+        )
+
+    def _one(
+        self,
+        problem: DesignProblem,
+        cache: _Cached,
+        z0: np.ndarray,
+        name: str,
+        least_violation: bool = False,
+    ) -> tuple[np.ndarray, str]:
+        """One IPOPT run from z0; `least_violation`: ``region`` as max-min of its slots (the
+        least largest violation, for a region no design reaches)."""
+        spec = problem.spec
+        d = problem.d
+        fn = _Slots(name, cache, d)
+        z = ca.MX.sym("z", d)
+        slots = fn(z)
+        opts = {
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.hessian_approximation": "limited-memory",
+            "ipopt.max_iter": self.max_iter,
+            "ipopt.tol": self.tol,
+            "ipopt.acceptable_tol": 1e-5,
+            "ipopt.acceptable_iter": 5,
+        }
+        vals0 = cache.values
+        if spec.objective in ("max_damping", "max_decay") or least_violation:
+            t = ca.MX.sym("t")
+            x = ca.vertcat(z, t)
+            nlp = {"x": x, "f": -t, "g": slots - t}
+            x0 = np.concatenate([z0, [float(vals0.min())]])
+            lbx = np.concatenate([np.zeros(d), [-10.0]])
+            ubx = np.concatenate([np.ones(d), [10.0]])
+            lbg, ubg = np.zeros(cache.k), np.full(cache.k, np.inf)
+        elif spec.objective == "region":
+            x = z
+            nlp = {"x": x, "f": ca.sumsqr(z - problem.z_nominal), "g": slots}
+            x0, lbx, ubx = z0, np.zeros(d), np.ones(d)
+            lbg, ubg = np.zeros(cache.k), np.full(cache.k, np.inf)
+        else:  # place
+            x = z
+            nlp = {"x": x, "f": slots[0]}
+            x0, lbx, ubx = z0, np.zeros(d), np.ones(d)
+            lbg = ubg = np.zeros(0)
+        solver = ca.nlpsol(f"ipopt_{name}", "ipopt", nlp, opts)
+        kw = {"x0": x0, "lbx": lbx, "ubx": ubx}
+        if lbg.size:
+            kw |= {"lbg": lbg, "ubg": ubg}
+        try:
+            sol = solver(**kw)
+            status = solver.stats().get("return_status", "unknown")
+            z_opt = np.clip(np.array(sol["x"]).ravel()[:d], 0.0, 1.0)
+        except RuntimeError as exc:  # an evaluation failed inside IPOPT: keep the start
+            status, z_opt = f"error: {str(exc).splitlines()[0]}", np.asarray(z0)
+        return z_opt, status

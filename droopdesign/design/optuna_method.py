@@ -1,0 +1,164 @@
+"""optuna: TPE or CMA-ES for one objective, NSGA-II for Pareto fronts, in a resumable storage.
+
+The study lives in an optuna storage: a journal file (default: ``optuna.journal`` in the run's
+folder, or a path given as ``design.storage``) or any RDB URL (``sqlite:///study.db``,
+``postgresql://...``), so an interrupted run resumes where it stopped and many workers can
+share one study. The study's name is derived from the problem (objective, level, variables and
+bounds, seed): the same design problem finds its study again, a changed one starts a new study.
+``design.trials`` is the total number of finished trials the study should hold; a resumed run
+adds only the missing ones. Trials are asked and told in batches, each evaluated in one
+vectorized call; parameters are the unit-box coordinates ``z_<variable>``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import optuna
+
+from droopdesign.design.base import MethodResult, scalar_loss
+from droopdesign.design.problem import DesignProblem
+from droopdesign.errors import ConfigError
+
+
+def study_name(problem: DesignProblem) -> str:
+    """A name that identifies the design problem (not the number of trials)."""
+    spec = problem.spec
+    v = problem.variables
+    key = {
+        "objective": spec.objective,
+        "fidelity": spec.fidelity,
+        "variables": list(v.names),
+        "lo": [round(float(x), 12) for x in v.log_lo],
+        "hi": [round(float(x), 12) for x in v.log_hi],
+        "seed": spec.seed,
+        "sampler": spec.sampler,
+        "pareto": list(spec.pareto),
+        "region": [spec.sigma_min, spec.zeta_min],
+        "targets": [[t.real, t.imag] for t in spec.targets],
+    }
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    return f"droopdesign-{spec.objective}-{digest}"
+
+
+def open_storage(storage: str | None, workdir: Path | None) -> optuna.storages.BaseStorage:
+    """The study storage: an RDB URL, a journal file path, or ``workdir/optuna.journal``."""
+    if storage is not None and "://" in storage:
+        try:
+            return optuna.storages.RDBStorage(storage)
+        except Exception as exc:  # noqa: BLE001 - any driver error is bad input here
+            raise ConfigError("design.storage", f"cannot open {storage!r}: {exc}") from None
+    if storage is None:
+        if workdir is None:
+            return optuna.storages.InMemoryStorage()
+        path = Path(workdir) / "optuna.journal"
+    else:
+        path = Path(storage)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    backend = optuna.storages.journal.JournalFileBackend(str(path))
+    return optuna.storages.journal.JournalStorage(backend)
+
+
+def _sampler(name: str, seed: int) -> optuna.samplers.BaseSampler:
+    if name == "tpe":
+        return optuna.samplers.TPESampler(seed=seed, multivariate=True)
+    if name == "cmaes":
+        return optuna.samplers.CmaEsSampler(seed=seed)
+    if name == "nsga2":
+        return optuna.samplers.NSGAIISampler(seed=seed, population_size=24)
+    return optuna.samplers.RandomSampler(seed=seed)
+
+
+@dataclass(frozen=True)
+class OptunaMethod:
+    """optuna study (``design.sampler``, ``design.trials``, ``design.storage``)."""
+
+    name: str = "optuna"
+    objectives: frozenset[str] = frozenset(
+        {"max_damping", "max_decay", "region", "place", "pareto"}
+    )
+    needs: frozenset[str] = frozenset({"batch", "storage"})
+    batch: int = 8
+
+    def solve(self, problem: DesignProblem, *, workdir: Path | None = None) -> MethodResult:
+        """Run (or resume) the study until it holds ``design.trials`` finished trials."""
+        spec = problem.spec
+        logging.getLogger("optuna").setLevel(logging.WARNING)
+        pareto = spec.objective == "pareto"
+        storage = open_storage(spec.storage, workdir)
+        study = optuna.create_study(
+            study_name=study_name(problem),
+            storage=storage,
+            sampler=_sampler(spec.sampler, spec.seed),
+            directions=["minimize", "minimize"] if pareto else ["minimize"],
+            load_if_exists=True,
+        )
+        done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+        resumed_from = len(done)
+        names = [f"z_{n}" for n in problem.variables.names]
+        first = resumed_from == 0
+        while True:
+            complete = sum(t.state == optuna.trial.TrialState.COMPLETE for t in study.trials)
+            left = spec.trials - complete
+            if left <= 0:
+                break
+            if first:  # the config's own design is the first trial
+                study.enqueue_trial(dict(zip(names, map(float, problem.z_nominal), strict=True)))
+                first = False
+            trials = [study.ask() for _ in range(min(self.batch, left))]
+            z = np.array([[t.suggest_float(nm, 0.0, 1.0) for nm in names] for t in trials]).reshape(
+                len(trials), problem.d
+            )
+            ev = problem.evaluate(z)
+            losses = ev.pareto if pareto else scalar_loss(ev)[:, None]
+            for b, t in enumerate(trials):
+                vals = [float(x) if np.isfinite(x) else 1e6 for x in losses[b]]
+                study.tell(t, vals if pareto else vals[0])
+        complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+        zs = np.array([[t.params[nm] for nm in names] for t in complete]).reshape(-1, problem.d)
+        vals = np.array([t.values for t in complete], float)
+        hist = np.column_stack([np.arange(1, len(vals) + 1), np.minimum.accumulate(vals[:, 0])])
+        info = {
+            "study_name": study.study_name,
+            "resumed_from": resumed_from,
+            "trials": len(complete),
+            "sampler": spec.sampler,
+        }
+        if pareto:
+            front = study.best_trials
+            pz = np.array([[t.params[nm] for nm in names] for t in front]).reshape(-1, problem.d)
+            pv = np.array([t.values for t in front], float)
+            order = np.argsort(pv[:, 0])
+            pz, pv = pz[order], pv[order]
+            best = int(np.argmin(pv[:, 0]))
+            ev = problem.evaluate(pz[best])
+            return MethodResult(
+                z=pz[best],
+                loss=float(ev.loss[0]),
+                violation=0.0,
+                history=hist,
+                evaluations=len(complete) - resumed_from,
+                message=f"optuna {spec.sampler}: {len(front)} Pareto-optimal of "
+                f"{len(complete)} trials (resumed from {resumed_from})",
+                pareto_z=pz,
+                pareto_values=pv,
+                info=info,
+            )
+        ev = problem.evaluate(zs)
+        viol = np.where(ev.violation <= 1e-6, 0.0, ev.violation)
+        best = min(range(len(zs)), key=lambda b: (viol[b], ev.loss[b]))
+        return MethodResult(
+            z=zs[best],
+            loss=float(ev.loss[best]),
+            violation=float(viol[best]),
+            history=hist,
+            evaluations=len(complete) - resumed_from,
+            message=f"optuna {spec.sampler}: best of {len(complete)} trials "
+            f"(resumed from {resumed_from})",
+            info=info,
+        )

@@ -1,0 +1,499 @@
+"""A design problem: variables z ∈ [0, 1]^d ↦ gains ↦ A ↦ counted modes ↦ objective.
+
+Variables are normalized log-gains: u = exp(log lo + z·(log hi − log lo)) for each free
+design variable (see `droopdesign.config.design.GainSpec`), so every method searches the same
+unit box and bounds and specifications hold by construction. A is affine in the coefficients
+c = [1, wf_i, kp_i·wf_i, kv'_i·wf_i] at the gain-independent operating point of ``dispatch``
+mode, at the fidelity level the design names; its eigen-decomposition gives the modes, their
+participation in the polar states (ω, angle, |E|) and, for gradients, the analytic eigenvalue
+sensitivities ∂λ/∂c = wᴴ·B_c·v (w, v the left and right eigenvectors, wᴴv = 1).
+
+A mode *counts* when the droop and voltage states carry at least ``min_share`` (s) of its
+participation; the structural zero mode (found by its eigenvector) never counts. A hard
+threshold would let an optimizer "improve" a design by pushing a poorly damped mode's share just
+below s, so the objective sees every mode through a continuous guard band: a mode with share
+σ_k enters as ζ_k + ρ_k (and −Re λ_k/100 + ρ_k), ρ_k = clip((s/2 − σ_k)/(s/4), 0, 1), i.e.
+fully at σ_k ≥ s/2, not at all below s/4. The objective is therefore continuous, a lower bound
+on the margin over the counted modes (which is what a design run reports and checks), and a
+mode can leave it only by becoming a clear network mode (share under s/4), not by slipping
+just under the threshold.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize
+
+from droopdesign._arrays import frozen
+from droopdesign.analysis import BatchEvaluator, damping_ratio
+from droopdesign.analysis.modes import polar_transform
+from droopdesign.config import Config
+from droopdesign.config.design import PARETO_SENSE, DesignSpec
+from droopdesign.errors import ConfigError, InputError
+from droopdesign.model import DroopSystem, operating_point, structural_vector, system_from_config
+from droopdesign.model.dynamic import build_dynamic_model
+
+#: Scale (1/s) of decay rates in objectives and constraints, so they are O(1) like damping.
+DECAY_SCALE = 100.0
+#: At most this many of the least-damped counted modes enter the smooth (epigraph) forms.
+MAX_SLOTS = 6
+
+
+@dataclass(frozen=True)
+class Variables:
+    """The map between the unit box z ∈ [0, 1]^d and the gains (batch, n) of every inverter.
+
+    Attributes
+    ----------
+    names : tuple of str
+        One per variable, e.g. ``wf[DG1]`` or ``kp``.
+    units : tuple of str
+    log_lo, log_hi : ndarray, shape (d,)
+        Natural-log bounds of the variables (in their units, see `GainSpec`).
+    fixed : ndarray, shape (3, n)
+        kp, kv, wf of the gains that are not variables (NaN where a variable).
+    index : ndarray of int, shape (3, n)
+        The variable that sets gain g of inverter i (−1 where fixed).
+    ratio : ndarray, shape (3, n)
+        gain = ratio · u.
+    """
+
+    names: tuple[str, ...]
+    units: tuple[str, ...]
+    log_lo: np.ndarray
+    log_hi: np.ndarray
+    fixed: np.ndarray
+    index: np.ndarray
+    ratio: np.ndarray
+
+    @classmethod
+    def from_spec(cls, spec: DesignSpec, inverter_names: tuple[str, ...]) -> Variables:
+        """Build the variables of `spec` for inverters `inverter_names`."""
+        n = len(inverter_names)
+        names, units, lo, hi = [], [], [], []
+        fixed = np.full((3, n), np.nan)
+        index = np.full((3, n), -1)
+        ratio = np.ones((3, n))
+        for g, gs in enumerate(spec.gains):
+            ratio[g] = gs.ratio
+            if gs.fixed:
+                fixed[g] = np.asarray(gs.ratio) * np.broadcast_to(gs.lo, (n,))
+                continue
+            label = gs.key.removeprefix("design.")
+            if gs.per_inverter:
+                for i in range(n):
+                    index[g, i] = len(names)
+                    names.append(f"{label}[{inverter_names[i]}]")
+                    units.append(gs.unit)
+                    lo.append(gs.lo[i])
+                    hi.append(gs.hi[i])
+            else:
+                index[g, :] = len(names)
+                names.append(label)
+                units.append(gs.unit)
+                lo.append(gs.lo[0])
+                hi.append(gs.hi[0])
+        return cls(
+            names=tuple(names),
+            units=tuple(units),
+            log_lo=frozen(np.log(lo), float),
+            log_hi=frozen(np.log(hi), float),
+            fixed=frozen(fixed),
+            index=frozen(index),
+            ratio=frozen(ratio),
+        )
+
+    @property
+    def d(self) -> int:
+        """Number of variables."""
+        return len(self.names)
+
+    def values(self, z: np.ndarray) -> np.ndarray:
+        """Variable values u (their units) at z, shape like z."""
+        z = np.asarray(z, float)
+        return np.exp(self.log_lo + z * (self.log_hi - self.log_lo))
+
+    def gains(self, z: np.ndarray) -> np.ndarray:
+        """Gains (3, batch, n): kp (rad/s per W), kv (V per var), wf (rad/s) at z (batch, d)."""
+        z = np.atleast_2d(np.asarray(z, float))
+        u = self.values(z)
+        batch, n = z.shape[0], self.fixed.shape[1]
+        out = np.empty((3, batch, n))
+        for g in range(3):
+            idx = self.index[g]
+            free = idx >= 0
+            out[g][:, ~free] = self.fixed[g][~free]
+            if free.any():
+                out[g][:, free] = self.ratio[g][free] * u[:, idx[free]]
+        return out
+
+    def gain_jacobian(self, z: np.ndarray) -> np.ndarray:
+        """∂gain/∂z (3, n, d) at one point z (d,)."""
+        g = self.gains(z[None])[:, 0]
+        span = self.log_hi - self.log_lo
+        jac = np.zeros((3, g.shape[1], self.d))
+        for k in range(3):
+            for i, j in enumerate(self.index[k]):
+                if j >= 0:
+                    jac[k, i, j] = g[k, i] * span[j]
+        return jac
+
+    def z_of(self, kp: np.ndarray, kv: np.ndarray, wf: np.ndarray) -> np.ndarray:
+        """The point z (d,) nearest to the per-inverter gains (clipped to the box)."""
+        gains = (np.asarray(kp, float), np.asarray(kv, float), np.asarray(wf, float))
+        z = np.zeros(self.d)
+        count = np.zeros(self.d)
+        for g in range(3):
+            for i, j in enumerate(self.index[g]):
+                if j >= 0:
+                    u = gains[g][i] / self.ratio[g, i]
+                    span = self.log_hi[j] - self.log_lo[j]
+                    z[j] += (np.log(u) - self.log_lo[j]) / span if span > 0 else 0.0
+                    count[j] += 1
+        return np.clip(z / np.maximum(count, 1), 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Eigen-analysis and objective of a batch of designs.
+
+    Attributes
+    ----------
+    z : ndarray, shape (batch, d)
+    gains : ndarray, shape (3, batch, n)
+        kp (rad/s per W), kv (V per var), wf (rad/s).
+    eigenvalues : ndarray of complex, shape (batch, m)
+    counted : ndarray of bool, shape (batch, m)
+        The modes the objective counts (droop/voltage participation ≥ min_share).
+    structural : ndarray of bool, shape (batch, m)
+    min_damping : ndarray, shape (batch,)
+        Minimum damping ratio over the counted modes.
+    decay_rate : ndarray, shape (batch,)
+        −max Re λ over the counted modes (1/s).
+    loss : ndarray, shape (batch,)
+        The objective as a loss (smaller is better): −min ζ (``max_damping``),
+        −decay/DECAY_SCALE (``max_decay``), squared distance to the config's design in z
+        (``region``), relative squared distance to the targets (``place``), −first Pareto
+        figure (``pareto``).
+    violation : ndarray, shape (batch,)
+        ``region``: max(0, max(Re λ + σ_min)/DECAY_SCALE, max(ζ_min − ζ)); 0 otherwise.
+    pareto : ndarray, shape (batch, 2)
+        The two Pareto figures, as losses (negated where maximized).
+    """
+
+    z: np.ndarray
+    gains: np.ndarray
+    eigenvalues: np.ndarray
+    counted: np.ndarray
+    structural: np.ndarray
+    min_damping: np.ndarray
+    decay_rate: np.ndarray
+    loss: np.ndarray
+    violation: np.ndarray
+    pareto: np.ndarray
+
+    @property
+    def feasible(self) -> np.ndarray:
+        """Designs meeting every constraint of the objective (tolerance 1e-6)."""
+        return np.isfinite(self.loss) & (self.violation <= 1e-6)
+
+
+@dataclass(frozen=True)
+class DesignProblem:
+    """One design problem at one fidelity level (``dispatch`` mode).
+
+    Build it with `design_problem`. Pure: every method is a function of z.
+
+    Attributes
+    ----------
+    config : Config
+        The config the problem was built from (its gains are the start).
+    spec : DesignSpec
+    variables : Variables
+    system : DroopSystem
+        At the design's level (for ``dynamic_network``: the network at the equilibrium ω).
+    evaluator : BatchEvaluator
+        Holds the affine basis of A at the level.
+    state_names : tuple of str
+    transform : ndarray, shape (m, m)
+        Cartesian → polar states (ω, angle, |E| per inverter; network states unchanged).
+    droop_states : ndarray of bool, shape (m,)
+        The inverter (droop and voltage) states.
+    structural : ndarray, shape (m,)
+        The structural right null vector.
+    z_nominal : ndarray, shape (d,)
+        The config's gains in the box (clipped): the start and the ``region`` reference.
+    """
+
+    config: Config
+    spec: DesignSpec
+    variables: Variables
+    system: DroopSystem
+    evaluator: BatchEvaluator
+    state_names: tuple[str, ...]
+    transform: np.ndarray
+    droop_states: np.ndarray
+    structural: np.ndarray
+    z_nominal: np.ndarray
+
+    @property
+    def level(self) -> str:
+        """The fidelity level."""
+        return self.spec.fidelity
+
+    @property
+    def d(self) -> int:
+        """Number of variables."""
+        return self.variables.d
+
+    @property
+    def m(self) -> int:
+        """Number of states."""
+        return self.transform.shape[0]
+
+    # -- the modes ---------------------------------------------------------------------------
+    def state_matrices(self, z: np.ndarray) -> np.ndarray:
+        """A (batch, m, m) at z (batch, d)."""
+        kp, kv, wf = self.variables.gains(z)
+        aff = self.evaluator.affine
+        return aff.evaluate(kp, kv / self.system.basis_scale, wf)
+
+    def _decompose(self, a: np.ndarray) -> tuple[np.ndarray, ...]:
+        lam, v = np.linalg.eig(a)
+        w = np.linalg.inv(v)  # rows: left eigenvectors with w_k·v_k = 1
+        t = self.transform
+        vp = t @ v
+        wp = w @ np.linalg.inv(t)
+        part = np.abs(np.swapaxes(wp, -1, -2) * vp)  # (batch, state, mode)
+        part /= part.sum(axis=-2, keepdims=True)
+        share = part[:, self.droop_states, :].sum(axis=-2)  # (batch, mode)
+        v0 = self.structural / np.linalg.norm(self.structural)
+        align = np.abs(np.einsum("bsm,s->bm", v.conj(), v0)) / np.linalg.norm(v, axis=-2)
+        structural = np.zeros(lam.shape, bool)
+        np.put_along_axis(structural, np.argmax(align, axis=-1)[:, None], True, axis=-1)
+        counted = (share >= self.spec.min_share) & ~structural
+        s = self.spec.min_share
+        guard = np.clip((0.5 * s - share) / (0.25 * s), 0.0, 1.0)
+        guard[structural] = np.inf
+        return lam, v, w, counted, structural, guard
+
+    def evaluate(self, z: np.ndarray) -> Evaluation:
+        """Evaluate a batch of designs z (batch, d) (or one, (d,))."""
+        z = np.atleast_2d(np.asarray(z, float))
+        gains = self.variables.gains(z)
+        lam, _, _, counted, structural, guard = self._decompose(self.state_matrices(z))
+        with np.errstate(invalid="ignore"):
+            zeta = np.where(counted, damping_ratio(lam), np.inf)
+            re = np.where(counted, lam.real, -np.inf)
+            min_damping = np.min(zeta, axis=1)
+            decay = -np.max(re, axis=1)
+            zeta_g = np.min(damping_ratio(np.where(structural, -1.0, lam)) + guard, axis=1)
+            decay_g = np.min(-lam.real / DECAY_SCALE + guard, axis=1)
+        none = ~counted.any(axis=1)
+        min_damping[none] = np.nan
+        decay[none] = np.nan
+        spec = self.spec
+        violation = np.zeros(z.shape[0])
+        if spec.objective == "max_damping":
+            loss = -zeta_g
+        elif spec.objective == "max_decay":
+            loss = -decay_g
+        elif spec.objective == "region":
+            loss = np.sum((z - self.z_nominal) ** 2, axis=1)
+            violation = np.maximum(
+                0.0,
+                np.maximum(spec.sigma_min / DECAY_SCALE - decay_g, spec.zeta_min - zeta_g),
+            )
+            violation[none] = np.inf
+        elif spec.objective == "place":
+            loss = np.array([self._placement(lam[b], counted[b])[0] for b in range(z.shape[0])])
+        else:
+            loss = np.full(z.shape[0], np.nan)
+        pareto = self._pareto(gains, min_damping, decay)
+        if spec.objective == "pareto":
+            loss = pareto[:, 0]
+        return Evaluation(
+            z=frozen(z),
+            gains=frozen(gains),
+            eigenvalues=frozen(lam),
+            counted=frozen(counted),
+            structural=frozen(structural),
+            min_damping=frozen(min_damping),
+            decay_rate=frozen(decay),
+            loss=frozen(np.where(np.isfinite(loss), loss, np.inf)),
+            violation=frozen(violation),
+            pareto=frozen(pareto),
+        )
+
+    def _pareto(self, gains: np.ndarray, zeta: np.ndarray, decay: np.ndarray) -> np.ndarray:
+        figures = {
+            "min_damping": zeta,
+            "decay_rate": decay / DECAY_SCALE,
+            "kp": gains[0].mean(axis=1),
+            "kv": gains[1].mean(axis=1),
+            "wf": gains[2].mean(axis=1),
+        }
+        cols = [-PARETO_SENSE[k] * figures[k] for k in self.spec.pareto]
+        out = np.stack(cols, axis=1)
+        return np.where(np.isfinite(out), out, np.inf)
+
+    def _placement(self, lam: np.ndarray, counted: np.ndarray) -> tuple[float, np.ndarray]:
+        """(loss, assigned mode index per target) for one design."""
+        idx = np.flatnonzero(counted & (lam.imag >= 0))
+        targets = np.asarray(self.spec.targets)
+        if idx.size < targets.size:
+            return np.inf, np.full(targets.size, -1)
+        cost = np.abs(lam[idx][None, :] - targets[:, None]) ** 2 / np.abs(targets)[:, None] ** 2
+        rows, cols = scipy.optimize.linear_sum_assignment(cost)
+        assigned = np.full(targets.size, -1)
+        assigned[rows] = idx[cols]
+        return float(cost[rows, cols].sum()), assigned
+
+    # -- smooth pieces with analytic gradients (for ipopt and local polish) -------------------
+    def eigen_gradients(
+        self, z: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(λ (m,), counted (m,), ∂λ/∂z (m, d), guard ρ (m,), ∂ρ/∂z (m, d)) at one design z (d,).
+
+        ∂λ_k/∂c_j = w_k·B_j·v_k from the affine basis B, chained through c(gains) and gains(z).
+        ∂ρ/∂z (nonzero only for modes inside the guard band) by forward differences, the modes
+        matched by nearest eigenvalue.
+        """
+        z = np.asarray(z, float)
+        a = self.state_matrices(z[None])
+        lam, v, w, counted, _, guard = (x[0] for x in self._decompose(a))
+        basis = np.asarray(self.evaluator.affine.basis)  # (1 + 3n, m, m)
+        s = np.einsum("km,jmn,nk->kj", w, basis, v, optimize=True)  # (modes, 1 + 3n)
+        kp, kv, wf = self.variables.gains(z[None])[:, 0]
+        c = self.system.basis_scale
+        n = kp.size
+        s_w, s_p, s_v = s[:, 1 : 1 + n], s[:, 1 + n : 1 + 2 * n], s[:, 1 + 2 * n :]
+        d_kp = s_p * wf
+        d_kv = s_v * wf / c
+        d_wf = s_w + s_p * kp + s_v * kv / c
+        jac = self.variables.gain_jacobian(z)  # (3, n, d)
+        dlam = d_kp @ jac[0] + d_kv @ jac[1] + d_wf @ jac[2]
+        dguard = np.zeros((lam.size, self.d))
+        band = np.flatnonzero((guard > 0) & (guard < 1))
+        if band.size:
+            h = 1e-6
+            zh = z[None, :] + h * np.eye(self.d)
+            step = np.where(zh <= 1.0, h, -h).diagonal()
+            zh = z[None, :] + np.diag(step)
+            lam_h, _, _, _, _, guard_h = self._decompose(self.state_matrices(zh))
+            for j in range(self.d):
+                for k in band:
+                    near = int(np.argmin(np.abs(lam_h[j] - lam[k])))
+                    dguard[k, j] = (guard_h[j, near] - guard[k]) / step[j]
+        return lam, counted, dlam, guard, dguard
+
+    def slots(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Smooth pieces of the objective at one design, with their Jacobian (K, d).
+
+        ``max_damping``: ζ_k + ρ_k of the K lowest modes (upper half-plane, guard band ρ, see
+        the module docstring), ascending; ``max_decay``: −Re λ_k / DECAY_SCALE + ρ_k;
+        ``region``: both sets (minus σ_min/DECAY_SCALE, ζ_min); ``place``: the placement loss
+        (K = 1). A max-min of smooth pieces: an epigraph constraint per slot makes it smooth
+        for a gradient method.
+        """
+        lam, counted, dlam, guard, dguard = self.eigen_gradients(z)
+        spec = self.spec
+        if spec.objective == "place":
+            loss, assigned = self._placement(lam, counted)
+            if not np.isfinite(loss):
+                return np.array([1e3]), np.zeros((1, self.d))
+            t = np.asarray(spec.targets)
+            diff = lam[assigned] - t
+            grad = 2 * (diff.conj()[:, None] * dlam[assigned]).real / np.abs(t)[:, None] ** 2
+            return np.array([loss]), grad.sum(axis=0)[None]
+        live = np.isfinite(guard) & (guard < 1.0)
+        sel = np.flatnonzero(live & (lam.imag >= -1e-9 * np.abs(lam)))
+        if sel.size == 0:
+            sel = np.flatnonzero(live)
+        x, y = lam.real[sel], lam.imag[sel]
+        mag = np.abs(lam[sel])
+        rho, drho = guard[sel], dguard[sel]
+        zeta = -x / mag + rho
+        dzeta = (
+            (-(y**2) / mag**3)[:, None] * dlam[sel].real
+            + (x * y / mag**3)[:, None] * dlam[sel].imag
+            + drho
+        )
+        decay = -x / DECAY_SCALE + rho
+        ddecay = -dlam[sel].real / DECAY_SCALE + drho
+        k = min(MAX_SLOTS, sel.size)
+        if spec.objective == "max_decay":
+            order = np.argsort(decay)[:k]
+            return decay[order], ddecay[order]
+        order = np.argsort(zeta)[:k]
+        if spec.objective == "max_damping":
+            return zeta[order], dzeta[order]
+        # region: decay − σ_min ≥ 0 and ζ − ζ_min ≥ 0 on every slot
+        od = np.argsort(decay)[:k]
+        vals = np.concatenate(
+            [decay[od] - spec.sigma_min / DECAY_SCALE, zeta[order] - spec.zeta_min]
+        )
+        return vals, np.concatenate([ddecay[od], dzeta[order]])
+
+
+def design_problem(config: Config) -> DesignProblem:
+    """The design problem of a config with a ``[design]`` table.
+
+    Raises
+    ------
+    ConfigError
+        No ``[design]`` table, or a mode the design cannot handle yet.
+    """
+    spec = config.design
+    if spec is None:
+        raise ConfigError("design", "required table [design] is missing", config.source)
+    if config.operating_point.mode != "dispatch":
+        raise ConfigError(
+            "operating_point.mode",
+            "design needs 'dispatch' (the equilibrium must not move with the gains; droop-mode "
+            "designs are not available yet)",
+            config.source,
+        )
+    try:
+        system = system_from_config(config)
+        n = system.n
+        if spec.fidelity == "quasi_static":
+            op = operating_point(system)
+            evaluator = BatchEvaluator.prepare(system, op)
+            e = op.e
+            names = system.state_names()
+            structural = structural_vector(e)
+            level_system = system
+        else:
+            dm = build_dynamic_model(
+                config, system, node_capacitance_f=config.model.node_capacitance_f
+            )
+            evaluator = BatchEvaluator.prepare(dm.system, dynamic=dm)
+            e = dm.op.e
+            names = dm.state_names
+            structural = dm.structural_vector()
+            level_system = dm.system
+    except InputError as exc:
+        raise exc.with_file(config.source) from None
+    m = len(names)
+    t = np.eye(m)
+    t[: 3 * n, : 3 * n] = polar_transform(e)
+    droop = np.zeros(m, bool)
+    droop[: 3 * n] = True
+    variables = Variables.from_spec(spec, system.network.inverter_names)
+    g = system.gains
+    z0 = variables.z_of(g.kp, g.kv, g.wf)
+    return DesignProblem(
+        config=config,
+        spec=spec,
+        variables=variables,
+        system=level_system,
+        evaluator=evaluator,
+        state_names=tuple(names),
+        transform=frozen(t),
+        droop_states=frozen(droop),
+        structural=frozen(structural),
+        z_nominal=frozen(z0),
+    )

@@ -1,0 +1,396 @@
+"""The ``design`` job: solve, recompute from scratch, re-check, validate by simulation.
+
+A design is reported as a success only when all of these hold:
+
+1. the method's gains, recomputed from scratch (`run_analysis` on the config with those gains),
+   meet every bound and specification (fixed slopes, bands, sharing by rating);
+2. the objective's claim holds on the recomputed eigenvalues (the margin over the counted modes
+   is at least what the method reported; ``region``: every counted mode in the region;
+   ``place``: the placement loss);
+3. the design is stable on the ``dynamic_network`` level (a ``quasi_static`` design is always
+   re-checked there, since the paper's model can be badly optimistic);
+4. every validation simulation passes (phasor always; EMT when asked, and always for a
+   ``quasi_static`` design).
+
+Otherwise the status says what failed: ``infeasible`` (the method found no design meeting the
+constraints; the best margin found is reported), ``check_failed``, ``unstable_dynamic`` or
+``validation_failed``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from droopdesign.config import Config, EventSpec
+from droopdesign.config.design import DesignSpec
+from droopdesign.design.base import MethodResult, get_method
+from droopdesign.design.problem import DesignProblem, Evaluation, design_problem
+from droopdesign.errors import InputError
+from droopdesign.model import operating_point, system_from_config
+from droopdesign.model.uncertainty import droop_equivalent, perturbed
+from droopdesign.pipeline.analyze import Analysis, run_analysis
+from droopdesign.pipeline.simulate import SimulationRun, run_simulation
+
+#: Relative tolerance of the recomputed checks.
+CHECK_RTOL = 1e-6
+STATUSES = ("success", "infeasible", "check_failed", "unstable_dynamic", "validation_failed")
+
+
+@dataclass(frozen=True)
+class Check:
+    """One recomputed check: what, the value found, the rule, and whether it holds."""
+
+    name: str
+    value: float
+    rule: str
+    passed: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {"name": self.name, "value": self.value, "rule": self.rule, "passed": self.passed}
+
+
+@dataclass(frozen=True)
+class DesignRun:
+    """A finished design run.
+
+    Attributes
+    ----------
+    config : Config
+        The config as given (its gains are the *before* design).
+    designed : Config
+        The config with the designed gains.
+    problem : DesignProblem
+    result : MethodResult
+    evaluation : Evaluation
+        The problem's evaluation of the returned design.
+    before, after : Analysis
+        Recomputed from scratch at the config's and at the designed gains (both levels).
+    checks : tuple of Check
+    sharing_before, sharing_after : dict
+        Frequency deviation, voltage deviation and sharing errors for the load step.
+    validations : tuple of SimulationRun
+    certificate : object or None
+        The LMI certificate (`droopdesign.design.lmi.Certificate`) when asked for.
+    status : str
+        One of `STATUSES`.
+    reasons : tuple of str
+        Why the status is not ``success`` (empty for a success).
+    notes : tuple of str
+        What else the reader should know (e.g. which checks could not be run).
+    timings_s : dict
+    """
+
+    config: Config
+    designed: Config
+    problem: DesignProblem
+    result: MethodResult
+    evaluation: Evaluation
+    before: Analysis
+    after: Analysis
+    checks: tuple[Check, ...]
+    sharing_before: dict[str, Any]
+    sharing_after: dict[str, Any]
+    validations: tuple[SimulationRun, ...]
+    certificate: Any
+    status: str
+    reasons: tuple[str, ...]
+    timings_s: dict[str, float]
+    notes: tuple[str, ...] = ()
+
+    @property
+    def spec(self) -> DesignSpec:
+        """The ``[design]`` table."""
+        return self.problem.spec
+
+    @property
+    def gains(self) -> np.ndarray:
+        """Designed (3, n): kp (rad/s per W), kv (V per var), wf (rad/s)."""
+        return np.asarray(self.evaluation.gains)[:, 0]
+
+    @property
+    def passed(self) -> bool:
+        """True for a successful design."""
+        return self.status == "success"
+
+
+def margins(an: Analysis, level: str, min_share: float) -> tuple[float, float]:
+    """(min damping, decay rate 1/s) over the counted modes of `an` at `level`."""
+    modes = an.dynamic.modes if level == "dynamic_network" and an.dynamic else an.modes
+    return modes.margins(min_share=min_share)
+
+
+def sharing_figures(config: Config, load_step_rel: float) -> dict[str, Any]:
+    """Regulation and sharing for a step of every load by `load_step_rel`, in droop mode.
+
+    The dispatch point becomes the equilibrium of the droop-equivalent config
+    (`droopdesign.model.uncertainty.droop_equivalent`); every load is scaled by
+    1 + `load_step_rel` and the new droop equilibrium solved on the network's own (unequal)
+    lines. Ideal shares are by ``rating_va`` where given, else by the dispatched |S|.
+
+    Returns
+    -------
+    dict
+        ``frequency_deviation_hz`` (new ω − nominal, Hz), ``voltage_deviation_v`` (largest
+        |ΔE| in the voltage basis, V), ``p_sharing_error`` and ``q_sharing_error`` (largest
+        |ΔP_i/ΣΔP − ideal_i| / ideal_i), ``delta_p_w``, ``delta_q_var`` per inverter, or
+        ``error`` when the stepped equilibrium does not exist.
+    """
+    eq = droop_equivalent(config)
+    base = operating_point(system_from_config(eq))
+    loads = {b.name: 1.0 + load_step_rel for b in config.buses if b.load is not None}
+    try:
+        sys1 = system_from_config(perturbed(eq, loads, {}))
+        op1 = operating_point(sys1)
+    except InputError as exc:
+        return {"load_step_rel": load_step_rel, "error": str(exc)}
+    dp = np.asarray(op1.p_w) - np.asarray(base.p_w)
+    dq = np.asarray(op1.q_var) - np.asarray(base.q_var)
+    ratings = [i.rating_va for i in config.inverters]
+    if all(r is not None for r in ratings):
+        ideal = np.array(ratings, float)
+        basis = "rating_va"
+    else:
+        ideal = np.hypot([i.p_w for i in config.inverters], [i.q_var for i in config.inverters])
+        basis = "dispatched |S|"
+    ideal = ideal / ideal.sum()
+
+    def err(d: np.ndarray) -> float:
+        total = d.sum()
+        return float(np.max(np.abs(d / total - ideal) / ideal)) if abs(total) > 0 else 0.0
+
+    c = sys1.basis_scale
+    return {
+        "load_step_rel": load_step_rel,
+        "frequency_deviation_hz": float((op1.omega_rad_s - sys1.omega_nom) / (2 * np.pi)),
+        "voltage_deviation_v": float(np.max(np.abs(c * (np.abs(op1.e) - np.abs(base.e))))),
+        "p_sharing_error": err(dp),
+        "q_sharing_error": err(dq),
+        "sharing_basis": basis,
+        "delta_p_w": dp.tolist(),
+        "delta_q_var": dq.tolist(),
+    }
+
+
+def validation_scenarios(config: Config, spec: DesignSpec) -> list[tuple[str, Config]]:
+    """(backend, config) per validation run: the config's ``[simulation]`` events (or a +10 %
+    P step of the first inverter at 0.2 s), phasor at the design's level, EMT with the
+    low-pass measurement A assumes."""
+    if config.simulation is not None:
+        base = config.simulation
+    else:
+        from droopdesign.config import SimulationSpec
+
+        ev = EventSpec(t_s=0.2, kind="p_step_rel", target=config.inverters[0].name, value=0.1)
+        base = SimulationSpec(t_end_s=0.8, dt_s=2e-4, events=(ev,))
+    out = []
+    for backend in spec.validate:
+        if backend == "phasor":
+            sc = replace(base, backend="phasor", measurement="lowpass", fidelity=spec.fidelity)
+        else:
+            sc = replace(base, backend="emt", measurement="lowpass")
+        out.append((backend, replace(config, simulation=sc)))
+    return out
+
+
+def _checks(
+    problem: DesignProblem, result: MethodResult, gains: np.ndarray, after: Analysis
+) -> list[Check]:
+    spec = problem.spec
+    checks = []
+    for g, gs in zip(("kp", "kv", "wf"), spec.gains, strict=True):
+        k = ("kp", "kv", "wf").index(g)
+        u = gains[k] / np.asarray(gs.ratio)
+        lo = np.broadcast_to(gs.lo, u.shape) if gs.per_inverter else np.full(u.shape, gs.lo[0])
+        hi = np.broadcast_to(gs.hi, u.shape) if gs.per_inverter else np.full(u.shape, gs.hi[0])
+        inside = bool(np.all(u >= lo * (1 - CHECK_RTOL)) and np.all(u <= hi * (1 + CHECK_RTOL)))
+        rule = (
+            f"= {gs.lo[0]:g} {gs.unit}"
+            if gs.fixed and not gs.per_inverter
+            else "= config values"
+            if gs.fixed
+            else f"in [{min(gs.lo):g}, {max(gs.hi):g}] {gs.unit}"
+        )
+        checks.append(Check(f"{gs.key} ({g})", float(np.max(np.abs(u))), rule, inside))
+        if not gs.per_inverter and len(set(np.round(u, 12))) > 1:
+            checks.append(Check(f"{gs.key} shared", float(np.ptp(u)), "equal for all", False))
+    zeta, decay = margins(after, spec.fidelity, spec.min_share)
+    obj = spec.objective
+    if obj == "max_damping":
+        claim = -result.loss
+        checks.append(
+            Check(
+                "min damping (counted modes)",
+                zeta,
+                f"≥ claimed {claim:.6g}",
+                bool(zeta >= claim - 1e-6),
+            )
+        )
+    elif obj == "max_decay":
+        claim = -result.loss * 100.0
+        checks.append(
+            Check(
+                "decay rate 1/s (counted modes)",
+                decay,
+                f"≥ claimed {claim:.6g}",
+                bool(decay >= claim - 1e-4),
+            )
+        )
+    elif obj == "region":
+        checks.append(
+            Check(
+                "decay rate 1/s (counted modes)",
+                decay,
+                f"≥ σ_min {spec.sigma_min:g}",
+                bool(decay >= spec.sigma_min - 1e-6),
+            )
+        )
+        checks.append(
+            Check(
+                "min damping (counted modes)",
+                zeta,
+                f"≥ ζ_min {spec.zeta_min:g}",
+                bool(zeta >= spec.zeta_min - 1e-6),
+            )
+        )
+    elif obj == "place":
+        loss = float(problem.evaluate(result.z).loss[0])
+        checks.append(
+            Check(
+                "placement loss",
+                loss,
+                f"= reported {result.loss:.6g}",
+                bool(abs(loss - result.loss) <= 1e-6 * max(1.0, abs(loss))),
+            )
+        )
+    return checks
+
+
+def run_design(config: Config, workdir: Path | None = None, *, simulate: bool = True) -> DesignRun:
+    """Design, re-check and validate (see the module docstring).
+
+    Parameters
+    ----------
+    config : Config
+        With a ``[design]`` table.
+    workdir : Path, optional
+        Folder for files the method keeps (the optuna journal).
+    simulate : bool
+        Run the validation simulations (False only for tests of the design step itself; the
+        status is then at best ``validation_failed``, never success).
+    """
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    problem = design_problem(config)
+    spec = problem.spec
+    method = get_method(spec.method, spec.objective)
+    timings["setup_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    result = method.solve(problem, workdir=workdir)
+    timings["solve_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    evaluation = problem.evaluate(result.z)
+    gains = np.asarray(evaluation.gains)[:, 0]
+    designed = config.with_gains(gains[0], gains[1], gains[2])
+    before = run_analysis(config)
+    after = run_analysis(designed)
+    checks = _checks(problem, result, gains, after)
+    sharing_before = sharing_figures(config, spec.load_step_rel)
+    sharing_after = sharing_figures(designed, spec.load_step_rel)
+    timings["recheck_s"] = time.perf_counter() - t0
+
+    reasons: list[str] = []
+    status = "success"
+    if result.violation > 1e-6:
+        status = "infeasible"
+        reasons.append(
+            f"no design meets the {spec.objective} constraints (best violation "
+            f"{result.violation:.3g}); the best margin found is reported"
+        )
+    failed = [c for c in checks if not c.passed]
+    if failed and status == "success":
+        status = "check_failed"
+    reasons += [f"check failed: {c.name} = {c.value:.6g}, rule {c.rule}" for c in failed]
+    if after.dynamic is not None:
+        _, dyn_decay = margins(after, "dynamic_network", spec.min_share)
+        dyn_all = after.dynamic.modes.decay_rate
+        if not (dyn_all > 0):
+            if status == "success":
+                status = "unstable_dynamic"
+            reasons.append(
+                f"the designed gains are unstable on the dynamic_network level (decay rate "
+                f"{dyn_all:.4g} 1/s)"
+                + (
+                    " although the quasi-static model calls them stable"
+                    if spec.fidelity == "quasi_static"
+                    else ""
+                )
+            )
+    elif spec.fidelity == "quasi_static":
+        reasons.append("the dynamic_network level cannot model this network: not re-checked")
+        if status == "success":
+            status = "check_failed"
+    notes: list[str] = []
+    if spec.fidelity == "dynamic_network":
+        notes.append(
+            "no model level above dynamic_network is available yet (dynamic_network_epll, the "
+            "E-PLL in A): the EMT validation is the higher-fidelity check"
+        )
+
+    certificate = None
+    if spec.robust_load_pct is not None:
+        t0 = time.perf_counter()
+        from droopdesign.design.lmi import certify, polytope_matrices
+
+        poly = polytope_matrices(
+            designed,
+            gains[0],
+            gains[1],
+            gains[2],
+            load_pct=spec.robust_load_pct,
+            impedance_pct=spec.robust_impedance_pct or 0.0,
+            level=spec.fidelity,
+            max_vertices=spec.max_vertices,
+            seed=spec.seed,
+        )
+        certificate = certify(poly)
+        timings["certificate_s"] = time.perf_counter() - t0
+
+    validations: list[SimulationRun] = []
+    if simulate:
+        t0 = time.perf_counter()
+        for backend, cfg in validation_scenarios(designed, spec):
+            run = run_simulation(cfg, backend=backend)
+            validations.append(run)
+            if not run.verdict.passed:
+                if status == "success":
+                    status = "validation_failed"
+                reasons.append(f"{backend} validation failed: " + "; ".join(run.verdict.reasons))
+        timings["validation_s"] = time.perf_counter() - t0
+    elif status == "success":
+        status = "validation_failed"
+        reasons.append("not validated by simulation")
+    return DesignRun(
+        config=config,
+        designed=designed,
+        problem=problem,
+        result=result,
+        evaluation=evaluation,
+        before=before,
+        after=after,
+        checks=tuple(checks),
+        sharing_before=sharing_before,
+        sharing_after=sharing_after,
+        validations=tuple(validations),
+        certificate=certificate,
+        status=status,
+        reasons=tuple(reasons),
+        timings_s=timings,
+        notes=tuple(notes),
+    )

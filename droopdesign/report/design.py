@@ -1,0 +1,326 @@
+"""The design record (``design.json``) and figures of a design run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from droopdesign import __version__
+from droopdesign.analysis import Modes
+from droopdesign.pipeline.design import DesignRun, margins
+from droopdesign.report.files import dumps, write_atomic
+from droopdesign.report.provenance import config_record
+from droopdesign.report.simulation import simulation_dict, write_simulation
+
+
+def _modes(an: Any, level: str) -> Modes:
+    return an.dynamic.modes if level == "dynamic_network" and an.dynamic else an.modes
+
+
+def _eigen(m: Modes, min_share: float) -> list[dict[str, Any]]:
+    counted = m.selected(min_share=min_share)
+    out = []
+    for k, lam in enumerate(np.asarray(m.eigenvalues)):
+        out.append(
+            {
+                "re": float(lam.real),
+                "im": float(lam.imag),
+                "damping": None if m.structural[k] else float(m.damping[k]),
+                "freq_hz": float(m.freq_hz[k]),
+                "label": m.labels[k] if m.labels else None,
+                "structural": bool(m.structural[k]),
+                "counted": bool(counted[k]),
+                "dominant_states": [s for s, _ in m.dominant_states(k)],
+            }
+        )
+    return out
+
+
+def _levels(run: DesignRun, an: Any) -> dict[str, Any]:
+    out = {}
+    for level in ("quasi_static", "dynamic_network"):
+        if level == "dynamic_network" and an.dynamic is None:
+            continue
+        zeta, decay = margins(an, level, run.spec.min_share)
+        all_modes = _modes(an, level)
+        out[level] = {
+            "min_damping_counted": zeta,
+            "decay_rate_counted_1_s": decay,
+            "decay_rate_all_1_s": all_modes.decay_rate,
+        }
+    return out
+
+
+def design_dict(run: DesignRun) -> dict[str, Any]:
+    """The design record: gains, eigenvalues with labels, margins, sharing, checks, verdicts."""
+    spec = run.spec
+    names = [i.name for i in run.config.inverters]
+    g = run.gains
+    before = [
+        [i.kp for i in run.config.inverters],
+        [i.kv for i in run.config.inverters],
+        [i.wf for i in run.config.inverters],
+    ]
+    res = run.result
+    rec: dict[str, Any] = {
+        "kind": "design",
+        "version": __version__,
+        "system": run.config.system.name,
+        "config": config_record(run.config.source),
+        "status": run.status,
+        "passed": run.passed,
+        "reasons": list(run.reasons),
+        "notes": list(run.notes),
+        "method": spec.method,
+        "seed": spec.seed,
+        "objective": {
+            "name": spec.objective,
+            "fidelity": spec.fidelity,
+            "counted_modes": f"droop + voltage participation ≥ {spec.min_share:g}",
+            "loss": res.loss,
+            "violation": res.violation,
+            "sigma_min_1_s": spec.sigma_min if spec.objective == "region" else None,
+            "zeta_min": spec.zeta_min if spec.objective == "region" else None,
+            "targets": [[t.real, t.imag] for t in spec.targets] or None,
+        },
+        "inverters": names,
+        "gains": {"kp": g[0].tolist(), "kv": g[1].tolist(), "wf": g[2].tolist()},
+        "gains_before": {"kp": before[0], "kv": before[1], "wf": before[2]},
+        "variables": {
+            "names": list(run.problem.variables.names),
+            "units": list(run.problem.variables.units),
+            "values": run.problem.variables.values(res.z).tolist(),
+            "z": np.asarray(res.z).tolist(),
+        },
+        "specifications": [c.to_dict() for c in run.checks],
+        "eigenvalues": _eigen(_modes(run.after, spec.fidelity), spec.min_share),
+        "eigenvalues_before": _eigen(_modes(run.before, spec.fidelity), spec.min_share),
+        "margins": {"after": _levels(run, run.after), "before": _levels(run, run.before)},
+        "sharing": {"before": run.sharing_before, "after": run.sharing_after},
+        "solver": {
+            "message": res.message,
+            "evaluations": res.evaluations,
+            "history": np.asarray(res.history).tolist(),
+            "info": res.info,
+        },
+        "validation": {
+            v.scenario.backend: simulation_dict(v) | {"verdict": v.verdict.to_dict()["verdict"]}
+            for v in run.validations
+        },
+        "certificate": None if run.certificate is None else _certificate(run.certificate),
+        "timings": run.timings_s,
+    }
+    if res.pareto_z is not None:
+        vals = run.problem.variables.values(np.asarray(res.pareto_z))
+        rec["pareto"] = {
+            "figures": list(spec.pareto),
+            "losses": np.asarray(res.pareto_values).tolist(),
+            "variables": vals.tolist(),
+        }
+    return rec
+
+
+def _certificate(cert: Any) -> dict[str, Any]:
+    if hasattr(cert, "to_dict"):
+        return cert.to_dict()
+    keys = (
+        "status",
+        "sigma",
+        "zeta",
+        "upper_sigma",
+        "upper_zeta",
+        "n_vertices",
+        "rule",
+        "solver",
+        "time_s",
+    )
+    return {k: getattr(cert, k, None) for k in keys}
+
+
+def _fig_eigen(run: DesignRun, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    spec = run.spec
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for an, label, style in ((run.before, "before", "o"), (run.after, "after", "x")):
+        m = _modes(an, spec.fidelity)
+        lam = np.asarray(m.eigenvalues)
+        sel = m.selected(min_share=spec.min_share)
+        other = ~sel & ~np.asarray(m.structural)
+        kw = {"mfc": "none"} if style == "o" else {}
+        ax.plot(lam[sel].real, lam[sel].imag, style, ms=8, label=f"{label}: counted", **kw)
+        ax.plot(
+            lam[other].real,
+            lam[other].imag,
+            style,
+            ms=5,
+            color="0.6",
+            alpha=0.7,
+            label=f"{label}: network (not counted)",
+            **kw,
+        )
+    lam_all = np.concatenate(
+        [np.asarray(_modes(a, spec.fidelity).eigenvalues) for a in (run.before, run.after)]
+    )
+    sel_all = np.concatenate(
+        [
+            _modes(a, spec.fidelity).selected(min_share=spec.min_share)
+            for a in (run.before, run.after)
+        ]
+    )
+    focus = lam_all[sel_all] if sel_all.any() else lam_all
+    xmin = 1.3 * min(focus.real.min(), -1.0)
+    ymax = 1.3 * max(np.abs(focus.imag).max(), 1.0)
+    zeta_line = spec.zeta_min if spec.objective == "region" else run.evaluation.min_damping[0]
+    if np.isfinite(zeta_line) and zeta_line > 0:
+        x = np.array([0.0, xmin])
+        slope = np.sqrt(1 - zeta_line**2) / zeta_line
+        ax.plot(x, -slope * x, "k--", lw=0.8, label=f"ζ = {zeta_line:.3f}")
+        ax.plot(x, slope * x, "k--", lw=0.8)
+    if spec.objective == "region" and spec.sigma_min > 0:
+        ax.axvline(-spec.sigma_min, color="k", ls=":", lw=0.8, label=f"σ = {spec.sigma_min:g}")
+    if spec.objective == "place":
+        t = np.asarray(spec.targets)
+        ax.plot(t.real, t.imag, "*", ms=12, color="C3", label="targets")
+    ax.axvline(0.0, color="k", lw=0.5)
+    ax.set_xlim(xmin, max(0.05 * -xmin, 1.0))
+    ax.set_ylim(-ymax, ymax)
+    ax.set_xlabel("Re λ (1/s)")
+    ax.set_ylabel("Im λ (rad/s)")
+    ax.set_title(f"{run.config.system.name}: eigenvalues before / after ({spec.fidelity})")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _fig_trajectory(run: DesignRun, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    h = np.asarray(run.result.history)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    y = h[:, 1]
+    ok = np.isfinite(y)
+    ax.plot(h[ok, 0], y[ok], "-", drawstyle="steps-post")
+    ax.set_xlabel("designs evaluated")
+    ax.set_ylabel("best loss so far")
+    ax.set_title(f"{run.spec.method}: {run.spec.objective} (loss = −margin)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _fig_pareto(run: DesignRun, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from droopdesign.config.design import PARETO_SENSE
+
+    spec = run.spec
+    v = np.asarray(run.result.pareto_values)
+    figs = [-PARETO_SENSE[k] * v[:, i] for i, k in enumerate(spec.pareto)]
+    if spec.pareto[0] == "decay_rate":
+        figs[0] = figs[0] * 100.0
+    if spec.pareto[1] == "decay_rate":
+        figs[1] = figs[1] * 100.0
+    labels = {
+        "min_damping": "minimum damping ratio (counted modes)",
+        "decay_rate": "decay rate (1/s)",
+        "kp": "mean kp (rad/s per W)",
+        "kv": "mean kv (V per var)",
+        "wf": "mean wf (rad/s)",
+    }
+    fig, ax = plt.subplots(figsize=(6, 4))
+    order = np.argsort(figs[1])
+    x, y = figs[1][order], figs[0][order]
+    ax.plot(x, y, "-", color="0.6", lw=0.8)
+    stable = y > 0 if spec.pareto[0] in ("min_damping", "decay_rate") else np.ones(y.size, bool)
+    ax.plot(x[stable], y[stable], "o", color="C0", label="stable")
+    if (~stable).any():
+        ax.plot(x[~stable], y[~stable], "o", color="C3", label="unstable")
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_xlabel(labels[spec.pareto[1]])
+    ax.set_ylabel(labels[spec.pareto[0]])
+    ax.legend(fontsize=8)
+    ax.set_title(f"{run.config.system.name}: Pareto front ({spec.sampler}, {spec.fidelity})")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_design(run: DesignRun, out: str | Path) -> list[Path]:
+    """Write ``design.json``, the figures and each validation run (``validate_<backend>/``)."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [write_atomic(out / "design.json", dumps(design_dict(run)))]
+    paths.append(_fig_eigen(run, out / "eigenvalues_before_after.png"))
+    paths.append(_fig_trajectory(run, out / "optimizer_trajectory.png"))
+    if run.result.pareto_z is not None:
+        paths.append(_fig_pareto(run, out / "pareto_front.png"))
+    for v in run.validations:
+        paths += write_simulation(v, out / f"validate_{v.scenario.backend}")
+    return paths
+
+
+def design_text(run: DesignRun) -> str:
+    """A short human-readable summary."""
+    spec = run.spec
+    lines = [
+        f"design of {run.config.system.name}: {spec.objective} by {spec.method} on {spec.fidelity}",
+        f"status: {run.status.upper()}",
+    ]
+    lines += [f"  - {r}" for r in run.reasons]
+    lines += [f"  note: {r}" for r in run.notes]
+    lines.append(run.result.message)
+    names = [i.name for i in run.config.inverters]
+    lines.append(f"{'inverter':10} {'kp (rad/s/W)':>14} {'kv (V/var)':>12} {'wf (rad/s)':>11}")
+    for i, nm in enumerate(names):
+        lines.append(
+            f"{nm:10} {run.gains[0, i]:14.6g} {run.gains[1, i]:12.6g} {run.gains[2, i]:11.5g}"
+        )
+    for level in ("quasi_static", "dynamic_network"):
+        try:
+            zb, db = margins(run.before, level, spec.min_share)
+            za, da = margins(run.after, level, spec.min_share)
+        except AttributeError:
+            continue
+        if run.after.dynamic is None and level == "dynamic_network":
+            continue
+        lines.append(
+            f"{level:16} min damping {zb:.4f} -> {za:.4f}   decay {db:.2f} -> {da:.2f} 1/s"
+        )
+    sa = run.sharing_after
+    if "error" not in sa:
+        lines.append(
+            f"load step {100 * sa['load_step_rel']:+.0f} %: Δf {sa['frequency_deviation_hz']:.4f}"
+            f" Hz, ΔV {sa['voltage_deviation_v']:.3f} V, Q sharing error "
+            f"{100 * sa['q_sharing_error']:.1f} %"
+        )
+    for v in run.validations:
+        lines.append(
+            f"validation {v.scenario.backend}: {'PASS' if v.verdict.passed else 'FAIL'}"
+            f" ({v.wall_s:.2f} s)"
+        )
+    if run.certificate is not None:
+        c = _certificate(run.certificate)
+        lines.append(
+            f"LMI certificate ({c.get('status')}): decay rate σ ≥ {c.get('sigma'):.4g} 1/s over "
+            f"{c.get('n_vertices')} points of the operating-point polytope"
+        )
+    return "\n".join(lines) + "\n"
