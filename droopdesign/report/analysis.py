@@ -9,6 +9,7 @@ import numpy as np
 from droopdesign import __version__
 from droopdesign.analysis import GAIN_NAMES, Modes
 from droopdesign.pipeline import Analysis
+from droopdesign.report.provenance import config_record
 
 
 def _c(z: complex) -> dict[str, float]:
@@ -17,7 +18,8 @@ def _c(z: complex) -> dict[str, float]:
 
 def _op(an: Analysis):
     """The operating point of the configured level (each level has its exact equilibrium)."""
-    return an.dynamic.model.op if an.fidelity == "dynamic_network" else an.op
+    dyn = an.primary_dynamic
+    return an.op if dyn is None else dyn.model.op
 
 
 def _eigen_list(m: Modes) -> list[dict[str, Any]]:
@@ -57,7 +59,8 @@ def analysis_dict(an: Analysis) -> dict[str, Any]:
 
     Keys: ``eigenvalues`` (objects with ``re``, ``im`` in 1/s, ``damping``, ``freq_hz`` (damped,
     |Im λ|/2π), ``natural_freq_hz``, ``structural``, ``dominant_states``), ``states``,
-    ``operating_point``, ``margins``, ``participation``, ``sensitivities``, ``a_matrix``.
+    ``operating_point``, ``margins``, ``participation``, ``sensitivities``, ``a_matrix``;
+    ``config`` (``path``, ``sha256`` of the file's bytes, ``text``) and ``version``.
     """
     m, op, sysm = an.primary_modes, _op(an), an.system
     names = sysm.network.inverter_names
@@ -97,31 +100,35 @@ def analysis_dict(an: Analysis) -> dict[str, Any]:
         ]
     levels: dict[str, Any] = {"quasi_static": _level(an.modes)}
     levels["dynamic_network"] = None if an.dynamic is None else _level(an.dynamic.modes)
+    if an.epll is not None:
+        levels["dynamic_network_epll"] = _level(an.epll.modes)
     trust = None
     if an.trust is not None:
         tr = an.trust
         trust = {
             "trusted": tr.trusted,
             "reason": tr.reason,
+            "level": tr.level,
             "decay_rate_1_s": {
                 "quasi_static": tr.decay_quasi_static,
-                "dynamic_network": tr.decay_dynamic,
+                tr.level: tr.decay_dynamic,
             },
             "min_damping": {
                 "quasi_static": tr.damping_quasi_static,
-                "dynamic_network": tr.damping_dynamic,
+                tr.level: tr.damping_dynamic,
             },
             "least_damped": {
                 "quasi_static": _c(tr.least_damped_quasi_static),
-                "dynamic_network": _c(tr.least_damped_dynamic),
+                tr.level: _c(tr.least_damped_dynamic),
             },
             "relative_difference": tr.relative_difference,
             "threshold": tr.threshold,
         }
-    a_primary = an.dynamic.a if an.fidelity == "dynamic_network" else an.a
+    a_primary = an.a if an.primary_dynamic is None else an.primary_dynamic.a
     return {
         "droopdesign_version": __version__,
-        "config": an.config.source,
+        "version": __version__,
+        "config": config_record(an.config.source),
         "system": an.config.system.name,
         "model": {"fidelity": an.fidelity, "voltage_basis": an.config.voltage_basis},
         "states": list(an.primary_states),
@@ -213,7 +220,7 @@ def _trust_lines(an: Analysis) -> list[str]:
         f"fidelity check: {head}: {tr.reason}.",
         f"  least-damped droop/voltage mode: quasi_static {tr.least_damped_quasi_static.real:.3f} "
         f"± {abs(tr.least_damped_quasi_static.imag):.3f}j (ζ {tr.damping_quasi_static:.4f}), "
-        f"dynamic_network {tr.least_damped_dynamic.real:.3f} ± {abs(tr.least_damped_dynamic.imag):.3f}j "
+        f"{tr.level} {tr.least_damped_dynamic.real:.3f} ± {abs(tr.least_damped_dynamic.imag):.3f}j "
         f"(ζ {tr.damping_dynamic:.4f})",
     ]
 

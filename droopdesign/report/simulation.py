@@ -12,6 +12,7 @@ import numpy as np
 from droopdesign import __version__
 from droopdesign.pipeline import SimulationRun
 from droopdesign.report.files import dumps, write_atomic
+from droopdesign.report.provenance import config_record
 
 
 def timeseries_csv(run: SimulationRun) -> str:
@@ -29,7 +30,8 @@ def simulation_dict(run: SimulationRun) -> dict[str, Any]:
     sc = run.scenario
     return {
         "droopdesign_version": __version__,
-        "config": run.config.source,
+        "version": __version__,
+        "config": config_record(run.config.source),
         "system": run.config.system.name,
         "backend": run.result.backend,
         "measurement": sc.measurement,

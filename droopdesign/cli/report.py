@@ -1,0 +1,50 @@
+"""``droopdesign report RUN_DIR``: HTML, Markdown, PDF, JSON and CSV report of a results folder."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register the ``report`` command."""
+    r = sub.add_parser(
+        "report",
+        help="report of the analyze, simulate, design and sweep runs in a results folder",
+        description="Report of every run found in RUN_DIR and its sub-folders one level down "
+        "(analysis.json, verdict.json, design.json, manifest.json; every PNG is a figure).",
+    )
+    r.add_argument("run_dir", metavar="RUN_DIR", help="results folder, e.g. results/paper_case1")
+    r.add_argument(
+        "--format",
+        metavar="LIST",
+        help="comma-separated formats among html,md,pdf,json,csv (default: all)",
+    )
+    r.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/report/)")
+    r.add_argument(
+        "--pdf-engine",
+        choices=("auto", "chromium", "matplotlib"),
+        default="auto",
+        help="PDF by headless Chromium printing the HTML, or by matplotlib "
+        "(default auto: Chromium when found)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``report``; returns the exit code."""
+    from droopdesign.report.export import parse_formats, write_report
+
+    formats = parse_formats(args.format)
+    res = write_report(args.run_dir, formats, out=args.out, pdf_engine=args.pdf_engine)
+    kinds = ", ".join(f"{r.kind} ({r.rel})" for r in res.runs)
+    sys.stdout.write(f"runs: {kinds}\n")
+    for note in res.notes:
+        sys.stdout.write(f"note: {note}\n")
+    if res.pdf_engine:
+        sys.stdout.write(f"pdf: made by {res.pdf_engine}\n")
+    main = [p for p in res.paths if p.parent == res.out_dir]
+    names = ", ".join(p.name for p in main)
+    extra = len(res.paths) - len(main)
+    more = f" and {extra} figure copies" if extra else ""
+    sys.stdout.write(f"wrote {names}{more} to {res.out_dir}/\n")
+    return 0
