@@ -279,9 +279,8 @@ def test_pareto_front_is_non_dominated():
     for a in v:
         dominated = np.all(v <= a, axis=1) & np.any(v < a, axis=1)
         assert not dominated.any()
-    # recomputed figures match what the study stored
-    ev = problem.evaluate(np.asarray(res.pareto_z))
-    assert np.allclose(np.asarray(ev.pareto), v, rtol=1e-9, atol=1e-12)
+    # the figures recomputed from the front's designs match what the study stored
+    assert np.allclose(np.asarray(res.info["pareto_stored"]), v, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", ["ipopt", "scipy", "optuna"])
@@ -330,6 +329,19 @@ def test_unknown_or_unfit_method_is_a_clear_error():
             "design.sigma_min: objective 'region' needs",
         ),
         ("objective = 'pareto'\nwf = [20.0, 300.0]\n", "design.method: objective 'pareto' needs"),
+        (
+            "sigma_min = 20.0\nwf = [20.0, 300.0]\n",
+            "design.sigma_min: only used with objective = 'region'",
+        ),
+        (
+            "objective = 'place'\ntargets = [[nan, 3.0]]\nwf = [20.0, 300.0]\n",
+            r"design.targets\[0\]: must be finite",
+        ),
+        ("wf = [20.0, 1e300]\n", "design.wf: a band wider than"),
+        (
+            "wf = [20.0, 300.0]\nper_inverter = ['wf', 'wf']\n",
+            "design.per_inverter: lists a gain twice",
+        ),
     ],
 )
 def test_design_table_errors_name_the_key(design, match):
@@ -405,3 +417,24 @@ def test_lmi_method_refuses_slopes_stated_at_rated_power():
     )
     with pytest.raises(ConfigError, match="design.frequency_droop_hz: method 'lmi' needs"):
         run_design(cfg, simulate=False)
+
+
+def test_claim_is_checked_on_the_design_level_whatever_model_says():
+    text = (
+        CASES["paper_case1"]
+        .split("[design]")[0]
+        .replace(
+            "[operating_point]",
+            '[model]\nfidelity = "quasi_static"\ncompare_levels = false\n\n[operating_point]',
+            1,
+        )
+    )
+    cfg = parse_config(
+        text + '[design]\nfidelity = "dynamic_network"\nkp = 0.0005\nkv = 0.0005\n'
+        'wf = [20.0, 300.0]\nper_inverter = ["wf"]\n'
+    )
+    run = run_design(cfg, simulate=False)
+    assert run.after.dynamic is not None
+    claim = next(c for c in run.checks if c.name.startswith("min damping"))
+    assert claim.value == pytest.approx(run.after.dynamic.modes.margins()[0], rel=1e-12)
+    assert claim.passed

@@ -169,6 +169,19 @@ def _integer(r: TableReader, name: str, default: int, lo: int) -> int:
     return value
 
 
+def _only(r: TableReader, applies: bool, keys: tuple[str, ...], needs: str) -> None:
+    """Reject keys that the chosen objective or method would silently ignore."""
+    if applies:
+        return
+    for k in keys:
+        if r.contains(k):
+            raise r.error(k, f"only used with {needs}")
+
+
+#: Widest accepted band hi/lo (a wider one is almost surely a typo in an exponent).
+MAX_BAND_RATIO = 1e4
+
+
 def _number_or_band(r: TableReader, name: str) -> tuple[float, float] | None:
     """A positive number (fixed) or a band [lo, hi] with 0 < lo < hi; None when absent."""
     if not r.has(name):
@@ -188,6 +201,11 @@ def _number_or_band(r: TableReader, name: str) -> tuple[float, float] | None:
         lo, hi = positive(value[0], "lo"), positive(value[1], "hi")
         if not lo < hi:
             raise r.error(name, f"a band needs lo < hi, got [{lo:g}, {hi:g}]")
+        if hi / lo > MAX_BAND_RATIO:
+            raise r.error(
+                name,
+                f"a band wider than hi/lo = {MAX_BAND_RATIO:g} is refused, got [{lo:g}, {hi:g}]",
+            )
         return lo, hi
     x = positive(value, "the value")
     return x, x
@@ -219,9 +237,14 @@ def parse_design(
     n = len(ratings_va)
     objective = r.choice("objective", DESIGN_OBJECTIVES, default="max_damping")
     method = r.choice("method", DESIGN_METHODS, default="ipopt")
-    fidelity = r.choice("fidelity", fidelity_levels, default=default_fidelity)
-    if fidelity == "dynamic_network_epll":
-        raise r.error("fidelity", "the dynamic_network_epll level is not available yet")
+    designable = ("quasi_static", "dynamic_network")
+    fallback = default_fidelity if default_fidelity in designable else "dynamic_network"
+    fidelity = r.choice("fidelity", fidelity_levels, default=fallback)
+    if fidelity not in designable:
+        raise r.error(
+            "fidelity",
+            f"designs run on {' or '.join(designable)} (a {fidelity} design is not available yet)",
+        )
     seed = _integer(r, "seed", 0, 0)
     min_share = r.number("count_min_share", default=0.1, gt=0.0, le=1.0)
 
@@ -231,6 +254,8 @@ def parse_design(
     for x in per_inv:
         if x not in ("kp", "kv", "wf"):
             raise r.error("per_inverter", f"unknown gain {x!r} (allowed: 'kp', 'kv', 'wf')")
+    if len(set(per_inv)) != len(per_inv):
+        raise r.error("per_inverter", f"lists a gain twice: {per_inv!r}")
 
     specs = {"kp": "frequency_droop_hz", "kv": "voltage_droop_v"}
     gains = []
@@ -254,6 +279,8 @@ def parse_design(
             unit = "Hz at rated power" if g == "kp" else "V at rated reactive power"
             gains.append(GainSpec(g, f"design.{spec_key}", (via[0],), (via[1],), ratio, unit))
         elif direct is not None:
+            if g in per_inv and direct[0] == direct[1]:
+                raise r.error("per_inverter", f"{g} is fixed (design.{g} is a number, not a band)")
             k = n if g in per_inv else 1
             gains.append(
                 GainSpec(
@@ -266,6 +293,9 @@ def parse_design(
             vals = inverter_gains[g]
             gains.append(GainSpec(g, "inverters", vals, vals, (1.0,) * n, GAIN_UNITS[g]))
 
+    _only(r, objective == "region", ("sigma_min", "zeta_min"), "objective = 'region'")
+    _only(r, objective == "place", ("targets",), "objective = 'place'")
+    _only(r, objective == "pareto", ("pareto",), "objective = 'pareto'")
     sigma_min = r.number("sigma_min", default=0.0, ge=0.0)
     zeta_min = r.number("zeta_min", default=0.0, ge=0.0, le=1.0)
     if objective == "region" and not (r.contains("sigma_min") or r.contains("zeta_min")):
@@ -281,6 +311,11 @@ def parse_design(
             or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in t)
         ):
             raise ConfigError(f"{r.key('targets')}[{k}]", f"must be [re, im] (1/s), got {t!r}")
+        if not all(math.isfinite(x) for x in t) or t[0] >= 0:
+            raise ConfigError(
+                f"{r.key('targets')}[{k}]",
+                f"must be finite with re < 0 (a stable target), got {t!r}",
+            )
         if t[1] < 0:
             raise ConfigError(f"{r.key('targets')}[{k}]", "give the upper half-plane (im ≥ 0)")
         targets.append(complex(float(t[0]), float(t[1])))
@@ -346,6 +381,6 @@ def parse_design(
         max_vertices=max_vertices,
         lmi_iterations=lmi_iter,
     )
-    if spec.n_variables == 0 and objective != "pareto":
+    if spec.n_variables == 0:
         raise r.error("wf", "no design variable: give at least one gain as a band [lo, hi]")
     return spec

@@ -27,10 +27,26 @@ from droopdesign.errors import ConfigError
 
 
 def study_name(problem: DesignProblem) -> str:
-    """A name that identifies the design problem (not the number of trials)."""
+    """A name that identifies the design problem (not the number of trials): the system (every
+    network, operating-point and inverter value of the config, the ``[design]`` table aside)
+    and the problem's variables, objective and counted modes."""
     spec = problem.spec
     v = problem.variables
+    cfg = problem.config
+    system = repr(
+        (
+            cfg.system,
+            cfg.voltage_basis,
+            cfg.operating_point,
+            cfg.buses,
+            cfg.lines,
+            cfg.inverters,
+            cfg.model,
+        )
+    )
     key = {
+        "system": hashlib.sha256(system.encode()).hexdigest(),
+        "min_share": spec.min_share,
         "objective": spec.objective,
         "fidelity": spec.fidelity,
         "variables": list(v.names),
@@ -59,8 +75,13 @@ def open_storage(storage: str | None, workdir: Path | None) -> optuna.storages.B
         path = Path(workdir) / "optuna.journal"
     else:
         path = Path(storage)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    backend = optuna.storages.journal.JournalFileBackend(str(path))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        backend = optuna.storages.journal.JournalFileBackend(str(path))
+    except OSError as exc:
+        raise ConfigError(
+            "design.storage", f"cannot open journal file {str(path)!r}: {exc.strerror or exc}"
+        ) from None
     return optuna.storages.journal.JournalStorage(backend)
 
 
@@ -91,15 +112,20 @@ class OptunaMethod:
         logging.getLogger("optuna").setLevel(logging.WARNING)
         pareto = spec.objective == "pareto"
         storage = open_storage(spec.storage, workdir)
+        name = study_name(problem)
+        directions = ["minimize", "minimize"] if pareto else ["minimize"]
         study = optuna.create_study(
-            study_name=study_name(problem),
-            storage=storage,
-            sampler=_sampler(spec.sampler, spec.seed),
-            directions=["minimize", "minimize"] if pareto else ["minimize"],
-            load_if_exists=True,
+            study_name=name, storage=storage, directions=directions, load_if_exists=True
         )
         done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
         resumed_from = len(done)
+        # the sampler's seed moves on with the study, so a resumed run does not redraw the
+        # points its random phase drew before (same storage state and seed: same result)
+        study = optuna.load_study(
+            study_name=name,
+            storage=storage,
+            sampler=_sampler(spec.sampler, spec.seed + resumed_from),
+        )
         names = [f"z_{n}" for n in problem.variables.names]
         first = resumed_from == 0
         while True:
@@ -132,9 +158,11 @@ class OptunaMethod:
         if pareto:
             front = study.best_trials
             pz = np.array([[t.params[nm] for nm in names] for t in front]).reshape(-1, problem.d)
-            pv = np.array([t.values for t in front], float)
+            stored = np.array([t.values for t in front], float)
+            pv = np.asarray(problem.evaluate(pz).pareto)  # recomputed, not as stored
             order = np.argsort(pv[:, 0])
             pz, pv = pz[order], pv[order]
+            info["pareto_stored"] = stored[order].tolist()
             best = int(np.argmin(pv[:, 0]))
             ev = problem.evaluate(pz[best])
             return MethodResult(

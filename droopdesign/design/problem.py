@@ -392,8 +392,8 @@ class DesignProblem:
     def slots(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Smooth pieces of the objective at one design, with their Jacobian (K, d).
 
-        ``max_damping``: ζ_k + ρ_k of the K lowest modes (upper half-plane, guard band ρ, see
-        the module docstring), ascending; ``max_decay``: −Re λ_k / DECAY_SCALE + ρ_k;
+        ``max_damping``: ζ_k + ρ_k of the K = MAX_SLOTS lowest modes (upper half-plane, guard
+        band ρ, see the module docstring), ascending, always K rows (see `_fixed_rows`); ``max_decay``: −Re λ_k / DECAY_SCALE + ρ_k;
         ``region``: both sets (minus σ_min/DECAY_SCALE, ζ_min); ``place``: the placement loss
         (K = 1). A max-min of smooth pieces: an epigraph constraint per slot makes it smooth
         for a gradient method.
@@ -423,19 +423,26 @@ class DesignProblem:
         )
         decay = -x / DECAY_SCALE + rho
         ddecay = -dlam[sel].real / DECAY_SCALE + drho
-        k = min(MAX_SLOTS, sel.size)
         if spec.objective == "max_decay":
-            order = np.argsort(decay)[:k]
-            return decay[order], ddecay[order]
-        order = np.argsort(zeta)[:k]
+            return _fixed_rows(decay, ddecay, self.d)
         if spec.objective == "max_damping":
-            return zeta[order], dzeta[order]
+            return _fixed_rows(zeta, dzeta, self.d)
         # region: decay − σ_min ≥ 0 and ζ − ζ_min ≥ 0 on every slot
-        od = np.argsort(decay)[:k]
-        vals = np.concatenate(
-            [decay[od] - spec.sigma_min / DECAY_SCALE, zeta[order] - spec.zeta_min]
-        )
-        return vals, np.concatenate([ddecay[od], dzeta[order]])
+        vd, jd = _fixed_rows(decay - spec.sigma_min / DECAY_SCALE, ddecay, self.d)
+        vz, jz = _fixed_rows(zeta - spec.zeta_min, dzeta, self.d)
+        return np.concatenate([vd, vz]), np.concatenate([jd, jz])
+
+
+def _fixed_rows(values: np.ndarray, jac: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
+    """The MAX_SLOTS smallest `values` ascending with their Jacobian rows, padded to exactly
+    MAX_SLOTS rows by repeating the largest kept one (so every slot keeps its meaning and the
+    smooth forms see a fixed number of constraints); 10 with a zero row when there is none."""
+    if values.size == 0:
+        return np.full(MAX_SLOTS, 10.0), np.zeros((MAX_SLOTS, d))
+    order = np.argsort(values)[:MAX_SLOTS]
+    pad = MAX_SLOTS - order.size
+    order = np.concatenate([order, np.repeat(order[-1:], pad)])
+    return values[order], jac[order]
 
 
 def design_problem(config: Config) -> DesignProblem:

@@ -25,11 +25,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.optimize
 
+from droopdesign.analysis import Modes
 from droopdesign.config import Config, EventSpec
 from droopdesign.config.design import DesignSpec
 from droopdesign.design.base import MethodResult, get_method
-from droopdesign.design.problem import DesignProblem, Evaluation, design_problem
+from droopdesign.design.problem import DECAY_SCALE, DesignProblem, Evaluation, design_problem
 from droopdesign.errors import InputError
 from droopdesign.model import operating_point, system_from_config
 from droopdesign.model.uncertainty import droop_equivalent, perturbed
@@ -119,10 +121,36 @@ class DesignRun:
         return self.status == "success"
 
 
+def level_modes(an: Analysis, level: str) -> Modes:
+    """The modes of `an` at `level` (``quasi_static`` or ``dynamic_network``).
+
+    Raises
+    ------
+    ValueError
+        The analysis does not hold that level (never silently the other one).
+    """
+    if level == "quasi_static":
+        return an.modes
+    if level == "dynamic_network" and an.dynamic is not None:
+        return an.dynamic.modes
+    raise ValueError(f"the analysis holds no {level} level")
+
+
 def margins(an: Analysis, level: str, min_share: float) -> tuple[float, float]:
     """(min damping, decay rate 1/s) over the counted modes of `an` at `level`."""
-    modes = an.dynamic.modes if level == "dynamic_network" and an.dynamic else an.modes
-    return modes.margins(min_share=min_share)
+    return level_modes(an, level).margins(min_share=min_share)
+
+
+def _placement_loss(modes: Modes, targets: tuple[complex, ...], min_share: float) -> float:
+    """Σ |λ − τ|²/|τ|² over the best assignment of counted upper-half-plane modes to targets."""
+    lam = np.asarray(modes.eigenvalues)
+    cand = lam[modes.selected(min_share=min_share) & (lam.imag >= 0)]
+    t = np.asarray(targets)
+    if cand.size < t.size:
+        return float("inf")
+    cost = np.abs(cand[None, :] - t[:, None]) ** 2 / np.abs(t)[:, None] ** 2
+    rows, cols = scipy.optimize.linear_sum_assignment(cost)
+    return float(cost[rows, cols].sum())
 
 
 def sharing_figures(config: Config, load_step_rel: float) -> dict[str, Any]:
@@ -199,13 +227,14 @@ def validation_scenarios(config: Config, spec: DesignSpec) -> list[tuple[str, Co
 
 
 def _checks(
-    problem: DesignProblem, result: MethodResult, gains: np.ndarray, after: Analysis
+    problem: DesignProblem, result: MethodResult, designed: Config, after: Analysis
 ) -> list[Check]:
+    """Bounds and specifications on the gains written into `designed`, the objective's claim
+    on the eigenvalues recomputed from scratch (`after`)."""
     spec = problem.spec
     checks = []
     for g, gs in zip(("kp", "kv", "wf"), spec.gains, strict=True):
-        k = ("kp", "kv", "wf").index(g)
-        u = gains[k] / np.asarray(gs.ratio)
+        u = np.array([getattr(inv, g) for inv in designed.inverters]) / np.asarray(gs.ratio)
         lo = np.broadcast_to(gs.lo, u.shape) if gs.per_inverter else np.full(u.shape, gs.lo[0])
         hi = np.broadcast_to(gs.hi, u.shape) if gs.per_inverter else np.full(u.shape, gs.hi[0])
         inside = bool(np.all(u >= lo * (1 - CHECK_RTOL)) and np.all(u <= hi * (1 + CHECK_RTOL)))
@@ -232,7 +261,7 @@ def _checks(
             )
         )
     elif obj == "max_decay":
-        claim = -result.loss * 100.0
+        claim = -result.loss * DECAY_SCALE
         checks.append(
             Check(
                 "decay rate 1/s (counted modes)",
@@ -259,13 +288,13 @@ def _checks(
             )
         )
     elif obj == "place":
-        loss = float(problem.evaluate(result.z).loss[0])
+        loss = _placement_loss(level_modes(after, spec.fidelity), spec.targets, spec.min_share)
         checks.append(
             Check(
-                "placement loss",
+                "placement loss (recomputed modes)",
                 loss,
                 f"= reported {result.loss:.6g}",
-                bool(abs(loss - result.loss) <= 1e-6 * max(1.0, abs(loss))),
+                bool(np.isfinite(loss) and abs(loss - result.loss) <= 1e-6 * max(1.0, loss)),
             )
         )
     return checks
@@ -284,6 +313,13 @@ def run_design(config: Config, workdir: Path | None = None, *, simulate: bool = 
         Run the validation simulations (False only for tests of the design step itself; the
         status is then at best ``validation_failed``, never success).
     """
+    try:
+        return _run_design(config, workdir, simulate)
+    except InputError as exc:
+        raise exc.with_file(config.source) from None
+
+
+def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignRun:
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     problem = design_problem(config)
@@ -298,16 +334,19 @@ def run_design(config: Config, workdir: Path | None = None, *, simulate: bool = 
     evaluation = problem.evaluate(result.z)
     gains = np.asarray(evaluation.gains)[:, 0]
     designed = config.with_gains(gains[0], gains[1], gains[2])
-    before = run_analysis(config)
-    after = run_analysis(designed)
-    checks = _checks(problem, result, gains, after)
+    # both levels, whatever [model] says: the claim is checked at the design's level and a
+    # quasi-static design is re-checked on the dynamic one
+    both = replace(config.model, compare_levels=True)
+    before = run_analysis(replace(config, model=both))
+    after = run_analysis(replace(designed, model=both))
+    checks = _checks(problem, result, designed, after)
     sharing_before = sharing_figures(config, spec.load_step_rel)
     sharing_after = sharing_figures(designed, spec.load_step_rel)
     timings["recheck_s"] = time.perf_counter() - t0
 
     reasons: list[str] = []
     status = "success"
-    if result.violation > 1e-6:
+    if result.violation > 1e-6 or not np.isfinite(result.loss):
         status = "infeasible"
         reasons.append(
             f"no design meets the {spec.objective} constraints (best violation "
@@ -339,12 +378,16 @@ def run_design(config: Config, workdir: Path | None = None, *, simulate: bool = 
     notes: list[str] = []
     if spec.fidelity == "dynamic_network":
         notes.append(
-            "no model level above dynamic_network is available yet (dynamic_network_epll, the "
-            "E-PLL in A): the EMT validation is the higher-fidelity check"
+            "not re-checked on dynamic_network_epll (the E-PLL in A); the EMT validation with "
+            "the low-pass measurement is the higher-fidelity check"
         )
 
     certificate = None
-    if spec.robust_load_pct is not None:
+    load_pct, imp_pct = spec.robust_load_pct, spec.robust_impedance_pct
+    if spec.method == "lmi" and load_pct is None:  # the method's own polytope
+        load_pct = result.info.get("load_pct")
+        imp_pct = result.info.get("impedance_pct")
+    if load_pct is not None:
         t0 = time.perf_counter()
         from droopdesign.design.lmi import certify, polytope_matrices
 
@@ -353,14 +396,30 @@ def run_design(config: Config, workdir: Path | None = None, *, simulate: bool = 
             gains[0],
             gains[1],
             gains[2],
-            load_pct=spec.robust_load_pct,
-            impedance_pct=spec.robust_impedance_pct or 0.0,
+            load_pct=load_pct,
+            impedance_pct=imp_pct or 0.0,
             level=spec.fidelity,
             max_vertices=spec.max_vertices,
             seed=spec.seed,
         )
         certificate = certify(poly)
         timings["certificate_s"] = time.perf_counter() - t0
+        if certificate.status != "certified":
+            if status == "success":
+                status = "check_failed"
+            reasons.append(
+                f"the LMI certificate over loads ±{load_pct:g} %, impedances ±{imp_pct or 0:g} % "
+                f"is {certificate.status} (σ {certificate.sigma:.4g} 1/s)"
+            )
+        elif spec.method == "lmi":
+            claim = result.info["certified_sigma_history_1_s"][-1]
+            if certificate.sigma < claim * (1 - 2e-2):
+                if status == "success":
+                    status = "check_failed"
+                reasons.append(
+                    f"the recomputed certificate proves σ {certificate.sigma:.4g} 1/s, less than "
+                    f"the method's claim {claim:.4g}"
+                )
 
     validations: list[SimulationRun] = []
     if simulate:

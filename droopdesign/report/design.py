@@ -295,13 +295,10 @@ def design_text(run: DesignRun) -> str:
             f"{nm:10} {run.gains[0, i]:14.6g} {run.gains[1, i]:12.6g} {run.gains[2, i]:11.5g}"
         )
     for level in ("quasi_static", "dynamic_network"):
-        try:
-            zb, db = margins(run.before, level, spec.min_share)
-            za, da = margins(run.after, level, spec.min_share)
-        except AttributeError:
+        if level == "dynamic_network" and (run.after.dynamic is None or run.before.dynamic is None):
             continue
-        if run.after.dynamic is None and level == "dynamic_network":
-            continue
+        zb, db = margins(run.before, level, spec.min_share)
+        za, da = margins(run.after, level, spec.min_share)
         lines.append(
             f"{level:16} min damping {zb:.4f} -> {za:.4f}   decay {db:.2f} -> {da:.2f} 1/s"
         )
