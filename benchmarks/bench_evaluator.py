@@ -95,21 +95,29 @@ def bench_batch(sizes: list[int]) -> None:
             f" {t_noa * us:>6.2f} us {t_noa / t_floor:>7.2f}"
         )
     from droopdesign.model.dynamic import build_dynamic_model
+    from droopdesign.model.dynamic_epll import build_epll_model
 
-    ev_dyn = BatchEvaluator.prepare(
-        system, dynamic=build_dynamic_model(load_config("configs/paper_case1.toml"), system)
-    )
-    m = ev_dyn.affine.basis.shape[-1]
-    for b in (10_000,):
+    cfg1 = load_config("configs/paper_case1.toml")
+    levels = [
+        ("dynamic_network level", build_dynamic_model(cfg1, system)),
+        ("dynamic_network_epll level, harmonics 0", build_epll_model(cfg1, system, harmonics=0)),
+        ("dynamic_network_epll level, harmonics 1", build_epll_model(cfg1, system, harmonics=1)),
+    ]
+    for label, model in levels:
+        ev_dyn = BatchEvaluator.prepare(system, dynamic=model)
+        m = ev_dyn.affine.basis.shape[-1]
+        b = 10_000
         kp = 10 ** rng.uniform(-4, -3, (b, 3))
         kv = 10 ** rng.uniform(-4, -3, (b, 3))
         wf = rng.uniform(20, 200, (b, 3))
         stack = np.array(ev_dyn.evaluate(kp, kv, wf).a)
         t_dyn = best_of(lambda: ev_dyn.evaluate(kp, kv, wf), 3)  # noqa: B023
+        t_noa = best_of(lambda: ev_dyn.evaluate(kp, kv, wf, return_a=False), 3)  # noqa: B023
         t_floor = best_of(lambda: np.linalg.eigvals(stack), 3)  # noqa: B023
         print(
-            f"dynamic_network level ({m}x{m}), batch {b}: {t_dyn * 1e6 / b:.2f} us/design, "
-            f"{t_dyn / t_floor:.2f}x the eigvals floor on the same {m}x{m} stack"
+            f"{label} ({m}x{m}), batch {b}: {t_dyn * 1e6 / b:.2f} us/design, "
+            f"{t_dyn / t_floor:.2f}x the eigvals floor on the same {m}x{m} stack "
+            f"(no A: {t_noa * 1e6 / b:.2f} us, {t_noa / t_floor:.2f}x)"
         )
     dsys = system_from_config(
         parse_config(open("configs/paper_case1.toml").read().replace('"dispatch"', '"droop"'))

@@ -182,9 +182,9 @@ BAD = [
         "model.fidelity: must be one of 'quasi_static', 'dynamic_network', 'dynamic_network_epll', got 'dynamic'; did you mean",
     ),
     (
-        "epll-fidelity-not-yet",
-        _sub("[droop]", '[model]\nfidelity = "dynamic_network_epll"\n\n[droop]'),
-        "model.fidelity: 'dynamic_network_epll' is not available yet",
+        "epll-table-needs-epll-fidelity",
+        _sub("[droop]", "[model]\nepll = { k1 = 300.0 }\n\n[droop]"),
+        "model.epll: only used with fidelity = 'dynamic_network_epll'",
     ),
     (
         "dynamic-capacitive-load",
@@ -254,7 +254,7 @@ def test_readme_quick_start_matches_ci():
     assert block, "README needs a '## Quick start' heading followed by a fenced block"
     cmds = [c for c in block.group(1).splitlines() if c.strip()]
     assert len(cmds) == 2
-    assert "analyze configs/paper_case1.toml" in cmds[0]
+    assert "design configs/paper_case1.toml" in cmds[0]  # the main job: a design of case I
     assert cmds[1] in (ROOT / ".ci" / "run").read_text()
 
 

@@ -12,10 +12,12 @@ import numpy as np
 import scipy.linalg
 
 from droopdesign._arrays import frozen
+from droopdesign.model.dynamic_epll import MEASUREMENT_PREFIX
 from droopdesign.model.state_matrix import structural_vector
 
-#: Mode labels, from the states that participate most.
-MODE_GROUPS = ("droop", "voltage", "network")
+#: Mode labels, from the states that participate most (``measurement``: the E-PLL states of the
+#: ``dynamic_network_epll`` level, named with `MEASUREMENT_PREFIX`).
+MODE_GROUPS = ("droop", "voltage", "network", "measurement")
 #: A mode is a droop/voltage mode for margins when those states carry this share of it.
 DROOP_SHARE = 0.1
 
@@ -44,8 +46,9 @@ class Modes:
     participation_states : tuple of str
     labels : tuple of str
         Per mode, the group with the largest participation: ``droop`` (frequency and angle
-        states), ``voltage`` (|E| states) or ``network`` (branch and node states).
-    group_participation : ndarray, shape (m, 3)
+        states), ``voltage`` (|E| states), ``network`` (branch and node states) or
+        ``measurement`` (E-PLL states).
+    group_participation : ndarray, shape (m, len(MODE_GROUPS))
         Each mode's participation summed per group, in the order of `MODE_GROUPS`.
     """
 
@@ -148,8 +151,9 @@ def modal_analysis(
     structural : ndarray, shape (m,), optional
         The structural right null vector of `a` (default: `structural_vector(e)`, for m = 3n).
     extra_states : tuple of str
-        Names of the states after the first 3n (network states of the dynamic levels); they
-        count as ``network`` in the mode labels.
+        Names of the states after the first 3n (network and measurement states of the dynamic
+        levels); they count as ``measurement`` when named with `MEASUREMENT_PREFIX`, else as
+        ``network``, in the mode labels.
     """
     lam, vl, vr = scipy.linalg.eig(a, left=True, right=True)
     order = mode_order(lam)
@@ -171,7 +175,9 @@ def modal_analysis(
     part = part / part.sum(axis=0, keepdims=True)
     names = tuple(f"{inv}.{s}" for inv in inverter_names for s in ("omega", "angle", "E"))
     names += tuple(extra_states)
-    group = np.array(["droop", "droop", "voltage"] * e.size + ["network"] * (a.shape[0] - n3))
+    extra = ["measurement" if s.startswith(MEASUREMENT_PREFIX) else "network" for s in names[n3:]]
+    extra += ["network"] * (a.shape[0] - n3 - len(extra))
+    group = np.array(["droop", "droop", "voltage"] * e.size + extra)
     shares = np.stack([part[group == g].sum(axis=0) for g in MODE_GROUPS])  # (groups, modes)
     labels = tuple(MODE_GROUPS[k] for k in np.argmax(shares, axis=0))
 

@@ -20,27 +20,32 @@ from droopdesign.model import (
     system_from_config,
 )
 from droopdesign.model.dynamic import DynamicModel, build_dynamic_model
+from droopdesign.model.dynamic_epll import EpllModel, build_epll_model
+
+#: The levels with network dynamics, computed as a `DynamicAnalysis`.
+DYNAMIC_LEVELS = ("dynamic_network", "dynamic_network_epll")
 
 
 @dataclass(frozen=True)
 class DynamicAnalysis:
-    """The ``dynamic_network`` level of one config.
+    """The ``dynamic_network`` or ``dynamic_network_epll`` level of one config.
 
     Attributes
     ----------
-    model : DynamicModel
+    model : DynamicModel or EpllModel
         Its equilibrium, state names and affine A.
     a : ndarray, shape (m, m)
     modes : Modes
-        Labelled ``droop``, ``voltage`` or ``network``.
+        Labelled ``droop``, ``voltage``, ``network`` or ``measurement``.
     sensitivities : ndarray of complex, shape (m, n, 3) or None
         ∂λ/∂(kp_i, kv_i, wf_i) (``dispatch`` mode; None in ``droop`` mode, not available yet).
     """
 
-    model: DynamicModel
+    model: DynamicModel | EpllModel
     a: np.ndarray
     modes: Modes
     sensitivities: np.ndarray | None
+    level: str = "dynamic_network"
 
 
 @dataclass(frozen=True)
@@ -59,6 +64,8 @@ class Trust:
         |decay_qs − decay_dyn| / |decay_dyn|.
     threshold : float
     reason : str
+    level : str
+        The dynamic level compared (``dynamic_network`` or ``dynamic_network_epll``).
     """
 
     trusted: bool | None
@@ -71,6 +78,7 @@ class Trust:
     relative_difference: float
     threshold: float
     reason: str
+    level: str = "dynamic_network"
 
 
 @dataclass(frozen=True)
@@ -78,8 +86,10 @@ class Analysis:
     """Everything ``analyze`` computes for one config.
 
     `a`, `modes` and `sensitivities` are the quasi-static (paper's) level, always computed;
-    `dynamic` is the ``dynamic_network`` level when the network can be modelled at it; `fidelity`
-    names the level the config trusts (`primary_modes`).
+    `dynamic` is the ``dynamic_network`` level when the network can be modelled at it, `epll`
+    the ``dynamic_network_epll`` level when the config names it; `fidelity` names the level the
+    config trusts (`primary_modes`), and the trust verdict compares the quasi-static level with
+    the configured dynamic one (`primary_dynamic`).
 
     Attributes
     ----------
@@ -98,29 +108,42 @@ class Analysis:
     fidelity: str = "quasi_static"
     dynamic: DynamicAnalysis | None = None
     trust: Trust | None = None
+    epll: DynamicAnalysis | None = None
+
+    @property
+    def primary_dynamic(self) -> DynamicAnalysis | None:
+        """The configured dynamic level (None for ``quasi_static``)."""
+        if self.fidelity == "dynamic_network_epll":
+            return self.epll
+        return self.dynamic if self.fidelity == "dynamic_network" else None
 
     @property
     def primary_modes(self) -> Modes:
         """The modes of the level named by ``[model] fidelity``."""
-        return self.dynamic.modes if self.fidelity == "dynamic_network" else self.modes
+        dyn = self.primary_dynamic
+        return self.modes if dyn is None else dyn.modes
 
     @property
     def primary_sensitivities(self) -> np.ndarray | None:
         """The sensitivities of that level (None where not available)."""
-        return (
-            self.dynamic.sensitivities if self.fidelity == "dynamic_network" else self.sensitivities
-        )
+        dyn = self.primary_dynamic
+        return self.sensitivities if dyn is None else dyn.sensitivities
 
     @property
     def primary_states(self) -> tuple[str, ...]:
         """The state names of that level."""
-        if self.fidelity == "dynamic_network":
-            return self.dynamic.model.state_names
-        return self.system.state_names()
+        dyn = self.primary_dynamic
+        return self.system.state_names() if dyn is None else dyn.model.state_names
 
 
-def _dynamic(config: Config, system: DroopSystem) -> DynamicAnalysis:
-    dm = build_dynamic_model(config, system, node_capacitance_f=config.model.node_capacitance_f)
+def _dynamic(
+    config: Config, system: DroopSystem, level: str = "dynamic_network"
+) -> DynamicAnalysis:
+    c_node = config.model.node_capacitance_f
+    if level == "dynamic_network_epll":
+        dm: DynamicModel | EpllModel = build_epll_model(config, system, node_capacitance_f=c_node)
+    else:
+        dm = build_dynamic_model(config, system, node_capacitance_f=c_node)
     a = dm.state_matrix()
     n = system.n
     modes = modal_analysis(
@@ -149,7 +172,7 @@ def _dynamic(config: Config, system: DroopSystem) -> DynamicAnalysis:
         sens[:, :, 2] = (s_w + g.kp[:, None] * s_p + (g.kv / c)[:, None] * s_v).T
         sens[np.asarray(modes.structural)] = 0.0
         sens = frozen(sens)
-    return DynamicAnalysis(model=dm, a=frozen(a), modes=modes, sensitivities=sens)
+    return DynamicAnalysis(model=dm, a=frozen(a), modes=modes, sensitivities=sens, level=level)
 
 
 def _least_damped(modes: Modes) -> complex:
@@ -158,13 +181,15 @@ def _least_damped(modes: Modes) -> complex:
     return complex(lam[np.argmax(lam.real)]) if lam.size else complex("nan")
 
 
-def trust_verdict(qs: Modes, dyn: Modes, threshold: float) -> Trust:
+def trust_verdict(qs: Modes, dyn: Modes, threshold: float, level: str = "dynamic_network") -> Trust:
     """Compare the least-damped droop/voltage modes of the two levels.
 
-    Not trusted either when the dynamic level's least-damped mode of all (a network mode the
-    droop states barely take part in, which the quasi-static model cannot have) decays slower
-    than the quasi-static margin by more than the threshold.
+    Not trusted either when the dynamic level's least-damped mode of all (a network or
+    measurement mode the droop states barely take part in, which the quasi-static model cannot
+    have) decays slower than the quasi-static margin by more than the threshold. `level` names
+    the dynamic level in the verdict.
     """
+    what = "the dynamic network" if level == "dynamic_network" else f"the {level} level"
     z_qs, d_qs = qs.margins()
     z_dy, d_dy = dyn.margins()
     rel = abs(d_qs - d_dy) / max(abs(d_dy), 1e-12)
@@ -181,7 +206,7 @@ def trust_verdict(qs: Modes, dyn: Modes, threshold: float) -> Trust:
         trusted, reason = (
             False,
             (
-                f"the dynamic network has a slower {dyn.labels[k]} mode {lam.real:.3g} ± "
+                f"{what} has a slower {dyn.labels[k]} mode {lam.real:.3g} ± "
                 f"{abs(lam.imag):.3g}j 1/s than the quasi-static margin {d_qs:.3g} 1/s"
             ),
         )
@@ -190,7 +215,7 @@ def trust_verdict(qs: Modes, dyn: Modes, threshold: float) -> Trust:
             False,
             (
                 f"the quasi-static model says {'stable' if d_qs > 0 else 'unstable'} "
-                f"(decay rate {d_qs:.3g} 1/s), the dynamic network says "
+                f"(decay rate {d_qs:.3g} 1/s), {what} says "
                 f"{'stable' if d_dy > 0 else 'unstable'} ({d_dy:.3g} 1/s)"
             ),
         )
@@ -198,7 +223,7 @@ def trust_verdict(qs: Modes, dyn: Modes, threshold: float) -> Trust:
         trusted, reason = (
             False,
             (
-                f"the quasi-static decay rate {d_qs:.3g} 1/s differs from the dynamic network's "
+                f"the quasi-static decay rate {d_qs:.3g} 1/s differs from {what}'s "
                 f"{d_dy:.3g} 1/s by {rel * 100:.0f} % (> {threshold * 100:.0f} %)"
             ),
         )
@@ -218,6 +243,7 @@ def trust_verdict(qs: Modes, dyn: Modes, threshold: float) -> Trust:
         rel,
         threshold,
         reason,
+        level,
     )
 
 
@@ -228,7 +254,7 @@ def run_analysis(config: Config) -> Analysis:
     ------
     InputError
         With the config's file attached, if no operating point exists, or if ``[model]
-        fidelity = "dynamic_network"`` and the network has an element that level cannot model.
+        fidelity`` is a dynamic level and the network has an element that level cannot model.
     """
     try:
         system = system_from_config(config)
@@ -244,12 +270,15 @@ def run_analysis(config: Config) -> Analysis:
             config.source,
         )
     modes = modal_analysis(a, op.e, system.network.inverter_names)
-    dynamic, trust = None, None
+    dynamic, trust, epll = None, None, None
+    level = config.model.fidelity if config.model.fidelity in DYNAMIC_LEVELS else "dynamic_network"
     try:
         if config.model.compare_levels:
             dynamic = _dynamic(config, system)
+            if level == "dynamic_network_epll":
+                epll = _dynamic(config, system, level)
     except InputError as exc:
-        if config.model.fidelity == "dynamic_network":
+        if config.model.fidelity in DYNAMIC_LEVELS:
             rule = f"{exc.rule} — or set [model] fidelity = 'quasi_static'"
             raise ConfigError(exc.key, rule, config.source) from None
         trust = Trust(
@@ -261,8 +290,9 @@ def run_analysis(config: Config) -> Analysis:
             config.model.trust_threshold,
             f"dynamic level not computed: {exc.rule}",
         )
-    if dynamic is not None:
-        trust = trust_verdict(modes, dynamic.modes, config.model.trust_threshold)
+    compared = epll if level == "dynamic_network_epll" else dynamic
+    if compared is not None:
+        trust = trust_verdict(modes, compared.modes, config.model.trust_threshold, level)
     return Analysis(
         config=config,
         system=system,
@@ -273,6 +303,7 @@ def run_analysis(config: Config) -> Analysis:
         fidelity=config.model.fidelity,
         dynamic=dynamic,
         trust=trust,
+        epll=epll,
     )
 
 

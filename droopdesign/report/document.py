@@ -573,7 +573,8 @@ def _trust(tr: Any) -> list[Block]:
     else:
         head = Text(f"Fidelity check not conclusive: {reason}.", "note")
     rows = []
-    for level in ("quasi_static", "dynamic_network"):
+    other = tr.get("level") if isinstance(tr.get("level"), str) else "dynamic_network"
+    for level in ("quasi_static", other):
         ld = _get(tr, "least_damped", level, default={})
         rows.append(
             [

@@ -26,6 +26,7 @@ from droopdesign.model.dynamic import (
     dynamic_network,
     dynamic_operating_point,
 )
+from droopdesign.model.dynamic_epll import build_epll_model
 from droopdesign.simulate import SimulationResult
 from droopdesign.simulate.phasor import segments
 from droopdesign.validate.pencil import matrix_pencil
@@ -184,9 +185,11 @@ def validate_run(
             tol,
         )
     # the model the run is judged against: the scenario's fidelity level where it applies
-    dynamic_level = scenario.fidelity == "dynamic_network" and all(
+    setpoint_events = all(
         ev.kind in ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var") for ev in scenario.events
     )
+    epll_run = scenario.backend == "emt" and scenario.measurement == "epll" and setpoint_events
+    dynamic_level = (scenario.fidelity == "dynamic_network" and setpoint_events) or epll_run
     try:
         if dynamic_level and "(dynamic_network)" in result.backend:
             # the dynamic phasor run starts at its own equilibrium (with the node capacitances):
@@ -201,9 +204,15 @@ def validate_run(
             new_op = dynamic_operating_point(
                 new_sys, dynamic_network(config, node_capacitance_f=c_node)
             )[1]
-            dm = build_dynamic_model(
-                config, new_sys, node_capacitance_f=config.model.node_capacitance_f
-            )
+            if epll_run:
+                # an EMT run measured by the E-PLLs is judged against the E-PLL level's A
+                dm = build_epll_model(
+                    config, new_sys, node_capacitance_f=c_node, epll=scenario.epll
+                )
+            else:
+                dm = build_dynamic_model(
+                    config, new_sys, node_capacitance_f=config.model.node_capacitance_f
+                )
     except InputError as exc:
         return _fail(result.status, [f"no equilibrium for the final set-points: {exc.rule}"], tol)
     inv = {n: i for i, n in enumerate(system.network.inverter_names)}
@@ -298,7 +307,13 @@ def validate_run(
         identified_modes=identified,
         model_eigenvalues=[complex(z) for z in lam_a],
         tolerances=tol,
-        model_level="dynamic_network" if dynamic_level else "quasi_static",
+        model_level=(
+            "dynamic_network_epll"
+            if epll_run
+            else "dynamic_network"
+            if dynamic_level
+            else "quasi_static"
+        ),
     )
 
 
