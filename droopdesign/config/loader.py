@@ -8,7 +8,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from droopdesign.config.design import parse_design
 from droopdesign.config.reader import TableReader
+from droopdesign.config.sweep import parse_sweep
 from droopdesign.config.types import (
     EVENT_KINDS,
     FIDELITY_LEVELS,
@@ -43,6 +45,8 @@ TOP_LEVEL = (
     "lines",
     "inverters",
     "simulation",
+    "sweep",
+    "design",
 )
 
 
@@ -105,6 +109,30 @@ def _build(data: dict[str, Any], source: str) -> Config:
     inverters = tuple(_inverter(r, defaults, op.mode) for r in root.tables("inverters"))
     sim = root.table("simulation", required=False)
     simulation = None if sim is None else _simulation(sim, model)
+    sw = root.table("sweep", required=False)
+    sweep = None
+    if sw is not None:
+        sweep = parse_sweep(
+            sw,
+            inverters=tuple(i.name for i in inverters),
+            buses={b.name: b.load is not None for b in buses},
+            lines=tuple(ln.name for ln in lines),
+            default_fidelity=model.fidelity,
+            mode=op.mode,
+        )
+    des = root.table("design", required=False)
+    design = None
+    if des is not None:
+        design = parse_design(
+            des,
+            inverter_gains={k: tuple(getattr(i, k) for i in inverters) for k in GAIN_KEYS},
+            ratings_va=tuple(i.rating_va for i in inverters),
+            # no design at the E-PLL level yet: as [sweep], default to the dynamic network
+            default_fidelity=(
+                "dynamic_network" if model.fidelity == "dynamic_network_epll" else model.fidelity
+            ),
+            fidelity_levels=FIDELITY_LEVELS,
+        )
     root.finish()
 
     _check_topology(buses, lines, inverters)
@@ -120,6 +148,8 @@ def _build(data: dict[str, Any], source: str) -> Config:
         inverters=inverters,
         simulation=simulation,
         model=model,
+        sweep=sweep,
+        design=design,
     )
 
 
@@ -128,24 +158,46 @@ def _model(r: TableReader | None) -> ModelSpec:
     if r is None:
         return d
     fidelity = r.choice("fidelity", FIDELITY_LEVELS, default=d.fidelity)
-    if fidelity == "dynamic_network_epll":
-        raise r.error(
-            "fidelity",
-            "'dynamic_network_epll' is not available yet; use 'dynamic_network' or 'quasi_static'",
-        )
+    epll_keys = [k for k in ("epll", "epll_harmonics") if r.contains(k)]
+    if epll_keys and fidelity != "dynamic_network_epll":
+        raise r.error(epll_keys[0], "only used with fidelity = 'dynamic_network_epll'")
+    er = r.table("epll", required=False)
+    epll = None if er is None else _epll(er)
     spec = ModelSpec(
         fidelity=fidelity,
         node_capacitance_f=r.number("node_capacitance_f", default=d.node_capacitance_f, gt=0.0),
         trust_threshold=r.number("trust_threshold", default=d.trust_threshold, gt=0.0),
         compare_levels=r.boolean("compare_levels", default=d.compare_levels),
+        epll=epll,
+        epll_harmonics=_small_integer(r, "epll_harmonics", d.epll_harmonics, 0, 3),
     )
-    if spec.fidelity == "dynamic_network" and not spec.compare_levels:
+    if spec.fidelity != "quasi_static" and not spec.compare_levels:
         raise r.error(
             "compare_levels",
             "false needs fidelity = 'quasi_static' (the dynamic level is the primary one)",
         )
     r.finish()
     return spec
+
+
+def _epll(er: TableReader) -> EpllSpec:
+    """An E-PLL table ({a0_v, k1, xi, wn_rad_s}; each key defaults to the paper's value)."""
+    de = EpllSpec()
+    spec = EpllSpec(
+        a0_v=er.number("a0_v", default=de.a0_v, gt=0.0),
+        k1=er.number("k1", default=de.k1, gt=0.0),
+        xi=er.number("xi", default=de.xi, gt=0.0),
+        wn_rad_s=er.number("wn_rad_s", default=de.wn_rad_s, gt=0.0),
+    )
+    er.finish()
+    return spec
+
+
+def _small_integer(r: TableReader, name: str, default: int, lo: int, hi: int) -> int:
+    value = r.value(name, default)
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise r.error(name, f"must be an integer from {lo} to {hi}, got {value!r}")
+    return int(value)
 
 
 def _simulation(r: TableReader, model: ModelSpec) -> SimulationSpec:
@@ -156,18 +208,12 @@ def _simulation(r: TableReader, model: ModelSpec) -> SimulationSpec:
         raise r.error(
             "measurement", "the phasor backend models the low-pass only; use backend = 'emt'"
         )
-    epll = d.epll
     er = r.table("epll", required=False)
-    if er is not None:
-        de = EpllSpec()
-        epll = EpllSpec(
-            a0_v=er.number("a0_v", default=de.a0_v, gt=0.0),
-            k1=er.number("k1", default=de.k1, gt=0.0),
-            xi=er.number("xi", default=de.xi, gt=0.0),
-            wn_rad_s=er.number("wn_rad_s", default=de.wn_rad_s, gt=0.0),
-        )
-        er.finish()
-    fidelity = r.choice("fidelity", ("quasi_static", "dynamic_network"), default=model.fidelity)
+    epll = d.epll if er is None else _epll(er)
+    # the phasor backend has no E-PLL: with [model] dynamic_network_epll it runs dynamic_network
+    phasor_levels = ("quasi_static", "dynamic_network")
+    default_fidelity = model.fidelity if model.fidelity in phasor_levels else "dynamic_network"
+    fidelity = r.choice("fidelity", phasor_levels, default=default_fidelity)
     spec = SimulationSpec(
         backend=backend,
         fidelity=fidelity,
@@ -328,6 +374,7 @@ def _inverter(r: TableReader, defaults: dict[str, float], mode: str) -> Inverter
             raise r.error(k, f"required key is missing (and [droop] has no {k} to inherit)")
     p_w = r.number("p_w")
     q_var = r.number("q_var")
+    rating = r.number("rating_va", default=None, gt=0.0)
     e0_v = f0_hz = None
     if mode == "droop":
         e0_v = r.number("e0_v", default=None, gt=0.0)
@@ -337,7 +384,9 @@ def _inverter(r: TableReader, defaults: dict[str, float], mode: str) -> Inverter
             if r.contains(k):
                 raise r.error(k, "only used with operating_point.mode = 'droop'")
     r.finish()
-    return InverterSpec(name=name, bus=bus, p_w=p_w, q_var=q_var, e0_v=e0_v, f0_hz=f0_hz, **gains)
+    return InverterSpec(
+        name=name, bus=bus, p_w=p_w, q_var=q_var, e0_v=e0_v, f0_hz=f0_hz, rating_va=rating, **gains
+    )
 
 
 def _check_topology(

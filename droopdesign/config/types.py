@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+from droopdesign.config.design import DesignSpec
+from droopdesign.config.sweep import SweepSpec
 
 #: Scale c with E_basis = c * |V_line-to-line-rms| for each supported ``voltage_basis``.
 VOLTAGE_BASIS_SCALE: dict[str, float] = {
@@ -24,8 +28,10 @@ class ModelSpec:
     ----------
     fidelity : str
         ``dynamic_network`` (default): lines and loads as R-L branches with their dynamics;
-        ``quasi_static``: the paper's algebraic network. ``dynamic_network_epll`` is reserved
-        (not available yet). `analyze` computes both available levels and compares them.
+        ``quasi_static``: the paper's algebraic network; ``dynamic_network_epll``: the
+        dynamic network with the averaged dynamics of the EMT backend's E-PLLs in the power
+        measurement (docs/epll_model.md). `analyze` computes the quasi-static level and the
+        configured dynamic one and compares them.
     node_capacitance_f : float
         Shunt capacitance (F) the dynamic level adds at every bus without an inverter.
     trust_threshold : float
@@ -34,12 +40,20 @@ class ModelSpec:
     compare_levels : bool
         With ``fidelity = "quasi_static"``: also compute the dynamic level for the trust verdict
         (default true; false saves its dense eigen-decomposition on very large networks).
+    epll : EpllSpec or None
+        ``[model] epll``: the E-PLL gains of the ``dynamic_network_epll`` level; None when not
+        given (the level then takes ``[simulation] epll``, else the `EpllSpec` defaults).
+    epll_harmonics : int
+        Ripple harmonics (of twice the equilibrium frequency) per E-PLL state at the
+        ``dynamic_network_epll`` level, 0–3 (default 1; 0 is the first-order average).
     """
 
     fidelity: str = "dynamic_network"
     node_capacitance_f: float = 1e-6
     trust_threshold: float = 0.2
     compare_levels: bool = True
+    epll: EpllSpec | None = None
+    epll_harmonics: int = 1
 
 
 @dataclass(frozen=True)
@@ -112,6 +126,9 @@ class InverterSpec:
         ``droop`` mode voltage set-point E0 in the voltage basis (V); None means nominal.
     f0_hz : float or None
         ``droop`` mode frequency set-point (Hz); None means the system frequency.
+    rating_va : float or None
+        Rated apparent power (VA); used by the design's droop specifications and power
+        sharing by rating (rated P = rated Q = rating_va).
     """
 
     name: str
@@ -123,6 +140,7 @@ class InverterSpec:
     wf: float
     e0_v: float | None = None
     f0_hz: float | None = None
+    rating_va: float | None = None
 
 
 @dataclass(frozen=True)
@@ -265,6 +283,23 @@ class Config:
     inverters: tuple[InverterSpec, ...]
     simulation: SimulationSpec | None = None
     model: ModelSpec = ModelSpec()
+    design: DesignSpec | None = None
+    sweep: SweepSpec | None = None
+
+    def with_gains(self, kp: Sequence[float], kv: Sequence[float], wf: Sequence[float]) -> Config:
+        """The same config with every inverter's gains replaced.
+
+        kp in rad/s per W, kv in V per var (voltage basis), wf in rad/s; one value per inverter.
+        """
+        n = len(self.inverters)
+        gains = [tuple(float(x) for x in g) for g in (kp, kv, wf)]
+        if any(len(g) != n for g in gains):
+            raise ValueError(f"with_gains needs {n} values per gain")
+        invs = tuple(
+            replace(inv, kp=gains[0][i], kv=gains[1][i], wf=gains[2][i])
+            for i, inv in enumerate(self.inverters)
+        )
+        return replace(self, inverters=invs)
 
     @property
     def basis_scale(self) -> float:
