@@ -368,7 +368,7 @@ def test_cli_design_record_carries_a_validation_verdict(tmp_path):
     assert proc.returncode == 0, proc.stderr + proc.stdout
     rec = json.loads((out / "design.json").read_text())
     assert rec["status"] == "success"
-    assert set(rec["validation"]) == {"phasor", "emt"}
+    assert set(rec["validation"]) == {"phasor", "emt", "emt_epll"}
     assert all(v["verdict"] == "pass" for v in rec["validation"].values())
     # done-when: at the paper's slopes, better damped than the paper's design on the
     # dynamic-network model, confirmed by EMT
@@ -376,6 +376,9 @@ def test_cli_design_record_carries_a_validation_verdict(tmp_path):
     before = rec["margins"]["before"]["dynamic_network"]["min_damping_counted"]
     assert after > before + 0.02
     assert rec["gains"]["kp"] == [0.0005] * 3 and rec["gains"]["kv"] == [0.0005] * 3
+    # with the paper's own E-PLLs the paper's design is unstable (analyze) and this one is not
+    assert rec["margins"]["after"]["dynamic_network_epll"]["decay_rate_all_1_s"] > 0
+    assert rec["validation"]["emt_epll"]["measurement"] == "epll"
     for f in (
         "eigenvalues_before_after.png",
         "optimizer_trajectory.png",

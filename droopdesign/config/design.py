@@ -31,7 +31,7 @@ from droopdesign.errors import ConfigError
 DESIGN_OBJECTIVES = ("max_damping", "max_decay", "region", "place", "pareto")
 DESIGN_METHODS = ("ipopt", "scipy", "optuna", "lmi")
 OPTUNA_SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
-VALIDATION_BACKENDS = ("phasor", "emt")
+VALIDATION_BACKENDS = ("phasor", "emt", "emt_epll")
 #: Figures a Pareto front can trade (each maximized or minimized as named in `PARETO_SENSE`).
 PARETO_OBJECTIVES = ("min_damping", "decay_rate", "kp", "kv", "wf")
 PARETO_SENSE = {"min_damping": 1, "decay_rate": 1, "kp": 1, "kv": 1, "wf": -1}

@@ -165,7 +165,7 @@ class SweepSpec:
 def _raw(r: TableReader, name: str) -> Any:
     """The raw value of a key that is present (and marks it allowed)."""
     r.has(name)
-    return r._get(name, None)  # noqa: SLF001 - arrays and integers have no typed getter yet
+    return r.value(name, None)
 
 
 _REQUIRED = object()

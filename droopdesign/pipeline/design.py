@@ -38,6 +38,8 @@ from droopdesign.model.uncertainty import droop_equivalent, perturbed
 from droopdesign.pipeline.analyze import Analysis, run_analysis
 from droopdesign.pipeline.simulate import SimulationRun, run_simulation
 
+#: An ``emt_epll`` validation runs at least this long after the last event (s).
+EPLL_SETTLE_S = 1.5
 #: Relative tolerance of the recomputed checks.
 CHECK_RTOL = 1e-6
 STATUSES = ("success", "infeasible", "check_failed", "unstable_dynamic", "validation_failed")
@@ -77,6 +79,8 @@ class DesignRun:
     sharing_before, sharing_after : dict
         Frequency deviation, voltage deviation and sharing errors for the load step.
     validations : tuple of SimulationRun
+    validation_labels : tuple of str
+        ``phasor``, ``emt`` or ``emt_epll`` per validation run.
     certificate : object or None
         The LMI certificate (`droopdesign.design.lmi.Certificate`) when asked for.
     status : str
@@ -85,6 +89,8 @@ class DesignRun:
         Why the status is not ``success`` (empty for a success).
     notes : tuple of str
         What else the reader should know (e.g. which checks could not be run).
+    epll_after : dict
+        Margins of the designed gains on the ``dynamic_network_epll`` level (`epll_margins`).
     timings_s : dict
     """
 
@@ -104,6 +110,8 @@ class DesignRun:
     reasons: tuple[str, ...]
     timings_s: dict[str, float]
     notes: tuple[str, ...] = ()
+    epll_after: dict[str, Any] | None = None
+    validation_labels: tuple[str, ...] = ()
 
     @property
     def spec(self) -> DesignSpec:
@@ -139,6 +147,29 @@ def level_modes(an: Analysis, level: str) -> Modes:
 def margins(an: Analysis, level: str, min_share: float) -> tuple[float, float]:
     """(min damping, decay rate 1/s) over the counted modes of `an` at `level`."""
     return level_modes(an, level).margins(min_share=min_share)
+
+
+def epll_margins(config: Config, min_share: float) -> dict[str, Any]:
+    """Margins of `config` on the ``dynamic_network_epll`` level (the higher-fidelity re-check
+    of a design), with the E-PLL gains it takes (``[model] epll``, else ``[simulation] epll``);
+    ``error`` when the level cannot be built for this network."""
+    cfg = replace(config, model=replace(config.model, fidelity="dynamic_network_epll"))
+    try:
+        an = run_analysis(cfg)
+    except InputError as exc:
+        return {"error": str(exc.rule)}
+    if an.epll is None:
+        return {"error": "the level could not be computed for this network"}
+    modes = an.epll.modes
+    zeta, decay = modes.margins(min_share=min_share)
+    sc = config.model.epll or (config.simulation.epll if config.simulation else None)
+    label = "the defaults" if sc is None else f"k1 = {sc.k1:g}, ξ = {sc.xi:g}, ωn = {sc.wn_rad_s:g}"
+    return {
+        "epll": label,
+        "min_damping_counted": zeta,
+        "decay_rate_counted_1_s": decay,
+        "decay_rate_all_1_s": modes.decay_rate,
+    }
 
 
 def _placement_loss(modes: Modes, targets: tuple[complex, ...], min_share: float) -> float:
@@ -206,9 +237,10 @@ def sharing_figures(config: Config, load_step_rel: float) -> dict[str, Any]:
 
 
 def validation_scenarios(config: Config, spec: DesignSpec) -> list[tuple[str, Config]]:
-    """(backend, config) per validation run: the config's ``[simulation]`` events (or a +10 %
-    P step of the first inverter at 0.2 s), phasor at the design's level, EMT with the
-    low-pass measurement A assumes."""
+    """(label, config) per validation run: the config's ``[simulation]`` events (or a +10 %
+    P step of the first inverter at 0.2 s); ``phasor`` at the design's level, ``emt`` with the
+    low-pass measurement A assumes, ``emt_epll`` with the E-PLLs of ``[simulation] epll`` (run
+    at least 1.5 s past the last event: E-PLL systems settle slowly)."""
     if config.simulation is not None:
         base = config.simulation
     else:
@@ -220,8 +252,12 @@ def validation_scenarios(config: Config, spec: DesignSpec) -> list[tuple[str, Co
     for backend in spec.validate:
         if backend == "phasor":
             sc = replace(base, backend="phasor", measurement="lowpass", fidelity=spec.fidelity)
-        else:
+        elif backend == "emt":
             sc = replace(base, backend="emt", measurement="lowpass")
+        else:
+            t_last = max((ev.t_s for ev in base.events), default=0.0)
+            t_end = max(base.t_end_s, t_last + EPLL_SETTLE_S)
+            sc = replace(base, backend="emt", measurement="epll", t_end_s=t_end)
         out.append((backend, replace(config, simulation=sc)))
     return out
 
@@ -376,10 +412,15 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
         if status == "success":
             status = "check_failed"
     notes: list[str] = []
-    if spec.fidelity == "dynamic_network":
+    epll = epll_margins(designed, spec.min_share)
+    if "error" in epll:
+        notes.append(f"not re-checked on dynamic_network_epll: {epll['error']}")
+    elif not epll["decay_rate_all_1_s"] > 0:
         notes.append(
-            "not re-checked on dynamic_network_epll (the E-PLL in A); the EMT validation with "
-            "the low-pass measurement is the higher-fidelity check"
+            f"on the dynamic_network_epll level (the E-PLLs of {epll['epll']}) the designed "
+            f"gains are unstable (decay rate {epll['decay_rate_all_1_s']:.3g} 1/s): the design "
+            "holds for the low-pass measurement it was made for (and EMT with it), not with "
+            "these E-PLLs, which need faster loops"
         )
 
     certificate = None
@@ -422,15 +463,17 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
                 )
 
     validations: list[SimulationRun] = []
+    labels: list[str] = []
     if simulate:
         t0 = time.perf_counter()
-        for backend, cfg in validation_scenarios(designed, spec):
-            run = run_simulation(cfg, backend=backend)
+        for label, cfg in validation_scenarios(designed, spec):
+            run = run_simulation(cfg)
             validations.append(run)
+            labels.append(label)
             if not run.verdict.passed:
                 if status == "success":
                     status = "validation_failed"
-                reasons.append(f"{backend} validation failed: " + "; ".join(run.verdict.reasons))
+                reasons.append(f"{label} validation failed: " + "; ".join(run.verdict.reasons))
         timings["validation_s"] = time.perf_counter() - t0
     elif status == "success":
         status = "validation_failed"
@@ -452,4 +495,6 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
         reasons=tuple(reasons),
         timings_s=timings,
         notes=tuple(notes),
+        epll_after=epll,
+        validation_labels=tuple(labels),
     )

@@ -15,6 +15,10 @@ from droopdesign.report.provenance import config_record
 from droopdesign.report.simulation import simulation_dict, write_simulation
 
 
+def _labels(run: DesignRun) -> tuple[str, ...]:
+    return run.validation_labels or tuple(v.scenario.backend for v in run.validations)
+
+
 def _modes(an: Any, level: str) -> Modes:
     return an.dynamic.modes if level == "dynamic_network" and an.dynamic else an.modes
 
@@ -97,7 +101,10 @@ def design_dict(run: DesignRun) -> dict[str, Any]:
         "specifications": [c.to_dict() for c in run.checks],
         "eigenvalues": _eigen(_modes(run.after, spec.fidelity), spec.min_share),
         "eigenvalues_before": _eigen(_modes(run.before, spec.fidelity), spec.min_share),
-        "margins": {"after": _levels(run, run.after), "before": _levels(run, run.before)},
+        "margins": {
+            "after": _levels(run, run.after) | {"dynamic_network_epll": run.epll_after},
+            "before": _levels(run, run.before),
+        },
         "sharing": {"before": run.sharing_before, "after": run.sharing_after},
         "solver": {
             "message": res.message,
@@ -106,8 +113,8 @@ def design_dict(run: DesignRun) -> dict[str, Any]:
             "info": res.info,
         },
         "validation": {
-            v.scenario.backend: simulation_dict(v) | {"verdict": v.verdict.to_dict()["verdict"]}
-            for v in run.validations
+            label: simulation_dict(v) | {"verdict": v.verdict.to_dict()["verdict"]}
+            for label, v in zip(_labels(run), run.validations, strict=True)
         },
         "certificate": None if run.certificate is None else _certificate(run.certificate),
         "timings": run.timings_s,
@@ -273,8 +280,8 @@ def write_design(run: DesignRun, out: str | Path) -> list[Path]:
     paths.append(_fig_trajectory(run, out / "optimizer_trajectory.png"))
     if run.result.pareto_z is not None:
         paths.append(_fig_pareto(run, out / "pareto_front.png"))
-    for v in run.validations:
-        paths += write_simulation(v, out / f"validate_{v.scenario.backend}")
+    for label, v in zip(_labels(run), run.validations, strict=True):
+        paths += write_simulation(v, out / f"validate_{label}")
     return paths
 
 
@@ -309,10 +316,15 @@ def design_text(run: DesignRun) -> str:
             f" Hz, ΔV {sa['voltage_deviation_v']:.3f} V, Q sharing error "
             f"{100 * sa['q_sharing_error']:.1f} %"
         )
-    for v in run.validations:
+    for label, v in zip(_labels(run), run.validations, strict=True):
         lines.append(
-            f"validation {v.scenario.backend}: {'PASS' if v.verdict.passed else 'FAIL'}"
-            f" ({v.wall_s:.2f} s)"
+            f"validation {label}: {'PASS' if v.verdict.passed else 'FAIL'} ({v.wall_s:.2f} s)"
+        )
+    ep = run.epll_after or {}
+    if "decay_rate_all_1_s" in ep:
+        lines.append(
+            f"dynamic_network_epll (E-PLLs {ep['epll']}): min damping "
+            f"{ep['min_damping_counted']:.4f}, decay {ep['decay_rate_all_1_s']:.2f} 1/s"
         )
     if run.certificate is not None:
         c = _certificate(run.certificate)
