@@ -311,7 +311,8 @@ class DesignProblem:
             loss = np.array([self._placement(lam[b], counted[b])[0] for b in range(z.shape[0])])
         else:
             loss = np.full(z.shape[0], np.nan)
-        pareto = self._pareto(gains, min_damping, decay)
+        # the Pareto figures use the guarded margins too (continuous, not gamed by the threshold)
+        pareto = self._pareto(gains, zeta_g, decay_g * DECAY_SCALE)
         if spec.objective == "pareto":
             loss = pareto[:, 0]
         return Evaluation(
