@@ -1,5 +1,6 @@
 """Sweeps: the batched chunks equal one-at-a-time analyses, executors agree, a killed sweep
-resumes without losing or redoing a point, and bad [sweep] tables are one-line errors."""
+resumes without losing or redoing a point, per-point simulation verdicts equal one-at-a-time
+runs, and bad [sweep] tables are one-line errors."""
 
 from __future__ import annotations
 
@@ -17,12 +18,29 @@ import pytest
 from refmodel import match
 
 from droopdesign.config import LoadSpec, parse_config
-from droopdesign.pipeline import load_results, plan_sweep, run_analysis, run_sweep
-from droopdesign.pipeline.sweep import point_values
+from droopdesign.errors import InputError
+from droopdesign.pipeline import load_results, plan_sweep, run_analysis, run_simulation, run_sweep
+from droopdesign.pipeline.sweep import SIM_COLUMNS, point_values
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEP_CASE = (ROOT / "configs" / "paper_case1_sweep.toml").read_text()
 BASE = SWEEP_CASE[: SWEEP_CASE.index("\n[sweep]\n") + 1]
+CASE1 = (ROOT / "configs" / "paper_case1.toml").read_text()
+#: Paper case I with a short phasor scenario at the dynamic-network level (≈ 0.15 s a run).
+SIM_BASE = (
+    CASE1[: CASE1.index("\n[simulation]\n") + 1]
+    + """[simulation]
+backend = "phasor"
+fidelity = "dynamic_network"
+t_end_s = 0.6
+
+[[simulation.events]]
+t_s = 0.2
+inverter = "DG2"
+p_step_rel = 0.10
+
+"""
+)
 
 
 def _axis(param: str, **kw: object) -> str:
@@ -285,7 +303,21 @@ def test_killed_sweep_resumes_losing_and_redoing_nothing(tmp_path, capsys):
             'method = "lhs"\nsamples = 10\n' + _axis("kp", min=1e-4, max=1e-3, points=3),
             "sweep.axes[0].points",
         ),
-        ("simulate = true\n" + _axis("kp", min=1e-4, max=1e-3, points=3), "sweep.simulate"),
+        (  # no [simulation] table to run
+            "simulate = true\n" + _axis("kp", min=1e-4, max=1e-3, points=3),
+            "sweep.simulate: needs the config's [simulation] table",
+        ),
+        (
+            'simulate_backend = "emt"\n' + _axis("kp", min=1e-4, max=1e-3, points=3),
+            "sweep.simulate_backend: only used with sweep.simulate = true",
+        ),
+        (  # a load step: the dynamic-network phasor model runs set-point steps only
+            "simulate = true\n"
+            + _axis("kp", min=1e-4, max=1e-3, points=3)
+            + '[simulation]\nbackend = "phasor"\n[[simulation.events]]\nt_s = 0.5\nbus = "2"\n'
+            + "load_scale = 1.1\n",
+            "sweep.simulate: simulation.events[0] is a load_scale event",
+        ),
     ],
 )
 def test_bad_sweep_tables_exit_2_with_one_line(tmp_path, capsys, sweep, key):
@@ -296,6 +328,120 @@ def test_bad_sweep_tables_exit_2_with_one_line(tmp_path, capsys, sweep, key):
     assert err.count("\n") == 1 and "Traceback" not in err
     assert f"{cfg}: {key}" in err
     assert not (tmp_path / "o").exists()
+
+
+def _reference_sim_columns(config, row: dict, axes: list[str]) -> dict:
+    """The simulation columns of a point from an independent `run_simulation` of its config."""
+    try:
+        verdict = run_simulation(
+            _reference_config(config, {a: row[a] for a in axes}), backend="phasor"
+        ).verdict
+    except InputError as exc:
+        return {"sim_status": "error", "sim_reasons": f"{exc.key}: {exc.rule}"}
+    reasons = "; ".join(verdict.reasons)
+    return {
+        "sim_status": "pass" if verdict.passed else "fail",
+        "sim_reasons": reasons if len(reasons) <= 400 else reasons[:399] + "…",
+        "sim_settling_s": max(verdict.settling_time_s.values()),
+        "sim_overshoot_pct": max(verdict.overshoot_pct.values()),
+        "sim_growing": verdict.simulation_status == "diverged"
+        or any(m["well_excited"] and m["re"] > 0 for m in verdict.identified_modes),
+    }
+
+
+def _without_wall(table):
+    return table.drop_columns(["sim_wall_s"])
+
+
+def test_simulated_grid_sweep_verdicts_equal_one_at_a_time_runs(tmp_path):
+    # kp x wf at the dynamic-network level: (kp 7e-4, wf 150) is unstable there (decay ≈ −12.7
+    # 1/s, an oscillation at ≈ 294 rad/s that grows in the run); the other points are stable.
+    # Stronger instabilities (kp ≥ 1e-3 with wf 150) cost CVODES seconds a run, so the grid
+    # stays near the boundary.
+    config = _config(
+        "simulate = true",
+        [_axis("kp", values=[4e-4, 7e-4]), _axis("wf", values=[40.0, 75.4, 150.0])],
+        base=SIM_BASE,
+    )
+    single = run_sweep(config, tmp_path / "single", workers=1, chunk_size=2)
+    pool = run_sweep(config, tmp_path / "pool", workers=2, chunk_size=2)
+    assert pool.executor.startswith("process") and pool.plan.n_chunks == 3
+    table = load_results(single.plan, tmp_path / "single")
+    assert table.column_names[:17] == [
+        "point", "kp", "wf", "ok", "status", "message", "stable", "min_damping", "decay_rate",
+        "least_re", "least_im", *SIM_COLUMNS,
+    ]  # fmt: skip
+    # the process pool gives identical files (but for the wall times)
+    _same(_without_wall(load_results(pool.plan, tmp_path / "pool")), _without_wall(table))
+    rows = _rows(table)
+    assert {r["sim_status"] for r in rows} == {"pass", "fail"}
+    for row in rows:
+        ref = _reference_sim_columns(config, row, ["kp", "wf"])
+        got = {k: row[k] for k in ref}
+        assert got == ref, row
+        assert row["sim_wall_s"] > 0
+        if row["decay_rate"] < 0:
+            assert row["sim_status"] == "fail" and row["sim_growing"], row
+    assert sum(r["decay_rate"] < 0 for r in rows) == 1
+    # a chunk file lost (never written, say): only that chunk's simulations are redone
+    (tmp_path / "single" / "chunks" / "chunk-000001.parquet").unlink()
+    again = run_sweep(config, tmp_path / "single", workers=1)
+    assert (again.resumed_chunks, again.computed_chunks) == (2, 1)
+    _same(_without_wall(load_results(again.plan, tmp_path / "single")), _without_wall(table))
+
+    from droopdesign.report.sweep import sweep_summary, write_sweep_report
+
+    s = sweep_summary(single.plan, tmp_path / "single")
+    assert s["simulation"]["status_counts"] == {"pass": 5, "fail": 1, "error": 0}
+    assert s["simulation"]["eigen_unstable_sim_pass"] == 0
+    paths = write_sweep_report(single.plan, tmp_path / "single", summary=s)
+    assert {p.name for p in paths} == {"summary.json", "stability_map.png", "root_locus.png"}
+
+
+def test_simulated_sweep_point_errors_and_definition_hash(tmp_path):
+    # DG2 dispatched at 40 kW has no operating point: an "error" verdict, not a crash
+    config = _config(
+        "simulate = true\nchunk_size = 1",
+        [_axis("p_w", inverter="DG2", values=[13951.0, 40000.0])],
+        base=SIM_BASE,
+    )
+    run = run_sweep(config, tmp_path / "e", workers=1)
+    ok, bad = _rows(load_results(run.plan, tmp_path / "e"))
+    assert ok["status"] == "ok" and ok["sim_status"] == "pass" and ok["sim_reasons"] == ""
+    assert bad["status"] == "no_operating_point" and bad["sim_status"] == "error"
+    assert bad["sim_reasons"] == bad["message"] and bad["sim_reasons"]
+    assert np.isnan(bad["sim_settling_s"]) and not bad["sim_growing"]
+    assert ok == {**ok, **_reference_sim_columns(config, ok, ["p_w@DG2"])}
+    from droopdesign.report.sweep import write_sweep_report
+
+    names = {p.name for p in write_sweep_report(run.plan, tmp_path / "e")}
+    assert names == {"summary.json", "margin_curve.png", "root_locus.png"}
+    # the simulate settings are part of the sweep definition (an eigen-only sweep's is not)
+    digests = {
+        plan_sweep(_config(sweep, [_axis("kp", values=[4e-4])], base=base)).digest
+        for sweep, base in [
+            ("", SIM_BASE),
+            ("", SIM_BASE.replace("t_end_s = 0.6", "t_end_s = 0.7")),
+            ("simulate = true", SIM_BASE),
+            ('simulate = true\nsimulate_backend = "emt"', SIM_BASE),
+            ("simulate = true", SIM_BASE.replace("t_end_s = 0.6", "t_end_s = 0.7")),
+        ]
+    }
+    assert len(digests) == 4
+    changed = _config(
+        "simulate = true\nchunk_size = 1",
+        [_axis("p_w", inverter="DG2", values=[13951.0, 40000.0])],
+        base=SIM_BASE.replace("p_step_rel = 0.10", "p_step_rel = 0.05"),
+    )
+    with pytest.raises(InputError, match="sweep definition differs"):
+        run_sweep(changed, tmp_path / "e", workers=1)
+
+
+def test_sweep_simulation_backends_match_the_simulation_table():
+    from droopdesign.config.sweep import SWEEP_SIMULATION_BACKENDS
+    from droopdesign.config.types import SIMULATION_BACKENDS
+
+    assert SWEEP_SIMULATION_BACKENDS == SIMULATION_BACKENDS
 
 
 def test_bad_sweep_table_through_the_real_command(tmp_path):

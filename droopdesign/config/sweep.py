@@ -8,7 +8,8 @@ Schema (every key optional unless said)::
     seed = 0                   # random / lhs only: integer ≥ 0
     fidelity = "dynamic_network"   # "quasi_static" | "dynamic_network" (default [model] fidelity)
     eigenvalues = true         # store every eigenvalue (re_k, im_k columns)
-    simulate = false           # a simulation verdict per point: not supported yet
+    simulate = false           # also run the config's [simulation] scenario at every point
+    simulate_backend = "phasor"    # simulate only: "phasor" | "emt"
     chunk_size = 10000         # points per result file (default from the size of the sweep)
     out = "results/x/sweep"    # output folder (default results/<config name>/sweep)
 
@@ -42,6 +43,9 @@ OPERATING_POINT_PARAMS = ("load_scale", "impedance_scale", "p_w", "q_var")
 AXIS_PARAMS = GAIN_PARAMS + OPERATING_POINT_PARAMS
 SPACINGS = ("linear", "log")
 SWEEP_FIDELITIES = ("quasi_static", "dynamic_network")
+#: Simulators a sweep's per-point run may use (`droopdesign.config.types.SIMULATION_BACKENDS`;
+#: not imported from there, which imports this module).
+SWEEP_SIMULATION_BACKENDS = ("phasor", "emt")
 #: The largest sweep accepted (points).
 MAX_POINTS = 10**9
 #: The largest Latin hypercube (its strata are drawn jointly, in memory).
@@ -143,6 +147,12 @@ class SweepSpec:
         Points per result file (None: chosen from the size of the sweep).
     out : str or None
         Output folder (relative to the current directory).
+    simulate : bool
+        Also run the config's ``[simulation]`` scenario at every point and record its verdict
+        (the ``sim_*`` columns); needs a ``[simulation]`` table (checked by the sweep's plan).
+    simulate_backend : str
+        The simulator of those runs, one of `SWEEP_SIMULATION_BACKENDS` (``phasor`` runs at
+        `fidelity`; ``emt`` is judged against the A of `fidelity`).
     """
 
     axes: tuple[AxisSpec, ...]
@@ -153,6 +163,8 @@ class SweepSpec:
     eigenvalues: bool = True
     chunk_size: int | None = None
     out: str | None = None
+    simulate: bool = False
+    simulate_backend: str = "phasor"
 
     @property
     def total_points(self) -> int:
@@ -327,10 +339,10 @@ def parse_sweep(
             "'dynamic_network' sweeps need operating_point.mode = 'dispatch' (in droop mode the "
             "equilibrium moves with the gains; not available yet); use fidelity = 'quasi_static'",
         )
-    if r.boolean("simulate", default=False):
-        raise r.error(
-            "simulate", "a simulation verdict per point is not supported yet (eigen-only sweeps)"
-        )
+    simulate = r.boolean("simulate", default=False)
+    simulate_backend = r.choice("simulate_backend", SWEEP_SIMULATION_BACKENDS, default="phasor")
+    if not simulate and r.contains("simulate_backend"):
+        raise r.error("simulate_backend", "only used with sweep.simulate = true")
     eigenvalues = r.boolean("eigenvalues", default=True)
     chunk_size = _integer(r, "chunk_size", None, ge=1, le=10**7)
     out = r.string("out", default=None)
@@ -360,6 +372,8 @@ def parse_sweep(
         eigenvalues=eigenvalues,
         chunk_size=chunk_size,
         out=out,
+        simulate=simulate,
+        simulate_backend=simulate_backend,
     )
     if spec.total_points > MAX_POINTS:
         raise r.error(
@@ -375,6 +389,7 @@ __all__ = [
     "OPERATING_POINT_PARAMS",
     "SWEEP_FIDELITIES",
     "SWEEP_METHODS",
+    "SWEEP_SIMULATION_BACKENDS",
     "AxisSpec",
     "SweepSpec",
     "parse_sweep",

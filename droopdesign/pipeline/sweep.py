@@ -26,6 +26,18 @@ non-structural mode), ``least_re``, ``least_im`` (the least-damped eigenvalue, +
 1/s), and with ``eigenvalues = true`` ``re_k``, ``im_k`` for k = 0 … m − 1: column 0 is the
 structural zero mode (exactly 0), the others sorted by real part, largest first (so ``re_1``
 is ``least_re``). NaN where the point has no result.
+
+Simulation verdicts (``simulate = true``). Every point's config (the one its eigenvalues are of)
+also runs the config's ``[simulation]`` scenario (`sweep_scenario`: the backend
+``simulate_backend``, at the sweep's fidelity) through `run_simulation`, inside the same chunk
+task: the runs parallelize as the chunks do, and a chunk file is written only once all its runs
+are done. Columns, after ``least_im``: ``sim_status`` (``pass``, ``fail``, ``error``: an input
+error such as no operating point, with its message in ``sim_reasons``), ``sim_reasons`` (the
+verdict's reasons joined by ``"; "``, at most `SIM_REASONS_MAX` characters), ``sim_settling_s``
+and ``sim_overshoot_pct`` (the largest over the inverter outputs; NaN without them),
+``sim_growing`` (a well-excited identified mode with Re λ > 0, or a diverged run) and
+``sim_wall_s`` (wall time of the point's run and verdict, s). Every column but ``sim_wall_s``
+depends only on the point.
 """
 
 from __future__ import annotations
@@ -46,19 +58,35 @@ import numpy as np
 from droopdesign._arrays import frozen
 from droopdesign.analysis import BatchEvaluator
 from droopdesign.analysis.modes import damping_ratio
-from droopdesign.config import Config, LoadSpec
+from droopdesign.config import Config, LoadSpec, SimulationSpec
 from droopdesign.config.sweep import GAIN_PARAMS, AxisSpec, SweepSpec
 from droopdesign.errors import ConfigError, InputError, OperatingPointError
 from droopdesign.model import system_from_config
 from droopdesign.model.dynamic import build_dynamic_model, dynamic_network
 from droopdesign.pipeline import sweep_store as store
+from droopdesign.pipeline.simulate import run_simulation, scenario_for
 
 #: Random samples are drawn in blocks of this many points (one generator per block).
 RANDOM_BLOCK = 4096
 #: Default chunk size bounds (points).
 DEFAULT_CHUNK_MIN, DEFAULT_CHUNK_MAX = 1000, 10_000
+#: Default largest chunk of a sweep with simulations (points; a run takes ≈ 0.1–10 s).
+DEFAULT_SIM_CHUNK_MAX = 50
 #: Statuses of a point.
 STATUSES = ("ok", "no_operating_point", "error")
+#: Simulation verdicts of a point (``sim_status``).
+SIM_STATUSES = ("pass", "fail", "error")
+#: The simulation columns (``simulate = true``), in file order.
+SIM_COLUMNS = (
+    "sim_status",
+    "sim_reasons",
+    "sim_settling_s",
+    "sim_overshoot_pct",
+    "sim_growing",
+    "sim_wall_s",
+)
+#: Longest ``sim_reasons`` text (characters; longer ones end in "…").
+SIM_REASONS_MAX = 400
 #: Figures and summaries the report layer writes next to the chunks (removed by ``restart``).
 REPORT_FILES = (
     "summary.json",
@@ -92,8 +120,11 @@ class SweepPlan:
     digest : str
         SHA-256 of the sweep definition (`definition`), recorded in the manifest.
     definition : dict
-        What determines the results: the network, the model level and the sweep (not the
-        output folder, the chunk size or the executor).
+        What determines the results: the network, the model level, the sweep and, with
+        ``simulate``, the simulated scenario (not the output folder, the chunk size or the
+        executor).
+    scenario : SimulationSpec or None
+        The scenario simulated at every point (`sweep_scenario`); None without ``simulate``.
     """
 
     config: Config
@@ -105,6 +136,7 @@ class SweepPlan:
     n_modes: int
     digest: str
     definition: dict[str, Any]
+    scenario: SimulationSpec | None = None
 
     @property
     def n_chunks(self) -> int:
@@ -127,6 +159,8 @@ class SweepPlan:
         names = ["point", *(a.name for a in self.file_axes)]
         names += ["ok", "status", "message", "stable", "min_damping", "decay_rate"]
         names += ["least_re", "least_im"]
+        if self.scenario is not None:
+            names += list(SIM_COLUMNS)
         if self.spec.eigenvalues:
             names += [f"re_{k}" for k in range(self.n_modes)]
             names += [f"im_{k}" for k in range(self.n_modes)]
@@ -155,6 +189,8 @@ class ChunkJob:
     write_to : str or None
         Output folder: the worker writes the chunk file itself (a shared file system); None:
         the table is returned to the caller, which writes it.
+    scenario : SimulationSpec or None
+        Simulate this scenario at every point (the ``sim_*`` columns); None: eigenvalues only.
     """
 
     config: Config
@@ -168,6 +204,7 @@ class ChunkJob:
     start: int
     values: np.ndarray
     write_to: str | None = None
+    scenario: SimulationSpec | None = None
 
 
 @dataclass(frozen=True)
@@ -217,8 +254,10 @@ def axis_grid(axis: AxisSpec) -> np.ndarray:
     return np.linspace(axis.low, axis.high, int(axis.points))
 
 
-def _definition(config: Config, spec: SweepSpec) -> dict[str, Any]:
-    return {
+def _definition(
+    config: Config, spec: SweepSpec, scenario: SimulationSpec | None = None
+) -> dict[str, Any]:
+    out = {
         "system": asdict(config.system),
         "voltage_basis": config.voltage_basis,
         "operating_point": asdict(config.operating_point),
@@ -235,11 +274,60 @@ def _definition(config: Config, spec: SweepSpec) -> dict[str, Any]:
             "axes": [asdict(a) for a in spec.axes],
         },
     }
+    if scenario is not None:  # absent otherwise: eigen-only sweeps keep their earlier hash
+        out["sweep"]["simulate"] = {
+            "backend": spec.simulate_backend,
+            "scenario": asdict(scenario),
+        }
+    return out
 
 
-def default_chunk_size(total: int) -> int:
-    """Points per chunk when not given: about 1 % of the sweep, within 1000 … 10 000."""
-    return max(1, min(total, max(DEFAULT_CHUNK_MIN, min(DEFAULT_CHUNK_MAX, -(-total // 100)))))
+def sweep_scenario(config: Config, spec: SweepSpec) -> SimulationSpec:
+    """The scenario a ``simulate`` sweep runs at every point.
+
+    The config's ``[simulation]`` scenario with the backend ``sweep.simulate_backend`` and the
+    fidelity ``sweep.fidelity``: the phasor backend integrates the model of that level (as
+    ``droopdesign simulate --backend phasor`` does at the scenario's level), and every verdict
+    compares the identified modes with the A of that level, the A of the eigenvalue columns.
+    The phasor backend models the measurement as the low-pass (`scenario_for`).
+
+    Raises
+    ------
+    ConfigError
+        Naming ``sweep.simulate``: no ``[simulation]`` table, or events that the phasor backend
+        cannot simulate at ``dynamic_network`` (load steps, line trips).
+    """
+    if config.simulation is None:
+        raise ConfigError(
+            "sweep.simulate",
+            "needs the config's [simulation] table (the scenario simulated at every point); "
+            "add one or set simulate = false",
+            config.source,
+        )
+    base = replace(config.simulation, fidelity=spec.fidelity)
+    scenario, _ = scenario_for(replace(config, simulation=base), backend=spec.simulate_backend)
+    if scenario.backend == "phasor" and scenario.fidelity == "dynamic_network":
+        from droopdesign.simulate.phasor_dynamic import SETPOINT_EVENTS
+
+        for k, ev in enumerate(scenario.events):
+            if ev.kind not in SETPOINT_EVENTS:
+                raise ConfigError(
+                    "sweep.simulate",
+                    f"simulation.events[{k}] is a {ev.kind} event, which the phasor backend "
+                    "cannot simulate at fidelity 'dynamic_network' yet (set-point steps only); "
+                    "use sweep.fidelity = 'quasi_static' or simulate_backend = 'emt'",
+                    config.source,
+                )
+    return scenario
+
+
+def default_chunk_size(total: int, simulate: bool = False) -> int:
+    """Points per chunk when not given: about 1 % of the sweep, within 1000 … 10 000; with
+    simulations 1 % of the sweep, at most `DEFAULT_SIM_CHUNK_MAX` (short, resumable tasks)."""
+    share = -(-total // 100)
+    if simulate:
+        return max(1, min(total, DEFAULT_SIM_CHUNK_MAX, share))
+    return max(1, min(total, max(DEFAULT_CHUNK_MIN, min(DEFAULT_CHUNK_MAX, share))))
 
 
 def _n_modes(config: Config, fidelity: str) -> int:
@@ -263,8 +351,9 @@ def plan_sweep(config: Config, *, chunk_size: int | None = None) -> SweepPlan:
     Raises
     ------
     ConfigError
-        Without a ``[sweep]`` table, or when the network cannot be modelled at the sweep's
-        fidelity (the file attached).
+        Without a ``[sweep]`` table, when the network cannot be modelled at the sweep's
+        fidelity, or for ``simulate`` without a scenario it can run (`sweep_scenario`; the file
+        attached).
     """
     spec = config.sweep
     if spec is None:
@@ -274,12 +363,13 @@ def plan_sweep(config: Config, *, chunk_size: int | None = None) -> SweepPlan:
         n_modes = _n_modes(config, spec.fidelity)
     except InputError as exc:
         raise exc.with_file(config.source) from None
+    scenario = sweep_scenario(config, spec) if spec.simulate else None
     order = [a for a in spec.axes if a.moves_operating_point]
     order += [a for a in spec.axes if not a.moves_operating_point]
     grids = tuple(frozen(axis_grid(a)) for a in order) if spec.method == "grid" else ()
     total = spec.total_points
-    size = chunk_size or spec.chunk_size or default_chunk_size(total)
-    definition = _definition(config, spec)
+    size = chunk_size or spec.chunk_size or default_chunk_size(total, scenario is not None)
+    definition = _definition(config, spec, scenario)
     text = json.dumps(definition, sort_keys=True, allow_nan=False)
     return SweepPlan(
         config=config,
@@ -291,6 +381,7 @@ def plan_sweep(config: Config, *, chunk_size: int | None = None) -> SweepPlan:
         n_modes=n_modes,
         digest=hashlib.sha256(text.encode("utf-8")).hexdigest(),
         definition=definition,
+        scenario=scenario,
     )
 
 
@@ -505,6 +596,8 @@ def evaluate_chunk(job: ChunkJob) -> Any:
     cols["decay_rate"] = decay
     cols["least_re"] = rest[:, 0].real
     cols["least_im"] = rest[:, 0].imag
+    if job.scenario is not None:
+        cols.update(_simulate_points(job, vals))
     if job.eigenvalues:
         for k in range(m):
             cols[f"re_{k}"] = np.ascontiguousarray(lam[:, k].real)
@@ -514,6 +607,78 @@ def evaluate_chunk(job: ChunkJob) -> Any:
     if job.write_to is not None:
         return str(store.write_chunk(job.write_to, job.index, table))
     return table
+
+
+def _clip(text: str, limit: int = SIM_REASONS_MAX) -> str:
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def simulate_point(config: Config, scenario: SimulationSpec) -> dict[str, Any]:
+    """Simulate `scenario` on one point's config and summarize the verdict.
+
+    Parameters
+    ----------
+    config : Config
+        The point's config (`config_at`).
+    scenario : SimulationSpec
+        The scenario (`sweep_scenario`), which replaces the config's own.
+
+    Returns
+    -------
+    dict
+        The point's value of every column of `SIM_COLUMNS`. An input error (no operating point,
+        a network the backend cannot model) or a non-finite matrix is ``sim_status = "error"``
+        with its message, never an exception.
+    """
+    cfg = replace(config, simulation=scenario, sweep=None)
+    t0 = time.perf_counter()
+    try:
+        verdict = run_simulation(cfg, backend=scenario.backend).verdict
+    except InputError as exc:
+        reason = f"{exc.key}: {exc.rule}" if exc.key else exc.rule
+        verdict = None
+    except np.linalg.LinAlgError as exc:
+        reason, verdict = f"linear algebra failed: {exc}", None
+    wall = time.perf_counter() - t0
+    if verdict is None:
+        return {
+            "sim_status": "error",
+            "sim_reasons": _clip(reason),
+            "sim_settling_s": float("nan"),
+            "sim_overshoot_pct": float("nan"),
+            "sim_growing": False,
+            "sim_wall_s": wall,
+        }
+    settling = list(verdict.settling_time_s.values())
+    overshoot = list(verdict.overshoot_pct.values())
+    growing = verdict.simulation_status == "diverged" or any(
+        m["well_excited"] and m["re"] > 0.0 for m in verdict.identified_modes
+    )
+    return {
+        "sim_status": "pass" if verdict.passed else "fail",
+        "sim_reasons": _clip("; ".join(verdict.reasons)),
+        "sim_settling_s": float(max(settling)) if settling else float("nan"),
+        "sim_overshoot_pct": float(max(overshoot)) if overshoot else float("nan"),
+        "sim_growing": bool(growing),
+        "sim_wall_s": wall,
+    }
+
+
+def _simulate_points(job: ChunkJob, vals: np.ndarray) -> dict[str, Any]:
+    """The simulation columns of a chunk: one run per point, in point order."""
+    import pyarrow as pa
+
+    rows = [simulate_point(config_at(job.config, job.axes, v), job.scenario) for v in vals]
+    cols: dict[str, Any] = {}
+    for name in SIM_COLUMNS:
+        values = [r[name] for r in rows]
+        if name in ("sim_status", "sim_reasons"):
+            cols[name] = pa.array(values, pa.string())
+        elif name == "sim_growing":
+            cols[name] = np.array(values, bool)
+        else:
+            cols[name] = np.array(values, float)
+    return cols
 
 
 def _sorted_modes(lam: np.ndarray) -> np.ndarray:
@@ -694,6 +859,7 @@ def _manifest(plan: SweepPlan, complete: bool = False) -> dict[str, Any]:
             for a in plan.file_axes
         ],
         "enumeration": [a.name for a in plan.axes],
+        "simulate": plan.scenario is not None,
         "columns": list(plan.columns),
         "complete": complete,
         "definition": plan.definition,
@@ -841,6 +1007,7 @@ def run_sweep(
                     start=start,
                     values=point_values(plan, start, stop),
                     write_to=str(out) if ex.shared_fs else None,
+                    scenario=plan.scenario,
                 )
 
             def finish(k: int, result: Any) -> None:

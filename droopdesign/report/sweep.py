@@ -10,6 +10,11 @@ Figures, by kind of sweep:
   at the grid value nearest the config's own), zoomed on the least-damped modes;
 - random / lhs: ``eigenvalue_cloud.png`` (the eigenvalues of up to `CLOUD_POINTS` points) and
   ``margin_histogram.png`` (the distributions of the two margins: a robustness sweep).
+
+With ``simulate = true`` the simulation verdicts are drawn over the grid figures: pass / fail /
+error markers on the stability map (two or more swept axes; the worst verdict over any further
+axes) or, with one swept axis, on the margin curve's decay rate and on the root locus (at each
+point's least-damped eigenvalue).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from droopdesign.config.sweep import AxisSpec
-from droopdesign.pipeline.sweep import STATUSES, SweepPlan, load_results
+from droopdesign.pipeline.sweep import SIM_STATUSES, STATUSES, SweepPlan, load_results
 from droopdesign.pipeline.sweep_store import iter_chunks
 from droopdesign.report.files import dumps, write_atomic
 
@@ -33,6 +38,12 @@ MAP_CELLS = 400
 CLOUD_POINTS = 2000
 #: Least-damped modes the root-locus and cloud views are zoomed on.
 ZOOM_MODES = 6
+#: Marker style of each simulation verdict: (marker, face colour, edge colour, label).
+SIM_MARKERS = {
+    "pass": ("o", "none", "tab:green", "simulation pass"),
+    "fail": ("X", "tab:red", "black", "simulation fail"),
+    "error": ("s", "lightgrey", "dimgrey", "simulation error"),
+}
 
 
 def _numpy(table: Any, name: str) -> np.ndarray:
@@ -97,6 +108,8 @@ def sweep_summary(plan: SweepPlan, out: str | Path) -> dict[str, Any]:
         summary["worst_decay_rate"] = point(int(idx[np.argmin(decay[idx])]))
         q = np.quantile(decay[idx], [0.01, 0.05, 0.5])
         summary["decay_rate_quantiles"] = {"q01": q[0], "q05": q[1], "median": q[2]}
+    if plan.scenario is not None:
+        summary["simulation"] = _simulation_summary(plan, out, ok & _numpy(t, "stable"), ok)
     failed = ~ok
     if failed.any():
         mm = _numpy(load_results(plan, out, ["message"]), "message").astype(str)[failed]
@@ -106,6 +119,28 @@ def sweep_summary(plan: SweepPlan, out: str | Path) -> dict[str, Any]:
             {"message": str(uniq[k]), "points": int(cnt[k])} for k in order
         ]
     return summary
+
+
+def _simulation_summary(
+    plan: SweepPlan, out: str | Path, stable: np.ndarray, ok: np.ndarray
+) -> dict[str, Any]:
+    """Counts of the simulation verdicts, and how they compare with the eigenvalues."""
+    t = load_results(plan, out, ["sim_status", "sim_growing", "sim_wall_s"])
+    sim = _numpy(t, "sim_status").astype(str)
+    wall = _numpy(t, "sim_wall_s")
+    sc = plan.scenario
+    return {
+        "backend": sc.backend,
+        "fidelity": sc.fidelity,
+        "t_end_s": sc.t_end_s,
+        "events": len(sc.events),
+        "status_counts": {s: int(np.sum(sim == s)) for s in SIM_STATUSES},
+        "growing_points": int(np.sum(_numpy(t, "sim_growing"))),
+        "eigen_stable_sim_fail": int(np.sum(stable & (sim == "fail"))),
+        "eigen_unstable_sim_pass": int(np.sum(ok & ~stable & (sim == "pass"))),
+        "wall_s_mean": float(np.mean(wall)) if wall.size else None,
+        "wall_s_max": float(np.max(wall)) if wall.size else None,
+    }
 
 
 def sweep_text(summary: dict[str, Any], run: Any = None) -> str:
@@ -145,6 +180,20 @@ def sweep_text(summary: dict[str, Any], run: Any = None) -> str:
             )
     for f in summary.get("failure_messages", [])[:3]:
         lines.append(f"  {f['points']} points: {f['message']}")
+    sim = summary.get("simulation")
+    if sim is not None:
+        sc = sim["status_counts"]
+        lines.append(
+            f"simulation ({sim['backend']} at {sim['fidelity']}): pass {sc['pass']}, fail "
+            f"{sc['fail']}, error {sc['error']}; growing {sim['growing_points']}; eigen-stable but "
+            f"failed {sim['eigen_stable_sim_fail']}, eigen-unstable but passed "
+            f"{sim['eigen_unstable_sim_pass']}; "
+            + (
+                f"{sim['wall_s_mean']:.3g} s a point (at most {sim['wall_s_max']:.3g} s)"
+                if sim["wall_s_mean"] is not None
+                else "no point"
+            )
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -208,8 +257,40 @@ def _mark_base(ax: Any, plan: SweepPlan, ja: int, jb: int) -> None:
         ax.legend(loc="upper right", fontsize=8)
 
 
-def stability_map(plan: SweepPlan, out: Path, decay: np.ndarray, zeta: np.ndarray) -> Path:
-    """Decay rate and damping-margin heat maps over the first two swept axes, boundary drawn."""
+def _sim_markers(ax: Any, x: np.ndarray, y: np.ndarray, sim: np.ndarray, size: float) -> None:
+    """Scatter the simulation verdicts `sim` (status strings) at (x, y), one style each."""
+    for status, (marker, face, edge, label) in SIM_MARKERS.items():
+        sel = sim == status
+        if sel.any():
+            ax.scatter(
+                x[sel],
+                y[sel],
+                s=size,
+                marker=marker,
+                facecolors=face,
+                edgecolors=edge,
+                linewidths=0.8,
+                label=f"{label} ({int(sel.sum())})",
+                zorder=4,
+            )
+
+
+def _worst_verdict(plan: SweepPlan, sim: np.ndarray, keep: list[int]) -> np.ndarray:
+    """Simulation verdicts over the file axes `keep`: the worst over every other axis."""
+    rank = np.select([sim == "fail", sim == "error"], [2.0, 1.0], 0.0)
+    worst = -_worst(plan, -rank, keep)
+    return np.select([worst == 2.0, worst == 1.0], ["fail", "error"], "pass")
+
+
+def stability_map(
+    plan: SweepPlan,
+    out: Path,
+    decay: np.ndarray,
+    zeta: np.ndarray,
+    sim: np.ndarray | None = None,
+) -> Path:
+    """Decay rate and damping-margin heat maps over the first two swept axes, boundary drawn;
+    with `sim` (point-ordered simulation verdicts) their markers on top."""
     from matplotlib.colors import TwoSlopeNorm
 
     plt = _plt()
@@ -241,6 +322,11 @@ def stability_map(plan: SweepPlan, out: Path, decay: np.ndarray, zeta: np.ndarra
         ax.set_xlabel(_label(a0))
         ax.set_ylabel(_label(a1))
         ax.set_title(title)
+        if sim is not None:
+            v2 = _worst_verdict(plan, sim, [ja, jb])[::sx, ::sy]
+            xx, yy = np.meshgrid(x[::sx], y[::sy], indexing="ij")
+            size = float(np.clip((240.0 / max(v2.shape)) ** 2, 1.0, 60.0))
+            _sim_markers(ax, xx.ravel(), yy.ravel(), v2.ravel(), size)
         _mark_base(ax, plan, ja, jb)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc="upper right", fontsize=8)
@@ -251,8 +337,15 @@ def stability_map(plan: SweepPlan, out: Path, decay: np.ndarray, zeta: np.ndarra
     return _save(fig, out / "stability_map.png")
 
 
-def margin_curve(plan: SweepPlan, out: Path, decay: np.ndarray, zeta: np.ndarray) -> Path:
-    """The two margins along the one swept axis of a grid (worst case over any others)."""
+def margin_curve(
+    plan: SweepPlan,
+    out: Path,
+    decay: np.ndarray,
+    zeta: np.ndarray,
+    sim: np.ndarray | None = None,
+) -> Path:
+    """The two margins along the one swept axis of a grid (worst case over any others); with
+    `sim` (point-ordered simulation verdicts) their markers on the decay rate."""
     plt = _plt()
     j = swept_axes(plan)[0]
     a = plan.file_axes[j]
@@ -260,6 +353,9 @@ def margin_curve(plan: SweepPlan, out: Path, decay: np.ndarray, zeta: np.ndarray
     decay, zeta = _worst(plan, decay, [j]), _worst(plan, zeta, [j])
     fig, ax = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
     ax[0].plot(x, decay)
+    if sim is not None:
+        _sim_markers(ax[0], x, decay, _worst_verdict(plan, sim, [j]), 30.0)
+        ax[0].legend(loc="best", fontsize=8)
     ax[0].axhline(0.0, color="black", lw=0.8)
     ax[0].set_ylabel("decay rate (1/s)")
     ax[1].plot(x, zeta)
@@ -316,8 +412,10 @@ def _zoom(ax: Any, lam: np.ndarray) -> None:
     ax.set_ylim(-1.15 * max(im, 1.0), 1.15 * max(im, 1.0))
 
 
-def root_locus(plan: SweepPlan, out: Path) -> Path:
-    """Eigenvalues along each of the first two grid axes (others at the config's value)."""
+def root_locus(plan: SweepPlan, out: Path, sim: np.ndarray | None = None) -> Path:
+    """Eigenvalues along each of the first two grid axes (others at the config's value); with
+    `sim` (point-ordered simulation verdicts) a verdict marker at each point's least-damped
+    eigenvalue (+Im of a pair)."""
     from matplotlib.colors import LogNorm, Normalize
 
     plt = _plt()
@@ -348,6 +446,10 @@ def root_locus(plan: SweepPlan, out: Path) -> Path:
         sc = ax.scatter(rest.real, rest.imag, c=val, s=4, cmap="plasma", norm=norm)
         ax.axvline(0.0, color="black", lw=0.8)
         fig.colorbar(sc, ax=ax, label=_label(a))
+        if sim is not None:
+            least = lam[:, 1]  # the least-damped eigenvalue, +Im of a pair
+            _sim_markers(ax, least.real, least.imag, sim[points], 36.0)
+            ax.legend(loc="upper left", fontsize=8)
         _zoom(ax, lam)
         others = ", ".join(
             f"{plan.file_axes[i].name} = {grids[i][fixed[i]]:.4g}" for i in range(d) if i != j
@@ -441,14 +543,17 @@ def write_sweep_report(
         return paths
     t = load_results(plan, out, ["decay_rate", "min_damping"])
     decay, zeta = _numpy(t, "decay_rate"), _numpy(t, "min_damping")
+    sim = None
+    if plan.scenario is not None:
+        sim = _numpy(load_results(plan, out, ["sim_status"]), "sim_status").astype(str)
     if plan.spec.method == "grid":
         swept = len(swept_axes(plan))
         if swept >= 2:
-            paths.append(stability_map(plan, out, decay, zeta))
+            paths.append(stability_map(plan, out, decay, zeta, sim))
         elif swept == 1:
-            paths.append(margin_curve(plan, out, decay, zeta))
+            paths.append(margin_curve(plan, out, decay, zeta, sim))
         if plan.spec.eigenvalues and swept:
-            paths.append(root_locus(plan, out))
+            paths.append(root_locus(plan, out, sim if swept == 1 else None))
     else:
         if plan.spec.eigenvalues:
             paths.append(eigenvalue_cloud(plan, out))
