@@ -25,7 +25,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the ``sweep`` command."""
     s = sub.add_parser(
         "sweep",
-        help="eigen-analysis over a grid or samples of gains, loads, impedances and dispatch",
+        help="eigen-analysis (and optionally a simulation verdict) at every point of a grid or "
+        "samples of gains, loads, impedances and dispatch",
         description="Run the config's [sweep] table: results go to Parquet chunk files and a "
         "manifest in DIR; rerunning the same command resumes a killed sweep.",
     )
@@ -56,7 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="N",
         type=_positive,
         help="points per result file (default sweep.chunk_size, else about 1 %% of the sweep "
-        "within 1000…10000; a resumed sweep keeps its own)",
+        "within 1000…10000, at most 50 with simulate = true; a resumed sweep keeps its own)",
     )
     s.add_argument(
         "--restart",
