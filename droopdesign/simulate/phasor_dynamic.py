@@ -36,6 +36,10 @@ from droopdesign.simulate.phasor import (
 SETPOINT_EVENTS = ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var")
 #: Spectral radius of A (1/s) above which the scipy path uses an implicit method.
 STIFF_RAD_S = 2e4
+#: Longest piece of a segment integrated before the divergence check (s).
+CHECK_S = 0.05
+#: CVODES step limit per piece (a piece needing more is a failed run, not a long wait).
+MAX_STEPS = 100_000
 
 
 def _z_map(dm: DynamicModel) -> np.ndarray:
@@ -103,64 +107,75 @@ def run_dynamic_phasor(
     v_max = DIVERGENCE_PU * system.network.voltage_v
     # set-point steps only, so the segments' networks are never rebuilt; the steps are taken
     # relative to this level's own equilibrium set-points
+    stop = False
     for seg in segments(config, system, dm.op, scenario):
-        t0, t1 = seg.t0, seg.t1
-        tout = segment_times(grid, t0, t1)
-        try:
-            if solver == "cvodes":
-                rel = np.round(tout - t0, 12)
-                f = cache.get(rel.tobytes())
-                if f is None:
-                    xx, par, rhs = casadi_dynamic_rhs(dm)
-                    opts = {
-                        "abstol": scenario.atol,
-                        "reltol": scenario.rtol,
-                        "max_num_steps": 1_000_000,
-                    }
-                    f = ca.integrator(
-                        "phasor_dyn",
-                        "cvodes",
-                        {"x": xx, "p": par, "ode": rhs},
-                        0.0,
-                        list(rel),
-                        opts,
+        if stop:
+            break
+        # integrate in pieces of at most CHECK_S, so a diverging run stops early instead of
+        # driving the integrator through an exponential blow-up to the segment's end
+        a = seg.t0
+        while a < seg.t1 - 1e-12 and not stop:
+            t0 = a
+            t1 = seg.t1 if seg.t1 - a <= CHECK_S * (1 + 1e-9) else a + CHECK_S
+            a = t1
+            tout = segment_times(grid, t0, t1)
+            try:
+                if solver == "cvodes":
+                    rel = np.round(tout - t0, 12)
+                    f = cache.get(rel.tobytes())
+                    if f is None:
+                        xx, par, rhs = casadi_dynamic_rhs(dm)
+                        opts = {
+                            "abstol": scenario.atol,
+                            "reltol": scenario.rtol,
+                            "max_num_steps": MAX_STEPS,
+                        }
+                        f = ca.integrator(
+                            "phasor_dyn",
+                            "cvodes",
+                            {"x": xx, "p": par, "ode": rhs},
+                            0.0,
+                            list(rel),
+                            opts,
+                        )
+                        cache[rel.tobytes()] = f
+                    xk = call_integrator(f, x, np.concatenate([seg.p0_w, seg.q0_var]), rel.size)
+                else:
+                    model = replace(dm, op=replace(dm.op, p0_w=seg.p0_w, q0_var=seg.q0_var))
+                    sol = solve_ivp(
+                        lambda _t, y, m=model: m.rhs(y),
+                        (t0, max(t1, float(tout[-1]))),
+                        x,
+                        method=method,
+                        t_eval=tout,
+                        rtol=scenario.rtol,
+                        atol=scenario.atol,
                     )
-                    cache[rel.tobytes()] = f
-                xk = call_integrator(f, x, np.concatenate([seg.p0_w, seg.q0_var]), rel.size)
-            else:
-                model = replace(dm, op=replace(dm.op, p0_w=seg.p0_w, q0_var=seg.q0_var))
-                sol = solve_ivp(
-                    lambda _t, y, m=model: m.rhs(y),
-                    (t0, t1),
-                    x,
-                    method=method,
-                    t_eval=tout,
-                    rtol=scenario.rtol,
-                    atol=scenario.atol,
+                    if sol.status != 0:
+                        raise RuntimeError(sol.message)
+                    xk = sol.y.T
+            except RuntimeError as exc:
+                status, message = (
+                    "failed",
+                    f"{solver} failed in [{t0:g}, {t1:g}] s: {str(exc).splitlines()[0]}",
                 )
-                if sol.status != 0:
-                    raise RuntimeError(sol.message)
-                xk = sol.y.T
-        except RuntimeError as exc:
-            status, message = (
-                "failed",
-                f"{solver} failed in [{t0:g}, {t1:g}] s: {str(exc).splitlines()[0]}",
-            )
-            break
-        mag = np.abs(xk[:, 1 : 3 * system.n : 3] + 1j * xk[:, 2 : 3 * system.n : 3])
-        bad = ~np.isfinite(xk).all(axis=1) | (mag.max(axis=1) > v_max)
-        if bad.any():
-            j = int(np.argmax(bad))
-            ts.append(tout[:j])
-            xs.append(xk[:j])
-            status, message = (
-                "diverged",
-                f"voltage left {DIVERGENCE_PU:g} pu at t = {tout[j]:.4g} s",
-            )
-            break
-        ts.append(tout)
-        xs.append(xk)
-        x = xk[-1]
+                stop = True
+                break
+            mag = np.abs(xk[:, 1 : 3 * system.n : 3] + 1j * xk[:, 2 : 3 * system.n : 3])
+            bad = ~np.isfinite(xk).all(axis=1) | (mag.max(axis=1) > v_max)
+            if bad.any():
+                j = int(np.argmax(bad))
+                ts.append(tout[:j])
+                xs.append(xk[:j])
+                status, message = (
+                    "diverged",
+                    f"voltage left {DIVERGENCE_PU:g} pu at t = {tout[j]:.4g} s",
+                )
+                stop = True
+                break
+            ts.append(tout)
+            xs.append(xk)
+            x = xk[-1]
     t = np.concatenate(ts)
     states = np.concatenate(xs)
     keep = np.isin(t, grid)
