@@ -16,57 +16,17 @@ chunk file that survived is complete; a lost rename only means that chunk is com
 from __future__ import annotations
 
 import json
-import os
 import re
-import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
+
+from droopdesign._files import atomic_path, write_atomic
 
 MANIFEST = "manifest.json"
 CHUNK_DIR = "chunks"
 FORMAT = "droopdesign-sweep/1"
 _CHUNK_RE = re.compile(r"^chunk-(\d{6,})\.parquet$")
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _temporary(path: Path) -> tuple[int, Path]:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.fchmod(fd, 0o666 & ~_umask())
-    return fd, Path(tmp)
-
-
-def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
-    """Write `data` to `path` through a temporary file in the same folder and a rename.
-
-    Parameters
-    ----------
-    path : str or Path
-    data : bytes
-
-    Returns
-    -------
-    Path
-        `path`.
-    """
-    path = Path(path)
-    fd, tmp = _temporary(path)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
 
 
 def chunk_path(out: str | Path, index: int) -> Path:
@@ -93,19 +53,8 @@ def write_chunk(out: str | Path, index: int, table: Any) -> Path:
     import pyarrow.parquet as pq
 
     path = chunk_path(out, index)
-    fd, tmp = _temporary(path)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         pq.write_table(table, str(tmp), compression="snappy")
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path
 
 
@@ -170,7 +119,7 @@ def read_manifest(out: str | Path) -> dict[str, Any] | None:
 def write_manifest(out: str | Path, manifest: dict[str, Any]) -> Path:
     """Write the manifest atomically."""
     text = json.dumps({"format": FORMAT, **manifest}, indent=2, allow_nan=False) + "\n"
-    return write_bytes_atomic(Path(out) / MANIFEST, text.encode("utf-8"))
+    return write_atomic(Path(out) / MANIFEST, text)
 
 
 def iter_chunks(out: str | Path, n_chunks: int, columns: list[str] | None = None) -> Iterator[Any]:
