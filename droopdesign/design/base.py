@@ -86,11 +86,11 @@ class Tracker:
         ev = self.problem.evaluate(z)
         self.count += ev.loss.size
         viol = np.where(ev.violation <= 1e-6, 0.0, ev.violation)
-        for b in range(ev.loss.size):
-            key = (float(viol[b]), float(ev.loss[b]))
-            if key < self.best_key:
-                self.best_key = key
-                self.best_z = np.array(ev.z[b])
+        b = int(np.lexsort((ev.loss, viol))[0])  # feasible first, then the loss
+        key = (float(viol[b]), float(ev.loss[b]))
+        if key < self.best_key:
+            self.best_key = key
+            self.best_z = np.array(ev.z[b])
         self.history.append((self.count, self.best_key[1]))
         return ev
 
@@ -106,6 +106,35 @@ class Tracker:
             message=message,
             **kw,  # type: ignore[arg-type]
         )
+
+
+class SlotCache:
+    """`DesignProblem.slots` at the last z asked for, so a solver that asks for the values and
+    then the Jacobian at the same point pays for one eigen-decomposition (`count` of them)."""
+
+    def __init__(self, problem: DesignProblem) -> None:
+        self.problem = problem
+        self.z: np.ndarray | None = None
+        self.values = self.jac = np.zeros(0)
+        self.count = 0
+
+    @property
+    def k(self) -> int:
+        """Number of slots (fixed for a problem, see `DesignProblem.slots`)."""
+        return self.values.size
+
+    def at(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(values (K,), Jacobian (K, d)) at z."""
+        z = np.asarray(z, float).ravel()
+        if self.z is None or not np.array_equal(z, self.z):
+            self.values, self.jac = self.problem.slots(z)
+            self.z = z
+            self.count += 1
+            self._new(z)
+        return self.values, self.jac
+
+    def _new(self, z: np.ndarray) -> None:
+        """Hook after a fresh evaluation (subclasses record a trajectory)."""
 
 
 def scalar_loss(ev: Evaluation) -> np.ndarray:

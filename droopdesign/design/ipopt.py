@@ -24,7 +24,7 @@ import casadi as ca
 import numpy as np
 import scipy.optimize
 
-from droopdesign.design.base import MethodResult, latin_hypercube
+from droopdesign.design.base import MethodResult, SlotCache, latin_hypercube
 from droopdesign.design.problem import DesignProblem
 
 CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -42,31 +42,15 @@ def _polish(problem: DesignProblem, z0: np.ndarray) -> tuple[np.ndarray, int]:
     return np.clip(res.x, 0.0, 1.0), int(res.nfev)
 
 
-class _Cached:
-    """Slot values and Jacobian at the last z, padded/truncated to a fixed count K."""
+class _Cached(SlotCache):
+    """`SlotCache` that also records the trajectory (evaluations, loss) of the run."""
 
-    def __init__(self, problem: DesignProblem, k: int | None = None) -> None:
-        self.problem = problem
-        self.k = k
-        self.z: np.ndarray | None = None
-        self.values = self.jac = np.zeros(0)
-        self.count = 0
+    def __init__(self, problem: DesignProblem) -> None:
+        super().__init__(problem)
         self.trace: list[tuple[int, float]] = []
 
-    def at(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        z = np.asarray(z, float).ravel()
-        if self.z is None or not np.array_equal(z, self.z):
-            vals, jac = self.problem.slots(z)
-            self.count += 1
-            if self.k is None:
-                self.k = vals.size
-            if vals.size < self.k:  # pad with the last (largest) slot
-                pad = self.k - vals.size
-                vals = np.concatenate([vals, np.repeat(vals[-1:], pad)])
-                jac = np.concatenate([jac, np.repeat(jac[-1:], pad, axis=0)])
-            self.z, self.values, self.jac = z, vals[: self.k], jac[: self.k]
-            self.trace.append((self.count, self._loss(z, self.values)))
-        return self.values, self.jac
+    def _new(self, z: np.ndarray) -> None:
+        self.trace.append((self.count, self._loss(z, self.values)))
 
     def _loss(self, z: np.ndarray, vals: np.ndarray) -> float:
         obj = self.problem.spec.objective

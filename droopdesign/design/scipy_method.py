@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import scipy.optimize
 
-from droopdesign.design.base import MethodResult, Tracker, scalar_loss
+from droopdesign.design.base import MethodResult, SlotCache, Tracker, scalar_loss
 from droopdesign.design.problem import DesignProblem
 
 
@@ -73,6 +73,7 @@ class ScipyMethod:
                 options={"xatol": 1e-7, "fatol": 1e-10, "maxiter": 400},
             )
             return np.clip(res.x, 0.0, 1.0)
+        cache = SlotCache(problem)  # SLSQP asks for values and Jacobian at the same points
         if spec.objective == "region":
             z_ref = np.asarray(problem.z_nominal)
             res = scipy.optimize.minimize(
@@ -84,27 +85,16 @@ class ScipyMethod:
                 constraints=[
                     {
                         "type": "ineq",
-                        "fun": lambda z: problem.slots(z)[0],
-                        "jac": lambda z: problem.slots(z)[1],
+                        "fun": lambda z: cache.at(z)[0],
+                        "jac": lambda z: cache.at(z)[1],
                     }
                 ],
                 options={"maxiter": 100, "ftol": 1e-12},
             )
             return np.clip(res.x, 0.0, 1.0)
-        # epigraph: x = [z, t], maximize t with slots(z) ≥ t; the slot count is fixed at z0
-        k = problem.slots(z0)[0].size
-
-        def fixed(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            v, j = problem.slots(z)
-            if v.size < k:
-                pad = k - v.size
-                v, j = (
-                    np.concatenate([v, np.repeat(v[-1:], pad)]),
-                    np.concatenate([j, np.repeat(j[-1:], pad, axis=0)]),
-                )
-            return v[:k], j[:k]
-
-        t0 = float(fixed(z0)[0].min())
+        # epigraph: x = [z, t], maximize t with slots(z) ≥ t (a fixed number of slots)
+        t0 = float(cache.at(z0)[0].min())
+        k = cache.k
         res = scipy.optimize.minimize(
             lambda x: -x[-1],
             np.concatenate([z0, [t0]]),
@@ -114,8 +104,8 @@ class ScipyMethod:
             constraints=[
                 {
                     "type": "ineq",
-                    "fun": lambda x: fixed(x[:d])[0] - x[-1],
-                    "jac": lambda x: np.hstack([fixed(x[:d])[1], -np.ones((k, 1))]),
+                    "fun": lambda x: cache.at(x[:d])[0] - x[-1],
+                    "jac": lambda x: np.hstack([cache.at(x[:d])[1], -np.ones((k, 1))]),
                 }
             ],
             options={"maxiter": 100, "ftol": 1e-12},

@@ -136,9 +136,17 @@ class Analysis:
         return self.system.state_names() if dyn is None else dyn.model.state_names
 
 
-def _dynamic(
+def dynamic_analysis(
     config: Config, system: DroopSystem, level: str = "dynamic_network"
 ) -> DynamicAnalysis:
+    """One dynamic level (``dynamic_network`` or ``dynamic_network_epll``) of `config`: its
+    model at its own equilibrium, A, the labelled modes and (``dispatch`` mode) ∂λ/∂gains.
+
+    Raises
+    ------
+    InputError
+        A network or operating point the level cannot model.
+    """
     c_node = config.model.node_capacitance_f
     if level == "dynamic_network_epll":
         dm: DynamicModel | EpllModel = build_epll_model(config, system, node_capacitance_f=c_node)
@@ -274,9 +282,9 @@ def run_analysis(config: Config) -> Analysis:
     level = config.model.fidelity if config.model.fidelity in DYNAMIC_LEVELS else "dynamic_network"
     try:
         if config.model.compare_levels:
-            dynamic = _dynamic(config, system)
+            dynamic = dynamic_analysis(config, system)
             if level == "dynamic_network_epll":
-                epll = _dynamic(config, system, level)
+                epll = dynamic_analysis(config, system, level)
     except InputError as exc:
         if config.model.fidelity in DYNAMIC_LEVELS:
             rule = f"{exc.rule} — or set [model] fidelity = 'quasi_static'"

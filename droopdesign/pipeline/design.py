@@ -35,7 +35,7 @@ from droopdesign.design.problem import DECAY_SCALE, DesignProblem, Evaluation, d
 from droopdesign.errors import InputError
 from droopdesign.model import operating_point, system_from_config
 from droopdesign.model.uncertainty import droop_equivalent, perturbed
-from droopdesign.pipeline.analyze import Analysis, run_analysis
+from droopdesign.pipeline.analyze import Analysis, dynamic_analysis, run_analysis
 from droopdesign.pipeline.simulate import SimulationRun, run_simulation
 
 #: An ``emt_epll`` validation runs at least this long after the last event (s).
@@ -149,18 +149,15 @@ def margins(an: Analysis, level: str, min_share: float) -> tuple[float, float]:
     return level_modes(an, level).margins(min_share=min_share)
 
 
-def epll_margins(config: Config, min_share: float) -> dict[str, Any]:
-    """Margins of `config` on the ``dynamic_network_epll`` level (the higher-fidelity re-check
-    of a design), with the E-PLL gains it takes (``[model] epll``, else ``[simulation] epll``);
-    ``error`` when the level cannot be built for this network."""
-    cfg = replace(config, model=replace(config.model, fidelity="dynamic_network_epll"))
+def epll_margins(an: Analysis, min_share: float) -> dict[str, Any]:
+    """Margins on the ``dynamic_network_epll`` level (the higher-fidelity re-check of a design)
+    of the config and system `an` was made for, with the E-PLL gains the config gives
+    (``[model] epll``, else ``[simulation] epll``); ``error`` when the level cannot be built."""
+    config = an.config
     try:
-        an = run_analysis(cfg)
+        modes = dynamic_analysis(config, an.system, "dynamic_network_epll").modes
     except InputError as exc:
         return {"error": str(exc.rule)}
-    if an.epll is None:
-        return {"error": "the level could not be computed for this network"}
-    modes = an.epll.modes
     zeta, decay = modes.margins(min_share=min_share)
     sc = config.model.epll or (config.simulation.epll if config.simulation else None)
     label = "the defaults" if sc is None else f"k1 = {sc.k1:g}, ξ = {sc.xi:g}, ωn = {sc.wn_rad_s:g}"
@@ -412,7 +409,7 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
         if status == "success":
             status = "check_failed"
     notes: list[str] = []
-    epll = epll_margins(designed, spec.min_share)
+    epll = epll_margins(after, spec.min_share)
     if "error" in epll:
         notes.append(f"not re-checked on dynamic_network_epll: {epll['error']}")
     elif not epll["decay_rate_all_1_s"] > 0:
