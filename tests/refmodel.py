@@ -10,6 +10,9 @@ filtered power measurements), and S = V·conj(I) is evaluated in complex arithme
                                                    dQ_m,i/dt = wf_i·(Q_i − Q_m,i)
 
 Its Jacobian is similar to A (a change of state variables), so their eigenvalues agree.
+
+An inverter with ``coupling_r_ohm`` / ``coupling_x_ohm`` is a source at an extra bus behind that
+impedance, its powers measured at its own bus: S = V_bus·conj(I_coupling).
 """
 
 from __future__ import annotations
@@ -44,8 +47,23 @@ class ReferenceModel:
                 y[k, k] += (b["load"]["p_w"] - 1j * b["load"]["q_var"]) / v2
         droop = doc.get("droop", {})
         invs = doc["inverters"]
-        self.inv = np.array([idx[i["bus"]] for i in invs])
-        self.other = np.array([k for k in range(nb) if k not in set(self.inv)], int)
+        self.meas = np.array([idx[i["bus"]] for i in invs])
+        src = []
+        for i in invs:
+            zc = complex(i.get("coupling_r_ohm", 0.0), i.get("coupling_x_ohm", 0.0))
+            if zc == 0:
+                src.append(idx[i["bus"]])
+                continue
+            k = y.shape[0]  # the source's own bus, behind the coupling impedance
+            y = np.pad(y, ((0, 1), (0, 1)))
+            b = idx[i["bus"]]
+            y[k, k] += 1 / zc
+            y[b, b] += 1 / zc
+            y[k, b] -= 1 / zc
+            y[b, k] -= 1 / zc
+            src.append(k)
+        self.inv = np.array(src)
+        self.other = np.array([k for k in range(y.shape[0]) if k not in set(self.inv)], int)
         self.y = y
         self.kp = np.array([i.get("kp", droop.get("kp")) for i in invs])
         self.kv = np.array([i.get("kv", droop.get("kv")) for i in invs])
@@ -63,7 +81,7 @@ class ReferenceModel:
             yoi = self.y[np.ix_(self.other, self.inv)]
             v[self.other] = np.linalg.solve(yoo, -yoi @ v_inv)
         cur = self.y @ v
-        return (v * np.conj(cur))[self.inv]
+        return v[self.meas] * np.conj(cur[self.inv])
 
     def rhs(self, x: np.ndarray) -> np.ndarray:
         th, pm, qm = x[0::3], x[1::3], x[2::3]

@@ -361,8 +361,11 @@ def test_cvodes_and_scipy_agree_on_random_network():
     assert a.status == b.status == "ok"
     assert b.backend == "emt/scipy"
     for name in a.outputs:
-        span = max(np.ptp(b.outputs[name]), 1e-6 * np.max(np.abs(b.outputs[name])))
-        assert np.max(np.abs(a.outputs[name] - b.outputs[name])) < 1e-4 * span, name
+        # 1e-4 of the signal's swing, plus what two runs at rtol = 1e-8 may differ by (10·rtol of
+        # its size): a load whose power barely moves is held to the solvers' accuracy, no tighter
+        size = np.max(np.abs(b.outputs[name]))
+        tol = 1e-4 * max(np.ptp(b.outputs[name]), 1e-6 * size) + 10 * sc.rtol * size
+        assert np.max(np.abs(a.outputs[name] - b.outputs[name])) < tol, name
 
 
 def test_unstable_design_reports_divergence_not_exception():

@@ -29,6 +29,23 @@ def _cases() -> list[tuple[str, dict]]:
         for mode in ("dispatch", "droop"):
             rng = np.random.default_rng([20261213, k])
             cases.append((f"random{k}-{mode}", random_network_doc(rng, mode)))
+    # coupling impedances (source behind R + jX, powers measured at the bus)
+    for name in ("paper_case1", "paper_case2"):
+        doc = tomllib.loads((ROOT / "configs" / f"{name}.toml").read_text())
+        for inv in doc["inverters"]:
+            inv["coupling_r_ohm"], inv["coupling_x_ohm"] = 0.05, 0.4
+        # the dynamic level's PCC node capacitance (87 var at 1 µF) would upset case II's ~1 kVA
+        doc["model"] = {"node_capacitance_f": 1e-8}
+        cases.append((f"{name}-coupled", doc))
+        cases.append((f"{name}-coupled-droop", {**doc, "operating_point": {"mode": "droop"}}))
+    for k in range(8):  # random networks, every other inverter coupled
+        rng = np.random.default_rng([20261214, k])
+        doc = random_network_doc(rng, ("dispatch", "droop")[k % 2])
+        for j, inv in enumerate(doc["inverters"]):
+            if j % 2 == k % 2:
+                inv["coupling_r_ohm"] = float(rng.uniform(0.0, 0.2))
+                inv["coupling_x_ohm"] = float(rng.uniform(0.05, 1.0))
+        cases.append((f"random{k}-coupled", doc))
     return cases
 
 

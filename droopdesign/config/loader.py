@@ -210,10 +210,11 @@ def _simulation(r: TableReader, model: ModelSpec) -> SimulationSpec:
         )
     er = r.table("epll", required=False)
     epll = d.epll if er is None else _epll(er)
-    # the phasor backend has no E-PLL: with [model] dynamic_network_epll it runs dynamic_network
-    phasor_levels = ("quasi_static", "dynamic_network")
-    default_fidelity = model.fidelity if model.fidelity in phasor_levels else "dynamic_network"
-    fidelity = r.choice("fidelity", phasor_levels, default=default_fidelity)
+    # every level can be simulated by the phasor backend; by default it models the low-pass
+    # (with [model] dynamic_network_epll it runs dynamic_network unless asked for the E-PLL level)
+    low_pass_levels = ("quasi_static", "dynamic_network")
+    default_fidelity = model.fidelity if model.fidelity in low_pass_levels else "dynamic_network"
+    fidelity = r.choice("fidelity", FIDELITY_LEVELS, default=default_fidelity)
     spec = SimulationSpec(
         backend=backend,
         fidelity=fidelity,
@@ -375,6 +376,7 @@ def _inverter(r: TableReader, defaults: dict[str, float], mode: str) -> Inverter
     p_w = r.number("p_w")
     q_var = r.number("q_var")
     rating = r.number("rating_va", default=None, gt=0.0)
+    coupling = {k: r.number(k, default=0.0, ge=0.0) for k in ("coupling_r_ohm", "coupling_x_ohm")}
     e0_v = f0_hz = None
     if mode == "droop":
         e0_v = r.number("e0_v", default=None, gt=0.0)
@@ -385,7 +387,15 @@ def _inverter(r: TableReader, defaults: dict[str, float], mode: str) -> Inverter
                 raise r.error(k, "only used with operating_point.mode = 'droop'")
     r.finish()
     return InverterSpec(
-        name=name, bus=bus, p_w=p_w, q_var=q_var, e0_v=e0_v, f0_hz=f0_hz, rating_va=rating, **gains
+        name=name,
+        bus=bus,
+        p_w=p_w,
+        q_var=q_var,
+        e0_v=e0_v,
+        f0_hz=f0_hz,
+        rating_va=rating,
+        **coupling,
+        **gains,
     )
 
 

@@ -129,6 +129,15 @@ class InverterSpec:
     rating_va : float or None
         Rated apparent power (VA); used by the design's droop specifications and power
         sharing by rating (rated P = rated Q = rating_va).
+    coupling_r_ohm, coupling_x_ohm : float
+        Optional coupling impedance R + jX per phase (ohm, X at the nominal frequency) between
+        the inverter's internal voltage source (the E of the droop law) and its bus, the point
+        of common coupling (PCC) where P, Q (and the E-PLLs' voltage and current) are
+        measured. 0 and 0 (the default): the source sits at the bus.
+    measure_bus : str or None
+        Not a config key: set by `droopdesign.network.expand_coupling`, which moves a coupled
+        inverter onto an internal bus and names here the bus its powers are measured at (the
+        PCC). None: measured at its own bus.
     """
 
     name: str
@@ -141,6 +150,14 @@ class InverterSpec:
     e0_v: float | None = None
     f0_hz: float | None = None
     rating_va: float | None = None
+    coupling_r_ohm: float = 0.0
+    coupling_x_ohm: float = 0.0
+    measure_bus: str | None = None
+
+    @property
+    def has_coupling(self) -> bool:
+        """A coupling impedance separates the source from the bus (see the attributes)."""
+        return self.coupling_r_ohm > 0 or self.coupling_x_ohm > 0
 
 
 @dataclass(frozen=True)

@@ -299,7 +299,7 @@ def _point_basis(config: Config, level: str) -> tuple[np.ndarray, np.ndarray, tu
     system = system_from_config(config)
     if level == "quasi_static":
         op = operating_point(system)
-        basis = AffineStateMatrix.at(op.e, system.network.y_reduced).basis
+        basis = AffineStateMatrix.at(op.e, system.network.y_reduced, system.network.measure).basis
         return np.asarray(basis), phasor_state(op.e), system.state_names()
     model = build_dynamic_model(config, system, node_capacitance_f=config.model.node_capacitance_f)
     return np.asarray(model.affine().basis), np.asarray(model.x0), model.state_names

@@ -14,7 +14,10 @@ without an inverter carries a shunt capacitance, the pi sections' B/2 of its lin
 node–branch resonances, far above the droop modes; `tests/test_dynamic.py` shows its effect on
 the droop modes vanishes as it shrinks). The inverters are ideal voltage sources at their buses,
 with the controller of the quasi-static model, their P and Q now computed from the branch
-currents: S_i = e_i·conj(i_inv,i).
+currents: S_i = e_i·conj(i_inv,i). An inverter behind a coupling impedance
+(`droopdesign.network.coupling`) is a source at an internal bus whose coupling branch is an R-L
+branch like a line; its bus (the PCC) is then a capacitor node, and the powers are measured
+there: S_i = v_pcc,i·conj(i_inv,i).
 
 Not modelled yet (a clear `ConfigError` says so): capacitive loads (q_var < 0) and pi-section
 shunt capacitance at an inverter bus.
@@ -41,7 +44,8 @@ from droopdesign.errors import ConfigError, OperatingPointError
 from droopdesign.model.operating_point import OperatingPoint, operating_point
 from droopdesign.model.state_matrix import AffineStateMatrix
 from droopdesign.model.system import DroopSystem, Gains
-from droopdesign.network import reduce_network
+from droopdesign.network import expand_coupling, reduce_network
+from droopdesign.network.ybus import measure_buses
 
 #: Default shunt capacitance (F) added at every bus without an inverter.
 NODE_CAPACITANCE_F = 1e-6
@@ -75,6 +79,9 @@ class DynamicNetwork:
     epsilon : float
         Scale of every L·di/dt and C·dv/dt term (1 is physical; ε → 0 gives the quasi-static
         limit with the same impedances).
+    measure_bus : ndarray of int, shape (n,) or None
+        Bus where each inverter's power is measured (its PCC behind a coupling impedance);
+        None: every inverter at its own bus.
     """
 
     bus_names: tuple[str, ...]
@@ -86,6 +93,7 @@ class DynamicNetwork:
     voltage_v: float
     omega_nom: float
     epsilon: float = 1.0
+    measure_bus: np.ndarray | None = None
 
     @property
     def rl(self) -> tuple[Branch, ...]:
@@ -117,8 +125,11 @@ def dynamic_network(
     ConfigError
         For an element this level does not model yet (capacitive load, shunt B at an inverter bus).
     """
+    user_lines = len(config.lines)
+    config = expand_coupling(config)
     index = {b.name: k for k, b in enumerate(config.buses)}
     inv_bus = np.array([index[i.bus] for i in config.inverters], dtype=int)
+    mbus = measure_buses(config)
     w_nom = config.system.omega_rad_s
     is_inv = np.zeros(len(index), bool)
     is_inv[inv_bus] = True
@@ -126,11 +137,12 @@ def dynamic_network(
     branches = []
     for k, ln in enumerate(config.lines):
         a, b = index[ln.from_bus], index[ln.to_bus]
-        if ln.b_siemens > 0 and (is_inv[a] or is_inv[b]):
+        if ln.b_siemens > 0 and (is_inv[a] or is_inv[b]) and k < user_lines:
             raise ConfigError(
                 f"lines[{k}].b_siemens",
                 "dynamic_network does not model shunt capacitance at an inverter bus yet "
-                "(set it to 0 or use fidelity = 'quasi_static')",
+                "(set it to 0, give the inverter a coupling impedance, or use fidelity = "
+                "'quasi_static')",
             )
         cap[[a, b]] += 0.5 * ln.b_siemens / w_nom
         branches.append(Branch(ln.name, a, b, ln.r_ohm, ln.x_ohm / w_nom))
@@ -157,6 +169,7 @@ def dynamic_network(
         voltage_v=config.system.voltage_v,
         omega_nom=w_nom,
         epsilon=epsilon,
+        measure_bus=None if np.array_equal(mbus, inv_bus) else frozen(mbus),
     )
 
 
@@ -164,7 +177,9 @@ def dynamic_network(
 class LinearNetwork:
     """Complex linear maps of the network part, with z = (e, i_RL, v_node):
 
-    d(i_RL, v_node)/dt = F·z and i_inv = H·z (currents out of the inverters, A).
+    d(i_RL, v_node)/dt = F·z, i_inv = H·z (currents out of the inverters, A) and
+    v_meas = M·z (voltages where the inverters' powers are measured, V: e itself, or the PCC
+    node voltage behind a coupling impedance); S_i = v_meas,i·conj(i_inv,i).
     """
 
     f: np.ndarray
@@ -172,6 +187,7 @@ class LinearNetwork:
     n: int
     n_rl: int
     n_node: int
+    m: np.ndarray
 
 
 def linear_network(net: DynamicNetwork, omega: float) -> LinearNetwork:
@@ -191,6 +207,8 @@ def linear_network(net: DynamicNetwork, omega: float) -> LinearNetwork:
 
     f = np.zeros((n_rl + k, size), complex)
     h = np.zeros((n, size), complex)
+    mbus = net.inverter_bus if net.measure_bus is None else net.measure_bus
+    meas = np.array([voltage_row(int(b)) for b in mbus]).reshape(n, size)
     node_row = {int(b): n_rl + j for j, b in enumerate(net.node_bus)}
     eps = net.epsilon
     j_rl = 0
@@ -211,7 +229,7 @@ def linear_network(net: DynamicNetwork, omega: float) -> LinearNetwork:
     for j, c in enumerate(net.node_c_f):
         f[n_rl + j] /= eps * c
         f[n_rl + j, n + n_rl + j] -= 1j * omega / eps
-    return LinearNetwork(f=f, h=h, n=n, n_rl=n_rl, n_node=k)
+    return LinearNetwork(f=f, h=h, n=n, n_rl=n_rl, n_node=k, m=meas)
 
 
 def realify(m: np.ndarray) -> np.ndarray:
@@ -304,7 +322,7 @@ class DynamicModel:
             [x[1 : 3 * n : 3] + 1j * x[2 : 3 * n : 3], x[3 * n :: 2] + 1j * x[3 * n + 1 :: 2]]
         )
         e, dw = z[:n], x[0 : 3 * n : 3]
-        s = e * np.conj(self.linear.h @ z)
+        s = (self.linear.m @ z) * np.conj(self.linear.h @ z)
         mag = np.abs(e)
         ddw = -g.wf * (dw + op.omega_rad_s - op.omega0) - g.kp * g.wf * (s.real - op.p0_w)
         dmag = -g.wf * (mag - op.e0_ll_v) - g.kv / self.system.basis_scale * g.wf * (
@@ -331,9 +349,21 @@ def dynamic_operating_point(
             inverter_bus=net.inverter_bus,
             voltage_v=net.voltage_v,
             load_admittance=system.network.load_admittance,
+            measure_bus=net.measure_bus,
         )
         sys_w = replace(system, network=red)
-        op = operating_point(sys_w)
+        try:
+            op = operating_point(sys_w)
+        except OperatingPointError as exc:
+            if not net.node_bus.size:
+                raise
+            q_node = omega * float(np.max(net.node_c_f)) * net.voltage_v**2
+            raise OperatingPointError(
+                exc.key,
+                f"{exc.rule} (at the dynamic_network level: its node capacitance at the "
+                f"{net.node_bus.size} bus(es) without an inverter draws up to {q_node:.4g} var "
+                "each; a smaller [model] node_capacitance_f may help)",
+            ) from None
         if abs(op.omega_rad_s - omega) <= 1e-12 * omega:
             return sys_w, op
         omega = op.omega_rad_s
@@ -372,17 +402,18 @@ def build_dynamic_model(
     kz = state_to_z(n, m)
     f_real = realify(lin.f) @ kz  # network rows
     h_real = realify(lin.h) @ kz  # inverter currents (2n × m)
+    m_real = realify(lin.m) @ kz  # measured voltages (2n × m)
     cur = lin.h @ z0
+    vm = lin.m @ z0
     e = op.e
+    # S = v·conj(c): dP = v_d·dc_d + v_q·dc_q + c_d·dv_d + c_q·dv_q,
+    #                dQ = v_q·dc_d − v_d·dc_q + c_d·dv_q − c_q·dv_d
     jp = np.zeros((n, m))
     jq = np.zeros((n, m))
     for i in range(n):
-        jp[i] = e[i].real * h_real[2 * i] + e[i].imag * h_real[2 * i + 1]
-        jq[i] = e[i].imag * h_real[2 * i] - e[i].real * h_real[2 * i + 1]
-        jp[i, 3 * i + 1] += cur[i].real
-        jp[i, 3 * i + 2] += cur[i].imag
-        jq[i, 3 * i + 1] += -cur[i].imag
-        jq[i, 3 * i + 2] += cur[i].real
+        hd, hq, md, mq = h_real[2 * i], h_real[2 * i + 1], m_real[2 * i], m_real[2 * i + 1]
+        jp[i] = vm[i].real * hd + vm[i].imag * hq + cur[i].real * md + cur[i].imag * mq
+        jq[i] = vm[i].imag * hd - vm[i].real * hq + cur[i].real * mq - cur[i].imag * md
     mag = np.abs(e)
     cs, sn = e.real / mag, e.imag / mag
     a0, w_part, p_part, v_part = (np.zeros((m, m)) for _ in range(4))

@@ -36,7 +36,8 @@ is not modelled (docs/epll_model.md gives its size: the dominant mode of the pap
 comes out 1–4 1/s better damped than in EMT). ``harmonics = 0`` is the first-order average.
 
 Inputs: X_v = e/√3 (the phase-a voltage of the ideal source; e is the line-to-line rms phasor of
-the single-phase equivalent) and X_i = i_inv/√3 (the phase-a current; S = e·conj(i_inv) is the
+the single-phase equivalent; behind a coupling impedance the PCC voltage v_pcc/√3 instead) and
+X_i = i_inv/√3 (the phase-a current; S = e·conj(i_inv) is the
 three-phase total). Gains as in the EMT backend: the voltage E-PLL k2 = ωn²/A0, k3 = 2ξωn/A0
 (`EpllSpec`), the current E-PLL the same k1, ξ, ωn with A0 replaced by the equilibrium
 phase-current peak √2·|i_inv|/√3, so its loop runs at the design ωn, ξ at the operating point; the
@@ -353,7 +354,7 @@ class EpllModel:
         th = qd.theta[None, :]
         col = (slice(None), None)
         fv = epll_instant_rhs(
-            (e / SQRT3)[col], th, av, wv, pv, lp.k1[col], lp.k2_v[col], lp.k3_v[col]
+            (self.linear.m @ z / SQRT3)[col], th, av, wv, pv, lp.k1[col], lp.k2_v[col], lp.k3_v[col]
         )
         fi = epll_instant_rhs(
             (cur / SQRT3)[col], th, ai, wi, pi_, lp.k1[col], lp.k2_i[col], lp.k3_i[col]
@@ -449,7 +450,7 @@ def build_epll_model(
     )
     e = z0[:n]
     cur = lin.h @ z0
-    xv, xi = e / SQRT3, cur / SQRT3
+    xv, xi = lin.m @ z0 / SQRT3, cur / SQRT3
     a_v, a_i = np.abs(xv), np.abs(xi)
     dead = np.flatnonzero(a_i <= 1e-9 * max(float(np.max(a_i)), 1e-300))
     if dead.size:
@@ -466,12 +467,13 @@ def build_epll_model(
     x0[:m0] = x0b
     x0[m0 : m0 + 6 * n] = xe0.reshape(-1)
 
-    # the inputs (Re, Im) of X_v = e/√3 and X_i = i_inv/√3 as rows over the state
+    # the inputs (Re, Im) of X_v = v_meas/√3 and X_i = i_inv/√3 as rows over the state
     rows_v = np.zeros((n, 2, m0))
     rows_i = np.zeros((n, 2, m0))
     h_real = realify(lin.h) @ state_to_z(n, m0)  # (2n, m0): currents out of the inverters
+    m_real = realify(lin.m) @ state_to_z(n, m0)  # (2n, m0): voltages at the measurement points
     for i in range(n):
-        rows_v[i, 0, 3 * i + 1] = rows_v[i, 1, 3 * i + 2] = 1.0 / SQRT3
+        rows_v[i] = m_real[2 * i : 2 * i + 2] / SQRT3
         rows_i[i] = h_real[2 * i : 2 * i + 2] / SQRT3
 
     a0 = np.zeros((m, m))

@@ -63,13 +63,20 @@ class OperatingPoint:
     iterations: int
 
 
-def injections(e: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Three-phase complex power S = e·conj(Y e) (VA) injected at each node; e has shape (..., n)."""
-    return e * np.conj(e @ y.T)
+def injections(e: np.ndarray, y: np.ndarray, measure: np.ndarray | None = None) -> np.ndarray:
+    """Measured three-phase complex power S = v·conj(Y e) (VA) of each source; e: (..., n).
+
+    v = e (the power the source injects) or, with `measure` (`Network.measure`, a coupling
+    impedance), the voltages v = measure·e at the measurement points.
+    """
+    v = e if measure is None else e @ measure.T
+    return v * np.conj(e @ y.T)
 
 
-def polar_jacobian(e: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Derivatives of S = e·conj(Y e) with respect to the angles and magnitudes of e.
+def polar_jacobian(
+    e: np.ndarray, y: np.ndarray, measure: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Derivatives of S = v·conj(Y e) (see `injections`) against the angles and magnitudes of e.
 
     Returns
     -------
@@ -77,13 +84,17 @@ def polar_jacobian(e: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray
         ``[..., i, j]`` = ∂S_i/∂θ_j (VA/rad) and ∂S_i/∂|e_j| (VA/V).
     """
     n = e.shape[-1]
-    eye = np.eye(n)
+    m = np.eye(n) if measure is None else measure
     cur = e @ y.T
+    v = e @ m.T
     unit = e / np.abs(e)
-    ds_dtheta = 1j * e[..., :, None] * np.conj(eye * cur[..., None, :] - y * e[..., None, :])
-    ds_dmag = (
-        e[..., :, None] * np.conj(y * unit[..., None, :])
-        + eye * (np.conj(cur) * unit)[..., None, :]
+    # dS_i = (M de)_i·conj(I_i) + v_i·conj((Y de)_i) with de_j = j·e_j dθ_j or unit_j d|e_j|
+    ds_dtheta = 1j * (
+        m * (e[..., None, :] * np.conj(cur)[..., :, None])
+        - v[..., :, None] * np.conj(y * e[..., None, :])
+    )
+    ds_dmag = m * (unit[..., None, :] * np.conj(cur)[..., :, None]) + v[..., :, None] * np.conj(
+        y * unit[..., None, :]
     )
     return ds_dtheta, ds_dmag
 
@@ -107,7 +118,7 @@ def operating_point(system: DroopSystem) -> OperatingPoint:
         )
     e = res.e[0]
     _check_band(system, e)
-    s = injections(e, system.network.y_reduced)
+    s = injections(e, system.network.y_reduced, system.network.measure)
     c = system.basis_scale
     return OperatingPoint(
         mode="droop",
@@ -146,15 +157,15 @@ def _unpack(u: np.ndarray, n: int) -> np.ndarray:
 
 def _dispatch(system: DroopSystem) -> OperatingPoint:
     n = system.n
-    y = system.network.y_reduced
+    y, meas = system.network.y_reduced, system.network.measure
     pd, qd = system.p_set_w, system.q_set_var
 
     def residual(u: np.ndarray) -> np.ndarray:
-        s = injections(_unpack(u, n), y)
+        s = injections(_unpack(u, n), y, meas)
         return np.concatenate([s.real - pd, s.imag - qd])
 
     def jacobian(u: np.ndarray) -> np.ndarray:
-        dth, dmag = polar_jacobian(_unpack(u, n), y)
+        dth, dmag = polar_jacobian(_unpack(u, n), y, meas)
         return np.block([[dth.real[:, 1:], dmag.real], [dth.imag[:, 1:], dmag.imag]])
 
     u0 = np.concatenate([np.zeros(n - 1), np.full(n, system.network.voltage_v)])
@@ -162,7 +173,7 @@ def _dispatch(system: DroopSystem) -> OperatingPoint:
         residual, u0, jac=jacobian, method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15
     )
     e = _unpack(sol.x, n)
-    s = injections(e, y)
+    s = injections(e, y, meas)
     r = np.concatenate([pd - s.real, qd - s.imag])
     scale = float(np.max(np.abs(pd + 1j * qd)))
     worst = int(np.argmax(np.abs(r)))
@@ -260,7 +271,7 @@ def solve_droop_batch(
 
     # initial guess: flat voltages at E0, frequency balancing the flat-start load
     e_flat = e0.astype(complex)
-    p_flat = injections(e_flat, y).real.sum(axis=1)
+    p_flat = injections(e_flat, y, system.network.measure).real.sum(axis=1)
     inv_kp = 1.0 / kp
     w_init = ((w0 * inv_kp).sum(axis=1) - (p_flat - p0.sum())) / inv_kp.sum(axis=1)
     u = np.concatenate([np.zeros((batch, n - 1)), e0, w_init[:, None]], axis=1)
@@ -317,7 +328,7 @@ def droop_mismatch(
     """
     n = system.n
     e, w = _unpack(u, n), u[:, 2 * n - 1]
-    s = injections(e, system.network.y_reduced)
+    s = injections(e, system.network.y_reduced, system.network.measure)
     e0 = system.e0_basis_v / system.basis_scale
     fp = (system.omega0 - w[:, None]) / kp - (s.real - system.p_set_w)
     fq = (e0 - np.abs(e)) / kv_ll - (s.imag - system.q_set_var)
@@ -330,7 +341,7 @@ def droop_jacobian(
     """∂F/∂u of `droop_mismatch`, shape (batch, 2n, 2n)."""
     n = system.n
     batch = u.shape[0]
-    dth, dmag = polar_jacobian(_unpack(u, n), system.network.y_reduced)
+    dth, dmag = polar_jacobian(_unpack(u, n), system.network.y_reduced, system.network.measure)
     jac = np.zeros((batch, 2 * n, 2 * n))
     jac[:, :n, : n - 1] = -dth.real[:, :, 1:]
     jac[:, :n, n - 1 : 2 * n - 1] = -dmag.real

@@ -3,7 +3,9 @@
 State x (length 3n), per inverter [Δω_i = ω_i − ω* (rad/s), e_d,i (V), e_q,i (V)], the
 voltage phasor in a frame rotating at the equilibrium frequency ω* (so x is exactly the state of
 A, not only its deviation; keeping ω relative to ω* also keeps integrator tolerances meaningful).
-The network is algebraic (quasi-static): I = Y_red·e.
+The network is algebraic (quasi-static): I = Y_red·e; the droop law sees the power measured at
+each inverter's measurement point, S = v·conj(I) with v = e or, behind a coupling impedance,
+the PCC voltage v = M·e (`Network.measure`).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ def phasor_rhs(x: np.ndarray, system: DroopSystem, op: OperatingPoint) -> np.nda
     kv_ll = g.kv / system.basis_scale
     w, ed, eq = x[0::3], x[1::3], x[2::3]
     e = ed + 1j * eq
-    s = injections(e, system.network.y_reduced)
+    s = injections(e, system.network.y_reduced, system.network.measure)
     mag = np.abs(e)
     dw = -g.wf * (w + op.omega_rad_s - op.omega0) - g.kp * g.wf * (s.real - op.p0_w)
     dmag = -g.wf * (mag - op.e0_ll_v) - kv_ll * g.wf * (s.imag - op.q0_var)

@@ -8,7 +8,8 @@ equilibrium frequency ω*. The nonlinear model it linearizes (see `droopdesign.m
     d|e|/dt = −wf·(|e| − E0) − kv'·wf·(Q − Q0),        kv' = kv / c  (voltage basis, SPEC §2)
     de/dt   = (e/|e|)·d|e|/dt + j·(ω − ω*)·e
 
-with S = P + jQ = e·conj(I) and I = Y_red·e. Linearized (c_i = e_d,i/|e_i|, s_i = e_q,i/|e_i|):
+with S = P + jQ = e·conj(I) and I = Y_red·e (behind a coupling impedance, S = v·conj(I) with
+v = M·e the voltage at the point of common coupling, `Network.measure`). Linearized (c_i = e_d,i/|e_i|, s_i = e_q,i/|e_i|):
 
     Δω̇_i  = −wf_i·Δω_i − kp_i·wf_i·ΔP_i
     Δė_d,i = −e_q,i·Δω_i − wf_i·c_i·(c_i·Δe_d,i + s_i·Δe_q,i) − kv'_i·wf_i·c_i·ΔQ_i
@@ -42,7 +43,7 @@ def real_admittance(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def state_matrix_parts(
-    ed: np.ndarray, eq: np.ndarray, y: np.ndarray
+    ed: np.ndarray, eq: np.ndarray, y: np.ndarray, measure: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The gain-free parts of A at an operating point.
 
@@ -53,6 +54,9 @@ def state_matrix_parts(
         sqrt are used, so a complex dtype may carry complex-step perturbations.
     y : ndarray of complex, shape (n, n)
         Kron-reduced admittance (S).
+    measure : ndarray of complex, shape (n, n), optional
+        `Network.measure`: the powers are measured at v = measure·e (a coupling impedance),
+        S = v·conj(Y e); None: at the sources, v = e.
 
     Returns
     -------
@@ -68,12 +72,18 @@ def state_matrix_parts(
     i_q = ed @ b.T + eq @ g.T
     mag = np.sqrt(ed * ed + eq * eq)
     cs, sn = ed / mag, eq / mag
-    eye = np.eye(n)
-    # dP_i/de_j and dQ_i/de_j, (..., n, n) each
-    dp_ded = eye * i_d[..., :, None] + ed[..., :, None] * g + eq[..., :, None] * b
-    dp_deq = eye * i_q[..., :, None] - ed[..., :, None] * b + eq[..., :, None] * g
-    dq_ded = -eye * i_q[..., :, None] + eq[..., :, None] * g - ed[..., :, None] * b
-    dq_deq = eye * i_d[..., :, None] - eq[..., :, None] * b - ed[..., :, None] * g
+    if measure is None:
+        mr, mi, vd, vq = np.eye(n), np.zeros((n, n)), ed, eq
+    else:
+        mr, mi = real_admittance(measure)
+        vd, vq = ed @ mr.T - eq @ mi.T, ed @ mi.T + eq @ mr.T
+    i_d_, i_q_ = i_d[..., :, None], i_q[..., :, None]
+    vd_, vq_ = vd[..., :, None], vq[..., :, None]
+    # dP_i/de_j and dQ_i/de_j, (..., n, n) each, from dS_i = (M de)_i·conj(I_i) + v_i·conj((Y de)_i)
+    dp_ded = mr * i_d_ + mi * i_q_ + vd_ * g + vq_ * b
+    dp_deq = mr * i_q_ - mi * i_d_ + vq_ * g - vd_ * b
+    dq_ded = mi * i_d_ - mr * i_q_ + vq_ * g - vd_ * b
+    dq_deq = mr * i_d_ + mi * i_q_ - vd_ * g - vq_ * b
 
     shape = lead + (3 * n, 3 * n)
     a0 = np.zeros(shape, dtype)
@@ -104,7 +114,12 @@ def _rows(g: np.ndarray) -> np.ndarray:
 
 
 def state_matrix(
-    e: np.ndarray, y: np.ndarray, kp: np.ndarray, kv_ll: np.ndarray, wf: np.ndarray
+    e: np.ndarray,
+    y: np.ndarray,
+    kp: np.ndarray,
+    kv_ll: np.ndarray,
+    wf: np.ndarray,
+    measure: np.ndarray | None = None,
 ) -> np.ndarray:
     """State matrix A (1/s, in the states' units) for one design or a batch.
 
@@ -120,12 +135,14 @@ def state_matrix(
         Voltage droop gains against the LL rms magnitude (V per var): kv / basis scale.
     wf : ndarray, shape (..., n)
         Measurement corners (rad/s).
+    measure : ndarray of complex, shape (n, n), optional
+        `Network.measure` (see `state_matrix_parts`).
 
     Returns
     -------
     ndarray, shape (..., 3n, 3n)
     """
-    return combine_parts(state_matrix_parts(np.real(e), np.imag(e), y), kp, kv_ll, wf)
+    return combine_parts(state_matrix_parts(np.real(e), np.imag(e), y, measure), kp, kv_ll, wf)
 
 
 def combine_parts(
@@ -165,9 +182,12 @@ class AffineStateMatrix:
     basis: np.ndarray
 
     @classmethod
-    def at(cls, e: np.ndarray, y: np.ndarray) -> AffineStateMatrix:
-        """The basis at equilibrium voltages `e` (V, LL rms) for admittance `y` (S)."""
-        a0, w, p, v = state_matrix_parts(e.real, e.imag, y)
+    def at(
+        cls, e: np.ndarray, y: np.ndarray, measure: np.ndarray | None = None
+    ) -> AffineStateMatrix:
+        """The basis at equilibrium voltages `e` (V, LL rms) for admittance `y` (S), powers
+        measured at `measure`·e (`Network.measure`; None: at the sources)."""
+        a0, w, p, v = state_matrix_parts(e.real, e.imag, y, measure)
         n = e.shape[-1]
         basis = np.zeros((1 + 3 * n, 3 * n, 3 * n))
         basis[0] = a0

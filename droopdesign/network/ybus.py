@@ -3,6 +3,11 @@
 Conventions (SPEC §2): per-phase impedances in ohm; single-phase equivalent on the line-to-line
 rms voltage, so S = V·conj(I) with I = Y·V is the three-phase total power. Reactances are taken
 at the nominal frequency (the quasi-static network is frequency independent).
+
+Coupling impedances are expanded first (`droopdesign.network.coupling`): a coupled inverter's
+source sits at an internal bus, its bus (the PCC) is eliminated like any bus without an
+inverter, and `Network.measure` maps the source voltages to the voltages at the measurement
+points.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import numpy as np
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
 from droopdesign.errors import ConfigError
+from droopdesign.network.coupling import expand_coupling
 
 
 @dataclass(frozen=True)
@@ -41,6 +47,12 @@ class Network:
         Nominal line-to-line rms voltage (V).
     load_admittance : ndarray of complex, shape (n_bus,)
         Constant-impedance load admittance of each bus (S); a load draws |V|²·conj(y).
+    measure_bus : ndarray of int, shape (n,)
+        Index into `bus_names` of the bus where each inverter's power is measured: its own bus,
+        or the PCC behind a coupling impedance.
+    measure : ndarray of complex, shape (n, n), or None
+        Voltages at the measurement points, V_m = measure @ V_inv; None when every inverter is
+        measured at its own bus (V_m = V_inv). The measured power is S_m = V_m·conj(I_inv).
     """
 
     bus_names: tuple[str, ...]
@@ -52,10 +64,16 @@ class Network:
     recover: np.ndarray
     voltage_v: float
     load_admittance: np.ndarray
+    measure_bus: np.ndarray
+    measure: np.ndarray | None = None
 
     @property
     def n_inverters(self) -> int:
         return len(self.inverter_names)
+
+    def measured_voltages(self, v_inv: np.ndarray) -> np.ndarray:
+        """Voltages (V, LL rms) at the measurement points from `v_inv`, shape (..., n)."""
+        return v_inv if self.measure is None else v_inv @ self.measure.T
 
     def bus_voltages(self, v_inv: np.ndarray) -> np.ndarray:
         """All bus voltages (V, LL rms phasors) from the inverter-bus voltages `v_inv`."""
@@ -80,6 +98,7 @@ def build_ybus(
     tripped : collection of str
         Names of open lines.
     """
+    config = expand_coupling(config)
     index = {b.name: k for k, b in enumerate(config.buses)}
     y = np.zeros((len(index), len(index)), dtype=complex)
     for ln in config.lines:
@@ -109,6 +128,7 @@ def build_network(
     ConfigError
         If the load-only part of the network is singular (cannot be eliminated).
     """
+    config = expand_coupling(config)
     ybus = build_ybus(config, load_scale=load_scale, tripped=tripped)
     index = {b.name: k for k, b in enumerate(config.buses)}
     return reduce_network(
@@ -118,7 +138,15 @@ def build_network(
         inverter_bus=np.array([index[i.bus] for i in config.inverters], dtype=int),
         voltage_v=config.system.voltage_v,
         load_admittance=load_admittances(config, load_scale),
+        measure_bus=measure_buses(config),
     )
+
+
+def measure_buses(config: Config) -> np.ndarray:
+    """Index (into the expanded config's buses) of each inverter's measurement bus."""
+    config = expand_coupling(config)
+    index = {b.name: k for k, b in enumerate(config.buses)}
+    return np.array([index[i.measure_bus or i.bus] for i in config.inverters], dtype=int)
 
 
 def reduce_network(
@@ -129,8 +157,12 @@ def reduce_network(
     inverter_bus: np.ndarray,
     voltage_v: float,
     load_admittance: np.ndarray,
+    measure_bus: np.ndarray | None = None,
 ) -> Network:
     """Kron-reduce a bus admittance matrix (S) onto the inverter buses.
+
+    `measure_bus` (default: `inverter_bus`) names each inverter's measurement bus (see
+    `Network`).
 
     Raises
     ------
@@ -154,6 +186,12 @@ def reduce_network(
     else:
         recover = np.zeros((0, inv.size), dtype=complex)
         yred = yaa
+    mbus = inv if measure_bus is None else np.asarray(measure_bus, dtype=int)
+    measure = None
+    if not np.array_equal(mbus, inv):
+        rows = {int(b): np.eye(inv.size)[j] for j, b in enumerate(inv)}
+        rows.update({int(b): recover[j] for j, b in enumerate(other)})
+        measure = frozen(np.array([rows[int(b)] for b in mbus], dtype=complex))
     return Network(
         bus_names=bus_names,
         inverter_names=inverter_names,
@@ -164,11 +202,17 @@ def reduce_network(
         recover=frozen(recover),
         voltage_v=voltage_v,
         load_admittance=frozen(load_admittance),
+        measure_bus=frozen(mbus),
+        measure=measure,
     )
 
 
 def load_admittances(config: Config, load_scale: Mapping[str, float] | None = None) -> np.ndarray:
-    """y = s·conj(S_load)/V_nom² of every bus (S), s the bus's load scale (default 1)."""
+    """y = s·conj(S_load)/V_nom² of every bus (S), s the bus's load scale (default 1).
+
+    The buses are those of the expanded config (`expand_coupling`: internal buses last, no load).
+    """
+    config = expand_coupling(config)
     scale = load_scale or {}
     v2 = config.system.voltage_v**2
     return np.array(

@@ -270,7 +270,14 @@ def run_analysis(config: Config) -> Analysis:
     except InputError as exc:
         raise exc.with_file(config.source) from None
     g = system.gains
-    a = state_matrix(op.e, system.network.y_reduced, g.kp, g.kv / system.basis_scale, g.wf)
+    a = state_matrix(
+        op.e,
+        system.network.y_reduced,
+        g.kp,
+        g.kv / system.basis_scale,
+        g.wf,
+        system.network.measure,
+    )
     if not np.all(np.isfinite(a)):
         raise ConfigError(
             "droop",

@@ -2,7 +2,8 @@
 
 Circuit (SPEC §2 conventions: the network data is per phase in ohm, on a line-to-line rms base)
 ------------------------------------------------------------------------------------------------
-- Inverter k is an ideal three-phase voltage source at its bus,
+- Inverter k is an ideal three-phase voltage source at its bus (behind a coupling impedance:
+  at an internal bus joined to its bus, the PCC, by an R-L branch; `droopdesign.network.coupling`),
   v_k,ph = √(2/3)·E_k·cos(ω*·t + δ_k − ph·2π/3), ph = 0, 1, 2 for phases a, b, c; E_k (V) is the
   line-to-line rms magnitude commanded by the droop law. A phasor X of the single-phase
   equivalent maps to x_a(t) = √2·Re(X/√3·e^{jω*t}) (voltages) and the phase current to
@@ -89,6 +90,7 @@ from scipy.integrate import solve_ivp
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
+from droopdesign.network import expand_coupling
 from droopdesign.simulate.base import SimulationResult
 from droopdesign.simulate.epll import EpllGains, epll_rhs
 from droopdesign.simulate.phasor import DIVERGENCE_PU, Segment, segment_times, segments
@@ -123,6 +125,7 @@ class _Topology:
 
     n_bus: int
     src_bus: np.ndarray  # (n,) bus of each inverter
+    meas_bus: np.ndarray  # (n,) bus where each inverter's power is measured (its PCC)
     cap_bus: np.ndarray  # buses whose voltage is a state (no inverter, shunt capacitance)
     branches: tuple[_Branch, ...]
     shunt_load_bus: tuple[int, ...]  # buses whose load is a pure shunt capacitor
@@ -140,7 +143,8 @@ class EmtNetwork:
     """The per-phase linear network of one segment.
 
     dz/dt = a·z + b·u; inverter currents i = c·z + d·u + diag(c_src)·du/dt (A, flowing out of the
-    source into the network); bus voltages v = ez·z + eu·u (V, phase); load currents
+    source into the network); bus voltages v = ez·z + eu·u (V, phase), and at the measurement
+    points (the PCCs) v_m = mz·z + mu·u (mu = I, mz = 0 without coupling); load currents
     i_load = hz·z + hu·u + hd·du/dt (A). ``kcl`` (rows over z) are the current invariants
     Σ i = 0 of the buses whose voltage follows from Σ di/dt = 0; ``inductance`` (H, 0 where z is
     not the current of a closed branch) weights their projection; ``current`` marks the entries
@@ -161,6 +165,8 @@ class EmtNetwork:
     inductance: np.ndarray
     current: np.ndarray
     active: np.ndarray
+    mz: np.ndarray
+    mu: np.ndarray
 
     def steady_state(self, omega: float, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Phasors (phase-a, rms) of z and of the inverter currents driven by source phasors `u`
@@ -179,6 +185,7 @@ class EmtNetwork:
 
 
 def _topology(config: Config, system: DroopSystem) -> _Topology:
+    config = expand_coupling(config)
     net = system.network
     n_bus = len(net.bus_names)
     index = {b: k for k, b in enumerate(net.bus_names)}
@@ -222,6 +229,7 @@ def _topology(config: Config, system: DroopSystem) -> _Topology:
     return _Topology(
         n_bus=n_bus,
         src_bus=src,
+        meas_bus=np.asarray(net.measure_bus, int),
         cap_bus=cap_bus,
         branches=tuple(branches),
         shunt_load_bus=tuple(shunt),
@@ -240,6 +248,7 @@ def _emt_network(
     event_key: str = "simulation.events",
 ) -> EmtNetwork:
     """Assemble the per-phase matrices of one segment (see `EmtNetwork`)."""
+    config = expand_coupling(config)
     n = topo.src_bus.size
     nb, nz, n_ind = topo.n_bus, topo.n_z, topo.n_ind
     src_of = {int(s): k for k, s in enumerate(topo.src_bus)}
@@ -398,6 +407,8 @@ def _emt_network(
         inductance=inductance,
         current=current,
         active=active,
+        mz=vbus[topo.meas_bus, :nz],
+        mu=vbus[topo.meas_bus, nz:],
     )
 
 
@@ -407,6 +418,7 @@ class _Model:
 
     n: int
     n_z: int
+    coupled: bool  # some inverter is measured at a PCC behind a coupling impedance
     epll: bool
     omega_star: float
     omega0: np.ndarray
@@ -435,7 +447,8 @@ def _np_eval(
     z = x[:, 3 * n : 3 * n + 3 * nz].reshape(-1, 3, nz).transpose(0, 2, 1)  # (N, nz, 3)
     dz = net.a @ z + net.b @ u
     iq = net.c @ z + net.d @ u + net.c_src[:, None] * ud0
-    q = _inst_q(u, iq)  # exact: the dE/dt part of a source capacitor's current adds nothing
+    vm = net.mz @ z + net.mu @ u if mdl.coupled else u  # voltages at the measurement points
+    q = _inst_q(vm, iq)  # exact: the dE/dt part of a source capacitor's current adds nothing
     p0, q0 = par[:, :n], par[:, n:]
     if mdl.epll:
         xe = x[:, 3 * n + 3 * nz :]
@@ -447,7 +460,7 @@ def _np_eval(
     de = -mdl.wf * (e - mdl.e0) - mdl.kv * mdl.wf * (qm - q0)
     ud = ud0 + SQ23 * de[:, :, None] * cs
     cur = iq + net.c_src[:, None] * SQ23 * de[:, :, None] * cs
-    p = np.sum(u * cur, axis=2)
+    p = np.sum(vm * cur, axis=2)
     if not mdl.epll:
         pm = p
     ddw = -mdl.wf * (dw + mdl.omega_star - mdl.omega0) - mdl.kp * mdl.wf * (pm - p0)
@@ -458,7 +471,7 @@ def _np_eval(
     out[:, 3 * n : 3 * n + 3 * nz] = dz.transpose(0, 2, 1).reshape(-1, 3 * nz)
     if mdl.epll:
         ref = mdl.omega_star * t[:, None]
-        dv = epll_rhs(u[:, :, 0], av, wv, pv, ref, mdl.gains_v)
+        dv = epll_rhs(vm[:, :, 0], av, wv, pv, ref, mdl.gains_v)
         di = epll_rhs(cur[:, :, 0], ai, wi, pi_, ref, mdl.gains_i)
         for j, d in enumerate((*dv, *di)):
             out[:, 3 * n + 3 * nz + j :: 6] = d
@@ -488,7 +501,8 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> tuple[ca.SX, ca.SX, ca.SX, ca.S
     dz = ca.mtimes(ca.DM(net.a), z) + ca.mtimes(ca.DM(net.b), u)
     csrc = ca.DM(np.diag(net.c_src))
     iq = ca.mtimes(ca.DM(net.c), z) + ca.mtimes(ca.DM(net.d), u) + ca.mtimes(csrc, ud0)
-    q = sum((u[:, (k + 1) % 3] - u[:, (k + 2) % 3]) * iq[:, k] for k in range(3)) / SQ3
+    vm = ca.mtimes(ca.DM(net.mz), z) + ca.mtimes(ca.DM(net.mu), u) if mdl.coupled else u
+    q = sum((vm[:, (k + 1) % 3] - vm[:, (k + 2) % 3]) * iq[:, k] for k in range(3)) / SQ3
     p0, q0 = par[:n], par[n:]
     wf, kp, kv = ca.DM(mdl.wf), ca.DM(mdl.kp), ca.DM(mdl.kv)
     if mdl.epll:
@@ -500,7 +514,7 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> tuple[ca.SX, ca.SX, ca.SX, ca.S
         qm = q
     de = -wf * (e - ca.DM(mdl.e0)) - kv * wf * (qm - q0)
     cur = iq + ca.mtimes(csrc, ca.horzcat(*[SQ23 * de * c for c in cs]))
-    p = sum(u[:, k] * cur[:, k] for k in range(3))
+    p = sum(vm[:, k] * cur[:, k] for k in range(3))
     if not mdl.epll:
         pm = p
     ddw = -wf * (dw + ws - ca.DM(mdl.omega0)) - kp * wf * (pm - p0)
@@ -508,7 +522,7 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> tuple[ca.SX, ca.SX, ca.SX, ca.S
     if mdl.epll:
         gv = EpllGains(ca.DM(mdl.gains_v.k1), ca.DM(mdl.gains_v.k2), ca.DM(mdl.gains_v.k3))
         gi = EpllGains(ca.DM(mdl.gains_i.k1), ca.DM(mdl.gains_i.k2), ca.DM(mdl.gains_i.k3))
-        dv = epll_rhs(u[:, 0], av, wv, pv, ws * t, gv, xp=ca)
+        dv = epll_rhs(vm[:, 0], av, wv, pv, ws * t, gv, xp=ca)
         di = epll_rhs(cur[:, 0], ai, wi, pi_, ws * t, gi, xp=ca)
         parts.append(ca.reshape(ca.horzcat(*dv, *di).T, 6 * n, 1))
     return t, x, par, ca.vertcat(*parts)
@@ -527,6 +541,7 @@ class EmtSimulator:
     @staticmethod
     def state_names(config: Config, system: DroopSystem, measurement: str) -> tuple[str, ...]:
         """Names of the entries of the state vector (see the module docstring)."""
+        config = expand_coupling(config)
         topo = _topology(config, system)
         names = [
             f"{inv}.{s}" for inv in system.network.inverter_names for s in ("dw", "E", "delta")
@@ -568,6 +583,7 @@ class EmtSimulator:
         ConfigError
             For a circuit the EMT model cannot represent (see the module docstring).
         """
+        config = expand_coupling(config)
         topo = _topology(config, system)
         w_nom = config.system.omega_rad_s
         mdl = _model(config, system, op, scenario, topo)
@@ -712,13 +728,14 @@ def _model(
     g = system.gains
     spec = scenario.epll
     s = np.abs(op.p_w + 1j * op.q_var)
-    i_peak = SQ23 * s / np.abs(op.e)
+    i_peak = SQ23 * s / np.abs(np.asarray(op.bus_voltages)[topo.meas_bus])
     floor = np.max(i_peak) if np.max(i_peak) > 0 else 1.0
     i_peak = np.where(i_peak > 1e-9 * floor, i_peak, floor)
     gi = EpllGains.from_spec(spec, 1.0)
     return _Model(
         n=system.n,
         n_z=topo.n_z,
+        coupled=not np.array_equal(topo.meas_bus, topo.src_bus),
         epll=scenario.measurement == "epll",
         omega_star=float(op.omega_rad_s),
         omega0=np.asarray(op.omega0, float),
@@ -744,8 +761,9 @@ def _initial_state(mdl: _Model, net: EmtNetwork, op: OperatingPoint) -> np.ndarr
     z = SQ2 * np.real(zph[:, None] * np.exp(-1j * PHASE_SHIFT)[None, :])  # (nz, 3)
     x[3 * n : 3 * n + 3 * mdl.n_z] = z.T.reshape(-1)
     if mdl.epll:
+        vm = net.mz @ zph + net.mu @ u  # phase-a rms phasors at the measurement points
         xe = np.empty((n, 6))
-        xe[:, 0], xe[:, 1], xe[:, 2] = np.abs(u), 0.0, np.angle(u)
+        xe[:, 0], xe[:, 1], xe[:, 2] = np.abs(vm), 0.0, np.angle(vm)
         xe[:, 3], xe[:, 4], xe[:, 5] = np.abs(iph), 0.0, np.angle(iph)
         x[3 * n + 3 * mdl.n_z :] = xe.reshape(-1)
     return x

@@ -270,7 +270,12 @@ def validate_run(
         )
     else:
         a = state_matrix(
-            new_op.e, new_sys.network.y_reduced, g.kp, g.kv / new_sys.basis_scale, g.wf
+            new_op.e,
+            new_sys.network.y_reduced,
+            g.kp,
+            g.kv / new_sys.basis_scale,
+            g.wf,
+            new_sys.network.measure,
         )
         modes = modal_analysis(a, new_op.e, new_sys.network.inverter_names)
     lam_a = np.asarray(modes.eigenvalues)[~np.asarray(modes.structural)]
