@@ -119,9 +119,10 @@ def bench_batch(sizes: list[int]) -> None:
             f"{t_dyn / t_floor:.2f}x the eigvals floor on the same {m}x{m} stack "
             f"(no A: {t_noa * 1e6 / b:.2f} us, {t_noa / t_floor:.2f}x)"
         )
-    dsys = system_from_config(
-        parse_config(open("configs/paper_case1.toml").read().replace('"dispatch"', '"droop"'))
+    droop_cfg = parse_config(
+        open("configs/paper_case1.toml").read().replace('"dispatch"', '"droop"')
     )
+    dsys = system_from_config(droop_cfg)
     b = 10_000
     kp = 10 ** rng.uniform(-4, -3, (b, 3))
     kv = 10 ** rng.uniform(-4, -3, (b, 3))
@@ -132,6 +133,34 @@ def bench_batch(sizes: list[int]) -> None:
     print(
         f"droop mode (vectorized Newton per design included), batch {b}: "
         f"{t_droop * 1e6 / b:.2f} us/design, {t_droop / t_floor:.2f}x the eigvals floor"
+    )
+    bench_dynamic_droop(droop_cfg, rng)
+
+
+def bench_dynamic_droop(droop_cfg, rng: np.random.Generator, b: int = 10_000) -> None:
+    """dynamic_network level in droop mode (every design's ω*, network at ω*, power flow, A)
+    against the dispatch-mode dynamic batch and the eigvals floor, same process, same gains."""
+    from droopdesign.model.dynamic import build_dynamic_model, dynamic_network
+
+    disp_cfg = load_config("configs/paper_case1.toml")
+    disp_sys = system_from_config(disp_cfg)
+    ev_disp = BatchEvaluator.prepare(disp_sys, dynamic=build_dynamic_model(disp_cfg, disp_sys))
+    droop_sys = system_from_config(droop_cfg)
+    ev_droop = BatchEvaluator.prepare(droop_sys, dynamic=dynamic_network(droop_cfg))
+    kp = 10 ** rng.uniform(-4, -3, (b, 3))
+    kv = 10 ** rng.uniform(-4, -3, (b, 3))
+    wf = rng.uniform(20, 200, (b, 3))
+    res = ev_droop.evaluate(kp, kv, wf)
+    stack = np.array(np.where(res.ok[:, None, None], res.a, 0.0))
+    m = stack.shape[-1]
+    t_droop = best_of(lambda: ev_droop.evaluate(kp, kv, wf, return_a=False), 5)
+    t_disp = best_of(lambda: ev_disp.evaluate(kp, kv, wf, return_a=False), 5)
+    t_floor = best_of(lambda: np.linalg.eigvals(stack), 3)
+    print(
+        f"dynamic_network level, droop mode ({m}x{m}, {res.ok.mean():.1%} ok), batch {b}: "
+        f"{t_droop * 1e6 / b:.2f} us/design, {t_droop / t_disp:.2f}x the dispatch-mode dynamic "
+        f"batch ({t_disp * 1e6 / b:.2f} us), {t_droop / t_floor:.2f}x the eigvals floor "
+        f"({t_floor * 1e6 / b:.2f} us), eigenvalues only"
     )
 
 

@@ -12,6 +12,7 @@ model of `tests/refmodel.py` checks the quasi-static eigenvalues with coupling i
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -200,3 +201,23 @@ def test_cli_analyze_of_a_coupled_config(tmp_path):
     got = np.array([complex(x["re"], x["im"]) for x in qs])
     a, b = match(got, lam)
     assert np.max(np.abs(a - b)) < 1e-6 * np.max(np.abs(lam))
+
+
+@pytest.mark.parametrize("mode", ["dispatch", "droop"])
+def test_batched_evaluator_equals_the_analysis_with_coupling(mode):
+    from droopdesign.analysis import evaluate_batch
+
+    cfg, system, op = _load(_doc(mode))
+    g = system.gains
+    rng = np.random.default_rng(5)
+    kp = g.kp[None, :] * rng.uniform(0.5, 1.5, (6, 3))
+    wf = g.wf[None, :] * rng.uniform(0.5, 2.0, (6, 3))
+    kv = np.broadcast_to(g.kv, kp.shape)
+    res = evaluate_batch(system, kp, kv, wf)
+    assert np.all(res.ok)
+    for k in range(kp.shape[0]):
+        s = system.with_gains(dataclasses.replace(g, kp=kp[k], kv=kv[k], wf=wf[k]))
+        o = operating_point(s)
+        a = state_matrix(o.e, s.network.y_reduced, kp[k], kv[k], wf[k], s.network.measure)
+        got, want = match(np.asarray(res.eigenvalues[k]), np.linalg.eigvals(a))
+        assert np.max(np.abs(got - want)) < 1e-8 * np.max(np.abs(want))

@@ -27,7 +27,9 @@ def _rerun(an: Analysis, gains: Gains) -> np.ndarray:
 
     s = replace(an.system, gains=gains)
     op = operating_point(s)
-    a = state_matrix(op.e, s.network.y_reduced, gains.kp, gains.kv / s.basis_scale, gains.wf)
+    a = state_matrix(
+        op.e, s.network.y_reduced, gains.kp, gains.kv / s.basis_scale, gains.wf, s.network.measure
+    )
     return np.asarray(modal_analysis(a, op.e, s.network.inverter_names).eigenvalues)
 
 
@@ -36,6 +38,11 @@ def _docs():
     out = [
         ("paper-dispatch", paper),
         ("paper-droop", {**paper, "operating_point": {"mode": "droop"}}),
+    ]
+    coupled = tomllib.loads((ROOT / "configs" / "paper_case1_coupling.toml").read_text())
+    out += [
+        ("coupled-dispatch", coupled),
+        ("coupled-droop", {**coupled, "operating_point": {"mode": "droop"}}),
     ]
     rng = np.random.default_rng(99)
     for k in range(4):

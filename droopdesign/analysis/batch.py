@@ -8,7 +8,9 @@ H·A·H has a zero first column, so eig(A) = {0} ∪ eig((H·A·H)[1:, 1:]). Onl
 In ``dispatch`` mode the operating point does not depend on the gains and A is affine in
 (wf, kp·wf, kv·wf): both A and the deflated block are one matrix product of a coefficient
 matrix with a precomputed basis. In ``droop`` mode the batch's power flows are solved together
-(a vectorized Newton) and A is assembled for every design at once.
+(a vectorized Newton) and A is assembled for every design at once; at the ``dynamic_network``
+level that includes every design's own frequency ω* and network at ω*
+(`droopdesign.model.dynamic_batch`).
 """
 
 from __future__ import annotations
@@ -29,7 +31,8 @@ from droopdesign.model import (
     state_matrix,
     structural_vector,
 )
-from droopdesign.model.dynamic import DynamicModel
+from droopdesign.model.dynamic import DynamicModel, DynamicNetwork
+from droopdesign.model.dynamic_batch import DynamicOperators, solve_dynamic_droop_batch
 
 
 @dataclass(frozen=True)
@@ -38,7 +41,8 @@ class BatchResult:
 
     Attributes
     ----------
-    a : ndarray, shape (batch, m, m) or None (m = 3n at the quasi-static level)
+    a : ndarray, shape (batch, m, m) or None (m = 3n at the quasi-static level, the
+        dynamic model's state count at the ``dynamic_network`` level)
         State matrices (NaN where no operating point was found); None unless requested.
     eigenvalues : ndarray of complex, shape (batch, m)
         Column 0 is the structural zero mode (exactly 0); the rest in LAPACK order.
@@ -73,17 +77,20 @@ def householder(v: np.ndarray) -> np.ndarray:
 
 
 def deflate(a: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """(H·A·H)[1:, 1:] with H = I − 2uuᵀ, batched over the leading axes of `a` and `u`."""
-    au = np.einsum("...ij,...j->...i", a, u)
-    ua = np.einsum("...i,...ij->...j", u, a)
-    uau = np.einsum("...i,...i->...", u, au)
-    hah = (
-        a
-        - 2 * u[..., :, None] * ua[..., None, :]
-        - 2 * au[..., :, None] * u[..., None, :]
-        + 4 * uau[..., None, None] * u[..., :, None] * u[..., None, :]
+    """(H·A·H)[1:, 1:] with H = I − 2uuᵀ, batched over the leading axes of `a` and `u`.
+
+    H·A·H = A − u·rᵀ − s·uᵀ with s = 2(A·u − β·u), r = 2(Aᵀ·u − β·u), β = uᵀ·A·u; only the
+    trailing block is formed.
+    """
+    au = (a @ u[..., :, None])[..., 0]
+    ua = (u[..., None, :] @ a)[..., 0, :]
+    beta = np.einsum("...i,...i->...", u, au)[..., None]
+    s = 2.0 * (au - beta * u)
+    r = 2.0 * (ua - beta * u)
+    u1 = u[..., 1:]
+    return (
+        a[..., 1:, 1:] - u1[..., :, None] * r[..., None, 1:] - s[..., 1:, None] * u1[..., None, :]
     )
-    return hah[..., 1:, 1:]
 
 
 def _broadcast_gains(system: DroopSystem, *gains: np.ndarray) -> list[np.ndarray]:
@@ -106,13 +113,15 @@ class BatchEvaluator:
 
     Build it with `BatchEvaluator.prepare`. In ``dispatch`` mode it holds the operating point
     and the affine bases of A and of its deflated block; in ``droop`` mode only the system
-    (the operating point moves with the gains and is solved per batch).
+    (the operating point moves with the gains and is solved per batch) and, at the
+    ``dynamic_network`` level, the network's operators (`dynamic`).
     """
 
     system: DroopSystem
     op: OperatingPoint | None
     affine: AffineStateMatrix | None
     deflated_basis: np.ndarray | None
+    dynamic: DynamicOperators | None = None
 
     @classmethod
     def prepare(
@@ -120,21 +129,43 @@ class BatchEvaluator:
         system: DroopSystem,
         op: OperatingPoint | None = None,
         *,
-        dynamic: DynamicModel | None = None,
+        dynamic: DynamicModel | DynamicNetwork | None = None,
     ) -> BatchEvaluator:
         """Prepare `system` (``dispatch`` mode: `op` is solved if not given).
 
         With `dynamic` (a `DynamicModel` of the same system), the batch is evaluated at the
-        ``dynamic_network`` level: its affine A and structural vector (``dispatch`` mode only,
-        where the equilibrium does not move with the gains).
+        ``dynamic_network`` level. In ``dispatch`` mode the equilibrium does not move with the
+        gains: its affine A and structural vector are kept. In ``droop`` mode only the
+        network's operators are kept (a `DynamicNetwork` is enough, so no equilibrium at the
+        configured gains is needed) and every batch solves its designs' equilibria.
+
+        Raises
+        ------
+        ConfigError
+            A `DynamicNetwork` alone in ``dispatch`` mode (pass the `DynamicModel`).
         """
-        if dynamic is not None:
-            if system.mode != "dispatch":
+        if dynamic is not None and system.mode != "dispatch":
+            if not isinstance(dynamic, DynamicModel | DynamicNetwork):
                 raise ConfigError(
                     "operating_point.mode",
-                    "batched dynamic_network evaluation needs dispatch mode (in droop mode the "
-                    "equilibrium moves with the gains; not available yet)",
+                    f"batched evaluation of a {type(dynamic).__name__} needs dispatch mode (in "
+                    "droop mode only the dynamic_network level is available)",
                 )
+            net = dynamic if isinstance(dynamic, DynamicNetwork) else dynamic.network
+            return cls(
+                system=system,
+                op=None,
+                affine=None,
+                deflated_basis=None,
+                dynamic=DynamicOperators.from_network(net),
+            )
+        if isinstance(dynamic, DynamicNetwork):
+            raise ConfigError(
+                "operating_point.mode",
+                "batched dynamic_network evaluation in dispatch mode needs the DynamicModel "
+                "(its equilibrium), not only the DynamicNetwork",
+            )
+        if dynamic is not None:
             aff = dynamic.affine()
             u = householder(dynamic.structural_vector())
             psi = deflate(aff.basis, u).reshape(aff.basis.shape[0], -1)
@@ -142,7 +173,7 @@ class BatchEvaluator:
         if system.mode != "dispatch":
             return cls(system=system, op=None, affine=None, deflated_basis=None)
         op = op if op is not None else operating_point(system)
-        aff = AffineStateMatrix.at(op.e, system.network.y_reduced)
+        aff = AffineStateMatrix.at(op.e, system.network.y_reduced, system.network.measure)
         u = householder(structural_vector(op.e))
         psi = deflate(aff.basis, u).reshape(aff.basis.shape[0], -1)
         return cls(system=system, op=op, affine=aff, deflated_basis=frozen(psi))
@@ -158,17 +189,31 @@ class BatchEvaluator:
         kp, kv, wf = _broadcast_gains(system, kp, kv, wf)
         kv_ll = kv / system.basis_scale
         batch, n = kp.shape
-        m = 3 * n if self.affine is None else self.affine.basis.shape[-1]
-        if self.affine is not None:
+        if self.dynamic is not None:
+            ops = self.dynamic
+            m = ops.m
+            sol = solve_dynamic_droop_batch(system, ops, kp, kv)
+            ok = np.asarray(sol.converged)
+            fill = np.zeros(sol.z.shape[-1])  # any z with e ≠ 0 for the failed designs
+            fill[0 : 2 * n : 2] = 1.0
+            z = np.where(ok[:, None], sol.z, fill)
+            omega = np.where(ok, sol.omega, system.omega_nom)
+            a_all = ops.state_matrices(omega, z, kp, kv_ll, wf)
+            block = deflate(a_all, householder(ops.structural_vector(z)))
+            block[~ok] = 0.0
+            a = np.where(ok[:, None, None], a_all, np.nan) if return_a else None
+        elif self.affine is not None:
+            m = self.affine.basis.shape[-1]
             coeff = self.affine.coefficients(kp, kv_ll, wf)
             block = (coeff @ self.deflated_basis).reshape(batch, m - 1, m - 1)
             a = self.affine.evaluate(kp, kv_ll, wf) if return_a else None
             ok = np.ones(batch, bool)
         else:
+            m = 3 * n
             sol = solve_droop_batch(system, kp, kv)
             ok = np.asarray(sol.converged)
             e = np.where(ok[:, None], sol.e, 1.0)
-            a_all = state_matrix(e, system.network.y_reduced, kp, kv_ll, wf)
+            a_all = state_matrix(e, system.network.y_reduced, kp, kv_ll, wf, system.network.measure)
             block = deflate(a_all, householder(structural_vector(e)))
             block[~ok] = 0.0
             a = np.where(ok[:, None, None], a_all, np.nan) if return_a else None

@@ -5,6 +5,12 @@ For a simple eigenvalue λ with right vector v and left vector w (wᴴv = 1),
 point. In ``droop`` mode the operating point moves with kp and kv; that part of dA/dg is the
 directional derivative of A along de*/dg, with de*/dg from the implicit-function theorem on the
 droop power flow and the directional derivative taken by complex step (exact to rounding).
+
+`dynamic_eigen_sensitivities` does the same at the ``dynamic_network`` level, where in ``droop``
+mode the equilibrium includes the frequency ω* and the network at ω* (reactances ω*·L): the
+implicit-function theorem is applied to the droop power flow on the network at its own ω*
+(`droopdesign.model.dynamic_batch`), whose Jacobian, like the gain-direct and the
+operating-point parts of dA/dg, is taken by complex step through real-arithmetic assemblies.
 """
 
 from __future__ import annotations
@@ -14,6 +20,8 @@ import numpy as np
 from droopdesign._arrays import frozen
 from droopdesign.analysis.modes import Modes
 from droopdesign.model import DroopSystem, OperatingPoint, combine_parts, state_matrix_parts
+from droopdesign.model.dynamic import DynamicModel
+from droopdesign.model.dynamic_batch import DynamicOperators, interleave
 from droopdesign.model.operating_point import droop_jacobian, droop_unknowns
 
 GAIN_NAMES = ("kp", "kv", "wf")
@@ -49,7 +57,9 @@ def eigen_sensitivities(
     c = system.basis_scale
     kv_ll = g.kv / c
     left, right = np.asarray(modes.left), np.asarray(modes.right)
-    _, w, p, v = state_matrix_parts(op.e.real, op.e.imag, system.network.y_reduced)
+    _, w, p, v = state_matrix_parts(
+        op.e.real, op.e.imag, system.network.y_reduced, system.network.measure
+    )
     s_w, s_p, s_v = (_block_sum(_modal_diag(left, x, right), n) for x in (w, p, v))
     sens = np.empty((left.shape[1], n, 3), complex)
     sens[:, :, 0] = (g.wf[:, None] * s_p).T
@@ -90,5 +100,127 @@ def _operating_point_part(system: DroopSystem, op: OperatingPoint, gains: range)
     h = 1e-20 * float(np.max(np.abs(op.e)))
     ed = op.e.real[None, :] + 1j * h * de.real.T  # (len, n)
     eq = op.e.imag[None, :] + 1j * h * de.imag.T
-    a = combine_parts(state_matrix_parts(ed, eq, system.network.y_reduced), g.kp, kv_ll, g.wf)
+    a = combine_parts(
+        state_matrix_parts(ed, eq, system.network.y_reduced, system.network.measure),
+        g.kp,
+        kv_ll,
+        g.wf,
+    )
     return a.imag / h
+
+
+#: Complex-step size (relative to each direction's unit perturbation).
+_CS_STEP = 1e-20
+
+
+def dynamic_eigen_sensitivities(
+    system: DroopSystem, model: DynamicModel, modes: Modes, *, chunk: int = 16
+) -> np.ndarray:
+    """∂λ_k/∂g at the ``dynamic_network`` level, for every mode of `model` and every gain.
+
+    ``dispatch`` mode: the gain-direct part only (the equilibrium does not move). ``droop``
+    mode: plus the motion of the equilibrium (e*, ω* and with ω* the network's j·ω*·L, j·ω*·C
+    terms) with kp and kv, by the implicit-function theorem on the droop power flow at ω*.
+
+    Parameters
+    ----------
+    system : DroopSystem
+        The system `model` was built for (set-points, gains, mode).
+    model : DynamicModel
+    modes : Modes
+        Modes of ``model.state_matrix()`` (left and right eigenvectors, structural mask).
+    chunk : int
+        Gains per complex-step batch (memory ∝ chunk·3n·m).
+
+    Returns
+    -------
+    ndarray of complex, shape (m, n, 3)
+        ``[k, i, j]`` = ∂λ_k / ∂g_j of inverter i, g = (kp, kv, wf) as in `GAIN_NAMES`
+        (1/s per rad/s/W, per V/var, per rad/s). The structural mode's row is 0.
+
+    Raises
+    ------
+    TypeError
+        For a model of another level (the ``dynamic_network_epll`` states differ).
+    """
+    if not isinstance(model, DynamicModel):
+        raise TypeError(f"a DynamicModel is needed (got {type(model).__name__})")
+    ops = DynamicOperators.from_network(model.network)
+    n, c = system.n, system.basis_scale
+    g = system.gains
+    kp, kv_ll, wf = np.asarray(g.kp), np.asarray(g.kv) / c, np.asarray(g.wf)
+    x0 = np.asarray(model.x0)
+    zr = np.concatenate([interleave(np.asarray(model.op.e)), x0[3 * n :]])
+    omega = float(model.op.omega_rad_s)
+    # directions, gain j of inverter i at index j·n + i: (dz, dω, dkp, dkv', dwf)
+    dirs = 3 * n
+    dz = np.zeros((dirs, zr.size))
+    dw = np.zeros(dirs)
+    dg = np.zeros((3, dirs, n))
+    for j, scale in enumerate((1.0, 1.0 / c, 1.0)):
+        dg[j, j * n + np.arange(n), np.arange(n)] = scale
+    if system.mode == "droop":
+        dz[: 2 * n], dw[: 2 * n] = _equilibrium_motion(system, model, ops, zr, omega)
+    left, right = np.asarray(modes.left), np.asarray(modes.right)
+    _, r1 = ops.network_rows()
+    net_term = (left[3 * n :].conj() * (r1 @ right)).sum(axis=0)  # ∂(wᴴAv)/∂ω, network rows
+    sens = np.empty((dirs, left.shape[1]), complex)
+    h = _CS_STEP
+    for lo in range(0, dirs, chunk):
+        sl = slice(lo, min(lo + chunk, dirs))
+        rows = ops.inverter_rows(
+            zr + 1j * h * dz[sl], kp + 1j * h * dg[0, sl], kv_ll + 1j * h * dg[1, sl],
+            wf + 1j * h * dg[2, sl],
+        ).imag / h  # fmt: skip
+        sens[sl] = (left[: 3 * n].conj() * (rows @ right)).sum(axis=-2)
+        sens[sl] += dw[sl, None] * net_term
+    out = sens.reshape(3, n, -1).transpose(2, 1, 0).copy()
+    out[np.asarray(modes.structural)] = 0.0
+    return frozen(out)
+
+
+def _equilibrium_motion(
+    system: DroopSystem, model: DynamicModel, ops: DynamicOperators, zr: np.ndarray, omega: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(dz/dg (2n, 2·size), dω*/dg (2n,)) for g = kp_0..kp_{n-1}, kv_0..kv_{n-1}.
+
+    The droop power flow G(u, g) = 0 at the network of ω*, u = (θ_2..θ_n, |e|, ω*):
+    du/dg = −(∂G/∂u)⁻¹·∂G/∂g, both by complex step of `DynamicOperators.droop_residual`
+    through z(u) = (e, X(ω*)·e) linearized exactly (dX/dω from F(ω)·Z(ω) = 0).
+    """
+    n, c = system.n, system.basis_scale
+    g = system.gains
+    kp, kv_ll = np.asarray(g.kp), np.asarray(g.kv) / c
+    e = np.asarray(model.op.e)
+    mag = np.abs(e)
+    x = ops.steady_state(np.array(omega))
+    dx = ops.steady_state_derivative(omega, x)
+    # unknown directions (2n): θ_2..θ_n, |e_1..n|, ω, each as (dz, d|e|, dω)
+    de = np.zeros((2 * n, n), complex)
+    de[np.arange(n - 1), np.arange(1, n)] = 1j * e[1:]
+    de[n - 1 + np.arange(n), np.arange(n)] = e / mag
+    dz_u = np.concatenate([de, de @ x.T], axis=1)
+    dz_u[-1, n:] = dx @ e
+    dz_u = interleave(dz_u)
+    dmag_u = np.zeros((2 * n, n))
+    dmag_u[n - 1 + np.arange(n), np.arange(n)] = 1.0
+    dw_u = np.zeros(2 * n)
+    dw_u[-1] = 1.0
+    # gain directions (2n): kp_i, kv_i
+    eye = np.eye(n)
+    zero = np.zeros((n, n))
+    d_kp = np.vstack([eye, zero])
+    d_kv = np.vstack([zero, eye / c])
+    h = _CS_STEP
+    zs = np.concatenate([dz_u, np.zeros((2 * n, zr.size))])
+    ms = np.concatenate([dmag_u, np.zeros((2 * n, n))])
+    ws = np.concatenate([dw_u, np.zeros(2 * n)])
+    kps = np.concatenate([np.zeros((2 * n, n)), d_kp])
+    kvs = np.concatenate([np.zeros((2 * n, n)), d_kv])
+    res = ops.droop_residual(
+        system, zr + 1j * h * zs, mag + 1j * h * ms, omega + 1j * h * ws,
+        kp + 1j * h * kps, kv_ll + 1j * h * kvs,
+    ).imag / h  # fmt: skip
+    jac_u, jac_g = res[: 2 * n].T, res[2 * n :].T  # (2n equations, 2n)
+    du = -np.linalg.solve(jac_u, jac_g)  # (2n unknowns, 2n gains)
+    return du.T @ dz_u, du[-1]

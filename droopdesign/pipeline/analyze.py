@@ -10,6 +10,7 @@ import numpy as np
 
 from droopdesign._arrays import frozen
 from droopdesign.analysis import Modes, eigen_sensitivities, modal_analysis
+from droopdesign.analysis.sensitivity import dynamic_eigen_sensitivities
 from droopdesign.config import Config, load_config
 from droopdesign.errors import ConfigError, InputError
 from droopdesign.model import (
@@ -38,7 +39,9 @@ class DynamicAnalysis:
     modes : Modes
         Labelled ``droop``, ``voltage``, ``network`` or ``measurement``.
     sensitivities : ndarray of complex, shape (m, n, 3) or None
-        ∂λ/∂(kp_i, kv_i, wf_i) (``dispatch`` mode; None in ``droop`` mode, not available yet).
+        ∂λ/∂(kp_i, kv_i, wf_i); in ``droop`` mode with the motion of the equilibrium (e*, ω*
+        and the network at ω*) included. None only at ``dynamic_network_epll`` in ``droop``
+        mode (not available yet).
     """
 
     model: DynamicModel | EpllModel
@@ -180,6 +183,8 @@ def dynamic_analysis(
         sens[:, :, 2] = (s_w + g.kp[:, None] * s_p + (g.kv / c)[:, None] * s_v).T
         sens[np.asarray(modes.structural)] = 0.0
         sens = frozen(sens)
+    elif isinstance(dm, DynamicModel):  # droop mode: e*, ω* and the network at ω* move
+        sens = dynamic_eigen_sensitivities(system, dm, modes)
     return DynamicAnalysis(model=dm, a=frozen(a), modes=modes, sensitivities=sens, level=level)
 
 
