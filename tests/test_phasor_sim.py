@@ -109,3 +109,27 @@ def test_small_perturbation_follows_expm(mode):
         dev = res.states[::10] - x0
         scale = np.max(np.abs(lin), axis=0)
         assert np.max(np.abs(dev - lin) / scale) < 1e-3
+
+
+def test_integrator_cache_reuses_without_changing_results():
+    """An `IntegratorCache` kept across runs with other gains and set-points gives the very same
+    states as runs that build their own integrators, and holds one per network and grid."""
+    from droopdesign.simulate.phasor import IntegratorCache, PhasorSimulator
+
+    cfg, system, op = _prepare(_paper_doc("paper_case1"))
+    scenario = SimulationSpec(
+        t_end_s=0.6,
+        dt_s=5e-4,
+        events=(EventSpec(0.3, "p_step_rel", "DG2", 0.10),),
+    )
+    cache = IntegratorCache()
+    kept, fresh = PhasorSimulator("cvodes", cache=cache), PhasorSimulator("cvodes")
+    for scale in (1.0, 1.3, 0.7):
+        g = system.gains
+        s = system.with_gains(dataclasses.replace(g, kp=g.kp * scale, wf=g.wf / scale))
+        o = operating_point(s)
+        a, b = kept.run(cfg, s, o, scenario), fresh.run(cfg, s, o, scenario)
+        assert a.status == b.status == "ok"
+        np.testing.assert_array_equal(a.states, b.states)
+    # two segments on one network, with grids of the same length: one integrator for all runs
+    assert len(cache) == 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from pathlib import Path
 
@@ -131,3 +132,51 @@ def test_islanding_trip_is_reported_as_such():
     assert res.status == "ok"
     v = validate_run(cfg, system, op, scenario, res)
     assert not v.passed and "2 islands" in v.reasons[0]
+
+
+def _network_events_case():
+    """Case I with a P step, then a load step and a line trip that keep the network connected."""
+    cfg, system, op = _paper("paper_case1")
+    events = (
+        EventSpec(0.1, "p_step_rel", "DG2", 0.05),
+        EventSpec(0.4, "load_scale", "2", 1.2),
+        EventSpec(0.7, "trip", cfg.lines[0].name, 0.0),
+    )
+    return cfg, system, op, events
+
+
+@pytest.mark.parametrize(
+    ("backend", "fidelity", "measurement", "epll"),
+    [
+        ("phasor", "dynamic_network", "lowpass", None),
+        ("emt", "dynamic_network", "lowpass", None),
+        # a stable E-PLL (the paper's k1 = ωn = 200 is unstable on case I)
+        ("phasor", "dynamic_network_epll", "lowpass", 300.0),
+        ("emt", "dynamic_network", "epll", 300.0),
+    ],
+)
+def test_network_events_are_judged_on_the_post_event_dynamic_network(
+    backend, fidelity, measurement, epll
+):
+    """The settled state after a load step and a trip equals the dynamic level's equilibrium
+    of the post-event network, and the identified modes are eigenvalues of its A."""
+    cfg, system, op, events = _network_events_case()
+    sc = SimulationSpec(
+        backend=backend,
+        fidelity=fidelity,
+        measurement=measurement,
+        t_end_s=1.3,
+        dt_s=2e-4,
+        events=events,
+        rtol=1e-9,
+        atol=1e-7,
+    )
+    if epll is not None:
+        sc = dataclasses.replace(sc, epll=dataclasses.replace(sc.epll, k1=epll, wn_rad_s=epll))
+    res = get_simulator(backend, "cvodes").run(cfg, system, op, sc)
+    v = validate_run(cfg, system, op, sc, res)
+    level = "dynamic_network_epll" if epll is not None else "dynamic_network"
+    assert v.model_level == level
+    assert v.passed, v.reasons
+    assert max(v.equilibrium_error.values()) < 0.01
+    assert any(m["well_excited"] and m["rel_error"] < 0.05 for m in v.identified_modes)

@@ -255,9 +255,11 @@ class SimulationSpec:
         ``emt`` only: ``lowpass`` (instantaneous three-phase p, q through the first-order low-pass
         at wf, what A assumes) or ``epll`` (the paper's enhanced PLLs, then the low-pass).
     fidelity : str
-        ``phasor`` only: the model it integrates, ``quasi_static`` (algebraic network, the model
-        of the quasi-static A) or ``dynamic_network`` (R-L branch dynamics, the model of the
-        dynamic A). In a config it defaults to ``[model] fidelity``.
+        ``phasor``: the model it integrates, ``quasi_static`` (algebraic network, the model of
+        the quasi-static A), ``dynamic_network`` (R-L branch dynamics, the model of the dynamic
+        A) or ``dynamic_network_epll`` (that network with the generalized-averaged E-PLL
+        measurement of ``epll``, the model of the E-PLL level's A). ``emt``: the level whose A
+        judges the run. In a config it defaults to ``[model] fidelity``.
     epll : EpllSpec
     t_end_s, dt_s : float
         End time and output step (s); the run starts at t = 0 from the computed equilibrium.

@@ -6,11 +6,19 @@ changes it. The run starts at t = 0 from the computed equilibrium; events are ap
 integration segments. Two independent implementations of the right-hand side and integrator:
 ``cvodes`` (a casadi SX expression integrated by SUNDIALS CVODES, BDF) and ``scipy``
 (`droopdesign.model.phasor_rhs` in numpy, integrated by `scipy.integrate.solve_ivp`, DOP853).
+A CVODES integrator is built once per (network, tolerances, output grid relative to the segment
+start) and reused by every segment of the run with them, the gains, set-points and operating
+point being its parameters; an `IntegratorCache` handed to `PhasorSimulator` keeps them across
+runs too (a sweep over gains on one network builds one integrator). There is no module-level
+cache: a simulator without one builds its integrators per run.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import hashlib
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, fields, replace
 
 import casadi as ca
 import numpy as np
@@ -89,26 +97,150 @@ def segment_times(grid: np.ndarray, t0: float, t1: float) -> np.ndarray:
 
 
 def _casadi_rhs(
-    system: DroopSystem, op: OperatingPoint, y: np.ndarray
+    system: DroopSystem, op: OperatingPoint, y: np.ndarray, measure: np.ndarray | None = None
 ) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """The phasor right-hand side as casadi SX: (states x (3n), parameters p (7n), dx/dt).
+
+    Only the network (`y`, `measure`) is built into the expression; the set-points, the gains and
+    the operating point enter through p (see `_rhs_params`), so one integrator serves every run on
+    the same network (`_cvodes_integrator` caches by network, not by `system` or `op`).
+    """
     n = system.n
-    g = system.gains
     x = ca.SX.sym("x", 3 * n)
-    par = ca.SX.sym("p", 2 * n)
+    par = ca.SX.sym("p", 7 * n)
     w, ed, eq = x[0::3], x[1::3], x[2::3]
     gm, bm = ca.DM(y.real), ca.DM(y.imag)
     i_d = ca.mtimes(gm, ed) - ca.mtimes(bm, eq)
     i_q = ca.mtimes(bm, ed) + ca.mtimes(gm, eq)
-    p = ed * i_d + eq * i_q
-    q = eq * i_d - ed * i_q
+    vd, vq = ed, eq  # measured at the sources, or at the PCCs v = M·e (`Network.measure`)
+    if measure is not None:
+        mr, mi = ca.DM(measure.real), ca.DM(measure.imag)
+        vd = ca.mtimes(mr, ed) - ca.mtimes(mi, eq)
+        vq = ca.mtimes(mi, ed) + ca.mtimes(mr, eq)
+    p = vd * i_d + vq * i_q
+    q = vq * i_d - vd * i_q
     mag = ca.sqrt(ed * ed + eq * eq)
-    wf, kp, kv = ca.DM(g.wf), ca.DM(g.kp), ca.DM(g.kv / system.basis_scale)
-    dw = -wf * (w + ca.DM(op.omega_rad_s - op.omega0)) - kp * wf * (p - par[:n])
-    dmag = -wf * (mag - ca.DM(op.e0_ll_v)) - kv * wf * (q - par[n:])
+    wf, kp, kv, w_shift, e0 = (par[k * n : (k + 1) * n] for k in range(2, 7))
+    dw = -wf * (w + w_shift) - kp * wf * (p - par[:n])
+    dmag = -wf * (mag - e0) - kv * wf * (q - par[n : 2 * n])
     ded = ed / mag * dmag - eq * w
     deq = eq / mag * dmag + ed * w
     rhs = ca.reshape(ca.horzcat(dw, ded, deq).T, 3 * n, 1)
     return x, par, rhs
+
+
+def _rhs_params(system: DroopSystem, op: OperatingPoint, seg: Segment) -> np.ndarray:
+    """The parameter vector p of `_casadi_rhs` for segment `seg`, shape (7n,).
+
+    p = [P0 (W), Q0 (var), wf (rad/s), kp (rad/s per W), kv / basis_scale (V LL rms per var),
+    ω − ω0 (rad/s, the frame's offset from each inverter's nominal frequency), E0 (V LL rms)].
+    """
+    n, g = system.n, system.gains
+    parts = (
+        seg.p0_w,
+        seg.q0_var,
+        g.wf,
+        g.kp,
+        g.kv / system.basis_scale,
+        op.omega_rad_s - op.omega0,
+        op.e0_ll_v,
+    )
+    return np.concatenate([np.broadcast_to(np.asarray(v, float), (n,)) for v in parts])
+
+
+#: CVODES settings of the phasor backend: BDF with Newton iteration (CVODES' defaults).
+#: Measured on the paper's 1 s scenario (10 001 outputs): at rtol 1e-6...1e-10 the run costs
+#: the same with Adams, BDF or functional iteration (about 1.2 ms of the ~2 ms are CVODES'
+#: per-output-point interpolation, the rest ~150-300 steps), and BDF is the more accurate at
+#: equal tolerance (Adams' error is up to 80x larger on the outputs with a small range); Adams is
+#: faster only at rtol <= 1e-12. ``max_num_steps`` only guards against runaway runs.
+CVODES_OPTIONS: dict = {"max_num_steps": 1_000_000}
+
+
+class IntegratorCache:
+    """CVODES integrators of the phasor model kept across runs, least recently used dropped.
+
+    Explicit state owned by its caller (e.g. one per sweep task): pass it to `PhasorSimulator`.
+    Thread-safe. Entries are keyed by everything an integrator is built from (see
+    `_cvodes_integrator`), so a cache never changes a result, only its cost.
+    """
+
+    def __init__(self, max_entries: int = 32) -> None:
+        self._items: OrderedDict = OrderedDict()
+        self._max = int(max_entries)
+        self._lock = threading.Lock()
+
+    def get(self, key: tuple) -> ca.Function | None:
+        with self._lock:
+            f = self._items.get(key)
+            if f is not None:
+                self._items.move_to_end(key)
+            return f
+
+    def put(self, key: tuple, f: ca.Function) -> None:
+        with self._lock:
+            self._items[key] = f
+            while len(self._items) > self._max:
+                self._items.popitem(last=False)
+
+    def clear(self) -> None:
+        """Forget every integrator (the next run builds its own, e.g. for timing)."""
+        with self._lock:
+            self._items.clear()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+def _network_digest(net: Network) -> bytes:
+    """A digest of every field of `net` (arrays by dtype, shape and bytes, also inside tuples)."""
+    h = hashlib.blake2b(digest_size=20)
+
+    def feed(v: object) -> None:
+        if isinstance(v, np.ndarray):
+            h.update(f"<{v.dtype.str}{v.shape}>".encode())
+            h.update(np.ascontiguousarray(v).tobytes())
+        elif isinstance(v, tuple | list):
+            h.update(b"(")
+            for item in v:
+                feed(item)
+            h.update(b")")
+        else:
+            h.update(f"{v!r};".encode())
+
+    for field in fields(net):
+        h.update(field.name.encode())
+        feed(getattr(net, field.name))
+    return h.digest()
+
+
+def _cvodes_integrator(
+    system: DroopSystem,
+    op: OperatingPoint,
+    net: Network,
+    digest: bytes,
+    rel: np.ndarray,
+    rtol: float,
+    atol: float,
+    cache: IntegratorCache,
+) -> ca.Function:
+    """The CVODES integrator of the phasor model on `net`, output at the times `rel` (s, from 0).
+
+    Cached by (number of inverters, `digest` of `net`, CVODES options and tolerances, `rel`):
+    everything else enters through the parameters (`_rhs_params`). Building one (the SX
+    expression and CVODES' setup, 2-3 ms for three inverters) costs more than the
+    integration of the paper's 1 s scenario.
+    """
+    opts = {**CVODES_OPTIONS, "abstol": float(atol), "reltol": float(rtol)}
+    key = (system.n, digest, repr(sorted(opts.items())), rel.tobytes())
+    f = cache.get(key)
+    if f is not None:
+        return f
+    x, par, rhs = _casadi_rhs(system, op, net.y_reduced, net.measure)
+    dae = {"x": x, "p": par, "ode": rhs}
+    f = ca.integrator("phasor", "cvodes", dae, 0.0, rel.tolist(), opts)  # floats, not np.float64
+    cache.put(key, f)
+    return f
 
 
 def call_integrator(f: ca.Function, x0: np.ndarray, p: np.ndarray, n_out: int) -> np.ndarray:
@@ -131,14 +263,18 @@ def call_integrator(f: ca.Function, x0: np.ndarray, p: np.ndarray, n_out: int) -
 
 
 class PhasorSimulator:
-    """The ``phasor`` backend (see the module docstring); `solver` is ``cvodes`` or ``scipy``."""
+    """The ``phasor`` backend (see the module docstring); `solver` is ``cvodes`` or ``scipy``.
+
+    `cache` (optional) keeps the quasi-static level's CVODES integrators across runs.
+    """
 
     name = "phasor"
 
-    def __init__(self, solver: str = "cvodes") -> None:
+    def __init__(self, solver: str = "cvodes", cache: IntegratorCache | None = None) -> None:
         if solver not in ("cvodes", "scipy"):
             raise ValueError(f"phasor solver must be 'cvodes' or 'scipy', got {solver!r}")
         self.solver = solver
+        self.cache = cache
 
     def run(
         self,
@@ -151,29 +287,29 @@ class PhasorSimulator:
         """Simulate `scenario` from the equilibrium `op` (or from `initial_state`, shape (3n,)).
 
         At ``scenario.fidelity = "dynamic_network"`` the dynamic-network model is integrated
-        instead, from its own equilibrium (see `droopdesign.simulate.phasor_dynamic`).
+        instead, from its own equilibrium (see `droopdesign.simulate.phasor_dynamic`), and at
+        ``"dynamic_network_epll"`` the E-PLL level's (`droopdesign.simulate.phasor_epll`).
         """
         if scenario.fidelity == "dynamic_network":
-            from droopdesign.simulate.phasor_dynamic import dynamic_outputs, run_dynamic_phasor
+            from droopdesign.simulate.phasor_dynamic import simulate_dynamic
 
-            dm, t, states, status, message = run_dynamic_phasor(
-                config, system, scenario, self.solver, initial_state
-            )
-            return SimulationResult(
-                backend=f"phasor/{self.solver} (dynamic_network)",
-                status=status,
-                t_s=t,
-                outputs=dynamic_outputs(dm, states),
-                states=states,
-                message=message,
-            )
+            return simulate_dynamic(config, system, scenario, self.solver, initial_state)
+        if scenario.fidelity == "dynamic_network_epll":
+            from droopdesign.simulate.phasor_epll import simulate_epll
+
+            return simulate_epll(config, system, scenario, self.solver, initial_state)
         grid = np.arange(0.0, scenario.t_end_s + 0.5 * scenario.dt_s, scenario.dt_s)
         x = equilibrium_state(op) if initial_state is None else np.asarray(initial_state, float)
-        ts, xs, segs = [np.array([0.0])], [x[None, :]], [0]
+        ts, xs = [np.array([0.0])], [x[None, :]]
         status, message = "ok", ""
         vmax = DIVERGENCE_PU * system.network.voltage_v
         segs_list = segments(config, system, op, scenario)
-        cache: dict = {}  # casadi integrators of this run, by (network, relative output grid)
+        rows = np.zeros(len(segs_list), int)  # output rows of each segment, in order
+        rows[0] = 1  # the initial point
+        drop = []  # rows that only land on an event time, off the output grid
+        # digests of this run's networks by id, and the integrators (this run's, or kept)
+        kept = self.cache if self.cache is not None else IntegratorCache()
+        cache: dict = {"integrators": kept}
         for k, seg in enumerate(segs_list):
             tout = segment_times(grid, seg.t0, seg.t1)
             try:
@@ -184,14 +320,11 @@ class PhasorSimulator:
                     f"{self.solver} failed in [{seg.t0:g}, {seg.t1:g}] s: {str(exc).splitlines()[0]}",
                 )
                 break
-            bad = ~np.isfinite(xk).all(axis=1) | (
-                np.abs(xk[:, 1::3] + 1j * xk[:, 2::3]).max(axis=1) > vmax
-            )
-            if bad.any():
-                j = int(np.argmax(bad))
+            j = _first_diverged(xk, vmax)
+            if j is not None:
                 ts.append(tout[:j])
                 xs.append(xk[:j])
-                segs += [k] * j
+                rows[k] += j
                 status, message = (
                     "diverged",
                     f"voltage left {DIVERGENCE_PU:g} pu at t = {tout[j]:.4g} s",
@@ -199,18 +332,25 @@ class PhasorSimulator:
                 break
             ts.append(tout)
             xs.append(xk)
-            segs += [k] * tout.size
+            rows[k] += tout.size
+            if tout[-1] not in grid:  # only the last point of a segment can be off the grid
+                drop.append((k, int(rows.sum()) - 1))
             x = xk[-1]
         t = np.concatenate(ts)
         states = np.concatenate(xs)
-        keep = np.isin(t, grid)  # drop the extra points that only landed on event times
-        outputs = _outputs(config, system, segs_list, np.array(segs), states, op.omega_rad_s)
+        if drop:
+            keep = np.ones(t.size, bool)
+            for k, i in drop:
+                keep[i] = False
+                rows[k] -= 1
+            t, states = t[keep], states[keep]
+        outputs = _outputs(config, system, segs_list, rows, states, op.omega_rad_s)
         return SimulationResult(
             backend=f"phasor/{self.solver}",
             status=status,
-            t_s=t[keep],
-            outputs={k: v[keep] for k, v in outputs.items()},
-            states=states[keep],
+            t_s=t,
+            outputs=outputs,
+            states=states,
             message=message,
         )
 
@@ -224,25 +364,24 @@ class PhasorSimulator:
         scenario: SimulationSpec,
         cache: dict,
     ) -> np.ndarray:
-        y = seg.network.y_reduced
         if self.solver == "cvodes":
             # the model is autonomous: integrate on the grid relative to the segment start, and
-            # reuse the integrator for segments with the same network and relative grid
+            # reuse the integrator for segments (and runs) with the same network and relative grid
             rel = np.round(tout - seg.t0, 12)
-            key = (id(seg.network), rel.tobytes())
-            f = cache.get(key)
-            if f is None:
-                x, par, rhs = _casadi_rhs(system, op, y)
-                opts = {
-                    "abstol": scenario.atol,
-                    "reltol": scenario.rtol,
-                    "max_num_steps": 1_000_000,
-                }
-                f = ca.integrator(
-                    "phasor", "cvodes", {"x": x, "p": par, "ode": rhs}, 0.0, list(rel), opts
-                )
-                cache[key] = f
-            return call_integrator(f, x0, np.concatenate([seg.p0_w, seg.q0_var]), rel.size)
+            digest = cache.get(id(seg.network))
+            if digest is None:
+                digest = cache[id(seg.network)] = _network_digest(seg.network)
+            f = _cvodes_integrator(
+                system,
+                op,
+                seg.network,
+                digest,
+                rel,
+                scenario.rtol,
+                scenario.atol,
+                cache["integrators"],
+            )
+            return call_integrator(f, x0, _rhs_params(system, op, seg), rel.size)
         s = replace(system, network=seg.network)
         o = replace(op, p0_w=seg.p0_w, q0_var=seg.q0_var)
         sol = solve_ivp(
@@ -259,33 +398,51 @@ class PhasorSimulator:
         return sol.y.T
 
 
+def _first_diverged(xk: np.ndarray, vmax: float) -> int | None:
+    """The first row of `xk` (states, shape (N, 3n)) that is not finite or has some |e| > `vmax`
+    (V), or None when every row is fine."""
+    m2 = xk[:, 1::3] ** 2 + xk[:, 2::3] ** 2
+    finite = np.isfinite(xk)
+    if finite.all() and m2.max() <= vmax * vmax:
+        return None
+    return int(np.argmax(~finite.all(axis=1) | ~(m2 <= vmax * vmax).all(axis=1)))
+
+
 def _outputs(
     config: Config,
     system: DroopSystem,
     segs: list[Segment],
-    seg_idx: np.ndarray,
+    seg_rows: np.ndarray,
     states: np.ndarray,
     omega_frame: float,
 ) -> dict[str, np.ndarray]:
+    """The named output signals of `states` (see `SimulationResult`).
+
+    `seg_rows` (one per segment of `segs`) counts the consecutive rows of `states` that belong to
+    each segment; `omega_frame` (rad/s) is the frame's frequency.
+    """
     e = states[:, 1::3] + 1j * states[:, 2::3]
     s = np.empty_like(e)
-    v_bus = np.empty((e.shape[0], len(system.network.bus_names)), complex)
-    y_load = np.empty_like(v_bus)
-    for k, seg in enumerate(segs):
-        rows = seg_idx == k
-        s[rows] = injections(e[rows], seg.network.y_reduced)
-        vb = np.zeros((rows.sum(), v_bus.shape[1]), complex)
-        vb[:, seg.network.inverter_bus] = e[rows]
-        vb[:, seg.network.other_bus] = e[rows] @ seg.network.recover.T
-        v_bus[rows] = vb
-        y_load[rows] = seg.network.load_admittance
+    s_load = np.empty((e.shape[0], len(system.network.bus_names)), complex)
+    start = 0
+    for seg, count in zip(segs, seg_rows, strict=True):
+        rows, start = slice(start, start + count), start + count
+        if count == 0:
+            continue
+        er = e[rows]
+        s[rows] = injections(er, seg.network.y_reduced, seg.network.measure)
+        vb = np.zeros((count, s_load.shape[1]), complex)
+        vb[:, seg.network.inverter_bus] = er
+        vb[:, seg.network.other_bus] = er @ seg.network.recover.T
+        s_load[rows] = (vb.real**2 + vb.imag**2) * np.conj(seg.network.load_admittance)
     out: dict[str, np.ndarray] = {}
+    f_hz = (states[:, 0::3] + omega_frame) / (2 * np.pi)
+    v_ll = np.abs(e)
     for i, name in enumerate(system.network.inverter_names):
-        out[f"{name}.f_hz"] = (states[:, 3 * i] + omega_frame) / (2 * np.pi)
-        out[f"{name}.v_ll_v"] = np.abs(e[:, i])
+        out[f"{name}.f_hz"] = f_hz[:, i]
+        out[f"{name}.v_ll_v"] = v_ll[:, i]
         out[f"{name}.p_w"] = s[:, i].real
         out[f"{name}.q_var"] = s[:, i].imag
-    s_load = np.abs(v_bus) ** 2 * np.conj(y_load)
     for k, bus in enumerate(config.buses):
         if bus.load is not None:
             out[f"load@{bus.name}.p_w"] = s_load[:, k].real

@@ -29,6 +29,7 @@ from droopdesign.model.dynamic import (
 from droopdesign.model.dynamic_epll import build_epll_model
 from droopdesign.simulate import SimulationResult
 from droopdesign.simulate.phasor import segments
+from droopdesign.simulate.phasor_dynamic import event_config
 from droopdesign.validate.pencil import matrix_pencil
 
 
@@ -127,6 +128,19 @@ def predicted_equilibrium(
     return new, operating_point(new)
 
 
+def final_config(config: Config, scenario: SimulationSpec) -> Config:
+    """`config` with the network after every event of `scenario` (loads scaled, lines tripped;
+    a later load scale of the same bus replaces an earlier one, as in the simulation)."""
+    scale: dict[str, float] = {}
+    tripped: list[str] = []
+    for ev in sorted(scenario.events, key=lambda e: e.t_s):
+        if ev.kind == "trip":
+            tripped.append(ev.target)
+        elif ev.kind == "load_scale":
+            scale[ev.target] = ev.value
+    return event_config(config, scale, tripped) if scale or tripped else config
+
+
 def inverter_islands(config: Config, scenario: SimulationSpec) -> list[list[str]]:
     """The groups of inverters still connected to each other after every line trip."""
     tripped = {ev.target for ev in scenario.events if ev.kind == "trip"}
@@ -184,17 +198,19 @@ def validate_run(
             ],
             tol,
         )
-    # the model the run is judged against: the scenario's fidelity level where it applies
-    setpoint_events = all(
-        ev.kind in ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var") for ev in scenario.events
-    )
-    epll_run = scenario.backend == "emt" and scenario.measurement == "epll" and setpoint_events
-    dynamic_level = (scenario.fidelity == "dynamic_network" and setpoint_events) or epll_run
+    # the model the run is judged against: the scenario's fidelity level where it applies, on
+    # the network after every event
+    post = final_config(config, scenario)
+    epll_run = (
+        scenario.backend == "emt" and scenario.measurement == "epll"
+    ) or "(dynamic_network_epll)" in result.backend
+    dynamic_level = scenario.fidelity in ("dynamic_network", "dynamic_network_epll") or epll_run
+    c_model = config.model.node_capacitance_f
     try:
-        if dynamic_level and "(dynamic_network)" in result.backend:
-            # the dynamic phasor run starts at its own equilibrium (with the node capacitances):
+        if "(dynamic_network" in result.backend:
+            # a dynamic phasor run starts at its own equilibrium (with the node capacitances):
             # its set-points are the base of the steps, and the same network predicts the end
-            c_node = config.model.node_capacitance_f
+            c_node = c_model
             base = build_dynamic_model(config, system, node_capacitance_f=c_node).op
         else:
             # EMT (or quasi-static) runs start at `op`; EMT has no fictitious node capacitance
@@ -202,17 +218,14 @@ def validate_run(
         new_sys, new_op = predicted_equilibrium(config, system, base, scenario)
         if dynamic_level:
             new_op = dynamic_operating_point(
-                new_sys, dynamic_network(config, node_capacitance_f=c_node)
+                new_sys, dynamic_network(post, node_capacitance_f=c_node)
             )[1]
             if epll_run:
-                # an EMT run measured by the E-PLLs is judged against the E-PLL level's A
-                dm = build_epll_model(
-                    config, new_sys, node_capacitance_f=c_node, epll=scenario.epll
-                )
+                # a run measured by the E-PLLs (EMT, or the phasor model of that level) is
+                # judged against the E-PLL level's A
+                dm = build_epll_model(post, new_sys, node_capacitance_f=c_model, epll=scenario.epll)
             else:
-                dm = build_dynamic_model(
-                    config, new_sys, node_capacitance_f=config.model.node_capacitance_f
-                )
+                dm = build_dynamic_model(post, new_sys, node_capacitance_f=c_model)
     except InputError as exc:
         return _fail(result.status, [f"no equilibrium for the final set-points: {exc.rule}"], tol)
     inv = {n: i for i, n in enumerate(system.network.inverter_names)}
@@ -334,8 +347,9 @@ def _identify(
     window_s: float,
 ) -> list[dict[str, Any]]:
     """Matrix pencil on the post-event responses about the predicted equilibrium, each mode
-    matched to the nearest λ of A. A pole slower than the window only fits an offset and is
-    never "well excited"."""
+    matched to the nearest λ of A. A pole slower than the window only fits an offset, one
+    beyond the resolved band (a quarter of the sampling's Nyquist rate) a jump: neither is ever
+    "well excited"."""
     t = result.t_s
     if t.size - i_event < 40:
         return []
@@ -351,7 +365,8 @@ def _identify(
     if sig.size == 0:
         return []
     # model order: the modes of A that the sampling resolves (below a quarter of the sample rate)
-    resolvable = int(np.sum(np.abs(lam_a) < 0.25 * np.pi / (dt * stride)))
+    band = 0.25 * np.pi / (dt * stride)
+    resolvable = int(np.sum(np.abs(lam_a) < band))
     order = max(2, min(resolvable, sig.shape[1] // 4))
     ident = matrix_pencil(sig, dt * stride, order=order, scales=ref * np.sqrt(sig.shape[1]))
     out = []
@@ -365,7 +380,11 @@ def _identify(
                 "nearest_re": float(lam_a[k].real),
                 "nearest_im": float(lam_a[k].imag),
                 "rel_error": float(abs(lam - lam_a[k]) / abs(lam_a[k])),
-                "well_excited": bool(energy >= tol.mode_energy and abs(lam) >= 1.0 / window_s),
+                # a pole beyond the resolved band only fits a jump the sampling cannot follow
+                # (e.g. the fast network transient of a line trip): never "well excited"
+                "well_excited": bool(
+                    energy >= tol.mode_energy and 1.0 / window_s <= abs(lam) < band
+                ),
             }
         )
     return out

@@ -1,0 +1,185 @@
+"""The ``phasor`` backend at the ``dynamic_network_epll`` fidelity: the nonlinear
+(generalized-averaged) model of the E-PLL level's A (`droopdesign.model.dynamic_epll`).
+
+The state is the ``dynamic_network`` state followed by the E-PLL states (means and ripple
+coefficients, `EpllModel.state_names`); the run starts at the level's equilibrium
+(`EpllModel.x0`: the network's equilibrium with the E-PLLs locked), in the frame rotating at
+its ω*, with the carrier angle ω*·t of the E-PLL equations starting at 0 at t = 0 (as the
+EMT backend's phase-a voltage cos(ω*·t + δ)). The E-PLLs are those of the scenario
+(``scenario.epll``, as the EMT backend's ``measurement = "epll"``; the current E-PLLs
+normalized by the initial equilibrium's current peak for the whole run, also as EMT), with
+``[model] epll_harmonics`` ripple harmonics.
+
+Events as at ``dynamic_network`` (`droopdesign.simulate.phasor_dynamic`: set-point steps,
+load steps and line trips with the EMT backend's treatment of the state at the switching);
+the E-PLL states are continuous through every event (the current E-PLL sees the jump of its
+input). Two independent right-hand sides: ``cvodes`` integrates the casadi SX expression of
+`casadi_epll_rhs`, ``scipy`` the numpy `EpllModel.rhs`.
+
+Outputs: those of the ``dynamic_network`` level (`dynamic_outputs`: the inverters' actual P
+and Q, not the measured ones, as the EMT backend outputs its instantaneous p and q) and, with
+the EMT backend's names, ``<inverter>.epll_f_hz`` (the voltage E-PLL's frequency estimate,
+Hz) and ``<inverter>.epll_v_amp_v`` (its amplitude estimate √2·Â_v, phase peak, V), each
+the truncated Fourier series y_0 + Σ_h (y_ch·cos 2hω*t + y_sh·sin 2hω*t) of its state, i.e.
+with the double-frequency ripple the EMT estimate carries.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from droopdesign.config import Config, SimulationSpec
+from droopdesign.model import DroopSystem
+from droopdesign.model.dynamic import realify, state_to_z
+from droopdesign.model.dynamic_epll import SQRT2, SQRT3, EpllModel, build_epll_model
+from droopdesign.simulate.base import SimulationResult
+from droopdesign.simulate.phasor import segments
+from droopdesign.simulate.phasor_dynamic import (
+    DynamicRun,
+    casadi_droop_rhs,
+    dynamic_outputs,
+    integrate_segments,
+    network_schedule,
+)
+
+
+def casadi_epll_rhs(em: EpllModel) -> tuple[ca.SX, ca.SX, ca.SX]:
+    """(x, p, dx/dt) of the E-PLL level as casadi SX, p = [P0 (n); Q0 (n)].
+
+    The same equations as `EpllModel.rhs` (its module docstring), written independently:
+    every E-PLL state sampled at the quadrature angles θ_k, the instantaneous E-PLL
+    equations at those samples, their Fourier projections plus the ±2hω* shifts.
+    """
+    n, nb, m = em.system.n, em.n_base, em.x0.size
+    qd, lp = em.quadrature, em.loop
+    kc, n_pts = qd.n_components, qd.theta.size
+    x = ca.SX.sym("x", m)
+    par = ca.SX.sym("p", 2 * n)
+    kz = state_to_z(n, nb)
+    xb = x[:nb]
+    cur = ca.mtimes(ca.DM(realify(em.linear.h) @ kz), xb)  # interleaved (i_d, i_q)
+    vm = ca.mtimes(ca.DM(realify(em.linear.m) @ kz), xb)  # the voltage E-PLLs' input (× √3)
+    i_d, i_q, v_d, v_q = cur[0::2], cur[1::2], vm[0::2], vm[1::2]
+    # E-PLL coefficients: c[s] is (n × K), entry (i, q) = x[nb + q·6n + 6i + s]
+    c = [
+        ca.horzcat(*[x[nb + q * 6 * n + s : nb + (q + 1) * 6 * n : 6] for q in range(kc)])
+        for s in range(6)
+    ]
+    basis = ca.DM(qd.basis)  # (K, N)
+    av, wv, pv, ai, wi, pi_ = (ca.mtimes(cs, basis) for cs in c)  # samples, (n × N) each
+    mean = ca.DM(np.full((n_pts, 1), 1.0 / n_pts))
+    dpsi = pv - pi_
+    p_m = ca.mtimes(3.0 * av * ai * ca.cos(dpsi), mean)
+    q_m = ca.mtimes(3.0 * av * ai * ca.sin(dpsi), mean)
+    droop = casadi_droop_rhs(em, x, p_m, q_m, par)
+    net = ca.mtimes(ca.DM(realify(em.linear.f) @ kz), xb)
+    cos_t = ca.DM(np.cos(qd.theta)[None, :])
+    sin_t = ca.DM(np.sin(qd.theta)[None, :])
+    theta = ca.repmat(ca.DM(qd.theta[None, :]), n, 1)
+
+    def instant(xr: ca.SX, xi: ca.SX, amp: ca.SX, dw: ca.SX, psi: ca.SX, k1, k2, k3):
+        # signal √2·Re(X·e^{jθ}) for X = xr + j·xi (n × 1), samples (n × N)
+        sig = SQRT2 * (ca.mtimes(xr, cos_t) - ca.mtimes(xi, sin_t))
+        phi = theta + psi
+        cphi, sphi = ca.cos(phi), ca.sin(phi)
+        err = sig - SQRT2 * amp * cphi
+        d1, d2, d3 = (ca.DM(np.diag(np.asarray(k, float))) for k in (k1, k2, k3))
+        return (
+            2.0 * ca.mtimes(d1, err * cphi),
+            -2.0 * ca.mtimes(d2, err * sphi),
+            dw - 2.0 * ca.mtimes(d3, err * sphi),
+        )
+
+    fv = instant(v_d / SQRT3, v_q / SQRT3, av, wv, pv, lp.k1, lp.k2_v, lp.k3_v)
+    fi = instant(i_d / SQRT3, i_q / SQRT3, ai, wi, pi_, lp.k1, lp.k2_i, lp.k3_i)
+    weight_t = ca.DM(qd.weight.T)  # (N, K)
+    shift_t = ca.DM(qd.shift.T)  # (K, K)
+    proj = [ca.mtimes(f, weight_t) + ca.mtimes(c[s], shift_t) for s, f in enumerate((*fv, *fi))]
+    blocks = [ca.reshape(ca.horzcat(*[pr[:, q] for pr in proj]).T, 6 * n, 1) for q in range(kc)]
+    return x, par, ca.vertcat(droop, net, *blocks)
+
+
+def run_epll_phasor(
+    config: Config,
+    system: DroopSystem,
+    scenario: SimulationSpec,
+    solver: str,
+    initial_state: np.ndarray | None = None,
+) -> DynamicRun:
+    """Integrate the E-PLL level's model through the scenario's events (module docstring).
+
+    Raises
+    ------
+    ConfigError
+        For a network the level cannot model (as `build_epll_model`), or a post-event network
+        the dynamic level cannot model, naming the event.
+    """
+    c_node = config.model.node_capacitance_f
+    em = build_epll_model(
+        config,
+        system,
+        node_capacitance_f=c_node,
+        epll=scenario.epll,
+        harmonics=config.model.epll_harmonics,
+    )
+    segs = segments(config, system, em.op, scenario)
+    initial, nets = network_schedule(config, em.base, segs, scenario, c_node)
+    x0 = np.asarray(em.x0 if initial_state is None else initial_state, float)
+    if x0.shape != em.x0.shape:
+        raise ValueError(f"initial_state must have shape {em.x0.shape}, got {x0.shape}")
+    run = integrate_segments(
+        em, segs, initial, nets, scenario, solver, x0, casadi_epll_rhs, name="phasor_epll"
+    )
+    return DynamicRun(model=em, networks=nets, run=run)
+
+
+def epll_outputs(
+    em: EpllModel, t_s: np.ndarray, states: np.ndarray, run: DynamicRun | None = None
+) -> dict[str, np.ndarray]:
+    """Named outputs of an E-PLL-level run (module docstring).
+
+    Parameters
+    ----------
+    em : EpllModel
+        The run's initial model.
+    t_s : ndarray, shape (N,)
+        Times (s) of the rows (the ripple's carrier angle is ω*·t).
+    states : ndarray, shape (N, m)
+    run : DynamicRun, optional
+        The run the states come from (its segment networks); default: ``em``'s network.
+    """
+    if run is None:
+        out = dynamic_outputs(em.base, states)
+    else:
+        out = dynamic_outputs(em.base, states, run.networks, run.run.segment)
+    n, nb, qd = em.system.n, em.n_base, em.quadrature
+    h = np.arange(1, qd.harmonics + 1)
+    ang = 2.0 * em.op.omega_rad_s * np.outer(np.asarray(t_s, float), h)
+    basis = np.hstack([np.ones((ang.shape[0], 1)), np.cos(ang), np.sin(ang)])  # (N, K)
+    coeff = np.asarray(states)[:, nb:].reshape(-1, qd.n_components, n, 6)
+    inst = np.einsum("tqns,tq->tns", coeff, basis)  # (N, n, 6)
+    for i, name in enumerate(em.network.inverter_names):
+        out[f"{name}.epll_f_hz"] = (inst[:, i, 1] + em.op.omega_rad_s) / (2 * np.pi)
+        out[f"{name}.epll_v_amp_v"] = SQRT2 * inst[:, i, 0]
+    return out
+
+
+def simulate_epll(
+    config: Config,
+    system: DroopSystem,
+    scenario: SimulationSpec,
+    solver: str,
+    initial_state: np.ndarray | None = None,
+) -> SimulationResult:
+    """The phasor backend's result at ``dynamic_network_epll`` (`run_epll_phasor`)."""
+    dr = run_epll_phasor(config, system, scenario, solver, initial_state)
+    r = dr.run
+    return SimulationResult(
+        backend=f"phasor/{solver} (dynamic_network_epll)",
+        status=r.status,
+        t_s=r.t_s,
+        outputs=epll_outputs(dr.model, r.t_s, r.states, dr),
+        states=r.states,
+        message=r.message,
+    )
