@@ -216,7 +216,7 @@ BAD = [
     (
         "phasor-with-epll",
         _sub('backend = "emt"', 'backend = "phasor"'),
-        "simulation.measurement: the phasor backend models the low-pass only",
+        "simulation.measurement: the phasor backend at fidelity 'dynamic_network' models the low-pass only",
     ),
     (
         "droop-no-solution",

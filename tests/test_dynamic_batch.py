@@ -256,3 +256,41 @@ def test_epll_level_is_refused_in_droop_mode():
     cfg, system = _setup(_paper_doc("paper_case1"))
     with pytest.raises(ConfigError, match="droop mode only the dynamic_network level"):
         BatchEvaluator.prepare(system, dynamic=build_epll_model(cfg, system))
+
+
+def test_droop_mode_dynamic_sweep_equals_fresh_models(tmp_path):
+    """A `dynamic_network` sweep in droop mode (each point with its own equilibrium) stores the
+    eigenvalues of the dynamic model built from scratch at that point's gains."""
+    from dataclasses import replace as dc_replace
+    from pathlib import Path
+
+    from refmodel import match
+
+    from droopdesign.config import parse_config
+    from droopdesign.model import system_from_config
+    from droopdesign.model.dynamic import build_dynamic_model
+    from droopdesign.pipeline import load_results, run_sweep
+
+    root = Path(__file__).resolve().parents[1]
+    text = (root / "configs" / "paper_case1.toml").read_text().split("[simulation]")[0]
+    text = text.replace('mode = "dispatch"', 'mode = "droop"')
+    text += (
+        '[sweep]\nfidelity = "dynamic_network"\n'
+        '[[sweep.axes]]\nparam = "kp"\nmin = 2e-4\nmax = 1.2e-3\npoints = 3\n'
+        '[[sweep.axes]]\nparam = "wf"\ninverter = "DG2"\nmin = 20.0\nmax = 300.0\npoints = 2\n'
+    )
+    config = parse_config(text, "droop-sweep.toml")
+    run = run_sweep(config, tmp_path / "s", workers=1, chunk_size=4)
+    rows = load_results(run.plan, tmp_path / "s").to_pylist()
+    assert len(rows) == 6 and all(r["status"] == "ok" for r in rows)
+    m = run.plan.n_modes
+    for row in rows:
+        invs = tuple(
+            dc_replace(i, kp=row["kp"], wf=row["wf@DG2"] if i.name == "DG2" else i.wf)
+            for i in config.inverters
+        )
+        cfg = dc_replace(config, inverters=invs)
+        want = np.linalg.eigvals(build_dynamic_model(cfg, system_from_config(cfg)).state_matrix())
+        got = np.array([complex(row[f"re_{k}"], row[f"im_{k}"]) for k in range(m)])
+        g, w = match(got, want)
+        np.testing.assert_allclose(g, w, rtol=0, atol=1e-8 * np.max(np.abs(want)))

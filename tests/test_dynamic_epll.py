@@ -332,10 +332,20 @@ def test_config_keys():
     for d, msg in bad:
         with pytest.raises(ConfigError, match=msg.replace(".", r"\.")):
             parse_config(to_toml(d))
-    # the phasor backend and the design keep the dynamic network (they model the low-pass)
+    # the simulation and the design follow [model] fidelity
     cfg, _ = _prepare(_epll_doc())
-    assert cfg.simulation.fidelity == "dynamic_network"
-    assert cfg.design.fidelity == "dynamic_network"
+    assert cfg.simulation.fidelity == "dynamic_network_epll"
+    assert cfg.design.fidelity == "dynamic_network_epll"
+    # the phasor backend's measurement is its level's
+    doc = _epll_doc()
+    doc["simulation"].update(backend="phasor", measurement="lowpass")
+    with pytest.raises(ConfigError, match=r"simulation\.measurement: the phasor backend at"):
+        parse_config(to_toml(doc))
+    doc["simulation"]["measurement"] = "epll"
+    assert parse_config(to_toml(doc)).simulation.measurement == "epll"
+    doc["simulation"]["fidelity"] = "dynamic_network"
+    with pytest.raises(ConfigError, match=r"low-pass only"):
+        parse_config(to_toml(doc))
 
 
 def test_analysis_at_the_epll_level():

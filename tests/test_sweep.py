@@ -311,13 +311,6 @@ def test_killed_sweep_resumes_losing_and_redoing_nothing(tmp_path, capsys):
             'simulate_backend = "emt"\n' + _axis("kp", min=1e-4, max=1e-3, points=3),
             "sweep.simulate_backend: only used with sweep.simulate = true",
         ),
-        (  # a load step: the dynamic-network phasor model runs set-point steps only
-            "simulate = true\n"
-            + _axis("kp", min=1e-4, max=1e-3, points=3)
-            + '[simulation]\nbackend = "phasor"\n[[simulation.events]]\nt_s = 0.5\nbus = "2"\n'
-            + "load_scale = 1.1\n",
-            "sweep.simulate: simulation.events[0] is a load_scale event",
-        ),
     ],
 )
 def test_bad_sweep_tables_exit_2_with_one_line(tmp_path, capsys, sweep, key):

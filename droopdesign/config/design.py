@@ -32,6 +32,13 @@ DESIGN_OBJECTIVES = ("max_damping", "max_decay", "region", "place", "pareto")
 DESIGN_METHODS = ("ipopt", "scipy", "optuna", "lmi")
 OPTUNA_SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
 VALIDATION_BACKENDS = ("phasor", "emt", "emt_epll")
+#: The fidelity levels a design can run on.
+DESIGN_FIDELITIES = ("quasi_static", "dynamic_network", "dynamic_network_epll")
+#: The levels of the LMI method and certificate (`droopdesign.design.lmi.LEVELS`).
+LMI_FIDELITIES = ("quasi_static", "dynamic_network")
+#: The validation each level forces (the simulation that sees what the level models beyond
+#: the phasor run: EMT for the quasi-static network, EMT with the E-PLLs for the E-PLL level).
+FORCED_VALIDATION = {"quasi_static": "emt", "dynamic_network_epll": "emt_epll"}
 #: Figures a Pareto front can trade (each maximized or minimized as named in `PARETO_SENSE`).
 PARETO_OBJECTIVES = ("min_damping", "decay_rate", "kp", "kv", "wf")
 PARETO_SENSE = {"min_damping": 1, "decay_rate": 1, "kp": 1, "kv": 1, "wf": -1}
@@ -91,11 +98,15 @@ class DesignSpec:
     method : str
         Design method (registry name).
     fidelity : str
-        Model level the design runs on (default: ``[model] fidelity``).
+        Model level the design runs on, one of `DESIGN_FIDELITIES` (default: ``[model]
+        fidelity``). At ``dynamic_network_epll`` the E-PLL measurement states are in A: the
+        modes they dominate are reported, not optimized (like network modes), and the LMI
+        method and certificate are not available.
     seed : int
     min_share : float
         A mode counts when the droop and voltage states carry at least this share of its
-        participation; network modes no gain moves are reported, not optimized.
+        participation; network modes no gain moves (and, at ``dynamic_network_epll``, the
+        E-PLL measurement modes) are reported, not optimized.
     gains : tuple of GainSpec
         kp, kv, wf in that order.
     sigma_min : float
@@ -119,7 +130,8 @@ class DesignSpec:
     load_step_rel : float
         Load step (fraction of every load) for the sharing and regulation figures.
     validate : tuple of str
-        Simulation backends that validate the design (EMT is added for ``quasi_static``).
+        Simulation backends that validate the design (``phasor`` always; `FORCED_VALIDATION`
+        adds ``emt`` for ``quasi_static`` and ``emt_epll`` for ``dynamic_network_epll``).
     robust_load_pct, robust_impedance_pct : float or None
         Polytope of operating points for the LMI certificate (each load ±%, each line
         impedance ±%); None: no certificate (``lmi`` method: 10 % each).
@@ -237,14 +249,26 @@ def parse_design(
     n = len(ratings_va)
     objective = r.choice("objective", DESIGN_OBJECTIVES, default="max_damping")
     method = r.choice("method", DESIGN_METHODS, default="ipopt")
-    designable = ("quasi_static", "dynamic_network")
-    fallback = default_fidelity if default_fidelity in designable else "dynamic_network"
+    fallback = default_fidelity if default_fidelity in DESIGN_FIDELITIES else "dynamic_network"
     fidelity = r.choice("fidelity", fidelity_levels, default=fallback)
-    if fidelity not in designable:
+    if fidelity not in DESIGN_FIDELITIES:
         raise r.error(
             "fidelity",
-            f"designs run on {' or '.join(designable)} (a {fidelity} design is not available yet)",
+            f"designs run on {', '.join(DESIGN_FIDELITIES)} (a {fidelity} design is not "
+            "available yet)",
         )
+    if fidelity not in LMI_FIDELITIES:
+        if method == "lmi":
+            raise r.error(
+                "method",
+                f"the LMI method runs on {' or '.join(LMI_FIDELITIES)}, not {fidelity} "
+                "(use ipopt, scipy or optuna)",
+            )
+        if r.contains("robust"):
+            raise r.error(
+                "robust",
+                f"the LMI certificate runs on {' or '.join(LMI_FIDELITIES)}, not {fidelity}",
+            )
     seed = _integer(r, "seed", 0, 0)
     min_share = r.number("count_min_share", default=0.1, gt=0.0, le=1.0)
 
@@ -347,8 +371,11 @@ def parse_design(
     if not isinstance(raw_v, list) or not all(x in VALIDATION_BACKENDS for x in raw_v):
         raise r.error("validate", f"must be an array of {VALIDATION_BACKENDS}, got {raw_v!r}")
     validate = list(dict.fromkeys(["phasor", *raw_v]))
-    if fidelity == "quasi_static" and "emt" not in validate:
-        validate.append("emt")  # a quasi-static design is always re-checked by EMT
+    forced = FORCED_VALIDATION.get(fidelity)
+    if forced is not None and forced not in validate:
+        # a quasi-static design is always re-checked by EMT, an E-PLL-level design by EMT with
+        # the E-PLLs (judged against the E-PLL level's A)
+        validate.append(forced)
     robust = r.table("robust", required=False)
     load_pct = imp_pct = None
     max_vertices = 64

@@ -127,10 +127,7 @@ def _build(data: dict[str, Any], source: str) -> Config:
             des,
             inverter_gains={k: tuple(getattr(i, k) for i in inverters) for k in GAIN_KEYS},
             ratings_va=tuple(i.rating_va for i in inverters),
-            # no design at the E-PLL level yet: as [sweep], default to the dynamic network
-            default_fidelity=(
-                "dynamic_network" if model.fidelity == "dynamic_network_epll" else model.fidelity
-            ),
+            default_fidelity=model.fidelity,
             fidelity_levels=FIDELITY_LEVELS,
         )
     root.finish()
@@ -203,18 +200,26 @@ def _small_integer(r: TableReader, name: str, default: int, lo: int, hi: int) ->
 def _simulation(r: TableReader, model: ModelSpec) -> SimulationSpec:
     d = SimulationSpec()
     backend = r.choice("backend", SIMULATION_BACKENDS, default=d.backend)
-    measurement = r.choice("measurement", MEASUREMENTS, default=d.measurement)
-    if backend == "phasor" and measurement != "lowpass":
+    # the phasor backend runs every level, its measurement being the level's (the E-PLLs at
+    # dynamic_network_epll, the low-pass below); for emt the level is the one that judges the run
+    fidelity = r.choice("fidelity", FIDELITY_LEVELS, default=model.fidelity)
+    phasor_meas = "epll" if fidelity == "dynamic_network_epll" else "lowpass"
+    measurement = r.choice(
+        "measurement", MEASUREMENTS, default=phasor_meas if backend == "phasor" else d.measurement
+    )
+    if backend == "phasor" and measurement != phasor_meas:
         raise r.error(
-            "measurement", "the phasor backend models the low-pass only; use backend = 'emt'"
+            "measurement",
+            f"the phasor backend at fidelity {fidelity!r} models the "
+            + (
+                "E-PLLs (measurement = 'epll')"
+                if phasor_meas == "epll"
+                else "low-pass only (the E-PLLs at fidelity 'dynamic_network_epll'); "
+                "use backend = 'emt' or that fidelity"
+            ),
         )
     er = r.table("epll", required=False)
     epll = d.epll if er is None else _epll(er)
-    # every level can be simulated by the phasor backend; by default it models the low-pass
-    # (with [model] dynamic_network_epll it runs dynamic_network unless asked for the E-PLL level)
-    low_pass_levels = ("quasi_static", "dynamic_network")
-    default_fidelity = model.fidelity if model.fidelity in low_pass_levels else "dynamic_network"
-    fidelity = r.choice("fidelity", FIDELITY_LEVELS, default=default_fidelity)
     spec = SimulationSpec(
         backend=backend,
         fidelity=fidelity,

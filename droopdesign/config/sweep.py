@@ -6,10 +6,11 @@ Schema (every key optional unless said)::
     method = "grid"            # "grid" (Cartesian product of the axes) | "random" | "lhs"
     samples = 10000            # random / lhs only (required there): number of points
     seed = 0                   # random / lhs only: integer ≥ 0
-    fidelity = "dynamic_network"   # "quasi_static" | "dynamic_network" (default [model] fidelity)
+    fidelity = "dynamic_network"   # "quasi_static" | "dynamic_network" | "dynamic_network_epll"
+                                   # (default [model] fidelity)
     eigenvalues = true         # store every eigenvalue (re_k, im_k columns)
     simulate = false           # also run the config's [simulation] scenario at every point
-    simulate_backend = "phasor"    # simulate only: "phasor" | "emt"
+    simulate_backend = "phasor"    # simulate only: "phasor" | "emt" ("emt" at the E-PLL level)
     chunk_size = 10000         # points per result file (default from the size of the sweep)
     out = "results/x/sweep"    # output folder (default results/<config name>/sweep)
 
@@ -42,7 +43,9 @@ GAIN_PARAMS = ("kp", "kv", "wf")
 OPERATING_POINT_PARAMS = ("load_scale", "impedance_scale", "p_w", "q_var")
 AXIS_PARAMS = GAIN_PARAMS + OPERATING_POINT_PARAMS
 SPACINGS = ("linear", "log")
-SWEEP_FIDELITIES = ("quasi_static", "dynamic_network")
+SWEEP_FIDELITIES = ("quasi_static", "dynamic_network", "dynamic_network_epll")
+#: The levels with network dynamics, whose batched evaluation needs ``dispatch`` mode.
+DISPATCH_ONLY_FIDELITIES = ("dynamic_network_epll",)
 #: Simulators a sweep's per-point run may use (`droopdesign.config.types.SIMULATION_BACKENDS`;
 #: not imported from there, which imports this module).
 SWEEP_SIMULATION_BACKENDS = ("phasor", "emt")
@@ -140,7 +143,8 @@ class SweepSpec:
     seed : int
         random / lhs: seed of the sampler (same seed, same points).
     fidelity : str
-        Model level the points are evaluated at (``quasi_static`` or ``dynamic_network``).
+        Model level the points are evaluated at, one of `SWEEP_FIDELITIES` (the dynamic levels
+        in ``dispatch`` mode only).
     eigenvalues : bool
         Store every eigenvalue, not only the margins.
     chunk_size : int or None
@@ -152,7 +156,9 @@ class SweepSpec:
         (the ``sim_*`` columns); needs a ``[simulation]`` table (checked by the sweep's plan).
     simulate_backend : str
         The simulator of those runs, one of `SWEEP_SIMULATION_BACKENDS` (``phasor`` runs at
-        `fidelity`; ``emt`` is judged against the A of `fidelity`).
+        `fidelity`; ``emt`` is judged against the A of `fidelity`, with the E-PLL measurement at
+        ``dynamic_network_epll`` and the low-pass below; see
+        `droopdesign.pipeline.sweep.sweep_scenario`).
     """
 
     axes: tuple[AxisSpec, ...]
@@ -333,11 +339,12 @@ def parse_sweep(
         seed = _integer(r, "seed", 0, ge=0, le=2**63 - 1)
     default = default_fidelity if default_fidelity in SWEEP_FIDELITIES else "dynamic_network"
     fidelity = r.choice("fidelity", SWEEP_FIDELITIES, default=default)
-    if fidelity == "dynamic_network" and mode != "dispatch":
+    if fidelity in DISPATCH_ONLY_FIDELITIES and mode != "dispatch":
         raise r.error(
             "fidelity",
-            "'dynamic_network' sweeps need operating_point.mode = 'dispatch' (in droop mode the "
-            "equilibrium moves with the gains; not available yet); use fidelity = 'quasi_static'",
+            f"{fidelity!r} sweeps need operating_point.mode = 'dispatch' (in droop mode the "
+            "equilibrium moves with the gains; the batched E-PLL level does not follow it yet); "
+            "use fidelity = 'dynamic_network' or 'quasi_static'",
         )
     simulate = r.boolean("simulate", default=False)
     simulate_backend = r.choice("simulate_backend", SWEEP_SIMULATION_BACKENDS, default="phasor")
@@ -385,6 +392,7 @@ def parse_sweep(
 
 __all__ = [
     "AXIS_PARAMS",
+    "DISPATCH_ONLY_FIDELITIES",
     "GAIN_PARAMS",
     "OPERATING_POINT_PARAMS",
     "SWEEP_FIDELITIES",

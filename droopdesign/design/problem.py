@@ -4,19 +4,22 @@ Variables are normalized log-gains: u = exp(log lo + z·(log hi − log lo)) for
 design variable (see `droopdesign.config.design.GainSpec`), so every method searches the same
 unit box and bounds and specifications hold by construction. A is affine in the coefficients
 c = [1, wf_i, kp_i·wf_i, kv'_i·wf_i] at the gain-independent operating point of ``dispatch``
-mode, at the fidelity level the design names; its eigen-decomposition gives the modes, their
-participation in the polar states (ω, angle, |E|) and, for gradients, the analytic eigenvalue
-sensitivities ∂λ/∂c = wᴴ·B_c·v (w, v the left and right eigenvectors, wᴴv = 1).
+mode, at the fidelity level the design names (``quasi_static``, ``dynamic_network`` or
+``dynamic_network_epll``, whose E-PLL gains are fixed numbers); its eigen-decomposition gives
+the modes, their participation in the polar states (ω, angle, |E|) and, for gradients, the
+analytic eigenvalue sensitivities ∂λ/∂c = wᴴ·B_c·v (w, v the left and right eigenvectors,
+wᴴv = 1).
 
 A mode *counts* when the droop and voltage states carry at least ``min_share`` (s) of its
-participation; the structural zero mode (found by its eigenvector) never counts. A hard
-threshold would let an optimizer "improve" a design by pushing a poorly damped mode's share just
-below s, so the objective sees every mode through a continuous guard band: a mode with share
-σ_k enters as ζ_k + ρ_k (and −Re λ_k/100 + ρ_k), ρ_k = clip((s/2 − σ_k)/(s/4), 0, 1), i.e.
-fully at σ_k ≥ s/2, not at all below s/4. The objective is therefore continuous, a lower bound
-on the margin over the counted modes (which is what a design run reports and checks), and a
-mode can leave it only by becoming a clear network mode (share under s/4), not by slipping
-just under the threshold.
+participation; the structural zero mode (found by its eigenvector) never counts, and the modes
+carried by the network states or (``dynamic_network_epll``) the E-PLL measurement states are
+reported, not optimized. A hard threshold would let an optimizer "improve" a design by pushing
+a poorly damped mode's share just below s, so the objective sees every mode through a
+continuous guard band: a mode with share σ_k enters as ζ_k + ρ_k (and −Re λ_k/100 + ρ_k),
+ρ_k = clip((s/2 − σ_k)/(s/4), 0, 1), i.e. fully at σ_k ≥ s/2, not at all below s/4. The
+objective is therefore continuous, a lower bound on the margin over the counted modes (which is
+what a design run reports and checks), and a mode can leave it only by becoming a clear network
+or measurement mode (share under s/4), not by slipping just under the threshold.
 """
 
 from __future__ import annotations
@@ -33,7 +36,8 @@ from droopdesign.config import Config
 from droopdesign.config.design import PARETO_SENSE, DesignSpec
 from droopdesign.errors import ConfigError, InputError
 from droopdesign.model import DroopSystem, operating_point, structural_vector, system_from_config
-from droopdesign.model.dynamic import build_dynamic_model
+from droopdesign.model.dynamic import DynamicModel, build_dynamic_model
+from droopdesign.model.dynamic_epll import EpllModel, build_epll_model
 
 #: Scale (1/s) of decay rates in objectives and constraints, so they are O(1) like damping.
 DECAY_SCALE = 100.0
@@ -213,14 +217,18 @@ class DesignProblem:
     spec : DesignSpec
     variables : Variables
     system : DroopSystem
-        At the design's level (for ``dynamic_network``: the network at the equilibrium ω).
+        At the design's level (for ``dynamic_network`` and ``dynamic_network_epll``: the
+        network at the equilibrium ω).
     evaluator : BatchEvaluator
         Holds the affine basis of A at the level.
     state_names : tuple of str
     transform : ndarray, shape (m, m)
-        Cartesian → polar states (ω, angle, |E| per inverter; network states unchanged).
+        Cartesian → polar states (ω, angle, |E| per inverter; network and E-PLL measurement
+        states unchanged).
     droop_states : ndarray of bool, shape (m,)
-        The inverter (droop and voltage) states.
+        The inverter (droop and voltage) states: the first 3n. The network states and, at
+        ``dynamic_network_epll``, the E-PLL states (``epll:…``, labelled ``measurement`` by
+        `droopdesign.analysis.modes`) are not, so the modes they dominate are not counted.
     structural : ndarray, shape (m,)
         The structural right null vector.
     z_nominal : ndarray, shape (d,)
@@ -475,10 +483,13 @@ def design_problem(config: Config) -> DesignProblem:
             structural = structural_vector(e)
             level_system = system
         else:
-            dm = build_dynamic_model(
-                config, system, node_capacitance_f=config.model.node_capacitance_f
+            c_node = config.model.node_capacitance_f
+            dm: DynamicModel | EpllModel = (
+                build_epll_model(config, system, node_capacitance_f=c_node)
+                if spec.fidelity == "dynamic_network_epll"
+                else build_dynamic_model(config, system, node_capacitance_f=c_node)
             )
-            evaluator = BatchEvaluator.prepare(dm.system, dynamic=dm)
+            evaluator = BatchEvaluator.prepare(dm.system, dynamic=dm)  # type: ignore[arg-type]
             e = dm.op.e
             names = dm.state_names
             structural = dm.structural_vector()

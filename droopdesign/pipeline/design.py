@@ -8,9 +8,16 @@ A design is reported as a success only when all of these hold:
    is at least what the method reported; ``region``: every counted mode in the region;
    ``place``: the placement loss);
 3. the design is stable on the ``dynamic_network`` level (a ``quasi_static`` design is always
-   re-checked there, since the paper's model can be badly optimistic);
+   re-checked there, since the paper's model can be badly optimistic) and, for a
+   ``dynamic_network_epll`` design, on its own level over every mode (the measurement modes,
+   which the objective does not count, included);
 4. every validation simulation passes (phasor always; EMT when asked, and always for a
-   ``quasi_static`` design).
+   ``quasi_static`` design; EMT with the E-PLLs, judged against the E-PLL level's A, always for
+   a ``dynamic_network_epll`` design).
+
+The phasor validation integrates the design's level (`PHASOR_LEVELS`: all three); an E-PLL-level
+design's phasor run integrates that level with the E-PLLs of ``emt_epll``, which validates it
+in three phases as well.
 
 Otherwise the status says what failed: ``infeasible`` (the method found no design meeting the
 constraints; the best margin found is reported), ``check_failed``, ``unstable_dynamic`` or
@@ -34,12 +41,17 @@ from droopdesign.design.base import MethodResult, get_method
 from droopdesign.design.problem import DECAY_SCALE, DesignProblem, Evaluation, design_problem
 from droopdesign.errors import InputError
 from droopdesign.model import operating_point, system_from_config
+from droopdesign.model.dynamic_epll import epll_spec
 from droopdesign.model.uncertainty import droop_equivalent, perturbed
 from droopdesign.pipeline.analyze import Analysis, dynamic_analysis, run_analysis
 from droopdesign.pipeline.simulate import SimulationRun, run_simulation
 
 #: An ``emt_epll`` validation runs at least this long after the last event (s).
 EPLL_SETTLE_S = 1.5
+#: The levels the phasor backend integrates (`droopdesign.simulate.phasor`); a design at
+#: another level runs its phasor validation at `PHASOR_FALLBACK`.
+PHASOR_LEVELS = ("quasi_static", "dynamic_network", "dynamic_network_epll")
+PHASOR_FALLBACK = "dynamic_network"
 #: Relative tolerance of the recomputed checks.
 CHECK_RTOL = 1e-6
 STATUSES = ("success", "infeasible", "check_failed", "unstable_dynamic", "validation_failed")
@@ -90,7 +102,8 @@ class DesignRun:
     notes : tuple of str
         What else the reader should know (e.g. which checks could not be run).
     epll_after : dict
-        Margins of the designed gains on the ``dynamic_network_epll`` level (`epll_margins`).
+        Margins of the designed gains on the ``dynamic_network_epll`` level (`epll_margins`;
+        for a design at that level the same numbers as `after`'s ``epll`` level).
     timings_s : dict
     """
 
@@ -130,7 +143,8 @@ class DesignRun:
 
 
 def level_modes(an: Analysis, level: str) -> Modes:
-    """The modes of `an` at `level` (``quasi_static`` or ``dynamic_network``).
+    """The modes of `an` at `level` (``quasi_static``, ``dynamic_network`` or
+    ``dynamic_network_epll``).
 
     Raises
     ------
@@ -141,6 +155,8 @@ def level_modes(an: Analysis, level: str) -> Modes:
         return an.modes
     if level == "dynamic_network" and an.dynamic is not None:
         return an.dynamic.modes
+    if level == "dynamic_network_epll" and an.epll is not None:
+        return an.epll.modes
     raise ValueError(f"the analysis holds no {level} level")
 
 
@@ -152,12 +168,17 @@ def margins(an: Analysis, level: str, min_share: float) -> tuple[float, float]:
 def epll_margins(an: Analysis, min_share: float) -> dict[str, Any]:
     """Margins on the ``dynamic_network_epll`` level (the higher-fidelity re-check of a design)
     of the config and system `an` was made for, with the E-PLL gains the config gives
-    (``[model] epll``, else ``[simulation] epll``); ``error`` when the level cannot be built."""
+    (``[model] epll``, else ``[simulation] epll``); ``error`` when the level cannot be built.
+    The level `an` already holds (an analysis at ``[model] fidelity = "dynamic_network_epll"``)
+    is used as it is."""
     config = an.config
-    try:
-        modes = dynamic_analysis(config, an.system, "dynamic_network_epll").modes
-    except InputError as exc:
-        return {"error": str(exc.rule)}
+    if an.epll is not None:
+        modes = an.epll.modes
+    else:
+        try:
+            modes = dynamic_analysis(config, an.system, "dynamic_network_epll").modes
+        except InputError as exc:
+            return {"error": str(exc.rule)}
     zeta, decay = modes.margins(min_share=min_share)
     sc = config.model.epll or (config.simulation.epll if config.simulation else None)
     label = "the defaults" if sc is None else f"k1 = {sc.k1:g}, ξ = {sc.xi:g}, ωn = {sc.wn_rad_s:g}"
@@ -235,9 +256,12 @@ def sharing_figures(config: Config, load_step_rel: float) -> dict[str, Any]:
 
 def validation_scenarios(config: Config, spec: DesignSpec) -> list[tuple[str, Config]]:
     """(label, config) per validation run: the config's ``[simulation]`` events (or a +10 %
-    P step of the first inverter at 0.2 s); ``phasor`` at the design's level, ``emt`` with the
-    low-pass measurement A assumes, ``emt_epll`` with the E-PLLs of ``[simulation] epll`` (run
-    at least 1.5 s past the last event: E-PLL systems settle slowly)."""
+    P step of the first inverter at 0.2 s); ``phasor`` at the design's level (at
+    `PHASOR_FALLBACK` for a level the phasor backend does not integrate, `PHASOR_LEVELS`),
+    ``emt`` with the low-pass measurement A assumes, ``emt_epll`` with the E-PLLs of the
+    ``dynamic_network_epll`` level (`droopdesign.model.dynamic_epll.epll_spec`: ``[model]
+    epll``, else ``[simulation] epll``), run at least 1.5 s past the last event (E-PLL systems
+    settle slowly) and judged against that level's A."""
     if config.simulation is not None:
         base = config.simulation
     else:
@@ -248,13 +272,20 @@ def validation_scenarios(config: Config, spec: DesignSpec) -> list[tuple[str, Co
     out = []
     for backend in spec.validate:
         if backend == "phasor":
-            sc = replace(base, backend="phasor", measurement="lowpass", fidelity=spec.fidelity)
+            level = spec.fidelity if spec.fidelity in PHASOR_LEVELS else PHASOR_FALLBACK
+            sc = replace(base, backend="phasor", measurement="lowpass", fidelity=level)
+            if level == "dynamic_network_epll":  # the level's E-PLLs, settling as slowly
+                t_last = max((ev.t_s for ev in base.events), default=0.0)
+                t_end = max(base.t_end_s, t_last + EPLL_SETTLE_S)
+                sc = replace(sc, t_end_s=t_end, epll=epll_spec(config))
         elif backend == "emt":
             sc = replace(base, backend="emt", measurement="lowpass")
         else:
             t_last = max((ev.t_s for ev in base.events), default=0.0)
             t_end = max(base.t_end_s, t_last + EPLL_SETTLE_S)
-            sc = replace(base, backend="emt", measurement="epll", t_end_s=t_end)
+            sc = replace(
+                base, backend="emt", measurement="epll", t_end_s=t_end, epll=epll_spec(config)
+            )
         out.append((backend, replace(config, simulation=sc)))
     return out
 
@@ -367,9 +398,12 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
     evaluation = problem.evaluate(result.z)
     gains = np.asarray(evaluation.gains)[:, 0]
     designed = config.with_gains(gains[0], gains[1], gains[2])
-    # both levels, whatever [model] says: the claim is checked at the design's level and a
-    # quasi-static design is re-checked on the dynamic one
+    # every level, whatever [model] says: the claim is checked at the design's level and a
+    # quasi-static design is re-checked on the dynamic one (the E-PLL level of a design at
+    # another level by `epll_margins` below)
     both = replace(config.model, compare_levels=True)
+    if spec.fidelity == "dynamic_network_epll":
+        both = replace(both, fidelity=spec.fidelity)
     before = run_analysis(replace(config, model=both))
     after = run_analysis(replace(designed, model=both))
     checks = _checks(problem, result, designed, after)
@@ -410,7 +444,16 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
             status = "check_failed"
     notes: list[str] = []
     epll = epll_margins(after, spec.min_share)
-    if "error" in epll:
+    if spec.fidelity == "dynamic_network_epll":
+        if not epll["decay_rate_all_1_s"] > 0:
+            if status == "success":
+                status = "unstable_dynamic"
+            reasons.append(
+                f"the designed gains are unstable on the dynamic_network_epll level (decay rate "
+                f"{epll['decay_rate_all_1_s']:.4g} 1/s over every mode, the measurement modes "
+                "the objective does not count included)"
+            )
+    elif "error" in epll:
         notes.append(f"not re-checked on dynamic_network_epll: {epll['error']}")
     elif not epll["decay_rate_all_1_s"] > 0:
         notes.append(

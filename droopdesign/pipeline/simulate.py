@@ -41,9 +41,20 @@ def scenario_for(
     if backend is not None and backend != sc.backend:
         sc = replace(sc, backend=backend)
         notes.append(f"backend {backend!r} (command line) instead of the config's")
-    if sc.backend == "phasor" and sc.measurement != "lowpass":
-        sc = replace(sc, measurement="lowpass")
-        notes.append("the phasor backend models the measurement as the first-order low-pass")
+    if sc.backend == "phasor":
+        # the phasor backend's measurement is its level's: the E-PLLs at dynamic_network_epll,
+        # the first-order low-pass below it
+        want = "epll" if sc.fidelity == "dynamic_network_epll" else "lowpass"
+        if sc.measurement != want:
+            sc = replace(sc, measurement=want)
+            notes.append(
+                "the phasor backend models the measurement as "
+                + (
+                    "the E-PLLs at fidelity dynamic_network_epll"
+                    if want == "epll"
+                    else "the first-order low-pass (the E-PLLs only at dynamic_network_epll)"
+                )
+            )
     if solver is not None and solver != sc.solver:
         sc = replace(sc, solver=solver)
         notes.append(f"solver {solver!r} (command line) instead of the config's")

@@ -63,6 +63,7 @@ from droopdesign.config.sweep import GAIN_PARAMS, AxisSpec, SweepSpec
 from droopdesign.errors import ConfigError, InputError, OperatingPointError
 from droopdesign.model import system_from_config
 from droopdesign.model.dynamic import build_dynamic_model, dynamic_network
+from droopdesign.model.dynamic_epll import EPLL_STATES, build_epll_model, epll_spec
 from droopdesign.pipeline import sweep_store as store
 from droopdesign.pipeline.simulate import run_simulation, scenario_for
 
@@ -274,6 +275,9 @@ def _definition(
             "axes": [asdict(a) for a in spec.axes],
         },
     }
+    if spec.fidelity == "dynamic_network_epll":  # the level's E-PLLs set its eigenvalues
+        out["epll"] = asdict(epll_spec(config))
+        out["epll_harmonics"] = config.model.epll_harmonics
     if scenario is not None:  # absent otherwise: eigen-only sweeps keep their earlier hash
         out["sweep"]["simulate"] = {
             "backend": spec.simulate_backend,
@@ -289,13 +293,16 @@ def sweep_scenario(config: Config, spec: SweepSpec) -> SimulationSpec:
     fidelity ``sweep.fidelity``: the phasor backend integrates the model of that level (as
     ``droopdesign simulate --backend phasor`` does at the scenario's level), and every verdict
     compares the identified modes with the A of that level, the A of the eigenvalue columns.
-    The phasor backend models the measurement as the low-pass (`scenario_for`).
+    The phasor backend measures as the level does (the low-pass below ``dynamic_network_epll``,
+    the E-PLLs at it); so does the EMT backend: with the E-PLLs of the ``dynamic_network_epll``
+    level (`droopdesign.model.dynamic_epll.epll_spec`) at that level, else with the low-pass,
+    whatever the config's ``[simulation] measurement`` says (so its verdict is judged against the
+    A of the sweep's level). Every level simulates set-point steps, load steps and line trips.
 
     Raises
     ------
     ConfigError
-        Naming ``sweep.simulate``: no ``[simulation]`` table, or events that the phasor backend
-        cannot simulate at ``dynamic_network`` (load steps, line trips).
+        Naming ``sweep.simulate``: no ``[simulation]`` table.
     """
     if config.simulation is None:
         raise ConfigError(
@@ -305,19 +312,14 @@ def sweep_scenario(config: Config, spec: SweepSpec) -> SimulationSpec:
             config.source,
         )
     base = replace(config.simulation, fidelity=spec.fidelity)
+    if spec.fidelity == "dynamic_network_epll":
+        base = replace(base, epll=epll_spec(config))
+    if spec.simulate_backend == "emt":
+        if spec.fidelity == "dynamic_network_epll":
+            base = replace(base, measurement="epll")
+        else:
+            base = replace(base, measurement="lowpass")
     scenario, _ = scenario_for(replace(config, simulation=base), backend=spec.simulate_backend)
-    if scenario.backend == "phasor" and scenario.fidelity == "dynamic_network":
-        from droopdesign.simulate.phasor_dynamic import SETPOINT_EVENTS
-
-        for k, ev in enumerate(scenario.events):
-            if ev.kind not in SETPOINT_EVENTS:
-                raise ConfigError(
-                    "sweep.simulate",
-                    f"simulation.events[{k}] is a {ev.kind} event, which the phasor backend "
-                    "cannot simulate at fidelity 'dynamic_network' yet (set-point steps only); "
-                    "use sweep.fidelity = 'quasi_static' or simulate_backend = 'emt'",
-                    config.source,
-                )
     return scenario
 
 
@@ -335,7 +337,10 @@ def _n_modes(config: Config, fidelity: str) -> int:
     if fidelity == "quasi_static":
         return 3 * n
     net = dynamic_network(config, config.model.node_capacitance_f)
-    return 3 * n + 2 * (len(net.rl) + int(net.node_bus.size))
+    m = 3 * n + 2 * (len(net.rl) + int(net.node_bus.size))
+    if fidelity == "dynamic_network_epll":  # E-PLL means and ripple coefficients per inverter
+        m += len(EPLL_STATES) * n * (2 * config.model.epll_harmonics + 1)
+    return m
 
 
 def plan_sweep(config: Config, *, chunk_size: int | None = None) -> SweepPlan:
@@ -475,9 +480,18 @@ def _prepare(job: ChunkJob, op_axes: tuple[AxisSpec, ...], key: tuple[float, ...
     cfg = config_at(job.config, op_axes, key)
     try:
         system = system_from_config(cfg)
-        if job.fidelity == "dynamic_network":
-            dm = build_dynamic_model(cfg, system, node_capacitance_f=cfg.model.node_capacitance_f)
-            prepared: Any = BatchEvaluator.prepare(system, dynamic=dm)
+        c_node = cfg.model.node_capacitance_f
+        if job.fidelity == "dynamic_network" and system.mode == "droop":
+            # each design's own equilibrium is solved in the batch; no equilibrium is needed at
+            # the configured gains (one without would otherwise fail the whole group)
+            net = dynamic_network(cfg, node_capacitance_f=c_node)
+            prepared: Any = BatchEvaluator.prepare(system, dynamic=net)
+        elif job.fidelity == "dynamic_network":
+            dm = build_dynamic_model(cfg, system, node_capacitance_f=c_node)
+            prepared = BatchEvaluator.prepare(system, dynamic=dm)
+        elif job.fidelity == "dynamic_network_epll":
+            em = build_epll_model(cfg, system, node_capacitance_f=c_node)
+            prepared = BatchEvaluator.prepare(system, dynamic=em)  # type: ignore[arg-type]
         else:
             prepared = BatchEvaluator.prepare(system)
     except InputError as exc:

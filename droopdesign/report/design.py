@@ -9,7 +9,8 @@ import numpy as np
 
 from droopdesign import __version__
 from droopdesign.analysis import Modes
-from droopdesign.pipeline.design import DesignRun, margins
+from droopdesign.config.design import FORCED_VALIDATION
+from droopdesign.pipeline.design import DesignRun, level_modes, margins
 from droopdesign.report.files import dumps, write_atomic
 from droopdesign.report.provenance import config_record
 from droopdesign.report.simulation import simulation_dict, write_simulation
@@ -19,8 +20,19 @@ def _labels(run: DesignRun) -> tuple[str, ...]:
     return run.validation_labels or tuple(v.scenario.backend for v in run.validations)
 
 
+#: The levels a design record reports margins of (each where the analysis holds it).
+LEVELS = ("quasi_static", "dynamic_network", "dynamic_network_epll")
+#: The `Analysis` attribute holding each dynamic level.
+_ATTR = {"dynamic_network": "dynamic", "dynamic_network_epll": "epll"}
+
+
+def _has(an: Any, level: str) -> bool:
+    """Whether the analysis `an` holds `level`."""
+    return level == "quasi_static" or getattr(an, _ATTR[level]) is not None
+
+
 def _modes(an: Any, level: str) -> Modes:
-    return an.dynamic.modes if level == "dynamic_network" and an.dynamic else an.modes
+    return level_modes(an, level)
 
 
 def _eigen(m: Modes, min_share: float) -> list[dict[str, Any]]:
@@ -44,8 +56,8 @@ def _eigen(m: Modes, min_share: float) -> list[dict[str, Any]]:
 
 def _levels(run: DesignRun, an: Any) -> dict[str, Any]:
     out = {}
-    for level in ("quasi_static", "dynamic_network"):
-        if level == "dynamic_network" and an.dynamic is None:
+    for level in LEVELS:
+        if not _has(an, level):
             continue
         zeta, decay = margins(an, level, run.spec.min_share)
         all_modes = _modes(an, level)
@@ -83,6 +95,11 @@ def design_dict(run: DesignRun) -> dict[str, Any]:
             "name": spec.objective,
             "fidelity": spec.fidelity,
             "counted_modes": f"droop + voltage participation ≥ {spec.min_share:g}",
+            "not_counted": (
+                "network and E-PLL measurement modes"
+                if spec.fidelity == "dynamic_network_epll"
+                else "network modes"
+            ),
             "loss": res.loss,
             "violation": res.violation,
             "sigma_min_1_s": spec.sigma_min if spec.objective == "region" else None,
@@ -105,6 +122,7 @@ def design_dict(run: DesignRun) -> dict[str, Any]:
             "after": _levels(run, run.after) | {"dynamic_network_epll": run.epll_after},
             "before": _levels(run, run.before),
         },
+        "required_validation": ["phasor", *filter(None, [FORCED_VALIDATION.get(spec.fidelity)])],
         "sharing": {"before": run.sharing_before, "after": run.sharing_after},
         "solver": {
             "message": res.message,
@@ -153,6 +171,7 @@ def _fig_eigen(run: DesignRun, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     spec = run.spec
+    other_kind = "network/measurement" if spec.fidelity == "dynamic_network_epll" else "network"
     fig, ax = plt.subplots(figsize=(7, 5))
     for an, label, style in ((run.before, "before", "o"), (run.after, "after", "x")):
         m = _modes(an, spec.fidelity)
@@ -168,7 +187,7 @@ def _fig_eigen(run: DesignRun, path: Path) -> Path:
             ms=5,
             color="0.6",
             alpha=0.7,
-            label=f"{label}: network (not counted)",
+            label=f"{label}: {other_kind} (not counted)",
             **kw,
         )
     lam_all = np.concatenate(
@@ -301,13 +320,15 @@ def design_text(run: DesignRun) -> str:
         lines.append(
             f"{nm:10} {run.gains[0, i]:14.6g} {run.gains[1, i]:12.6g} {run.gains[2, i]:11.5g}"
         )
-    for level in ("quasi_static", "dynamic_network"):
-        if level == "dynamic_network" and (run.after.dynamic is None or run.before.dynamic is None):
+    shown = []
+    for level in LEVELS:
+        if not (_has(run.after, level) and _has(run.before, level)):
             continue
+        shown.append(level)
         zb, db = margins(run.before, level, spec.min_share)
         za, da = margins(run.after, level, spec.min_share)
         lines.append(
-            f"{level:16} min damping {zb:.4f} -> {za:.4f}   decay {db:.2f} -> {da:.2f} 1/s"
+            f"{level:20} min damping {zb:.4f} -> {za:.4f}   decay {db:.2f} -> {da:.2f} 1/s"
         )
     sa = run.sharing_after
     if "error" not in sa:
@@ -318,10 +339,11 @@ def design_text(run: DesignRun) -> str:
         )
     for label, v in zip(_labels(run), run.validations, strict=True):
         lines.append(
-            f"validation {label}: {'PASS' if v.verdict.passed else 'FAIL'} ({v.wall_s:.2f} s)"
+            f"validation {label}: {'PASS' if v.verdict.passed else 'FAIL'} ({v.wall_s:.2f} s, "
+            f"judged against the {v.verdict.model_level} A)"
         )
     ep = run.epll_after or {}
-    if "decay_rate_all_1_s" in ep:
+    if "decay_rate_all_1_s" in ep and "dynamic_network_epll" not in shown:
         lines.append(
             f"dynamic_network_epll (E-PLLs {ep['epll']}): min damping "
             f"{ep['min_damping_counted']:.4f}, decay {ep['decay_rate_all_1_s']:.2f} 1/s"

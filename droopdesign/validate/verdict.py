@@ -33,6 +33,11 @@ from droopdesign.simulate.phasor_dynamic import event_config
 from droopdesign.validate.pencil import matrix_pencil
 
 
+#: An identified pole is "stable" when the identification at a higher model order has one
+#: within this fraction of its magnitude (a stabilization check, as in modal analysis).
+STABLE_REL = 0.02
+
+
 @dataclass(frozen=True)
 class Tolerances:
     """Thresholds of the verdict (fractions of each output's step unless said otherwise).
@@ -348,8 +353,9 @@ def _identify(
 ) -> list[dict[str, Any]]:
     """Matrix pencil on the post-event responses about the predicted equilibrium, each mode
     matched to the nearest λ of A. A pole slower than the window only fits an offset, one
-    beyond the resolved band (a quarter of the sampling's Nyquist rate) a jump: neither is ever
-    "well excited"."""
+    beyond the resolved band (a quarter of the sampling's Nyquist rate) a jump, one that moves
+    when the model order grows (by more than `STABLE_REL`) unresolved dynamics: none of them is
+    ever "well excited"."""
     t = result.t_s
     if t.size - i_event < 40:
         return []
@@ -368,10 +374,18 @@ def _identify(
     band = 0.25 * np.pi / (dt * stride)
     resolvable = int(np.sum(np.abs(lam_a) < band))
     order = max(2, min(resolvable, sig.shape[1] // 4))
-    ident = matrix_pencil(sig, dt * stride, order=order, scales=ref * np.sqrt(sig.shape[1]))
+    scales = ref * np.sqrt(sig.shape[1])
+    ident = matrix_pencil(sig, dt * stride, order=order, scales=scales)
+    # a stabilization check: the same identification at a higher model order. A pole that
+    # moves with the order is the fit of dynamics the record does not resolve (e.g. a cluster
+    # of heavily damped modes seen in a few samples), not a mode; it is never "well excited"
+    alt = matrix_pencil(
+        sig, dt * stride, order=min(order + max(2, order // 4), sig.shape[1] // 3), scales=scales
+    ).eigenvalues
     out = []
     for lam, energy in zip(ident.eigenvalues, ident.energy, strict=True):
         k = int(np.argmin(np.abs(lam_a - lam)))
+        stable = bool(np.min(np.abs(alt - lam)) <= STABLE_REL * abs(lam))
         out.append(
             {
                 "re": float(lam.real),
@@ -382,8 +396,9 @@ def _identify(
                 "rel_error": float(abs(lam - lam_a[k]) / abs(lam_a[k])),
                 # a pole beyond the resolved band only fits a jump the sampling cannot follow
                 # (e.g. the fast network transient of a line trip): never "well excited"
+                "stable": stable,
                 "well_excited": bool(
-                    energy >= tol.mode_energy and 1.0 / window_s <= abs(lam) < band
+                    energy >= tol.mode_energy and 1.0 / window_s <= abs(lam) < band and stable
                 ),
             }
         )
