@@ -93,7 +93,13 @@ from droopdesign.model import DroopSystem, OperatingPoint
 from droopdesign.network import expand_coupling
 from droopdesign.simulate.base import SimulationResult
 from droopdesign.simulate.epll import EpllGains, epll_rhs
-from droopdesign.simulate.phasor import DIVERGENCE_PU, Segment, segment_times, segments
+from droopdesign.simulate.phasor import (
+    DIVERGENCE_PU,
+    Segment,
+    call_integrator,
+    segment_times,
+    segments,
+)
 
 SQ23 = math.sqrt(2.0 / 3.0)
 SQ3 = math.sqrt(3.0)
@@ -662,8 +668,8 @@ class EmtSimulator:
         dae = {"t": t, "x": x, "p": p, "ode": rhs}
         opts = {"abstol": scenario.atol, "reltol": scenario.rtol, "max_num_steps": 1_000_000}
         try:
-            f = ca.integrator("emt", "cvodes", dae, seg.t0, list(tout), opts)
-            return np.array(f(x0=x0, p=par)["xf"]).T, ""
+            f = ca.integrator("emt", "cvodes", dae, seg.t0, tout.tolist(), opts)
+            return call_integrator(f, x0, par, tout.size), ""
         except RuntimeError as exc:
             first = str(exc).strip().splitlines()[-1] if str(exc).strip() else repr(exc)
             err = f"cvodes failed in [{seg.t0:g}, {seg.t1:g}] s: {first}"
@@ -672,8 +678,8 @@ class EmtSimulator:
         t0, xc = seg.t0, x0
         for chunk in np.array_split(tout, min(20, tout.size)):
             try:
-                f = ca.integrator("emt", "cvodes", dae, t0, list(chunk), opts)
-                xk = np.array(f(x0=xc, p=par)["xf"]).T
+                f = ca.integrator("emt", "cvodes", dae, t0, chunk.tolist(), opts)
+                xk = call_integrator(f, xc, par, chunk.size)
             except RuntimeError:
                 break
             rows.append(xk)
