@@ -6,6 +6,9 @@ Prints, for the paper's case I, the cost per design of `evaluate_batch` (A and i
 at several batch sizes next to numpy's `eigvals` alone on the same pre-built (batch, 9, 9)
 stack, measured in the same process, and their ratio; then the wall time of a full `analyze`
 (operating point, A, eigenvectors, participation, sensitivities) on synthetic networks.
+With ``--counted`` (also part of every run): the cost of the counted-mode margins
+(``count_min_share``: eigenvectors, left vectors and participation) against the all-mode
+evaluation, batch 10 000 at the dynamic-network level of case I, in the same process.
 """
 
 from __future__ import annotations
@@ -164,6 +167,37 @@ def bench_dynamic_droop(droop_cfg, rng: np.random.Generator, b: int = 10_000) ->
     )
 
 
+def bench_counted(b: int = 10_000, repeats: int = 5) -> None:
+    """Counted-mode margins vs the all-mode evaluation: case I, dynamic_network, dispatch."""
+    from droopdesign.model.dynamic import build_dynamic_model
+
+    cfg = load_config("configs/paper_case1.toml")
+    system = system_from_config(cfg)
+    ev = BatchEvaluator.prepare(system, dynamic=build_dynamic_model(cfg, system))
+    m = ev.affine.basis.shape[-1]
+    rng = np.random.default_rng(1)
+    kp = 10 ** rng.uniform(-4, -3, (b, 3))
+    kv = 10 ** rng.uniform(-4, -3, (b, 3))
+    wf = rng.uniform(20, 200, (b, 3))
+    block = np.array(ev.evaluate(kp, kv, wf).a)[:, 1:, 1:]  # an (m-1)-square stack for LAPACK
+
+    def eig_inv() -> None:
+        _, y = np.linalg.eig(block)
+        np.linalg.inv(y)
+
+    t_all = best_of(lambda: ev.evaluate(kp, kv, wf, return_a=False), repeats)
+    t_cnt = best_of(lambda: ev.evaluate(kp, kv, wf, return_a=False, count_min_share=0.1), repeats)
+    t_vals = best_of(lambda: np.linalg.eigvals(block), repeats)
+    t_vecs = best_of(eig_inv, repeats)
+    us = 1e6 / b
+    print(
+        f"counted-mode margins, case I dynamic_network ({m}x{m}), batch {b}: all modes "
+        f"{t_all * us:.2f} us/design, counted {t_cnt * us:.2f} us/design, ratio "
+        f"{t_cnt / t_all:.2f}x; LAPACK on a ({m - 1})-square stack: eigvals {t_vals * us:.2f} us, "
+        f"eig + inv {t_vecs * us:.2f} us ({t_vecs / t_vals:.2f}x)"
+    )
+
+
 def bench_analyze(sizes: list[int], dynamic_sizes: list[int]) -> None:
     print("\nanalyze (operating point, A, eigenvectors, participation, sensitivities)")
     print(
@@ -187,7 +221,12 @@ def bench_analyze(sizes: list[int], dynamic_sizes: list[int]) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="smaller sizes")
+    ap.add_argument("--counted", action="store_true", help="only the counted-margin cost")
     args = ap.parse_args()
+    if args.counted:
+        bench_counted()
+        return
+    bench_counted()
     if args.quick:
         bench_batch([1, 100, 10_000])
         bench_analyze([3, 10, 30], [3, 10, 30])

@@ -11,6 +11,16 @@ matrix with a precomputed basis. In ``droop`` mode the batch's power flows are s
 (a vectorized Newton) and A is assembled for every design at once; at the ``dynamic_network``
 level that includes every design's own frequency ω* and network at ω*
 (`droopdesign.model.dynamic_batch`).
+
+Counted margins (``count_min_share``). The design optimizer and ``analyze`` judge only the modes
+that the droop and voltage states take part in (`droopdesign.analysis.modes.Modes.selected`).
+With `BatchEvaluator.evaluate`'s ``count_min_share`` the batch gets the same: the deflated
+block's right eigenvectors Y (B·Y = Y·Λ) and left ones Y⁻¹ give A's own, v_k = H·[r·y_k/λ_k; y_k]
+(r the first row of H·A·H past its zero corner) and w_kᴴ = [0, (Y⁻¹)_k]·H, so that w_kᴴ·v_k = 1;
+their participation |w_k,i*·v_k,i| is taken in the polar states [ω, angle, |e|] of
+`droopdesign.analysis.modes.polar_transform` (the network and measurement states as they are),
+normalized over the mode, and a mode counts when the droop and voltage states (the first 3n)
+carry at least ``count_min_share`` of it, exactly as `modal_analysis` and `Modes.selected` do.
 """
 
 from __future__ import annotations
@@ -52,6 +62,21 @@ class BatchResult:
         Smallest damping ratio over the non-structural modes (NaN where not ok).
     decay_rate : ndarray, shape (batch,)
         −max Re λ over the non-structural modes (1/s).
+    count_min_share : float or None
+        The participation share a counted mode needs (None: no counted margins computed, and
+        the four fields below are None).
+    droop_share : ndarray, shape (batch, m) or None
+        Per mode (the columns of `eigenvalues`), the share of its normalized participation
+        carried by the droop and voltage states (the polar [ω, angle, |e|] of every inverter),
+        in [0, 1]; NaN in column 0 (the structural mode) and where not ok.
+    min_damping_counted : ndarray, shape (batch,) or None
+        Smallest damping ratio over the counted modes (non-structural, ``droop_share ≥
+        count_min_share``); NaN where no mode counts or not ok.
+    decay_rate_counted : ndarray, shape (batch,) or None
+        −max Re λ over the counted modes (1/s); NaN where no mode counts or not ok.
+    least_counted : ndarray of complex, shape (batch,) or None
+        The counted mode of largest real part (the one setting `decay_rate_counted`; 1/s), with
+        Im ≥ 0 (the +Im member of a pair); NaN where no mode counts or not ok.
     """
 
     a: np.ndarray | None
@@ -59,6 +84,11 @@ class BatchResult:
     ok: np.ndarray
     min_damping: np.ndarray
     decay_rate: np.ndarray
+    count_min_share: float | None = None
+    droop_share: np.ndarray | None = None
+    min_damping_counted: np.ndarray | None = None
+    decay_rate_counted: np.ndarray | None = None
+    least_counted: np.ndarray | None = None
 
     @property
     def structural(self) -> np.ndarray:
@@ -93,6 +123,115 @@ def deflate(a: np.ndarray, u: np.ndarray) -> np.ndarray:
     )
 
 
+def deflated_row(a: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(H·A·H)[0, 1:] with H = I − 2uuᵀ (the first row past its zero corner), batched like
+    `deflate`: A[0, 1:] − u_0·r[1:] − s_0·u[1:] with the same s and r."""
+    au = (a @ u[..., :, None])[..., 0]
+    ua = (u[..., None, :] @ a)[..., 0, :]
+    beta = np.einsum("...i,...i->...", u, au)[..., None]
+    s = 2.0 * (au - beta * u)
+    r = 2.0 * (ua - beta * u)
+    return a[..., 0, 1:] - u[..., :1] * r[..., 1:] - s[..., :1] * u[..., 1:]
+
+
+#: Designs per slice of the counted-margin computation (bounds its eigenvector memory).
+COUNTED_SLICE = 1024
+
+
+def droop_shares(
+    block: np.ndarray, row: np.ndarray, u: np.ndarray, e: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues of the deflated blocks and the droop+voltage share of each mode.
+
+    Parameters
+    ----------
+    block : ndarray, shape (batch, m − 1, m − 1)
+        (H·A·H)[1:, 1:] (`deflate`).
+    row : ndarray, shape (batch, m − 1)
+        (H·A·H)[0, 1:] (`deflated_row`).
+    u : ndarray, shape (batch, m) or (m,)
+        The Householder vectors of H (`householder` of the structural vector).
+    e : ndarray of complex, shape (batch, n) or (n,)
+        Equilibrium inverter voltages (V, LL rms): the polar states' reference.
+
+    Returns
+    -------
+    lam : ndarray of complex, shape (batch, m − 1)
+        Eigenvalues of the blocks (1/s), from ``np.linalg.eig``.
+    share : ndarray, shape (batch, m − 1)
+        Σ over the 3n inverter states of the normalized participation |w_i*·v_i| / Σ_j |w_j*·v_j|
+        of each mode, in the polar states [ω, angle (rad), |e| (V)] as in `modal_analysis`.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        LAPACK did not converge, or a block's eigenvector matrix is singular (defective).
+    """
+    batch, k = block.shape[0], block.shape[-1]
+    m = k + 1
+    e = np.broadcast_to(np.asarray(e), (batch, np.shape(e)[-1]))
+    u = np.broadcast_to(np.asarray(u, float), (batch, m))
+    n3 = 3 * e.shape[-1]
+    lam = np.empty((batch, k), complex)
+    share = np.empty((batch, k))
+    for lo in range(0, batch, COUNTED_SLICE):
+        sl = slice(lo, lo + COUNTED_SLICE)
+        lam_s, y = np.linalg.eig(block[sl])
+        zh = np.linalg.inv(y)  # rows: left vectors of the block, zh·y = I
+        us = u[sl]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x0 = np.einsum("bi,bik->bk", row[sl], y) / lam_s
+        x0 = np.where(np.isfinite(x0), x0, 0.0)
+        # right vectors of A, transposed to (mode, state): rows of [x0; y]ᵀ reflected by H
+        vt = np.concatenate([x0[:, :, None], y.transpose(0, 2, 1)], axis=2)
+        vt -= 2.0 * np.einsum("bkj,bj->bk", vt, us)[:, :, None] * us[:, None, :]
+        # left rows of A: [0, zh]·H
+        wh = np.concatenate([np.zeros((zh.shape[0], k, 1), complex), zh], axis=2)
+        wh -= 2.0 * np.einsum("bkj,bj->bk", zh, us[:, 1:])[:, :, None] * us[:, None, :]
+        # polar states: v' = T·v, w'ᴴ = wᴴ·T⁻¹ on each inverter's (e_d, e_q) pair
+        # (the angle row of T is (−s·e_d + c·e_q)/|e|, its T⁻¹ column |e|·(−s, c): |e| cancels)
+        es = e[sl]
+        mag = np.abs(es)[:, None, :]
+        c, s = es.real[:, None, :] / mag, es.imag[:, None, :] / mag
+        vd, vq = vt[..., 1:n3:3], vt[..., 2:n3:3]
+        wd, wq = wh[..., 1:n3:3], wh[..., 2:n3:3]
+        p_ang = (c * wq - s * wd) * (c * vq - s * vd)
+        p_mag = (c * wd + s * wq) * (c * vd + s * vq)
+        inv_part = (
+            np.abs(wh[..., 0:n3:3] * vt[..., 0:n3:3]).sum(axis=-1)
+            + np.abs(p_ang).sum(axis=-1)
+            + np.abs(p_mag).sum(axis=-1)
+        )
+        rest = np.abs(wh[..., n3:] * vt[..., n3:]).sum(axis=-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            share[sl] = inv_part / (inv_part + rest)
+        lam[sl] = lam_s
+    return lam, share
+
+
+def counted_margins(
+    lam: np.ndarray, share: np.ndarray, min_share: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(min damping, decay rate 1/s, least-damped eigenvalue) over the counted modes.
+
+    `lam` and `share` (batch, k) hold the non-structural modes; a mode counts where
+    ``share ≥ min_share``. The eigenvalue is the counted one of largest real part, Im ≥ 0.
+    NaN where no mode counts (or the row is NaN).
+    """
+    counted = share >= min_share
+    with np.errstate(invalid="ignore"):
+        zeta = np.where(counted, damping_ratio(lam), np.inf).min(axis=1)
+        re = np.where(counted, lam.real, -np.inf)
+    k = np.argmax(re, axis=1)
+    least = np.take_along_axis(lam, k[:, None], axis=1)[:, 0]
+    least = least.real + 1j * np.abs(least.imag)
+    none = ~counted.any(axis=1)
+    zeta = np.where(none, np.nan, zeta)
+    decay = np.where(none, np.nan, -least.real)
+    least = np.where(none, complex(np.nan, np.nan), least)
+    return zeta, decay, least
+
+
 def _broadcast_gains(system: DroopSystem, *gains: np.ndarray) -> list[np.ndarray]:
     n = system.n
     out = []
@@ -122,6 +261,10 @@ class BatchEvaluator:
     affine: AffineStateMatrix | None
     deflated_basis: np.ndarray | None
     dynamic: DynamicOperators | None = None
+    #: ``dispatch`` mode: the deflated first row's basis (nb, m − 1), the Householder vector
+    #: (m,) and the voltages e (n,) of the polar states, for the counted margins.
+    deflated_row_basis: np.ndarray | None = None
+    householder_u: np.ndarray | None = None
 
     @classmethod
     def prepare(
@@ -169,22 +312,63 @@ class BatchEvaluator:
             aff = dynamic.affine()
             u = householder(dynamic.structural_vector())
             psi = deflate(aff.basis, u).reshape(aff.basis.shape[0], -1)
-            return cls(system=system, op=dynamic.op, affine=aff, deflated_basis=frozen(psi))
+            return cls(
+                system=system,
+                op=dynamic.op,
+                affine=aff,
+                deflated_basis=frozen(psi),
+                deflated_row_basis=frozen(deflated_row(aff.basis, u)),
+                householder_u=frozen(u),
+            )
         if system.mode != "dispatch":
             return cls(system=system, op=None, affine=None, deflated_basis=None)
         op = op if op is not None else operating_point(system)
         aff = AffineStateMatrix.at(op.e, system.network.y_reduced, system.network.measure)
         u = householder(structural_vector(op.e))
         psi = deflate(aff.basis, u).reshape(aff.basis.shape[0], -1)
-        return cls(system=system, op=op, affine=aff, deflated_basis=frozen(psi))
+        return cls(
+            system=system,
+            op=op,
+            affine=aff,
+            deflated_basis=frozen(psi),
+            deflated_row_basis=frozen(deflated_row(aff.basis, u)),
+            householder_u=frozen(u),
+        )
 
     def evaluate(
-        self, kp: np.ndarray, kv: np.ndarray, wf: np.ndarray, *, return_a: bool = True
+        self,
+        kp: np.ndarray,
+        kv: np.ndarray,
+        wf: np.ndarray,
+        *,
+        return_a: bool = True,
+        count_min_share: float | None = None,
     ) -> BatchResult:
         """A and its eigenvalues for gains of shape (batch, n) or (batch,) (shared).
 
-        kp in rad/s per W, kv in V per var (voltage basis), wf in rad/s.
+        Parameters
+        ----------
+        kp, kv, wf : ndarray, shape (batch, n) or (batch,)
+            kp in rad/s per W, kv in V per var (voltage basis), wf in rad/s.
+        return_a : bool
+            Also return the stack of A.
+        count_min_share : float, optional
+            Also compute the counted-mode margins (`BatchResult.min_damping_counted` and the
+            rest): a mode counts when the droop and voltage states carry at least this share of
+            its participation, in (0, 1] (`droopdesign.analysis.modes.Modes.selected`). The
+            eigenvalues then come from ``np.linalg.eig`` (with eigenvectors) instead of
+            ``eigvals``: equal to rounding, not bit for bit. None (default): eigenvalues only.
+
+        Raises
+        ------
+        ValueError
+            `count_min_share` outside (0, 1].
+        numpy.linalg.LinAlgError
+            LAPACK failed on a design (a non-finite A; with `count_min_share` also a defective
+            one).
         """
+        if count_min_share is not None and not 0.0 < count_min_share <= 1.0:
+            raise ValueError(f"count_min_share must lie in (0, 1], got {count_min_share!r}")
         system = self.system
         kp, kv, wf = _broadcast_gains(system, kp, kv, wf)
         kv_ll = kv / system.basis_scale
@@ -199,8 +383,12 @@ class BatchEvaluator:
             z = np.where(ok[:, None], sol.z, fill)
             omega = np.where(ok, sol.omega, system.omega_nom)
             a_all = ops.state_matrices(omega, z, kp, kv_ll, wf)
-            block = deflate(a_all, householder(ops.structural_vector(z)))
+            u = householder(ops.structural_vector(z))
+            block = deflate(a_all, u)
             block[~ok] = 0.0
+            if count_min_share is not None:
+                row = np.where(ok[:, None], deflated_row(a_all, u), 0.0)
+                e_pol = z[:, 0 : 2 * n : 2] + 1j * z[:, 1 : 2 * n : 2]
             a = np.where(ok[:, None, None], a_all, np.nan) if return_a else None
         elif self.affine is not None:
             m = self.affine.basis.shape[-1]
@@ -208,18 +396,41 @@ class BatchEvaluator:
             block = (coeff @ self.deflated_basis).reshape(batch, m - 1, m - 1)
             a = self.affine.evaluate(kp, kv_ll, wf) if return_a else None
             ok = np.ones(batch, bool)
+            if count_min_share is not None:
+                row = coeff @ self.deflated_row_basis
+                u = self.householder_u
+                e_pol = self.op.e
         else:
             m = 3 * n
             sol = solve_droop_batch(system, kp, kv)
             ok = np.asarray(sol.converged)
             e = np.where(ok[:, None], sol.e, 1.0)
             a_all = state_matrix(e, system.network.y_reduced, kp, kv_ll, wf, system.network.measure)
-            block = deflate(a_all, householder(structural_vector(e)))
+            u = householder(structural_vector(e))
+            block = deflate(a_all, u)
             block[~ok] = 0.0
+            if count_min_share is not None:
+                row = np.where(ok[:, None], deflated_row(a_all, u), 0.0)
+                e_pol = e
             a = np.where(ok[:, None, None], a_all, np.nan) if return_a else None
         lam = np.empty((batch, m), complex)
         lam[:, 0] = 0.0
-        lam[:, 1:] = np.linalg.eigvals(block)
+        counted: dict[str, np.ndarray | float] = {}
+        if count_min_share is None:
+            lam[:, 1:] = np.linalg.eigvals(block)
+        else:
+            lam[:, 1:], share = droop_shares(block, row, u, e_pol)
+            share[~ok] = np.nan
+            zeta_c, decay_c, least_c = counted_margins(lam[:, 1:], share, count_min_share)
+            shares = np.full((batch, m), np.nan)
+            shares[:, 1:] = share
+            counted = {
+                "count_min_share": float(count_min_share),
+                "droop_share": frozen(shares),
+                "min_damping_counted": frozen(zeta_c),
+                "decay_rate_counted": frozen(decay_c),
+                "least_counted": frozen(least_c),
+            }
         lam[~ok] = np.nan
         rest = lam[:, 1:]
         with np.errstate(invalid="ignore"):
@@ -231,6 +442,7 @@ class BatchEvaluator:
             ok=frozen(ok),
             min_damping=frozen(min_damping),
             decay_rate=frozen(decay),
+            **counted,
         )
 
 

@@ -9,6 +9,9 @@ Schema (every key optional unless said)::
     fidelity = "dynamic_network"   # "quasi_static" | "dynamic_network" | "dynamic_network_epll"
                                    # (default [model] fidelity)
     eigenvalues = true         # store every eigenvalue (re_k, im_k columns)
+    margins = "all"            # "all" | "counted": also the margins over the counted
+                               # droop/voltage modes (min_damping_counted, ... columns)
+    count_min_share = 0.1      # margins = "counted" only: share (0, 1] a mode needs
     simulate = false           # also run the config's [simulation] scenario at every point
     simulate_backend = "phasor"    # simulate only: "phasor" | "emt" ("emt" at the E-PLL level)
     chunk_size = 10000         # points per result file (default from the size of the sweep)
@@ -43,6 +46,11 @@ GAIN_PARAMS = ("kp", "kv", "wf")
 OPERATING_POINT_PARAMS = ("load_scale", "impedance_scale", "p_w", "q_var")
 AXIS_PARAMS = GAIN_PARAMS + OPERATING_POINT_PARAMS
 SPACINGS = ("linear", "log")
+#: ``sweep.margins``: every non-structural mode only, or also the counted droop/voltage modes.
+SWEEP_MARGINS = ("all", "counted")
+#: Default ``sweep.count_min_share`` (`droopdesign.analysis.modes.DROOP_SHARE`, the default of
+#: ``design.count_min_share``; not imported from there to keep the config layer standalone).
+DEFAULT_COUNT_MIN_SHARE = 0.1
 SWEEP_FIDELITIES = ("quasi_static", "dynamic_network", "dynamic_network_epll")
 #: The levels with network dynamics, whose batched evaluation needs ``dispatch`` mode.
 DISPATCH_ONLY_FIDELITIES = ("dynamic_network_epll",)
@@ -147,6 +155,14 @@ class SweepSpec:
         in ``dispatch`` mode only).
     eigenvalues : bool
         Store every eigenvalue, not only the margins.
+    margins : str
+        ``all``: the margins over every non-structural mode only; ``counted``: also over the
+        counted modes, those whose participation the droop and voltage states carry at least
+        `count_min_share` of (as ``design`` and ``analyze`` judge a design; the
+        ``min_damping_counted``, ``decay_rate_counted``, ``least_counted_re`` and
+        ``least_counted_im`` columns).
+    count_min_share : float or None
+        ``counted`` margins: the share in (0, 1] (default 0.1); None with ``all``.
     chunk_size : int or None
         Points per result file (None: chosen from the size of the sweep).
     out : str or None
@@ -171,6 +187,8 @@ class SweepSpec:
     out: str | None = None
     simulate: bool = False
     simulate_backend: str = "phasor"
+    margins: str = "all"
+    count_min_share: float | None = None
 
     @property
     def total_points(self) -> int:
@@ -351,6 +369,14 @@ def parse_sweep(
     if not simulate and r.contains("simulate_backend"):
         raise r.error("simulate_backend", "only used with sweep.simulate = true")
     eigenvalues = r.boolean("eigenvalues", default=True)
+    margins = r.choice("margins", SWEEP_MARGINS, default="all")
+    count_min_share = None
+    if margins == "counted":
+        count_min_share = r.number(
+            "count_min_share", default=DEFAULT_COUNT_MIN_SHARE, gt=0.0, le=1.0
+        )
+    elif r.contains("count_min_share"):
+        raise r.error("count_min_share", "only used with sweep.margins = 'counted'")
     chunk_size = _integer(r, "chunk_size", None, ge=1, le=10**7)
     out = r.string("out", default=None)
     if not r.contains("axes"):
@@ -381,6 +407,8 @@ def parse_sweep(
         out=out,
         simulate=simulate,
         simulate_backend=simulate_backend,
+        margins=margins,
+        count_min_share=count_min_share,
     )
     if spec.total_points > MAX_POINTS:
         raise r.error(
@@ -396,6 +424,7 @@ __all__ = [
     "GAIN_PARAMS",
     "OPERATING_POINT_PARAMS",
     "SWEEP_FIDELITIES",
+    "SWEEP_MARGINS",
     "SWEEP_METHODS",
     "SWEEP_SIMULATION_BACKENDS",
     "AxisSpec",

@@ -27,6 +27,14 @@ non-structural mode), ``least_re``, ``least_im`` (the least-damped eigenvalue, +
 structural zero mode (exactly 0), the others sorted by real part, largest first (so ``re_1``
 is ``least_re``). NaN where the point has no result.
 
+Counted margins (``margins = "counted"``). After ``least_im``: ``min_damping_counted``,
+``decay_rate_counted`` (1/s) and ``least_counted_re``, ``least_counted_im`` (the counted mode of
+largest real part, +Im of a pair, 1/s), over the modes whose participation the droop and
+voltage states carry at least ``count_min_share`` of (`BatchEvaluator.evaluate`'s
+``count_min_share``, the definition of `droopdesign.analysis.modes.Modes.selected`): the
+margins ``design`` and ``analyze`` judge. NaN where the point has no result or no mode counts.
+``stable`` stays the decay rate over every mode (a network mode can destabilize a point too).
+
 Simulation verdicts (``simulate = true``). Every point's config (the one its eigenvalues are of)
 also runs the config's ``[simulation]`` scenario (`sweep_scenario`: the backend
 ``simulate_backend``, at the sweep's fidelity) through `run_simulation`, inside the same chunk
@@ -85,6 +93,13 @@ SIM_COLUMNS = (
     "sim_overshoot_pct",
     "sim_growing",
     "sim_wall_s",
+)
+#: The counted-margin columns (``margins = "counted"``), in file order.
+COUNTED_COLUMNS = (
+    "min_damping_counted",
+    "decay_rate_counted",
+    "least_counted_re",
+    "least_counted_im",
 )
 #: Longest ``sim_reasons`` text (characters; longer ones end in "…").
 SIM_REASONS_MAX = 400
@@ -160,6 +175,8 @@ class SweepPlan:
         names = ["point", *(a.name for a in self.file_axes)]
         names += ["ok", "status", "message", "stable", "min_damping", "decay_rate"]
         names += ["least_re", "least_im"]
+        if self.spec.margins == "counted":
+            names += list(COUNTED_COLUMNS)
         if self.scenario is not None:
             names += list(SIM_COLUMNS)
         if self.spec.eigenvalues:
@@ -192,6 +209,8 @@ class ChunkJob:
         the table is returned to the caller, which writes it.
     scenario : SimulationSpec or None
         Simulate this scenario at every point (the ``sim_*`` columns); None: eigenvalues only.
+    count_min_share : float or None
+        Also the counted-mode margins with this share (the `COUNTED_COLUMNS`); None: not.
     """
 
     config: Config
@@ -206,6 +225,7 @@ class ChunkJob:
     values: np.ndarray
     write_to: str | None = None
     scenario: SimulationSpec | None = None
+    count_min_share: float | None = None
 
 
 @dataclass(frozen=True)
@@ -278,6 +298,9 @@ def _definition(
     if spec.fidelity == "dynamic_network_epll":  # the level's E-PLLs set its eigenvalues
         out["epll"] = asdict(epll_spec(config))
         out["epll_harmonics"] = config.model.epll_harmonics
+    if spec.margins == "counted":  # absent otherwise: "all" sweeps keep their earlier hash
+        out["sweep"]["margins"] = spec.margins
+        out["sweep"]["count_min_share"] = spec.count_min_share
     if scenario is not None:  # absent otherwise: eigen-only sweeps keep their earlier hash
         out["sweep"]["simulate"] = {
             "backend": spec.simulate_backend,
@@ -519,18 +542,41 @@ def _gains(job: ChunkJob, vals: np.ndarray, gain_cols: list[int]) -> list[np.nda
     return out
 
 
-def _evaluate_group(ev: BatchEvaluator, kp: np.ndarray, kv: np.ndarray, wf: np.ndarray) -> Any:
-    """Evaluate, isolating points whose A breaks LAPACK (non-finite) instead of failing all."""
+def _counted(res: Any) -> np.ndarray | None:
+    """The `COUNTED_COLUMNS` of a `BatchResult` as one array (batch, 4), None without them."""
+    if res.count_min_share is None:
+        return None
+    least = np.asarray(res.least_counted)
+    return np.column_stack(
+        [res.min_damping_counted, res.decay_rate_counted, least.real, least.imag]
+    )
+
+
+def _evaluate_group(
+    ev: BatchEvaluator,
+    kp: np.ndarray,
+    kv: np.ndarray,
+    wf: np.ndarray,
+    count_min_share: float | None = None,
+) -> Any:
+    """Evaluate, isolating points whose A breaks LAPACK (non-finite) instead of failing all.
+
+    Returns (eigenvalues, ok, bad or None, counted margins (batch, 4) or None).
+    """
+    opts = {"return_a": False, "count_min_share": count_min_share}
     try:
-        res = ev.evaluate(kp, kv, wf, return_a=False)
-        return res.eigenvalues, res.ok, None
+        res = ev.evaluate(kp, kv, wf, **opts)
+        return res.eigenvalues, res.ok, None, _counted(res)
     except np.linalg.LinAlgError:
         rows, ok, bad = [], [], np.zeros(kp.shape[0], bool)
+        counted = None if count_min_share is None else np.full((kp.shape[0], 4), np.nan)
         for b in range(kp.shape[0]):
             try:
-                r = ev.evaluate(kp[b : b + 1], kv[b : b + 1], wf[b : b + 1], return_a=False)
+                r = ev.evaluate(kp[b : b + 1], kv[b : b + 1], wf[b : b + 1], **opts)
                 rows.append(np.asarray(r.eigenvalues)[0])
                 ok.append(bool(r.ok[0]))
+                if counted is not None:
+                    counted[b] = _counted(r)[0]
             except np.linalg.LinAlgError:
                 rows.append(None)
                 ok.append(False)
@@ -540,7 +586,7 @@ def _evaluate_group(ev: BatchEvaluator, kp: np.ndarray, kv: np.ndarray, wf: np.n
         for b, r in enumerate(rows):
             if r is not None:
                 lam[b] = r
-        return lam, np.array(ok), bad
+        return lam, np.array(ok), bad, counted
 
 
 def evaluate_chunk(job: ChunkJob) -> Any:
@@ -558,6 +604,7 @@ def evaluate_chunk(job: ChunkJob) -> Any:
     gain_cols = [j for j, a in enumerate(job.axes) if not a.moves_operating_point]
     op_axes = tuple(job.axes[j] for j in op_cols)
     lam = np.full((count, m), np.nan, complex)
+    counted = np.full((count, len(COUNTED_COLUMNS)), np.nan)
     ok = np.zeros(count, bool)
     status = np.full(count, "ok", dtype=object)
     message = np.full(count, "", dtype=object)
@@ -577,13 +624,15 @@ def evaluate_chunk(job: ChunkJob) -> Any:
             message[rows] = f"{ev.key}: {ev.rule}" if ev.key else ev.rule
             continue
         kp, kv, wf = _gains(job, vals[rows], gain_cols)
-        eig, ok_g, bad = _evaluate_group(ev, kp, kv, wf)
+        eig, ok_g, bad, counted_g = _evaluate_group(ev, kp, kv, wf, job.count_min_share)
         if eig.shape[1] != m:
             status[rows] = "error"
             message[rows] = f"{eig.shape[1]} eigenvalues where the sweep expects {m}"
             continue
         ok_g = np.asarray(ok_g, bool)
         lam[rows] = eig
+        if counted_g is not None:
+            counted[rows] = counted_g
         ok[rows] = ok_g
         failed = rows[~ok_g]
         status[failed] = "no_operating_point"
@@ -594,6 +643,7 @@ def evaluate_chunk(job: ChunkJob) -> Any:
                 "the state matrix is not finite (a gain or network value out of range)"
             )
     lam[~ok] = np.nan
+    counted[~ok] = np.nan
     lam = _sorted_modes(lam)
     rest = lam[:, 1:]
     with np.errstate(invalid="ignore"):
@@ -610,6 +660,9 @@ def evaluate_chunk(job: ChunkJob) -> Any:
     cols["decay_rate"] = decay
     cols["least_re"] = rest[:, 0].real
     cols["least_im"] = rest[:, 0].imag
+    if job.count_min_share is not None:
+        for k, name in enumerate(COUNTED_COLUMNS):
+            cols[name] = np.ascontiguousarray(counted[:, k])
     if job.scenario is not None:
         cols.update(_simulate_points(job, vals))
     if job.eigenvalues:
@@ -1022,6 +1075,7 @@ def run_sweep(
                     values=point_values(plan, start, stop),
                     write_to=str(out) if ex.shared_fs else None,
                     scenario=plan.scenario,
+                    count_min_share=plan.spec.count_min_share,
                 )
 
             def finish(k: int, result: Any) -> None:

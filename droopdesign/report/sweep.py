@@ -11,6 +11,10 @@ Figures, by kind of sweep:
 - random / lhs: ``eigenvalue_cloud.png`` (the eigenvalues of up to `CLOUD_POINTS` points) and
   ``margin_histogram.png`` (the distributions of the two margins: a robustness sweep).
 
+With ``margins = "counted"`` the margin figures (stability map, margin curve, histogram) draw the
+counted droop/voltage-mode margins (``min_damping_counted``, ``decay_rate_counted``), and say so
+in their titles; the stability boundary stays the one of every mode (decay rate = 0).
+
 With ``simulate = true`` the simulation verdicts are drawn over the grid figures: pass / fail /
 error markers on the stability map (two or more swept axes; the worst verdict over any further
 axes) or, with one swept axis, on the margin curve's decay rate and on the root locus (at each
@@ -27,7 +31,13 @@ from typing import Any
 import numpy as np
 
 from droopdesign.config.sweep import AxisSpec
-from droopdesign.pipeline.sweep import SIM_STATUSES, STATUSES, SweepPlan, load_results
+from droopdesign.pipeline.sweep import (
+    COUNTED_COLUMNS,
+    SIM_STATUSES,
+    STATUSES,
+    SweepPlan,
+    load_results,
+)
 from droopdesign.pipeline.sweep_store import iter_chunks
 from droopdesign.report.files import dumps, write_atomic
 
@@ -48,6 +58,13 @@ SIM_MARKERS = {
 
 def _numpy(table: Any, name: str) -> np.ndarray:
     return table.column(name).to_numpy(zero_copy_only=False)
+
+
+def counted_label(plan: SweepPlan) -> str:
+    """Title note of the counted margins (empty where the sweep has none)."""
+    if plan.spec.margins != "counted":
+        return ""
+    return f"counted droop/voltage modes (share ≥ {plan.spec.count_min_share:g})"
 
 
 def base_value(plan: SweepPlan, axis: AxisSpec) -> float | None:
@@ -88,6 +105,8 @@ def sweep_summary(plan: SweepPlan, out: str | Path) -> dict[str, Any]:
         "stored_points": int(t.num_rows),
         "chunk_size": plan.chunk_size,
         "n_modes": plan.n_modes,
+        "margins": plan.spec.margins,
+        "count_min_share": plan.spec.count_min_share,
         "status_counts": counts,
         "stable_points": int(np.sum(_numpy(t, "stable"))),
         "stable_fraction": float(np.mean(_numpy(t, "stable")[ok])) if ok.any() else None,
@@ -108,6 +127,21 @@ def sweep_summary(plan: SweepPlan, out: str | Path) -> dict[str, Any]:
         summary["worst_decay_rate"] = point(int(idx[np.argmin(decay[idx])]))
         q = np.quantile(decay[idx], [0.01, 0.05, 0.5])
         summary["decay_rate_quantiles"] = {"q01": q[0], "q05": q[1], "median": q[2]}
+        if plan.spec.margins == "counted":
+            tc = load_results(plan, out, list(COUNTED_COLUMNS[:2]))
+            zc, dc = _numpy(tc, "min_damping_counted"), _numpy(tc, "decay_rate_counted")
+            sel = idx[np.isfinite(zc[idx])]
+            if sel.size:
+                for key, data in (
+                    ("best_min_damping_counted", zc),
+                    ("best_decay_rate_counted", dc),
+                ):
+                    k = int(sel[np.argmax(data[sel])])
+                    summary[key] = {
+                        **point(k),
+                        "min_damping_counted": float(zc[k]),
+                        "decay_rate_counted": float(dc[k]),
+                    }
     if plan.scenario is not None:
         summary["simulation"] = _simulation_summary(plan, out, ok & _numpy(t, "stable"), ok)
     failed = ~ok
@@ -178,6 +212,14 @@ def sweep_text(summary: dict[str, Any], run: Any = None) -> str:
             lines.append(
                 f"{label}: {b['decay_rate']:.4g} 1/s, min damping {b['min_damping']:.3f} at {at}"
             )
+    if "best_min_damping_counted" in summary:
+        b = summary["best_min_damping_counted"]
+        at = ", ".join(f"{a['name']} = {b[a['name']]:.4g}" for a in summary["axes"])
+        lines.append(
+            f"best damping of the counted droop/voltage modes (share ≥ "
+            f"{summary['count_min_share']:g}): {b['min_damping_counted']:.3f}, decay rate "
+            f"{b['decay_rate_counted']:.4g} 1/s at {at}"
+        )
     for f in summary.get("failure_messages", [])[:3]:
         lines.append(f"  {f['points']} points: {f['message']}")
     sim = summary.get("simulation")
@@ -288,14 +330,23 @@ def stability_map(
     decay: np.ndarray,
     zeta: np.ndarray,
     sim: np.ndarray | None = None,
+    *,
+    boundary: np.ndarray | None = None,
+    counted: str = "",
 ) -> Path:
     """Decay rate and damping-margin heat maps over the first two swept axes, boundary drawn;
-    with `sim` (point-ordered simulation verdicts) their markers on top."""
+    with `sim` (point-ordered simulation verdicts) their markers on top.
+
+    `boundary` (point-ordered decay rates, 1/s; default `decay`) draws the stability boundary
+    where it crosses 0: the all-mode decay rate when `decay` and `zeta` are the counted margins,
+    which `counted` (`counted_label`) then names in the titles.
+    """
     from matplotlib.colors import TwoSlopeNorm
 
     plt = _plt()
     ja, jb = swept_axes(plan)[:2]
     d2, z2 = _worst(plan, decay, [ja, jb]), _worst(plan, zeta, [ja, jb])
+    b2 = d2 if boundary is None else _worst(plan, boundary, [ja, jb])
     a0, a1 = plan.file_axes[ja], plan.file_axes[jb]
     x, y = _file_grid(plan, ja), _file_grid(plan, jb)
     sx, sy = max(1, -(-x.size // MAP_CELLS)), max(1, -(-y.size // MAP_CELLS))
@@ -304,18 +355,19 @@ def stability_map(
     lo = float(np.min(finite)) if finite.size else -1.0
     hi = float(np.max(finite)) if finite.size else 1.0
     lo, hi = min(lo, -1e-9), max(hi, 1e-9)
+    which = ", counted" if counted else ""
     panels = (
-        (d2, "decay rate −max Re λ (1/s)", "RdBu", TwoSlopeNorm(0.0, lo, hi)),
-        (z2, "minimum damping ratio ζ", "viridis", None),
+        (d2, f"decay rate −max Re λ{which} (1/s)", "RdBu", TwoSlopeNorm(0.0, lo, hi)),
+        (z2, f"minimum damping ratio ζ{which}", "viridis", None),
     )
     for ax, (data, title, cmap, norm) in zip(axes, panels, strict=True):
         mesh = ax.pcolormesh(
             x[::sx], y[::sy], data[::sx, ::sy].T, shading="nearest", cmap=cmap, norm=norm
         )
         fig.colorbar(mesh, ax=ax, label=title)
-        if np.isfinite(d2).any() and np.nanmin(d2) < 0 < np.nanmax(d2):
-            ax.contour(x, y, d2.T, levels=[0.0], colors="black", linewidths=1.6)
-            ax.plot([], [], color="black", label="stability boundary")
+        if np.isfinite(b2).any() and np.nanmin(b2) < 0 < np.nanmax(b2):
+            ax.contour(x, y, b2.T, levels=[0.0], colors="black", linewidths=1.6)
+            ax.plot([], [], color="black", label="stability boundary (every mode)")
         for a, setter in ((a0, ax.set_xscale), (a1, ax.set_yscale)):
             if a.spacing == "log":
                 setter("log")
@@ -332,7 +384,8 @@ def stability_map(
             ax.legend(loc="upper right", fontsize=8)
     others = [a.name for j, a in enumerate(plan.file_axes) if j not in (ja, jb)]
     worst = f" (worst case over {', '.join(others)})" if others else ""
-    fig.suptitle(f"{plan.config.system.name}: stability map at {plan.spec.fidelity}{worst}")
+    over = f", margins over the {counted}" if counted else ""
+    fig.suptitle(f"{plan.config.system.name}: stability map at {plan.spec.fidelity}{worst}{over}")
     fig.tight_layout()
     return _save(fig, out / "stability_map.png")
 
@@ -343,9 +396,12 @@ def margin_curve(
     decay: np.ndarray,
     zeta: np.ndarray,
     sim: np.ndarray | None = None,
+    *,
+    counted: str = "",
 ) -> Path:
     """The two margins along the one swept axis of a grid (worst case over any others); with
-    `sim` (point-ordered simulation verdicts) their markers on the decay rate."""
+    `sim` (point-ordered simulation verdicts) their markers on the decay rate. `counted`
+    (`counted_label`) names the counted margins in the title."""
     plt = _plt()
     j = swept_axes(plan)[0]
     a = plan.file_axes[j]
@@ -364,7 +420,8 @@ def margin_curve(
     ax[1].set_xlabel(_label(a))
     if a.spacing == "log":
         ax[1].set_xscale("log")
-    fig.suptitle(f"{plan.config.system.name}: margins along {a.name} ({plan.spec.fidelity})")
+    over = f", {counted}" if counted else ""
+    fig.suptitle(f"{plan.config.system.name}: margins along {a.name} ({plan.spec.fidelity}{over})")
     fig.tight_layout()
     return _save(fig, out / "margin_curve.png")
 
@@ -502,8 +559,20 @@ def eigenvalue_cloud(plan: SweepPlan, out: Path) -> Path:
     return _save(fig, out / "eigenvalue_cloud.png")
 
 
-def margin_histogram(plan: SweepPlan, out: Path, decay: np.ndarray, zeta: np.ndarray) -> Path:
-    """Distributions of the decay rate and of the minimum damping ratio over the samples."""
+def margin_histogram(
+    plan: SweepPlan,
+    out: Path,
+    decay: np.ndarray,
+    zeta: np.ndarray,
+    *,
+    stable: np.ndarray | None = None,
+    counted: str = "",
+) -> Path:
+    """Distributions of the decay rate and of the minimum damping ratio over the samples.
+
+    `stable` (point-ordered all-mode decay rates, 1/s; default `decay`) gives the stable share
+    in the title; `counted` (`counted_label`) names the counted margins there.
+    """
     plt = _plt()
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
     for a, data, label in ((ax[0], decay, "decay rate (1/s)"), (ax[1], zeta, "min damping ratio")):
@@ -516,11 +585,13 @@ def margin_histogram(plan: SweepPlan, out: Path, decay: np.ndarray, zeta: np.nda
         a.set_xlabel(label)
         a.set_ylabel("points")
         a.legend(loc="upper left", fontsize=8)
-    ok = np.isfinite(decay)
-    frac = float(np.mean(decay[ok] > 0)) * 100 if ok.any() else float("nan")
+    every = decay if stable is None else stable
+    ok = np.isfinite(every)
+    frac = float(np.mean(every[ok] > 0)) * 100 if ok.any() else float("nan")
+    over = f", {counted}" if counted else ""
     fig.suptitle(
         f"{plan.config.system.name}: margins over {int(ok.sum())} samples "
-        f"({frac:.1f} % stable, {plan.spec.fidelity})"
+        f"({frac:.1f} % stable, {plan.spec.fidelity}{over})"
     )
     fig.tight_layout()
     return _save(fig, out / "margin_histogram.png")
@@ -543,19 +614,25 @@ def write_sweep_report(
         return paths
     t = load_results(plan, out, ["decay_rate", "min_damping"])
     decay, zeta = _numpy(t, "decay_rate"), _numpy(t, "min_damping")
+    decay_all, counted = decay, counted_label(plan)
+    if counted:  # the margins of the modes the design judges; the boundary of every mode
+        tc = load_results(plan, out, list(COUNTED_COLUMNS[:2]))
+        decay, zeta = _numpy(tc, "decay_rate_counted"), _numpy(tc, "min_damping_counted")
     sim = None
     if plan.scenario is not None:
         sim = _numpy(load_results(plan, out, ["sim_status"]), "sim_status").astype(str)
     if plan.spec.method == "grid":
         swept = len(swept_axes(plan))
         if swept >= 2:
-            paths.append(stability_map(plan, out, decay, zeta, sim))
+            paths.append(
+                stability_map(plan, out, decay, zeta, sim, boundary=decay_all, counted=counted)
+            )
         elif swept == 1:
-            paths.append(margin_curve(plan, out, decay, zeta, sim))
+            paths.append(margin_curve(plan, out, decay, zeta, sim, counted=counted))
         if plan.spec.eigenvalues and swept:
             paths.append(root_locus(plan, out, sim if swept == 1 else None))
     else:
         if plan.spec.eigenvalues:
             paths.append(eigenvalue_cloud(plan, out))
-        paths.append(margin_histogram(plan, out, decay, zeta))
+        paths.append(margin_histogram(plan, out, decay, zeta, stable=decay_all, counted=counted))
     return paths
