@@ -32,7 +32,6 @@ from droopdesign.simulate.phasor import segments
 from droopdesign.simulate.phasor_dynamic import event_config
 from droopdesign.validate.pencil import matrix_pencil
 
-
 #: An identified pole is "stable" when the identification at a higher model order has one
 #: within this fraction of its magnitude (a stabilization check, as in modal analysis).
 STABLE_REL = 0.02
