@@ -3,6 +3,7 @@ expm of the level's A, the post-event equilibrium, and agreement with the EMT E-
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -20,9 +21,11 @@ from droopdesign.simulate import get_simulator
 from droopdesign.simulate.phasor import Segment
 from droopdesign.simulate.phasor_dynamic import segment_network, with_network
 from droopdesign.simulate.phasor_epll import casadi_epll_rhs
+from droopdesign.validate import validate_run
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from netgen import to_toml  # noqa: E402
+from refmodel import central_jacobian, match  # noqa: E402
 from test_phasor_dynamic import NET_EVENTS, post_event_config, post_event_system  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -228,3 +231,41 @@ def test_the_loader_accepts_the_epll_level_for_the_phasor_backend():
     doc["simulation"]["fidelity"] = "dynamic"
     with pytest.raises(ConfigError, match=r"simulation\.fidelity"):
         parse_config(to_toml(doc))
+
+
+def test_the_verdicts_a_is_the_linearization_of_the_run_after_network_events(paper):
+    """After a load step and a trip the run keeps its current E-PLLs normalized by the initial
+    currents; the A the verdict judges it by is the Jacobian of exactly that model at the
+    post-event equilibrium (central differences here), not a renormalized one."""
+    cfg, system, op = paper
+    sc = SimulationSpec(
+        backend="phasor",
+        fidelity=LEVEL,
+        measurement="epll",
+        epll=STABLE_EPLL,
+        t_end_s=2.0,
+        dt_s=2e-4,
+        events=NET_EVENTS,
+    )
+    res = get_simulator("phasor", "cvodes").run(cfg, system, op, sc)
+    v = validate_run(cfg, system, op, sc, res)
+    assert v.model_level == LEVEL
+    em0 = build_epll_model(cfg, system, epll=STABLE_EPLL)
+    new_cfg = post_event_config(cfg, {"2": 1.3}, {"1-2"})
+    renormalized = build_epll_model(
+        new_cfg, post_event_system(system, em0.op, new_cfg), epll=STABLE_EPLL
+    )
+    run_model = dataclasses.replace(renormalized, loop=em0.loop)  # what the run integrates
+    x0 = np.asarray(run_model.x0)
+    assert np.max(np.abs(run_model.rhs(x0)[: run_model.n_base])) < 1e-6 * np.max(np.abs(x0))
+    jac = central_jacobian(run_model.rhs, x0, 1e-5 * np.maximum(np.abs(x0), 1.0))
+    lam = np.linalg.eigvals(jac)
+    lam = lam[np.argsort(np.abs(lam))][1:]  # the structural zero
+    judged = np.asarray(v.model_eigenvalues)
+    got, want = match(judged, lam)
+    assert np.max(np.abs(got - want) / np.abs(want)) < 1e-5
+    # and the renormalized model's spectrum is measurably different (the check can fail)
+    other = np.linalg.eigvals(renormalized.state_matrix())
+    other = other[np.argsort(np.abs(other))][1:]
+    a, b = match(judged, other)
+    assert np.max(np.abs(a - b) / np.abs(b)) > 1e-3

@@ -203,10 +203,10 @@ def _simulation(r: TableReader, model: ModelSpec) -> SimulationSpec:
     # the phasor backend runs every level, its measurement being the level's (the E-PLLs at
     # dynamic_network_epll, the low-pass below); for emt the level is the one that judges the run
     fidelity = r.choice("fidelity", FIDELITY_LEVELS, default=model.fidelity)
+    # the level's measurement by default (EMT at the E-PLL level measures with its E-PLLs)
     phasor_meas = "epll" if fidelity == "dynamic_network_epll" else "lowpass"
-    measurement = r.choice(
-        "measurement", MEASUREMENTS, default=phasor_meas if backend == "phasor" else d.measurement
-    )
+    default_meas = phasor_meas if backend == "phasor" or phasor_meas == "epll" else d.measurement
+    measurement = r.choice("measurement", MEASUREMENTS, default=default_meas)
     if backend == "phasor" and measurement != phasor_meas:
         raise r.error(
             "measurement",

@@ -7,9 +7,9 @@ assembles each design's state matrix, in vectorized numpy.
 
 The network operator of `linear_network` is affine in the frame frequency ω: with
 z = (e, i_RL, v_node), d(i_RL, v_node)/dt = F(ω)·z with F(ω) = F0 + ω·F1, and the inverter
-currents i_inv = H·z and measurement voltages v_meas = M·z do not depend on ω (M selects e today;
-a coupling impedance makes it another linear map of z, `LinearNetwork.m` when present). All four
-are kept here in real, interleaved (re, im) form.
+currents i_inv = H·z and measurement voltages v_meas = M·z (`LinearNetwork.m`: e itself, or the
+PCC node voltage behind a coupling impedance) do not depend on ω. All four are kept here in
+real, interleaved (re, im) form.
 
 Equilibrium, per design. At a given ω the network states are at steady state, F(ω)·z = 0, so
 z = Z(ω)·e with Z = [I; −F_x⁻¹·F_e] (F_e, F_x: F's columns on e and on the other states). This
@@ -124,10 +124,7 @@ class DynamicOperators:
         f0 = lins[0].f
         f1 = (lins[1].f - f0) / w
         scale = max(float(np.max(np.abs(lins[1].f), initial=0.0)), 1.0)
-        sel_e = np.zeros((n, size), complex)
-        sel_e[:, :n] = np.eye(n)
-        meas = [getattr(lin, "m", None) for lin in lins]
-        meas = [sel_e] * 3 if meas[1] is None else meas
+        meas = [lin.m for lin in lins]
         affine = np.allclose(lins[2].f, f0 + 2.0 * w * f1, rtol=0, atol=1e-12 * scale)
         constant = all(
             np.array_equal(x.h, lins[1].h) and np.array_equal(mx, meas[1])
@@ -142,6 +139,8 @@ class DynamicOperators:
         fe0, fe1, fx0, fx1 = d * f0[:, :n], d * f1[:, :n], d * f0[:, n:], d * f1[:, n:]
         resolvent = _resolvent(f0[:, n:], f1[:, :n], f1[:, n:], f0[:, :n], net.epsilon)
         m = 3 * n + 2 * (n_rl + k)
+        sel_e = np.zeros((n, size), complex)
+        sel_e[:, :n] = np.eye(n)
         meas_is_e = bool(np.array_equal(meas[1], sel_e))
         return cls(
             network=net,

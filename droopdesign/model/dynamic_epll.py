@@ -37,8 +37,8 @@ comes out 1–4 1/s better damped than in EMT). ``harmonics = 0`` is the first-o
 
 Inputs: X_v = e/√3 (the phase-a voltage of the ideal source; e is the line-to-line rms phasor of
 the single-phase equivalent; behind a coupling impedance the PCC voltage v_pcc/√3 instead) and
-X_i = i_inv/√3 (the phase-a current; S = e·conj(i_inv) is the
-three-phase total). Gains as in the EMT backend: the voltage E-PLL k2 = ωn²/A0, k3 = 2ξωn/A0
+X_i = i_inv/√3 (the phase-a current; S = e·conj(i_inv) is the three-phase total, behind a
+coupling impedance S = v_pcc·conj(i_inv)). Gains as in the EMT backend: the voltage E-PLL k2 = ωn²/A0, k3 = 2ξωn/A0
 (`EpllSpec`), the current E-PLL the same k1, ξ, ωn with A0 replaced by the equilibrium
 phase-current peak √2·|i_inv|/√3, so its loop runs at the design ωn, ξ at the operating point; the
 voltage loop runs at ωn·√(x̂/A0), ξ·√(x̂/A0) for the phase-voltage peak x̂ = √2·|e|/√3.
@@ -136,6 +136,24 @@ class EpllLoopGains:
             k2_i=frozen(wn**2 / i_peak),
             k3_i=frozen(2.0 * xi * wn / i_peak),
         )
+
+
+def current_peaks(model: DynamicModel) -> np.ndarray:
+    """Phase-current peaks √2·|i_inv|/√3 (A, shape (n,)) at the equilibrium of a
+    ``dynamic_network`` model: the normalization of its current E-PLLs."""
+    n, x0 = model.system.n, np.asarray(model.x0)
+    z0 = np.concatenate(
+        [x0[1 : 3 * n : 3] + 1j * x0[2 : 3 * n : 3], x0[3 * n :: 2] + 1j * x0[3 * n + 1 :: 2]]
+    )
+    return SQRT2 * np.abs(model.linear.h @ z0) / SQRT3
+
+
+def operating_point_current_peaks(op: OperatingPoint, measure_bus: np.ndarray) -> np.ndarray:
+    """Phase-current peaks √(2/3)·|S|/|V_m| (A, shape (n,)) at an operating point, with S the
+    measured power and V_m the voltage where it is measured (the EMT backend's normalization
+    of its current E-PLLs)."""
+    s = np.abs(np.asarray(op.p_w) + 1j * np.asarray(op.q_var))
+    return SQRT2 / SQRT3 * s / np.abs(np.asarray(op.bus_voltages)[np.asarray(measure_bus)])
 
 
 def epll_spec(config: Config) -> EpllSpec:
@@ -411,6 +429,7 @@ def build_epll_model(
     epll: EpllSpec | None = None,
     harmonics: int | None = None,
     epsilon: float = 1.0,
+    current_peak_a: np.ndarray | None = None,
 ) -> EpllModel:
     """The ``dynamic_network_epll`` model of `config` at its equilibrium.
 
@@ -427,6 +446,11 @@ def build_epll_model(
         ``[model] epll_harmonics``); 0 is the first-order average.
     epsilon : float
         Scale of the network's L·di/dt and C·dv/dt terms (as ``dynamic_network``).
+    current_peak_a : ndarray, shape (n,), optional
+        Phase-current peaks (A) that normalize the current E-PLLs' k2, k3 (default: this
+        equilibrium's). A simulation keeps the normalization of its initial equilibrium after
+        an event, so the A that judges it (at the post-event equilibrium) must be built with
+        the initial peaks.
 
     Raises
     ------
@@ -461,7 +485,7 @@ def build_epll_model(
             "so its current E-PLL cannot lock (give it a nonzero dispatch or use "
             "'dynamic_network')",
         )
-    loop = EpllLoopGains.at(spec, SQRT2 * a_i)
+    loop = EpllLoopGains.at(spec, SQRT2 * a_i if current_peak_a is None else current_peak_a)
     xe0 = np.stack([a_v, 0 * a_v, np.angle(xv), a_i, 0 * a_i, np.angle(xi)], axis=1)
     x0 = np.zeros(m)
     x0[:m0] = x0b

@@ -143,7 +143,8 @@ def dynamic_analysis(
     config: Config, system: DroopSystem, level: str = "dynamic_network"
 ) -> DynamicAnalysis:
     """One dynamic level (``dynamic_network`` or ``dynamic_network_epll``) of `config`: its
-    model at its own equilibrium, A, the labelled modes and (``dispatch`` mode) ∂λ/∂gains.
+    model at its own equilibrium, A, the labelled modes and ∂λ/∂gains (in ``droop`` mode with
+    the motion of the equilibrium; not at ``dynamic_network_epll`` in ``droop`` mode).
 
     Raises
     ------

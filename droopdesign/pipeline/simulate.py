@@ -8,6 +8,7 @@ from dataclasses import dataclass, replace
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.errors import ConfigError, InputError
 from droopdesign.model import DroopSystem, OperatingPoint, operating_point, system_from_config
+from droopdesign.model.dynamic_epll import epll_spec
 from droopdesign.simulate import SimulationResult, get_simulator
 from droopdesign.validate import Verdict, validate_run
 
@@ -55,6 +56,12 @@ def scenario_for(
                     else "the first-order low-pass (the E-PLLs only at dynamic_network_epll)"
                 )
             )
+    if sc.backend == "phasor" and sc.fidelity == "dynamic_network_epll":
+        # the phasor run is the nonlinear model of the level's A: the level's E-PLLs
+        epll = epll_spec(config)
+        if epll != sc.epll:
+            sc = replace(sc, epll=epll)
+            notes.append("the phasor backend integrates the E-PLLs of [model] epll (the level's)")
     if solver is not None and solver != sc.solver:
         sc = replace(sc, solver=solver)
         notes.append(f"solver {solver!r} (command line) instead of the config's")

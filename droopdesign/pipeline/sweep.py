@@ -284,7 +284,7 @@ def _definition(
         "operating_point": asdict(config.operating_point),
         "buses": [asdict(b) for b in config.buses],
         "lines": [asdict(ln) for ln in config.lines],
-        "inverters": [asdict(i) for i in config.inverters],
+        "inverters": [_inverter_definition(i) for i in config.inverters],
         "node_capacitance_f": config.model.node_capacitance_f,
         "sweep": {
             "method": spec.method,
@@ -306,6 +306,16 @@ def _definition(
             "backend": spec.simulate_backend,
             "scenario": asdict(scenario),
         }
+    return out
+
+
+def _inverter_definition(inv: Any) -> dict[str, Any]:
+    """An inverter's part of the sweep definition: the coupling fields (added later) only when
+    used, so a sweep begun before they existed keeps its hash and resumes."""
+    out = asdict(inv)
+    for key in ("coupling_r_ohm", "coupling_x_ohm", "measure_bus"):
+        if out.get(key) in (0.0, None):
+            out.pop(key, None)
     return out
 
 
@@ -719,7 +729,8 @@ def simulate_point(config: Config, scenario: SimulationSpec) -> dict[str, Any]:
     settling = list(verdict.settling_time_s.values())
     overshoot = list(verdict.overshoot_pct.values())
     growing = verdict.simulation_status == "diverged" or any(
-        m["well_excited"] and m["re"] > 0.0 for m in verdict.identified_modes
+        (m["well_excited"] or m.get("strong", False)) and m["re"] > 0.0
+        for m in verdict.identified_modes
     )
     return {
         "sim_status": "pass" if verdict.passed else "fail",

@@ -139,6 +139,7 @@ def simulation_text(run: SimulationRun) -> str:
     lines += [f"  - {r}" for r in v.reasons[:shown]]
     if len(v.reasons) > shown:
         lines.append(f"  - ... and {len(v.reasons) - shown} more (verdict.json)")
+    lines += [f"  note: {note}" for note in v.notes]
     if v.equilibrium_error:
         worst = max(v.equilibrium_error, key=v.equilibrium_error.get)
         lines.append(

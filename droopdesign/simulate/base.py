@@ -30,11 +30,14 @@ class SimulationResult:
     outputs : dict of str to ndarray (N,)
         Named signals: ``<inverter>.f_hz`` (Hz), ``<inverter>.v_ll_v`` (|V|, V LL rms),
         ``<inverter>.p_w`` (W), ``<inverter>.q_var`` (var), ``load@<bus>.p_w``, ``load@<bus>.q_var``;
-        ``emt`` with ``epll`` adds ``<inverter>.epll_f_hz`` (Hz) and ``<inverter>.epll_v_amp_v``
-        (the voltage E-PLL's amplitude, phase-to-neutral peak, V).
+        ``emt`` with ``epll`` and ``phasor`` at ``dynamic_network_epll`` add
+        ``<inverter>.epll_f_hz`` (Hz) and ``<inverter>.epll_v_amp_v`` (the voltage E-PLL's
+        amplitude, phase-to-neutral peak, V).
     states : ndarray, shape (N, n_states)
-        The backend's states: ``phasor`` [Δω, e_d, e_q] per inverter (Δω = ω − ω*); ``emt``
-        see `droopdesign.simulate.emt.EmtSimulator.state_names`.
+        The backend's states: ``phasor`` the state vector of its level's model ([Δω, e_d, e_q]
+        per inverter, Δω = ω − ω*; then the branch currents and node voltages, then the E-PLL
+        states, see `DynamicModel.state_names` / `EpllModel.state_names`); ``emt`` see
+        `droopdesign.simulate.emt.EmtSimulator.state_names`.
     message : str
     """
 

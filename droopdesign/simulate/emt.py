@@ -90,6 +90,7 @@ from scipy.integrate import solve_ivp
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
+from droopdesign.model.dynamic_epll import operating_point_current_peaks
 from droopdesign.network import expand_coupling
 from droopdesign.simulate.base import SimulationResult
 from droopdesign.simulate.epll import EpllGains, epll_rhs
@@ -733,8 +734,7 @@ def _model(
 ) -> _Model:
     g = system.gains
     spec = scenario.epll
-    s = np.abs(op.p_w + 1j * op.q_var)
-    i_peak = SQ23 * s / np.abs(np.asarray(op.bus_voltages)[topo.meas_bus])
+    i_peak = operating_point_current_peaks(op, topo.meas_bus)
     floor = np.max(i_peak) if np.max(i_peak) > 0 else 1.0
     i_peak = np.where(i_peak > 1e-9 * floor, i_peak, floor)
     gi = EpllGains.from_spec(spec, 1.0)

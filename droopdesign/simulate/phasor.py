@@ -9,8 +9,9 @@ integration segments. Two independent implementations of the right-hand side and
 A CVODES integrator is built once per (network, tolerances, output grid relative to the segment
 start) and reused by every segment of the run with them, the gains, set-points and operating
 point being its parameters; an `IntegratorCache` handed to `PhasorSimulator` keeps them across
-runs too (a sweep over gains on one network builds one integrator). There is no module-level
-cache: a simulator without one builds its integrators per run.
+runs too (a caller running many gains on one network, e.g. a benchmark or a sweep task, then
+builds one integrator; no caller in the package does yet). There is no module-level cache: a
+simulator without one builds its integrators per run.
 """
 
 from __future__ import annotations

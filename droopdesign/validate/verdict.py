@@ -26,7 +26,11 @@ from droopdesign.model.dynamic import (
     dynamic_network,
     dynamic_operating_point,
 )
-from droopdesign.model.dynamic_epll import build_epll_model
+from droopdesign.model.dynamic_epll import (
+    build_epll_model,
+    current_peaks,
+    operating_point_current_peaks,
+)
 from droopdesign.simulate import SimulationResult
 from droopdesign.simulate.phasor import segments
 from droopdesign.simulate.phasor_dynamic import event_config
@@ -82,6 +86,7 @@ class Verdict:
     model_eigenvalues: list[complex]
     tolerances: Tolerances = field(default_factory=Tolerances)
     model_level: str = "quasi_static"
+    notes: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -99,6 +104,7 @@ class Verdict:
             "model_level": self.model_level,
             "model_eigenvalues": [{"re": z.real, "im": z.imag} for z in self.model_eigenvalues],
             "tolerances": asdict(self.tolerances),
+            "notes": list(self.notes),
         }
 
 
@@ -215,10 +221,12 @@ def validate_run(
             # a dynamic phasor run starts at its own equilibrium (with the node capacitances):
             # its set-points are the base of the steps, and the same network predicts the end
             c_node = c_model
-            base = build_dynamic_model(config, system, node_capacitance_f=c_node).op
+            start = build_dynamic_model(config, system, node_capacitance_f=c_node)
+            base, peaks = start.op, current_peaks(start)
         else:
             # EMT (or quasi-static) runs start at `op`; EMT has no fictitious node capacitance
             c_node, base = 0.0, op
+            peaks = operating_point_current_peaks(op, system.network.measure_bus)
         new_sys, new_op = predicted_equilibrium(config, system, base, scenario)
         if dynamic_level:
             new_op = dynamic_operating_point(
@@ -227,7 +235,14 @@ def validate_run(
             if epll_run:
                 # a run measured by the E-PLLs (EMT, or the phasor model of that level) is
                 # judged against the E-PLL level's A
-                dm = build_epll_model(post, new_sys, node_capacitance_f=c_model, epll=scenario.epll)
+                # the current E-PLLs keep the run's initial normalization through the events
+                dm = build_epll_model(
+                    post,
+                    new_sys,
+                    node_capacitance_f=c_model,
+                    epll=scenario.epll,
+                    current_peak_a=peaks,
+                )
             else:
                 dm = build_dynamic_model(post, new_sys, node_capacitance_f=c_model)
     except InputError as exc:
@@ -298,13 +313,20 @@ def validate_run(
     lam_a = np.asarray(modes.eigenvalues)[~np.asarray(modes.structural)]
     window_s = max(float(t[-1] - t_event), 1e-9)
     identified = _identify(result, names, i_event, predicted, refs, floors, lam_a, tol, window_s)
+    # growth is judged on every strong pole (stable across model orders or not)
     growing = [
         m
         for m in identified
-        if m["well_excited"]
+        if (m["well_excited"] or m["strong"])
         and m["im"] >= 0
         and m["re"] > max(1.0 / window_s, 1e-3 * abs(complex(m["re"], m["im"])))
     ]
+    notes = tuple(
+        f"identified pole {m['re']:.2f} ± {m['im']:.2f}j (energy {m['energy']:.2f}) moves with "
+        "the model order (dynamics the record does not resolve): not compared with A"
+        for m in identified
+        if m["strong"] and not m["well_excited"] and m["im"] >= 0
+    )
     reasons[:0] = [
         f"unstable: the response grows with the identified mode {m['re']:.2f} ± {m['im']:.2f}j "
         f"(1/s; A's nearest eigenvalue {m['nearest_re']:.2f} ± {abs(m['nearest_im']):.2f}j)"
@@ -329,6 +351,7 @@ def validate_run(
         identified_modes=identified,
         model_eigenvalues=[complex(z) for z in lam_a],
         tolerances=tol,
+        notes=notes,
         model_level=(
             "dynamic_network_epll"
             if epll_run
@@ -385,6 +408,7 @@ def _identify(
     for lam, energy in zip(ident.eigenvalues, ident.energy, strict=True):
         k = int(np.argmin(np.abs(lam_a - lam)))
         stable = bool(np.min(np.abs(alt - lam)) <= STABLE_REL * abs(lam))
+        strong = bool(energy >= tol.mode_energy and 1.0 / window_s <= abs(lam) < band)
         out.append(
             {
                 "re": float(lam.real),
@@ -396,9 +420,9 @@ def _identify(
                 # a pole beyond the resolved band only fits a jump the sampling cannot follow
                 # (e.g. the fast network transient of a line trip): never "well excited"
                 "stable": stable,
-                "well_excited": bool(
-                    energy >= tol.mode_energy and 1.0 / window_s <= abs(lam) < band and stable
-                ),
+                # strong: a large share of the response, in the resolved band
+                "strong": strong,
+                "well_excited": bool(strong and stable),
             }
         )
     return out
