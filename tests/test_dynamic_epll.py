@@ -346,6 +346,19 @@ def test_config_keys():
     doc["simulation"]["fidelity"] = "dynamic_network"
     with pytest.raises(ConfigError, match=r"low-pass only"):
         parse_config(to_toml(doc))
+    # EMT at the E-PLL level measures with the E-PLLs unless told otherwise
+    doc = _epll_doc()
+    doc["simulation"].pop("measurement")
+    assert parse_config(to_toml(doc)).simulation.measurement == "epll"
+    # and a phasor run of the level integrates the level's E-PLLs ([model] epll)
+    from droopdesign.pipeline.simulate import scenario_for
+
+    doc = _epll_doc(epll={"k1": 300.0, "wn_rad_s": 300.0})
+    doc["simulation"].update(backend="phasor", measurement="epll")
+    cfg = parse_config(to_toml(doc))
+    assert cfg.simulation.epll != epll_spec(cfg)
+    sc, notes = scenario_for(cfg)
+    assert sc.epll == epll_spec(cfg) and any("[model] epll" in n for n in notes)
 
 
 def test_analysis_at_the_epll_level():
