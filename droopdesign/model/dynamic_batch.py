@@ -45,7 +45,7 @@ import numpy as np
 
 from droopdesign._arrays import frozen
 from droopdesign.model.dynamic import DynamicNetwork, linear_network, realify, state_to_z
-from droopdesign.model.operating_point import VOLTAGE_BAND
+from droopdesign.model.operating_point import VOLTAGE_BAND, damped_newton
 from droopdesign.model.system import DroopSystem
 
 #: Fixed-point iterations on ω* at most (as `dynamic_operating_point`).
@@ -533,32 +533,13 @@ def _droop_newton(
         u = np.concatenate([np.zeros((batch, n - 1)), e0, w_init[:, None]], axis=1)
     else:
         u = np.array(u0, float)
-    with np.errstate(all="ignore"):
-        f = _mismatch(system, u, y, meas, kp, kv_ll)
-    norm = np.max(np.abs(f) / tol, axis=1)
-    norm = np.where(np.isfinite(norm), norm, np.inf)
-    for _ in range(max_iter):
-        active = norm > 1.0
-        if not active.any():
-            break
-        with np.errstate(all="ignore"):
-            step = _solve(_jacobian(u, y, meas, kp, kv_ll), -f[..., None])[..., 0]
-        alpha = np.ones(batch)
-        for _ in range(30):  # backtracking per design
-            trial = u + alpha[:, None] * step
-            with np.errstate(all="ignore"):
-                f_trial = _mismatch(system, trial, y, meas, kp, kv_ll)
-                n_trial = np.max(np.abs(f_trial) / tol, axis=1)
-            worse = ~(n_trial < norm) & active & np.isfinite(step).all(axis=1)
-            if not worse.any():
-                break
-            alpha = np.where(worse, alpha / 2, alpha)
-        improved = (n_trial < norm) & active
-        u = np.where(improved[:, None], trial, u)
-        f = np.where(improved[:, None], f_trial, f)
-        norm = np.where(improved, n_trial, norm)
-        if not improved[active].any():
-            break
+    u, f, norm, _ = damped_newton(
+        u,
+        tol,
+        lambda uu: _mismatch(system, uu, y, meas, kp, kv_ll),
+        lambda uu, ff: _solve(_jacobian(uu, y, meas, kp, kv_ll), -ff[..., None])[..., 0],
+        max_iter,
+    )
     pu = np.abs(_unpack(u, n)) / v_nom
     ok = (norm <= 1.0) & np.all((pu > VOLTAGE_BAND[0]) & (pu < VOLTAGE_BAND[1]), axis=1)
     return u, f, ok

@@ -13,6 +13,7 @@ angle as reference.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -275,31 +276,13 @@ def solve_droop_batch(
     inv_kp = 1.0 / kp
     w_init = ((w0 * inv_kp).sum(axis=1) - (p_flat - p0.sum())) / inv_kp.sum(axis=1)
     u = np.concatenate([np.zeros((batch, n - 1)), e0, w_init[:, None]], axis=1)
-    f = mismatch(u)
-    norm = np.max(np.abs(f) / tol, axis=1)  # converged where ≤ 1
-    iterations = 0
-    for _ in range(max_iter):
-        iterations += 1
-        active = norm > 1.0
-        if not active.any():
-            break
-        step = _batched_solve(droop_jacobian(system, u, kp, kv_ll), -f)
-        alpha = np.ones(batch)
-        for _ in range(30):  # backtracking per design
-            trial = u + alpha[:, None] * step
-            with np.errstate(all="ignore"):
-                f_trial = mismatch(trial)
-            n_trial = np.max(np.abs(f_trial) / tol, axis=1)
-            worse = ~(n_trial < norm) & active & np.isfinite(step).all(axis=1)
-            if not worse.any():
-                break
-            alpha = np.where(worse, alpha / 2, alpha)
-        improved = (n_trial < norm) & active
-        u = np.where(improved[:, None], trial, u)
-        f = np.where(improved[:, None], f_trial, f)
-        norm = np.where(improved, n_trial, norm)
-        if not improved[active].any():
-            break
+    u, f, norm, iterations = damped_newton(
+        u,
+        tol,
+        mismatch,
+        lambda uu, ff: _batched_solve(droop_jacobian(system, uu, kp, kv_ll), -ff),
+        max_iter,
+    )
     e, w = _unpack(u, n), u[:, 2 * n - 1]
     pu = np.abs(e) / system.network.voltage_v
     ok = (norm <= 1.0) & np.all((pu > VOLTAGE_BAND[0]) & (pu < VOLTAGE_BAND[1]), axis=1)
@@ -310,6 +293,69 @@ def solve_droop_batch(
         residual=frozen(f),
         iterations=iterations,
     )
+
+
+def damped_newton(
+    u: np.ndarray,
+    tol: np.ndarray,
+    mismatch: Callable[[np.ndarray], np.ndarray],
+    newton_step: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    max_iter: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """Vectorized damped Newton for a batch of independent systems F(u) = 0.
+
+    Per design the Newton step is halved (at most 30 times) until the scaled mismatch
+    max|F|/tol decreases; a design is done when it is ≤ 1, and the iteration stops when every
+    design is done or none improves.
+
+    Parameters
+    ----------
+    u : ndarray, shape (batch, k)
+        Initial unknowns.
+    tol : ndarray, shape (batch, k) or (k,)
+        Per-equation tolerance, in the units of F.
+    mismatch : callable
+        u (batch, k) → F (batch, k); non-finite values mark a failed evaluation.
+    newton_step : callable
+        (u, F) → the Newton step (batch, k); NaN rows where it cannot be solved.
+    max_iter : int
+
+    Returns
+    -------
+    u, f, norm, iterations
+        Final unknowns, mismatch, scaled mismatch max|F|/tol (converged where ≤ 1; inf where
+        it was never finite) and the iterations taken.
+    """
+    with np.errstate(all="ignore"):
+        f = mismatch(u)
+    norm = np.max(np.abs(f) / tol, axis=1)
+    norm = np.where(np.isfinite(norm), norm, np.inf)
+    batch = u.shape[0]
+    iterations = 0
+    for _ in range(max_iter):
+        iterations += 1
+        active = norm > 1.0
+        if not active.any():
+            break
+        with np.errstate(all="ignore"):
+            step = newton_step(u, f)
+        alpha = np.ones(batch)
+        for _ in range(30):  # backtracking per design
+            trial = u + alpha[:, None] * step
+            with np.errstate(all="ignore"):
+                f_trial = mismatch(trial)
+                n_trial = np.max(np.abs(f_trial) / tol, axis=1)
+            worse = ~(n_trial < norm) & active & np.isfinite(step).all(axis=1)
+            if not worse.any():
+                break
+            alpha = np.where(worse, alpha / 2, alpha)
+        improved = (n_trial < norm) & active
+        u = np.where(improved[:, None], trial, u)
+        f = np.where(improved[:, None], f_trial, f)
+        norm = np.where(improved, n_trial, norm)
+        if not improved[active].any():
+            break
+    return u, f, norm, iterations
 
 
 def droop_unknowns(e: np.ndarray, omega: np.ndarray) -> np.ndarray:
