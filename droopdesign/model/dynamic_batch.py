@@ -45,7 +45,7 @@ import numpy as np
 
 from droopdesign._arrays import frozen
 from droopdesign.model.dynamic import DynamicNetwork, linear_network, realify, state_to_z
-from droopdesign.model.operating_point import VOLTAGE_BAND, damped_newton
+from droopdesign.model.operating_point import solve_droop_newton, unpack_unknowns
 from droopdesign.model.system import DroopSystem
 
 #: Fixed-point iterations on ω* at most (as `dynamic_operating_point`).
@@ -387,8 +387,8 @@ def solve_dynamic_droop_batch(
             good &= np.isfinite(meas).all(axis=(1, 2))
         y = np.where(good[:, None, None], y, np.eye(n))
         meas = None if meas is None else np.where(good[:, None, None], meas, np.eye(n))
-        sol_u, f, ok = _droop_newton(
-            system, y, meas, kp[idx], kv_ll[idx], None if it == 0 else u[idx]
+        sol_u, f, ok, _ = solve_droop_newton(
+            system, kp[idx], kv_ll[idx], y, meas, None if it == 0 else u[idx]
         )
         ok &= good
         w_new = sol_u[:, -1]
@@ -398,7 +398,7 @@ def solve_dynamic_droop_batch(
         failed[idx[~ok]] = True
         done[idx[settled]] = True
     ok = done & ~failed
-    e = np.where(ok[:, None], _unpack(np.where(ok[:, None], u, 0.0), n), np.nan)
+    e = np.where(ok[:, None], unpack_unknowns(np.where(ok[:, None], u, 0.0), n), np.nan)
     w = np.where(ok, omega, np.nan)
     # the network states at the last frequency iterate (within FREQUENCY_RTOL of ω*, as in
     # `dynamic_operating_point`, whose Kron recovery uses that iterate's network)
@@ -438,111 +438,8 @@ def interleave(e: np.ndarray) -> np.ndarray:
     return out
 
 
-def _unpack(u: np.ndarray, n: int) -> np.ndarray:
-    theta = np.concatenate([np.zeros(u.shape[:-1] + (1,)), u[..., : n - 1]], axis=-1)
-    return u[..., n - 1 : 2 * n - 1] * np.exp(1j * theta)
-
-
 def _matvec(a: np.ndarray, x: np.ndarray) -> np.ndarray:
     return (a @ x[..., None])[..., 0]
-
-
-def _injections(
-    e: np.ndarray, y: np.ndarray, meas: np.ndarray | None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(S, v_meas, i_inv), each (batch, n), with per-design Y and M (batch, n, n)."""
-    cur = _matvec(y, e)
-    v = e if meas is None else _matvec(meas, e)
-    return v * np.conj(cur), v, cur
-
-
-def _mismatch(
-    system: DroopSystem,
-    u: np.ndarray,
-    y: np.ndarray,
-    meas: np.ndarray | None,
-    kp: np.ndarray,
-    kv_ll: np.ndarray,
-) -> np.ndarray:
-    n = kp.shape[1]
-    e, w = _unpack(u, n), u[:, 2 * n - 1]
-    s, _, _ = _injections(e, y, meas)
-    e0 = system.e0_basis_v / system.basis_scale
-    fp = (system.omega0 - w[:, None]) / kp - (s.real - system.p_set_w)
-    fq = (e0 - np.abs(e)) / kv_ll - (s.imag - system.q_set_var)
-    return np.concatenate([fp, fq], axis=1)
-
-
-def _jacobian(
-    u: np.ndarray, y: np.ndarray, meas: np.ndarray | None, kp: np.ndarray, kv_ll: np.ndarray
-) -> np.ndarray:
-    """∂F/∂u of `_mismatch` with Y, M frozen: (batch, 2n, 2n).
-
-    With S_i = v_i·conj(i_i), v = M·e, i = Y·e and e_j = |e_j|·u_j (u_j the unit phasor):
-    ∂S_i/∂θ_j = j·e_j·M_ij·conj(i_i) − j·v_i·conj(Y_ij·e_j) and
-    ∂S_i/∂|e_j| = u_j·M_ij·conj(i_i) + v_i·conj(Y_ij·u_j) (`polar_jacobian` when M = I).
-    """
-    batch, n = kp.shape
-    e = _unpack(u, n)
-    _, v, cur = _injections(e, y, meas)
-    mm = np.eye(n) if meas is None else meas
-    unit = e / np.abs(e)
-    ci = np.conj(cur)[:, :, None]
-    dth = 1j * e[:, None, :] * mm * ci - 1j * v[:, :, None] * np.conj(y * e[:, None, :])
-    dmag = unit[:, None, :] * mm * ci + v[:, :, None] * np.conj(y * unit[:, None, :])
-    jac = np.zeros((batch, 2 * n, 2 * n))
-    jac[:, :n, : n - 1] = -dth.real[:, :, 1:]
-    jac[:, :n, n - 1 : 2 * n - 1] = -dmag.real
-    jac[:, :n, -1] = -1.0 / kp
-    jac[:, n:, : n - 1] = -dth.imag[:, :, 1:]
-    jac[:, n:, n - 1 : 2 * n - 1] = -dmag.imag - np.eye(n) / kv_ll[:, :, None]
-    return jac
-
-
-def _droop_newton(
-    system: DroopSystem,
-    y: np.ndarray,
-    meas: np.ndarray | None,
-    kp: np.ndarray,
-    kv_ll: np.ndarray,
-    u0: np.ndarray | None,
-    max_iter: int = 50,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorized damped Newton of the droop power flow with per-design Y, M (batch, n, n).
-
-    The tolerances, flat start and backtracking are those of `solve_droop_batch`; `u0` warm-
-    starts it. Returns (u, mismatch, converged), converged including the voltage band.
-    """
-    batch, n = kp.shape
-    e0 = np.broadcast_to(system.e0_basis_v / system.basis_scale, (batch, n))
-    w0 = system.omega0
-    v_nom = system.network.voltage_v
-    s_base = v_nom**2 * np.max(np.abs(y), axis=(1, 2))[:, None]
-    eps = np.finfo(float).eps
-    tol = np.concatenate(
-        [
-            np.maximum(1e-10 * s_base, 8 * eps * np.abs(w0) / kp),
-            np.maximum(1e-10 * s_base, 8 * eps * np.abs(e0) / kv_ll),
-        ],
-        axis=1,
-    )
-    if u0 is None:
-        p_flat = _injections(e0.astype(complex), y, meas)[0].real.sum(axis=1)
-        inv_kp = 1.0 / kp
-        w_init = ((w0 * inv_kp).sum(axis=1) - (p_flat - system.p_set_w.sum())) / inv_kp.sum(axis=1)
-        u = np.concatenate([np.zeros((batch, n - 1)), e0, w_init[:, None]], axis=1)
-    else:
-        u = np.array(u0, float)
-    u, f, norm, _ = damped_newton(
-        u,
-        tol,
-        lambda uu: _mismatch(system, uu, y, meas, kp, kv_ll),
-        lambda uu, ff: _solve(_jacobian(uu, y, meas, kp, kv_ll), -ff[..., None])[..., 0],
-        max_iter,
-    )
-    pu = np.abs(_unpack(u, n)) / v_nom
-    ok = (norm <= 1.0) & np.all((pu > VOLTAGE_BAND[0]) & (pu < VOLTAGE_BAND[1]), axis=1)
-    return u, f, ok
 
 
 def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:

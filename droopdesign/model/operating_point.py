@@ -64,20 +64,27 @@ class OperatingPoint:
     iterations: int
 
 
+def _matvec(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """a·x for x (..., n) and one matrix a (n, n) or one per design (batch, n, n)."""
+    return x @ a.T if a.ndim == 2 else (a @ x[..., None])[..., 0]
+
+
 def injections(e: np.ndarray, y: np.ndarray, measure: np.ndarray | None = None) -> np.ndarray:
     """Measured three-phase complex power S = v·conj(Y e) (VA) of each source; e: (..., n).
 
     v = e (the power the source injects) or, with `measure` (`Network.measure`, a coupling
-    impedance), the voltages v = measure·e at the measurement points.
+    impedance), the voltages v = measure·e at the measurement points. `y` and `measure` are
+    (n, n), or (batch, n, n) with one per design.
     """
-    v = e if measure is None else e @ measure.T
-    return v * np.conj(e @ y.T)
+    v = e if measure is None else _matvec(measure, e)
+    return v * np.conj(_matvec(y, e))
 
 
 def polar_jacobian(
     e: np.ndarray, y: np.ndarray, measure: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Derivatives of S = v·conj(Y e) (see `injections`) against the angles and magnitudes of e.
+    """Derivatives of S = v·conj(Y e) (see `injections`) against the angles and magnitudes of e
+    (`y`, `measure` one for all or one per design, as `injections`).
 
     Returns
     -------
@@ -86,8 +93,8 @@ def polar_jacobian(
     """
     n = e.shape[-1]
     m = np.eye(n) if measure is None else measure
-    cur = e @ y.T
-    v = e @ m.T
+    cur = _matvec(y, e)
+    v = e if measure is None else _matvec(measure, e)
     unit = e / np.abs(e)
     # dS_i = (M de)_i·conj(I_i) + v_i·conj((Y de)_i) with de_j = j·e_j dθ_j or unit_j d|e_j|
     ds_dtheta = 1j * (
@@ -151,7 +158,8 @@ def _check_band(system: DroopSystem, e: np.ndarray) -> None:
         )
 
 
-def _unpack(u: np.ndarray, n: int) -> np.ndarray:
+def unpack_unknowns(u: np.ndarray, n: int) -> np.ndarray:
+    """Voltage phasors e (..., n) of Newton unknowns u (the inverse of `droop_unknowns`)."""
     theta = np.concatenate([np.zeros(u.shape[:-1] + (1,)), u[..., : n - 1]], axis=-1)
     return u[..., n - 1 : 2 * n - 1] * np.exp(1j * theta)
 
@@ -162,18 +170,18 @@ def _dispatch(system: DroopSystem) -> OperatingPoint:
     pd, qd = system.p_set_w, system.q_set_var
 
     def residual(u: np.ndarray) -> np.ndarray:
-        s = injections(_unpack(u, n), y, meas)
+        s = injections(unpack_unknowns(u, n), y, meas)
         return np.concatenate([s.real - pd, s.imag - qd])
 
     def jacobian(u: np.ndarray) -> np.ndarray:
-        dth, dmag = polar_jacobian(_unpack(u, n), y, meas)
+        dth, dmag = polar_jacobian(unpack_unknowns(u, n), y, meas)
         return np.block([[dth.real[:, 1:], dmag.real], [dth.imag[:, 1:], dmag.imag]])
 
     u0 = np.concatenate([np.zeros(n - 1), np.full(n, system.network.voltage_v)])
     sol = least_squares(
         residual, u0, jac=jacobian, method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15
     )
-    e = _unpack(sol.x, n)
+    e = unpack_unknowns(sol.x, n)
     s = injections(e, y, meas)
     r = np.concatenate([pd - s.real, qd - s.imag])
     scale = float(np.max(np.abs(pd + 1j * qd)))
@@ -250,12 +258,53 @@ def solve_droop_batch(
     """
     kp = np.asarray(kp, float)
     kv_ll = np.asarray(kv, float) / system.basis_scale
+    u, f, ok, iterations = solve_droop_newton(
+        system, kp, kv_ll, system.network.y_reduced, system.network.measure, max_iter=max_iter
+    )
+    n = kp.shape[1]
+    e, w = unpack_unknowns(u, n), u[:, 2 * n - 1]
+    return DroopBatch(
+        e=frozen(e),
+        omega=frozen(w),
+        converged=frozen(ok),
+        residual=frozen(f),
+        iterations=iterations,
+    )
+
+
+def solve_droop_newton(
+    system: DroopSystem,
+    kp: np.ndarray,
+    kv_ll: np.ndarray,
+    y: np.ndarray,
+    measure: np.ndarray | None,
+    u0: np.ndarray | None = None,
+    max_iter: int = 50,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The droop power flow of `system`'s set-points on the network maps `y`, `measure`.
+
+    Parameters
+    ----------
+    kp, kv_ll : ndarray, shape (batch, n)
+        Frequency droop gains (rad/s per W) and voltage droop gains against the LL rms
+        magnitude (V per var).
+    y, measure : ndarray of complex
+        Kron-reduced admittance (S) and measurement map (`Network.measure`, or None), (n, n)
+        for every design or (batch, n, n) one per design.
+    u0 : ndarray, shape (batch, 2n), optional
+        Warm start (default: flat voltages at E0, ω* balancing the flat-start load).
+
+    Returns
+    -------
+    u, f, ok, iterations
+        Newton unknowns (`droop_unknowns`), mismatch [W; var], converged (voltages within
+        `VOLTAGE_BAND` included) and the iterations taken.
+    """
     batch, n = kp.shape
-    y = system.network.y_reduced
     e0 = np.broadcast_to(system.e0_basis_v / system.basis_scale, (batch, n))
     w0 = system.omega0
-    p0 = system.p_set_w
-    s_base = system.network.voltage_v**2 * float(np.max(np.abs(y)))
+    v_nom = system.network.voltage_v
+    s_base = v_nom**2 * np.max(np.abs(y), axis=(-2, -1))[..., None]
     # per-equation tolerance (W, var): 1e-10 of the power scale, but never below what one ulp
     # of ω or |e| means after division by a (tiny) gain
     eps = np.finfo(float).eps
@@ -266,33 +315,24 @@ def solve_droop_batch(
         ],
         axis=1,
     )
-
-    def mismatch(u: np.ndarray) -> np.ndarray:
-        return droop_mismatch(system, u, kp, kv_ll)
-
-    # initial guess: flat voltages at E0, frequency balancing the flat-start load
-    e_flat = e0.astype(complex)
-    p_flat = injections(e_flat, y, system.network.measure).real.sum(axis=1)
-    inv_kp = 1.0 / kp
-    w_init = ((w0 * inv_kp).sum(axis=1) - (p_flat - p0.sum())) / inv_kp.sum(axis=1)
-    u = np.concatenate([np.zeros((batch, n - 1)), e0, w_init[:, None]], axis=1)
+    if u0 is None:
+        # flat voltages at E0, frequency balancing the flat-start load
+        p_flat = injections(e0.astype(complex), y, measure).real.sum(axis=1)
+        inv_kp = 1.0 / kp
+        w_init = ((w0 * inv_kp).sum(axis=1) - (p_flat - system.p_set_w.sum())) / inv_kp.sum(axis=1)
+        u = np.concatenate([np.zeros((batch, n - 1)), e0, w_init[:, None]], axis=1)
+    else:
+        u = np.array(u0, float)
     u, f, norm, iterations = damped_newton(
         u,
         tol,
-        mismatch,
-        lambda uu, ff: _batched_solve(droop_jacobian(system, uu, kp, kv_ll), -ff),
+        lambda uu: droop_mismatch(system, uu, kp, kv_ll, y, measure),
+        lambda uu, ff: _batched_solve(droop_jacobian(system, uu, kp, kv_ll, y, measure), -ff),
         max_iter,
     )
-    e, w = _unpack(u, n), u[:, 2 * n - 1]
-    pu = np.abs(e) / system.network.voltage_v
+    pu = np.abs(unpack_unknowns(u, n)) / v_nom
     ok = (norm <= 1.0) & np.all((pu > VOLTAGE_BAND[0]) & (pu < VOLTAGE_BAND[1]), axis=1)
-    return DroopBatch(
-        e=frozen(e),
-        omega=frozen(w),
-        converged=frozen(ok),
-        residual=frozen(f),
-        iterations=iterations,
-    )
+    return u, f, ok, iterations
 
 
 def damped_newton(
@@ -365,16 +405,24 @@ def droop_unknowns(e: np.ndarray, omega: np.ndarray) -> np.ndarray:
 
 
 def droop_mismatch(
-    system: DroopSystem, u: np.ndarray, kp: np.ndarray, kv_ll: np.ndarray
+    system: DroopSystem,
+    u: np.ndarray,
+    kp: np.ndarray,
+    kv_ll: np.ndarray,
+    y: np.ndarray | None = None,
+    measure: np.ndarray | None = None,
 ) -> np.ndarray:
     """Droop power-flow mismatch F(u), shape (batch, 2n): [W; var].
 
     F_P = (ω0 − ω*)/kp − (P − P0),  F_Q = (E0 − |e|)/kv' − (Q − Q0), E0 and kv' against the
-    line-to-line rms magnitude.
+    line-to-line rms magnitude. On `system`'s network, or with `y` given on the maps `y`,
+    `measure` (as `injections`; e.g. one network per design).
     """
     n = system.n
-    e, w = _unpack(u, n), u[:, 2 * n - 1]
-    s = injections(e, system.network.y_reduced, system.network.measure)
+    if y is None:
+        y, measure = system.network.y_reduced, system.network.measure
+    e, w = unpack_unknowns(u, n), u[:, 2 * n - 1]
+    s = injections(e, y, measure)
     e0 = system.e0_basis_v / system.basis_scale
     fp = (system.omega0 - w[:, None]) / kp - (s.real - system.p_set_w)
     fq = (e0 - np.abs(e)) / kv_ll - (s.imag - system.q_set_var)
@@ -382,12 +430,19 @@ def droop_mismatch(
 
 
 def droop_jacobian(
-    system: DroopSystem, u: np.ndarray, kp: np.ndarray, kv_ll: np.ndarray
+    system: DroopSystem,
+    u: np.ndarray,
+    kp: np.ndarray,
+    kv_ll: np.ndarray,
+    y: np.ndarray | None = None,
+    measure: np.ndarray | None = None,
 ) -> np.ndarray:
-    """∂F/∂u of `droop_mismatch`, shape (batch, 2n, 2n)."""
+    """∂F/∂u of `droop_mismatch` (same network arguments), shape (batch, 2n, 2n)."""
     n = system.n
     batch = u.shape[0]
-    dth, dmag = polar_jacobian(_unpack(u, n), system.network.y_reduced, system.network.measure)
+    if y is None:
+        y, measure = system.network.y_reduced, system.network.measure
+    dth, dmag = polar_jacobian(unpack_unknowns(u, n), y, measure)
     jac = np.zeros((batch, 2 * n, 2 * n))
     jac[:, :n, : n - 1] = -dth.real[:, :, 1:]
     jac[:, :n, n - 1 : 2 * n - 1] = -dmag.real
