@@ -240,6 +240,15 @@ def realify(m: np.ndarray) -> np.ndarray:
     return out
 
 
+def network_phasors(x: np.ndarray, n: int, m: int | None = None) -> np.ndarray:
+    """z = (e, i_RL, v_node), complex, of the first `m` entries of a state x (default all): the
+    inverter voltages at [e_d, e_q] of each [Δω, e_d, e_q] block, then the (re, im) pairs."""
+    m = x.shape[-1] if m is None else m
+    return np.concatenate(
+        [x[1 : 3 * n : 3] + 1j * x[2 : 3 * n : 3], x[3 * n : m : 2] + 1j * x[3 * n + 1 : m : 2]]
+    )
+
+
 def state_to_z(n: int, m: int) -> np.ndarray:
     """Real map (2·(n + n_rl + k) × m) from the state x to z = (e, i_RL, v_node), interleaved
     (re, im): the inverter voltages sit at [e_d, e_q] of each [Δω, e_d, e_q] block."""
@@ -318,9 +327,7 @@ class DynamicModel:
         """The nonlinear model dx/dt whose Jacobian at `x0` is A (numpy, complex arithmetic)."""
         n = self.system.n
         g, op = self.system.gains, self.op
-        z = np.concatenate(
-            [x[1 : 3 * n : 3] + 1j * x[2 : 3 * n : 3], x[3 * n :: 2] + 1j * x[3 * n + 1 :: 2]]
-        )
+        z = network_phasors(x, n)
         e, dw = z[:n], x[0 : 3 * n : 3]
         s = (self.linear.m @ z) * np.conj(self.linear.h @ z)
         mag = np.abs(e)

@@ -83,6 +83,7 @@ from droopdesign.model.dynamic import (
     DynamicNetwork,
     LinearNetwork,
     build_dynamic_model,
+    network_phasors,
     realify,
     state_to_z,
 )
@@ -141,10 +142,7 @@ class EpllLoopGains:
 def current_peaks(model: DynamicModel) -> np.ndarray:
     """Phase-current peaks √2·|i_inv|/√3 (A, shape (n,)) at the equilibrium of a
     ``dynamic_network`` model: the normalization of its current E-PLLs."""
-    n, x0 = model.system.n, np.asarray(model.x0)
-    z0 = np.concatenate(
-        [x0[1 : 3 * n : 3] + 1j * x0[2 : 3 * n : 3], x0[3 * n :: 2] + 1j * x0[3 * n + 1 :: 2]]
-    )
+    z0 = network_phasors(np.asarray(model.x0), model.system.n)
     return SQRT2 * np.abs(model.linear.h @ z0) / SQRT3
 
 
@@ -349,12 +347,7 @@ class EpllModel:
         x = np.asarray(x, float)
         n, nb = self.system.n, self.n_base
         g, op, lp, qd = self.system.gains, self.op, self.loop, self.quadrature
-        z = np.concatenate(
-            [
-                x[1 : 3 * n : 3] + 1j * x[2 : 3 * n : 3],
-                x[3 * n : nb : 2] + 1j * x[3 * n + 1 : nb : 2],
-            ]
-        )
+        z = network_phasors(x, n, nb)
         e, dw = z[:n], x[0 : 3 * n : 3]
         cur = self.linear.h @ z
         s_m = self.measured_power(x)
@@ -469,9 +462,7 @@ def build_epll_model(
     k = qd.n_components
     m = m0 + 6 * n * k
     x0b = np.asarray(base.x0)
-    z0 = np.concatenate(
-        [x0b[1 : 3 * n : 3] + 1j * x0b[2 : 3 * n : 3], x0b[3 * n :: 2] + 1j * x0b[3 * n + 1 :: 2]]
-    )
+    z0 = network_phasors(x0b, n)
     e = z0[:n]
     cur = lin.h @ z0
     xv, xi = lin.m @ z0 / SQRT3, cur / SQRT3

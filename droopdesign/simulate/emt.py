@@ -602,9 +602,7 @@ class EmtSimulator:
         segs = segments(config, system, op, scenario)
         nets = []
         for k, seg in enumerate(segs):
-            tripped = {
-                ev.target for ev in scenario.events if ev.kind == "trip" and ev.t_s <= seg.t0
-            }
+            tripped = set(seg.tripped)
             same = k > 0 and seg.network is segs[k - 1].network
             nets.append(
                 nets[-1]

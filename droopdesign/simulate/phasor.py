@@ -37,13 +37,20 @@ DIVERGENCE_PU = 3.0
 
 @dataclass(frozen=True)
 class Segment:
-    """An interval with constant set-points and network."""
+    """An interval with constant set-points and network.
+
+    `load_scale` (bus, factor) and `tripped` (line names) are the network events in force,
+    `network_event` the index in ``scenario.events`` of the last of them (−1: none).
+    """
 
     t0: float
     t1: float
     p0_w: np.ndarray
     q0_var: np.ndarray
     network: Network
+    load_scale: tuple[tuple[str, float], ...] = ()
+    tripped: tuple[str, ...] = ()
+    network_event: int = -1
 
 
 def segments(
@@ -53,7 +60,8 @@ def segments(
     p0, q0 = np.array(op.p0_w), np.array(op.q0_var)
     names = system.network.inverter_names
     scale: dict[str, float] = {}
-    tripped: set[str] = set()
+    tripped: list[str] = []
+    net_event = -1
     out = []
     t = 0.0
     net = system.network
@@ -72,10 +80,11 @@ def segments(
                 arr[i] += ev.value * abs(base) if ev.kind.endswith("_rel") else ev.value
             elif ev.kind == "load_scale":
                 scale[ev.target] = ev.value
-                changed = True
+                changed, net_event = True, last
             else:
-                tripped.add(ev.target)
-                changed = True
+                if ev.target not in tripped:
+                    tripped.append(ev.target)
+                changed, net_event = True, last
         if changed:
             try:
                 net = build_network(config, load_scale=scale, tripped=tripped)
@@ -84,7 +93,18 @@ def segments(
                     f"simulation.events[{last}]",
                     f"after this event the network cannot be reduced: {exc.rule}",
                 ) from None
-        out.append(Segment(t, t_next, p0.copy(), q0.copy(), net))
+        out.append(
+            Segment(
+                t,
+                t_next,
+                p0.copy(),
+                q0.copy(),
+                net,
+                tuple(scale.items()),
+                tuple(tripped),
+                net_event,
+            )
+        )
         t = t_next
     return out
 

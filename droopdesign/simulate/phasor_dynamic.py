@@ -59,6 +59,7 @@ from droopdesign.model.dynamic import (
     build_dynamic_model,
     dynamic_network,
     linear_network,
+    network_phasors,
     realify,
     state_to_z,
 )
@@ -71,9 +72,6 @@ from droopdesign.simulate.phasor import (
     segments,
 )
 
-SETPOINT_EVENTS = ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var")
-#: Events that change the network operator (handled by `segment_network` and `event_jump`).
-NETWORK_EVENTS = ("load_scale", "trip")
 #: Spectral radius of A (1/s) above which the scipy path uses an implicit method.
 STIFF_RAD_S = 2e4
 #: Longest piece of a segment integrated before the divergence check (s).
@@ -308,9 +306,7 @@ def event_jump(before: SegmentNetwork, after: SegmentNetwork, x: np.ndarray, n: 
     lin = after.linear
     n_rl, k = lin.n_rl, lin.n_node
     nb = 3 * n + 2 * (n_rl + k)
-    z = np.concatenate(
-        [x[1 : 3 * n : 3] + 1j * x[2 : 3 * n : 3], x[3 * n : nb : 2] + 1j * x[3 * n + 1 : nb : 2]]
-    )
+    z = network_phasors(x, n, nb)
     cur = slice(n, n + n_rl)
     buses = after.kcl_bus
     # the current of each re-initialized bus's node capacitor just before (kept continuous)
@@ -338,31 +334,24 @@ def network_schedule(
     config: Config,
     dm: DynamicModel,
     segs: list[Segment],
-    scenario: SimulationSpec,
     node_capacitance_f: float | None = None,
 ) -> tuple[SegmentNetwork, list[SegmentNetwork]]:
-    """The initial network and that of every segment (one object per distinct network)."""
+    """The initial network and that of every segment (one object per distinct network), from
+    the network events each segment carries (`Segment.load_scale`, `Segment.tripped`)."""
     initial = segment_network(config, dm, node_capacitance_f=node_capacitance_f)
     out: list[SegmentNetwork] = []
     for k, seg in enumerate(segs):
         if k > 0 and seg.network is segs[k - 1].network:
             out.append(out[-1])
-            continue
-        tripped: list[str] = []
-        scale: dict[str, float] = {}
-        last = -1
-        for j, ev in enumerate(scenario.events):  # applied in order, as `segments` does
-            if ev.t_s <= seg.t0 and ev.kind in NETWORK_EVENTS:
-                last = j
-                if ev.kind == "trip":
-                    tripped.append(ev.target)
-                else:
-                    scale[ev.target] = ev.value
-        if last < 0:
+        elif seg.network_event < 0:
             out.append(initial)
         else:
-            key = f"simulation.events[{last}]"
-            out.append(segment_network(config, dm, scale, tripped, node_capacitance_f, key))
+            key = f"simulation.events[{seg.network_event}]"
+            out.append(
+                segment_network(
+                    config, dm, dict(seg.load_scale), seg.tripped, node_capacitance_f, key
+                )
+            )
     return initial, out
 
 
@@ -572,7 +561,7 @@ def run_dynamic_phasor(
     c_node = config.model.node_capacitance_f
     dm = build_dynamic_model(config, system, node_capacitance_f=c_node)
     segs = segments(config, system, dm.op, scenario)
-    initial, nets = network_schedule(config, dm, segs, scenario, c_node)
+    initial, nets = network_schedule(config, dm, segs, c_node)
     x0 = dm.x0 if initial_state is None else initial_state
     run = integrate_segments(
         dm, segs, initial, nets, scenario, solver, np.asarray(x0, float), casadi_dynamic_rhs

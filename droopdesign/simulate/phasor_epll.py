@@ -124,7 +124,7 @@ def run_epll_phasor(
         harmonics=config.model.epll_harmonics,
     )
     segs = segments(config, system, em.op, scenario)
-    initial, nets = network_schedule(config, em.base, segs, scenario, c_node)
+    initial, nets = network_schedule(config, em.base, segs, c_node)
     x0 = np.asarray(em.x0 if initial_state is None else initial_state, float)
     if x0.shape != em.x0.shape:
         raise ValueError(f"initial_state must have shape {em.x0.shape}, got {x0.shape}")

@@ -32,7 +32,7 @@ from droopdesign.model.dynamic_epll import (
     operating_point_current_peaks,
 )
 from droopdesign.simulate import SimulationResult
-from droopdesign.simulate.phasor import segments
+from droopdesign.simulate.phasor import Segment, segments
 from droopdesign.simulate.phasor_dynamic import event_config
 from droopdesign.validate.pencil import matrix_pencil
 
@@ -138,17 +138,12 @@ def predicted_equilibrium(
     return new, operating_point(new)
 
 
-def final_config(config: Config, scenario: SimulationSpec) -> Config:
-    """`config` with the network after every event of `scenario` (loads scaled, lines tripped;
-    a later load scale of the same bus replaces an earlier one, as in the simulation)."""
-    scale: dict[str, float] = {}
-    tripped: list[str] = []
-    for ev in sorted(scenario.events, key=lambda e: e.t_s):
-        if ev.kind == "trip":
-            tripped.append(ev.target)
-        elif ev.kind == "load_scale":
-            scale[ev.target] = ev.value
-    return event_config(config, scale, tripped) if scale or tripped else config
+def final_config(config: Config, last: Segment) -> Config:
+    """`config` with the network of the run's last segment `last` (its loads scaled and lines
+    tripped, as the simulation applied them)."""
+    if not (last.load_scale or last.tripped):
+        return config
+    return event_config(config, dict(last.load_scale), last.tripped)
 
 
 def inverter_islands(config: Config, scenario: SimulationSpec) -> list[list[str]]:
@@ -210,7 +205,7 @@ def validate_run(
         )
     # the model the run is judged against: the scenario's fidelity level where it applies, on
     # the network after every event
-    post = final_config(config, scenario)
+    post = final_config(config, segments(config, system, op, scenario)[-1])
     epll_run = (
         scenario.backend == "emt" and scenario.measurement == "epll"
     ) or "(dynamic_network_epll)" in result.backend
