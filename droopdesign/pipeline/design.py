@@ -15,9 +15,9 @@ A design is reported as a success only when all of these hold:
    ``quasi_static`` design; EMT with the E-PLLs, judged against the E-PLL level's A, always for
    a ``dynamic_network_epll`` design).
 
-The phasor validation integrates the design's level (`PHASOR_LEVELS`: all three); an E-PLL-level
-design's phasor run integrates that level with the E-PLLs of ``emt_epll``, which validates it
-in three phases as well.
+The phasor validation integrates the design's level (the phasor backend has all three); an
+E-PLL-level design's phasor run integrates that level with the E-PLLs of ``emt_epll``, which
+validates it in three phases as well.
 
 Otherwise the status says what failed: ``infeasible`` (the method found no design meeting the
 constraints; the best margin found is reported), ``check_failed``, ``unstable_dynamic`` or
@@ -48,10 +48,6 @@ from droopdesign.pipeline.simulate import SimulationRun, run_simulation
 
 #: An ``emt_epll`` validation runs at least this long after the last event (s).
 EPLL_SETTLE_S = 1.5
-#: The levels the phasor backend integrates (`droopdesign.simulate.phasor`); a design at
-#: another level runs its phasor validation at `PHASOR_FALLBACK`.
-PHASOR_LEVELS = ("quasi_static", "dynamic_network", "dynamic_network_epll")
-PHASOR_FALLBACK = "dynamic_network"
 #: Relative tolerance of the recomputed checks.
 CHECK_RTOL = 1e-6
 STATUSES = ("success", "infeasible", "check_failed", "unstable_dynamic", "validation_failed")
@@ -257,8 +253,7 @@ def sharing_figures(config: Config, load_step_rel: float) -> dict[str, Any]:
 def validation_scenarios(config: Config, spec: DesignSpec) -> list[tuple[str, Config]]:
     """(label, config) per validation run: the config's ``[simulation]`` events (or a +10 %
     P step of the first inverter at 0.2 s); ``phasor`` at the design's level (at
-    `PHASOR_FALLBACK` for a level the phasor backend does not integrate, `PHASOR_LEVELS`),
-    ``emt`` with the low-pass measurement A assumes, ``emt_epll`` with the E-PLLs of the
+    ``dynamic_network_epll`` with that level's E-PLLs, as long as ``emt_epll``), ``emt`` with the low-pass measurement A assumes, ``emt_epll`` with the E-PLLs of the
     ``dynamic_network_epll`` level (`droopdesign.model.dynamic_epll.epll_spec`: ``[model]
     epll``, else ``[simulation] epll``), run at least 1.5 s past the last event (E-PLL systems
     settle slowly) and judged against that level's A."""
@@ -269,23 +264,25 @@ def validation_scenarios(config: Config, spec: DesignSpec) -> list[tuple[str, Co
 
         ev = EventSpec(t_s=0.2, kind="p_step_rel", target=config.inverters[0].name, value=0.1)
         base = SimulationSpec(t_end_s=0.8, dt_s=2e-4, events=(ev,))
+    # runs measured by the level's E-PLLs settle slowly
+    t_last = max((ev.t_s for ev in base.events), default=0.0)
+    with_epll = replace(
+        base, t_end_s=max(base.t_end_s, t_last + EPLL_SETTLE_S), epll=epll_spec(config)
+    )
     out = []
     for backend in spec.validate:
         if backend == "phasor":
-            level = spec.fidelity if spec.fidelity in PHASOR_LEVELS else PHASOR_FALLBACK
-            sc = replace(base, backend="phasor", measurement="lowpass", fidelity=level)
-            if level == "dynamic_network_epll":  # the level's E-PLLs, settling as slowly
-                t_last = max((ev.t_s for ev in base.events), default=0.0)
-                t_end = max(base.t_end_s, t_last + EPLL_SETTLE_S)
-                sc = replace(sc, t_end_s=t_end, epll=epll_spec(config))
+            epll_level = spec.fidelity == "dynamic_network_epll"  # measured by its E-PLLs
+            sc = replace(
+                with_epll if epll_level else base,
+                backend="phasor",
+                measurement="epll" if epll_level else "lowpass",
+                fidelity=spec.fidelity,
+            )
         elif backend == "emt":
             sc = replace(base, backend="emt", measurement="lowpass")
         else:
-            t_last = max((ev.t_s for ev in base.events), default=0.0)
-            t_end = max(base.t_end_s, t_last + EPLL_SETTLE_S)
-            sc = replace(
-                base, backend="emt", measurement="epll", t_end_s=t_end, epll=epll_spec(config)
-            )
+            sc = replace(with_epll, backend="emt", measurement="epll")
         out.append((backend, replace(config, simulation=sc)))
     return out
 
