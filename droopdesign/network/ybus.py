@@ -71,10 +71,6 @@ class Network:
     def n_inverters(self) -> int:
         return len(self.inverter_names)
 
-    def measured_voltages(self, v_inv: np.ndarray) -> np.ndarray:
-        """Voltages (V, LL rms) at the measurement points from `v_inv`, shape (..., n)."""
-        return v_inv if self.measure is None else v_inv @ self.measure.T
-
     def bus_voltages(self, v_inv: np.ndarray) -> np.ndarray:
         """All bus voltages (V, LL rms phasors) from the inverter-bus voltages `v_inv`."""
         v = np.zeros(len(self.bus_names), dtype=complex)
