@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from droopdesign import names
 from droopdesign._arrays import frozen
 from droopdesign.analysis.modes import Modes
 from droopdesign.model import DroopSystem, OperatingPoint, combine_parts, state_matrix_parts
@@ -24,7 +25,7 @@ from droopdesign.model.dynamic import DynamicModel
 from droopdesign.model.dynamic_batch import DynamicOperators, interleave
 from droopdesign.model.operating_point import droop_jacobian, droop_unknowns
 
-GAIN_NAMES = ("kp", "kv", "wf")
+GAIN_NAMES = names.GAIN_NAMES
 
 
 def _modal_diag(left: np.ndarray, x: np.ndarray, right: np.ndarray) -> np.ndarray:

@@ -25,24 +25,27 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from droopdesign import names
 from droopdesign.config.reader import TableReader
 from droopdesign.errors import ConfigError
 
-DESIGN_OBJECTIVES = ("max_damping", "max_decay", "region", "place", "pareto")
-DESIGN_METHODS = ("ipopt", "scipy", "optuna", "lmi")
-OPTUNA_SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
-VALIDATION_BACKENDS = ("phasor", "emt", "emt_epll")
+DESIGN_OBJECTIVES = names.DESIGN_OBJECTIVES
+DESIGN_METHODS = names.DESIGN_METHODS
+OPTUNA_SAMPLERS = names.OPTUNA_SAMPLERS
+VALIDATION_BACKENDS = names.VALIDATION_BACKENDS
 #: The fidelity levels a design can run on.
-DESIGN_FIDELITIES = ("quasi_static", "dynamic_network", "dynamic_network_epll")
-#: The levels of the LMI method and certificate (`droopdesign.design.lmi.LEVELS`).
-LMI_FIDELITIES = ("quasi_static", "dynamic_network")
+DESIGN_FIDELITIES = names.LEVEL_NAMES
+#: The levels of the LMI method and certificate.
+LMI_FIDELITIES = names.levels_where(lmi=True)
 #: The validation each level forces (the simulation that sees what the level models beyond
 #: the phasor run: EMT for the quasi-static network, EMT with the E-PLLs for the E-PLL level).
-FORCED_VALIDATION = {"quasi_static": "emt", "dynamic_network_epll": "emt_epll"}
+FORCED_VALIDATION = {
+    n: i.forced_validation for n, i in names.LEVELS.items() if i.forced_validation is not None
+}
 #: Figures a Pareto front can trade (each maximized or minimized as named in `PARETO_SENSE`).
 PARETO_OBJECTIVES = ("min_damping", "decay_rate", "kp", "kv", "wf")
 PARETO_SENSE = {"min_damping": 1, "decay_rate": 1, "kp": 1, "kv": 1, "wf": -1}
-GAIN_UNITS = {"kp": "rad/s per W", "kv": "V per var", "wf": "rad/s"}
+GAIN_UNITS = names.GAIN_UNITS
 
 
 @dataclass(frozen=True)

@@ -38,10 +38,11 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from droopdesign import names
 from droopdesign.config.reader import TableReader
 
 SWEEP_METHODS = ("grid", "random", "lhs")
-GAIN_PARAMS = ("kp", "kv", "wf")
+GAIN_PARAMS = names.GAIN_NAMES
 #: Axes that move the operating point (the network or the dispatch), in contrast to the gains.
 OPERATING_POINT_PARAMS = ("load_scale", "impedance_scale", "p_w", "q_var")
 AXIS_PARAMS = GAIN_PARAMS + OPERATING_POINT_PARAMS
@@ -51,12 +52,11 @@ SWEEP_MARGINS = ("all", "counted")
 #: Default ``sweep.count_min_share`` (`droopdesign.analysis.modes.DROOP_SHARE`, the default of
 #: ``design.count_min_share``; not imported from there to keep the config layer standalone).
 DEFAULT_COUNT_MIN_SHARE = 0.1
-SWEEP_FIDELITIES = ("quasi_static", "dynamic_network", "dynamic_network_epll")
-#: The levels with network dynamics, whose batched evaluation needs ``dispatch`` mode.
-DISPATCH_ONLY_FIDELITIES = ("dynamic_network_epll",)
-#: Simulators a sweep's per-point run may use (`droopdesign.config.types.SIMULATION_BACKENDS`;
-#: not imported from there, which imports this module).
-SWEEP_SIMULATION_BACKENDS = ("phasor", "emt")
+SWEEP_FIDELITIES = names.LEVEL_NAMES
+#: The levels whose batched evaluation needs ``dispatch`` mode.
+DISPATCH_ONLY_FIDELITIES = names.levels_where(droop_batch=False)
+#: Simulators a sweep's per-point run may use.
+SWEEP_SIMULATION_BACKENDS = names.SIMULATION_BACKENDS
 #: The largest sweep accepted (points).
 MAX_POINTS = 10**9
 #: The largest Latin hypercube (its strata are drawn jointly, in memory).

@@ -6,6 +6,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
+from droopdesign import names
 from droopdesign.config.design import DesignSpec
 from droopdesign.config.sweep import SweepSpec
 
@@ -17,7 +18,7 @@ VOLTAGE_BASIS_SCALE: dict[str, float] = {
 }
 
 OPERATING_POINT_MODES = ("dispatch", "droop")
-FIDELITY_LEVELS = ("quasi_static", "dynamic_network", "dynamic_network_epll")
+FIDELITY_LEVELS = names.LEVEL_NAMES
 
 
 @dataclass(frozen=True)
@@ -176,9 +177,9 @@ class OperatingPointSpec:
     max_residual_rel: float = 0.05
 
 
-SIMULATION_BACKENDS = ("phasor", "emt")
-SIMULATION_SOLVERS = ("cvodes", "scipy")
-MEASUREMENTS = ("lowpass", "epll")
+SIMULATION_BACKENDS = names.SIMULATION_BACKENDS
+SIMULATION_SOLVERS = names.SIMULATION_SOLVERS
+MEASUREMENTS = names.MEASUREMENTS
 EVENT_KINDS = ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var", "load_scale", "trip")
 
 

@@ -1,0 +1,144 @@
+"""The one place for the names the tool is driven by: fidelity levels, simulation backends,
+solvers and measurements, design methods and objectives, and the gains.
+
+Everything here is plain data, importable by every layer (the config layer validates against
+it; the model's level registry, `droopdesign.model.levels`, implements each `LevelInfo`). A
+level's facts (what it models, which methods and modes it supports) are declared once, in
+`LEVELS`; code asks them (``level_info(name).lmi``) instead of comparing level names.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import MappingProxyType
+
+#: The droop gains, in the order of every (…, 3) gain array: kp (rad/s per W), kv (V per var),
+#: wf (rad/s).
+GAIN_NAMES = ("kp", "kv", "wf")
+GAIN_UNITS = MappingProxyType({"kp": "rad/s per W", "kv": "V per var", "wf": "rad/s"})
+
+#: Power measurement models: the first-order low-pass of corner wf (the paper's A) and the
+#: enhanced PLLs of the paper's simulation (eqs. 25–28) followed by that low-pass.
+LOWPASS = "lowpass"
+EPLL = "epll"
+MEASUREMENTS = (LOWPASS, EPLL)
+
+#: Level names (the ``[model] fidelity`` values).
+QUASI_STATIC = "quasi_static"
+DYNAMIC_NETWORK = "dynamic_network"
+DYNAMIC_NETWORK_EPLL = "dynamic_network_epll"
+
+
+@dataclass(frozen=True)
+class LevelInfo:
+    """What one fidelity level models and supports (its implementation:
+    `droopdesign.model.levels`).
+
+    Attributes
+    ----------
+    name : str
+        The ``[model] fidelity`` value.
+    title : str
+        How a sentence names it ("the dynamic network").
+    network_dynamics : bool
+        Branch currents (and node voltages) are states; the quasi-static level's network is
+        algebraic.
+    measurement : str
+        The power measurement it models (`MEASUREMENTS`); a phasor simulation at this level
+        measures with it.
+    forced_validation : str or None
+        The validation a design at this level always runs (what the level does not model is
+        seen there): EMT for the quasi-static network, EMT with the E-PLLs for the E-PLL level.
+    lmi : bool
+        The LMI method and certificate run on it.
+    droop_batch : bool
+        Its batched evaluator (sweeps) handles ``droop`` operating-point mode.
+    droop_sensitivities : bool
+        ∂λ/∂gains are available in ``droop`` mode (with the motion of the equilibrium).
+    """
+
+    name: str
+    title: str
+    network_dynamics: bool
+    measurement: str = LOWPASS
+    forced_validation: str | None = None
+    lmi: bool = True
+    droop_batch: bool = True
+    droop_sensitivities: bool = True
+
+
+#: Every level, from the lowest fidelity up (the order analyses and reports list them in).
+LEVELS = MappingProxyType(
+    {
+        QUASI_STATIC: LevelInfo(
+            QUASI_STATIC,
+            "the quasi-static model",
+            network_dynamics=False,
+            forced_validation="emt",
+        ),
+        DYNAMIC_NETWORK: LevelInfo(DYNAMIC_NETWORK, "the dynamic network", network_dynamics=True),
+        DYNAMIC_NETWORK_EPLL: LevelInfo(
+            DYNAMIC_NETWORK_EPLL,
+            f"the {DYNAMIC_NETWORK_EPLL} level",
+            network_dynamics=True,
+            measurement=EPLL,
+            forced_validation="emt_epll",
+            lmi=False,
+            droop_batch=False,
+            droop_sensitivities=False,
+        ),
+    }
+)
+LEVEL_NAMES = tuple(LEVELS)
+#: The paper's level: always computed, the reference the trust verdict compares against.
+PAPER_LEVEL = QUASI_STATIC
+#: The level `analyze` compares the paper's with when ``[model] fidelity`` is the paper's.
+DEFAULT_DYNAMIC_LEVEL = DYNAMIC_NETWORK
+
+
+def level_info(name: str) -> LevelInfo:
+    """The `LevelInfo` of level `name`.
+
+    Raises
+    ------
+    KeyError
+        `name` is not a level (the config layer rejects such a name before it gets here).
+    """
+    try:
+        return LEVELS[name]
+    except KeyError:
+        raise KeyError(f"unknown fidelity level {name!r}; the levels are {LEVEL_NAMES}") from None
+
+
+def levels_where(**facts: object) -> tuple[str, ...]:
+    """The level names whose `LevelInfo` has every given fact, e.g. ``levels_where(lmi=True)``."""
+    return tuple(
+        name
+        for name, info in LEVELS.items()
+        if all(getattr(info, k) == v for k, v in facts.items())
+    )
+
+
+def judged_level(network_dynamics: bool, measurement: str) -> str:
+    """The level a simulation is judged on: the lowest level with this network treatment
+    (an EMT run has network dynamics) that models `measurement`, else the lowest with this
+    network treatment (the quasi-static level models only the low-pass)."""
+    same_net = levels_where(network_dynamics=network_dynamics)
+    exact = [n for n in same_net if LEVELS[n].measurement == measurement]
+    return (exact or list(same_net))[0]
+
+
+#: Simulation backends, solvers and the design validations.
+PHASOR = "phasor"
+EMT = "emt"
+SIMULATION_BACKENDS = (PHASOR, EMT)
+CVODES = "cvodes"
+SCIPY = "scipy"
+SIMULATION_SOLVERS = (CVODES, SCIPY)
+#: A design validation: a backend, EMT measuring with the E-PLLs being its own.
+VALIDATION_BACKENDS = (PHASOR, EMT, "emt_epll")
+
+#: Design methods, objectives and samplers.
+DESIGN_METHODS = ("ipopt", "scipy", "optuna", "lmi")
+DESIGN_OBJECTIVES = ("max_damping", "max_decay", "region", "place", "pareto")
+OPTUNA_SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
