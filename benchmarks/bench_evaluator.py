@@ -214,7 +214,10 @@ def bench_analyze(sizes: list[int], dynamic_sizes: list[int]) -> None:
             cfg = parse_config(synthetic_config(n))
             t_both = best_of(lambda: run_analysis(cfg), 1)  # noqa: B023
             an = run_analysis(cfg)
-            both, m = f"{t_both:>10.3f} s", f"{len(an.dynamic.model.state_names):>11}"
+            both, m = (
+                f"{t_both:>10.3f} s",
+                f"{len(an.level('dynamic_network').model.state_names):>11}",
+            )
         print(f"{n:>10} {3 * n:>7} {t_qs:>16.3f} s {both:>12} {m}")
 
 

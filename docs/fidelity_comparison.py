@@ -64,8 +64,9 @@ def _analysis(case: str, droop: tuple[tuple[str, float], ...] = ()):
 
 
 def _modes(an, level: str):
-    return {"quasi_static": an.modes, "dynamic_network": an.dynamic.modes}.get(
-        level, an.epll.modes if an.epll is not None else None
+    return {"quasi_static": an.modes, "dynamic_network": an.level("dynamic_network").modes}.get(
+        level,
+        an.level("dynamic_network_epll").modes if "dynamic_network_epll" in an.levels else None,
     )
 
 
@@ -261,7 +262,9 @@ def tables() -> str:
         an = _analysis(case)
         out.append(f"### Case {label}: least-damped droop/voltage modes at the paper's gains\n")
         out += _LEVEL_HEAD + _level_rows(case)
-        tr_dyn = trust_verdict(an.modes, an.dynamic.modes, an.config.model.trust_threshold)
+        tr_dyn = trust_verdict(
+            an.modes, an.level("dynamic_network").modes, an.config.model.trust_threshold
+        )
         out.append(f"\nTrust verdict against dynamic_network: {_verdict(tr_dyn)}.")
         out.append(f"Trust verdict against dynamic_network_epll: {_verdict(an.trust)}.\n")
         z, t1 = _emt_epll(case, ())
@@ -271,12 +274,12 @@ def tables() -> str:
         )
         out.append(
             "Oscillatory dynamic_network modes below 500 rad/s: "
-            + _oscillatory(an.dynamic.modes)
+            + _oscillatory(an.level("dynamic_network").modes)
             + ".\n"
         )
         out.append(
             "Oscillatory dynamic_network_epll modes below 300 rad/s: "
-            + _oscillatory(an.epll.modes, 300.0)
+            + _oscillatory(an.level("dynamic_network_epll").modes, 300.0)
             + ".\n"
         )
     out.append("### Case I: decay rate of the least-damped droop/voltage mode (1/s)\n")
@@ -333,7 +336,9 @@ def tables() -> str:
     out.append("### Case I with coupling impedances (configs/paper_case1_coupling.toml)\n")
     out += _LEVEL_HEAD + _level_rows("paper_case1_coupling")
     an = _analysis("paper_case1_coupling")
-    tr_dyn = trust_verdict(an.modes, an.dynamic.modes, an.config.model.trust_threshold)
+    tr_dyn = trust_verdict(
+        an.modes, an.level("dynamic_network").modes, an.config.model.trust_threshold
+    )
     z, t1 = _emt_epll("paper_case1_coupling", ())
     out.append(f"\nTrust verdict against dynamic_network: {_verdict(tr_dyn)}.")
     out.append(f"Trust verdict against dynamic_network_epll: {_verdict(an.trust)}.\n")

@@ -123,11 +123,11 @@ def test_problem_eigenvalues_equal_analyze_at_the_returned_gains():
     ev = problem.evaluate(z)
     g = np.asarray(ev.gains)[:, 0]
     an = run_analysis(_config("paper_case1", "wf = [20.0, 300.0]\n").with_gains(*g))
-    ref = np.sort_complex(np.asarray(an.dynamic.modes.eigenvalues))
+    ref = np.sort_complex(np.asarray(an.level("dynamic_network").modes.eigenvalues))
     got = np.sort_complex(np.asarray(ev.eigenvalues[0]))
     assert np.allclose(got, ref, rtol=1e-8, atol=1e-6)
     # counted modes have ≥ 10 % droop/voltage participation in analyze's own modal analysis
-    zeta, _ = an.dynamic.modes.margins()
+    zeta, _ = an.level("dynamic_network").modes.margins()
     assert zeta >= -float(ev.loss[0]) - 1e-9  # the guarded objective is a lower bound
 
 
@@ -141,14 +141,14 @@ def test_region_design_meets_its_region_when_recomputed(method):
     )
     run = run_design(cfg, simulate=False)
     assert run.result.violation <= 1e-6
-    modes = run.after.dynamic.modes
+    modes = run.after.level("dynamic_network").modes
     sel = modes.selected()
     lam = np.asarray(modes.eigenvalues)[sel]
     assert np.all(lam.real <= -20.0 + 1e-6)
     assert np.all(np.asarray(modes.damping)[sel] >= 0.22 - 1e-6)
     assert all(c.passed for c in run.checks)
     # least change: the config's own design (wf = 75.4 everywhere) is outside the region
-    assert run.before.dynamic.modes.margins()[0] < 0.22
+    assert run.before.level("dynamic_network").modes.margins()[0] < 0.22
 
 
 def test_place_design_reaches_its_targets_when_recomputed():
@@ -159,7 +159,7 @@ def test_place_design_reaches_its_targets_when_recomputed():
             [5e-4] * 3, [5e-4] * 3, wf_true
         )
     )
-    m = truth.dynamic.modes
+    m = truth.level("dynamic_network").modes
     sel = m.selected() & (np.asarray(m.eigenvalues).imag > 1.0)
     targets = np.asarray(m.eigenvalues)[sel][:2]
     tt = ", ".join(f"[{float(t.real)!r}, {float(t.imag)!r}]" for t in targets)
@@ -169,7 +169,7 @@ def test_place_design_reaches_its_targets_when_recomputed():
         'wf = [20.0, 300.0]\nper_inverter = ["wf"]\nstarts = 8\n',
     )
     run = run_design(cfg, simulate=False)
-    lam = np.asarray(run.after.dynamic.modes.eigenvalues)
+    lam = np.asarray(run.after.level("dynamic_network").modes.eigenvalues)
     for t in targets:
         assert np.min(np.abs(lam - t)) <= 1e-3 * abs(t)
     assert all(c.passed for c in run.checks)
@@ -211,7 +211,7 @@ def test_quasi_static_design_unstable_with_line_dynamics_is_flagged():
     # the quasi-static optimum sits beyond the dynamic-network stability limit (wf ≈ 205 rad/s)
     assert run.gains[2][0] > 250.0
     assert run.status == "unstable_dynamic"
-    assert run.after.dynamic.modes.decay_rate < 0
+    assert run.after.level("dynamic_network").modes.decay_rate < 0
     assert "emt" in run.spec.validate  # and it would be re-checked by EMT
 
 
@@ -437,7 +437,9 @@ def test_claim_is_checked_on_the_design_level_whatever_model_says():
         'wf = [20.0, 300.0]\nper_inverter = ["wf"]\n'
     )
     run = run_design(cfg, simulate=False)
-    assert run.after.dynamic is not None
+    assert "dynamic_network" in run.after.levels
     claim = next(c for c in run.checks if c.name.startswith("min damping"))
-    assert claim.value == pytest.approx(run.after.dynamic.modes.margins()[0], rel=1e-12)
+    assert claim.value == pytest.approx(
+        run.after.level("dynamic_network").modes.margins()[0], rel=1e-12
+    )
     assert claim.passed

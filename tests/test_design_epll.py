@@ -193,7 +193,7 @@ def test_epll_design_run_rechecks_every_level_and_forces_the_epll_validation(des
     assert not any(m["well_excited"] and m["re"] > 0 for m in v.identified_modes)
     # every level recomputed at the designed gains; the claim is the E-PLL level's
     for an in (run.before, run.after):
-        assert an.dynamic is not None and an.epll is not None
+        assert "dynamic_network" in an.levels and "dynamic_network_epll" in an.levels
     assert run.epll_after["min_damping_counted"] == pytest.approx(-run.result.loss, abs=1e-7)
     from droopdesign.report.design import design_dict, design_text
 

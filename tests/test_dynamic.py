@@ -219,7 +219,7 @@ def test_trust_verdict(gains, trusted, dynamic_unstable):
     # the compared mode is one the droop states take part in, at both levels
     for modes, lam in (
         (an.modes, an.trust.least_damped_quasi_static),
-        (an.dynamic.modes, an.trust.least_damped_dynamic),
+        (an.level("dynamic_network").modes, an.trust.least_damped_dynamic),
     ):
         k = int(np.argmin(np.abs(np.asarray(modes.eigenvalues) - lam)))
         assert modes.group_participation[k][:2].sum() >= 0.1
@@ -229,7 +229,7 @@ def test_mode_labels_at_paper_gains():
     from droopdesign.pipeline import run_analysis
 
     cfg, _ = _paper()
-    modes = run_analysis(cfg).dynamic.modes
+    modes = run_analysis(cfg).level("dynamic_network").modes
     lam = np.asarray(modes.eigenvalues)
     label = {round(z.real, 1): modes.labels[k] for k, z in enumerate(lam) if z.imag >= 0}
     assert label[-28.7] == "droop" and label[-33.6] == "droop"  # the two droop pairs
@@ -265,8 +265,8 @@ def test_dynamic_sensitivities_match_central_differences():
 
     cfg, system = _paper()
     an = run_analysis(cfg)
-    lam = np.asarray(an.dynamic.modes.eigenvalues)
-    keep = ~np.asarray(an.dynamic.modes.structural)
+    lam = np.asarray(an.level("dynamic_network").modes.eigenvalues)
+    keep = ~np.asarray(an.level("dynamic_network").modes.structural)
     base = np.array([system.gains.kp, system.gains.kv, system.gains.wf])
     for i in range(system.n):
         for j in range(3):
@@ -279,7 +279,7 @@ def test_dynamic_sensitivities_match_central_differences():
                 pert = np.linalg.eigvals(rebuilt.state_matrix())
                 vals.append(pert[np.argmin(np.abs(pert[None, :] - lam[:, None]), axis=1)])
             fd = (vals[0] - vals[1]) / (2 * h)
-            got = an.dynamic.sensitivities[:, i, j]
+            got = an.level("dynamic_network").sensitivities[:, i, j]
             np.testing.assert_allclose(
                 got[keep], fd[keep], rtol=0, atol=1e-6 * np.max(np.abs(fd[keep]))
             )
@@ -292,7 +292,7 @@ def test_compare_levels_switch():
     doc = tomllib.loads((ROOT / "configs" / "paper_case1.toml").read_text())
     doc["model"] = {"fidelity": "quasi_static", "compare_levels": False}
     an = run_analysis(parse_config(to_toml(doc)))
-    assert an.dynamic is None and an.trust is None and an.primary_modes is an.modes
+    assert "dynamic_network" not in an.levels and an.trust is None and an.primary.modes is an.modes
     doc["model"] = {"fidelity": "dynamic_network", "compare_levels": False}
     with pytest.raises(ConfigError, match="model.compare_levels"):
         parse_config(to_toml(doc))

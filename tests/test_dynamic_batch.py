@@ -244,8 +244,10 @@ def test_dispatch_dynamic_sensitivities_equal_the_analysis_formula():
 
     cfg, system = _setup(tomllib.loads((ROOT / "configs" / "paper_case1.toml").read_text()))
     an = run_analysis(cfg)
-    sens = dynamic_eigen_sensitivities(system, an.dynamic.model, an.dynamic.modes)
-    ref = np.asarray(an.dynamic.sensitivities)
+    sens = dynamic_eigen_sensitivities(
+        system, an.level("dynamic_network").model, an.level("dynamic_network").modes
+    )
+    ref = np.asarray(an.level("dynamic_network").sensitivities)
     np.testing.assert_allclose(sens, ref, rtol=0, atol=1e-9 * np.max(np.abs(ref)))
 
 

@@ -366,12 +366,15 @@ def test_analysis_at_the_epll_level():
     from droopdesign.pipeline import run_analysis
 
     an = run_analysis(parse_config(to_toml(_epll_doc())))
-    assert an.fidelity == "dynamic_network_epll" and an.epll is not None
-    assert an.dynamic is not None and an.dynamic.level == "dynamic_network"
-    assert an.primary_modes is an.epll.modes and an.primary_states == an.epll.model.state_names
+    assert an.fidelity == "dynamic_network_epll" and "dynamic_network_epll" in an.levels
+    assert "dynamic_network" in an.levels and an.level("dynamic_network").level == "dynamic_network"
+    assert (
+        an.primary.modes is an.level("dynamic_network_epll").modes
+        and an.primary.state_names == an.level("dynamic_network_epll").model.state_names
+    )
     assert an.trust.level == "dynamic_network_epll" and an.trust.trusted is False
     assert an.trust.decay_dynamic < 0 < an.trust.decay_quasi_static  # E-PLL tips it over
-    modes = an.epll.modes
+    modes = an.level("dynamic_network_epll").modes
     gp = np.asarray(modes.group_participation)
     assert (
         gp.shape == (modes.eigenvalues.size, len(MODE_GROUPS)) and MODE_GROUPS[-1] == "measurement"
@@ -385,7 +388,7 @@ def test_analysis_at_the_epll_level():
     assert len(epll_states) == 18 * 3
     # the sensitivities of the level, against central differences of rebuilt models
     system = an.system
-    sens = an.epll.sensitivities
+    sens = an.level("dynamic_network_epll").sensitivities
     base = np.array([system.gains.kp, system.gains.kv, system.gains.wf])
     for j in range(3):
         h = 1e-5 * base[j, 1]

@@ -99,7 +99,7 @@ def _check_against_analysis(config, table, n_check: int | None = None) -> int:
                 run_analysis(ref_cfg)
             assert row["message"] and np.isnan(row["decay_rate"])
             continue
-        modes = run_analysis(ref_cfg).primary_modes
+        modes = run_analysis(ref_cfg).primary.modes
         want = np.asarray(modes.eigenvalues)
         got = np.array([complex(row[f"re_{k}"], row[f"im_{k}"]) for k in range(m)])
         assert got.size == want.size == m

@@ -20,12 +20,12 @@ import numpy as np
 import pytest
 
 from droopdesign.analysis import BatchEvaluator, modal_analysis
+from droopdesign.analysis.levels import level_analysis
 from droopdesign.config import parse_config
 from droopdesign.errors import ConfigError, InputError
 from droopdesign.model import Gains, operating_point, state_matrix, system_from_config
 from droopdesign.model.dynamic import build_dynamic_model, dynamic_network
 from droopdesign.pipeline import load_results, plan_sweep, run_sweep
-from droopdesign.pipeline.analyze import dynamic_analysis
 from droopdesign.pipeline.sweep import COUNTED_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -203,7 +203,7 @@ def test_dynamic_droop_counted_equals_modal_analysis_and_failures_are_nan():
                 for j, inv in enumerate(config.inverters)
             ),
         )
-        dyn = dynamic_analysis(cfg, system_from_config(cfg))
+        dyn = level_analysis(cfg, system_from_config(cfg), "dynamic_network")
         dm = dyn.model
         _check_design(res, b, dyn.modes, dm.state_matrix(), dm.op.e, dm.structural_vector())
 
@@ -256,7 +256,7 @@ def test_counted_sweep_columns_equal_per_point_analysis(tmp_path):
                 for i in config.inverters
             ),
         )
-        modes = dynamic_analysis(cfg, system_from_config(cfg)).modes
+        modes = level_analysis(cfg, system_from_config(cfg), "dynamic_network").modes
         zeta, decay = modes.margins(min_share=0.2)
         assert data["min_damping_counted"][k] == pytest.approx(zeta, rel=1e-8)
         assert data["decay_rate_counted"][k] == pytest.approx(decay, rel=1e-8)

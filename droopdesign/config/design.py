@@ -45,6 +45,7 @@ FORCED_VALIDATION = {
 #: Figures a Pareto front can trade (each maximized or minimized as named in `PARETO_SENSE`).
 PARETO_OBJECTIVES = ("min_damping", "decay_rate", "kp", "kv", "wf")
 PARETO_SENSE = {"min_damping": 1, "decay_rate": 1, "kp": 1, "kv": 1, "wf": -1}
+GAIN_NAMES = names.GAIN_NAMES
 GAIN_UNITS = names.GAIN_UNITS
 
 
@@ -226,6 +227,178 @@ def _number_or_band(r: TableReader, name: str) -> tuple[float, float] | None:
     return x, x
 
 
+def _level_and_method(
+    r: TableReader, objective: str, default_fidelity: str, fidelity_levels: tuple[str, ...]
+) -> tuple[str, str]:
+    """``method`` and ``fidelity``, and the LMI method's and certificate's levels."""
+    method = r.choice("method", DESIGN_METHODS, default="ipopt")
+    fallback = default_fidelity if default_fidelity in DESIGN_FIDELITIES else "dynamic_network"
+    fidelity = r.choice("fidelity", fidelity_levels, default=fallback)
+    if fidelity not in DESIGN_FIDELITIES:
+        raise r.error(
+            "fidelity",
+            f"designs run on {', '.join(DESIGN_FIDELITIES)} (a {fidelity} design is not "
+            "available yet)",
+        )
+    if fidelity not in LMI_FIDELITIES:
+        if method == "lmi":
+            raise r.error(
+                "method",
+                f"the LMI method runs on {' or '.join(LMI_FIDELITIES)}, not {fidelity} "
+                "(use ipopt, scipy or optuna)",
+            )
+        if r.contains("robust"):
+            raise r.error(
+                "robust",
+                f"the LMI certificate runs on {' or '.join(LMI_FIDELITIES)}, not {fidelity}",
+            )
+    return method, fidelity
+
+
+def _per_inverter(r: TableReader) -> list[str]:
+    per_inv = r.value("per_inverter", [])
+    if not isinstance(per_inv, list) or not all(isinstance(x, str) for x in per_inv):
+        raise r.error("per_inverter", f"must be an array of gain names, got {per_inv!r}")
+    for x in per_inv:
+        if x not in GAIN_NAMES:
+            raise r.error("per_inverter", f"unknown gain {x!r} (allowed: 'kp', 'kv', 'wf')")
+    if len(set(per_inv)) != len(per_inv):
+        raise r.error("per_inverter", f"lists a gain twice: {per_inv!r}")
+    return per_inv
+
+
+#: The droop specification that may set a gain instead of the gain itself.
+_GAIN_SPEC_KEYS = {"kp": "frequency_droop_hz", "kv": "voltage_droop_v"}
+
+
+def _gain_spec(
+    r: TableReader,
+    g: str,
+    per_inv: list[str],
+    inverter_gains: dict[str, tuple[float, ...]],
+    ratings_va: tuple[float | None, ...],
+) -> GainSpec:
+    """How gain `g` enters: fixed at the config's values, a number or band, or by a droop
+    specification shared by rating."""
+    n = len(ratings_va)
+    direct = _number_or_band(r, g)
+    spec_key = _GAIN_SPEC_KEYS.get(g)
+    via = _number_or_band(r, spec_key) if spec_key else None
+    if direct is not None and via is not None:
+        raise r.error(spec_key, f"give either {g} or {spec_key}, not both")
+    if via is not None:
+        missing = [i for i, s in enumerate(ratings_va) if s is None]
+        if missing:
+            raise ConfigError(
+                f"inverters[{missing[0]}].rating_va",
+                f"required by design.{spec_key} (the droop at rated power needs ratings)",
+            )
+        if g in per_inv:
+            raise r.error("per_inverter", f"{spec_key} shares power by rating: {g} is shared")
+        factor = 2 * math.pi if g == "kp" else 1.0
+        ratio = tuple(factor / s for s in ratings_va)  # type: ignore[operator]
+        unit = "Hz at rated power" if g == "kp" else "V at rated reactive power"
+        return GainSpec(g, f"design.{spec_key}", (via[0],), (via[1],), ratio, unit)
+    if direct is not None:
+        if g in per_inv and direct[0] == direct[1]:
+            raise r.error("per_inverter", f"{g} is fixed (design.{g} is a number, not a band)")
+        k = n if g in per_inv else 1
+        lo, hi = (direct[0],) * k, (direct[1],) * k
+        return GainSpec(g, f"design.{g}", lo, hi, (1.0,) * n, GAIN_UNITS[g])
+    if g in per_inv:
+        raise r.error("per_inverter", f"{g} is listed but design.{g} gives no band")
+    vals = inverter_gains[g]
+    return GainSpec(g, "inverters", vals, vals, (1.0,) * n, GAIN_UNITS[g])
+
+
+def _region(r: TableReader, objective: str) -> tuple[float, float]:
+    _only(r, objective == "region", ("sigma_min", "zeta_min"), "objective = 'region'")
+    _only(r, objective == "place", ("targets",), "objective = 'place'")
+    _only(r, objective == "pareto", ("pareto",), "objective = 'pareto'")
+    sigma_min = r.number("sigma_min", default=0.0, ge=0.0)
+    zeta_min = r.number("zeta_min", default=0.0, ge=0.0, le=1.0)
+    if objective == "region" and not (r.contains("sigma_min") or r.contains("zeta_min")):
+        raise r.error("sigma_min", "objective 'region' needs sigma_min and/or zeta_min")
+    return sigma_min, zeta_min
+
+
+def _targets(r: TableReader, objective: str) -> tuple[complex, ...]:
+    targets: list[complex] = []
+    raw_t = r.value("targets", [])
+    if not isinstance(raw_t, list):
+        raise r.error("targets", "must be an array of [re, im] pairs (1/s)")
+    for k, t in enumerate(raw_t):
+        key = f"{r.key('targets')}[{k}]"
+        if (
+            not isinstance(t, list)
+            or len(t) != 2
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in t)
+        ):
+            raise ConfigError(key, f"must be [re, im] (1/s), got {t!r}")
+        if not all(math.isfinite(x) for x in t) or t[0] >= 0:
+            raise ConfigError(key, f"must be finite with re < 0 (a stable target), got {t!r}")
+        if t[1] < 0:
+            raise ConfigError(key, "give the upper half-plane (im ≥ 0)")
+        targets.append(complex(float(t[0]), float(t[1])))
+    if objective == "place" and not targets:
+        raise r.error("targets", "objective 'place' needs target eigenvalues [[re, im], ...]")
+    return tuple(targets)
+
+
+def _search(r: TableReader, objective: str, method: str) -> dict[str, Any]:
+    """The methods' search settings: starts, trials, sampler, storage, pareto."""
+    out: dict[str, Any] = {
+        "starts": _integer(r, "starts", 6, 1),
+        "trials": _integer(r, "trials", 200, 1),
+    }
+    default_sampler = "nsga2" if objective == "pareto" else "tpe"
+    out["sampler"] = sampler = r.choice("sampler", OPTUNA_SAMPLERS, default=default_sampler)
+    out["storage"] = r.string("storage", default=None)
+    raw_p = r.value("pareto", ["min_damping", "kp"])
+    if (
+        not isinstance(raw_p, list)
+        or len(raw_p) != 2
+        or not all(isinstance(x, str) and x in PARETO_OBJECTIVES for x in raw_p)
+        or raw_p[0] == raw_p[1]
+    ):
+        raise r.error(
+            "pareto", f"must be two different names of {PARETO_OBJECTIVES}, got {raw_p!r}"
+        )
+    if objective == "pareto":
+        if method != "optuna":
+            raise r.error("method", "objective 'pareto' needs method = 'optuna'")
+        if sampler not in ("nsga2", "random"):
+            raise r.error("sampler", "objective 'pareto' needs sampler 'nsga2' or 'random'")
+    out["pareto"] = tuple(raw_p)
+    return out
+
+
+def _validate(r: TableReader, fidelity: str) -> tuple[str, ...]:
+    raw_v = r.value("validate", ["phasor"])
+    if not isinstance(raw_v, list) or not all(x in VALIDATION_BACKENDS for x in raw_v):
+        raise r.error("validate", f"must be an array of {VALIDATION_BACKENDS}, got {raw_v!r}")
+    validate = list(dict.fromkeys(["phasor", *raw_v]))
+    forced = FORCED_VALIDATION.get(fidelity)
+    if forced is not None and forced not in validate:
+        # a quasi-static design is always re-checked by EMT, an E-PLL-level design by EMT with
+        # the E-PLLs (judged against the E-PLL level's A)
+        validate.append(forced)
+    return tuple(validate)
+
+
+def _robust(r: TableReader) -> dict[str, Any]:
+    robust = r.table("robust", required=False)
+    if robust is None:
+        return {"robust_load_pct": None, "robust_impedance_pct": None, "max_vertices": 64}
+    out = {
+        "robust_load_pct": robust.number("load_pct", default=10.0, ge=0.0, le=90.0),
+        "robust_impedance_pct": robust.number("impedance_pct", default=10.0, ge=0.0, le=90.0),
+        "max_vertices": _integer(robust, "max_vertices", 64, 1),
+    }
+    robust.finish()
+    return out
+
+
 def parse_design(
     r: TableReader,
     *,
@@ -249,144 +422,18 @@ def parse_design(
     fidelity_levels : tuple of str
         The accepted levels.
     """
-    n = len(ratings_va)
     objective = r.choice("objective", DESIGN_OBJECTIVES, default="max_damping")
-    method = r.choice("method", DESIGN_METHODS, default="ipopt")
-    fallback = default_fidelity if default_fidelity in DESIGN_FIDELITIES else "dynamic_network"
-    fidelity = r.choice("fidelity", fidelity_levels, default=fallback)
-    if fidelity not in DESIGN_FIDELITIES:
-        raise r.error(
-            "fidelity",
-            f"designs run on {', '.join(DESIGN_FIDELITIES)} (a {fidelity} design is not "
-            "available yet)",
-        )
-    if fidelity not in LMI_FIDELITIES:
-        if method == "lmi":
-            raise r.error(
-                "method",
-                f"the LMI method runs on {' or '.join(LMI_FIDELITIES)}, not {fidelity} "
-                "(use ipopt, scipy or optuna)",
-            )
-        if r.contains("robust"):
-            raise r.error(
-                "robust",
-                f"the LMI certificate runs on {' or '.join(LMI_FIDELITIES)}, not {fidelity}",
-            )
+    method, fidelity = _level_and_method(r, objective, default_fidelity, fidelity_levels)
     seed = _integer(r, "seed", 0, 0)
     min_share = r.number("count_min_share", default=0.1, gt=0.0, le=1.0)
-
-    per_inv = r.value("per_inverter", [])
-    if not isinstance(per_inv, list) or not all(isinstance(x, str) for x in per_inv):
-        raise r.error("per_inverter", f"must be an array of gain names, got {per_inv!r}")
-    for x in per_inv:
-        if x not in ("kp", "kv", "wf"):
-            raise r.error("per_inverter", f"unknown gain {x!r} (allowed: 'kp', 'kv', 'wf')")
-    if len(set(per_inv)) != len(per_inv):
-        raise r.error("per_inverter", f"lists a gain twice: {per_inv!r}")
-
-    specs = {"kp": "frequency_droop_hz", "kv": "voltage_droop_v"}
-    gains = []
-    for g in ("kp", "kv", "wf"):
-        direct = _number_or_band(r, g)
-        spec_key = specs.get(g)
-        via = _number_or_band(r, spec_key) if spec_key else None
-        if direct is not None and via is not None:
-            raise r.error(spec_key, f"give either {g} or {spec_key}, not both")
-        if via is not None:
-            missing = [i for i, s in enumerate(ratings_va) if s is None]
-            if missing:
-                raise ConfigError(
-                    f"inverters[{missing[0]}].rating_va",
-                    f"required by design.{spec_key} (the droop at rated power needs ratings)",
-                )
-            if g in per_inv:
-                raise r.error("per_inverter", f"{spec_key} shares power by rating: {g} is shared")
-            factor = 2 * math.pi if g == "kp" else 1.0
-            ratio = tuple(factor / s for s in ratings_va)  # type: ignore[operator]
-            unit = "Hz at rated power" if g == "kp" else "V at rated reactive power"
-            gains.append(GainSpec(g, f"design.{spec_key}", (via[0],), (via[1],), ratio, unit))
-        elif direct is not None:
-            if g in per_inv and direct[0] == direct[1]:
-                raise r.error("per_inverter", f"{g} is fixed (design.{g} is a number, not a band)")
-            k = n if g in per_inv else 1
-            gains.append(
-                GainSpec(
-                    g, f"design.{g}", (direct[0],) * k, (direct[1],) * k, (1.0,) * n, GAIN_UNITS[g]
-                )
-            )
-        else:
-            if g in per_inv:
-                raise r.error("per_inverter", f"{g} is listed but design.{g} gives no band")
-            vals = inverter_gains[g]
-            gains.append(GainSpec(g, "inverters", vals, vals, (1.0,) * n, GAIN_UNITS[g]))
-
-    _only(r, objective == "region", ("sigma_min", "zeta_min"), "objective = 'region'")
-    _only(r, objective == "place", ("targets",), "objective = 'place'")
-    _only(r, objective == "pareto", ("pareto",), "objective = 'pareto'")
-    sigma_min = r.number("sigma_min", default=0.0, ge=0.0)
-    zeta_min = r.number("zeta_min", default=0.0, ge=0.0, le=1.0)
-    if objective == "region" and not (r.contains("sigma_min") or r.contains("zeta_min")):
-        raise r.error("sigma_min", "objective 'region' needs sigma_min and/or zeta_min")
-    targets: list[complex] = []
-    raw_t = r.value("targets", [])
-    if not isinstance(raw_t, list):
-        raise r.error("targets", "must be an array of [re, im] pairs (1/s)")
-    for k, t in enumerate(raw_t):
-        if (
-            not isinstance(t, list)
-            or len(t) != 2
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in t)
-        ):
-            raise ConfigError(f"{r.key('targets')}[{k}]", f"must be [re, im] (1/s), got {t!r}")
-        if not all(math.isfinite(x) for x in t) or t[0] >= 0:
-            raise ConfigError(
-                f"{r.key('targets')}[{k}]",
-                f"must be finite with re < 0 (a stable target), got {t!r}",
-            )
-        if t[1] < 0:
-            raise ConfigError(f"{r.key('targets')}[{k}]", "give the upper half-plane (im ≥ 0)")
-        targets.append(complex(float(t[0]), float(t[1])))
-    if objective == "place" and not targets:
-        raise r.error("targets", "objective 'place' needs target eigenvalues [[re, im], ...]")
-
-    starts = _integer(r, "starts", 6, 1)
-    trials = _integer(r, "trials", 200, 1)
-    default_sampler = "nsga2" if objective == "pareto" else "tpe"
-    sampler = r.choice("sampler", OPTUNA_SAMPLERS, default=default_sampler)
-    storage = r.string("storage", default=None)
-    raw_p = r.value("pareto", ["min_damping", "kp"])
-    if (
-        not isinstance(raw_p, list)
-        or len(raw_p) != 2
-        or not all(isinstance(x, str) and x in PARETO_OBJECTIVES for x in raw_p)
-        or raw_p[0] == raw_p[1]
-    ):
-        raise r.error(
-            "pareto", f"must be two different names of {PARETO_OBJECTIVES}, got {raw_p!r}"
-        )
-    if objective == "pareto":
-        if method != "optuna":
-            raise r.error("method", "objective 'pareto' needs method = 'optuna'")
-        if sampler not in ("nsga2", "random"):
-            raise r.error("sampler", "objective 'pareto' needs sampler 'nsga2' or 'random'")
+    per_inv = _per_inverter(r)
+    gains = tuple(_gain_spec(r, g, per_inv, inverter_gains, ratings_va) for g in GAIN_NAMES)
+    sigma_min, zeta_min = _region(r, objective)
+    targets = _targets(r, objective)
+    search = _search(r, objective, method)
     load_step = r.number("load_step_rel", default=0.1, gt=-0.9, le=2.0)
-    raw_v = r.value("validate", ["phasor"])
-    if not isinstance(raw_v, list) or not all(x in VALIDATION_BACKENDS for x in raw_v):
-        raise r.error("validate", f"must be an array of {VALIDATION_BACKENDS}, got {raw_v!r}")
-    validate = list(dict.fromkeys(["phasor", *raw_v]))
-    forced = FORCED_VALIDATION.get(fidelity)
-    if forced is not None and forced not in validate:
-        # a quasi-static design is always re-checked by EMT, an E-PLL-level design by EMT with
-        # the E-PLLs (judged against the E-PLL level's A)
-        validate.append(forced)
-    robust = r.table("robust", required=False)
-    load_pct = imp_pct = None
-    max_vertices = 64
-    if robust is not None:
-        load_pct = robust.number("load_pct", default=10.0, ge=0.0, le=90.0)
-        imp_pct = robust.number("impedance_pct", default=10.0, ge=0.0, le=90.0)
-        max_vertices = _integer(robust, "max_vertices", 64, 1)
-        robust.finish()
+    validate = _validate(r, fidelity)
+    robust = _robust(r)
     lmi_iter = _integer(r, "lmi_iterations", 8, 1)
     r.finish()
     spec = DesignSpec(
@@ -395,21 +442,15 @@ def parse_design(
         fidelity=fidelity,
         seed=seed,
         min_share=min_share,
-        gains=tuple(gains),  # type: ignore[arg-type]
+        gains=gains,  # type: ignore[arg-type]
         sigma_min=sigma_min,
         zeta_min=zeta_min,
-        targets=tuple(targets),
-        starts=starts,
-        trials=trials,
-        sampler=sampler,
-        storage=storage,
-        pareto=tuple(raw_p),
+        targets=targets,
         load_step_rel=load_step,
-        validate=tuple(validate),
-        robust_load_pct=load_pct,
-        robust_impedance_pct=imp_pct,
-        max_vertices=max_vertices,
+        validate=validate,
         lmi_iterations=lmi_iter,
+        **search,
+        **robust,
     )
     if spec.n_variables == 0:
         raise r.error("wf", "no design variable: give at least one gain as a band [lo, hi]")

@@ -35,9 +35,8 @@ from droopdesign.analysis.modes import polar_transform
 from droopdesign.config import Config
 from droopdesign.config.design import PARETO_SENSE, DesignSpec
 from droopdesign.errors import ConfigError, InputError
-from droopdesign.model import DroopSystem, operating_point, structural_vector, system_from_config
-from droopdesign.model.dynamic import DynamicModel, build_dynamic_model
-from droopdesign.model.dynamic_epll import EpllModel, build_epll_model
+from droopdesign.model import DroopSystem, system_from_config
+from droopdesign.model.levels import build_level
 
 #: Scale (1/s) of decay rates in objectives and constraints, so they are O(1) like damping.
 DECAY_SCALE = 100.0
@@ -475,25 +474,12 @@ def design_problem(config: Config) -> DesignProblem:
     try:
         system = system_from_config(config)
         n = system.n
-        if spec.fidelity == "quasi_static":
-            op = operating_point(system)
-            evaluator = BatchEvaluator.prepare(system, op)
-            e = op.e
-            names = system.state_names()
-            structural = structural_vector(e)
-            level_system = system
-        else:
-            c_node = config.model.node_capacitance_f
-            dm: DynamicModel | EpllModel = (
-                build_epll_model(config, system, node_capacitance_f=c_node)
-                if spec.fidelity == "dynamic_network_epll"
-                else build_dynamic_model(config, system, node_capacitance_f=c_node)
-            )
-            evaluator = BatchEvaluator.prepare(dm.system, dynamic=dm)  # type: ignore[arg-type]
-            e = dm.op.e
-            names = dm.state_names
-            structural = dm.structural_vector()
-            level_system = dm.system
+        model = build_level(spec.fidelity, config, system)
+        evaluator = BatchEvaluator.prepare(model.system, dynamic=model)  # type: ignore[arg-type]
+        e = model.op.e
+        names = model.state_names
+        structural = model.structural_vector()
+        level_system = model.system
     except InputError as exc:
         raise exc.with_file(config.source) from None
     m = len(names)

@@ -3,52 +3,19 @@ comparison of the model fidelity levels (the trust verdict)."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 
-from droopdesign._arrays import frozen
-from droopdesign.analysis import Modes, eigen_sensitivities, modal_analysis
-from droopdesign.analysis.sensitivity import dynamic_eigen_sensitivities
-from droopdesign.config import Config, load_config
+from droopdesign import names
+from droopdesign.analysis.levels import LevelAnalysis, level_analysis
+from droopdesign.analysis.modes import Modes
+from droopdesign.config import Config, ModelSpec, load_config
 from droopdesign.errors import ConfigError, InputError
-from droopdesign.model import (
-    DroopSystem,
-    OperatingPoint,
-    operating_point,
-    state_matrix,
-    system_from_config,
-)
-from droopdesign.model.dynamic import DynamicModel, build_dynamic_model
-from droopdesign.model.dynamic_epll import EpllModel, build_epll_model
-
-#: The levels with network dynamics, computed as a `DynamicAnalysis`.
-DYNAMIC_LEVELS = ("dynamic_network", "dynamic_network_epll")
-
-
-@dataclass(frozen=True)
-class DynamicAnalysis:
-    """The ``dynamic_network`` or ``dynamic_network_epll`` level of one config.
-
-    Attributes
-    ----------
-    model : DynamicModel or EpllModel
-        Its equilibrium, state names and affine A.
-    a : ndarray, shape (m, m)
-    modes : Modes
-        Labelled ``droop``, ``voltage``, ``network`` or ``measurement``.
-    sensitivities : ndarray of complex, shape (m, n, 3) or None
-        ∂λ/∂(kp_i, kv_i, wf_i); in ``droop`` mode with the motion of the equilibrium (e*, ω*
-        and the network at ω*) included. None only at ``dynamic_network_epll`` in ``droop``
-        mode (not available yet).
-    """
-
-    model: DynamicModel | EpllModel
-    a: np.ndarray
-    modes: Modes
-    sensitivities: np.ndarray | None
-    level: str = "dynamic_network"
+from droopdesign.model import DroopSystem, OperatingPoint, operating_point, system_from_config
 
 
 @dataclass(frozen=True)
@@ -81,112 +48,98 @@ class Trust:
     relative_difference: float
     threshold: float
     reason: str
-    level: str = "dynamic_network"
+    level: str = names.DEFAULT_DYNAMIC_LEVEL
 
 
 @dataclass(frozen=True)
 class Analysis:
     """Everything ``analyze`` computes for one config.
 
-    `a`, `modes` and `sensitivities` are the quasi-static (paper's) level, always computed;
-    `dynamic` is the ``dynamic_network`` level when the network can be modelled at it, `epll`
-    the ``dynamic_network_epll`` level when the config names it; `fidelity` names the level the
-    config trusts (`primary_modes`), and the trust verdict compares the quasi-static level with
-    the configured dynamic one (`primary_dynamic`).
+    `levels` maps each computed level's name to its `LevelAnalysis`: the paper's quasi-static
+    level always; the configured level (``[model] fidelity``); and, for the trust verdict, the
+    default dynamic level when the configured one is the paper's (``[model] compare_levels``).
+    The trust verdict compares the paper's level with the configured dynamic one.
 
     Attributes
     ----------
-    a : ndarray, shape (3n, 3n)
-        Quasi-static state matrix in the states ``system.state_names()``.
-    sensitivities : ndarray of complex, shape (3n, n, 3)
-        ∂λ_k/∂(kp_i, kv_i, wf_i), see `droopdesign.analysis.eigen_sensitivities`.
+    op : OperatingPoint
+        The quasi-static operating point (the dynamic levels hold their own equilibria).
+    fidelity : str
+        The level the config trusts (`primary`).
     """
 
     config: Config
     system: DroopSystem
     op: OperatingPoint
-    a: np.ndarray
-    modes: Modes
-    sensitivities: np.ndarray
-    fidelity: str = "quasi_static"
-    dynamic: DynamicAnalysis | None = None
+    levels: Mapping[str, LevelAnalysis]
+    fidelity: str = names.PAPER_LEVEL
     trust: Trust | None = None
-    epll: DynamicAnalysis | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "levels", MappingProxyType(dict(self.levels)))
+
+    def level(self, name: str) -> LevelAnalysis:
+        """The analysis of level `name`.
+
+        Raises
+        ------
+        ValueError
+            The analysis does not hold that level (never silently another one).
+        """
+        try:
+            return self.levels[name]
+        except KeyError:
+            raise ValueError(f"the analysis holds no {name} level") from None
 
     @property
-    def primary_dynamic(self) -> DynamicAnalysis | None:
-        """The configured dynamic level (None for ``quasi_static``)."""
-        if self.fidelity == "dynamic_network_epll":
-            return self.epll
-        return self.dynamic if self.fidelity == "dynamic_network" else None
+    def paper(self) -> LevelAnalysis:
+        """The quasi-static (paper's) level, always computed."""
+        return self.levels[names.PAPER_LEVEL]
 
     @property
-    def primary_modes(self) -> Modes:
-        """The modes of the level named by ``[model] fidelity``."""
-        dyn = self.primary_dynamic
-        return self.modes if dyn is None else dyn.modes
+    def a(self) -> np.ndarray:
+        """The paper level's A, shape (3n, 3n), in the states ``system.state_names()``."""
+        return self.paper.a
 
     @property
-    def primary_sensitivities(self) -> np.ndarray | None:
-        """The sensitivities of that level (None where not available)."""
-        dyn = self.primary_dynamic
-        return self.sensitivities if dyn is None else dyn.sensitivities
+    def modes(self) -> Modes:
+        """The paper level's modes."""
+        return self.paper.modes
 
     @property
-    def primary_states(self) -> tuple[str, ...]:
-        """The state names of that level."""
-        dyn = self.primary_dynamic
-        return self.system.state_names() if dyn is None else dyn.model.state_names
+    def sensitivities(self) -> np.ndarray:
+        """The paper level's ∂λ_k/∂(kp_i, kv_i, wf_i), shape (3n, n, 3)."""
+        return self.paper.sensitivities  # type: ignore[return-value]
+
+    @property
+    def primary(self) -> LevelAnalysis:
+        """The level named by ``[model] fidelity``."""
+        return self.level(self.fidelity)
+
+    @property
+    def compared(self) -> LevelAnalysis | None:
+        """The dynamic level the trust verdict compares with the paper's (None when it could
+        not be computed or was not asked for)."""
+        name = compared_level(self.fidelity)
+        return self.levels.get(name)
 
 
-def dynamic_analysis(
-    config: Config, system: DroopSystem, level: str = "dynamic_network"
-) -> DynamicAnalysis:
-    """One dynamic level (``dynamic_network`` or ``dynamic_network_epll``) of `config`: its
-    model at its own equilibrium, A, the labelled modes and ∂λ/∂gains (in ``droop`` mode with
-    the motion of the equilibrium; not at ``dynamic_network_epll`` in ``droop`` mode).
+def analysis_levels(model: ModelSpec) -> tuple[str, ...]:
+    """The levels `run_analysis` computes for a ``[model]`` table, lowest first: the paper's;
+    the default dynamic level (the network's own re-check) unless ``compare_levels`` is off
+    at the paper's level; and the configured level."""
+    out = [names.PAPER_LEVEL]
+    if names.level_info(model.fidelity).network_dynamics or model.compare_levels:
+        out.append(names.DEFAULT_DYNAMIC_LEVEL)
+    if model.fidelity not in out:
+        out.append(model.fidelity)
+    return tuple(out)
 
-    Raises
-    ------
-    InputError
-        A network or operating point the level cannot model.
-    """
-    c_node = config.model.node_capacitance_f
-    if level == "dynamic_network_epll":
-        dm: DynamicModel | EpllModel = build_epll_model(config, system, node_capacitance_f=c_node)
-    else:
-        dm = build_dynamic_model(config, system, node_capacitance_f=c_node)
-    a = dm.state_matrix()
-    n = system.n
-    modes = modal_analysis(
-        a,
-        dm.op.e,
-        system.network.inverter_names,
-        structural=dm.structural_vector(),
-        extra_states=dm.state_names[3 * n :],
-    )
-    sens = None
-    if system.mode == "dispatch":  # the equilibrium does not move with the gains
-        g = system.gains
-        left, right = np.asarray(modes.left), np.asarray(modes.right)
-        rows = 3 * n  # the gain parts live on the inverters' rows only
 
-        def per_inverter(x: np.ndarray) -> np.ndarray:
-            """w_kᴴ·X_i·v_k for every inverter i (n, m): one product over the inverter rows."""
-            contrib = left[:rows].conj() * (np.asarray(x)[:rows] @ right)
-            return contrib.reshape(n, 3, -1).sum(axis=1)
-
-        s_w, s_p, s_v = (per_inverter(x) for x in dm.parts[1:])
-        c = system.basis_scale
-        sens = np.empty((a.shape[0], n, 3), complex)
-        sens[:, :, 0] = (g.wf[:, None] * s_p).T
-        sens[:, :, 1] = (g.wf[:, None] / c * s_v).T
-        sens[:, :, 2] = (s_w + g.kp[:, None] * s_p + (g.kv / c)[:, None] * s_v).T
-        sens[np.asarray(modes.structural)] = 0.0
-        sens = frozen(sens)
-    elif isinstance(dm, DynamicModel):  # droop mode: e*, ω* and the network at ω* move
-        sens = dynamic_eigen_sensitivities(system, dm, modes)
-    return DynamicAnalysis(model=dm, a=frozen(a), modes=modes, sensitivities=sens, level=level)
+def compared_level(fidelity: str) -> str:
+    """The level compared with the paper's: the configured one, or the default dynamic level
+    when the configured one is the paper's."""
+    return fidelity if names.level_info(fidelity).network_dynamics else names.DEFAULT_DYNAMIC_LEVEL
 
 
 def _least_damped(modes: Modes) -> complex:
@@ -195,7 +148,9 @@ def _least_damped(modes: Modes) -> complex:
     return complex(lam[np.argmax(lam.real)]) if lam.size else complex("nan")
 
 
-def trust_verdict(qs: Modes, dyn: Modes, threshold: float, level: str = "dynamic_network") -> Trust:
+def trust_verdict(
+    qs: Modes, dyn: Modes, threshold: float, level: str = names.DEFAULT_DYNAMIC_LEVEL
+) -> Trust:
     """Compare the least-damped droop/voltage modes of the two levels.
 
     Not trusted either when the dynamic level's least-damped mode of all (a network or
@@ -203,7 +158,7 @@ def trust_verdict(qs: Modes, dyn: Modes, threshold: float, level: str = "dynamic
     have) decays slower than the quasi-static margin by more than the threshold. `level` names
     the dynamic level in the verdict.
     """
-    what = "the dynamic network" if level == "dynamic_network" else f"the {level} level"
+    what = names.level_info(level).title
     z_qs, d_qs = qs.margins()
     z_dy, d_dy = dyn.margins()
     rel = abs(d_qs - d_dy) / max(abs(d_dy), 1e-12)
@@ -262,7 +217,8 @@ def trust_verdict(qs: Modes, dyn: Modes, threshold: float, level: str = "dynamic
 
 
 def run_analysis(config: Config) -> Analysis:
-    """Analyze a validated config at every available fidelity level.
+    """Analyze a validated config at the paper's level, the configured one and (for the trust
+    verdict) the compared dynamic level.
 
     Raises
     ------
@@ -273,59 +229,38 @@ def run_analysis(config: Config) -> Analysis:
     try:
         system = system_from_config(config)
         op = operating_point(system)
+        paper = level_analysis(config, system, names.PAPER_LEVEL, op)
     except InputError as exc:
         raise exc.with_file(config.source) from None
-    g = system.gains
-    a = state_matrix(
-        op.e,
-        system.network.y_reduced,
-        g.kp,
-        g.kv / system.basis_scale,
-        g.wf,
-        system.network.measure,
-    )
-    if not np.all(np.isfinite(a)):
-        raise ConfigError(
-            "droop",
-            "the state matrix is not finite: a gain or network value is out of range",
-            config.source,
-        )
-    modes = modal_analysis(a, op.e, system.network.inverter_names)
-    dynamic, trust, epll = None, None, None
-    level = config.model.fidelity if config.model.fidelity in DYNAMIC_LEVELS else "dynamic_network"
+    levels = {names.PAPER_LEVEL: paper}
+    fidelity = config.model.fidelity
+    dynamic = names.level_info(fidelity).network_dynamics
+    compared = compared_level(fidelity)
+    wanted = analysis_levels(config.model)[1:]
+    trust = None
     try:
-        if config.model.compare_levels:
-            dynamic = dynamic_analysis(config, system)
-            if level == "dynamic_network_epll":
-                epll = dynamic_analysis(config, system, level)
+        for name in wanted:
+            levels[name] = level_analysis(config, system, name)
     except InputError as exc:
-        if config.model.fidelity in DYNAMIC_LEVELS:
-            rule = f"{exc.rule} — or set [model] fidelity = 'quasi_static'"
+        if dynamic:
+            rule = f"{exc.rule} — or set [model] fidelity = '{names.PAPER_LEVEL}'"
             raise ConfigError(exc.key, rule, config.source) from None
-        trust = Trust(
-            None,
-            *([float("nan")] * 4),
-            complex("nan"),
-            complex("nan"),
-            float("nan"),
-            config.model.trust_threshold,
-            f"dynamic level not computed: {exc.rule}",
+        trust = _untrusted(config, f"dynamic level not computed: {exc.rule}")
+    if compared in levels:
+        trust = trust_verdict(
+            paper.modes, levels[compared].modes, config.model.trust_threshold, compared
         )
-    compared = epll if level == "dynamic_network_epll" else dynamic
-    if compared is not None:
-        trust = trust_verdict(modes, compared.modes, config.model.trust_threshold, level)
     return Analysis(
-        config=config,
-        system=system,
-        op=op,
-        a=frozen(a),
-        modes=modes,
-        sensitivities=eigen_sensitivities(system, op, modes),
-        fidelity=config.model.fidelity,
-        dynamic=dynamic,
-        trust=trust,
-        epll=epll,
+        config=config, system=system, op=op, levels=levels, fidelity=fidelity, trust=trust
     )
+
+
+def _untrusted(config: Config, reason: str) -> Trust:
+    nan = float("nan")
+    return Trust(
+        None, nan, nan, nan, nan, complex(nan), complex(nan), nan,
+        config.model.trust_threshold, reason,
+    )  # fmt: skip
 
 
 def analyze_file(path: str | Path) -> Analysis:

@@ -27,14 +27,16 @@ constraints; the best margin found is reported), ``check_failed``, ``unstable_dy
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import scipy.optimize
 
+from droopdesign import names
 from droopdesign.analysis import Modes
+from droopdesign.analysis.levels import level_analysis
 from droopdesign.config import Config, EventSpec
 from droopdesign.config.design import DesignSpec
 from droopdesign.design.base import MethodResult, get_method
@@ -43,7 +45,7 @@ from droopdesign.errors import InputError
 from droopdesign.model import operating_point, system_from_config
 from droopdesign.model.dynamic_epll import epll_spec
 from droopdesign.model.uncertainty import droop_equivalent, perturbed
-from droopdesign.pipeline.analyze import Analysis, dynamic_analysis, run_analysis
+from droopdesign.pipeline.analyze import Analysis, analysis_levels, run_analysis
 from droopdesign.pipeline.simulate import SimulationRun, run_simulation
 
 #: An ``emt_epll`` validation runs at least this long after the last event (s).
@@ -138,43 +140,27 @@ class DesignRun:
         return self.status == "success"
 
 
-def level_modes(an: Analysis, level: str) -> Modes:
-    """The modes of `an` at `level` (``quasi_static``, ``dynamic_network`` or
-    ``dynamic_network_epll``).
-
-    Raises
-    ------
-    ValueError
-        The analysis does not hold that level (never silently the other one).
-    """
-    if level == "quasi_static":
-        return an.modes
-    if level == "dynamic_network" and an.dynamic is not None:
-        return an.dynamic.modes
-    if level == "dynamic_network_epll" and an.epll is not None:
-        return an.epll.modes
-    raise ValueError(f"the analysis holds no {level} level")
-
-
 def margins(an: Analysis, level: str, min_share: float) -> tuple[float, float]:
-    """(min damping, decay rate 1/s) over the counted modes of `an` at `level`."""
-    return level_modes(an, level).margins(min_share=min_share)
+    """(min damping, decay rate 1/s) over the counted modes of `an` at `level` (ValueError when
+    `an` does not hold it)."""
+    return an.level(level).modes.margins(min_share=min_share)
+
+
+#: The level every design is re-checked on for the paper's measurement chain (the E-PLLs).
+EPLL_LEVEL = names.judged_level(True, names.EPLL)
 
 
 def epll_margins(an: Analysis, min_share: float) -> dict[str, Any]:
-    """Margins on the ``dynamic_network_epll`` level (the higher-fidelity re-check of a design)
+    """Margins on the E-PLL level (`EPLL_LEVEL`, the higher-fidelity re-check of a design)
     of the config and system `an` was made for, with the E-PLL gains the config gives
     (``[model] epll``, else ``[simulation] epll``); ``error`` when the level cannot be built.
-    The level `an` already holds (an analysis at ``[model] fidelity = "dynamic_network_epll"``)
-    is used as it is."""
+    The level `an` already holds is used as it is."""
     config = an.config
-    if an.epll is not None:
-        modes = an.epll.modes
-    else:
-        try:
-            modes = dynamic_analysis(config, an.system, "dynamic_network_epll").modes
-        except InputError as exc:
-            return {"error": str(exc.rule)}
+    try:
+        held = an.levels.get(EPLL_LEVEL)
+        modes = (held or level_analysis(config, an.system, EPLL_LEVEL)).modes
+    except InputError as exc:
+        return {"error": str(exc.rule)}
     zeta, decay = modes.margins(min_share=min_share)
     sc = config.model.epll or (config.simulation.epll if config.simulation else None)
     label = "the defaults" if sc is None else f"k1 = {sc.k1:g}, ξ = {sc.xi:g}, ωn = {sc.wn_rad_s:g}"
@@ -271,12 +257,12 @@ def validation_scenarios(config: Config, spec: DesignSpec) -> list[tuple[str, Co
     )
     out = []
     for backend in spec.validate:
-        if backend == "phasor":
-            epll_level = spec.fidelity == "dynamic_network_epll"  # measured by its E-PLLs
+        if backend == names.PHASOR:  # measured as the design's level measures
+            measurement = names.level_info(spec.fidelity).measurement
             sc = replace(
-                with_epll if epll_level else base,
-                backend="phasor",
-                measurement="epll" if epll_level else "lowpass",
+                with_epll if measurement == names.EPLL else base,
+                backend=names.PHASOR,
+                measurement=measurement,
                 fidelity=spec.fidelity,
             )
         elif backend == "emt":
@@ -349,7 +335,7 @@ def _checks(
             )
         )
     elif obj == "place":
-        loss = _placement_loss(level_modes(after, spec.fidelity), spec.targets, spec.min_share)
+        loss = _placement_loss(after.level(spec.fidelity).modes, spec.targets, spec.min_share)
         checks.append(
             Check(
                 "placement loss (recomputed modes)",
@@ -380,6 +366,143 @@ def run_design(config: Config, workdir: Path | None = None, *, simulate: bool = 
         raise exc.with_file(config.source) from None
 
 
+@dataclass
+class _Findings:
+    """What a design run has found so far: the first failure sets the status, every failure
+    adds a reason; notes are what else the reader should know (local to one run)."""
+
+    status: str = "success"
+    reasons: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    def fail(self, status: str, reason: str) -> None:
+        if self.status == "success":
+            self.status = status
+        self.reasons.append(reason)
+
+
+def _recheck_model(config: Config, spec: DesignSpec) -> Config:
+    """`config` whose analysis holds every level the run judges: the paper's and the default
+    dynamic level whatever ``[model]`` says (the claim is checked at the design's level and a
+    quasi-static design is re-checked on the dynamic one), and the design's level."""
+    model = replace(config.model, compare_levels=True)
+    if spec.fidelity not in analysis_levels(model):
+        model = replace(model, fidelity=spec.fidelity)
+    return replace(config, model=model)
+
+
+def _solution_findings(
+    found: _Findings, spec: DesignSpec, result: MethodResult, checks: list[Check]
+) -> None:
+    if result.violation > 1e-6 or not np.isfinite(result.loss):
+        found.fail(
+            "infeasible",
+            f"no design meets the {spec.objective} constraints (best violation "
+            f"{result.violation:.3g}); the best margin found is reported",
+        )
+    for c in checks:
+        if not c.passed:
+            found.fail("check_failed", f"check failed: {c.name} = {c.value:.6g}, rule {c.rule}")
+
+
+def _dynamic_findings(found: _Findings, spec: DesignSpec, after: Analysis) -> None:
+    """The re-check on the default dynamic level (every design's network dynamics)."""
+    level = names.DEFAULT_DYNAMIC_LEVEL
+    own_network = names.level_info(spec.fidelity).network_dynamics
+    dyn = after.levels.get(level)
+    if dyn is None:
+        if not own_network:
+            found.fail(
+                "check_failed", f"the {level} level cannot model this network: not re-checked"
+            )
+        return
+    dyn_all = dyn.modes.decay_rate
+    if not (dyn_all > 0):
+        found.fail(
+            "unstable_dynamic",
+            f"the designed gains are unstable on the {level} level (decay rate {dyn_all:.4g} 1/s)"
+            + ("" if own_network else " although the quasi-static model calls them stable"),
+        )
+
+
+def _epll_findings(found: _Findings, spec: DesignSpec, epll: dict[str, Any]) -> None:
+    """The re-check on the E-PLL level: a failure for a design at that level, a note else."""
+    if spec.fidelity == EPLL_LEVEL:
+        if not epll["decay_rate_all_1_s"] > 0:
+            found.fail(
+                "unstable_dynamic",
+                f"the designed gains are unstable on the {EPLL_LEVEL} level (decay rate "
+                f"{epll['decay_rate_all_1_s']:.4g} 1/s over every mode, the measurement modes "
+                "the objective does not count included)",
+            )
+    elif "error" in epll:
+        found.notes.append(f"not re-checked on {EPLL_LEVEL}: {epll['error']}")
+    elif not epll["decay_rate_all_1_s"] > 0:
+        found.notes.append(
+            f"on the {EPLL_LEVEL} level (the E-PLLs of {epll['epll']}) the designed "
+            f"gains are unstable (decay rate {epll['decay_rate_all_1_s']:.3g} 1/s): the design "
+            "holds for the low-pass measurement it was made for (and EMT with it), not with "
+            "these E-PLLs, which need faster loops"
+        )
+
+
+def _certificate(
+    found: _Findings, spec: DesignSpec, result: MethodResult, designed: Config, gains: np.ndarray
+) -> Any:
+    """The LMI certificate over the polytope `[design] robust` names, or the one the method
+    worked on (a method whose result carries its polytope); None when neither is given."""
+    load_pct, imp_pct = spec.robust_load_pct, spec.robust_impedance_pct
+    if load_pct is None:  # the method's own polytope, if it has one
+        load_pct, imp_pct = result.info.get("load_pct"), result.info.get("impedance_pct")
+    if load_pct is None:
+        return None
+    from droopdesign.design.lmi import certify, polytope_matrices
+
+    poly = polytope_matrices(
+        designed,
+        gains[0],
+        gains[1],
+        gains[2],
+        load_pct=load_pct,
+        impedance_pct=imp_pct or 0.0,
+        level=spec.fidelity,
+        max_vertices=spec.max_vertices,
+        seed=spec.seed,
+    )
+    certificate = certify(poly)
+    if certificate.status != "certified":
+        found.fail(
+            "check_failed",
+            f"the LMI certificate over loads ±{load_pct:g} %, impedances ±{imp_pct or 0:g} % "
+            f"is {certificate.status} (σ {certificate.sigma:.4g} 1/s)",
+        )
+    elif "certified_sigma_history_1_s" in result.info:  # the method claims a certified σ
+        claim = result.info["certified_sigma_history_1_s"][-1]
+        if certificate.sigma < claim * (1 - 2e-2):
+            found.fail(
+                "check_failed",
+                f"the recomputed certificate proves σ {certificate.sigma:.4g} 1/s, less than "
+                f"the method's claim {claim:.4g}",
+            )
+    return certificate
+
+
+def _validations(
+    found: _Findings, designed: Config, spec: DesignSpec
+) -> tuple[list[SimulationRun], list[str]]:
+    runs: list[SimulationRun] = []
+    labels: list[str] = []
+    for label, cfg in validation_scenarios(designed, spec):
+        run = run_simulation(cfg)
+        runs.append(run)
+        labels.append(label)
+        if not run.verdict.passed:
+            found.fail(
+                "validation_failed", f"{label} validation failed: " + "; ".join(run.verdict.reasons)
+            )
+    return runs, labels
+
+
 def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignRun:
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -395,126 +518,30 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
     evaluation = problem.evaluate(result.z)
     gains = np.asarray(evaluation.gains)[:, 0]
     designed = config.with_gains(gains[0], gains[1], gains[2])
-    # every level, whatever [model] says: the claim is checked at the design's level and a
-    # quasi-static design is re-checked on the dynamic one (the E-PLL level of a design at
-    # another level by `epll_margins` below)
-    both = replace(config.model, compare_levels=True)
-    if spec.fidelity == "dynamic_network_epll":
-        both = replace(both, fidelity=spec.fidelity)
-    before = run_analysis(replace(config, model=both))
-    after = run_analysis(replace(designed, model=both))
+    before = run_analysis(_recheck_model(config, spec))
+    after = run_analysis(_recheck_model(designed, spec))
     checks = _checks(problem, result, designed, after)
-    sharing_before = sharing_figures(config, spec.load_step_rel)
-    sharing_after = sharing_figures(designed, spec.load_step_rel)
+    sharing = [sharing_figures(c, spec.load_step_rel) for c in (config, designed)]
     timings["recheck_s"] = time.perf_counter() - t0
 
-    reasons: list[str] = []
-    status = "success"
-    if result.violation > 1e-6 or not np.isfinite(result.loss):
-        status = "infeasible"
-        reasons.append(
-            f"no design meets the {spec.objective} constraints (best violation "
-            f"{result.violation:.3g}); the best margin found is reported"
-        )
-    failed = [c for c in checks if not c.passed]
-    if failed and status == "success":
-        status = "check_failed"
-    reasons += [f"check failed: {c.name} = {c.value:.6g}, rule {c.rule}" for c in failed]
-    if after.dynamic is not None:
-        _, dyn_decay = margins(after, "dynamic_network", spec.min_share)
-        dyn_all = after.dynamic.modes.decay_rate
-        if not (dyn_all > 0):
-            if status == "success":
-                status = "unstable_dynamic"
-            reasons.append(
-                f"the designed gains are unstable on the dynamic_network level (decay rate "
-                f"{dyn_all:.4g} 1/s)"
-                + (
-                    " although the quasi-static model calls them stable"
-                    if spec.fidelity == "quasi_static"
-                    else ""
-                )
-            )
-    elif spec.fidelity == "quasi_static":
-        reasons.append("the dynamic_network level cannot model this network: not re-checked")
-        if status == "success":
-            status = "check_failed"
-    notes: list[str] = []
+    found = _Findings()
+    _solution_findings(found, spec, result, checks)
+    _dynamic_findings(found, spec, after)
     epll = epll_margins(after, spec.min_share)
-    if spec.fidelity == "dynamic_network_epll":
-        if not epll["decay_rate_all_1_s"] > 0:
-            if status == "success":
-                status = "unstable_dynamic"
-            reasons.append(
-                f"the designed gains are unstable on the dynamic_network_epll level (decay rate "
-                f"{epll['decay_rate_all_1_s']:.4g} 1/s over every mode, the measurement modes "
-                "the objective does not count included)"
-            )
-    elif "error" in epll:
-        notes.append(f"not re-checked on dynamic_network_epll: {epll['error']}")
-    elif not epll["decay_rate_all_1_s"] > 0:
-        notes.append(
-            f"on the dynamic_network_epll level (the E-PLLs of {epll['epll']}) the designed "
-            f"gains are unstable (decay rate {epll['decay_rate_all_1_s']:.3g} 1/s): the design "
-            "holds for the low-pass measurement it was made for (and EMT with it), not with "
-            "these E-PLLs, which need faster loops"
-        )
-
-    certificate = None
-    load_pct, imp_pct = spec.robust_load_pct, spec.robust_impedance_pct
-    if spec.method == "lmi" and load_pct is None:  # the method's own polytope
-        load_pct = result.info.get("load_pct")
-        imp_pct = result.info.get("impedance_pct")
-    if load_pct is not None:
-        t0 = time.perf_counter()
-        from droopdesign.design.lmi import certify, polytope_matrices
-
-        poly = polytope_matrices(
-            designed,
-            gains[0],
-            gains[1],
-            gains[2],
-            load_pct=load_pct,
-            impedance_pct=imp_pct or 0.0,
-            level=spec.fidelity,
-            max_vertices=spec.max_vertices,
-            seed=spec.seed,
-        )
-        certificate = certify(poly)
+    _epll_findings(found, spec, epll)
+    t0 = time.perf_counter()
+    certificate = _certificate(found, spec, result, designed, gains)
+    if certificate is not None:
         timings["certificate_s"] = time.perf_counter() - t0
-        if certificate.status != "certified":
-            if status == "success":
-                status = "check_failed"
-            reasons.append(
-                f"the LMI certificate over loads ±{load_pct:g} %, impedances ±{imp_pct or 0:g} % "
-                f"is {certificate.status} (σ {certificate.sigma:.4g} 1/s)"
-            )
-        elif spec.method == "lmi":
-            claim = result.info["certified_sigma_history_1_s"][-1]
-            if certificate.sigma < claim * (1 - 2e-2):
-                if status == "success":
-                    status = "check_failed"
-                reasons.append(
-                    f"the recomputed certificate proves σ {certificate.sigma:.4g} 1/s, less than "
-                    f"the method's claim {claim:.4g}"
-                )
 
     validations: list[SimulationRun] = []
     labels: list[str] = []
     if simulate:
         t0 = time.perf_counter()
-        for label, cfg in validation_scenarios(designed, spec):
-            run = run_simulation(cfg)
-            validations.append(run)
-            labels.append(label)
-            if not run.verdict.passed:
-                if status == "success":
-                    status = "validation_failed"
-                reasons.append(f"{label} validation failed: " + "; ".join(run.verdict.reasons))
+        validations, labels = _validations(found, designed, spec)
         timings["validation_s"] = time.perf_counter() - t0
-    elif status == "success":
-        status = "validation_failed"
-        reasons.append("not validated by simulation")
+    elif found.status == "success":
+        found.fail("validation_failed", "not validated by simulation")
     return DesignRun(
         config=config,
         designed=designed,
@@ -524,14 +551,14 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
         before=before,
         after=after,
         checks=tuple(checks),
-        sharing_before=sharing_before,
-        sharing_after=sharing_after,
+        sharing_before=sharing[0],
+        sharing_after=sharing[1],
         validations=tuple(validations),
         certificate=certificate,
-        status=status,
-        reasons=tuple(reasons),
+        status=found.status,
+        reasons=tuple(found.reasons),
         timings_s=timings,
-        notes=tuple(notes),
+        notes=tuple(found.notes),
         epll_after=epll,
         validation_labels=tuple(labels),
     )

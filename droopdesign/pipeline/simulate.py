@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 
+from droopdesign import names
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.errors import ConfigError, InputError
 from droopdesign.model import DroopSystem, OperatingPoint, operating_point, system_from_config
@@ -42,25 +43,23 @@ def scenario_for(
     if backend is not None and backend != sc.backend:
         sc = replace(sc, backend=backend)
         notes.append(f"backend {backend!r} (command line) instead of the config's")
-    if sc.backend == "phasor":
-        # the phasor backend's measurement is its level's: the E-PLLs at dynamic_network_epll,
-        # the first-order low-pass below it
-        want = "epll" if sc.fidelity == "dynamic_network_epll" else "lowpass"
+    if sc.backend == names.PHASOR:
+        # the phasor backend's measurement is its level's (the E-PLLs only at a level that
+        # models them), and it integrates that level's E-PLLs
+        want = names.level_info(sc.fidelity).measurement
         if sc.measurement != want:
             sc = replace(sc, measurement=want)
+            epll_levels = ", ".join(names.levels_where(measurement=names.EPLL))
             notes.append(
                 "the phasor backend models the measurement as "
                 + (
-                    "the E-PLLs at fidelity dynamic_network_epll"
-                    if want == "epll"
-                    else "the first-order low-pass (the E-PLLs only at dynamic_network_epll)"
+                    f"the E-PLLs at fidelity {sc.fidelity}"
+                    if want == names.EPLL
+                    else f"the first-order low-pass (the E-PLLs only at {epll_levels})"
                 )
             )
-    if sc.backend == "phasor" and sc.fidelity == "dynamic_network_epll":
-        # the phasor run is the nonlinear model of the level's A: the level's E-PLLs
-        epll = epll_spec(config)
-        if epll != sc.epll:
-            sc = replace(sc, epll=epll)
+        if want == names.EPLL and epll_spec(config) != sc.epll:
+            sc = replace(sc, epll=epll_spec(config))
             notes.append("the phasor backend integrates the E-PLLs of [model] epll (the level's)")
     if solver is not None and solver != sc.solver:
         sc = replace(sc, solver=solver)

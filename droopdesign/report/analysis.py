@@ -6,9 +6,10 @@ from typing import Any
 
 import numpy as np
 
-from droopdesign import __version__
+from droopdesign import __version__, names
 from droopdesign.analysis import GAIN_NAMES, Modes
 from droopdesign.pipeline import Analysis
+from droopdesign.pipeline.analyze import compared_level
 from droopdesign.report.provenance import config_record
 
 
@@ -18,8 +19,7 @@ def _c(z: complex) -> dict[str, float]:
 
 def _op(an: Analysis):
     """The operating point of the configured level (each level has its exact equilibrium)."""
-    dyn = an.primary_dynamic
-    return an.op if dyn is None else dyn.model.op
+    return an.primary.model.op
 
 
 def _eigen_list(m: Modes) -> list[dict[str, Any]]:
@@ -62,11 +62,11 @@ def analysis_dict(an: Analysis) -> dict[str, Any]:
     ``operating_point``, ``margins``, ``participation``, ``sensitivities``, ``a_matrix``;
     ``config`` (``path``, ``sha256`` of the file's bytes, ``text``) and ``version``.
     """
-    m, op, sysm = an.primary_modes, _op(an), an.system
-    names = sysm.network.inverter_names
+    m, op, sysm = an.primary.modes, _op(an), an.system
+    inv_names = sysm.network.inverter_names
     eig = _eigen_list(m)
     inverters = []
-    for i, name in enumerate(names):
+    for i, name in enumerate(inv_names):
         inverters.append(
             {
                 "name": name,
@@ -89,19 +89,17 @@ def analysis_dict(an: Analysis) -> dict[str, Any]:
         for b, v in zip(sysm.network.bus_names, op.bus_voltages, strict=True)
     ]
     sens = None
-    s_arr = an.primary_sensitivities
+    s_arr = an.primary.sensitivities
     if s_arr is not None:
         sens = [
             {
                 inv: {g: _c(s_arr[k, i, j]) for j, g in enumerate(GAIN_NAMES)}
-                for i, inv in enumerate(names)
+                for i, inv in enumerate(inv_names)
             }
             for k in range(m.eigenvalues.size)
         ]
-    levels: dict[str, Any] = {"quasi_static": _level(an.modes)}
-    levels["dynamic_network"] = None if an.dynamic is None else _level(an.dynamic.modes)
-    if an.epll is not None:
-        levels["dynamic_network_epll"] = _level(an.epll.modes)
+    levels: dict[str, Any] = {name: _level(lv.modes) for name, lv in an.levels.items()}
+    levels.setdefault(compared_level(an.fidelity), None)  # asked for, not computed
     trust = None
     if an.trust is not None:
         tr = an.trust
@@ -110,28 +108,28 @@ def analysis_dict(an: Analysis) -> dict[str, Any]:
             "reason": tr.reason,
             "level": tr.level,
             "decay_rate_1_s": {
-                "quasi_static": tr.decay_quasi_static,
+                names.PAPER_LEVEL: tr.decay_quasi_static,
                 tr.level: tr.decay_dynamic,
             },
             "min_damping": {
-                "quasi_static": tr.damping_quasi_static,
+                names.PAPER_LEVEL: tr.damping_quasi_static,
                 tr.level: tr.damping_dynamic,
             },
             "least_damped": {
-                "quasi_static": _c(tr.least_damped_quasi_static),
+                names.PAPER_LEVEL: _c(tr.least_damped_quasi_static),
                 tr.level: _c(tr.least_damped_dynamic),
             },
             "relative_difference": tr.relative_difference,
             "threshold": tr.threshold,
         }
-    a_primary = an.a if an.primary_dynamic is None else an.primary_dynamic.a
+    a_primary = an.primary.a
     return {
         "droopdesign_version": __version__,
         "version": __version__,
         "config": config_record(an.config.source),
         "system": an.config.system.name,
         "model": {"fidelity": an.fidelity, "voltage_basis": an.config.voltage_basis},
-        "states": list(an.primary_states),
+        "states": list(an.primary.state_names),
         "operating_point": {
             "mode": op.mode,
             "frequency_hz": op.omega_rad_s / (2 * np.pi),
@@ -229,7 +227,7 @@ def analysis_text(an: Analysis) -> str:
     """A readable report: operating point, eigenvalue table (like the paper's Table II, at the
     configured fidelity level), margins, and the fidelity check."""
     op = _op(an)
-    m = an.primary_modes
+    m = an.primary.modes
     z_dv, d_dv = m.margins()
     head = (
         f"{an.config.system.name} ({an.config.source})\n"
@@ -250,9 +248,9 @@ def analysis_text(an: Analysis) -> str:
 
 def analysis_markdown(an: Analysis) -> str:
     """The same report as Markdown, with the eigenvalue sensitivities of every mode."""
-    m = an.primary_modes
-    names = an.system.network.inverter_names
-    sens = an.primary_sensitivities
+    m = an.primary.modes
+    inv_names = an.system.network.inverter_names
+    sens = an.primary.sensitivities
     op = _op(an)
     out = (
         f"# Analysis: {an.config.system.name}\n\n"
@@ -268,17 +266,18 @@ def analysis_markdown(an: Analysis) -> str:
     lines = _trust_lines(an)
     if lines:
         out += "## Fidelity check\n\n" + "\n".join(lines) + "\n\n"
-    if an.fidelity != "quasi_static":
+    if an.primary is not an.paper:
         out += (
-            "## Eigenvalues (quasi_static, the paper's model)\n\n"
+            f"## Eigenvalues ({names.PAPER_LEVEL}, the paper's model)\n\n"
             + _table(_EIG_HEADER, _eig_rows(an.modes), True)
             + "\n\n"
         )
     if sens is None:
         return out + "Eigenvalue sensitivities: not available at this level in droop mode yet.\n"
-    sens_header = ["mode"] + [f"∂Re λ/∂{g} {inv}" for inv in names for g in GAIN_NAMES]
+    sens_header = ["mode"] + [f"∂Re λ/∂{g} {inv}" for inv in inv_names for g in GAIN_NAMES]
     sens_rows = [
-        [f"λ{k + 1}"] + [f"{sens[k, i, j].real:.4g}" for i in range(len(names)) for j in range(3)]
+        [f"λ{k + 1}"]
+        + [f"{sens[k, i, j].real:.4g}" for i in range(len(inv_names)) for j in range(3)]
         for k in range(m.eigenvalues.size)
         if not m.structural[k]
     ]

@@ -7,10 +7,10 @@ from typing import Any
 
 import numpy as np
 
-from droopdesign import __version__
+from droopdesign import __version__, names
 from droopdesign.analysis import Modes
 from droopdesign.config.design import FORCED_VALIDATION
-from droopdesign.pipeline.design import DesignRun, level_modes, margins
+from droopdesign.pipeline.design import EPLL_LEVEL, DesignRun, margins
 from droopdesign.report.files import dumps, write_atomic
 from droopdesign.report.provenance import config_record
 from droopdesign.report.simulation import simulation_dict, write_simulation
@@ -20,19 +20,19 @@ def _labels(run: DesignRun) -> tuple[str, ...]:
     return run.validation_labels or tuple(v.scenario.backend for v in run.validations)
 
 
-#: The levels a design record reports margins of (each where the analysis holds it).
-LEVELS = ("quasi_static", "dynamic_network", "dynamic_network_epll")
-#: The `Analysis` attribute holding each dynamic level.
-_ATTR = {"dynamic_network": "dynamic", "dynamic_network_epll": "epll"}
+def _not_counted(level: str) -> str:
+    """The modes a design at `level` does not count."""
+    measured = names.level_info(level).measurement == names.EPLL
+    return "network and E-PLL measurement modes" if measured else "network modes"
 
 
 def _has(an: Any, level: str) -> bool:
     """Whether the analysis `an` holds `level`."""
-    return level == "quasi_static" or getattr(an, _ATTR[level]) is not None
+    return level in an.levels
 
 
 def _modes(an: Any, level: str) -> Modes:
-    return level_modes(an, level)
+    return an.level(level).modes
 
 
 def _eigen(m: Modes, min_share: float) -> list[dict[str, Any]]:
@@ -56,9 +56,7 @@ def _eigen(m: Modes, min_share: float) -> list[dict[str, Any]]:
 
 def _levels(run: DesignRun, an: Any) -> dict[str, Any]:
     out = {}
-    for level in LEVELS:
-        if not _has(an, level):
-            continue
+    for level in an.levels:
         zeta, decay = margins(an, level, run.spec.min_share)
         all_modes = _modes(an, level)
         out[level] = {
@@ -72,7 +70,7 @@ def _levels(run: DesignRun, an: Any) -> dict[str, Any]:
 def design_dict(run: DesignRun) -> dict[str, Any]:
     """The design record: gains, eigenvalues with labels, margins, sharing, checks, verdicts."""
     spec = run.spec
-    names = [i.name for i in run.config.inverters]
+    inv_names = [i.name for i in run.config.inverters]
     g = run.gains
     before = [
         [i.kp for i in run.config.inverters],
@@ -95,18 +93,14 @@ def design_dict(run: DesignRun) -> dict[str, Any]:
             "name": spec.objective,
             "fidelity": spec.fidelity,
             "counted_modes": f"droop + voltage participation ≥ {spec.min_share:g}",
-            "not_counted": (
-                "network and E-PLL measurement modes"
-                if spec.fidelity == "dynamic_network_epll"
-                else "network modes"
-            ),
+            "not_counted": _not_counted(spec.fidelity),
             "loss": res.loss,
             "violation": res.violation,
             "sigma_min_1_s": spec.sigma_min if spec.objective == "region" else None,
             "zeta_min": spec.zeta_min if spec.objective == "region" else None,
             "targets": [[t.real, t.imag] for t in spec.targets] or None,
         },
-        "inverters": names,
+        "inverters": inv_names,
         "gains": {"kp": g[0].tolist(), "kv": g[1].tolist(), "wf": g[2].tolist()},
         "gains_before": {"kp": before[0], "kv": before[1], "wf": before[2]},
         "variables": {
@@ -119,7 +113,7 @@ def design_dict(run: DesignRun) -> dict[str, Any]:
         "eigenvalues": _eigen(_modes(run.after, spec.fidelity), spec.min_share),
         "eigenvalues_before": _eigen(_modes(run.before, spec.fidelity), spec.min_share),
         "margins": {
-            "after": _levels(run, run.after) | {"dynamic_network_epll": run.epll_after},
+            "after": _levels(run, run.after) | {EPLL_LEVEL: run.epll_after},
             "before": _levels(run, run.before),
         },
         "required_validation": ["phasor", *filter(None, [FORCED_VALIDATION.get(spec.fidelity)])],
@@ -171,7 +165,8 @@ def _fig_eigen(run: DesignRun, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     spec = run.spec
-    other_kind = "network/measurement" if spec.fidelity == "dynamic_network_epll" else "network"
+    measured = names.level_info(spec.fidelity).measurement == names.EPLL
+    other_kind = "network/measurement" if measured else "network"
     fig, ax = plt.subplots(figsize=(7, 5))
     for an, label, style in ((run.before, "before", "o"), (run.after, "after", "x")):
         m = _modes(an, spec.fidelity)
@@ -314,15 +309,15 @@ def design_text(run: DesignRun) -> str:
     lines += [f"  - {r}" for r in run.reasons]
     lines += [f"  note: {r}" for r in run.notes]
     lines.append(run.result.message)
-    names = [i.name for i in run.config.inverters]
+    inv_names = [i.name for i in run.config.inverters]
     lines.append(f"{'inverter':10} {'kp (rad/s/W)':>14} {'kv (V/var)':>12} {'wf (rad/s)':>11}")
-    for i, nm in enumerate(names):
+    for i, nm in enumerate(inv_names):
         lines.append(
             f"{nm:10} {run.gains[0, i]:14.6g} {run.gains[1, i]:12.6g} {run.gains[2, i]:11.5g}"
         )
     shown = []
-    for level in LEVELS:
-        if not (_has(run.after, level) and _has(run.before, level)):
+    for level in run.after.levels:
+        if not _has(run.before, level):
             continue
         shown.append(level)
         zb, db = margins(run.before, level, spec.min_share)
@@ -343,9 +338,9 @@ def design_text(run: DesignRun) -> str:
             f"judged against the {v.verdict.model_level} A)"
         )
     ep = run.epll_after or {}
-    if "decay_rate_all_1_s" in ep and "dynamic_network_epll" not in shown:
+    if "decay_rate_all_1_s" in ep and EPLL_LEVEL not in shown:
         lines.append(
-            f"dynamic_network_epll (E-PLLs {ep['epll']}): min damping "
+            f"{EPLL_LEVEL} (E-PLLs {ep['epll']}): min damping "
             f"{ep['min_damping_counted']:.4f}, decay {ep['decay_rate_all_1_s']:.2f} 1/s"
         )
     if run.certificate is not None:

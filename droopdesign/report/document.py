@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from droopdesign import names
 from droopdesign.report.paper import (
     LITERAL_FIT_RAD_S,
     PAPER_GAINS,
@@ -490,14 +491,14 @@ _ANALYSIS_KNOWN = (
 def _margins_blocks(margins: Any, caption: str = "margins (structural mode excluded)") -> list:
     if not isinstance(margins, dict):
         return []
-    names = {
+    titles = {
         "min_damping": "minimum damping ratio",
         "decay_rate_1_s": "decay rate (1/s)",
         "droop_voltage_min_damping": "minimum damping, droop/voltage modes",
         "droop_voltage_decay_rate_1_s": "decay rate (1/s), droop/voltage modes",
     }
     rows = [
-        (names.get(k, k), fnum(v, ".4f") if _is_num(v) else fvalue(v)) for k, v in margins.items()
+        (titles.get(k, k), fnum(v, ".4f") if _is_num(v) else fvalue(v)) for k, v in margins.items()
     ]
     return [KeyValues(rows, caption)]
 
@@ -573,8 +574,8 @@ def _trust(tr: Any) -> list[Block]:
     else:
         head = Text(f"Fidelity check not conclusive: {reason}.", "note")
     rows = []
-    other = tr.get("level") if isinstance(tr.get("level"), str) else "dynamic_network"
-    for level in ("quasi_static", other):
+    other = tr.get("level") if isinstance(tr.get("level"), str) else names.DEFAULT_DYNAMIC_LEVEL
+    for level in (names.PAPER_LEVEL, other):
         ld = _get(tr, "least_damped", level, default={})
         rows.append(
             [
@@ -652,8 +653,8 @@ def _paper_comparison(data: dict[str, Any]) -> list[Block] | None:
     if case is None:
         return None
     label, published = case
-    eigs = _get(data, "levels", "quasi_static", "eigenvalues")
-    if not isinstance(eigs, list) and _get(data, "model", "fidelity") == "quasi_static":
+    eigs = _get(data, "levels", names.PAPER_LEVEL, "eigenvalues")
+    if not isinstance(eigs, list) and _get(data, "model", "fidelity") == names.PAPER_LEVEL:
         eigs = data.get("eigenvalues")
     if not isinstance(eigs, list):
         return [Text("No quasi-static eigenvalues recorded: nothing to compare.", "note")]
@@ -770,7 +771,7 @@ def _analysis_sections(run: Run, seen: dict[str, str], sink: list, notes: list) 
                         _eigen_table(
                             lv.get("eigenvalues"),
                             f"eigenvalues of A at the {fvalue(name)} level"
-                            + (" (the paper's model)" if name == "quasi_static" else ""),
+                            + (" (the paper's model)" if name == names.PAPER_LEVEL else ""),
                             run,
                             str(name),
                             sink,
@@ -950,11 +951,11 @@ def _signals(d: dict[str, Any]) -> list[Block]:
     present = [c for c in cols if isinstance(d.get(c[0]), dict)]
     if not present:
         return []
-    names: list[str] = []
+    outputs: list[str] = []
     for c in present:
-        names += [k for k in d[c[0]] if k not in names]
+        outputs += [k for k in d[c[0]] if k not in outputs]
     rows = []
-    for n in names:
+    for n in outputs:
         row = [n]
         for key, _, spec, scale in present:
             v = d[key].get(n)

@@ -1,0 +1,161 @@
+"""One fidelity level analysed: its model, A, labelled modes and ∂λ/∂gains, and its batched
+evaluator, for any registered level (`droopdesign.model.levels`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import singledispatch
+
+import numpy as np
+
+from droopdesign import names
+from droopdesign._arrays import frozen
+from droopdesign.analysis.batch import BatchEvaluator
+from droopdesign.analysis.modes import Modes, modal_analysis
+from droopdesign.analysis.sensitivity import dynamic_eigen_sensitivities, eigen_sensitivities
+from droopdesign.config import Config
+from droopdesign.errors import ConfigError
+from droopdesign.model.dynamic import DynamicModel
+from droopdesign.model.levels import LevelModel, QuasiStaticModel, build_level, get_level
+from droopdesign.model.operating_point import OperatingPoint
+from droopdesign.model.system import DroopSystem
+
+
+@dataclass(frozen=True)
+class LevelAnalysis:
+    """One level of one config.
+
+    Attributes
+    ----------
+    level : str
+        Its name (`droopdesign.names.LEVEL_NAMES`).
+    model : LevelModel
+        Its equilibrium, state names and affine A.
+    a : ndarray, shape (m, m)
+    modes : Modes
+        Labelled ``droop``, ``voltage``, ``network`` or ``measurement``.
+    sensitivities : ndarray of complex, shape (m, n, 3) or None
+        ∂λ/∂(kp_i, kv_i, wf_i); in ``droop`` mode with the motion of the equilibrium. None
+        where the level has no droop-mode sensitivities (`LevelInfo.droop_sensitivities`).
+    """
+
+    level: str
+    model: LevelModel
+    a: np.ndarray
+    modes: Modes
+    sensitivities: np.ndarray | None
+
+    @property
+    def info(self) -> names.LevelInfo:
+        return names.level_info(self.level)
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return self.model.state_names
+
+
+def affine_sensitivities(model: LevelModel, system: DroopSystem, modes: Modes) -> np.ndarray:
+    """∂λ/∂gains at an equilibrium that does not move with the gains (``dispatch`` mode), from
+    the model's gain parts: w_kᴴ·∂A/∂g·v_k, ∂A/∂g living on the inverter's rows only.
+
+    Returns
+    -------
+    ndarray of complex, shape (m, n, 3)
+        As `eigen_sensitivities`; the structural mode's row is 0.
+    """
+    g, n = system.gains, system.n
+    left, right = np.asarray(modes.left), np.asarray(modes.right)
+    rows = 3 * n
+
+    def per_inverter(x: np.ndarray) -> np.ndarray:
+        """w_kᴴ·X_i·v_k for every inverter i (n, m): one product over the inverter rows."""
+        contrib = left[:rows].conj() * (np.asarray(x)[:rows] @ right)
+        return contrib.reshape(n, 3, -1).sum(axis=1)
+
+    s_w, s_p, s_v = (per_inverter(x) for x in model.parts[1:])
+    c = system.basis_scale
+    sens = np.empty((left.shape[1], n, 3), complex)
+    sens[:, :, 0] = (g.wf[:, None] * s_p).T
+    sens[:, :, 1] = (g.wf[:, None] / c * s_v).T
+    sens[:, :, 2] = (s_w + g.kp[:, None] * s_p + (g.kv / c)[:, None] * s_v).T
+    sens[np.asarray(modes.structural)] = 0.0
+    return frozen(sens)
+
+
+@singledispatch
+def level_sensitivities(model: LevelModel, system: DroopSystem, modes: Modes) -> np.ndarray | None:
+    """∂λ/∂gains of `model`'s modes (`system`: the system the level was built for).
+
+    A model with no equilibrium motion implemented (``droop`` mode) gives None.
+    """
+    if system.mode == "dispatch":
+        return affine_sensitivities(model, system, modes)
+    return None
+
+
+@level_sensitivities.register
+def _(model: QuasiStaticModel, system: DroopSystem, modes: Modes) -> np.ndarray:
+    return eigen_sensitivities(system, model.op, modes)
+
+
+@level_sensitivities.register
+def _(model: DynamicModel, system: DroopSystem, modes: Modes) -> np.ndarray:
+    if system.mode == "dispatch":
+        return affine_sensitivities(model, system, modes)
+    return dynamic_eigen_sensitivities(system, model, modes)
+
+
+def level_analysis(
+    config: Config, system: DroopSystem, level: str, op: OperatingPoint | None = None
+) -> LevelAnalysis:
+    """Level `level` of `config`: its model at its own equilibrium, A, the labelled modes and
+    ∂λ/∂gains (`op`: the quasi-static operating point of `system` when already solved).
+
+    Raises
+    ------
+    InputError
+        A network or operating point the level cannot model.
+    """
+    model = build_level(level, config, system, op)
+    a = model.state_matrix()
+    if not np.all(np.isfinite(a)):
+        raise ConfigError(
+            "droop", "the state matrix is not finite: a gain or network value is out of range"
+        )
+    n = system.n
+    modes = modal_analysis(
+        a,
+        model.op.e,
+        system.network.inverter_names,
+        structural=model.structural_vector(),
+        extra_states=model.state_names[3 * n :],
+    )
+    sens = level_sensitivities(model, system, modes)
+    return LevelAnalysis(level=level, model=model, a=frozen(a), modes=modes, sensitivities=sens)
+
+
+def level_evaluator(config: Config, system: DroopSystem, level: str) -> BatchEvaluator:
+    """The batched evaluator of `level` for `system`'s network.
+
+    ``dispatch`` mode: the level's model at its equilibrium (affine A, structural vector).
+    ``droop`` mode: the network operators only; every batch solves its designs' equilibria.
+
+    Raises
+    ------
+    ConfigError
+        ``droop`` mode at a level whose batch needs ``dispatch`` (`LevelInfo.droop_batch`).
+    InputError
+        A network or operating point the level cannot model.
+    """
+    lv = get_level(level)
+    if system.mode == "dispatch":
+        model = lv.build(config, system)
+        return BatchEvaluator.prepare(model.system, dynamic=model)  # type: ignore[arg-type]
+    if not lv.info.droop_batch:
+        raise ConfigError(
+            "operating_point.mode",
+            f"batched evaluation at {level} needs dispatch mode (droop mode: "
+            f"{', '.join(names.levels_where(droop_batch=True))})",
+        )
+    net = None if lv.droop_network is None else lv.droop_network(config)
+    return BatchEvaluator.prepare(system, dynamic=net)
