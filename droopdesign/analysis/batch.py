@@ -25,6 +25,7 @@ carry at least ``count_min_share`` of it, exactly as `modal_analysis` and `Modes
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -369,81 +370,125 @@ class BatchEvaluator:
         """
         if count_min_share is not None and not 0.0 < count_min_share <= 1.0:
             raise ValueError(f"count_min_share must lie in (0, 1], got {count_min_share!r}")
-        system = self.system
-        kp, kv, wf = _broadcast_gains(system, kp, kv, wf)
-        kv_ll = kv / system.basis_scale
-        batch, n = kp.shape
+        kp, kv, wf = _broadcast_gains(self.system, kp, kv, wf)
+        kv_ll = kv / self.system.basis_scale
         if self.dynamic is not None:
-            ops = self.dynamic
-            m = ops.m
-            sol = solve_dynamic_droop_batch(system, ops, kp, kv)
-            ok = np.asarray(sol.converged)
-            fill = np.zeros(sol.z.shape[-1])  # any z with e ≠ 0 for the failed designs
-            fill[0 : 2 * n : 2] = 1.0
-            z = np.where(ok[:, None], sol.z, fill)
-            omega = np.where(ok, sol.omega, system.omega_nom)
-            a_all = ops.state_matrices(omega, z, kp, kv_ll, wf)
-            u = householder(ops.structural_vector(z))
-            block = deflate(a_all, u)
-            block[~ok] = 0.0
-            if count_min_share is not None:
-                row = np.where(ok[:, None], deflated_row(a_all, u), 0.0)
-                e_pol = z[:, 0 : 2 * n : 2] + 1j * z[:, 1 : 2 * n : 2]
-            a = np.where(ok[:, None, None], a_all, np.nan) if return_a else None
+            asm = self._assemble_dynamic_droop(kp, kv, kv_ll, wf)
         elif self.affine is not None:
-            m = self.affine.basis.shape[-1]
-            coeff = self.affine.coefficients(kp, kv_ll, wf)
-            block = (coeff @ self.deflated_basis).reshape(batch, m - 1, m - 1)
-            a = self.affine.evaluate(kp, kv_ll, wf) if return_a else None
-            ok = np.ones(batch, bool)
-            if count_min_share is not None:
-                row = coeff @ self.deflated_row_basis
-                u = self.householder_u
-                e_pol = self.op.e
+            asm = self._assemble_affine(kp, kv_ll, wf)
         else:
-            m = 3 * n
-            sol = solve_droop_batch(system, kp, kv)
-            ok = np.asarray(sol.converged)
-            e = np.where(ok[:, None], sol.e, 1.0)
-            a_all = state_matrix(e, system.network.y_reduced, kp, kv_ll, wf, system.network.measure)
-            u = householder(structural_vector(e))
-            block = deflate(a_all, u)
-            block[~ok] = 0.0
-            if count_min_share is not None:
-                row = np.where(ok[:, None], deflated_row(a_all, u), 0.0)
-                e_pol = e
-            a = np.where(ok[:, None, None], a_all, np.nan) if return_a else None
-        lam = np.empty((batch, m), complex)
-        lam[:, 0] = 0.0
-        counted: dict[str, np.ndarray | float] = {}
-        if count_min_share is None:
-            lam[:, 1:] = np.linalg.eigvals(block)
-        else:
-            lam[:, 1:], share = droop_shares(block, row, u, e_pol)
-            share[~ok] = np.nan
-            zeta_c, decay_c, least_c = counted_margins(lam[:, 1:], share, count_min_share)
-            shares = np.full((batch, m), np.nan)
-            shares[:, 1:] = share
-            counted = {
-                "count_min_share": float(count_min_share),
-                "droop_share": frozen(shares),
-                "min_damping_counted": frozen(zeta_c),
-                "decay_rate_counted": frozen(decay_c),
-                "least_counted": frozen(least_c),
-            }
-        lam[~ok] = np.nan
-        rest = lam[:, 1:]
-        with np.errstate(invalid="ignore"):
-            min_damping = np.min(damping_ratio(rest), axis=1)
-            decay = -np.max(rest.real, axis=1)
-        return BatchResult(
-            a=None if a is None else frozen(a),
-            eigenvalues=frozen(lam),
-            ok=frozen(ok),
-            min_damping=frozen(min_damping),
-            decay_rate=frozen(decay),
-            **counted,
+            asm = self._assemble_droop(kp, kv, kv_ll, wf)
+        return _spectrum(asm, return_a, count_min_share)
+
+    def _assemble_dynamic_droop(
+        self, kp: np.ndarray, kv: np.ndarray, kv_ll: np.ndarray, wf: np.ndarray
+    ) -> _Assembled:
+        """``droop`` mode at the dynamic level: every design's ω*, equilibrium and A."""
+        ops, n = self.dynamic, kp.shape[1]
+        sol = solve_dynamic_droop_batch(self.system, ops, kp, kv)
+        ok = np.asarray(sol.converged)
+        fill = np.zeros(sol.z.shape[-1])  # any z with e ≠ 0 for the failed designs
+        fill[0 : 2 * n : 2] = 1.0
+        z = np.where(ok[:, None], sol.z, fill)
+        omega = np.where(ok, sol.omega, self.system.omega_nom)
+        a_all = ops.state_matrices(omega, z, kp, kv_ll, wf)
+        e_pol = z[:, 0 : 2 * n : 2] + 1j * z[:, 1 : 2 * n : 2]
+        return _Assembled.deflating(a_all, householder(ops.structural_vector(z)), ok, e_pol)
+
+    def _assemble_affine(self, kp: np.ndarray, kv_ll: np.ndarray, wf: np.ndarray) -> _Assembled:
+        """``dispatch`` mode: one product with the affine bases."""
+        batch = kp.shape[0]
+        m = self.affine.basis.shape[-1]
+        coeff = self.affine.coefficients(kp, kv_ll, wf)
+        return _Assembled(
+            m=m,
+            block=(coeff @ self.deflated_basis).reshape(batch, m - 1, m - 1),
+            a=lambda: self.affine.evaluate(kp, kv_ll, wf),
+            ok=np.ones(batch, bool),
+            row=lambda: coeff @ self.deflated_row_basis,
+            u=self.householder_u,
+            e_pol=None if self.op is None else self.op.e,
         )
+
+    def _assemble_droop(
+        self, kp: np.ndarray, kv: np.ndarray, kv_ll: np.ndarray, wf: np.ndarray
+    ) -> _Assembled:
+        """``droop`` mode at the quasi-static level: every design's equilibrium and A."""
+        system = self.system
+        sol = solve_droop_batch(system, kp, kv)
+        ok = np.asarray(sol.converged)
+        e = np.where(ok[:, None], sol.e, 1.0)
+        net = system.network
+        a_all = state_matrix(e, net.y_reduced, kp, kv_ll, wf, net.measure)
+        return _Assembled.deflating(a_all, householder(structural_vector(e)), ok, e)
+
+
+@dataclass(frozen=True)
+class _Assembled:
+    """A batch of state matrices, ready for the eigenvalues: the deflated blocks (the
+    structural zero removed), A and the deflated first rows on demand, the designs that
+    have an equilibrium (`ok`), the Householder vectors and the voltages of the polar states."""
+
+    m: int
+    block: np.ndarray
+    a: Callable[[], np.ndarray]
+    ok: np.ndarray
+    row: Callable[[], np.ndarray]
+    u: np.ndarray | None
+    e_pol: np.ndarray | None
+
+    @classmethod
+    def deflating(
+        cls, a_all: np.ndarray, u: np.ndarray, ok: np.ndarray, e_pol: np.ndarray
+    ) -> _Assembled:
+        block = deflate(a_all, u)
+        block[~ok] = 0.0
+        return cls(
+            m=a_all.shape[-1],
+            block=block,
+            a=lambda: np.where(ok[:, None, None], a_all, np.nan),
+            ok=ok,
+            row=lambda: np.where(ok[:, None], deflated_row(a_all, u), 0.0),
+            u=u,
+            e_pol=e_pol,
+        )
+
+
+def _spectrum(asm: _Assembled, return_a: bool, count_min_share: float | None) -> BatchResult:
+    """Eigenvalues (the structural zero first), margins and, on request, the counted-mode
+    margins of an assembled batch."""
+    ok, batch = asm.ok, asm.block.shape[0]
+    lam = np.empty((batch, asm.m), complex)
+    lam[:, 0] = 0.0
+    counted: dict[str, np.ndarray | float] = {}
+    if count_min_share is None:
+        lam[:, 1:] = np.linalg.eigvals(asm.block)
+    else:
+        lam[:, 1:], share = droop_shares(asm.block, asm.row(), asm.u, asm.e_pol)
+        share[~ok] = np.nan
+        zeta_c, decay_c, least_c = counted_margins(lam[:, 1:], share, count_min_share)
+        shares = np.full((batch, asm.m), np.nan)
+        shares[:, 1:] = share
+        counted = {
+            "count_min_share": float(count_min_share),
+            "droop_share": frozen(shares),
+            "min_damping_counted": frozen(zeta_c),
+            "decay_rate_counted": frozen(decay_c),
+            "least_counted": frozen(least_c),
+        }
+    lam[~ok] = np.nan
+    rest = lam[:, 1:]
+    with np.errstate(invalid="ignore"):
+        min_damping = np.min(damping_ratio(rest), axis=1)
+        decay = -np.max(rest.real, axis=1)
+    return BatchResult(
+        a=frozen(asm.a()) if return_a else None,
+        eigenvalues=frozen(lam),
+        ok=frozen(ok),
+        min_damping=frozen(min_damping),
+        decay_rate=frozen(decay),
+        **counted,
+    )
 
 
 def evaluate_batch(

@@ -54,6 +54,76 @@ def _level(m: Modes) -> dict[str, Any]:
     return {"eigenvalues": _eigen_list(m), "margins": _margins(m)}
 
 
+def _operating_point_record(an: Analysis) -> dict[str, Any]:
+    op, sysm = _op(an), an.system
+    inverters = [
+        {
+            "name": name,
+            "bus": an.config.inverters[i].bus,
+            "v_ll_rms_v": float(abs(op.e[i])),
+            "angle_deg": float(np.degrees(np.angle(op.e[i]))),
+            "p_w": float(op.p_w[i]),
+            "q_var": float(op.q_var[i]),
+            "p_set_w": float(sysm.p_set_w[i]),
+            "q_set_var": float(sysm.q_set_var[i]),
+            "residual_p_w": float(op.residual_p_w[i]),
+            "residual_q_var": float(op.residual_q_var[i]),
+            "kp_rad_s_per_w": float(sysm.gains.kp[i]),
+            "kv_v_per_var": float(sysm.gains.kv[i]),
+            "wf_rad_s": float(sysm.gains.wf[i]),
+        }
+        for i, name in enumerate(sysm.network.inverter_names)
+    ]
+    buses = [
+        {"name": b, "v_ll_rms_v": float(abs(v)), "angle_deg": float(np.degrees(np.angle(v)))}
+        for b, v in zip(sysm.network.bus_names, op.bus_voltages, strict=True)
+    ]
+    return {
+        "mode": op.mode,
+        "frequency_hz": op.omega_rad_s / (2 * np.pi),
+        "omega_rad_s": op.omega_rad_s,
+        "max_residual_w_var": float(
+            max(np.max(np.abs(op.residual_p_w)), np.max(np.abs(op.residual_q_var)))
+        ),
+        "inverters": inverters,
+        "buses": buses,
+    }
+
+
+def _sensitivities_record(an: Analysis) -> list[dict[str, Any]] | None:
+    s_arr = an.primary.sensitivities
+    if s_arr is None:
+        return None
+    inv_names = an.system.network.inverter_names
+    return [
+        {
+            inv: {g: _c(s_arr[k, i, j]) for j, g in enumerate(GAIN_NAMES)}
+            for i, inv in enumerate(inv_names)
+        }
+        for k in range(s_arr.shape[0])
+    ]
+
+
+def _trust_record(an: Analysis) -> dict[str, Any] | None:
+    tr = an.trust
+    if tr is None:
+        return None
+    paper = names.PAPER_LEVEL
+    return {
+        "trusted": tr.trusted,
+        "reason": tr.reason,
+        "level": tr.level,
+        "decay_rate_1_s": {paper: tr.decay_quasi_static, tr.level: tr.decay_dynamic},
+        "min_damping": {paper: tr.damping_quasi_static, tr.level: tr.damping_dynamic},
+        "least_damped": {
+            paper: _c(tr.least_damped_quasi_static),
+            tr.level: _c(tr.least_damped_dynamic),
+        },
+        "relative_difference": tr.relative_difference,
+        "threshold": tr.threshold,
+    }
+
+
 def analysis_dict(an: Analysis) -> dict[str, Any]:
     """The JSON object of ``analyze --json``.
 
@@ -62,67 +132,9 @@ def analysis_dict(an: Analysis) -> dict[str, Any]:
     ``operating_point``, ``margins``, ``participation``, ``sensitivities``, ``a_matrix``;
     ``config`` (``path``, ``sha256`` of the file's bytes, ``text``) and ``version``.
     """
-    m, op, sysm = an.primary.modes, _op(an), an.system
-    inv_names = sysm.network.inverter_names
-    eig = _eigen_list(m)
-    inverters = []
-    for i, name in enumerate(inv_names):
-        inverters.append(
-            {
-                "name": name,
-                "bus": an.config.inverters[i].bus,
-                "v_ll_rms_v": float(abs(op.e[i])),
-                "angle_deg": float(np.degrees(np.angle(op.e[i]))),
-                "p_w": float(op.p_w[i]),
-                "q_var": float(op.q_var[i]),
-                "p_set_w": float(sysm.p_set_w[i]),
-                "q_set_var": float(sysm.q_set_var[i]),
-                "residual_p_w": float(op.residual_p_w[i]),
-                "residual_q_var": float(op.residual_q_var[i]),
-                "kp_rad_s_per_w": float(sysm.gains.kp[i]),
-                "kv_v_per_var": float(sysm.gains.kv[i]),
-                "wf_rad_s": float(sysm.gains.wf[i]),
-            }
-        )
-    buses = [
-        {"name": b, "v_ll_rms_v": float(abs(v)), "angle_deg": float(np.degrees(np.angle(v)))}
-        for b, v in zip(sysm.network.bus_names, op.bus_voltages, strict=True)
-    ]
-    sens = None
-    s_arr = an.primary.sensitivities
-    if s_arr is not None:
-        sens = [
-            {
-                inv: {g: _c(s_arr[k, i, j]) for j, g in enumerate(GAIN_NAMES)}
-                for i, inv in enumerate(inv_names)
-            }
-            for k in range(m.eigenvalues.size)
-        ]
+    m = an.primary.modes
     levels: dict[str, Any] = {name: _level(lv.modes) for name, lv in an.levels.items()}
     levels.setdefault(compared_level(an.fidelity), None)  # asked for, not computed
-    trust = None
-    if an.trust is not None:
-        tr = an.trust
-        trust = {
-            "trusted": tr.trusted,
-            "reason": tr.reason,
-            "level": tr.level,
-            "decay_rate_1_s": {
-                names.PAPER_LEVEL: tr.decay_quasi_static,
-                tr.level: tr.decay_dynamic,
-            },
-            "min_damping": {
-                names.PAPER_LEVEL: tr.damping_quasi_static,
-                tr.level: tr.damping_dynamic,
-            },
-            "least_damped": {
-                names.PAPER_LEVEL: _c(tr.least_damped_quasi_static),
-                tr.level: _c(tr.least_damped_dynamic),
-            },
-            "relative_difference": tr.relative_difference,
-            "threshold": tr.threshold,
-        }
-    a_primary = an.primary.a
     return {
         "droopdesign_version": __version__,
         "version": __version__,
@@ -130,29 +142,20 @@ def analysis_dict(an: Analysis) -> dict[str, Any]:
         "system": an.config.system.name,
         "model": {"fidelity": an.fidelity, "voltage_basis": an.config.voltage_basis},
         "states": list(an.primary.state_names),
-        "operating_point": {
-            "mode": op.mode,
-            "frequency_hz": op.omega_rad_s / (2 * np.pi),
-            "omega_rad_s": op.omega_rad_s,
-            "max_residual_w_var": float(
-                max(np.max(np.abs(op.residual_p_w)), np.max(np.abs(op.residual_q_var)))
-            ),
-            "inverters": inverters,
-            "buses": buses,
-        },
-        "eigenvalues": eig,
+        "operating_point": _operating_point_record(an),
+        "eigenvalues": _eigen_list(m),
         "margins": _margins(m),
         "levels": levels,
-        "trust": trust,
+        "trust": _trust_record(an),
         "participation_states": list(m.participation_states),
         "participation": m.participation.T.tolist(),
-        "sensitivities": sens,
+        "sensitivities": _sensitivities_record(an),
         "sensitivity_units": {
             "kp": "(1/s) per (rad/s/W)",
             "kv": "(1/s) per (V/var)",
             "wf": "(1/s) per (rad/s)",
         },
-        "a_matrix": np.asarray(a_primary).tolist(),
+        "a_matrix": np.asarray(an.primary.a).tolist(),
     }
 
 

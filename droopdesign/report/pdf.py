@@ -24,6 +24,9 @@ import subprocess
 import tempfile
 import textwrap
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from droopdesign.report.document import (
     Bullets,
@@ -223,6 +226,87 @@ def _layout(doc: Document) -> list[tuple[str, str] | Figure]:
     return items
 
 
+class _Pager:
+    """Lays text lines and figures onto matplotlib pages of one PDF (local to one render)."""
+
+    def __init__(self, pdf: Any, title: str) -> None:
+        self.pdf, self.title = pdf, title
+        self.fig: Any = None
+        self.y = 0.0
+        self.page = 0
+
+    def new_page(self) -> None:
+        import matplotlib.pyplot as plt
+
+        if self.fig is not None:
+            self.finish()
+        self.fig = plt.figure(figsize=(_PAGE_W, _PAGE_H))
+        self.page += 1
+        self.y = _PAGE_H - _MARGIN
+
+    def finish(self) -> None:
+        import matplotlib.pyplot as plt
+
+        self.fig.text(
+            0.5,
+            _MARGIN / 2 / _PAGE_H,
+            f"{self.title} · page {self.page}",
+            ha="center",
+            fontsize=5.5,
+            color="#5b6675",
+            family="DejaVu Sans Mono",
+            parse_math=False,
+        )
+        self.pdf.savefig(self.fig)
+        plt.close(self.fig)
+
+    def figure(self, item: Figure, img: np.ndarray) -> None:
+        """`img` centred at the page width (a new page when it does not fit), its caption
+        below."""
+        h_img = img.shape[0] / img.shape[1] * (_PAGE_W - 2 * _MARGIN)
+        h_need = min(h_img, _PAGE_H - 2 * _MARGIN - 0.4) + 0.35
+        if self.y - h_need < _MARGIN:
+            self.new_page()
+        h = h_need - 0.35
+        w = h / h_img * (_PAGE_W - 2 * _MARGIN)
+        box = ((_PAGE_W - w) / 2 / _PAGE_W, (self.y - h) / _PAGE_H, w / _PAGE_W, h / _PAGE_H)
+        ax = self.fig.add_axes(box)
+        ax.imshow(img, interpolation="antialiased")
+        ax.set_axis_off()
+        self.fig.text(
+            _MARGIN / _PAGE_W,
+            (self.y - h - 0.05) / _PAGE_H,
+            item.caption[:_COLS],
+            va="top",
+            fontsize=_FONT,
+            color="#5b6675",
+            family="DejaVu Sans Mono",
+            parse_math=False,
+        )
+        self.y -= h_need
+
+    def line(self, style: str, text: str) -> None:
+        """One text line in `style` (headings start a new page in the last quarter)."""
+        st = _STYLES.get(style, _STYLES[""])
+        step = 1.35 * st["size"] / 72.0 if style.startswith("h") else _LINE
+        if style in ("h1", "h2") and self.y < _PAGE_H * 0.25:
+            self.new_page()
+        if self.y - step < _MARGIN:
+            self.new_page()
+        self.y -= step
+        if text:
+            self.fig.text(
+                _MARGIN / _PAGE_W,
+                self.y / _PAGE_H,
+                text,
+                fontsize=st["size"],
+                weight=st["weight"],
+                color=st["color"],
+                family="DejaVu Sans Mono",
+                parse_math=False,
+            )
+
+
 def pdf_matplotlib(doc: Document) -> bytes:
     """The report as a PDF laid out by matplotlib: text pages, then one page per figure where
     it occurs.
@@ -239,96 +323,24 @@ def pdf_matplotlib(doc: Document) -> bytes:
 
     matplotlib.use("Agg")
     import matplotlib.image as mpimg
-    import matplotlib.pyplot as plt
     from matplotlib.backends.backend_pdf import PdfPages
 
     buf = io.BytesIO()
     meta = {"Title": doc.title, "Creator": f"droopdesign {doc.version}", "CreationDate": None}
     with PdfPages(buf, metadata=meta) as pdf:
-        fig = None
-        y = 0.0
-        page = 0
-
-        def new_page():  # noqa: ANN202
-            nonlocal fig, y, page
-            if fig is not None:
-                finish(fig)
-            fig = plt.figure(figsize=(_PAGE_W, _PAGE_H))
-            page += 1
-            y = _PAGE_H - _MARGIN
-            return fig
-
-        def finish(f) -> None:  # noqa: ANN001
-            f.text(
-                0.5,
-                _MARGIN / 2 / _PAGE_H,
-                f"{doc.title} · page {page}",
-                ha="center",
-                fontsize=5.5,
-                color="#5b6675",
-                family="DejaVu Sans Mono",
-                parse_math=False,
-            )
-            pdf.savefig(f)
-            plt.close(f)
-
-        new_page()
+        pager = _Pager(pdf, doc.title)
+        pager.new_page()
         for item in _layout(doc):
             if isinstance(item, Figure):
                 try:
                     img = mpimg.imread(item.path)
                 except Exception:  # noqa: BLE001 - an unreadable PNG is named, not fatal
-                    item_text = ("note", f"{item.rel}: not readable as PNG")
-                    item = item_text
+                    pager.line("note", f"{item.rel}: not readable as PNG")
                 else:
-                    h_img = img.shape[0] / img.shape[1] * (_PAGE_W - 2 * _MARGIN)
-                    h_need = min(h_img, _PAGE_H - 2 * _MARGIN - 0.4) + 0.35
-                    if y - h_need < _MARGIN:
-                        new_page()
-                    h = h_need - 0.35
-                    w = h / h_img * (_PAGE_W - 2 * _MARGIN)
-                    ax = fig.add_axes(
-                        (
-                            (_PAGE_W - w) / 2 / _PAGE_W,
-                            (y - h) / _PAGE_H,
-                            w / _PAGE_W,
-                            h / _PAGE_H,
-                        )
-                    )
-                    ax.imshow(img, interpolation="antialiased")
-                    ax.set_axis_off()
-                    fig.text(
-                        _MARGIN / _PAGE_W,
-                        (y - h - 0.05) / _PAGE_H,
-                        item.caption[:_COLS],
-                        va="top",
-                        fontsize=_FONT,
-                        color="#5b6675",
-                        family="DejaVu Sans Mono",
-                        parse_math=False,
-                    )
-                    y -= h_need
-                    continue
-            style, text = item
-            st = _STYLES.get(style, _STYLES[""])
-            step = 1.35 * st["size"] / 72.0 if style.startswith("h") else _LINE
-            if style in ("h1", "h2") and y < _PAGE_H * 0.25:
-                new_page()
-            if y - step < _MARGIN:
-                new_page()
-            y -= step
-            if text:
-                fig.text(
-                    _MARGIN / _PAGE_W,
-                    y / _PAGE_H,
-                    text,
-                    fontsize=st["size"],
-                    weight=st["weight"],
-                    color=st["color"],
-                    family="DejaVu Sans Mono",
-                    parse_math=False,
-                )
-        finish(fig)
+                    pager.figure(item, img)
+                continue
+            pager.line(*item)
+        pager.finish()
     return buf.getvalue()
 
 
