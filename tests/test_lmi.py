@@ -1,4 +1,5 @@
-"""LMI certificates (droopdesign.design.lmi) and operating-point uncertainty (model.uncertainty).
+"""LMI certificates (droopdesign.analysis.robust), the iterative LMI design
+(droopdesign.design.lmi) and operating-point uncertainty (model.uncertainty).
 
 Real cvxpy solvers (Clarabel, SCS), no mocks. Every certified number is checked against
 eigenvalues computed from scratch.
@@ -13,11 +14,9 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from droopdesign.config import load_config
-from droopdesign.design.lmi import (
+from droopdesign.analysis.robust import (
     certify,
     decay_of,
-    improve_decay,
     phasor_state,
     polytope_matrices,
     reduce_structural,
@@ -25,6 +24,8 @@ from droopdesign.design.lmi import (
     structural_state,
     zeta_of,
 )
+from droopdesign.config import load_config
+from droopdesign.design.lmi import improve_decay
 from droopdesign.errors import ConfigError
 from droopdesign.model import (
     droop_equivalent,

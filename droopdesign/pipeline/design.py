@@ -90,7 +90,7 @@ class DesignRun:
     validation_labels : tuple of str
         ``phasor``, ``emt`` or ``emt_epll`` per validation run.
     certificate : object or None
-        The LMI certificate (`droopdesign.design.lmi.Certificate`) when asked for.
+        The LMI certificate (`droopdesign.analysis.robust.Certificate`) when asked for.
     status : str
         One of `STATUSES`.
     reasons : tuple of str
@@ -467,7 +467,7 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
         imp_pct = result.info.get("impedance_pct")
     if load_pct is not None:
         t0 = time.perf_counter()
-        from droopdesign.design.lmi import certify, polytope_matrices
+        from droopdesign.analysis.robust import certify, polytope_matrices
 
         poly = polytope_matrices(
             designed,
