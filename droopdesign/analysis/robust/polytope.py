@@ -283,12 +283,9 @@ def polytope_matrices(
 
     Every load's p_w and q_var are scaled by 1 ± load_pct/100 and every line's r_ohm and x_ohm
     by 1 ± impedance_pct/100; each combination is a droop operating point of the droop-equivalent
-    config (`droopdesign.model.droop_equivalent`, so in ``dispatch`` mode the inverters' droop
-    absorbs the change; at nominal loads it is the dispatch point). The nominal point is always
-    included (point 0). With more than `max_vertices` box vertices a reduced set is used: the
-    (up to 4) corners with all loads and all lines up or down, then distinct random vertices
-    drawn with `seed` up to `max_vertices` in all; `Polytope.complete` is then False and
-    `Polytope.rule` says so.
+    config (`droopdesign.model.droop_equivalent`: in ``dispatch`` mode the droop absorbs the
+    change). Point 0 is the nominal point. Beyond `max_vertices` box vertices a reduced set is
+    used (`_reduced_signs`); `Polytope.complete` is then False and `Polytope.rule` says so.
 
     Parameters
     ----------
