@@ -92,7 +92,7 @@ class DesignRun:
     validation_labels : tuple of str
         ``phasor``, ``emt`` or ``emt_epll`` per validation run.
     certificate : object or None
-        The LMI certificate (`droopdesign.design.lmi.Certificate`) when asked for.
+        The LMI certificate (`droopdesign.analysis.robust.Certificate`) when asked for.
     status : str
         One of `STATUSES`.
     reasons : tuple of str
@@ -456,7 +456,7 @@ def _certificate(
         load_pct, imp_pct = result.info.get("load_pct"), result.info.get("impedance_pct")
     if load_pct is None:
         return None
-    from droopdesign.design.lmi import certify, polytope_matrices
+    from droopdesign.analysis.robust import certify, polytope_matrices
 
     poly = polytope_matrices(
         designed,
