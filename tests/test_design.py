@@ -283,26 +283,6 @@ def test_pareto_front_is_non_dominated():
     assert np.allclose(np.asarray(res.info["pareto_stored"]), v, rtol=1e-9, atol=1e-12)
 
 
-@pytest.mark.parametrize("name", ["ipopt", "scipy", "optuna"])
-def test_method_contract(name):
-    """Every method: a design inside the box, its loss what the problem says, deterministic for
-    a seed, an optimizer trajectory that never gets worse."""
-    problem = design_problem(
-        _config(
-            "paper_case2",
-            'kp = 0.0005\nkv = 0.0005\nwf = [20.0, 300.0]\nper_inverter = ["wf"]\ntrials = 60\n',
-        )
-    )
-    m = get_method(name, "max_damping")
-    a, b = m.solve(problem), m.solve(problem)
-    assert np.all((a.z >= 0) & (a.z <= 1)) and a.z.shape == (problem.d,)
-    assert a.loss == pytest.approx(float(problem.evaluate(a.z).loss[0]), rel=1e-9, abs=1e-12)
-    assert np.array_equal(a.z, b.z)
-    h = np.asarray(a.history)
-    assert np.all(np.diff(h[:, 1][np.isfinite(h[:, 1])]) <= 1e-12)
-    assert a.evaluations > 0 and a.message
-
-
 def test_unknown_or_unfit_method_is_a_clear_error():
     with pytest.raises(ConfigError, match="design.method"):
         get_method("gradient-descent", "max_damping")

@@ -1,0 +1,25 @@
+"""Shared test set-up: the test helpers (`netgen`, `refmodel`) importable from every test folder,
+the repository's paths, and the shipped configs."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+TESTS = Path(__file__).resolve().parent
+ROOT = TESTS.parent
+CONFIGS = ROOT / "configs"
+if str(TESTS) not in sys.path:  # the helpers sit beside this file
+    sys.path.insert(0, str(TESTS))
+
+
+@pytest.fixture(scope="session")
+def paper_text():
+    """The text of a shipped config by name (``paper_text("paper_case1")``)."""
+
+    def text(name: str) -> str:
+        return (CONFIGS / f"{name}.toml").read_text()
+
+    return text
