@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from droopdesign.model.components.droop import droop_law
 from droopdesign.model.operating_point import OperatingPoint, injections
 from droopdesign.model.system import DroopSystem
 
@@ -36,17 +37,9 @@ def phasor_rhs(x: np.ndarray, system: DroopSystem, op: OperatingPoint) -> np.nda
     op : OperatingPoint
             Supplies the set-points P0, Q0, E0 (LL rms), ω0 and the frame frequency ω*.
     """
-    g = system.gains
-    kv_ll = g.kv / system.basis_scale
-    w, ed, eq = x[0::3], x[1::3], x[2::3]
-    e = ed + 1j * eq
-    s = injections(e, system.network.y_reduced, system.network.measure)
-    mag = np.abs(e)
-    dw = -g.wf * (w + op.omega_rad_s - op.omega0) - g.kp * g.wf * (s.real - op.p0_w)
-    dmag = -g.wf * (mag - op.e0_ll_v) - kv_ll * g.wf * (s.imag - op.q0_var)
-    de = (e / mag) * dmag + 1j * w * e
+    s = injections(x[1::3] + 1j * x[2::3], system.network.y_reduced, system.network.measure)
     out = np.empty_like(x)
-    out[0::3] = dw
-    out[1::3] = de.real
-    out[2::3] = de.imag
+    out[0::3], out[1::3], out[2::3] = droop_law(system, op).cartesian_rates(
+        x[0::3], x[1::3], x[2::3], s.real, s.imag
+    )
     return out

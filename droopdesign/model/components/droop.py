@@ -1,0 +1,74 @@
+"""The droop controller with its measurement low-pass, written once.
+
+With P_m, Q_m the measured powers through the first-order low-pass of corner wf (rad/s), the
+paper's laws ω = ω0 − kp·(P_m − P0), |E| = E0 − kv·(Q_m − Q0) become, in the states
+Δω = ω − ω* (ω* the frame's frequency) and |E| (V, LL rms):
+
+    dΔω/dt = −wf·(Δω + ω* − ω0) − kp·wf·(P − P0)                       (rad/s²)
+    d|E|/dt = −wf·(|E| − E0) − kv'·wf·(Q − Q0)                          (V/s)
+
+(kv' = kv / basis scale, in V LL rms per var). In Cartesian voltage states e = e_d + j·e_q of
+the rotating frame, de/dt = (e/|e|)·d|E|/dt + j·Δω·e.
+
+The functions use arithmetic only, so their arguments may all be numpy arrays (float) or all
+casadi SX; the signs and units are those of `droopdesign.model.state_matrix`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from droopdesign.model.operating_point import OperatingPoint
+from droopdesign.model.system import DroopSystem
+
+
+@dataclass(frozen=True)
+class DroopLaw:
+    """The droop law's parameters, per inverter (numpy arrays or casadi SX/DM of shape (n,)).
+
+    Attributes
+    ----------
+    kp : frequency droop (rad/s per W)
+    kv_ll : voltage droop against the LL rms magnitude (V per var), kv / basis scale
+    wf : measurement corner (rad/s)
+    omega_offset : ω* − ω0 (rad/s), the frame's offset from each inverter's nominal frequency
+    p0, q0 : set-points (W, var)
+    e0 : no-load voltage E0 (V, LL rms)
+    """
+
+    kp: Any
+    kv_ll: Any
+    wf: Any
+    omega_offset: Any
+    p0: Any
+    q0: Any
+    e0: Any
+
+    def frequency_rate(self, dw: Any, p: Any) -> Any:
+        """dΔω/dt (rad/s²) at frequency deviation `dw` (rad/s) and power `p` (W)."""
+        return -self.wf * (dw + self.omega_offset) - self.kp * self.wf * (p - self.p0)
+
+    def magnitude_rate(self, mag: Any, q: Any) -> Any:
+        """d|E|/dt (V/s) at magnitude `mag` (V, LL rms) and reactive power `q` (var)."""
+        return -self.wf * (mag - self.e0) - self.kv_ll * self.wf * (q - self.q0)
+
+    def cartesian_rates(self, dw: Any, ed: Any, eq: Any, p: Any, q: Any) -> tuple[Any, Any, Any]:
+        """(dΔω/dt, de_d/dt, de_q/dt) in the rotating frame's Cartesian voltage states."""
+        mag = (ed * ed + eq * eq) ** 0.5
+        dmag = self.magnitude_rate(mag, q)
+        return self.frequency_rate(dw, p), ed / mag * dmag - eq * dw, eq / mag * dmag + ed * dw
+
+
+def droop_law(system: DroopSystem, op: OperatingPoint) -> DroopLaw:
+    """The numpy `DroopLaw` of `system`'s gains with `op`'s set-points and frame frequency."""
+    g = system.gains
+    return DroopLaw(
+        kp=g.kp,
+        kv_ll=g.kv / system.basis_scale,
+        wf=g.wf,
+        omega_offset=op.omega_rad_s - op.omega0,
+        p0=op.p0_w,
+        q0=op.q0_var,
+        e0=op.e0_ll_v,
+    )
