@@ -27,6 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from droopdesign import names
 from droopdesign.config import parse_config
 from droopdesign.pipeline import run_sweep
 
@@ -91,12 +92,13 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2, help="pool / cluster processes")
     ap.add_argument(
         "--fidelity",
-        choices=("quasi_static", "dynamic_network", "both"),
+        choices=(names.QUASI_STATIC, names.DYNAMIC_NETWORK, "both"),
         default="both",
     )
     args = ap.parse_args()
     sizes = [10_000, 100_000] + ([1_000_000] if args.full else [])
-    levels = ["quasi_static", "dynamic_network"] if args.fidelity == "both" else [args.fidelity]
+    both = [names.QUASI_STATIC, names.DYNAMIC_NETWORK]
+    levels = both if args.fidelity == "both" else [args.fidelity]
     w = args.workers
     print(
         f"paper case I, kp x wf grid, every eigenvalue stored; {os.cpu_count()} CPUs seen, "

@@ -465,3 +465,96 @@ def test_random_sweep_report(tmp_path):
     s = sweep_summary(run.plan, tmp_path / "l")
     assert s["stored_points"] == 300 and sum(s["status_counts"].values()) == 300
     assert 0 < s["stable_fraction"] < 1
+
+
+# -- the sweep package: pinned definition hash, no module-level state, level dispatch ----------
+
+#: The definition hash of configs/paper_case1_sweep.toml's plan, computed by the pre-split code
+#: (droopdesign/pipeline/sweep.py as one module) at commit e968addfed21510338a179bc37af600dbab9731f.
+#: A stored sweep resumes only under its hash: this must never change.
+PAPER_CASE1_SWEEP_DIGEST = "ce66f591aa3293cea85093efa289e775ab9a2f4cca1e35e10b8f145863ca0d7e"
+
+
+def test_paper_case1_sweep_definition_hash_is_pinned():
+    from droopdesign.config import load_config
+
+    plan = plan_sweep(load_config(ROOT / "configs" / "paper_case1_sweep.toml"))
+    assert plan.digest == PAPER_CASE1_SWEEP_DIGEST
+
+
+def test_sweep_package_holds_no_module_level_mutable_state():
+    import ast
+
+    folder = ROOT / "droopdesign" / "pipeline" / "sweep"
+    mutable_calls = {"dict", "list", "set", "OrderedDict", "defaultdict", "deque"}
+    bad = []
+    for path in sorted(folder.glob("*.py")):
+        for node in ast.parse(path.read_text(encoding="utf-8")).body:
+            if not isinstance(node, ast.Assign | ast.AnnAssign) or node.value is None:
+                continue
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            if [getattr(t, "id", None) for t in targets] == ["__all__"]:
+                continue
+            v = node.value
+            if isinstance(v, ast.Dict | ast.List | ast.Set | ast.ListComp | ast.DictComp) or (
+                isinstance(v, ast.Call)
+                and getattr(v.func, "id", getattr(v.func, "attr", None)) in mutable_calls
+            ):
+                bad.append(f"{path.name}:{node.lineno}")
+    assert not bad, bad
+    assert not (ROOT / "droopdesign" / "pipeline" / "sweep.py").exists()
+    assert not (ROOT / "droopdesign" / "pipeline" / "sweep_store.py").exists()
+
+
+def test_every_level_has_a_batch_model():
+    from droopdesign import names
+    from droopdesign.pipeline.sweep.points import _BATCH_MODELS
+
+    assert tuple(_BATCH_MODELS) == names.LEVEL_NAMES
+
+
+def test_point_sampler_draws_a_latin_hypercube_once(monkeypatch):
+    from droopdesign.pipeline.sweep import PointSampler, sampling
+
+    config = _config(
+        'method = "lhs"\nsamples = 50\nseed = 4',
+        [_axis("kp", min=1e-4, max=3e-3, spacing="log"), _axis("load_scale", min=0.9, max=1.1)],
+    )
+    plan = plan_sweep(config, chunk_size=7)
+    whole = point_values(plan, 0, 50)
+    drawn = []
+    real = sampling.lhs_unit
+    monkeypatch.setattr(sampling, "lhs_unit", lambda *a: drawn.append(a) or real(*a))
+    sampler = PointSampler(plan)
+    parts = [sampler.values(*plan.chunk_range(k)) for k in range(plan.n_chunks)]
+    assert len(drawn) == 1
+    np.testing.assert_array_equal(np.concatenate(parts), whole)
+    # strata: one point per 1/50 of each unit axis (the load scale is linear)
+    u = (whole[:, 0] - 0.9) / 0.2
+    assert sorted(np.floor(u * 50).astype(int)) == list(range(50))
+
+
+def test_prepared_cache_reuses_and_bounds(monkeypatch):
+    from droopdesign.pipeline.sweep import chunk as chunk_mod
+    from droopdesign.pipeline.sweep import chunk_jobs
+
+    config = _config(
+        "",
+        [
+            _axis("load_scale", values=[0.95, 1.0, 1.05]),
+            _axis("kp", min=2e-4, max=2e-3, points=4, spacing="log"),
+        ],
+    )
+    plan = plan_sweep(config, chunk_size=3)  # op groups of 4 points cross the chunk edges
+    prepared = []
+    real = chunk_mod.prepare_evaluator
+    monkeypatch.setattr(
+        chunk_mod, "prepare_evaluator", lambda c, f: prepared.append(f) or real(c, f)
+    )
+    cache = chunk_mod.PreparedCache(size=2)
+    tables = [chunk_mod.evaluate_chunk(job, cache) for job in chunk_jobs(plan, range(4), None)]
+    assert len(prepared) == 3 and len(cache) == 2  # one per operating point, two kept
+    fresh = [chunk_mod.evaluate_chunk(job) for job in chunk_jobs(plan, range(4), None)]
+    assert len(prepared) == 3 + 6  # without a shared cache: one per (chunk, operating point)
+    for a, b in zip(tables, fresh, strict=True):
+        assert a.equals(b)

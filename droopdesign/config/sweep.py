@@ -308,6 +308,77 @@ def _claims(axis: AxisSpec, names: dict[str, dict[str, Any]]) -> set[tuple[str, 
     return {("impedance", t) for t in targets}
 
 
+def _sampling(r: TableReader) -> tuple[str, int | None, int]:
+    """``method``, ``samples`` and ``seed`` (the last two for random / lhs only)."""
+    method = r.choice("method", SWEEP_METHODS, default="grid")
+    if method == "grid":
+        for k in ("samples", "seed"):
+            if r.contains(k):
+                raise r.error(k, "only used with sweep.method = 'random' or 'lhs'")
+        return method, None, 0
+    samples = _integer(
+        r, "samples", _REQUIRED, ge=1, le=MAX_LHS_POINTS if method == "lhs" else MAX_POINTS
+    )
+    seed = _integer(r, "seed", 0, ge=0, le=2**63 - 1)
+    return method, samples, seed
+
+
+def _fidelity(r: TableReader, default_fidelity: str, mode: str) -> str:
+    """``fidelity`` (default ``[model] fidelity``), checked against the operating-point mode."""
+    default = default_fidelity if default_fidelity in SWEEP_FIDELITIES else names.DYNAMIC_NETWORK
+    fidelity = r.choice("fidelity", SWEEP_FIDELITIES, default=default)
+    if fidelity in DISPATCH_ONLY_FIDELITIES and mode != "dispatch":
+        raise r.error(
+            "fidelity",
+            f"{fidelity!r} sweeps need operating_point.mode = 'dispatch' (in droop mode the "
+            "equilibrium moves with the gains; the batched E-PLL level does not follow it yet); "
+            "use fidelity = 'dynamic_network' or 'quasi_static'",
+        )
+    return fidelity
+
+
+def _simulation(r: TableReader) -> tuple[bool, str]:
+    """``simulate`` and ``simulate_backend`` (only given with ``simulate = true``)."""
+    simulate = r.boolean("simulate", default=False)
+    simulate_backend = r.choice("simulate_backend", SWEEP_SIMULATION_BACKENDS, default="phasor")
+    if not simulate and r.contains("simulate_backend"):
+        raise r.error("simulate_backend", "only used with sweep.simulate = true")
+    return simulate, simulate_backend
+
+
+def _margins(r: TableReader) -> tuple[str, float | None]:
+    """``margins`` and ``count_min_share`` (only given with ``margins = "counted"``)."""
+    margins = r.choice("margins", SWEEP_MARGINS, default="all")
+    if margins == "counted":
+        share = r.number("count_min_share", default=DEFAULT_COUNT_MIN_SHARE, gt=0.0, le=1.0)
+        return margins, share
+    if r.contains("count_min_share"):
+        raise r.error("count_min_share", "only used with sweep.margins = 'counted'")
+    return margins, None
+
+
+def _axes(r: TableReader, method: str, elements: dict[str, dict[str, Any]]) -> tuple[AxisSpec, ...]:
+    """The ``[[sweep.axes]]`` entries, no two setting one value."""
+    if not r.contains("axes"):
+        r.has("axes")
+        raise r.error("axes", "at least one [[sweep.axes]] entry is required")
+    axes: list[AxisSpec] = []
+    claimed: dict[tuple[str, str], int] = {}
+    for k, ar in enumerate(r.tables("axes")):
+        axis = _axis(ar, method, elements)
+        for c in sorted(_claims(axis, elements)):
+            if c in claimed:
+                raise ar.error(
+                    "param",
+                    f"sets {c[0]} of {c[1]!r}, which sweep.axes[{claimed[c]}] already sweeps",
+                )
+            claimed[c] = k
+        axes.append(axis)
+    if not axes:
+        raise r.error("axes", "at least one [[sweep.axes]] entry is required")
+    return tuple(axes)
+
+
 def parse_sweep(
     r: TableReader,
     *,
@@ -339,65 +410,20 @@ def parse_sweep(
     ConfigError
         Naming the key and the rule (the loader attaches the file).
     """
-    names: dict[str, dict[str, Any]] = {
+    elements: dict[str, dict[str, Any]] = {
         "inverter": dict.fromkeys(inverters, True),
         "bus": dict(buses),
         "line": dict.fromkeys(lines, True),
     }
-    method = r.choice("method", SWEEP_METHODS, default="grid")
-    samples, seed = None, 0
-    if method == "grid":
-        for k in ("samples", "seed"):
-            if r.contains(k):
-                raise r.error(k, "only used with sweep.method = 'random' or 'lhs'")
-    else:
-        samples = _integer(
-            r, "samples", _REQUIRED, ge=1, le=MAX_LHS_POINTS if method == "lhs" else MAX_POINTS
-        )
-        seed = _integer(r, "seed", 0, ge=0, le=2**63 - 1)
-    default = default_fidelity if default_fidelity in SWEEP_FIDELITIES else "dynamic_network"
-    fidelity = r.choice("fidelity", SWEEP_FIDELITIES, default=default)
-    if fidelity in DISPATCH_ONLY_FIDELITIES and mode != "dispatch":
-        raise r.error(
-            "fidelity",
-            f"{fidelity!r} sweeps need operating_point.mode = 'dispatch' (in droop mode the "
-            "equilibrium moves with the gains; the batched E-PLL level does not follow it yet); "
-            "use fidelity = 'dynamic_network' or 'quasi_static'",
-        )
-    simulate = r.boolean("simulate", default=False)
-    simulate_backend = r.choice("simulate_backend", SWEEP_SIMULATION_BACKENDS, default="phasor")
-    if not simulate and r.contains("simulate_backend"):
-        raise r.error("simulate_backend", "only used with sweep.simulate = true")
+    method, samples, seed = _sampling(r)
+    fidelity = _fidelity(r, default_fidelity, mode)
+    simulate, simulate_backend = _simulation(r)
     eigenvalues = r.boolean("eigenvalues", default=True)
-    margins = r.choice("margins", SWEEP_MARGINS, default="all")
-    count_min_share = None
-    if margins == "counted":
-        count_min_share = r.number(
-            "count_min_share", default=DEFAULT_COUNT_MIN_SHARE, gt=0.0, le=1.0
-        )
-    elif r.contains("count_min_share"):
-        raise r.error("count_min_share", "only used with sweep.margins = 'counted'")
+    margins, count_min_share = _margins(r)
     chunk_size = _integer(r, "chunk_size", None, ge=1, le=10**7)
     out = r.string("out", default=None)
-    if not r.contains("axes"):
-        r.has("axes")
-        raise r.error("axes", "at least one [[sweep.axes]] entry is required")
-    axes: list[AxisSpec] = []
-    claimed: dict[tuple[str, str], int] = {}
-    for k, ar in enumerate(r.tables("axes")):
-        axis = _axis(ar, method, names)
-        for c in sorted(_claims(axis, names)):
-            if c in claimed:
-                raise ar.error(
-                    "param",
-                    f"sets {c[0]} of {c[1]!r}, which sweep.axes[{claimed[c]}] already sweeps",
-                )
-            claimed[c] = k
-        axes.append(axis)
-    if not axes:
-        raise r.error("axes", "at least one [[sweep.axes]] entry is required")
     spec = SweepSpec(
-        axes=tuple(axes),
+        axes=_axes(r, method, elements),
         method=method,
         samples=samples,
         seed=seed,

@@ -38,7 +38,7 @@ from droopdesign.pipeline.sweep import (
     SweepPlan,
     load_results,
 )
-from droopdesign.pipeline.sweep_store import iter_chunks
+from droopdesign.pipeline.sweep.store import iter_chunks
 from droopdesign.report.files import dumps, write_atomic
 
 #: Largest number of cells per axis drawn in a map (finer grids are strided for display; the
@@ -435,7 +435,7 @@ def _read_points(plan: SweepPlan, out: Path, points: np.ndarray) -> np.ndarray:
     """Eigenvalues (len(points), m) of the given point indices, read chunk by chunk."""
     import pyarrow.parquet as pq
 
-    from droopdesign.pipeline.sweep_store import chunk_path
+    from droopdesign.pipeline.sweep.store import chunk_path
 
     m = plan.n_modes
     lam = np.full((points.size, m), np.nan, complex)

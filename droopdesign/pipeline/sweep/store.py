@@ -11,6 +11,9 @@ killed at any moment (SIGKILL included) loses at most the chunks in flight, and 
 the same definition skips every chunk whose file exists. Leftover temporaries are removed on
 restart. A file's data is flushed to disk (fsync) before its rename, so after a power loss a
 chunk file that survived is complete; a lost rename only means that chunk is computed again.
+
+Resume (`open_store`): a folder whose manifest has the plan's definition hash resumes, the
+chunks with a file skipped; another sweep there is refused unless restarted.
 """
 
 from __future__ import annotations
@@ -18,10 +21,15 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Iterable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from droopdesign._files import atomic_path, write_atomic
+from droopdesign.config import Config
+from droopdesign.errors import InputError
+from droopdesign.pipeline.sweep.columns import REPORT_FILES
+from droopdesign.pipeline.sweep.plan import SweepPlan, plan_sweep
 
 MANIFEST = "manifest.json"
 CHUNK_DIR = "chunks"
@@ -140,3 +148,118 @@ def read_results(out: str | Path, n_chunks: int, columns: list[str] | None = Non
     if not tables:
         raise FileNotFoundError(f"no chunk files in {Path(out) / CHUNK_DIR}")
     return pa.concat_tables(tables)
+
+
+# -- a plan's sweep in a folder ----------------------------------------------------------------
+
+
+def plan_manifest(plan: SweepPlan, complete: bool = False) -> dict[str, Any]:
+    """The manifest of `plan`'s sweep (`complete`: every chunk file written)."""
+    return {
+        "definition_hash": plan.digest,
+        "total_points": plan.total,
+        "chunk_size": plan.chunk_size,
+        "n_chunks": plan.n_chunks,
+        "n_modes": plan.n_modes,
+        "config": plan.config.source,
+        "system": plan.config.system.name,
+        "axes": [
+            {"name": a.name, "param": a.param, "target": a.target, "unit": a.unit}
+            for a in plan.file_axes
+        ],
+        "enumeration": [a.name for a in plan.axes],
+        "simulate": plan.scenario is not None,
+        "columns": list(plan.columns),
+        "complete": complete,
+        "definition": plan.definition,
+    }
+
+
+def _existing_manifest(plan: SweepPlan, out: Path, restart: bool) -> dict[str, Any] | None:
+    """The manifest of the sweep in `out` to resume (None: start anew; cleared if `restart`)."""
+    src = plan.config.source
+    try:
+        old = read_manifest(out)
+    except ValueError as exc:
+        if not restart:
+            raise InputError(
+                "sweep", f"{exc}; use --restart to start a new sweep there, or another --out", src
+            ) from None
+        old = None
+    if restart:
+        clear(out, REPORT_FILES)
+        return None
+    if old is None and finished_chunks(out):
+        raise InputError(
+            "sweep",
+            f"{out} holds chunk files but no manifest; use --restart to discard them, "
+            "or another --out",
+            src,
+        )
+    return old
+
+
+def open_store(
+    plan: SweepPlan, out: str | Path, *, restart: bool = False, chunk_size_given: bool = False
+) -> tuple[SweepPlan, set[int]]:
+    """Prepare the output folder: a new manifest, or the existing sweep to resume.
+
+    Returns the plan (with the existing sweep's chunk size when resuming and none was given)
+    and the finished chunks.
+
+    Raises
+    ------
+    InputError
+        When the folder holds another sweep (changed definition or chunk size, unreadable
+        manifest), unless `restart`.
+    """
+    out = Path(out)
+    src = plan.config.source
+    old = _existing_manifest(plan, out, restart)
+    if old is None:
+        write_manifest(out, plan_manifest(plan))
+        return plan, set()
+    if old.get("definition_hash") != plan.digest:
+        raise InputError(
+            "sweep",
+            f"the sweep definition differs from the one in {out} (hash "
+            f"{str(old.get('definition_hash'))[:12]} there, {plan.digest[:12]} now); use "
+            "--restart to discard its results, or another --out",
+            src,
+        )
+    old_size = int(old.get("chunk_size", 0))
+    if old_size != plan.chunk_size:
+        if chunk_size_given:
+            raise InputError(
+                "--chunk-size",
+                f"{plan.chunk_size} differs from the chunk size {old_size} of the sweep in "
+                f"{out}; leave it out to resume, or use --restart",
+                src,
+            )
+        plan = replace(plan, chunk_size=old_size)
+    remove_temporaries(out)
+    done = {k for k in finished_chunks(out) if k < plan.n_chunks}
+    return plan, done
+
+
+def load_results(plan: SweepPlan, out: str | Path, columns: list[str] | None = None) -> Any:
+    """The sweep's finished points as one `pyarrow.Table` (point order), `columns` only."""
+    return read_results(out, plan.n_chunks, columns)
+
+
+def read_plan(config: Config, out: str | Path) -> SweepPlan:
+    """The plan of the sweep stored in `out` (its chunk size), for the config that made it.
+
+    Raises
+    ------
+    InputError
+        If `out` holds no sweep or another sweep.
+    """
+    plan = plan_sweep(config)
+    try:
+        old = read_manifest(out)
+    except ValueError as exc:
+        raise InputError("sweep", str(exc), config.source) from None
+    if old is None or old.get("definition_hash") != plan.digest:
+        raise InputError("sweep", f"{out} holds no results of this sweep", config.source)
+    return replace(plan, chunk_size=int(old["chunk_size"]))

@@ -1,0 +1,101 @@
+"""Simulation verdicts of a ``simulate`` sweep: each point's config runs the sweep's scenario
+(`droopdesign.pipeline.sweep.plan.sweep_scenario`) and its verdict is summarized in the
+`SIM_COLUMNS`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from droopdesign.config import Config, SimulationSpec
+from droopdesign.config.sweep import AxisSpec
+from droopdesign.errors import InputError
+from droopdesign.pipeline.simulate import run_simulation
+from droopdesign.pipeline.sweep.columns import SIM_COLUMNS, SIM_REASONS_MAX
+from droopdesign.pipeline.sweep.points import config_at
+
+
+def _clip(text: str, limit: int = SIM_REASONS_MAX) -> str:
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def _error_row(reason: str, wall: float) -> dict[str, Any]:
+    return {
+        "sim_status": "error",
+        "sim_reasons": _clip(reason),
+        "sim_settling_s": float("nan"),
+        "sim_overshoot_pct": float("nan"),
+        "sim_growing": False,
+        "sim_wall_s": wall,
+    }
+
+
+def simulate_point(config: Config, scenario: SimulationSpec) -> dict[str, Any]:
+    """Simulate `scenario` on one point's config and summarize the verdict.
+
+    Parameters
+    ----------
+    config : Config
+        The point's config (`config_at`).
+    scenario : SimulationSpec
+        The scenario (`sweep_scenario`), which replaces the config's own.
+
+    Returns
+    -------
+    dict
+        The point's value of every column of `SIM_COLUMNS` (``sim_settling_s`` and
+        ``sim_wall_s`` in s, ``sim_overshoot_pct`` in %). An input error (no operating point,
+        a network the backend cannot model) or a non-finite matrix is ``sim_status = "error"``
+        with its message, never an exception.
+    """
+    cfg = replace(config, simulation=scenario, sweep=None)
+    t0 = time.perf_counter()
+    try:
+        verdict = run_simulation(cfg, backend=scenario.backend).verdict
+    except InputError as exc:
+        reason = f"{exc.key}: {exc.rule}" if exc.key else exc.rule
+        verdict = None
+    except np.linalg.LinAlgError as exc:
+        reason, verdict = f"linear algebra failed: {exc}", None
+    wall = time.perf_counter() - t0
+    if verdict is None:
+        return _error_row(reason, wall)
+    settling = list(verdict.settling_time_s.values())
+    overshoot = list(verdict.overshoot_pct.values())
+    growing = verdict.simulation_status == "diverged" or any(
+        (m["well_excited"] or m.get("strong", False)) and m["re"] > 0.0
+        for m in verdict.identified_modes
+    )
+    return {
+        "sim_status": "pass" if verdict.passed else "fail",
+        "sim_reasons": _clip("; ".join(verdict.reasons)),
+        "sim_settling_s": float(max(settling)) if settling else float("nan"),
+        "sim_overshoot_pct": float(max(overshoot)) if overshoot else float("nan"),
+        "sim_growing": bool(growing),
+        "sim_wall_s": wall,
+    }
+
+
+def simulation_columns(
+    config: Config, axes: Sequence[AxisSpec], values: np.ndarray, scenario: SimulationSpec
+) -> dict[str, Any]:
+    """The `SIM_COLUMNS` of a batch of points (rows of `values`, columns in `axes` order):
+    one run per point, in point order; the text columns as `pyarrow` string arrays."""
+    import pyarrow as pa
+
+    rows = [simulate_point(config_at(config, axes, v), scenario) for v in values]
+    cols: dict[str, Any] = {}
+    for name in SIM_COLUMNS:
+        column = [r[name] for r in rows]
+        if name in ("sim_status", "sim_reasons"):
+            cols[name] = pa.array(column, pa.string())
+        elif name == "sim_growing":
+            cols[name] = np.array(column, bool)
+        else:
+            cols[name] = np.array(column, float)
+    return cols
