@@ -558,3 +558,31 @@ def test_prepared_cache_reuses_and_bounds(monkeypatch):
     assert len(prepared) == 3 + 6  # without a shared cache: one per (chunk, operating point)
     for a, b in zip(tables, fresh, strict=True):
         assert a.equals(b)
+
+
+def test_a_sweep_without_operating_point_axes_is_prepared_once(monkeypatch, tmp_path):
+    from droopdesign.pipeline.sweep import chunk as chunk_mod
+    from droopdesign.pipeline.sweep import chunk_jobs, shared_evaluator
+
+    config = _config(
+        "",
+        [
+            _axis("kp", min=2e-4, max=2e-3, points=4, spacing="log"),
+            _axis("wf", values=[40.0, 120.0]),
+        ],
+    )
+    plan = plan_sweep(config, chunk_size=3)
+    prepared = []
+    real = chunk_mod.prepare_evaluator
+    monkeypatch.setattr(
+        chunk_mod, "prepare_evaluator", lambda c, f: prepared.append(f) or real(c, f)
+    )
+    shared = shared_evaluator(plan)
+    jobs = list(chunk_jobs(plan, range(plan.n_chunks), None, shared))
+    assert all(job.prepared is shared for job in jobs)
+    tables = [chunk_mod.evaluate_chunk(job) for job in jobs]
+    assert prepared == []  # every task used the run's evaluator
+    own = [chunk_mod.evaluate_chunk(job) for job in chunk_jobs(plan, range(plan.n_chunks), None)]
+    assert len(prepared) == plan.n_chunks
+    for a, b in zip(tables, own, strict=True):
+        assert a.equals(b)

@@ -78,7 +78,7 @@ from droopdesign.pipeline.sweep.plan import (
     sweep_scenario,
 )
 from droopdesign.pipeline.sweep.points import config_at, gains_at, prepare_evaluator
-from droopdesign.pipeline.sweep.run import SweepRun, chunk_jobs, run_sweep
+from droopdesign.pipeline.sweep.run import SweepRun, chunk_jobs, run_sweep, shared_evaluator
 from droopdesign.pipeline.sweep.sampling import RANDOM_BLOCK, PointSampler, point_values
 from droopdesign.pipeline.sweep.store import load_results, open_store, read_plan
 from droopdesign.pipeline.sweep.verdicts import simulate_point
@@ -117,6 +117,7 @@ __all__ = [
     "prepare_evaluator",
     "read_plan",
     "run_sweep",
+    "shared_evaluator",
     "simulate_point",
     "store",
     "sweep_scenario",

@@ -4,7 +4,9 @@ as one table (the chunk file's columns, `SweepPlan.columns`).
 
 The evaluators prepared for a chunk's operating points are held by a `PreparedCache`, owned by
 whoever evaluates the chunks: the in-process executor keeps one for the whole run (consecutive
-chunks of a grid share operating points); a pool or Dask task makes its own.
+chunks of a grid share operating points); a pool or Dask task makes its own. A sweep without
+operating-point axes has one operating point: the run prepares it once and every `ChunkJob`
+carries it (`ChunkJob.prepared`; pickled in ≈ 0.1 ms where preparing takes ≈ 1–5 ms).
 """
 
 from __future__ import annotations
@@ -60,6 +62,9 @@ class ChunkJob:
         Simulate this scenario at every point (the ``sim_*`` columns); None: eigenvalues only.
     count_min_share : float or None
         Also the counted-mode margins with this share (the `COUNTED_COLUMNS`); None: not.
+    prepared : BatchEvaluator, InputError or None
+        A sweep without operating-point axes: the evaluator of its one operating point (or
+        the error preparing it), prepared once by the run; None: the task prepares its own.
     """
 
     config: Config
@@ -75,6 +80,7 @@ class ChunkJob:
     write_to: str | None = None
     scenario: SimulationSpec | None = None
     count_min_share: float | None = None
+    prepared: BatchEvaluator | InputError | None = None
 
 
 class PreparedCache:
@@ -107,10 +113,18 @@ class PreparedCache:
             prepared: Any = prepare_evaluator(config_at(job.config, op_axes, key), job.fidelity)
         except InputError as exc:
             prepared = exc
+        self.put(job, key, prepared)
+        return prepared
+
+    def put(
+        self, job: ChunkJob, key: tuple[float, ...], prepared: BatchEvaluator | InputError
+    ) -> None:
+        """Keep `prepared` as the evaluator of `job`'s operating point `key`."""
+        ck = (job.digest, job.fidelity, key)
         self._items[ck] = prepared
+        self._items.move_to_end(ck)
         while len(self._items) > self.size:
             self._items.popitem(last=False)
-        return prepared
 
 
 def _counted(res: Any) -> np.ndarray | None:
@@ -287,12 +301,15 @@ def evaluate_chunk(job: ChunkJob, cache: PreparedCache | None = None) -> Any:
     job : ChunkJob
     cache : PreparedCache, optional
         The evaluators prepared so far (and kept for the next chunk); default: a new one, for
-        this chunk only.
+        this chunk only. `job.prepared` is put in it.
     """
     import pyarrow as pa
 
     vals = np.asarray(job.values, float)
-    res = _evaluate_points(job, vals, PreparedCache() if cache is None else cache)
+    cache = PreparedCache() if cache is None else cache
+    if job.prepared is not None:
+        cache.put(job, (), job.prepared)
+    res = _evaluate_points(job, vals, cache)
     lam = _sorted_modes(res.lam)
     cols = _margin_columns(job, vals, res, lam)
     if job.scenario is not None:

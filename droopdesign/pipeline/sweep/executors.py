@@ -5,8 +5,9 @@ Every executor has a `name`, `shared_fs` (its workers write the chunk files them
 `run(jobs, finish)`: it evaluates every `ChunkJob` of `jobs` (`evaluate_chunk`) and calls
 ``finish(index, result)`` for each, in the order they complete, with at most `slots` chunks in
 flight. The in-process executor owns one `PreparedCache` for all its chunks; a pool or Dask
-task prepares its own (a prepared evaluator costs ≈ 1–3 ms against ≈ 20–300 ms for a chunk of
-1000 points).
+task prepares its own (≈ 1–5 ms an operating point against ≈ 20–300 ms for a chunk of 1000
+points), but for the one operating point of a sweep without operating-point axes, which every
+job carries (`ChunkJob.prepared`).
 """
 
 from __future__ import annotations

@@ -9,11 +9,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from droopdesign.analysis import BatchEvaluator
 from droopdesign.config import Config
+from droopdesign.errors import InputError
 from droopdesign.pipeline.sweep import store
 from droopdesign.pipeline.sweep.chunk import ChunkJob
 from droopdesign.pipeline.sweep.executors import make_executor
 from droopdesign.pipeline.sweep.plan import SweepPlan, plan_sweep
+from droopdesign.pipeline.sweep.points import prepare_evaluator
 from droopdesign.pipeline.sweep.sampling import PointSampler
 
 
@@ -52,9 +55,26 @@ class SweepRun:
     computed_points: int = 0
 
 
-def chunk_jobs(plan: SweepPlan, todo: Sequence[int], write_to: str | None) -> Iterator[ChunkJob]:
+def shared_evaluator(plan: SweepPlan) -> BatchEvaluator | InputError | None:
+    """The evaluator of the one operating point of a sweep without operating-point axes (or
+    the error preparing it); None for a sweep with them."""
+    if any(a.moves_operating_point for a in plan.axes):
+        return None
+    try:
+        return prepare_evaluator(plan.config, plan.spec.fidelity)
+    except InputError as exc:
+        return exc
+
+
+def chunk_jobs(
+    plan: SweepPlan,
+    todo: Sequence[int],
+    write_to: str | None,
+    prepared: BatchEvaluator | InputError | None = None,
+) -> Iterator[ChunkJob]:
     """The `ChunkJob` of every chunk index in `todo`, in order, each made when asked for (its
-    points drawn then; one `PointSampler` for all)."""
+    points drawn then; one `PointSampler` for all), each with `prepared` (`shared_evaluator`;
+    None: every chunk prepares its own)."""
     sampler = PointSampler(plan)
     for k in todo:
         start, stop = plan.chunk_range(k)
@@ -72,6 +92,7 @@ def chunk_jobs(plan: SweepPlan, todo: Sequence[int], write_to: str | None) -> It
             write_to=write_to,
             scenario=plan.scenario,
             count_min_share=plan.spec.count_min_share,
+            prepared=prepared,
         )
 
 
@@ -107,7 +128,8 @@ def _compute(
     ex = make_executor(**executor)
     t1 = time.perf_counter()
     try:
-        ex.run(chunk_jobs(plan, todo, str(out) if ex.shared_fs else None), tally.finish)
+        write_to = str(out) if ex.shared_fs else None
+        ex.run(chunk_jobs(plan, todo, write_to, shared_evaluator(plan)), tally.finish)
     finally:
         ex.close()
     return ex.name, time.perf_counter() - t1
