@@ -507,10 +507,21 @@ def test_sweep_package_holds_no_module_level_mutable_state():
 
 
 def test_every_level_has_a_batch_model():
+    """Every registered level prepares a sweep evaluator whose eigenvalues are its A's."""
     from droopdesign import names
-    from droopdesign.pipeline.sweep.points import _BATCH_MODELS
+    from droopdesign.model import system_from_config
+    from droopdesign.model.levels import build_level
+    from droopdesign.pipeline.sweep.points import prepare_evaluator
 
-    assert tuple(_BATCH_MODELS) == names.LEVEL_NAMES
+    config = parse_config((ROOT / "configs" / "paper_case1.toml").read_text(), "case1")
+    for level in names.LEVEL_NAMES:
+        cfg = replace(config, model=replace(config.model, fidelity=level))
+        g = cfg.inverters
+        kp, kv, wf = (np.array([[getattr(i, k) for i in g]]) for k in ("kp", "kv", "wf"))
+        lam = np.asarray(prepare_evaluator(cfg, level).evaluate(kp, kv, wf).eigenvalues[0])
+        a = build_level(level, cfg, system_from_config(cfg)).state_matrix()
+        got, ref = match(lam, np.linalg.eigvals(a))
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-7 * np.abs(ref).max())
 
 
 def test_point_sampler_draws_a_latin_hypercube_once(monkeypatch):

@@ -5,20 +5,16 @@ that operating point at the sweep's level (`prepare_evaluator`).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import replace
-from types import MappingProxyType
-from typing import Any
 
 import numpy as np
 
-from droopdesign import names
 from droopdesign.analysis import BatchEvaluator
+from droopdesign.analysis.levels import level_evaluator
 from droopdesign.config import Config, LoadSpec
 from droopdesign.config.sweep import GAIN_PARAMS, AxisSpec
 from droopdesign.model import system_from_config
-from droopdesign.model.dynamic import build_dynamic_model, dynamic_network
-from droopdesign.model.dynamic_epll import build_epll_model
 
 
 def config_at(config: Config, axes: Sequence[AxisSpec], values: Sequence[float]) -> Config:
@@ -84,45 +80,15 @@ def operating_point_groups(
     return [(tuple(keys[g]), parts[g]) for g in range(keys.shape[0])]
 
 
-def _no_model(config: Config, system: Any, c_node: float) -> None:
-    """The quasi-static level: the batch evaluates the system's own (algebraic network) A."""
-    return None
-
-
-def _network_model(config: Config, system: Any, c_node: float) -> Any:
-    """The dynamic network: its model at the operating point, or in ``droop`` mode the network
-    alone (each design's own equilibrium is solved in the batch; no equilibrium is needed at
-    the configured gains, one without would otherwise fail the whole group)."""
-    if system.mode == "droop":
-        return dynamic_network(config, node_capacitance_f=c_node)
-    return build_dynamic_model(config, system, node_capacitance_f=c_node)
-
-
-def _epll_model(config: Config, system: Any, c_node: float) -> Any:
-    """The dynamic network with the E-PLL measurement (``dispatch`` mode only)."""
-    return build_epll_model(config, system, node_capacitance_f=c_node)
-
-
-#: What `BatchEvaluator.prepare` gets as ``dynamic`` at each level, by level name.
-_BATCH_MODELS: MappingProxyType[str, Callable[[Config, Any, float], Any]] = MappingProxyType(
-    {
-        names.QUASI_STATIC: _no_model,
-        names.DYNAMIC_NETWORK: _network_model,
-        names.DYNAMIC_NETWORK_EPLL: _epll_model,
-    }
-)
-
-
 def prepare_evaluator(config: Config, fidelity: str) -> BatchEvaluator:
-    """The batched evaluator of `config`'s operating point at level `fidelity`.
+    """The batched evaluator of `config`'s operating point at level `fidelity`
+    (`droopdesign.analysis.levels.level_evaluator`: in ``droop`` mode the level's network
+    alone, each design's own equilibrium being solved in the batch, so no equilibrium is
+    needed at the configured gains, one without would otherwise fail the whole group).
 
     Raises
     ------
     InputError
         No operating point, or a network the level cannot model.
     """
-    system = system_from_config(config)
-    model = _BATCH_MODELS[fidelity](config, system, config.model.node_capacitance_f)
-    if model is None:
-        return BatchEvaluator.prepare(system)
-    return BatchEvaluator.prepare(system, dynamic=model)
+    return level_evaluator(config, system_from_config(config), fidelity)
