@@ -33,8 +33,11 @@ class ModelSpec:
         dynamic network with the averaged dynamics of the EMT backend's E-PLLs in the power
         measurement (docs/epll_model.md). `analyze` computes the quasi-static level and the
         configured dynamic one and compares them.
-    node_capacitance_f : float
-        Shunt capacitance (F) the dynamic level adds at every bus without an inverter.
+    node_capacitance_f : float or None
+        Shunt capacitance (F) the dynamic levels add at every bus without an inverter; None
+        (the default, key absent): no fictitious capacitance, the buses without a source and
+        without pi-section capacitance are eliminated exactly (algebraic node voltages, one
+        branch current fewer per inductive cut set; `droopdesign.model.elimination`).
     trust_threshold : float
         The quasi-static model is flagged as not trustworthy when its decay rate of the
         least-damped droop/voltage mode differs from the dynamic one by more than this fraction.
@@ -50,7 +53,7 @@ class ModelSpec:
     """
 
     fidelity: str = "dynamic_network"
-    node_capacitance_f: float = 1e-6
+    node_capacitance_f: float | None = None
     trust_threshold: float = 0.2
     compare_levels: bool = True
     epll: EpllSpec | None = None

@@ -1,22 +1,27 @@
 """The ``dynamic_network`` fidelity level: lines and loads as R-L branches with their own dynamics.
 
 Where the quasi-static model (the paper's) treats the network as algebraic, I = Y·V, this level
-keeps every branch current as a state, in the frame rotating at the equilibrium frequency ω*:
+keeps the branch currents as states, in the frame rotating at the equilibrium frequency ω*:
 
     L_b·di_b/dt = v_a − v_b − (R_b + j·ω*·L_b)·i_b          (branch b from node a to node b)
-    C_k·dv_k/dt = Σ_b inc(k, b)·i_b − j·ω*·C_k·v_k          (bus k without an inverter)
+    C_k·dv_k/dt = Σ_b inc(k, b)·i_b − j·ω*·C_k·v_k          (bus k with a shunt capacitance)
 
 with L = X/ω_nom (reactances are given at the nominal frequency). Lines are R-L branches (a
 line with x_ohm = 0 is a resistor, an algebraic current); a load y = conj(S)/V_nom² is the series
-branch Z = 1/y = R + jX to the neutral (R-L for q_var > 0, a resistor for q_var = 0). Every bus
-without an inverter carries a shunt capacitance, the pi sections' B/2 of its lines plus a small
-``node_capacitance_f`` (documented treatment of otherwise algebraic nodes: it adds fast
-node–branch resonances, far above the droop modes; `tests/test_dynamic.py` shows its effect on
-the droop modes vanishes as it shrinks). The inverters are ideal voltage sources at their buses,
+branch Z = 1/y = R + jX to the neutral (R-L for q_var > 0, a resistor for q_var = 0). A bus
+without an inverter carries the pi sections' B/2 of its lines as a shunt capacitance (a
+capacitor node, its voltage a state). A bus without an inverter and without capacitance is
+eliminated exactly (`droopdesign.model.elimination`, as the EMT backend treats it): its voltage
+is an algebraic function of the states and sources, and where its branches are all R-L,
+Kirchhoff's current law makes one branch current dependent, which is then no state. With
+``node_capacitance_f`` given (``[model] node_capacitance_f``), every bus without an inverter
+instead carries that extra capacitance (the earlier treatment: it adds fast node–branch
+resonances, far above the droop modes; `tests/test_dynamic.py` shows that the eliminated model
+is their limit as it shrinks). The inverters are ideal voltage sources at their buses,
 with the controller of the quasi-static model, their P and Q now computed from the branch
 currents: S_i = e_i·conj(i_inv,i). An inverter behind a coupling impedance
 (`droopdesign.network.coupling`) is a source at an internal bus whose coupling branch is an R-L
-branch like a line; its bus (the PCC) is then a capacitor node, and the powers are measured
+branch like a line; its bus (the PCC) is then a load-only bus, and the powers are measured
 there: S_i = v_pcc,i·conj(i_inv,i).
 
 Not modelled yet (a clear `ConfigError` says so): capacitive loads (q_var < 0) and pi-section
@@ -24,12 +29,13 @@ shunt capacitance at an inverter bus.
 
 The equilibrium of this level is the droop power flow on the network *at ω** (reactances ω*·L,
 node shunts j·ω*·C), so it is exact for the dynamic model; in ``droop`` mode ω* is found by a
-fixed-point iteration. In ``dispatch`` mode ω* = ω_nom and only the small node capacitances
-separate it from the quasi-static operating point.
+fixed-point iteration. In ``dispatch`` mode ω* = ω_nom and, without node capacitances, the
+operating point is the quasi-static one.
 
 State vector: [Δω, e_d, e_q] per inverter (as the quasi-static A), then [i_d, i_q] per R-L
-branch, then [v_d, v_q] per bus without an inverter. A is affine in (wf, kp·wf, kv·wf) exactly
-as the quasi-static A: the gains only scale the inverters' rows.
+branch whose current is a state (`DynamicNetwork.current_states`), then [v_d, v_q] per
+capacitor node. A is affine in (wf, kp·wf, kv·wf) exactly as the quasi-static A: the gains only
+scale the inverters' rows.
 """
 
 from __future__ import annotations
@@ -41,13 +47,20 @@ import numpy as np
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
 from droopdesign.errors import ConfigError, OperatingPointError
+from droopdesign.model.elimination import (
+    Elimination,
+    algebraic_voltages,
+    cluster_offsets,
+    eliminate,
+)
 from droopdesign.model.operating_point import OperatingPoint, operating_point
 from droopdesign.model.state_matrix import AffineStateMatrix
 from droopdesign.model.system import DroopSystem, Gains
 from droopdesign.network import expand_coupling, reduce_network
 from droopdesign.network.ybus import measure_buses
 
-#: Default shunt capacitance (F) added at every bus without an inverter.
+#: The shunt capacitance (F) the dynamic levels added at every bus without an inverter before
+#: the exact elimination of those buses (the capacitance variant, ``node_capacitance_f``).
 NODE_CAPACITANCE_F = 1e-6
 
 GROUND = -1
@@ -72,7 +85,7 @@ class DynamicNetwork:
     ----------
     inverter_bus : ndarray of int, shape (n,)
     node_bus : ndarray of int, shape (k,)
-        Buses without an inverter (capacitor nodes), in bus order.
+        Buses without an inverter with a shunt capacitance (capacitor nodes), in bus order.
     node_c_f : ndarray, shape (k,)
         Their shunt capacitance (F).
     branches : tuple of Branch
@@ -82,6 +95,11 @@ class DynamicNetwork:
     measure_bus : ndarray of int, shape (n,) or None
         Bus where each inverter's power is measured (its PCC behind a coupling impedance);
         None: every inverter at its own bus.
+    elimination : Elimination or None
+        The buses without an inverter and without capacitance and the independent R-L
+        currents (`droopdesign.model.elimination`); None: no such bus.
+    node_capacitance_f : float or None
+        The fictitious capacitance (F) added at every bus without an inverter; None: none.
     """
 
     bus_names: tuple[str, ...]
@@ -94,11 +112,33 @@ class DynamicNetwork:
     omega_nom: float
     epsilon: float = 1.0
     measure_bus: np.ndarray | None = None
+    elimination: Elimination | None = None
+    node_capacitance_f: float | None = None
 
     @property
     def rl(self) -> tuple[Branch, ...]:
-        """Branches with inductance (those whose current is a state)."""
+        """Branches with inductance."""
         return tuple(b for b in self.branches if b.l_h > 0)
+
+    @property
+    def current_basis(self) -> np.ndarray:
+        """T (n_rl × n_x) with i_RL = T·ξ, ξ the R-L currents that are states."""
+        if self.elimination is None:
+            return np.eye(len(self.rl))
+        return np.asarray(self.elimination.basis)
+
+    @property
+    def current_states(self) -> tuple[Branch, ...]:
+        """The R-L branches whose current is a state, in branch order."""
+        rl = self.rl
+        if self.elimination is None:
+            return rl
+        return tuple(rl[int(j)] for j in self.elimination.independent)
+
+    @property
+    def n_states(self) -> int:
+        """Number of network states: 2·(current states + capacitor nodes)."""
+        return 2 * (len(self.current_states) + int(self.node_bus.size))
 
     def ybus(self, omega: float) -> np.ndarray:
         """Bus admittance matrix (S) of the same elements at angular frequency `omega` (rad/s)."""
@@ -116,9 +156,13 @@ class DynamicNetwork:
 
 
 def dynamic_network(
-    config: Config, node_capacitance_f: float = NODE_CAPACITANCE_F, epsilon: float = 1.0
+    config: Config, node_capacitance_f: float | None = None, epsilon: float = 1.0
 ) -> DynamicNetwork:
     """The branches of `config` for the dynamic-network level.
+
+    `node_capacitance_f` (F): None eliminates the buses without an inverter and without
+    pi-section capacitance exactly; a value adds that capacitance at every bus without an
+    inverter (module docstring).
 
     Raises
     ------
@@ -158,28 +202,43 @@ def dynamic_network(
             )
         z = v2 / complex(bus.load.p_w, -bus.load.q_var)  # 1/y with y = conj(S)/V²
         branches.append(Branch(f"load@{bus.name}", k, GROUND, z.real, z.imag / w_nom))
-    node_bus = np.flatnonzero(~is_inv)
+    if node_capacitance_f is not None:
+        cap[~is_inv] += node_capacitance_f
+    node_bus = np.flatnonzero(~is_inv & (cap > 0))
+    algebraic = np.flatnonzero(~is_inv & (cap <= 0))
     return DynamicNetwork(
         bus_names=tuple(b.name for b in config.buses),
         inverter_names=tuple(i.name for i in config.inverters),
         inverter_bus=frozen(inv_bus),
         node_bus=frozen(node_bus),
-        node_c_f=frozen(cap[node_bus] + node_capacitance_f),
+        node_c_f=frozen(cap[node_bus]),
         branches=tuple(branches),
         voltage_v=config.system.voltage_v,
         omega_nom=w_nom,
         epsilon=epsilon,
         measure_bus=None if np.array_equal(mbus, inv_bus) else frozen(mbus),
+        elimination=eliminate(len(index), algebraic, branches) if algebraic.size else None,
+        node_capacitance_f=node_capacitance_f,
     )
 
 
 @dataclass(frozen=True)
 class LinearNetwork:
-    """Complex linear maps of the network part, with z = (e, i_RL, v_node):
+    """Complex linear maps of the network part, with z = (e, ξ, v_node) (ξ: the R-L currents
+    that are states, `DynamicNetwork.current_states`; v_node: the capacitor nodes' voltages):
 
-    d(i_RL, v_node)/dt = F·z, i_inv = H·z (currents out of the inverters, A) and
+    d(ξ, v_node)/dt = F·z, i_inv = H·z (currents out of the inverters, A) and
     v_meas = M·z (voltages where the inverters' powers are measured, V: e itself, or the PCC
-    node voltage behind a coupling impedance); S_i = v_meas,i·conj(i_inv,i).
+    voltage behind a coupling impedance); S_i = v_meas,i·conj(i_inv,i). The bus voltages
+    (eliminated buses included) are V_bus = `bus`·z and the branch currents (in
+    `DynamicNetwork.branches` order, from bus a to bus b) `branch`·z.
+
+    Attributes
+    ----------
+    n_rl : int
+        Number of current states ξ (the R-L branches less those eliminated).
+    n_node : int
+        Number of capacitor nodes.
     """
 
     f: np.ndarray
@@ -188,48 +247,87 @@ class LinearNetwork:
     n_rl: int
     n_node: int
     m: np.ndarray
+    bus: np.ndarray
+    branch: np.ndarray
+
+
+def _voltage_rows(net: DynamicNetwork, size: int, n_x: int) -> np.ndarray:
+    """The rows over z of the buses whose voltage is e or a state (zero rows elsewhere)."""
+    n = net.inverter_bus.size
+    known = np.zeros((len(net.bus_names), size), complex)
+    known[net.inverter_bus, np.arange(n)] = 1.0
+    known[net.node_bus, n + n_x + np.arange(net.node_bus.size)] = 1.0
+    return known
+
+
+def _incidence(net: DynamicNetwork, branches: tuple[Branch, ...]) -> np.ndarray:
+    """(n_bus × len(branches)): +1 where the branch leaves the bus (a), −1 where it enters (b)."""
+    out = np.zeros((len(net.bus_names), len(branches)))
+    for j, br in enumerate(branches):
+        out[br.a, j] += 1.0
+        if br.b != GROUND:
+            out[br.b, j] -= 1.0
+    return out
+
+
+def _ends(rows: np.ndarray, br: Branch) -> np.ndarray:
+    """rows[a] − rows[b] (rows[GROUND] = 0)."""
+    return rows[br.a] - (rows[br.b] if br.b != GROUND else 0.0)
 
 
 def linear_network(net: DynamicNetwork, omega: float) -> LinearNetwork:
-    """The linear network operator in the frame rotating at `omega` (rad/s)."""
+    """The linear network operator in the frame rotating at `omega` (rad/s), with the buses
+    without a source and without capacitance eliminated (`droopdesign.model.elimination`)."""
     n, k = net.inverter_bus.size, net.node_bus.size
     rl = net.rl
-    n_rl = len(rl)
-    size = n + n_rl + k
-    pos = {int(b): j for j, b in enumerate(net.inverter_bus)}
-    pos.update({int(b): n + n_rl + j for j, b in enumerate(net.node_bus)})
-
-    def voltage_row(bus: int) -> np.ndarray:
-        row = np.zeros(size, complex)
-        if bus != GROUND:
-            row[pos[bus]] = 1.0
-        return row
-
-    f = np.zeros((n_rl + k, size), complex)
-    h = np.zeros((n, size), complex)
-    mbus = net.inverter_bus if net.measure_bus is None else net.measure_bus
-    meas = np.array([voltage_row(int(b)) for b in mbus]).reshape(n, size)
-    node_row = {int(b): n_rl + j for j, b in enumerate(net.node_bus)}
-    eps = net.epsilon
+    t = net.current_basis
+    n_x = t.shape[1]
+    size = n + n_x + k
+    i_rl = np.zeros((len(rl), size), complex)
+    i_rl[:, n : n + n_x] = t
+    known = _voltage_rows(net, size, n_x)
+    v_bus = known
+    elim = net.elimination
+    if elim is not None:
+        v_bus = algebraic_voltages(elim, net.branches, known, _incidence(net, rl) @ i_rl)
+    # the R-L branches: ε·L·di/dt = drive·z + offsets (the clusters' voltage offsets) − jωL·i
+    drive = np.array([_ends(v_bus, br) - br.r_ohm * i_rl[j] for j, br in enumerate(rl)])
+    drive = drive.reshape(len(rl), size)
+    inv_l = np.array([1.0 / br.l_h for br in rl])
+    if elim is not None and elim.constraint.shape[0]:
+        w = np.asarray(elim.cluster)
+        offset = np.array([_ends(w, br) for br in rl]).reshape(len(rl), -1)
+        v_bus = v_bus + w @ cluster_offsets(elim, inv_l, drive, offset)
+        drive = np.array([_ends(v_bus, br) - br.r_ohm * i_rl[j] for j, br in enumerate(rl)])
+        drive = drive.reshape(len(rl), size)
+    cur = np.zeros((len(net.branches), size), complex)
     j_rl = 0
-    for br in net.branches:
-        dv = voltage_row(br.a) - voltage_row(br.b)
+    for j, br in enumerate(net.branches):
         if br.l_h > 0:
-            cur = np.zeros(size, complex)
-            cur[n + j_rl] = 1.0
-            f[j_rl] = (dv - complex(br.r_ohm, omega * br.l_h) * cur) / (eps * br.l_h)
+            cur[j] = i_rl[j_rl]
             j_rl += 1
         else:
-            cur = dv / br.r_ohm
-        for bus, sign in ((br.a, -1.0), (br.b, 1.0)):  # current leaves a, enters b
-            if bus in node_row:
-                f[node_row[bus]] += sign * cur
-            elif bus != GROUND:
-                h[pos[bus]] -= sign * cur
+            cur[j] = _ends(v_bus, br) / br.r_ohm
+    eps = net.epsilon
+    f = np.zeros((n_x + k, size), complex)
+    sel = np.arange(n_x) if elim is None else np.asarray(elim.independent)
+    f[:n_x] = (inv_l[:, None] * drive)[sel] / eps
+    f[np.arange(n_x), n + np.arange(n_x)] -= 1j * omega / eps
+    leaving = _incidence(net, net.branches) @ cur
     for j, c in enumerate(net.node_c_f):
-        f[n_rl + j] /= eps * c
-        f[n_rl + j, n + n_rl + j] -= 1j * omega / eps
-    return LinearNetwork(f=f, h=h, n=n, n_rl=n_rl, n_node=k, m=meas)
+        f[n_x + j] = -leaving[net.node_bus[j]] / (eps * c)
+        f[n_x + j, n + n_x + j] -= 1j * omega / eps
+    mbus = net.inverter_bus if net.measure_bus is None else net.measure_bus
+    return LinearNetwork(
+        f=f,
+        h=leaving[net.inverter_bus].reshape(n, size),
+        n=n,
+        n_rl=n_x,
+        n_node=k,
+        m=v_bus[mbus].reshape(n, size),
+        bus=v_bus,
+        branch=cur,
+    )
 
 
 def realify(m: np.ndarray) -> np.ndarray:
@@ -362,14 +460,14 @@ def dynamic_operating_point(
         try:
             op = operating_point(sys_w)
         except OperatingPointError as exc:
-            if not net.node_bus.size:
+            if net.node_capacitance_f is None or not net.node_bus.size:
                 raise
             q_node = omega * float(np.max(net.node_c_f)) * net.voltage_v**2
             raise OperatingPointError(
                 exc.key,
                 f"{exc.rule} (at the dynamic_network level: its node capacitance at the "
                 f"{net.node_bus.size} bus(es) without an inverter draws up to {q_node:.4g} var "
-                "each; a smaller [model] node_capacitance_f may help)",
+                "each; a smaller [model] node_capacitance_f, or none, may help)",
             ) from None
         if abs(op.omega_rad_s - omega) <= 1e-12 * omega:
             return sys_w, op
@@ -382,10 +480,14 @@ def dynamic_operating_point(
 def build_dynamic_model(
     config: Config,
     system: DroopSystem,
-    node_capacitance_f: float = NODE_CAPACITANCE_F,
+    node_capacitance_f: float | None = None,
     epsilon: float = 1.0,
 ) -> DynamicModel:
-    """The dynamic-network model of `config` at its own equilibrium (see the module docstring)."""
+    """The dynamic-network model of `config` at its own equilibrium (see the module docstring).
+
+    `node_capacitance_f` (F): None (default) eliminates the buses without a source and without
+    capacitance exactly; a value adds that capacitance at every bus without an inverter.
+    """
     net = dynamic_network(config, node_capacitance_f, epsilon)
     sys_w, op = dynamic_operating_point(system, net)
     w = op.omega_rad_s
@@ -397,7 +499,7 @@ def build_dynamic_model(
     i_rl = np.array(
         [
             (v_bus[b.a] - (v_bus[b.b] if b.b != GROUND else 0)) / complex(b.r_ohm, w * b.l_h)
-            for b in net.rl
+            for b in net.current_states
         ],
         complex,
     )
@@ -435,7 +537,7 @@ def build_dynamic_model(
         v_part[d] = -cs[i] * jq[i]
         v_part[q] = -sn[i] * jq[i]
     names = [f"{inv}.{s}" for inv in net.inverter_names for s in ("omega", "e_d", "e_q")]
-    names += [f"{b.name}.{s}" for b in net.rl for s in ("i_d", "i_q")]
+    names += [f"{b.name}.{s}" for b in net.current_states for s in ("i_d", "i_q")]
     names += [f"bus:{net.bus_names[b]}.{s}" for b in net.node_bus for s in ("v_d", "v_q")]
     return DynamicModel(
         network=net,

@@ -55,7 +55,7 @@ the phase/frequency loop, of type 2, adds no first-order lag; with k1, ωn → �
 to ``dynamic_network`` with the same wf.
 
 State vector: the ``dynamic_network`` states ([Δω, e_d, e_q] per inverter, [i_d, i_q] per R-L
-branch, [v_d, v_q] per capacitor node), then the E-PLL means per inverter [Â_v (V), Δω̂_v, ψ̂_v,
+branch whose current is a state, [v_d, v_q] per capacitor node), then the E-PLL means per inverter [Â_v (V), Δω̂_v, ψ̂_v,
 Â_i (A), Δω̂_i, ψ̂_i] named ``epll:<inverter>.<state>``, then for h = 1..H the cosine and the sine
 coefficients of the same 6n states, named ``epll:<inverter>.<state>@cos<2h>`` and ``@sin<2h>``
 (the prefix `MEASUREMENT_PREFIX` marks measurement states for the mode labels). The equilibrium
@@ -78,7 +78,6 @@ from droopdesign._arrays import frozen
 from droopdesign.config import Config, EpllSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model.dynamic import (
-    NODE_CAPACITANCE_F,
     DynamicModel,
     DynamicNetwork,
     LinearNetwork,
@@ -418,7 +417,7 @@ def _epll_jacobian_rows(
 def build_epll_model(
     config: Config,
     system: DroopSystem,
-    node_capacitance_f: float = NODE_CAPACITANCE_F,
+    node_capacitance_f: float | None = None,
     epll: EpllSpec | None = None,
     harmonics: int | None = None,
     epsilon: float = 1.0,
@@ -430,8 +429,9 @@ def build_epll_model(
     ----------
     config : Config
     system : DroopSystem
-    node_capacitance_f : float
-        Shunt capacitance (F) at every bus without an inverter (as ``dynamic_network``).
+    node_capacitance_f : float, optional
+        Shunt capacitance (F) at every bus without an inverter (as ``dynamic_network``); None
+        (default): the buses without a source and without capacitance are eliminated.
     epll : EpllSpec, optional
         The E-PLL (default `epll_spec(config)`).
     harmonics : int, optional

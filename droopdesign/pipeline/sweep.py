@@ -370,7 +370,7 @@ def _n_modes(config: Config, fidelity: str) -> int:
     if fidelity == "quasi_static":
         return 3 * n
     net = dynamic_network(config, config.model.node_capacitance_f)
-    m = 3 * n + 2 * (len(net.rl) + int(net.node_bus.size))
+    m = 3 * n + net.n_states
     if fidelity == "dynamic_network_epll":  # E-PLL means and ripple coefficients per inverter
         m += len(EPLL_STATES) * n * (2 * config.model.epll_harmonics + 1)
     return m

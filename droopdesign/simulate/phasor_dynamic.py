@@ -160,10 +160,12 @@ class SegmentNetwork:
     network : DynamicNetwork
         The segment's branches and node capacitances (`event_config` of its events).
     linear : LinearNetwork
-        Its operator on z = (e, i_RL, v_node) of the *initial* network, in the frame ω*
-        (the rows and columns of branches that are gone are zero).
+        Its operator on z = (e, ξ, v_node) of the *initial* network, in the frame ω*: the
+        segment's own operator (its own eliminated buses and current states) composed with the
+        maps between the two layouts (`jump`); states the segment does not have (a tripped
+        line's current, a node that lost its capacitance) have zero rows (held).
     closed : ndarray of bool, shape (n_rl,)
-        Which R-L branches of the initial network are present.
+        Which current states of the initial network are branches present in this segment.
     inductance : ndarray, shape (n_rl,)
         Their inductance (H) in this segment (0 where open).
     leaving : ndarray of complex, shape (n_bus, n_z)
@@ -171,7 +173,13 @@ class SegmentNetwork:
     kcl_bus : ndarray of int
         Buses whose branch currents and node voltage are re-initialized at a switching into
         this segment: EMT's algebraic nodes (no inverter, no line with shunt B) with R-L
-        branches only (module docstring).
+        branches only, where the network carries a fictitious node capacitance there
+        (module docstring).
+    jump : ndarray of complex, shape (n_z, n_z)
+        z just after a switching into this segment from z just before: the initial layout's
+        currents projected onto the segment's (inductance-weighted least squares: flux
+        conservation, the EMT backend's jump; an opened branch's current drops to 0), the node
+        voltages kept (a node that lost its capacitance takes its algebraic voltage).
     """
 
     network: DynamicNetwork
@@ -180,6 +188,7 @@ class SegmentNetwork:
     inductance: np.ndarray
     leaving: np.ndarray
     kcl_bus: np.ndarray
+    jump: np.ndarray
 
 
 def segment_network(
@@ -201,7 +210,8 @@ def segment_network(
     load_scale, tripped
         As `event_config`.
     node_capacitance_f : float, optional
-        The fictitious node capacitance (F) of `dm` (default ``config.model.node_capacitance_f``).
+        The fictitious node capacitance (F) (default: that of ``dm``'s network, None where its
+        buses without a source are eliminated).
     event_key : str
         Config key named by an error.
 
@@ -212,77 +222,116 @@ def segment_network(
     """
     base = dm.network
     n = dm.system.n
-    c_node = config.model.node_capacitance_f if node_capacitance_f is None else node_capacitance_f
+    c_node = base.node_capacitance_f if node_capacitance_f is None else node_capacitance_f
     try:
         net = dynamic_network(
             event_config(config, load_scale, tripped), c_node, epsilon=base.epsilon
         )
     except ConfigError as exc:
         raise ConfigError(event_key, f"after this event: {exc.rule}") from None
-    if tuple(net.bus_names) != tuple(base.bus_names) or not np.array_equal(
-        net.node_bus, base.node_bus
+    if (
+        tuple(net.bus_names) != tuple(base.bus_names)
+        or not np.array_equal(net.inverter_bus, base.inverter_bus)
+        or not set(net.node_bus.tolist()) <= set(base.node_bus.tolist())
     ):
         raise ConfigError(event_key, "after this event the dynamic network has other buses")
     lin = linear_network(net, dm.op.omega_rad_s)
     rl0 = [b.name for b in base.rl]
-    rl1 = {b.name: j for j, b in enumerate(net.rl)}
-    if not set(rl1) <= set(rl0):
+    if not {b.name for b in net.rl} <= set(rl0):
         raise ConfigError(event_key, "after this event the dynamic network has a new branch")
-    k = base.node_bus.size
-    size0 = n + len(rl0) + k
-    # z1 = sel @ z0: the segment's own z from the initial layout's
-    sel = np.zeros((n + len(rl1) + k, size0))
-    sel[:n, :n] = np.eye(n)
-    for j0, name in enumerate(rl0):
-        if name in rl1:
-            sel[n + rl1[name], n + j0] = 1.0
-    sel[n + len(rl1) :, n + len(rl0) :] = np.eye(k)
-    f = np.zeros((len(rl0) + k, size0), complex)
-    inductance = np.zeros(len(rl0))
-    for j0, name in enumerate(rl0):
-        if name in rl1:
-            f[j0] = lin.f[rl1[name]] @ sel
-            inductance[j0] = net.rl[rl1[name]].l_h
-    f[len(rl0) :] = lin.f[len(rl1) :] @ sel
-    # net current leaving each bus, over z0
-    pos = {int(b): j for j, b in enumerate(base.inverter_bus)}
-    pos.update({int(b): n + len(rl0) + j for j, b in enumerate(base.node_bus)})
-    col = {name: n + j for j, name in enumerate(rl0)}
-    nb = len(base.bus_names)
-    leaving = np.zeros((nb, size0), complex)
-    resistive = np.zeros(nb, bool)
-    for br in net.branches:
-        row = np.zeros(size0, complex)
-        ends = [b for b in (br.a, br.b) if b != GROUND]
-        if br.l_h > 0:
-            row[col[br.name]] = 1.0
-        else:
-            for b, sign in zip((br.a, br.b), (1.0, -1.0), strict=True):
-                if b != GROUND:
-                    row[pos[b]] += sign / br.r_ohm
-            resistive[ends] = True
-        leaving[br.a] += row
+    back, fwd = _layout_maps(base, net, n, event_key)  # z1 = back·z0, z0 = fwd·z1
+    size0 = back.shape[1]
+    f = fwd[n:, n:] @ lin.f @ back
+    bus, branch = lin.bus @ back, lin.branch @ back
+    jump = (fwd @ back).astype(complex)
+    lost = [j for j, b in enumerate(base.node_bus) if b not in net.node_bus]
+    # a node that lost its capacitance takes its algebraic voltage, then is held
+    jump[[n + len(base.current_states) + j for j in lost]] = bus[base.node_bus[lost]]
+    rl1 = {b.name: b for b in net.rl}
+    states0 = base.current_states
+    leaving = np.zeros((len(base.bus_names), size0), complex)
+    resistive = np.zeros(len(base.bus_names), bool)
+    for j, br in enumerate(net.branches):
+        leaving[br.a] += branch[j]
         if br.b != GROUND:
-            leaving[br.b] -= row
+            leaving[br.b] -= branch[j]
+        if br.l_h <= 0:
+            resistive[[b for b in (br.a, br.b) if b != GROUND]] = True
     # EMT's algebraic nodes: no inverter and no line with shunt B (any line of the config)
     index = {name: i for i, name in enumerate(base.bus_names)}
-    has_b = np.zeros(nb, bool)
+    has_b = np.zeros(len(base.bus_names), bool)
     for ln in config.lines:
         if ln.b_siemens > 0:
             has_b[[index[ln.from_bus], index[ln.to_bus]]] = True
+    n_x0 = len(states0)
     kcl = [
         int(b)
         for b in base.node_bus
-        if not has_b[b] and not resistive[b] and np.any(leaving[b, n : n + len(rl0)] != 0)
+        if not has_b[b] and not resistive[b] and np.any(leaving[b, n : n + n_x0] != 0)
     ]
     return SegmentNetwork(
         network=net,
-        linear=replace(lin, f=f, h=lin.h @ sel, m=lin.m @ sel, n_rl=len(rl0), n_node=k),
-        closed=frozen(np.array([name in rl1 for name in rl0], bool)),
-        inductance=frozen(inductance),
+        linear=replace(
+            lin,
+            f=f,
+            h=lin.h @ back,
+            m=lin.m @ back,
+            n_rl=n_x0,
+            n_node=base.node_bus.size,
+            bus=bus,
+            branch=branch,
+        ),
+        closed=frozen(np.array([b.name in rl1 for b in states0], bool)),
+        inductance=frozen(np.array([rl1[b.name].l_h if b.name in rl1 else 0.0 for b in states0])),
         leaving=frozen(leaving),
         kcl_bus=frozen(np.array(kcl, dtype=int)),
+        jump=frozen(jump),
     )
+
+
+def _layout_maps(
+    base: DynamicNetwork, net: DynamicNetwork, n: int, event_key: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """(back, fwd): z1 = back·z0 and z0 = fwd·z1 between the run's layout z0 = (e, ξ0, v0) and
+    the segment's z1 = (e, ξ1, v1).
+
+    Currents: ξ1 is the inductance-weighted least-squares fit of the segment's branch currents
+    to those of ξ0 (flux conservation; the segment's current subspace lies in the run's: an
+    event only removes branches and capacitance); ξ0 = the run's states among the currents of
+    ξ1. Voltages: the capacitor nodes both have, by bus (a node that lost its capacitance has a
+    zero row in `fwd`: held).
+    """
+    rl0 = {b.name: j for j, b in enumerate(base.rl)}
+    rl1 = net.rl
+    sel = np.zeros((len(rl0), len(rl1)))
+    for j, br in enumerate(rl1):
+        sel[rl0[br.name], j] = 1.0
+    t0, t1 = base.current_basis, net.current_basis
+    full1 = sel @ t1  # the run's branch currents from ξ1
+    l1 = np.array([br.l_h for br in rl1])
+    q_cur = np.linalg.solve(t1.T @ (l1[:, None] * t1), t1.T @ (l1[:, None] * (sel.T @ t0)))
+    indep0 = [rl0[b.name] for b in base.current_states]
+    p_cur = full1[indep0]
+    if not np.allclose(t0 @ p_cur, full1, rtol=0, atol=1e-9):
+        raise ConfigError(event_key, "after this event the network's currents leave the run's")
+    node0 = {int(b): j for j, b in enumerate(base.node_bus)}
+    q_node = np.zeros((net.node_bus.size, base.node_bus.size))
+    for j, b in enumerate(net.node_bus):
+        q_node[j, node0[int(b)]] = 1.0
+    eye = np.eye(n)
+    back = _blocks(eye, q_cur, q_node)
+    fwd = _blocks(eye, p_cur, q_node.T)
+    return back, fwd
+
+
+def _blocks(*parts: np.ndarray) -> np.ndarray:
+    rows, cols = sum(p.shape[0] for p in parts), sum(p.shape[1] for p in parts)
+    out = np.zeros((rows, cols))
+    r = c = 0
+    for p in parts:
+        out[r : r + p.shape[0], c : c + p.shape[1]] = p
+        r, c = r + p.shape[0], c + p.shape[1]
+    return out
 
 
 def event_jump(before: SegmentNetwork, after: SegmentNetwork, x: np.ndarray, n: int) -> np.ndarray:
@@ -311,7 +360,7 @@ def event_jump(before: SegmentNetwork, after: SegmentNetwork, x: np.ndarray, n: 
     buses = after.kcl_bus
     # the current of each re-initialized bus's node capacitor just before (kept continuous)
     target = before.leaving[buses] @ z
-    z[cur] = np.where(after.closed, z[cur], 0.0)  # opened branches carry no current
+    z = after.jump @ z  # opened branches carry no current; flux-conserving projection
     if buses.size:
         kcl = after.leaving[buses][:, cur].real  # ±1 over the closed R-L currents
         w = np.divide(1.0, after.inductance, out=np.zeros(n_rl), where=after.closed)
@@ -598,7 +647,7 @@ def dynamic_outputs(
     states = np.asarray(states)
     kz = _z_map(dm)
     zr = states[:, :m] @ kz.T
-    z = zr[:, 0::2] + 1j * zr[:, 1::2]  # (N, n + n_rl + k)
+    z = zr[:, 0::2] + 1j * zr[:, 1::2]  # (N, n + n_x + k)
     e = z[:, :n]
     if networks:
         seg = np.asarray(segment, int)
@@ -617,22 +666,18 @@ def dynamic_outputs(
         out[f"{name}.q_var"] = s[:, i].imag
     base = dm.network
     v_bus = np.zeros((states.shape[0], len(base.bus_names)), complex)
-    v_bus[:, base.inverter_bus] = e
-    v_bus[:, base.node_bus] = z[:, n + len(base.rl) :]
-    rl_index = {b.name: j for j, b in enumerate(base.rl)}
+    for _, lin, rows in pieces:
+        v_bus[rows] = z[rows] @ lin.bus.T  # eliminated buses included
     for br in base.branches:
         if not br.name.startswith("load@") or br.b != GROUND:
             continue
         v = v_bus[:, br.a]
         i_load = np.zeros_like(v)
-        for net, _, rows in pieces:
-            now = next((b for b in net.branches if b.name == br.name), None)
+        for net, lin, rows in pieces:
+            now = next((j for j, b in enumerate(net.branches) if b.name == br.name), None)
             if not rows.any() or now is None:
                 continue  # a load scaled to 0 draws nothing
-            if br.name in rl_index:
-                i_load[rows] = z[rows, n + rl_index[br.name]]
-            else:
-                i_load[rows] = v[rows] / now.r_ohm
+            i_load[rows] = z[rows] @ lin.branch[now]
         s_load = v * np.conj(i_load)
         out[f"{br.name}.p_w"] = s_load.real
         out[f"{br.name}.q_var"] = s_load.imag
