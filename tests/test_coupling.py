@@ -98,13 +98,14 @@ def test_coupling_changes_the_model():
     assert np.max(np.abs(match(lam_p, lam_c)[0] - match(lam_p, lam_c)[1])) > 1.0
 
 
+@pytest.mark.parametrize("node_c", [None, 1e-6])
 @pytest.mark.parametrize("level", ["dynamic_network", "dynamic_network_epll"])
-def test_dynamic_levels_equal_the_jacobian_of_their_nonlinear_model(level):
+def test_dynamic_levels_equal_the_jacobian_of_their_nonlinear_model(level, node_c):
     doc = _doc()
     doc["lines"][0]["b_siemens"] = 2e-4  # a pi section at a PCC (not allowed at a source)
     cfg, system, _ = _load(doc)
     build = build_dynamic_model if level == "dynamic_network" else build_epll_model
-    dm = build(cfg, system)
+    dm = build(cfg, system, node_capacitance_f=node_c)
     a, x0 = dm.state_matrix(), np.asarray(dm.x0)
     assert np.max(np.abs(dm.rhs(x0))) < 1e-8 * np.max(np.abs(a @ np.maximum(np.abs(x0), 1.0)))
     jac = central_jacobian(dm.rhs, x0, 1e-4 * np.maximum(np.abs(x0), 1.0))
@@ -221,3 +222,22 @@ def test_batched_evaluator_equals_the_analysis_with_coupling(mode):
         a = state_matrix(o.e, s.network.y_reduced, kp[k], kv[k], wf[k], s.network.measure)
         got, want = match(np.asarray(res.eigenvalues[k]), np.linalg.eigvals(a))
         assert np.max(np.abs(got - want)) < 1e-8 * np.max(np.abs(want))
+
+
+def test_case_ii_with_coupling_dispatches_at_the_dynamic_levels():
+    """Case II's small inverters (about 1 kVA) could not be dispatched behind a coupling
+    impedance with the former 1 µF per PCC (about 45 var each); with the PCCs eliminated the
+    dynamic levels' equilibrium is the quasi-static dispatch."""
+    from droopdesign.errors import OperatingPointError
+
+    doc = tomllib.loads((ROOT / "configs" / "paper_case2.toml").read_text())
+    for inv in doc["inverters"]:
+        inv["coupling_r_ohm"], inv["coupling_x_ohm"] = ZC.real, ZC.imag
+    cfg, system, op = _load(doc)
+    with pytest.raises(OperatingPointError):
+        build_dynamic_model(cfg, system, node_capacitance_f=1e-6)
+    for build in (build_dynamic_model, build_epll_model):
+        dm = build(cfg, system)
+        np.testing.assert_allclose(dm.op.e, op.e, rtol=1e-9)
+        np.testing.assert_allclose(dm.op.p_w + 1j * dm.op.q_var, op.p_w + 1j * op.q_var, rtol=1e-9)
+        assert np.max(np.linalg.eigvals(dm.state_matrix()).real) < 1e-6

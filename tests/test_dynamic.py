@@ -340,3 +340,239 @@ def test_trust_verdict_sees_a_slow_network_mode():
     }
     an = run_analysis(parse_config(to_toml(doc)))
     assert an.trust.trusted is False and "network mode" in an.trust.reason
+
+
+# ---------------------------------------------------------------- exact node elimination
+
+
+def _resistive_doc(seed: int, mode: str, variant: str) -> dict:
+    """`_dynamic_doc` with resistive (L = 0) branches at its load-only buses: ``r_load`` makes
+    the load of the first one a resistor (q_var = 0: its KCL is solved for its voltage),
+    ``r_inner`` the lines between load-only buses resistors (clusters of several buses),
+    ``r_outer`` a line from a load-only bus to an inverter bus a resistor."""
+    doc = _dynamic_doc(seed, "droop")
+    inv = {i["bus"] for i in doc["inverters"]}
+    free = [b["name"] for b in doc["buses"] if b["name"] not in inv]
+    if variant == "r_load":
+        bus = next(b for b in doc["buses"] if b["name"] == free[0])
+        bus.setdefault("load", {"p_w": 3e3})["q_var"] = 0.0
+    for ln in doc["lines"]:
+        ends = {ln["from"], ln["to"]}
+        if (variant == "r_inner" and ends <= set(free)) or (
+            variant == "r_outer" and ends & set(free) and ends & inv
+        ):
+            ln["x_ohm"] = 0.0
+            if variant == "r_outer":
+                break
+    if mode == "dispatch":
+        from droopdesign.model import operating_point
+
+        op = operating_point(system_from_config(parse_config(to_toml(doc))))
+        doc["operating_point"] = {"mode": "dispatch"}
+        for k, inv_doc in enumerate(doc["inverters"]):
+            inv_doc.pop("e0_v"), inv_doc.pop("f0_hz")
+            inv_doc["p_w"], inv_doc["q_var"] = float(op.p_w[k]), float(op.q_var[k])
+    return doc
+
+
+ELIMINATION_CASES = [
+    ("paper_case1", None),
+    ("paper_case2", None),
+    ("paper_case1_coupling", None),
+    ("random0", (0, "droop", "")),
+    ("random3", (3, "dispatch", "")),
+    ("random5", (5, "droop", "")),
+    ("random8", (8, "dispatch", "")),
+    ("random10", (10, "droop", "")),
+    ("random3_r_load", (3, "droop", "r_load")),
+    ("random3_r_inner", (3, "dispatch", "r_inner")),
+    ("random6_r_outer", (6, "droop", "r_outer")),
+    ("random10_r_inner", (10, "droop", "r_inner")),
+]
+
+
+def _elimination_case(spec) -> tuple:
+    name, gen = spec
+    if gen is None:
+        return _paper(name)
+    seed, mode, variant = gen
+    doc = _resistive_doc(seed, mode, variant) if variant else _dynamic_doc(seed, mode)
+    cfg = parse_config(to_toml(doc))
+    return cfg, system_from_config(cfg)
+
+
+@pytest.mark.parametrize("spec", ELIMINATION_CASES, ids=[c[0] for c in ELIMINATION_CASES])
+def test_eliminated_nodes_equal_the_small_capacitance_limit(spec):
+    """Independent reference: the capacitance variant (every bus without an inverter a
+    capacitor node, every R-L current a state) at C = 1e-8 and 1e-9 F, Richardson-extrapolated
+    to C → 0 (its error is O(C)); its fictitious node modes (|λ| ~ 1/√(L·C) ≥ 1e5 1/s, the
+    fastest) are left out."""
+    cfg, system = _elimination_case(spec)
+    dm = build_dynamic_model(cfg, system)
+    lam = np.linalg.eigvals(dm.state_matrix())
+    caps = [build_dynamic_model(cfg, system, node_capacitance_f=c) for c in (1e-8, 1e-9)]
+    ref = []
+    for dc in caps:
+        lc = np.linalg.eigvals(dc.state_matrix())
+        lc = lc[np.argsort(np.abs(lc))][: lam.size]  # the node modes are the fastest
+        pair = match(lam, lc)
+        ref.append(pair[1][np.argsort(np.abs(pair[0] - 1j))])  # in one order for both C
+    limit = (10.0 * ref[1] - ref[0]) / 9.0
+    got, want = match(lam, limit)
+    # every mode but the structural zero; where the network has pi-section capacitor nodes,
+    # the variant's extra C also detunes their own (physical) node modes, by C/C_pi: those
+    # (|λ| > 2e4 1/s) converge too slowly for the extrapolation and are left out
+    cut = np.inf if dm.network.node_bus.size == 0 else 2e4
+    keep = (np.abs(want) > 1e-3) & (np.abs(want) < cut)
+    assert keep.sum() >= lam.size // 2
+    assert np.max(np.abs(got - want)[keep] / np.abs(want[keep])) < 1e-6
+    # the equilibrium is the capacitance variant's limit too
+    e_limit = (10.0 * caps[1].op.e - caps[0].op.e) / 9.0
+    np.testing.assert_allclose(dm.op.e, e_limit, rtol=1e-9)
+
+
+def test_node_modes_are_gone():
+    """No node–branch resonance (40 krad/s with the former 1 µF) on the paper's cases; the
+    coupling case had one per PCC."""
+    for case in ("paper_case1", "paper_case2", "paper_case1_coupling"):
+        cfg, system = _paper(case)
+        dm = build_dynamic_model(cfg, system)
+        assert np.max(np.abs(np.linalg.eigvals(dm.state_matrix()))) < 2e4
+        assert not any(s.startswith("bus:") for s in dm.state_names)
+    cfg, system = _paper("paper_case1_coupling")
+    lam = np.linalg.eigvals(
+        build_dynamic_model(cfg, system, node_capacitance_f=1e-6).state_matrix()
+    )
+    assert np.max(np.abs(lam)) > 3e4  # the capacitance variant keeps them
+
+
+@pytest.mark.parametrize("spec", ELIMINATION_CASES[2:], ids=[c[0] for c in ELIMINATION_CASES[2:]])
+@pytest.mark.parametrize("node_c", [None, 1e-6])
+def test_both_variants_equal_the_jacobian_of_their_rhs(spec, node_c):
+    cfg, system = _elimination_case(spec)
+    dm = build_dynamic_model(cfg, system, node_capacitance_f=node_c)
+    a, x0 = dm.state_matrix(), np.asarray(dm.x0)
+    assert np.max(np.abs(dm.rhs(x0))) < 1e-8 * np.max(np.abs(a @ np.maximum(np.abs(x0), 1.0)))
+    jac = central_jacobian(dm.rhs, x0, 1e-4 * np.maximum(np.abs(x0), 1.0))
+    np.testing.assert_allclose(a, jac, rtol=0, atol=1e-7 * np.max(np.abs(a)))
+    assert np.max(np.abs(a @ dm.structural_vector())) < 1e-9 * np.max(np.abs(a)) * np.max(
+        np.abs(x0)
+    )
+
+
+def test_eliminated_state_names_are_the_remaining_branch_currents():
+    """At a load-only bus with R-L branches only, KCL makes one current dependent: the last
+    branch of the bus (its load) is no state; the others keep their names."""
+    cfg, system = _elimination_case(("random3", (3, "dispatch", "")))
+    dm = build_dynamic_model(cfg, system)
+    dc = build_dynamic_model(cfg, system, node_capacitance_f=1e-6)
+    net = dm.network
+    assert net.elimination is not None and net.node_bus.size == 0
+    kept = [b.name for b in net.current_states]
+    assert len(kept) == len(net.rl) - net.elimination.constraint.shape[0]
+    names = [f"{b}.{s}" for b in kept for s in ("i_d", "i_q")]
+    assert list(dm.state_names[3 * system.n :]) == names
+    assert set(dm.state_names) < set(dc.state_names)
+    # the equilibrium currents are those of the capacitance variant's limit
+    idx = [dc.state_names.index(s) for s in dm.state_names]
+    x0c = np.asarray(build_dynamic_model(cfg, system, node_capacitance_f=1e-10).x0)
+    np.testing.assert_allclose(dm.x0, x0c[idx], rtol=0, atol=1e-6 * np.max(np.abs(dm.x0)))
+
+
+def test_an_operating_point_exists_where_a_large_capacitance_had_none():
+    """At 1e-5 F per load-only bus the coupling case has no operating point (its PCCs draw
+    ~450 var each); the exact elimination needs no capacitance: in dispatch mode its
+    equilibrium is the quasi-static one."""
+    from droopdesign.errors import OperatingPointError
+
+    cfg, system = _paper("paper_case1_coupling")
+    with pytest.raises(OperatingPointError, match="node_capacitance_f"):
+        build_dynamic_model(cfg, system, node_capacitance_f=1e-5)
+    from droopdesign.model import operating_point
+
+    dm = build_dynamic_model(cfg, system)
+    op = operating_point(system)  # dispatch: the quasi-static fit, now the dynamic one too
+    np.testing.assert_allclose(dm.op.e, op.e, rtol=1e-9)
+    np.testing.assert_allclose(dm.op.p_w, op.p_w, rtol=1e-9)
+
+
+def test_a_trip_at_an_eliminated_node_follows_emt():
+    """tests/test_phasor_dynamic.py's algebraic-node case (a load bus b1 without shunt B,
+    fed by two parallel lines from b2; a load step at b1, then the trip of one line) without
+    node capacitance: the phasor run at the eliminated level is the exact phasor form of the
+    EMT circuit, the trip's jump EMT's flux-conserving projection. With 1e-6 and 1e-8 F the
+    deviation is 8.2e-3 and 7.8e-5 (that test); eliminated: measured 4.7e-6 (cvodes)."""
+    events = (EventSpec(0.05, "load_scale", "b1", 1.5), EventSpec(0.15, "trip", "b2-b1", 1.0))
+    kw = {"t_end_s": 0.3, "dt_s": 1e-4, "rtol": 1e-10, "atol": 1e-8, "events": events}
+    from droopdesign.model import operating_point
+
+    cfg = parse_config(to_toml(_dynamic_doc(2, "dispatch")))
+    system = system_from_config(cfg)
+    op = operating_point(system)
+    assert build_dynamic_model(cfg, system).network.elimination is not None
+    emt = get_simulator("emt", "cvodes").run(
+        cfg, system, op, SimulationSpec(backend="emt", measurement="lowpass", **kw)
+    )
+    dyn = get_simulator("phasor", "cvodes").run(
+        cfg, system, op, SimulationSpec(fidelity="dynamic_network", **kw)
+    )
+    assert dyn.status == emt.status == "ok"
+    dev = 0.0
+    for name in emt.outputs:
+        if not name.startswith("load"):  # both from the same equilibrium now
+            dev = max(
+                dev,
+                np.max(np.abs(dyn.outputs[name] - emt.outputs[name])) / np.ptp(emt.outputs[name]),
+            )
+    assert dev < 3e-5
+
+
+def test_events_that_remove_a_pi_capacitance_and_open_a_load_settle_exactly():
+    """random0: b1 and b2 are capacitor nodes (the pi section b2–b1), b3 a dangling load-free
+    bus (its line's current is dependent: 0). Halving b2's load, then tripping b2–b1 leaves b1
+    and b2 without capacitance (they become eliminated buses mid-run: held states); opening
+    b2's load at last leaves b2 with R-L lines only. Both solvers agree, and the run settles
+    to the equilibrium of the post-event network built afresh."""
+    from dataclasses import replace
+
+    from droopdesign.config.types import LoadSpec
+    from droopdesign.model import operating_point
+    from droopdesign.network import build_network
+
+    cfg = parse_config(to_toml(_dynamic_doc(0, "dispatch")))
+    system = system_from_config(cfg)
+    op = operating_point(system)
+    events = (
+        EventSpec(0.05, "load_scale", "b2", 0.5),
+        EventSpec(0.1, "trip", "b2-b1", 1.0),
+        EventSpec(0.2, "load_scale", "b2", 0.0),
+    )
+    sc = SimulationSpec(
+        fidelity="dynamic_network", t_end_s=1.5, dt_s=1e-3, rtol=1e-11, atol=1e-9, events=events
+    )
+    a = get_simulator("phasor", "cvodes").run(cfg, system, op, sc)
+    b = get_simulator("phasor", "scipy").run(cfg, system, op, sc)
+    assert a.status == b.status == "ok", (a.message, b.message)
+    for name in a.outputs:
+        span = max(np.ptp(b.outputs[name]), 1e-9 * np.max(np.abs(b.outputs[name])), 1e-12)
+        assert np.max(np.abs(a.outputs[name] - b.outputs[name])) <= 1e-5 * span, name
+    dm0 = build_dynamic_model(cfg, system)
+    buses = tuple(
+        replace(bus, load=LoadSpec(0.0, 0.0)) if bus.name == "b2" else bus for bus in cfg.buses
+    )
+    new_cfg = replace(cfg, buses=buses, lines=tuple(ln for ln in cfg.lines if ln.name != "b2-b1"))
+    new_sys = replace(
+        system,
+        mode="droop",
+        network=build_network(new_cfg),
+        p_set_w=np.asarray(dm0.op.p0_w),
+        q_set_var=np.asarray(dm0.op.q0_var),
+        e0_basis_v=np.asarray(dm0.op.e0_ll_v) * system.basis_scale,
+        omega0=np.asarray(dm0.op.omega0),
+    )
+    new = build_dynamic_model(new_cfg, new_sys)
+    assert new.network.node_bus.size == 0
+    for i, name in enumerate(system.network.inverter_names):
+        for q, value in (("p_w", new.op.p_w[i]), ("q_var", new.op.q_var[i])):
+            y = a.outputs[f"{name}.{q}"]
+            assert abs(y[-1] - value) <= 1e-6 * abs(value - y[0]), (name, q)
