@@ -62,8 +62,12 @@ def _gains(rng: np.random.Generator, batch: int, n: int) -> tuple[np.ndarray, ..
     return kp, kv, wf
 
 
-def _rebuilt(cfg, system, kp, kv, wf):
-    return build_dynamic_model(cfg, dataclasses.replace(system, gains=Gains(kp=kp, kv=kv, wf=wf)))
+def _rebuilt(cfg, system, kp, kv, wf, node_c=None):
+    return build_dynamic_model(
+        cfg,
+        dataclasses.replace(system, gains=Gains(kp=kp, kv=kv, wf=wf)),
+        node_capacitance_f=node_c,
+    )
 
 
 CASES = [("paper_case1", None), ("paper_case2", None), ("paper_case1_coupling", None)] + [
@@ -71,18 +75,19 @@ CASES = [("paper_case1", None), ("paper_case2", None), ("paper_case1_coupling", 
 ]
 
 
+@pytest.mark.parametrize("node_c", [None, 1e-6], ids=["eliminated", "capacitance"])
 @pytest.mark.parametrize(("name", "seed"), CASES, ids=[c[0] for c in CASES])
-def test_batched_droop_eigenvalues_equal_rebuilt_models(name, seed):
+def test_batched_droop_eigenvalues_equal_rebuilt_models(name, seed, node_c):
     doc = _paper_doc(name) if seed is None else _random_doc(seed)
     cfg, system = _setup(doc)
-    net = dynamic_network(cfg)
+    net = dynamic_network(cfg, node_c)
     ev = BatchEvaluator.prepare(system, dynamic=net)
     rng = np.random.default_rng([5, seed or 0])
     kp, kv, wf = _gains(rng, 3, system.n)
     res = ev.evaluate(kp, kv, wf)
     assert res.ok.all()
     for b in range(3):
-        ref = _rebuilt(cfg, system, kp[b], kv[b], wf[b])
+        ref = _rebuilt(cfg, system, kp[b], kv[b], wf[b], node_c)
         a_ref = ref.state_matrix()
         np.testing.assert_allclose(res.a[b], a_ref, rtol=0, atol=1e-9 * np.max(np.abs(a_ref)))
         lam = np.linalg.eigvals(a_ref)
@@ -196,7 +201,7 @@ def test_measurement_behind_a_coupling_impedance():
     np.testing.assert_allclose(a @ coupled.structural_vector(sol.z[0]), 0, atol=1e-9 * 480)
 
 
-def _fd_sensitivities(cfg, system, lam, rel=1e-5):
+def _fd_sensitivities(cfg, system, lam, rel=1e-5, node_c=None):
     base = np.array([system.gains.kp, system.gains.kv, system.gains.wf])
     out = np.empty((lam.size, system.n, 3), complex)
     for i in range(system.n):
@@ -206,16 +211,25 @@ def _fd_sensitivities(cfg, system, lam, rel=1e-5):
             for sign in (1.0, -1.0):
                 b = base.copy()
                 b[j, i] += sign * h
-                pert = np.linalg.eigvals(_rebuilt(cfg, system, *b).state_matrix())
+                pert = np.linalg.eigvals(_rebuilt(cfg, system, *b, node_c).state_matrix())
                 vals.append(pert[np.argmin(np.abs(pert[None, :] - lam[:, None]), axis=1)])
             out[:, i, j] = (vals[0] - vals[1]) / (2 * h)
     return out
 
 
-@pytest.mark.parametrize("name", ["paper_case1", "paper_case1_coupling", "random5"])
-def test_droop_dynamic_sensitivities_match_central_differences(name):
+@pytest.mark.parametrize(
+    ("name", "node_c"),
+    [
+        ("paper_case1", None),
+        ("paper_case1_coupling", None),
+        ("random5", None),
+        ("paper_case1_coupling", 1e-6),
+        ("random5", 1e-6),
+    ],
+)
+def test_droop_dynamic_sensitivities_match_central_differences(name, node_c):
     cfg, system = _setup(_paper_doc(name) if name.startswith("paper") else _random_doc(5))
-    dm = build_dynamic_model(cfg, system)
+    dm = build_dynamic_model(cfg, system, node_capacitance_f=node_c)
     n = system.n
     modes = modal_analysis(
         dm.state_matrix(),
@@ -227,7 +241,7 @@ def test_droop_dynamic_sensitivities_match_central_differences(name):
     sens = np.asarray(dynamic_eigen_sensitivities(system, dm, modes))
     lam = np.asarray(modes.eigenvalues)
     keep = ~np.asarray(modes.structural)
-    fd = _fd_sensitivities(cfg, system, lam)
+    fd = _fd_sensitivities(cfg, system, lam, node_c=node_c)
     scale = np.max(np.abs(fd[keep]), axis=0)  # per gain (n, 3)
     assert np.max(np.abs(sens[keep] - fd[keep]) / scale) < 1e-6
     assert np.all(sens[~keep] == 0)
