@@ -148,11 +148,12 @@ def test_epll_level_counted_equals_modal_analysis():
 
 
 def test_coupling_counted_differs_from_all_modes():
-    """With a coupling impedance the node-capacitance resonances (ζ ≈ 0.001 near 43 000 rad/s)
-    set the all-mode damping; the counted margin is the droop modes' (ζ ≈ 0.33 at the config)."""
+    """With a coupling impedance and the 1 µF node capacitance at the PCCs, its resonances
+    (ζ ≈ 0.001 near 43 000 rad/s) set the all-mode damping; the counted margin is the droop
+    modes' (ζ ≈ 0.33 at the config)."""
     config = parse_config(COUPLING)
     system = system_from_config(config)
-    dm = build_dynamic_model(config, system, node_capacitance_f=config.model.node_capacitance_f)
+    dm = build_dynamic_model(config, system, node_capacitance_f=1e-6)
     g = system.gains
     res = BatchEvaluator.prepare(system, dynamic=dm).evaluate(
         g.kp[None], g.kv[None], g.wf[None], count_min_share=SHARE
@@ -232,7 +233,12 @@ values = [40.0, 120.0]
 """
 
 
-def _sweep_config(extra: str, base: str = COUPLING):
+# the sweeps below test the margins where the 1 µF node capacitance at the PCCs sets the all-mode
+# damping (its resonances; with the PCCs eliminated, the default, there are none)
+COUPLING_1UF = COUPLING + "\n[model]\nnode_capacitance_f = 1e-6\n"
+
+
+def _sweep_config(extra: str, base: str = COUPLING_1UF):
     return parse_config(base + SWEEP.format(extra=extra), "sweep.toml")
 
 
