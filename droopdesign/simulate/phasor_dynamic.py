@@ -240,7 +240,6 @@ def segment_network(
     if not {b.name for b in net.rl} <= set(rl0):
         raise ConfigError(event_key, "after this event the dynamic network has a new branch")
     back, fwd = _layout_maps(base, net, n, event_key)  # z1 = back·z0, z0 = fwd·z1
-    size0 = back.shape[1]
     f = fwd[n:, n:] @ lin.f @ back
     bus, branch = lin.bus @ back, lin.branch @ back
     jump = (fwd @ back).astype(complex)
@@ -249,26 +248,8 @@ def segment_network(
     jump[[n + len(base.current_states) + j for j in lost]] = bus[base.node_bus[lost]]
     rl1 = {b.name: b for b in net.rl}
     states0 = base.current_states
-    leaving = np.zeros((len(base.bus_names), size0), complex)
-    resistive = np.zeros(len(base.bus_names), bool)
-    for j, br in enumerate(net.branches):
-        leaving[br.a] += branch[j]
-        if br.b != GROUND:
-            leaving[br.b] -= branch[j]
-        if br.l_h <= 0:
-            resistive[[b for b in (br.a, br.b) if b != GROUND]] = True
-    # EMT's algebraic nodes: no inverter and no line with shunt B (any line of the config)
-    index = {name: i for i, name in enumerate(base.bus_names)}
-    has_b = np.zeros(len(base.bus_names), bool)
-    for ln in config.lines:
-        if ln.b_siemens > 0:
-            has_b[[index[ln.from_bus], index[ln.to_bus]]] = True
     n_x0 = len(states0)
-    kcl = [
-        int(b)
-        for b in base.node_bus
-        if not has_b[b] and not resistive[b] and np.any(leaving[b, n : n + n_x0] != 0)
-    ]
+    leaving, kcl = _leaving_and_kcl(config, base, net, branch, n + n_x0, n)
     return SegmentNetwork(
         network=net,
         linear=replace(
@@ -287,6 +268,34 @@ def segment_network(
         kcl_bus=frozen(np.array(kcl, dtype=int)),
         jump=frozen(jump),
     )
+
+
+def _leaving_and_kcl(
+    config: Config, base: DynamicNetwork, net: DynamicNetwork, branch: np.ndarray, cur1: int, n: int
+) -> tuple[np.ndarray, list[int]]:
+    """The net branch current leaving every bus (rows over the run's z, from the segment's
+    branch currents `branch`) and the buses re-initialized at a switching (`SegmentNetwork`);
+    z[n:cur1] are the run's current states."""
+    leaving = np.zeros((len(base.bus_names), branch.shape[1]), complex)
+    resistive = np.zeros(len(base.bus_names), bool)
+    for j, br in enumerate(net.branches):
+        leaving[br.a] += branch[j]
+        if br.b != GROUND:
+            leaving[br.b] -= branch[j]
+        if br.l_h <= 0:
+            resistive[[b for b in (br.a, br.b) if b != GROUND]] = True
+    # EMT's algebraic nodes: no inverter and no line with shunt B (any line of the config)
+    index = {name: i for i, name in enumerate(base.bus_names)}
+    has_b = np.zeros(len(base.bus_names), bool)
+    for ln in config.lines:
+        if ln.b_siemens > 0:
+            has_b[[index[ln.from_bus], index[ln.to_bus]]] = True
+    kcl = [
+        int(b)
+        for b in base.node_bus
+        if not has_b[b] and not resistive[b] and np.any(leaving[b, n:cur1] != 0)
+    ]
+    return leaving, kcl
 
 
 def _layout_maps(
