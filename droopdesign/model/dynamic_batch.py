@@ -6,16 +6,18 @@ its own frequency ω*, hence its own network at ω* (reactances ω*·L, node shu
 assembles each design's state matrix, in vectorized numpy.
 
 The network operator of `linear_network` is affine in the frame frequency ω: with
-z = (e, i_RL, v_node), d(i_RL, v_node)/dt = F(ω)·z with F(ω) = F0 + ω·F1, and the inverter
-currents i_inv = H·z and measurement voltages v_meas = M·z (`LinearNetwork.m`: e itself, or the
-PCC node voltage behind a coupling impedance) do not depend on ω. All four are kept here in
-real, interleaved (re, im) form.
+z = (e, ξ, v_node) (ξ: the R-L currents that are states, the others eliminated with the buses
+without a source and without capacitance), d(ξ, v_node)/dt = F(ω)·z with F(ω) = F0 + ω·F1, and
+the inverter currents i_inv = H·z and measurement voltages v_meas = M·z (`LinearNetwork.m`: e
+itself, or the PCC voltage behind a coupling impedance, a state or an eliminated bus's
+algebraic voltage, in which the j·ω·L·i terms cancel) do not depend on ω. All four are kept
+here in real, interleaved (re, im) form.
 
 Equilibrium, per design. At a given ω the network states are at steady state, F(ω)·z = 0, so
 z = Z(ω)·e with Z = [I; −F_x⁻¹·F_e] (F_e, F_x: F's columns on e and on the other states). This
 is the Kron reduction of the network at ω onto the inverter sources: i_inv = Y(ω)·e with
 Y = H·Z (the Kron-reduced bus admittance at ω when M selects e) and v_meas = M·Z·e. Since the
-ω-part of F_x is −j·ω/ε·I (every branch current and node voltage carries its own j·ω term),
+ω-part of F_x is −j·ω/ε·I (every state current and node voltage carries its own j·ω term),
 one eigendecomposition F0_x = V·Λ·V⁻¹ per network gives X(ω) = V·diag(1/(j·ω/ε − λ))·V⁻¹·F_e
 for every design without a solve (a batched solve where V is ill-conditioned). The droop
 power flow (one common frequency ω*) is then, in W and var,
@@ -58,14 +60,15 @@ FREQUENCY_RTOL = 1e-12
 class DynamicOperators:
     """Operators of a dynamic network, affine in the frame frequency ω.
 
-    Complex forms (z = (e, x), x = (i_RL, v_node)) serve the steady state and the power flow;
+    Complex forms (z = (e, x), x = (ξ, v_node)) serve the steady state and the power flow;
     real interleaved (re, im) forms serve the state matrix.
 
     Attributes
     ----------
     network : DynamicNetwork
     n, n_rl, n_node : int
-        Inverters, R-L branch currents and capacitor nodes.
+        Inverters, current states ξ (R-L branch currents less the eliminated ones) and
+        capacitor nodes.
     m : int
         States of the dynamic A: 3n + 2·(n_rl + n_node).
     fe0, fe1, fx0, fx1 : ndarray of complex
@@ -325,7 +328,7 @@ class DynamicDroopBatch:
     omega : ndarray, shape (batch,)
         ω* (rad/s).
     z : ndarray, shape (batch, 2·size)
-        The network's equilibrium z = (e, i_RL, v_node), real interleaved, at ω*.
+        The network's equilibrium z = (e, ξ, v_node), real interleaved, at ω*.
     converged : ndarray of bool, shape (batch,)
         Newton and the frequency iteration converged and every |e| lies in `VOLTAGE_BAND`.
     residual : ndarray, shape (batch, 2n)
