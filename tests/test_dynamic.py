@@ -583,3 +583,23 @@ def test_events_that_remove_a_pi_capacitance_and_open_a_load_settle_exactly():
         for q, value in (("p_w", new.op.p_w[i]), ("q_var", new.op.q_var[i])):
             y = a.outputs[f"{name}.{q}"]
             assert abs(y[-1] - value) <= 1e-6 * abs(value - y[0]), (name, q)
+
+
+def test_node_capacitance_key_is_optional():
+    """``[model] node_capacitance_f``: absent → None (exact elimination), given → that C."""
+    from droopdesign.errors import ConfigError
+    from droopdesign.pipeline.analyze import dynamic_analysis
+
+    doc = _dynamic_doc(3, "droop")
+    cfg = parse_config(to_toml(doc))
+    assert cfg.model.node_capacitance_f is None
+    net = dynamic_analysis(cfg, system_from_config(cfg)).model.network
+    assert net.node_capacitance_f is None and net.elimination is not None
+    doc["model"]["node_capacitance_f"] = 2e-7
+    cfg = parse_config(to_toml(doc))
+    assert cfg.model.node_capacitance_f == 2e-7
+    net = dynamic_analysis(cfg, system_from_config(cfg)).model.network
+    assert net.elimination is None and np.allclose(net.node_c_f, 2e-7)
+    doc["model"]["node_capacitance_f"] = 0.0
+    with pytest.raises(ConfigError, match="node_capacitance_f"):
+        parse_config(to_toml(doc))

@@ -9,9 +9,9 @@ Kirchhoff's current law at such buses is written here once for the dynamic level
   resistive branch to any other bus (nor to ground). On a cluster, KCL constrains the R-L
   branch currents: the currents entering it sum to zero (C·i_RL = 0, one row per cluster;
   an R-L load to ground at a load-only bus with R-L lines is the common case). One current per
-  cluster is then dependent; `independent_currents` chooses which (the last branch of the
-  cluster in branch order, so loads before lines) and gives the basis T with i_RL = T·ξ, ξ the
-  remaining currents (states, named after their branches).
+  cluster is then dependent; `independent_currents` chooses which (the cluster's last R-L
+  branch in branch order: its load's, since loads follow the lines) and gives the basis T with
+  i_RL = T·ξ, ξ the remaining currents (states, named after their branches).
 - The other algebraic buses have a resistive path to a known voltage: their KCL is solved for
   their voltages (a conductance Laplacian; the cluster buses take part with their common
   voltage offset left free).
