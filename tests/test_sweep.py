@@ -471,15 +471,23 @@ def test_random_sweep_report(tmp_path):
 
 #: The definition hash of configs/paper_case1_sweep.toml's plan, computed by the pre-split code
 #: (droopdesign/pipeline/sweep.py as one module) at commit e968addfed21510338a179bc37af600dbab9731f.
-#: A stored sweep resumes only under its hash: this must never change.
+#: A stored sweep resumes only under its hash: the same definition must keep it. That code had
+#: [model] node_capacitance_f = 1e-6 by default; the key has no default since the dynamic
+#: levels eliminate buses without a source exactly, so that definition now states it.
 PAPER_CASE1_SWEEP_DIGEST = "ce66f591aa3293cea85093efa289e775ab9a2f4cca1e35e10b8f145863ca0d7e"
+#: The same config's hash under exact node elimination (the default since then).
+PAPER_CASE1_SWEEP_DIGEST_ELIMINATED = (
+    "d0f262d5f014f10f231be3e92c26e47950bc7a67965ace9b28fd8088208186af"
+)
 
 
 def test_paper_case1_sweep_definition_hash_is_pinned():
     from droopdesign.config import load_config
 
-    plan = plan_sweep(load_config(ROOT / "configs" / "paper_case1_sweep.toml"))
-    assert plan.digest == PAPER_CASE1_SWEEP_DIGEST
+    config = load_config(ROOT / "configs" / "paper_case1_sweep.toml")
+    assert plan_sweep(config).digest == PAPER_CASE1_SWEEP_DIGEST_ELIMINATED
+    with_c = replace(config, model=replace(config.model, node_capacitance_f=1e-6))
+    assert plan_sweep(with_c).digest == PAPER_CASE1_SWEEP_DIGEST
 
 
 def test_sweep_package_holds_no_module_level_mutable_state():

@@ -211,7 +211,7 @@ def n_modes(config: Config, fidelity: str) -> int:
     m = 3 * n
     if info.network_dynamics:
         net = dynamic_network(config, config.model.node_capacitance_f)
-        m += 2 * (len(net.rl) + int(net.node_bus.size))
+        m += net.n_states
     if info.measurement == names.EPLL:
         m += len(EPLL_STATES) * n * (2 * config.model.epll_harmonics + 1)
     return m
