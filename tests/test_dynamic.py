@@ -587,8 +587,8 @@ def test_events_that_remove_a_pi_capacitance_and_open_a_load_settle_exactly():
 
 def test_node_capacitance_key_is_optional():
     """``[model] node_capacitance_f``: absent → None (exact elimination), given → that C."""
-    from droopdesign.errors import ConfigError
     from droopdesign.analysis.levels import level_analysis
+    from droopdesign.errors import ConfigError
 
     doc = _dynamic_doc(3, "droop")
     cfg = parse_config(to_toml(doc))
