@@ -47,6 +47,7 @@ import numpy as np
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
 from droopdesign.errors import ConfigError, OperatingPointError
+from droopdesign.model.components.droop import droop_law
 from droopdesign.model.elimination import (
     Elimination,
     algebraic_voltages,
@@ -424,19 +425,13 @@ class DynamicModel:
     def rhs(self, x: np.ndarray) -> np.ndarray:
         """The nonlinear model dx/dt whose Jacobian at `x0` is A (numpy, complex arithmetic)."""
         n = self.system.n
-        g, op = self.system.gains, self.op
         z = network_phasors(x, n)
-        e, dw = z[:n], x[0 : 3 * n : 3]
         s = (self.linear.m @ z) * np.conj(self.linear.h @ z)
-        mag = np.abs(e)
-        ddw = -g.wf * (dw + op.omega_rad_s - op.omega0) - g.kp * g.wf * (s.real - op.p0_w)
-        dmag = -g.wf * (mag - op.e0_ll_v) - g.kv / self.system.basis_scale * g.wf * (
-            s.imag - op.q0_var
-        )
-        de = (e / mag) * dmag + 1j * dw * e
         dnet = self.linear.f @ z
         out = np.empty_like(x)
-        out[0 : 3 * n : 3], out[1 : 3 * n : 3], out[2 : 3 * n : 3] = ddw, de.real, de.imag
+        out[0 : 3 * n : 3], out[1 : 3 * n : 3], out[2 : 3 * n : 3] = droop_law(
+            self.system, self.op
+        ).cartesian_rates(x[0 : 3 * n : 3], z[:n].real, z[:n].imag, s.real, s.imag)
         out[3 * n :: 2], out[3 * n + 1 :: 2] = dnet.real, dnet.imag
         return out
 

@@ -77,6 +77,7 @@ import numpy as np
 from droopdesign._arrays import frozen
 from droopdesign.config import Config, EpllSpec
 from droopdesign.errors import ConfigError
+from droopdesign.model.components.droop import droop_law
 from droopdesign.model.dynamic import (
     DynamicModel,
     DynamicNetwork,
@@ -345,20 +346,15 @@ class EpllModel:
         """The nonlinear (generalized-averaged) model dx/dt whose Jacobian at `x0` is A."""
         x = np.asarray(x, float)
         n, nb = self.system.n, self.n_base
-        g, op, lp, qd = self.system.gains, self.op, self.loop, self.quadrature
+        lp, qd = self.loop, self.quadrature
         z = network_phasors(x, n, nb)
-        e, dw = z[:n], x[0 : 3 * n : 3]
         cur = self.linear.h @ z
         s_m = self.measured_power(x)
-        mag = np.abs(e)
-        ddw = -g.wf * (dw + op.omega_rad_s - op.omega0) - g.kp * g.wf * (s_m.real - op.p0_w)
-        dmag = -g.wf * (mag - op.e0_ll_v) - g.kv / self.system.basis_scale * g.wf * (
-            s_m.imag - op.q0_var
-        )
-        de = (e / mag) * dmag + 1j * dw * e
         dnet = self.linear.f @ z
         out = np.empty_like(x)
-        out[0 : 3 * n : 3], out[1 : 3 * n : 3], out[2 : 3 * n : 3] = ddw, de.real, de.imag
+        out[0 : 3 * n : 3], out[1 : 3 * n : 3], out[2 : 3 * n : 3] = droop_law(
+            self.system, self.op
+        ).cartesian_rates(x[0 : 3 * n : 3], z[:n].real, z[:n].imag, s_m.real, s_m.imag)
         out[3 * n : nb : 2], out[3 * n + 1 : nb : 2] = dnet.real, dnet.imag
         av, wv, pv, ai, wi, pi_ = self._epll_samples(x)
         th = qd.theta[None, :]
