@@ -7,6 +7,7 @@ from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "droopdesign"
 ORDER = [
+    "io",
     "config",
     "network",
     "model",

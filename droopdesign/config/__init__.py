@@ -1,6 +1,6 @@
 """Config loading and validation (the only place user input is checked)."""
 
-from droopdesign.config.loader import load_config, parse_config
+from droopdesign.config.loader import build_config, load_config, parse_config
 from droopdesign.config.types import (
     VOLTAGE_BASIS_SCALE,
     BusSpec,
@@ -29,6 +29,7 @@ __all__ = [
     "OperatingPointSpec",
     "SimulationSpec",
     "SystemSpec",
+    "build_config",
     "load_config",
     "parse_config",
 ]

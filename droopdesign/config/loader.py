@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import tomllib
 from collections import deque
 from dataclasses import replace
 from pathlib import Path
@@ -32,6 +31,8 @@ from droopdesign.config.types import (
     SystemSpec,
 )
 from droopdesign.errors import ConfigError, InputError
+from droopdesign.io import read_document
+from droopdesign.io import toml as toml_format
 
 GAIN_KEYS = ("kp", "kv", "wf")
 #: Smallest accepted line impedance magnitude (ohm); below it the admittances lose meaning.
@@ -69,20 +70,23 @@ def load_config(path: str | Path) -> Config:
     """
     source = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError("", f"cannot read config file: {exc.strerror or exc}", source) from None
-    except UnicodeDecodeError:
-        raise ConfigError("", "config file is not valid UTF-8 text", source) from None
-    return parse_config(text, source)
+        data = read_document(path)
+    except InputError as exc:
+        raise exc.with_file(source) from None
+    return build_config(data, source)
 
 
 def parse_config(text: str, source: str = "<string>") -> Config:
-    """Parse and validate config text; `source` names it in messages."""
+    """Parse and validate config text (TOML); `source` names it in messages."""
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("", f"malformed TOML: {exc}", source) from None
+        data = toml_format.loads(text)
+    except InputError as exc:
+        raise exc.with_file(source) from None
+    return build_config(data, source)
+
+
+def build_config(data: dict[str, Any], source: str = "<document>") -> Config:
+    """Validate a config document (from any `droopdesign.io` reader); `source` names it."""
     try:
         return _build(data, source)
     except InputError as exc:

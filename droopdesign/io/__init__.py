@@ -1,0 +1,70 @@
+"""Input formats: a registry of readers, each turning a file into the config document (the
+nested dict of tables and arrays that `droopdesign.config` validates).
+
+A format is one module with a ``read(path) -> dict`` function and a `Format` entry in
+`FORMATS`, keyed by the file suffix; `read_document` picks it. The config layer validates what
+every reader returns the same way (unknown keys, units, topology), so a reader only maps its
+format's elements onto the config schema (SPEC §6) and names what it cannot map.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from droopdesign.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Format:
+    """One input format: its name, the suffixes it claims and its reader (``module:function``,
+    imported on first use so an optional dependency is needed only by its own format)."""
+
+    name: str
+    suffixes: tuple[str, ...]
+    reader: str
+
+    def read(self, path: Path) -> dict[str, Any]:
+        module, func = self.reader.split(":")
+        try:
+            fn: Callable[[Path], dict[str, Any]] = getattr(importlib.import_module(module), func)
+        except ImportError as exc:
+            raise ConfigError(
+                "", f"the {self.name} format needs a package that is not installed: {exc}"
+            ) from None
+        return fn(path)
+
+
+#: The registered formats.
+FORMATS = MappingProxyType({"toml": Format("toml", (".toml",), "droopdesign.io.toml:read")})
+
+
+def format_for(path: str | Path) -> Format:
+    """The format of `path`, by its suffix (a file with none, or an unknown one, is TOML).
+
+    Raises
+    ------
+    ConfigError
+        Never for TOML; reserved for formats whose reader is missing.
+    """
+    suffix = Path(path).suffix.lower()
+    for fmt in FORMATS.values():
+        if suffix in fmt.suffixes:
+            return fmt
+    return FORMATS["toml"]
+
+
+def read_document(path: str | Path) -> dict[str, Any]:
+    """The config document of the file `path` (its format chosen by `format_for`).
+
+    Raises
+    ------
+    ConfigError
+        The file cannot be read or is not valid in its format (without the file name: the
+        caller attaches it).
+    """
+    return format_for(path).read(Path(path))
