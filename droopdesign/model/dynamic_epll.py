@@ -78,6 +78,7 @@ from droopdesign._arrays import frozen
 from droopdesign.config import Config, EpllSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model.components.droop import droop_law
+from droopdesign.model.components.epll import EpllGains, epll_rhs
 from droopdesign.model.dynamic import (
     DynamicModel,
     DynamicNetwork,
@@ -106,37 +107,52 @@ MAX_EPLL_HARMONICS = 3
 
 @dataclass(frozen=True)
 class EpllLoopGains:
-    """Per-inverter gains of the two E-PLLs (the EMT backend's, see the module docstring).
+    """Per-inverter gains of the two E-PLLs (the EMT backend's, see the module docstring): the
+    voltage E-PLL at the configured A0, the current E-PLL normalized to the equilibrium
+    phase-current peak, each an `EpllGains` of arrays of shape (n,).
 
     Attributes
     ----------
-    k1 : ndarray, shape (n,)
-        Amplitude-loop gain (1/s), both E-PLLs.
-    k2_v, k3_v : ndarray, shape (n,)
-        Voltage E-PLL: k2 = ωn²/A0 (rad/s² per V), k3 = 2ξωn/A0 (rad/s per V).
-    k2_i, k3_i : ndarray, shape (n,)
-        Current E-PLL: the same with A0 → the equilibrium phase-current peak (per A).
+    voltage : EpllGains
+        k1 (1/s), k2 = ωn²/A0 (rad/s² per V), k3 = 2ξωn/A0 (rad/s per V).
+    current : EpllGains
+        The same with A0 → the equilibrium phase-current peak (per A).
     """
 
-    k1: np.ndarray
-    k2_v: np.ndarray
-    k3_v: np.ndarray
-    k2_i: np.ndarray
-    k3_i: np.ndarray
+    voltage: EpllGains
+    current: EpllGains
 
     @classmethod
     def at(cls, spec: EpllSpec, current_peak_a: np.ndarray) -> EpllLoopGains:
         """Gains of `spec`, the current E-PLLs normalized by `current_peak_a` (A, shape (n,))."""
         i_peak = np.asarray(current_peak_a, float)
         one = np.ones_like(i_peak)
-        wn, xi = spec.wn_rad_s, spec.xi
+        v = EpllGains.from_spec(spec)
+        i = EpllGains.from_spec(spec, 1.0)
         return cls(
-            k1=frozen(spec.k1 * one),
-            k2_v=frozen(wn**2 / spec.a0_v * one),
-            k3_v=frozen(2.0 * xi * wn / spec.a0_v * one),
-            k2_i=frozen(wn**2 / i_peak),
-            k3_i=frozen(2.0 * xi * wn / i_peak),
+            voltage=EpllGains(frozen(v.k1 * one), frozen(v.k2 * one), frozen(v.k3 * one)),
+            current=EpllGains(frozen(i.k1 * one), frozen(i.k2 / i_peak), frozen(i.k3 / i_peak)),
         )
+
+    @property
+    def k1(self) -> np.ndarray:
+        return self.voltage.k1
+
+    @property
+    def k2_v(self) -> np.ndarray:
+        return self.voltage.k2
+
+    @property
+    def k3_v(self) -> np.ndarray:
+        return self.voltage.k3
+
+    @property
+    def k2_i(self) -> np.ndarray:
+        return self.current.k2
+
+    @property
+    def k3_i(self) -> np.ndarray:
+        return self.current.k3
 
 
 def current_peaks(model: DynamicModel) -> np.ndarray:
@@ -210,10 +226,8 @@ def epll_instant_rhs(
 
     The input signal is √2·Re(x·e^{jθ}); the E-PLL states as in `epll_averaged_rhs`.
     """
-    phi = theta + psi_hat
-    c, s = np.cos(phi), np.sin(phi)
-    err = SQRT2 * np.real(x * np.exp(1j * theta)) - SQRT2 * a_hat * c
-    return 2.0 * k1 * err * c, -2.0 * k2 * err * s, dw_hat - 2.0 * k3 * err * s
+    signal = SQRT2 * np.real(x * np.exp(1j * theta))
+    return epll_rhs(signal, a_hat, dw_hat, psi_hat, theta, EpllGains(k1, k2, k3))
 
 
 @dataclass(frozen=True)

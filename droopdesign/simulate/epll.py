@@ -1,119 +1,19 @@
-"""The enhanced phase-locked loop (E-PLL) of Karimi-Ghartemani, as used by the paper (§III).
-
-Equations (paper eqs. 25–28 with the error factor e(t) that its eqs. 26–27 drop restored)::
-
-    e(t)   = x(t) − √2·Â·cos φ̂
-    dÂ/dt  =  2·k1·e·cos φ̂
-    dω̂/dt  = −2·k2·e·sin φ̂
-    dφ̂/dt  =  ω̂ − 2·k3·e·sin φ̂
-
-Conventions, checked by the lock test (tests/test_epll.py):
-
-- The input is read as x(t) = √2·A·cos θ(t). At lock Â = A, φ̂ = θ and ω̂ = dθ/dt, so **Â is the
-  rms amplitude** of x (the peak amplitude is √2·Â) and φ̂ is its cosine phase.
-- The signs are those of a gradient descent on e²/2 (∂ŷ/∂Â = √2 cos φ̂, ∂ŷ/∂φ̂ = −√2 Â sin φ̂
-  with ŷ = √2 Â cos φ̂): amplitude, frequency and phase estimates all move to reduce the error.
-- Small signal, averaged over the double-frequency terms, with x̂_peak the peak amplitude of x and
-  ε = θ − φ̂ the phase error: e·sin φ̂ ≈ −(x̂_peak/2)·ε and e·cos φ̂ ≈ (x̂_peak − √2 Â)/2, so ::
-
-      dε/dt = Δω_in − Δω̂ − x̂_peak·k3·ε,   dΔω̂/dt = x̂_peak·k2·ε,   dÂ/dt = √2·k1·(x̂_peak/√2 − Â)
-
-  The phase/frequency loop is s² + x̂_peak·k3·s + x̂_peak·k2 and the amplitude loop has the pole
-  −√2·k1. With k2 = ωn²/A0 and k3 = 2ξωn/A0 (`EpllGains.from_spec`), **A0 is the peak
-  amplitude of the input at which the loop has the design ξ and ωn**: for a peak x̂_peak ≠ A0 the
-  loop has ωn' = ωn·√(x̂_peak/A0) and ξ' = ξ·√(x̂_peak/A0). (The paper's A0 = 480·√2 V is the
-  peak of a 480 V line-to-line voltage; a phase-to-neutral input of that system peaks at
-  480·√(2/3) ≈ 392 V, which gives ωn' ≈ 0.76·ωn.)
-
-States here are relative to a reference frame of angular frequency ω_ref (fixed by the caller), so
-integrator tolerances stay meaningful: [Â (signal unit, rms), Δω̂ = ω̂ − ω_ref (rad/s),
-ψ̂ = φ̂ − ω_ref·t (rad)].
-"""
+"""Running the enhanced PLL (E-PLL) on a given signal (the lock, tracking and small-signal
+tests of tests/test_epll.py); its gains and equations are the component
+`droopdesign.model.components.epll` (re-exported here)."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from types import ModuleType
-from typing import Any
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from droopdesign.config import EpllSpec
+from droopdesign.model.components.epll import SQRT2, EpllGains, epll_rhs
 
-SQRT2 = math.sqrt(2.0)
-
-
-@dataclass(frozen=True)
-class EpllGains:
-    """Gains of one E-PLL.
-
-    Attributes
-    ----------
-    k1 : float
-        Amplitude-loop gain (1/s); the amplitude estimate's pole is −√2·k1.
-    k2 : float
-        Frequency-loop gain (rad/s² per signal unit).
-    k3 : float
-        Phase-loop gain (rad/s per signal unit).
-    """
-
-    k1: float
-    k2: float
-    k3: float
-
-    @classmethod
-    def from_spec(cls, spec: EpllSpec, amplitude_peak: float | None = None) -> EpllGains:
-        """Gains of `spec`, normalized by `amplitude_peak` instead of ``spec.a0_v`` when given.
-
-        Parameters
-        ----------
-        spec : EpllSpec
-            k1 (1/s), ξ, ωn (rad/s) and A0 (peak amplitude, signal unit).
-        amplitude_peak : float, optional
-            Peak amplitude (signal unit, e.g. A for a current) at which the loop must have the
-            design ξ and ωn: k2 = ωn²/amplitude_peak, k3 = 2ξωn/amplitude_peak.
-        """
-        a0 = spec.a0_v if amplitude_peak is None else float(amplitude_peak)
-        return cls(k1=spec.k1, k2=spec.wn_rad_s**2 / a0, k3=2.0 * spec.xi * spec.wn_rad_s / a0)
-
-
-def epll_rhs(
-    x: Any,
-    a_hat: Any,
-    dw_hat: Any,
-    psi_hat: Any,
-    theta_ref: Any,
-    gains: EpllGains,
-    xp: ModuleType = np,
-) -> tuple[Any, Any, Any]:
-    """Derivatives of the E-PLL states (see the module docstring).
-
-    Works elementwise on floats, numpy arrays (``xp=numpy``) or casadi SX (``xp=casadi``).
-
-    Parameters
-    ----------
-    x : float or array
-        The input signal x(t) (signal unit).
-    a_hat, dw_hat, psi_hat : float or array
-        States Â (rms, signal unit), Δω̂ = ω̂ − ω_ref (rad/s), ψ̂ = φ̂ − ω_ref·t (rad).
-    theta_ref : float or array
-        Reference phase ω_ref·t (rad).
-    gains : EpllGains
-    xp : module
-        ``numpy`` or ``casadi`` (supplies cos and sin).
-
-    Returns
-    -------
-    d_a_hat, d_dw_hat, d_psi_hat
-        dÂ/dt (unit/s), dΔω̂/dt (rad/s²), dψ̂/dt (rad/s).
-    """
-    phi = theta_ref + psi_hat
-    c, s = xp.cos(phi), xp.sin(phi)
-    e = x - SQRT2 * a_hat * c
-    return 2.0 * gains.k1 * e * c, -2.0 * gains.k2 * e * s, dw_hat - 2.0 * gains.k3 * e * s
+__all__ = ["SQRT2", "EpllGains", "EpllTrace", "epll_rhs", "locked_state", "run_epll"]
 
 
 def locked_state(amplitude_rms: float, phase_rad: float) -> np.ndarray:
