@@ -424,6 +424,97 @@ def _epll_jacobian_rows(
     return jac
 
 
+def _epll_inputs(base: DynamicModel) -> tuple[np.ndarray, np.ndarray]:
+    """The rms phasors X_v = v_meas/√3 and X_i = i_inv/√3 the two E-PLLs lock onto at the
+    equilibrium of `base`.
+
+    Raises
+    ------
+    ConfigError
+        An inverter that carries no current (its current E-PLL has no phase to lock onto).
+    """
+    n = base.system.n
+    z0 = network_phasors(np.asarray(base.x0), n)
+    xv, xi = base.linear.m @ z0 / SQRT3, base.linear.h @ z0 / SQRT3
+    a_i = np.abs(xi)
+    dead = np.flatnonzero(a_i <= 1e-9 * max(float(np.max(a_i)), 1e-300))
+    if dead.size:
+        name = base.network.inverter_names[int(dead[0])]
+        raise ConfigError(
+            "model.fidelity",
+            f"dynamic_network_epll: inverter {name!r} carries no current at the equilibrium, "
+            "so its current E-PLL cannot lock (give it a nonzero dispatch or use "
+            "'dynamic_network')",
+        )
+    return xv, xi
+
+
+def _epll_network_parts(
+    base: DynamicModel, qd: RippleQuadrature, xe0: np.ndarray, loop: EpllLoopGains, m: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(a0, w) of A: the base level's, and the E-PLL rows as the Fourier coefficients of the
+    instantaneous Jacobian (block q of the columns is the E-PLL states' component q, which
+    enters the samples through basis[q])."""
+    n, m0, lin = base.system.n, base.x0.size, base.linear
+    # the inputs (Re, Im) of X_v = v_meas/√3 and X_i = i_inv/√3 as rows over the state
+    h_real = realify(lin.h) @ state_to_z(n, m0)  # (2n, m0): currents out of the inverters
+    m_real = realify(lin.m) @ state_to_z(n, m0)  # (2n, m0): voltages at the measurement points
+    rows_v = (m_real / SQRT3).reshape(n, 2, m0)
+    rows_i = (h_real / SQRT3).reshape(n, 2, m0)
+    a0, w_part = np.zeros((m, m)), np.zeros((m, m))
+    b0, bw, _, _ = (np.asarray(x) for x in base.parts)
+    a0[:m0, :m0] = b0
+    w_part[:m0, :m0] = bw
+    ne, k = 6 * n, qd.n_components
+    for t, th in enumerate(qd.theta):
+        jac = _epll_jacobian_rows(float(th), rows_v, rows_i, xe0, loop, m0 + ne, m0)
+        for p in range(k):
+            rows = slice(m0 + p * ne, m0 + (p + 1) * ne)
+            a0[rows, :m0] += qd.weight[p, t] * jac[:, :m0]
+            for q in range(k):
+                cols = slice(m0 + q * ne, m0 + (q + 1) * ne)
+                a0[rows, cols] += qd.weight[p, t] * qd.basis[q, t] * jac[:, m0:]
+    a0[m0:, m0:] += np.kron(qd.shift, np.eye(ne))
+    return a0, w_part
+
+
+def _measured_power_parts(
+    base: DynamicModel, xe0: np.ndarray, m: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(p, v) of A: the droop law sees the mean ⟨P_m + jQ_m⟩_0, so its rows are
+    ∂/∂[Â_v, ψ̂_v, Â_i, ψ̂_i] of 3·Â_v·Â_i·e^{jΔψ̂}."""
+    n, m0 = base.system.n, base.x0.size
+    a_v, a_i = xe0[:, 0], xe0[:, 3]
+    s_m = 3.0 * a_v * a_i * np.exp(1j * (xe0[:, 2] - xe0[:, 5]))
+    e = base.op.e
+    mag = np.abs(e)
+    cs, sn = e.real / mag, e.imag / mag
+    p_part, v_part = np.zeros((m, m)), np.zeros((m, m))
+    for i in range(n):
+        off = m0 + 6 * i
+        ds = np.zeros(m, complex)
+        ds[off], ds[off + 2] = s_m[i] / a_v[i], 1j * s_m[i]
+        ds[off + 3], ds[off + 5] = s_m[i] / a_i[i], -1j * s_m[i]
+        p_part[3 * i] = -ds.real
+        v_part[3 * i + 1] = -cs[i] * ds.imag
+        v_part[3 * i + 2] = -sn[i] * ds.imag
+    return p_part, v_part
+
+
+def _epll_state_names(base: DynamicModel, h_max: int) -> list[str]:
+    """The base level's state names, then the E-PLL means, then their ripple components in
+    the order of `RippleQuadrature`: cos h = 1..H, then sin h = 1..H."""
+    names = list(base.state_names)
+    epll_names = [
+        f"{MEASUREMENT_PREFIX}{inv}.{s}" for inv in base.network.inverter_names for s in EPLL_STATES
+    ]
+    names += epll_names
+    for kind in ("cos", "sin"):
+        for h in range(1, h_max + 1):
+            names += [f"{s}@{kind}{2 * h}" for s in epll_names]
+    return names
+
+
 def build_epll_model(
     config: Config,
     system: DroopSystem,
@@ -467,78 +558,19 @@ def build_epll_model(
         raise ValueError(f"harmonics must be in 0..{MAX_EPLL_HARMONICS}, got {h_max}")
     base = build_dynamic_model(config, system, node_capacitance_f, epsilon)
     n, m0 = base.system.n, base.x0.size
-    op, lin = base.op, base.linear
+    op = base.op
     qd = RippleQuadrature.at(h_max, op.omega_rad_s)
-    k = qd.n_components
-    m = m0 + 6 * n * k
-    x0b = np.asarray(base.x0)
-    z0 = network_phasors(x0b, n)
-    e = z0[:n]
-    cur = lin.h @ z0
-    xv, xi = lin.m @ z0 / SQRT3, cur / SQRT3
+    m = m0 + 6 * n * qd.n_components
+    xv, xi = _epll_inputs(base)
     a_v, a_i = np.abs(xv), np.abs(xi)
-    dead = np.flatnonzero(a_i <= 1e-9 * max(float(np.max(a_i)), 1e-300))
-    if dead.size:
-        name = base.network.inverter_names[int(dead[0])]
-        raise ConfigError(
-            "model.fidelity",
-            f"dynamic_network_epll: inverter {name!r} carries no current at the equilibrium, "
-            "so its current E-PLL cannot lock (give it a nonzero dispatch or use "
-            "'dynamic_network')",
-        )
     loop = EpllLoopGains.at(spec, SQRT2 * a_i if current_peak_a is None else current_peak_a)
     xe0 = np.stack([a_v, 0 * a_v, np.angle(xv), a_i, 0 * a_i, np.angle(xi)], axis=1)
     x0 = np.zeros(m)
-    x0[:m0] = x0b
+    x0[:m0] = np.asarray(base.x0)
     x0[m0 : m0 + 6 * n] = xe0.reshape(-1)
-
-    # the inputs (Re, Im) of X_v = v_meas/√3 and X_i = i_inv/√3 as rows over the state
-    rows_v = np.zeros((n, 2, m0))
-    rows_i = np.zeros((n, 2, m0))
-    h_real = realify(lin.h) @ state_to_z(n, m0)  # (2n, m0): currents out of the inverters
-    m_real = realify(lin.m) @ state_to_z(n, m0)  # (2n, m0): voltages at the measurement points
-    for i in range(n):
-        rows_v[i] = m_real[2 * i : 2 * i + 2] / SQRT3
-        rows_i[i] = h_real[2 * i : 2 * i + 2] / SQRT3
-
-    a0 = np.zeros((m, m))
-    w_part, p_part, v_part = (np.zeros((m, m)) for _ in range(3))
-    b0, bw, _, _ = (np.asarray(x) for x in base.parts)
-    a0[:m0, :m0] = b0
-    w_part[:m0, :m0] = bw
-    # E-PLL rows: the Fourier coefficients of the instantaneous Jacobian (block q of the columns
-    # is the E-PLL states' component q, which enters the samples through basis[q])
-    ne = 6 * n
-    for t, th in enumerate(qd.theta):
-        jac = _epll_jacobian_rows(float(th), rows_v, rows_i, xe0, loop, m0 + ne, m0)
-        for p in range(k):
-            rows = slice(m0 + p * ne, m0 + (p + 1) * ne)
-            a0[rows, :m0] += qd.weight[p, t] * jac[:, :m0]
-            for q in range(k):
-                cols = slice(m0 + q * ne, m0 + (q + 1) * ne)
-                a0[rows, cols] += qd.weight[p, t] * qd.basis[q, t] * jac[:, m0:]
-    a0[m0:, m0:] += np.kron(qd.shift, np.eye(ne))
-    # the droop law sees the mean ⟨P_m + jQ_m⟩_0: ∂/∂[Â_v, ψ̂_v, Â_i, ψ̂_i] of 3·Â_v·Â_i·e^{jΔψ̂}
-    s_m = 3.0 * a_v * a_i * np.exp(1j * (xe0[:, 2] - xe0[:, 5]))
-    mag = np.abs(e)
-    cs, sn = e.real / mag, e.imag / mag
-    for i in range(n):
-        off = m0 + 6 * i
-        ds = np.zeros(m, complex)
-        ds[off], ds[off + 2] = s_m[i] / a_v[i], 1j * s_m[i]
-        ds[off + 3], ds[off + 5] = s_m[i] / a_i[i], -1j * s_m[i]
-        p_part[3 * i] = -ds.real
-        v_part[3 * i + 1] = -cs[i] * ds.imag
-        v_part[3 * i + 2] = -sn[i] * ds.imag
-    names = list(base.state_names)
-    epll_names = [
-        f"{MEASUREMENT_PREFIX}{inv}.{s}" for inv in base.network.inverter_names for s in EPLL_STATES
-    ]
-    names += epll_names
-    for kind in ("cos", "sin"):
-        for h in range(1, h_max + 1):
-            names += [f"{s}@{kind}{2 * h}" for s in epll_names]
-    # order of the components in names: cos h = 1..H, then sin h = 1..H (as RippleQuadrature)
+    a0, w_part = _epll_network_parts(base, qd, xe0, loop, m)
+    p_part, v_part = _measured_power_parts(base, xe0, m)
+    names = _epll_state_names(base, h_max)
     return EpllModel(
         base=base,
         spec=spec,
