@@ -18,9 +18,9 @@ from droopdesign.errors import ConfigError
 from droopdesign.model import operating_point, system_from_config
 from droopdesign.model.dynamic_epll import build_epll_model
 from droopdesign.simulate import get_simulator
-from droopdesign.simulate.phasor import Segment
-from droopdesign.simulate.phasor_dynamic import segment_network, with_network
+from droopdesign.simulate.phasor_dynamic import with_network
 from droopdesign.simulate.phasor_epll import casadi_epll_rhs
+from droopdesign.simulate.schedule import Segment, segment_network
 from droopdesign.validate import validate_run
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -114,7 +114,8 @@ def test_small_perturbation_follows_expm(mode):
 def test_integrator_cache_reuses_without_changing_results():
     """An `IntegratorCache` kept across runs with other gains and set-points gives the very same
     states as runs that build their own integrators, and holds one per network and grid."""
-    from droopdesign.simulate.phasor import IntegratorCache, PhasorSimulator
+    from droopdesign.simulate.integrate import IntegratorCache
+    from droopdesign.simulate.phasor import PhasorSimulator
 
     cfg, system, op = _prepare(_paper_doc("paper_case1"))
     scenario = SimulationSpec(

@@ -70,48 +70,59 @@ State vector (``SimulationResult.states``)
 [Â_v (V rms), Δω̂_v, ψ̂_v, Â_i (A rms), Δω̂_i, ψ̂_i] (6n), with Δω̂ = ω̂ − ω* and ψ̂ = φ̂ − ω*·t;
 see `EmtSimulator.state_names`.
 
-Solvers: ``cvodes`` (a casadi SX right-hand side integrated by SUNDIALS CVODES, BDF, one
-integrator per segment) and ``scipy`` (an independent numpy right-hand side integrated by
-`scipy.integrate.solve_ivp`: DOP853, or Radau when the network is stiff, see `STIFF_RAD_S`).
-A run is stopped and marked ``diverged`` when an inverter voltage leaves ``DIVERGENCE_PU`` ×
-nominal or its frequency deviation exceeds ``DIVERGENCE_FREQ_REL`` × nominal; a solver failure
-is ``failed``, with the trajectory up to the failure.
+Solvers: ``cvodes`` (a casadi SX right-hand side integrated by SUNDIALS CVODES, BDF) and
+``scipy`` (an independent numpy right-hand side integrated by `scipy.integrate.solve_ivp`:
+DOP853, or Radau when the network is stiff, see `STIFF_RAD_S`), both on the one integration
+loop of every backend (`droopdesign.simulate.integrate`: 50 ms pieces, the divergence check
+between them, a run stopped and marked ``diverged`` when an inverter voltage leaves
+``DIVERGENCE_PU`` × nominal or its frequency deviation exceeds ``DIVERGENCE_FREQ_REL`` ×
+nominal; a solver failure is ``failed``, with the trajectory up to the failed piece). The run is
+judged on the level with network dynamics that models its measurement
+(``SimulationResult.level``).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import casadi as ca
 import numpy as np
-from scipy.integrate import solve_ivp
 
+from droopdesign import names
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
 from droopdesign.model.dynamic_epll import operating_point_current_peaks
 from droopdesign.network import expand_coupling
-from droopdesign.simulate.base import SimulationResult
 from droopdesign.simulate.epll import EpllGains, epll_rhs
-from droopdesign.simulate.phasor import (
-    DIVERGENCE_PU,
-    Segment,
-    call_integrator,
-    segment_times,
-    segments,
+from droopdesign.simulate.integrate import (
+    CasadiRhs,
+    IntegratorCache,
+    Problem,
+    SegmentModel,
+    Trajectory,
+    content_digest,
+    integrate,
 )
+from droopdesign.simulate.result import SimulationResult
+from droopdesign.simulate.schedule import Segment, segments
 
 SQ23 = math.sqrt(2.0 / 3.0)
 SQ3 = math.sqrt(3.0)
 SQ2 = math.sqrt(2.0)
 #: Phase shifts of phases a, b, c (rad).
 PHASE_SHIFT = np.array([0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0])
+#: EMT integrates a segment in one piece: an integrator restart within a segment leaves an
+#: offset of the order of the tolerances in the settled signals (at rtol 1e-8, atol 1e-6 on
+#: the paper's case 1.5e-3 var of 5.5 kvar; tests/test_emt.py holds the run before a step
+#: to 2e-5 of the step, 5.2e-3 var), so a divergence is seen at the segment's end.
+PIECE_S = math.inf
 #: ``scipy`` solver: a network with an eigenvalue beyond this (rad/s; e.g. the L-C resonance of
 #: a pi section) is integrated with the implicit Radau method instead of DOP853.
 STIFF_RAD_S = 2e4
-#: A run whose frequency deviation exceeds this fraction of the nominal is marked ``diverged``.
-DIVERGENCE_FREQ_REL = 0.5
 
 
 @dataclass(frozen=True)
@@ -246,16 +257,20 @@ def _topology(config: Config, system: DroopSystem) -> _Topology:
     )
 
 
-def _emt_network(
-    config: Config,
-    topo: _Topology,
-    load_y: np.ndarray,
-    tripped: set[str],
-    omega_nom: float,
-    event_key: str = "simulation.events",
-) -> EmtNetwork:
-    """Assemble the per-phase matrices of one segment (see `EmtNetwork`)."""
-    config = expand_coupling(config)
+@dataclass(frozen=True)
+class _Nodes:
+    """Where every bus voltage lives in w = [z, u, v_float] (z: network state, u: source phase
+    voltages, v_float: the algebraic node voltages)."""
+
+    src_of: dict[int, int]  # bus → inverter
+    cap_of: dict[int, int]  # bus → its capacitor-node voltage's index among the nodes
+    flt: tuple[int, ...]  # buses with an algebraic voltage
+    flt_of: dict[int, int]  # bus → its index in `flt`
+    nw: int  # size of w
+    vw: np.ndarray  # (n_bus, nw) bus voltages over w
+
+
+def _nodes(topo: _Topology) -> _Nodes:
     n = topo.src_bus.size
     nb, nz, n_ind = topo.n_bus, topo.n_z, topo.n_ind
     src_of = {int(s): k for k, s in enumerate(topo.src_bus)}
@@ -273,9 +288,26 @@ def _emt_network(
             vw[k, n_ind + cap_of[k]] = 1.0
         else:
             vw[k, nz + n + flt_of[k]] = 1.0
-    # node capacitances of this segment
+    return _Nodes(src_of, cap_of, tuple(flt), flt_of, nw, vw)
+
+
+def _node_capacitance(
+    config: Config,
+    topo: _Topology,
+    load_y: np.ndarray,
+    tripped: set[str],
+    omega_nom: float,
+    event_key: str,
+) -> np.ndarray:
+    """The node capacitances (F) of every bus in this segment.
+
+    Raises
+    ------
+    ConfigError
+        Naming `event_key`, when a capacitor node loses all its capacitance.
+    """
     index = {b.name: k for k, b in enumerate(config.buses)}
-    cap = np.zeros(nb)
+    cap = np.zeros(topo.n_bus)
     for ln in config.lines:
         if ln.name not in tripped:
             for bus in (ln.from_bus, ln.to_bus):
@@ -289,6 +321,31 @@ def _emt_network(
                 f"emt: bus {config.buses[k].name!r} loses all its shunt capacitance "
                 "(a trip or load scale to 0 changes the circuit's state set; not supported)",
             )
+    return cap
+
+
+@dataclass(frozen=True)
+class _BranchRows:
+    """Every branch's current and, for an inductive one, its di/dt, as rows over w."""
+
+    inductance: np.ndarray  # (nz,) H, where z is the current of a closed branch
+    current: np.ndarray  # (nz,) bool: z is an inductive branch current
+    active: np.ndarray  # (nz,) bool: ... of a closed branch
+    cur_rows: tuple[np.ndarray | None, ...]  # per branch: its current over w (None: open)
+    ddt_rows: dict[int, np.ndarray]  # state index → di/dt over w
+    has_res: np.ndarray  # (n_bus,) bool: the bus has a resistive branch
+    incs: tuple[np.ndarray, ...]  # per branch: its incidence over the buses
+
+
+def _branch_rows(
+    config: Config,
+    topo: _Topology,
+    load_y: np.ndarray,
+    tripped: set[str],
+    omega_nom: float,
+    nodes: _Nodes,
+) -> _BranchRows:
+    nb, nz, nw = topo.n_bus, topo.n_z, nodes.nw
     inductance = np.zeros(nz)
     current = np.zeros(nz, bool)
     active = np.zeros(nz, bool)
@@ -317,7 +374,7 @@ def _emt_network(
         if not on:
             cur_rows.append(None)
             continue
-        drop = inc @ vw
+        drop = inc @ nodes.vw
         if br.state >= 0:
             active[br.state] = True
             row = np.zeros(nw)
@@ -334,31 +391,46 @@ def _emt_network(
             has_res[br.a] = True
             if br.b >= 0:
                 has_res[br.b] = True
+    return _BranchRows(inductance, current, active, tuple(cur_rows), ddt_rows, has_res, tuple(incs))
 
-    def leaving(k: int) -> np.ndarray:
-        """Net branch current leaving bus k (row over w)."""
-        out = np.zeros(nw)
-        for inc, row in zip(incs, cur_rows, strict=True):
-            if row is not None and inc[k] != 0:
-                out += inc[k] * row
-        return out
 
+def _leaving(rows: _BranchRows, k: int, nw: int) -> np.ndarray:
+    """Net branch current leaving bus k (row over w)."""
+    out = np.zeros(nw)
+    for inc, row in zip(rows.incs, rows.cur_rows, strict=True):
+        if row is not None and inc[k] != 0:
+            out += inc[k] * row
+    return out
+
+
+def _eliminate_floating(
+    topo: _Topology, nodes: _Nodes, rows: _BranchRows
+) -> tuple[np.ndarray, np.ndarray]:
+    """The algebraic node voltages as a map of [z, u] (KCL: Σ i = 0 at a bus with a resistive
+    branch, Σ di/dt = 0 otherwise), and the KCL invariants (rows over z) of the latter.
+
+    Raises
+    ------
+    ConfigError
+        When those voltages are not determined.
+    """
+    n, nz, nw = topo.src_bus.size, topo.n_z, nodes.nw
     kcl_rows = []
-    m = np.zeros((nf, nw))
-    for k in flt:
-        if has_res[k]:
-            m[flt_of[k]] = leaving(k)
+    m = np.zeros((len(nodes.flt), nw))
+    for k in nodes.flt:
+        if rows.has_res[k]:
+            m[nodes.flt_of[k]] = _leaving(rows, k, nw)
         else:
             row = np.zeros(nw)
             kc = np.zeros(nz)
-            for inc, br in zip(incs, topo.branches, strict=True):
-                if br.state >= 0 and active[br.state] and inc[k] != 0:
-                    row += inc[k] * ddt_rows[br.state]
+            for inc, br in zip(rows.incs, topo.branches, strict=True):
+                if br.state >= 0 and rows.active[br.state] and inc[k] != 0:
+                    row += inc[k] * rows.ddt_rows[br.state]
                     kc[br.state] = inc[k]
-            m[flt_of[k]] = row
+            m[nodes.flt_of[k]] = row
             if kc.any():
                 kcl_rows.append(kc)
-    if nf:
+    if nodes.flt:
         mf = m[:, nz + n :]
         if not np.all(np.isfinite(mf)) or np.linalg.cond(mf) > 1e12:
             raise ConfigError(
@@ -369,36 +441,42 @@ def _emt_network(
         f = -np.linalg.solve(mf, m[:, : nz + n])
     else:
         f = np.zeros((0, nz + n))
+    return f, np.array(kcl_rows).reshape(-1, nz)
+
+
+def _emt_network(
+    config: Config,
+    topo: _Topology,
+    load_y: np.ndarray,
+    tripped: set[str],
+    omega_nom: float,
+    event_key: str = "simulation.events",
+) -> EmtNetwork:
+    """Assemble the per-phase matrices of one segment (see `EmtNetwork`)."""
+    config = expand_coupling(config)
+    n = topo.src_bus.size
+    nb, nz, n_ind = topo.n_bus, topo.n_z, topo.n_ind
+    nodes = _nodes(topo)
+    cap = _node_capacitance(config, topo, load_y, tripped, omega_nom, event_key)
+    rows = _branch_rows(config, topo, load_y, tripped, omega_nom, nodes)
+    f, kcl = _eliminate_floating(topo, nodes, rows)
 
     def sub(row: np.ndarray) -> np.ndarray:
         return row[: nz + n] + row[nz + n :] @ f
 
     full = np.zeros((nz, nz + n))
-    for state, ddt in ddt_rows.items():
+    for state, ddt in rows.ddt_rows.items():
         full[state] = sub(ddt)
     for j, k in enumerate(topo.cap_bus):
-        full[n_ind + j] = -sub(leaving(int(k))) / cap[k]
-    for br, row in zip(topo.branches, cur_rows, strict=True):
+        full[n_ind + j] = -sub(_leaving(rows, int(k), nodes.nw)) / cap[k]
+    for br, row in zip(topo.branches, rows.cur_rows, strict=True):
         if br.series_cap >= 0 and row is not None:
             zl = 1.0 / load_y[br.index]
             c_s = 1.0 / (omega_nom * -zl.imag)
             full[br.series_cap] = sub(row) / c_s
-    inv = np.array([sub(leaving(int(s))) for s in topo.src_bus])
-    vbus = np.array([sub(vw[k]) for k in range(nb)])
-    nl = len(topo.load_bus)
-    hl = np.zeros((nl, nz + n))
-    hd = np.zeros((nl, n))
-    for j, k in enumerate(topo.load_bus):
-        if k in topo.shunt_load_bus:
-            c_load = load_y[k].imag / omega_nom
-            if k in src_of:
-                hd[j, src_of[k]] = c_load
-            else:
-                hl[j] = c_load * full[n_ind + cap_of[k]]
-        else:
-            for br, row in zip(topo.branches, cur_rows, strict=True):
-                if br.kind == "load" and br.index == k and row is not None:
-                    hl[j] = sub(row)
+    inv = np.array([sub(_leaving(rows, int(s), nodes.nw)) for s in topo.src_bus])
+    vbus = np.array([sub(nodes.vw[k]) for k in range(nb)])
+    hl, hd = _load_rows(topo, nodes, rows, full, sub, load_y, omega_nom)
     return EmtNetwork(
         a=full[:, :nz],
         b=full[:, nz:],
@@ -410,13 +488,41 @@ def _emt_network(
         hz=hl[:, :nz],
         hu=hl[:, nz:],
         hd=hd,
-        kcl=np.array(kcl_rows).reshape(-1, nz),
-        inductance=inductance,
-        current=current,
-        active=active,
+        kcl=kcl,
+        inductance=rows.inductance,
+        current=rows.current,
+        active=rows.active,
         mz=vbus[topo.meas_bus, :nz],
         mu=vbus[topo.meas_bus, nz:],
     )
+
+
+def _load_rows(
+    topo: _Topology,
+    nodes: _Nodes,
+    rows: _BranchRows,
+    full: np.ndarray,
+    sub: Callable[[np.ndarray], np.ndarray],
+    load_y: np.ndarray,
+    omega_nom: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The load currents i_load = hl·[z, u] + hd·du/dt (A), as (hl, hd)."""
+    n, nz = topo.src_bus.size, topo.n_z
+    nl = len(topo.load_bus)
+    hl = np.zeros((nl, nz + n))
+    hd = np.zeros((nl, n))
+    for j, k in enumerate(topo.load_bus):
+        if k in topo.shunt_load_bus:
+            c_load = load_y[k].imag / omega_nom
+            if k in nodes.src_of:
+                hd[j, nodes.src_of[k]] = c_load
+            else:
+                hl[j] = c_load * full[topo.n_ind + nodes.cap_of[k]]
+        else:
+            for br, row in zip(topo.branches, rows.cur_rows, strict=True):
+                if br.kind == "load" and br.index == k and row is not None:
+                    hl[j] = sub(row)
+    return hl, hd
 
 
 @dataclass(frozen=True)
@@ -492,8 +598,8 @@ def _inst_q(v: np.ndarray, i: np.ndarray) -> np.ndarray:
     return np.sum((np.roll(v, -1, axis=-1) - np.roll(v, -2, axis=-1)) * i, axis=-1) / SQ3
 
 
-def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
-    """(t, x, p, dx/dt) as casadi SX, p = [P0 (W); Q0 (var)]."""
+def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
+    """dx/dt(t, x, p) as casadi SX, p = [P0 (W); Q0 (var)]."""
     n, nz = mdl.n, mdl.n_z
     t = ca.SX.sym("t")
     x = ca.SX.sym("x", mdl.n_x)
@@ -532,18 +638,21 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> tuple[ca.SX, ca.SX, ca.SX, ca.S
         dv = epll_rhs(vm[:, 0], av, wv, pv, ws * t, gv, xp=ca)
         di = epll_rhs(cur[:, 0], ai, wi, pi_, ws * t, gi, xp=ca)
         parts.append(ca.reshape(ca.horzcat(*dv, *di).T, 6 * n, 1))
-    return t, x, par, ca.vertcat(*parts)
+    return CasadiRhs(x, par, ca.vertcat(*parts), t)
 
 
 class EmtSimulator:
     """The ``emt`` backend (see the module docstring); `solver` is ``cvodes`` or ``scipy``."""
 
-    name = "emt"
+    name = names.EMT
+    #: The levels its runs are judged on, one per measurement (`names.judged_level`).
+    levels = tuple(dict.fromkeys(names.judged_level(True, m) for m in names.MEASUREMENTS))
 
-    def __init__(self, solver: str = "cvodes") -> None:
-        if solver not in ("cvodes", "scipy"):
+    def __init__(self, solver: str = names.CVODES, cache: IntegratorCache | None = None) -> None:
+        if solver not in names.SIMULATION_SOLVERS:
             raise ValueError(f"emt solver must be 'cvodes' or 'scipy', got {solver!r}")
         self.solver = solver
+        self.cache = cache
 
     @staticmethod
     def state_names(config: Config, system: DroopSystem, measurement: str) -> tuple[str, ...]:
@@ -590,137 +699,96 @@ class EmtSimulator:
         ConfigError
             For a circuit the EMT model cannot represent (see the module docstring).
         """
-        config = expand_coupling(config)
-        topo = _topology(config, system)
-        w_nom = config.system.omega_rad_s
-        mdl = _model(config, system, op, scenario, topo)
-        base = _emt_network(config, topo, np.asarray(system.network.load_admittance), set(), w_nom)
-        x = _initial_state(mdl, base, op) if initial_state is None else np.array(initial_state)
-        if x.shape != (mdl.n_x,):
-            raise ValueError(f"initial_state must have shape ({mdl.n_x},), got {x.shape}")
-        grid = np.arange(0.0, scenario.t_end_s + 0.5 * scenario.dt_s, scenario.dt_s)
-        segs = segments(config, system, op, scenario)
-        nets = []
-        for k, seg in enumerate(segs):
-            tripped = set(seg.tripped)
-            same = k > 0 and seg.network is segs[k - 1].network
-            nets.append(
-                nets[-1]
-                if same
-                else _emt_network(
-                    config, topo, np.asarray(seg.network.load_admittance), tripped, w_nom
-                )
-            )
-        ts, xs, seg_idx = [np.array([0.0])], [x[None, :]], [0]
-        status, message = "ok", ""
-        for k, (seg, net) in enumerate(zip(segs, nets, strict=True)):
-            x = _reinit(mdl, net, x)
-            tout = segment_times(grid, seg.t0, seg.t1)
-            xk, err = self._integrate(mdl, net, seg, x, tout, scenario)
-            bad = _bad_rows(mdl, xk, system.network.voltage_v, w_nom)
-            if bad.any() or err:
-                j = int(np.argmax(bad)) if bad.any() else xk.shape[0]
-                ts.append(tout[:j])
-                xs.append(xk[:j])
-                seg_idx += [k] * j
-                if bad.any():
-                    status = "diverged"
-                    message = (
-                        f"voltage left {DIVERGENCE_PU:g} pu or frequency left "
-                        f"{DIVERGENCE_FREQ_REL:g} × nominal at t = {tout[j]:.4g} s"
-                    )
-                else:
-                    status, message = "failed", err
-                break
-            ts.append(tout)
-            xs.append(xk)
-            seg_idx += [k] * tout.size
-            x = xk[-1]
-        t = np.concatenate(ts)
-        states = np.concatenate(xs)
-        keep = np.isin(t, grid)
-        outputs = _outputs(config, system, mdl, segs, nets, topo, np.array(seg_idx), t, states)
+        problem = emt_problem(config, system, op, scenario, initial_state)
+        run = integrate(problem, scenario, self.solver, self.cache)
         return SimulationResult(
-            backend=f"emt/{self.solver}",
-            status=status,
-            t_s=t[keep],
-            outputs={name: v[keep] for name, v in outputs.items()},
-            states=states[keep],
-            message=message,
+            backend=f"{self.name}/{self.solver}",
+            level=names.judged_level(True, scenario.measurement),
+            status=run.status,
+            t_s=run.t_s,
+            outputs=problem.outputs(run),
+            states=run.states,
+            message=run.message,
         )
 
-    def _integrate(
-        self,
-        mdl: _Model,
-        net: EmtNetwork,
-        seg: Segment,
-        x0: np.ndarray,
-        tout: np.ndarray,
-        scenario: SimulationSpec,
-    ) -> tuple[np.ndarray, str]:
-        """States at `tout` (rows) and an error message ('' on success); on a solver failure the
-        rows up to the last good chunk are returned."""
-        par = np.concatenate([seg.p0_w, seg.q0_var])
-        if self.solver == "scipy":
-            return _integrate_scipy(mdl, net, seg, x0, tout, par, scenario)
-        t, x, p, rhs = _casadi_rhs(mdl, net)
-        dae = {"t": t, "x": x, "p": p, "ode": rhs}
-        opts = {"abstol": scenario.atol, "reltol": scenario.rtol, "max_num_steps": 1_000_000}
-        try:
-            f = ca.integrator("emt", "cvodes", dae, seg.t0, tout.tolist(), opts)
-            return call_integrator(f, x0, par, tout.size), ""
-        except RuntimeError as exc:
-            first = str(exc).strip().splitlines()[-1] if str(exc).strip() else repr(exc)
-            err = f"cvodes failed in [{seg.t0:g}, {seg.t1:g}] s: {first}"
-        # locate the failure: integrate chunk by chunk and keep what succeeded
-        rows = [np.empty((0, x0.size))]
-        t0, xc = seg.t0, x0
-        for chunk in np.array_split(tout, min(20, tout.size)):
-            try:
-                f = ca.integrator("emt", "cvodes", dae, t0, chunk.tolist(), opts)
-                xk = call_integrator(f, xc, par, chunk.size)
-            except RuntimeError:
-                break
-            rows.append(xk)
-            t0, xc = chunk[-1], xk[-1]
-        return np.concatenate(rows), err
 
-
-def _integrate_scipy(
-    mdl: _Model,
-    net: EmtNetwork,
-    seg: Segment,
-    x0: np.ndarray,
-    tout: np.ndarray,
-    par: np.ndarray,
+def emt_problem(
+    config: Config,
+    system: DroopSystem,
+    op: OperatingPoint,
     scenario: SimulationSpec,
-) -> tuple[np.ndarray, str]:
-    pr = par[None, :]
-    vmax = 1e3 * DIVERGENCE_PU * np.max(mdl.e0)
+    initial_state: np.ndarray | None = None,
+) -> Problem:
+    """The EMT run of `scenario` from `op` (or `initial_state`) as a `Problem` of the loop.
 
-    def rhs(t: float, y: np.ndarray) -> np.ndarray:
-        return _np_eval(mdl, net, np.array([t]), y[None, :], pr)["dx"][0]
-
-    def blowup(_t: float, y: np.ndarray) -> float:
-        return vmax - np.max(np.abs(y[1 : 3 * mdl.n : 3]))
-
-    blowup.terminal = True  # type: ignore[attr-defined]
-    stiff = net.a.size and np.max(np.abs(np.linalg.eigvals(net.a))) > STIFF_RAD_S
-    sol = solve_ivp(
-        rhs,
-        (seg.t0, seg.t1),
-        x0,
-        method="Radau" if stiff else "DOP853",
-        t_eval=tout,
-        rtol=scenario.rtol,
-        atol=scenario.atol,
-        events=blowup,
+    Raises
+    ------
+    ConfigError
+        For a circuit the EMT model cannot represent (see the module docstring).
+    ValueError
+        For an `initial_state` of the wrong shape.
+    """
+    config = expand_coupling(config)
+    topo = _topology(config, system)
+    w_nom = config.system.omega_rad_s
+    mdl = _model(config, system, op, scenario, topo)
+    base = _emt_network(config, topo, np.asarray(system.network.load_admittance), set(), w_nom)
+    x = _initial_state(mdl, base, op) if initial_state is None else np.array(initial_state)
+    if x.shape != (mdl.n_x,):
+        raise ValueError(f"initial_state must have shape ({mdl.n_x},), got {x.shape}")
+    segs = segments(config, system, op, scenario)
+    nets: list[EmtNetwork] = []
+    for k, seg in enumerate(segs):
+        same = k > 0 and seg.network is segs[k - 1].network
+        load_y = np.asarray(seg.network.load_admittance)
+        nets.append(
+            nets[-1] if same else _emt_network(config, topo, load_y, set(seg.tripped), w_nom)
+        )
+    model_key = content_digest(mdl)
+    models = [_segment_model(mdl, net, seg, model_key) for seg, net in zip(segs, nets, strict=True)]
+    return Problem(
+        name="emt",
+        segments=segs,
+        models=models,
+        x0=x,
+        n=system.n,
+        polar=True,
+        v_nom_v=system.network.voltage_v,
+        omega_nom=w_nom,
+        outputs=partial(_trajectory_outputs, config, system, mdl, segs, nets, topo),
+        piece_s=PIECE_S,
     )
-    if sol.status == -1:
-        return sol.y.T, f"scipy failed in [{seg.t0:g}, {seg.t1:g}] s: {sol.message}"
-    if sol.status == 1:  # blow-up: return what was reached (the caller marks it diverged)
-        return sol.y.T, "" if sol.y.shape[1] else "scipy: blow-up before the first output"
-    return sol.y.T, ""
+
+
+def _segment_model(mdl: _Model, net: EmtNetwork, seg: Segment, model_key: bytes) -> SegmentModel:
+    """The EMT model on one segment: every segment start re-applies its circuit (`_reinit`)."""
+    par = np.concatenate([seg.p0_w, seg.q0_var])
+    return SegmentModel(
+        key=model_key + content_digest(net),
+        casadi=partial(_casadi_rhs, mdl, net),
+        numpy=partial(_numpy_rhs, mdl, net, par[None, :]),
+        params=par,
+        enter=partial(_reinit, mdl, net),
+        stiff=bool(net.a.size and np.max(np.abs(np.linalg.eigvals(net.a))) > STIFF_RAD_S),
+    )
+
+
+def _numpy_rhs(
+    mdl: _Model, net: EmtNetwork, par: np.ndarray, t: float, y: np.ndarray
+) -> np.ndarray:
+    return _np_eval(mdl, net, np.array([t]), y[None, :], par)["dx"][0]
+
+
+def _trajectory_outputs(
+    config: Config,
+    system: DroopSystem,
+    mdl: _Model,
+    segs: list[Segment],
+    nets: list[EmtNetwork],
+    topo: _Topology,
+    run: Trajectory,
+) -> dict[str, np.ndarray]:
+    return _outputs(config, system, mdl, segs, nets, topo, run.segment, run.t_s, run.states)
 
 
 def _model(
@@ -780,17 +848,6 @@ def _reinit(mdl: _Model, net: EmtNetwork, x: np.ndarray) -> np.ndarray:
     z = x[3 * n : 3 * n + 3 * nz].reshape(3, nz).T
     x[3 * n : 3 * n + 3 * nz] = net.project(z).T.reshape(-1)
     return x
-
-
-def _bad_rows(mdl: _Model, xk: np.ndarray, v_nom: float, w_nom: float) -> np.ndarray:
-    n = mdl.n
-    if xk.shape[0] == 0:
-        return np.zeros(0, bool)
-    return (
-        ~np.isfinite(xk).all(axis=1)
-        | (np.abs(xk[:, 1 : 3 * n : 3]).max(axis=1) > DIVERGENCE_PU * v_nom)
-        | (np.abs(xk[:, 0 : 3 * n : 3]).max(axis=1) > DIVERGENCE_FREQ_REL * w_nom)
-    )
 
 
 def _outputs(

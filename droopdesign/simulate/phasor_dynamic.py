@@ -1,5 +1,6 @@
-"""The ``phasor`` backend at the ``dynamic_network`` fidelity: the nonlinear model of the
-dynamic A (R-L branch currents and node voltages as states, `droopdesign.model.dynamic`).
+"""The ``dynamic_network`` level's phasor model: the nonlinear model of the dynamic A (R-L
+branch currents and node voltages as states, `droopdesign.model.dynamic`), and the run of a
+level with network dynamics (`level_problem`, also the E-PLL level's, `phasor_epll`).
 
 In the frame rotating at the initial equilibrium frequency ω*, the branch equations
 L·di/dt = Δv − (R + j·ω*·L)·i are the exact dynamic-phasor form of the R-L circuit, so this
@@ -7,77 +8,153 @@ model follows the three-phase EMT run (low-pass measurement) through transients 
 changes. It starts at its own equilibrium (`DynamicModel.x0`); the frame stays at that ω*
 for the whole run (after an event the states rotate at the new frequency's offset).
 
-Events
-------
-Set-point steps change P0, Q0 between integration segments. Load steps (``load_scale``) and
-line trips change the network operator: the segment's network is the dynamic network of the
-config with the bus's load admittance scaled (R and L of its branch scaled by 1/s) and the
-line removed (`event_config`), written in the state layout of the initial network
-(`segment_network`): a branch that is gone (a tripped line, a load scaled to 0) keeps its
-current state, held at 0, so the state vector and its names are those of the whole run.
-Across an event the state is treated as the EMT backend (`droopdesign.simulate.emt`) treats
-its own:
-
-- continuous: the droop states [Δω, e_d, e_q], every closed R-L branch current (an inductor
-  current; a scaled load keeps its current and changes R, L), every node voltage (a capacitor
-  voltage; a tripped line's B/2 leaves its nodes);
-- an opened branch's current drops to 0;
-- at a bus that EMT treats as an algebraic node (no inverter, no line with shunt B) and that
-  is left with R-L branches only, the EMT backend restores Kirchhoff's current law by the
-  inductance-weighted least-squares correction of the branch currents (flux conservation
-  through the switching). The same correction is applied here, to the dynamic model's
-  version of the law: the branch currents leaving the bus sum to the current of its small
-  node capacitor just before the event (0 in the limit of no node capacitance, EMT's law),
-  and the node voltage is set to EMT's algebraic value (Σ di/dt = 0 over those branches), so
-  the fictitious node capacitance does not ring after the switching.
-
-Since the phasor ↔ abc map is real-linear and the same for the three phases, these jumps are
-exactly the EMT backend's jumps written for the phasors. Buses where EMT has a resistive
-branch keep their node voltage; the node capacitance relaxes in R·C (microseconds).
+Events: set-point steps change P0, Q0 between segments; load steps and line trips switch the
+network with the EMT backend's treatment of the state (`droopdesign.simulate.schedule`:
+`segment_network`, `event_jump`). Two independent right-hand sides: ``cvodes`` integrates the
+casadi SX expression (`casadi_dynamic_rhs`), ``scipy`` the numpy `DynamicModel.rhs` (DOP853,
+Radau when the network is stiff, `STIFF_RAD_S`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from functools import partial
 from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.integrate import solve_ivp
 
-from droopdesign._arrays import frozen
 from droopdesign.config import Config, SimulationSpec
-from droopdesign.config.types import LoadSpec
-from droopdesign.errors import ConfigError
-from droopdesign.model import DroopSystem
+from droopdesign.model import DroopSystem, OperatingPoint
 from droopdesign.model.dynamic import (
     GROUND,
     DynamicModel,
-    DynamicNetwork,
-    LinearNetwork,
     build_dynamic_model,
-    dynamic_network,
-    linear_network,
-    network_phasors,
     realify,
     state_to_z,
 )
-from droopdesign.simulate.base import SimulationResult
-from droopdesign.simulate.phasor import (
-    DIVERGENCE_PU,
+from droopdesign.simulate.integrate import (
+    CasadiRhs,
+    Problem,
+    SegmentModel,
+    Trajectory,
+    content_digest,
+)
+from droopdesign.simulate.schedule import (
     Segment,
-    call_integrator,
-    segment_times,
+    SegmentNetwork,
+    event_jump,
+    network_schedule,
     segments,
 )
 
 #: Spectral radius of A (1/s) above which the scipy path uses an implicit method.
 STIFF_RAD_S = 2e4
-#: Longest piece of a segment integrated before the divergence check (s).
-CHECK_S = 0.05
-#: CVODES step limit per piece (a piece needing more is a failed run, not a long wait).
-MAX_STEPS = 100_000
+
+
+def dynamic_problem(
+    config: Config,
+    system: DroopSystem,
+    op: OperatingPoint,
+    scenario: SimulationSpec,
+    initial_state: np.ndarray | None = None,
+) -> Problem:
+    """The ``dynamic_network`` run of `scenario` from the level's own equilibrium (`op` is
+    not used: set-point steps are taken relative to this level's equilibrium set-points), or
+    from `initial_state` (the model's state vector)."""
+    dm = build_dynamic_model(config, system, node_capacitance_f=config.model.node_capacitance_f)
+    return level_problem(
+        config, system, dm, dm, scenario, initial_state, casadi_dynamic_rhs, _outputs, "phasor_dyn"
+    )
+
+
+def level_problem(
+    config: Config,
+    system: DroopSystem,
+    model: Any,
+    base: DynamicModel,
+    scenario: SimulationSpec,
+    initial_state: np.ndarray | None,
+    casadi_rhs: Callable[[Any], tuple[ca.SX, ca.SX, ca.SX]],
+    outputs: Callable[[Any, list[SegmentNetwork], Trajectory], dict[str, np.ndarray]],
+    name: str,
+) -> Problem:
+    """The run of a level with network dynamics through the scenario's events.
+
+    Parameters
+    ----------
+    config, system
+        The config and its system.
+    model : DynamicModel or EpllModel
+        The level's initial model (``x0``, ``rhs(x)``, ``state_matrix()``, ``system``, ``op``).
+    base : DynamicModel
+        Its dynamic-network part (`model` itself, or ``EpllModel.base``): the state layout of
+        the network switching.
+    scenario : SimulationSpec
+    initial_state : ndarray, optional
+        The state at t = 0 (default ``model.x0``).
+    casadi_rhs : callable
+        Model → (x, p, dx/dt) as casadi SX, p = [P0 (n); Q0 (n)].
+    outputs : callable
+        (model, networks of the segments, trajectory) → named outputs.
+    name : str
+        Name of the casadi integrators.
+
+    Raises
+    ------
+    ConfigError
+        For a post-event network the dynamic level cannot model, naming the event.
+    ValueError
+        For an `initial_state` of the wrong shape.
+    """
+    segs = segments(config, system, model.op, scenario)
+    initial, nets = network_schedule(config, base, segs, config.model.node_capacitance_f)
+    x0 = np.asarray(model.x0 if initial_state is None else initial_state, float)
+    if x0.shape != model.x0.shape:
+        raise ValueError(f"initial_state must have shape {model.x0.shape}, got {x0.shape}")
+    # an explicit method for non-stiff networks; load-only buses with small node capacitance
+    # make the network stiff (fast node-branch modes), for which scipy gets Radau
+    stiff = _spectral_radius(model, nets) >= STIFF_RAD_S
+    model_key = content_digest(name, model)
+    net_keys = {id(net): content_digest(net.linear) for net in nets}
+    models, prev = [], initial
+    for seg, net in zip(segs, nets, strict=True):
+        seg_model = with_network(model, net, seg)
+        models.append(
+            SegmentModel(
+                key=model_key + net_keys[id(net)],
+                casadi=partial(_as_casadi_rhs, casadi_rhs, seg_model),
+                numpy=partial(_numpy_rhs, seg_model),
+                params=np.concatenate([seg.p0_w, seg.q0_var]),
+                enter=None if net is prev else partial(event_jump, prev, net, n=system.n),
+                stiff=stiff,
+            )
+        )
+        prev = net
+    return Problem(
+        name=name,
+        segments=segs,
+        models=models,
+        x0=x0,
+        n=system.n,
+        polar=False,
+        v_nom_v=system.network.voltage_v,
+        omega_nom=config.system.omega_rad_s,
+        outputs=partial(outputs, model, nets),
+    )
+
+
+def _as_casadi_rhs(casadi_rhs: Callable[[Any], tuple], model: Any) -> CasadiRhs:
+    return CasadiRhs(*casadi_rhs(model))
+
+
+def _numpy_rhs(model: Any, _t: float, x: np.ndarray) -> np.ndarray:
+    return model.rhs(x)
+
+
+def _outputs(dm: DynamicModel, nets: list[SegmentNetwork], run: Trajectory) -> dict:
+    return dynamic_outputs(dm, run.states, nets, run.segment)
 
 
 def _z_map(dm: DynamicModel) -> np.ndarray:
@@ -132,229 +209,6 @@ def casadi_droop_rhs(dm: Any, x: ca.SX, p_m: ca.SX, q_m: ca.SX, par: ca.SX) -> c
     return ca.reshape(ca.horzcat(ddw, ded, deq).T, 3 * n, 1)
 
 
-def event_config(
-    config: Config, load_scale: Mapping[str, float] | None = None, tripped: Sequence[str] = ()
-) -> Config:
-    """`config` after network events: the loads of the buses in `load_scale` scaled (bus name
-    → factor, P and Q alike, i.e. the constant admittance y scaled), the lines named in
-    `tripped` removed."""
-    scale = dict(load_scale or {})
-    buses = tuple(
-        replace(b, load=LoadSpec(scale[b.name] * b.load.p_w, scale[b.name] * b.load.q_var))
-        if b.name in scale and b.load is not None
-        else b
-        for b in config.buses
-    )
-    gone = set(tripped)
-    return replace(
-        config, buses=buses, lines=tuple(ln for ln in config.lines if ln.name not in gone)
-    )
-
-
-@dataclass(frozen=True)
-class SegmentNetwork:
-    """The dynamic network of one segment, written in the state layout of the run's model.
-
-    Attributes
-    ----------
-    network : DynamicNetwork
-        The segment's branches and node capacitances (`event_config` of its events).
-    linear : LinearNetwork
-        Its operator on z = (e, i_RL, v_node) of the *initial* network, in the frame ω*
-        (the rows and columns of branches that are gone are zero).
-    closed : ndarray of bool, shape (n_rl,)
-        Which R-L branches of the initial network are present.
-    inductance : ndarray, shape (n_rl,)
-        Their inductance (H) in this segment (0 where open).
-    leaving : ndarray of complex, shape (n_bus, n_z)
-        Net branch current leaving every bus (A) as a linear map of z.
-    kcl_bus : ndarray of int
-        Buses whose branch currents and node voltage are re-initialized at a switching into
-        this segment: EMT's algebraic nodes (no inverter, no line with shunt B) with R-L
-        branches only (module docstring).
-    """
-
-    network: DynamicNetwork
-    linear: LinearNetwork
-    closed: np.ndarray
-    inductance: np.ndarray
-    leaving: np.ndarray
-    kcl_bus: np.ndarray
-
-
-def segment_network(
-    config: Config,
-    dm: DynamicModel,
-    load_scale: Mapping[str, float] | None = None,
-    tripped: Sequence[str] = (),
-    node_capacitance_f: float | None = None,
-    event_key: str = "simulation.events",
-) -> SegmentNetwork:
-    """The network after the events (`event_config`) in the state layout of `dm`.
-
-    Parameters
-    ----------
-    config : Config
-        The config `dm` was built from.
-    dm : DynamicModel
-        The run's initial model (its network fixes the state layout; its ω* the frame).
-    load_scale, tripped
-        As `event_config`.
-    node_capacitance_f : float, optional
-        The fictitious node capacitance (F) of `dm` (default ``config.model.node_capacitance_f``).
-    event_key : str
-        Config key named by an error.
-
-    Raises
-    ------
-    ConfigError
-        Naming `event_key`, for a post-event network the dynamic level cannot model.
-    """
-    base = dm.network
-    n = dm.system.n
-    c_node = config.model.node_capacitance_f if node_capacitance_f is None else node_capacitance_f
-    try:
-        net = dynamic_network(
-            event_config(config, load_scale, tripped), c_node, epsilon=base.epsilon
-        )
-    except ConfigError as exc:
-        raise ConfigError(event_key, f"after this event: {exc.rule}") from None
-    if tuple(net.bus_names) != tuple(base.bus_names) or not np.array_equal(
-        net.node_bus, base.node_bus
-    ):
-        raise ConfigError(event_key, "after this event the dynamic network has other buses")
-    lin = linear_network(net, dm.op.omega_rad_s)
-    rl0 = [b.name for b in base.rl]
-    rl1 = {b.name: j for j, b in enumerate(net.rl)}
-    if not set(rl1) <= set(rl0):
-        raise ConfigError(event_key, "after this event the dynamic network has a new branch")
-    k = base.node_bus.size
-    size0 = n + len(rl0) + k
-    # z1 = sel @ z0: the segment's own z from the initial layout's
-    sel = np.zeros((n + len(rl1) + k, size0))
-    sel[:n, :n] = np.eye(n)
-    for j0, name in enumerate(rl0):
-        if name in rl1:
-            sel[n + rl1[name], n + j0] = 1.0
-    sel[n + len(rl1) :, n + len(rl0) :] = np.eye(k)
-    f = np.zeros((len(rl0) + k, size0), complex)
-    inductance = np.zeros(len(rl0))
-    for j0, name in enumerate(rl0):
-        if name in rl1:
-            f[j0] = lin.f[rl1[name]] @ sel
-            inductance[j0] = net.rl[rl1[name]].l_h
-    f[len(rl0) :] = lin.f[len(rl1) :] @ sel
-    # net current leaving each bus, over z0
-    pos = {int(b): j for j, b in enumerate(base.inverter_bus)}
-    pos.update({int(b): n + len(rl0) + j for j, b in enumerate(base.node_bus)})
-    col = {name: n + j for j, name in enumerate(rl0)}
-    nb = len(base.bus_names)
-    leaving = np.zeros((nb, size0), complex)
-    resistive = np.zeros(nb, bool)
-    for br in net.branches:
-        row = np.zeros(size0, complex)
-        ends = [b for b in (br.a, br.b) if b != GROUND]
-        if br.l_h > 0:
-            row[col[br.name]] = 1.0
-        else:
-            for b, sign in zip((br.a, br.b), (1.0, -1.0), strict=True):
-                if b != GROUND:
-                    row[pos[b]] += sign / br.r_ohm
-            resistive[ends] = True
-        leaving[br.a] += row
-        if br.b != GROUND:
-            leaving[br.b] -= row
-    # EMT's algebraic nodes: no inverter and no line with shunt B (any line of the config)
-    index = {name: i for i, name in enumerate(base.bus_names)}
-    has_b = np.zeros(nb, bool)
-    for ln in config.lines:
-        if ln.b_siemens > 0:
-            has_b[[index[ln.from_bus], index[ln.to_bus]]] = True
-    kcl = [
-        int(b)
-        for b in base.node_bus
-        if not has_b[b] and not resistive[b] and np.any(leaving[b, n : n + len(rl0)] != 0)
-    ]
-    return SegmentNetwork(
-        network=net,
-        linear=replace(lin, f=f, h=lin.h @ sel, m=lin.m @ sel, n_rl=len(rl0), n_node=k),
-        closed=frozen(np.array([name in rl1 for name in rl0], bool)),
-        inductance=frozen(inductance),
-        leaving=frozen(leaving),
-        kcl_bus=frozen(np.array(kcl, dtype=int)),
-    )
-
-
-def event_jump(before: SegmentNetwork, after: SegmentNetwork, x: np.ndarray, n: int) -> np.ndarray:
-    """The state just after the switching from network `before` to `after` (module docstring).
-
-    Parameters
-    ----------
-    before, after : SegmentNetwork
-        The networks before and after the event (same layout).
-    x : ndarray, shape (m,)
-        The state just before: the dynamic-network block first; any further states (E-PLL)
-        are continuous and kept.
-    n : int
-        Number of inverters.
-
-    Returns
-    -------
-    ndarray, shape (m,)
-    """
-    x = np.array(x, float)
-    lin = after.linear
-    n_rl, k = lin.n_rl, lin.n_node
-    nb = 3 * n + 2 * (n_rl + k)
-    z = network_phasors(x, n, nb)
-    cur = slice(n, n + n_rl)
-    buses = after.kcl_bus
-    # the current of each re-initialized bus's node capacitor just before (kept continuous)
-    target = before.leaving[buses] @ z
-    z[cur] = np.where(after.closed, z[cur], 0.0)  # opened branches carry no current
-    if buses.size:
-        kcl = after.leaving[buses][:, cur].real  # ±1 over the closed R-L currents
-        w = np.divide(1.0, after.inductance, out=np.zeros(n_rl), where=after.closed)
-        kw = kcl * w[None, :]
-        # flux conservation: the inductance-weighted least-squares correction
-        z[cur] -= kw.T @ np.linalg.solve(kw @ kcl.T, kcl @ z[cur] - target)
-        # EMT's algebraic node voltage: Σ di/dt = 0 over the bus's branches
-        node = {int(b): n + n_rl + j for j, b in enumerate(after.network.node_bus)}
-        vpos = np.array([node[int(b)] for b in buses])
-        g = kcl @ lin.f[:n_rl]  # d(Σ leaving)/dt as a map of z
-        rest = np.ones(z.size, bool)
-        rest[vpos] = False
-        z[vpos] = np.linalg.solve(g[:, vpos], -(g[:, rest] @ z[rest]))
-    out = x.copy()
-    out[3 * n : nb : 2], out[3 * n + 1 : nb : 2] = z[n:].real, z[n:].imag
-    return out
-
-
-def network_schedule(
-    config: Config,
-    dm: DynamicModel,
-    segs: list[Segment],
-    node_capacitance_f: float | None = None,
-) -> tuple[SegmentNetwork, list[SegmentNetwork]]:
-    """The initial network and that of every segment (one object per distinct network), from
-    the network events each segment carries (`Segment.load_scale`, `Segment.tripped`)."""
-    initial = segment_network(config, dm, node_capacitance_f=node_capacitance_f)
-    out: list[SegmentNetwork] = []
-    for k, seg in enumerate(segs):
-        if k > 0 and seg.network is segs[k - 1].network:
-            out.append(out[-1])
-        elif seg.network_event < 0:
-            out.append(initial)
-        else:
-            key = f"simulation.events[{seg.network_event}]"
-            out.append(
-                segment_network(
-                    config, dm, dict(seg.load_scale), seg.tripped, node_capacitance_f, key
-                )
-            )
-    return initial, out
-
-
 def with_network(model: Any, net: SegmentNetwork, seg: Segment) -> Any:
     """`model` (a DynamicModel, or a model with a ``base`` DynamicModel such as `EpllModel`)
     on the segment's network, with its set-points P0, Q0."""
@@ -372,201 +226,6 @@ def _spectral_radius(model: Any, nets: Sequence[SegmentNetwork]) -> float:
         if f.size:
             radius = max(radius, float(np.max(np.abs(np.linalg.eigvals(f)))))
     return radius
-
-
-@dataclass(frozen=True)
-class PieceRun:
-    """A run integrated segment by segment (`integrate_segments`).
-
-    Attributes
-    ----------
-    t_s : ndarray, shape (N,)
-        Output times (s), the scenario's grid.
-    states : ndarray, shape (N, m)
-    segment : ndarray of int, shape (N,)
-        The segment of each row (an event time belongs to the segment it ends).
-    status : {"ok", "failed", "diverged"}
-    message : str
-    """
-
-    t_s: np.ndarray
-    states: np.ndarray
-    segment: np.ndarray
-    status: str
-    message: str
-
-
-def integrate_segments(
-    model: Any,
-    segs: list[Segment],
-    initial: SegmentNetwork,
-    nets: list[SegmentNetwork],
-    scenario: SimulationSpec,
-    solver: str,
-    x0: np.ndarray,
-    casadi_rhs: Callable[[Any], tuple[ca.SX, ca.SX, ca.SX]],
-    name: str = "phasor_dyn",
-) -> PieceRun:
-    """Integrate `model` through the segments, switching the network with `event_jump`.
-
-    Parameters
-    ----------
-    model : DynamicModel or EpllModel
-        The initial model (``rhs(x)``, ``state_matrix()``, ``system``, ``op``).
-    segs : list of Segment
-        `droopdesign.simulate.phasor.segments` of the scenario (set-points per segment).
-    initial, nets : SegmentNetwork
-        `network_schedule`: the initial network and that of every segment.
-    scenario : SimulationSpec
-        Output grid and tolerances.
-    solver : {"cvodes", "scipy"}
-        ``scipy``: solve_ivp on ``with_network(model, net, seg).rhs`` (DOP853, Radau when stiff);
-        ``cvodes``: the SX expression ``casadi_rhs(with_network(...))`` with p = [P0; Q0].
-    x0 : ndarray, shape (m,)
-        The state at t = 0.
-    casadi_rhs : callable
-        Model → (x, p, dx/dt) as casadi SX.
-    name : str
-        Name of the casadi integrators.
-
-    Each segment is cut into pieces of at most `CHECK_S` (s) with a divergence check (an
-    inverter voltage above `DIVERGENCE_PU` × nominal) between them.
-    """
-    n = model.system.n
-    grid = np.arange(0.0, scenario.t_end_s + 0.5 * scenario.dt_s, scenario.dt_s)
-    x = np.array(x0, float)
-    ts, xs, idx = [np.array([0.0])], [x[None, :]], [np.zeros(1, int)]
-    status, message = "ok", ""
-    cache: dict = {}  # casadi integrators of this run, by (network, relative output grid)
-    # an explicit method for non-stiff networks; load-only buses with small node capacitance
-    # make the network stiff (fast node-branch modes), for which scipy gets Radau
-    method = "DOP853" if _spectral_radius(model, nets) < STIFF_RAD_S else "Radau"
-    v_max = DIVERGENCE_PU * model.system.network.voltage_v
-    prev = initial
-    stop = False
-    for k, (seg, net) in enumerate(zip(segs, nets, strict=True)):
-        if stop:
-            break
-        if net is not prev:
-            x = event_jump(prev, net, x, n)
-            prev = net
-        seg_model = with_network(model, net, seg)
-        # integrate in pieces of at most CHECK_S, so a diverging run stops early instead of
-        # driving the integrator through an exponential blow-up to the segment's end
-        a = seg.t0
-        while a < seg.t1 - 1e-12 and not stop:
-            t0 = a
-            t1 = seg.t1 if seg.t1 - a <= CHECK_S * (1 + 1e-9) else a + CHECK_S
-            a = t1
-            tout = segment_times(grid, t0, t1)
-            try:
-                if solver == "cvodes":
-                    rel = np.round(tout - t0, 12)
-                    key = (id(net), rel.tobytes())
-                    f = cache.get(key)
-                    if f is None:
-                        xx, par, rhs = casadi_rhs(seg_model)
-                        opts = {
-                            "abstol": scenario.atol,
-                            "reltol": scenario.rtol,
-                            "max_num_steps": MAX_STEPS,
-                        }
-                        dae = {"x": xx, "p": par, "ode": rhs}
-                        f = ca.integrator(name, "cvodes", dae, 0.0, list(rel), opts)
-                        cache[key] = f
-                    xk = call_integrator(f, x, np.concatenate([seg.p0_w, seg.q0_var]), rel.size)
-                else:
-                    sol = solve_ivp(
-                        lambda _t, y, m=seg_model: m.rhs(y),
-                        (t0, max(t1, float(tout[-1]))),
-                        x,
-                        method=method,
-                        t_eval=tout,
-                        rtol=scenario.rtol,
-                        atol=scenario.atol,
-                    )
-                    if sol.status != 0:
-                        raise RuntimeError(sol.message)
-                    xk = sol.y.T
-            except RuntimeError as exc:
-                status, message = (
-                    "failed",
-                    f"{solver} failed in [{t0:g}, {t1:g}] s: {str(exc).splitlines()[0]}",
-                )
-                stop = True
-                break
-            mag = np.abs(xk[:, 1 : 3 * n : 3] + 1j * xk[:, 2 : 3 * n : 3])
-            bad = ~np.isfinite(xk).all(axis=1) | (mag.max(axis=1) > v_max)
-            if bad.any():
-                j = int(np.argmax(bad))
-                ts.append(tout[:j])
-                xs.append(xk[:j])
-                idx.append(np.full(j, k))
-                status, message = (
-                    "diverged",
-                    f"voltage left {DIVERGENCE_PU:g} pu at t = {tout[j]:.4g} s",
-                )
-                stop = True
-                break
-            ts.append(tout)
-            xs.append(xk)
-            idx.append(np.full(tout.size, k))
-            x = xk[-1]
-    t = np.concatenate(ts)
-    keep = np.isin(t, grid)  # drop the extra points that only landed on event times
-    return PieceRun(
-        t_s=t[keep],
-        states=np.concatenate(xs)[keep],
-        segment=np.concatenate(idx)[keep],
-        status=status,
-        message=message,
-    )
-
-
-@dataclass(frozen=True)
-class DynamicRun:
-    """A phasor run at a dynamic level: the model, its networks and the trajectory.
-
-    Attributes
-    ----------
-    model : DynamicModel or EpllModel
-        The initial model (its x0 is the run's default start).
-    networks : list of SegmentNetwork
-        The network of every segment.
-    run : PieceRun
-    """
-
-    model: Any
-    networks: list[SegmentNetwork]
-    run: PieceRun
-
-
-def run_dynamic_phasor(
-    config: Config,
-    system: DroopSystem,
-    scenario: SimulationSpec,
-    solver: str,
-    initial_state: np.ndarray | None = None,
-) -> DynamicRun:
-    """Integrate the dynamic-network model through the scenario's events.
-
-    Set-point steps are taken relative to this level's own equilibrium set-points; load steps
-    and line trips switch the network (module docstring).
-
-    Raises
-    ------
-    ConfigError
-        For a post-event network the dynamic level cannot model, naming the event.
-    """
-    c_node = config.model.node_capacitance_f
-    dm = build_dynamic_model(config, system, node_capacitance_f=c_node)
-    segs = segments(config, system, dm.op, scenario)
-    initial, nets = network_schedule(config, dm, segs, c_node)
-    x0 = dm.x0 if initial_state is None else initial_state
-    run = integrate_segments(
-        dm, segs, initial, nets, scenario, solver, np.asarray(x0, float), casadi_dynamic_rhs
-    )
-    return DynamicRun(model=dm, networks=nets, run=run)
 
 
 def dynamic_outputs(
@@ -637,23 +296,3 @@ def dynamic_outputs(
         out[f"{br.name}.p_w"] = s_load.real
         out[f"{br.name}.q_var"] = s_load.imag
     return out
-
-
-def simulate_dynamic(
-    config: Config,
-    system: DroopSystem,
-    scenario: SimulationSpec,
-    solver: str,
-    initial_state: np.ndarray | None = None,
-) -> SimulationResult:
-    """The phasor backend's result at ``dynamic_network`` (`run_dynamic_phasor`)."""
-    dr = run_dynamic_phasor(config, system, scenario, solver, initial_state)
-    r = dr.run
-    return SimulationResult(
-        backend=f"phasor/{solver} (dynamic_network)",
-        status=r.status,
-        t_s=r.t_s,
-        outputs=dynamic_outputs(dr.model, r.states, dr.networks, r.segment),
-        states=r.states,
-        message=r.message,
-    )

@@ -10,7 +10,7 @@ EMT backend's phase-a voltage cos(ω*·t + δ)). The E-PLLs are those of the sce
 normalized by the initial equilibrium's current peak for the whole run, also as EMT), with
 ``[model] epll_harmonics`` ripple harmonics.
 
-Events as at ``dynamic_network`` (`droopdesign.simulate.phasor_dynamic`: set-point steps,
+Events as at ``dynamic_network`` (`droopdesign.simulate.schedule`: set-point steps,
 load steps and line trips with the EMT backend's treatment of the state at the switching);
 the E-PLL states are continuous through every event (the current E-PLL sees the jump of its
 input). Two independent right-hand sides: ``cvodes`` integrates the casadi SX expression of
@@ -26,22 +26,18 @@ with the double-frequency ripple the EMT estimate carries.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import casadi as ca
 import numpy as np
 
 from droopdesign.config import Config, SimulationSpec
-from droopdesign.model import DroopSystem
+from droopdesign.model import DroopSystem, OperatingPoint
 from droopdesign.model.dynamic import realify, state_to_z
 from droopdesign.model.dynamic_epll import SQRT2, SQRT3, EpllModel, build_epll_model
-from droopdesign.simulate.base import SimulationResult
-from droopdesign.simulate.phasor import segments
-from droopdesign.simulate.phasor_dynamic import (
-    DynamicRun,
-    casadi_droop_rhs,
-    dynamic_outputs,
-    integrate_segments,
-    network_schedule,
-)
+from droopdesign.simulate.integrate import Problem, Trajectory
+from droopdesign.simulate.phasor_dynamic import casadi_droop_rhs, dynamic_outputs, level_problem
+from droopdesign.simulate.schedule import SegmentNetwork
 
 
 def casadi_epll_rhs(em: EpllModel) -> tuple[ca.SX, ca.SX, ca.SX]:
@@ -100,14 +96,15 @@ def casadi_epll_rhs(em: EpllModel) -> tuple[ca.SX, ca.SX, ca.SX]:
     return x, par, ca.vertcat(droop, net, *blocks)
 
 
-def run_epll_phasor(
+def epll_problem(
     config: Config,
     system: DroopSystem,
+    op: OperatingPoint,
     scenario: SimulationSpec,
-    solver: str,
     initial_state: np.ndarray | None = None,
-) -> DynamicRun:
-    """Integrate the E-PLL level's model through the scenario's events (module docstring).
+) -> Problem:
+    """The E-PLL level's run of `scenario` (module docstring) from the level's equilibrium
+    (`op` is not used), or from `initial_state` (the model's state vector).
 
     Raises
     ------
@@ -115,27 +112,36 @@ def run_epll_phasor(
         For a network the level cannot model (as `build_epll_model`), or a post-event network
         the dynamic level cannot model, naming the event.
     """
-    c_node = config.model.node_capacitance_f
     em = build_epll_model(
         config,
         system,
-        node_capacitance_f=c_node,
+        node_capacitance_f=config.model.node_capacitance_f,
         epll=scenario.epll,
         harmonics=config.model.epll_harmonics,
     )
-    segs = segments(config, system, em.op, scenario)
-    initial, nets = network_schedule(config, em.base, segs, c_node)
-    x0 = np.asarray(em.x0 if initial_state is None else initial_state, float)
-    if x0.shape != em.x0.shape:
-        raise ValueError(f"initial_state must have shape {em.x0.shape}, got {x0.shape}")
-    run = integrate_segments(
-        em, segs, initial, nets, scenario, solver, x0, casadi_epll_rhs, name="phasor_epll"
+    return level_problem(
+        config,
+        system,
+        em,
+        em.base,
+        scenario,
+        initial_state,
+        casadi_epll_rhs,
+        _outputs,
+        "phasor_epll",
     )
-    return DynamicRun(model=em, networks=nets, run=run)
+
+
+def _outputs(em: EpllModel, nets: list[SegmentNetwork], run: Trajectory) -> dict:
+    return epll_outputs(em, run.t_s, run.states, nets, run.segment)
 
 
 def epll_outputs(
-    em: EpllModel, t_s: np.ndarray, states: np.ndarray, run: DynamicRun | None = None
+    em: EpllModel,
+    t_s: np.ndarray,
+    states: np.ndarray,
+    networks: Sequence[SegmentNetwork] = (),
+    segment: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
     """Named outputs of an E-PLL-level run (module docstring).
 
@@ -146,13 +152,11 @@ def epll_outputs(
     t_s : ndarray, shape (N,)
         Times (s) of the rows (the ripple's carrier angle is ω*·t).
     states : ndarray, shape (N, m)
-    run : DynamicRun, optional
-        The run the states come from (its segment networks); default: ``em``'s network.
+    networks, segment : optional
+        The network of every segment and the segment of every row; without them every row is
+        on ``em``'s network.
     """
-    if run is None:
-        out = dynamic_outputs(em.base, states)
-    else:
-        out = dynamic_outputs(em.base, states, run.networks, run.run.segment)
+    out = dynamic_outputs(em.base, states, networks, segment)
     n, nb, qd = em.system.n, em.n_base, em.quadrature
     h = np.arange(1, qd.harmonics + 1)
     ang = 2.0 * em.op.omega_rad_s * np.outer(np.asarray(t_s, float), h)
@@ -163,23 +167,3 @@ def epll_outputs(
         out[f"{name}.epll_f_hz"] = (inst[:, i, 1] + em.op.omega_rad_s) / (2 * np.pi)
         out[f"{name}.epll_v_amp_v"] = SQRT2 * inst[:, i, 0]
     return out
-
-
-def simulate_epll(
-    config: Config,
-    system: DroopSystem,
-    scenario: SimulationSpec,
-    solver: str,
-    initial_state: np.ndarray | None = None,
-) -> SimulationResult:
-    """The phasor backend's result at ``dynamic_network_epll`` (`run_epll_phasor`)."""
-    dr = run_epll_phasor(config, system, scenario, solver, initial_state)
-    r = dr.run
-    return SimulationResult(
-        backend=f"phasor/{solver} (dynamic_network_epll)",
-        status=r.status,
-        t_s=r.t_s,
-        outputs=epll_outputs(dr.model, r.t_s, r.states, dr),
-        states=r.states,
-        message=r.message,
-    )

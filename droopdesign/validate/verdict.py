@@ -31,9 +31,9 @@ from droopdesign.model.dynamic_epll import (
     current_peaks,
     operating_point_current_peaks,
 )
+from droopdesign.names import EPLL, PHASOR, level_info
 from droopdesign.simulate import SimulationResult
-from droopdesign.simulate.phasor import Segment, segments
-from droopdesign.simulate.phasor_dynamic import event_config
+from droopdesign.simulate.schedule import Segment, event_config, segments
 from droopdesign.validate.pencil import matrix_pencil
 
 #: An identified pole is "stable" when the identification at a higher model order has one
@@ -206,13 +206,11 @@ def validate_run(
     # the model the run is judged against: the scenario's fidelity level where it applies, on
     # the network after every event
     post = final_config(config, segments(config, system, op, scenario)[-1])
-    epll_run = (
-        scenario.backend == "emt" and scenario.measurement == "epll"
-    ) or "(dynamic_network_epll)" in result.backend
+    epll_run = level_info(result.level).measurement == EPLL
     dynamic_level = scenario.fidelity in ("dynamic_network", "dynamic_network_epll") or epll_run
     c_model = config.model.node_capacitance_f
     try:
-        if "(dynamic_network" in result.backend:
+        if scenario.backend == PHASOR and level_info(result.level).network_dynamics:
             # a dynamic phasor run starts at its own equilibrium (with the node capacitances):
             # its set-points are the base of the steps, and the same network predicts the end
             c_node = c_model

@@ -1,0 +1,434 @@
+"""The one integration loop of every backend and level.
+
+A backend poses its run as a `Problem`: the segments of the scenario (`schedule.segments`)
+and, for each, a `SegmentModel` (the right-hand side as a casadi SX expression for CVODES
+and as a numpy function for scipy, its parameter vector, and the map of the state at the
+switching into the segment), plus the initial state and the outputs of a trajectory.
+`integrate` then does the rest, the same way for all of them:
+
+- the segments in order, the switching map applied at each segment start;
+- each segment cut into pieces of at most `CHECK_S` (s), with one divergence check between
+  pieces (`DIVERGENCE_PU`, `DIVERGENCE_FREQ_REL`): a diverging run stops early instead of
+  driving the integrator through an exponential blow-up to the segment's end;
+- ``cvodes``: SUNDIALS CVODES (BDF, Newton; `CVODES_OPTIONS`, at most `MAX_STEPS` steps per
+  piece, so a piece needing more is a failed run, not a long wait) on the output times
+  relative to the piece start (a non-autonomous right-hand side gets the piece start as an
+  extra parameter), so one integrator serves every piece, segment and run with the same
+  expression and relative grid; integrators are kept in the `IntegratorCache` handed in (an
+  object owned by the caller, never module state), keyed by the content of everything they
+  are built from, so a cache changes the cost of a run, never its result;
+- ``scipy``: `scipy.integrate.solve_ivp`, DOP853, or Radau for a segment its backend marks
+  stiff, with a terminal guard far beyond the divergence band;
+- the trajectory (t, states, segment of every row) on the scenario's output grid (the extra
+  points that only land on event times dropped), with its status and message.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, fields, is_dataclass
+
+import casadi as ca
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from droopdesign.config import SimulationSpec
+from droopdesign.simulate.schedule import Segment, output_grid, segment_times
+
+#: A run whose inverter voltage leaves this band (× nominal) is stopped and marked ``diverged``.
+DIVERGENCE_PU = 3.0
+#: A run whose frequency deviation exceeds this fraction of the nominal is marked ``diverged``.
+DIVERGENCE_FREQ_REL = 0.5
+#: Longest piece of a segment integrated before the divergence check (s).
+CHECK_S = 0.05
+#: CVODES step limit per piece of `CHECK_S` (a longer piece gets as many per `CHECK_S`).
+MAX_STEPS = 100_000
+#: The scipy path's terminal guard: this many times the divergence band.
+GUARD_FACTOR = 1e3
+#: CVODES settings: BDF with Newton iteration (CVODES' defaults). Measured on the paper's 1 s
+#: quasi-static scenario (10 001 outputs): at rtol 1e-6...1e-10 the run costs the same with
+#: Adams, BDF or functional iteration (most of it is CVODES' per-output-point interpolation, the
+#: rest ~150-300 steps), and BDF is the more accurate at equal tolerance (Adams' error is up to
+#: 80x larger on the outputs with a small range); Adams is faster only at rtol <= 1e-12.
+CVODES_OPTIONS: Mapping[str, object] = {"max_num_steps": MAX_STEPS}
+
+
+class IntegratorCache:
+    """CVODES integrators kept across runs, least recently used dropped.
+
+    Explicit state owned by its caller (e.g. one per sweep task): pass it to a simulator.
+    Thread-safe. Entries are keyed by everything an integrator is built from (`integrate`),
+    so a cache never changes a result, only its cost.
+    """
+
+    def __init__(self, max_entries: int = 32) -> None:
+        self._items: OrderedDict = OrderedDict()
+        self._max = int(max_entries)
+        self._lock = threading.Lock()
+
+    def get(self, key: tuple) -> object | None:
+        with self._lock:
+            f = self._items.get(key)
+            if f is not None:
+                self._items.move_to_end(key)
+            return f
+
+    def put(self, key: tuple, f: object) -> None:
+        with self._lock:
+            self._items[key] = f
+            while len(self._items) > self._max:
+                self._items.popitem(last=False)
+
+    def clear(self) -> None:
+        """Forget every integrator (the next run builds its own, e.g. for timing)."""
+        with self._lock:
+            self._items.clear()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+def content_digest(*objects: object) -> bytes:
+    """A digest of `objects`: arrays by dtype, shape and bytes, dataclasses field by field,
+    tuples, lists and mappings item by item, anything else by its repr."""
+    h = hashlib.blake2b(digest_size=20)
+
+    def feed(v: object) -> None:
+        if isinstance(v, np.ndarray):
+            h.update(f"<{v.dtype.str}{v.shape}>".encode())
+            h.update(np.ascontiguousarray(v).tobytes())
+        elif is_dataclass(v) and not isinstance(v, type):
+            h.update(f"{type(v).__name__}{{".encode())
+            for field in fields(v):
+                h.update(field.name.encode())
+                feed(getattr(v, field.name))
+            h.update(b"}")
+        elif isinstance(v, tuple | list):
+            h.update(b"(")
+            for item in v:
+                feed(item)
+            h.update(b")")
+        elif isinstance(v, Mapping):
+            h.update(b"{")
+            for key, item in v.items():
+                feed(key)
+                feed(item)
+            h.update(b"}")
+        else:
+            h.update(f"{v!r};".encode())
+
+    for obj in objects:
+        feed(obj)
+    return h.digest()
+
+
+def call_integrator(f: ca.Function, x0: np.ndarray, p: np.ndarray, n_out: int) -> np.ndarray:
+    """Evaluate a casadi integrator into numpy memory (no DM conversion): shape (n_out, n_x).
+
+    Raises
+    ------
+    RuntimeError
+        If the integrator fails (casadi's message).
+    """
+    x0 = np.ascontiguousarray(x0, dtype=float)
+    p = np.ascontiguousarray(p, dtype=float)
+    out = np.zeros((n_out, x0.size))  # row-major (n_out, n_x) is casadi's column-major (n_x, n_out)
+    buf, evaluate = f.buffer()
+    buf.set_arg(f.name_in().index("x0"), memoryview(x0))
+    buf.set_arg(f.name_in().index("p"), memoryview(p))
+    buf.set_res(f.name_out().index("xf"), memoryview(out))
+    evaluate()  # raises RuntimeError when CVODES fails
+    return out
+
+
+@dataclass(frozen=True)
+class CasadiRhs:
+    """A right-hand side dx/dt = ode(t, x, p) as casadi SX.
+
+    Attributes
+    ----------
+    x, p, ode : SX
+        States, parameters and dx/dt.
+    t : SX or None
+        The time symbol (s) of a non-autonomous right-hand side (EMT's carrier angle ω*·t);
+        None when dx/dt does not depend on t.
+    """
+
+    x: ca.SX
+    p: ca.SX
+    ode: ca.SX
+    t: ca.SX | None = None
+
+
+@dataclass(frozen=True)
+class SegmentModel:
+    """A backend's model on one segment.
+
+    Attributes
+    ----------
+    key : bytes
+        Digest of everything `casadi` builds its expression from, besides `params` (with the
+        relative grid and the CVODES options, the integrator's cache key).
+    casadi : callable
+        () → `CasadiRhs` with parameters p of the size of `params` (called on a cache miss).
+    numpy : callable
+        (t (s), x) → dx/dt, the independent numpy right-hand side (``scipy``).
+    params : ndarray
+        The parameter vector p of this segment.
+    enter : callable or None
+        x → x: the state's jump at the switching into this segment (None: continuous).
+    stiff : bool
+        ``scipy`` integrates with Radau instead of DOP853.
+    """
+
+    key: bytes
+    casadi: Callable[[], CasadiRhs]
+    numpy: Callable[[float, np.ndarray], np.ndarray]
+    params: np.ndarray
+    enter: Callable[[np.ndarray], np.ndarray] | None = None
+    stiff: bool = False
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A run on the scenario's output grid.
+
+    Attributes
+    ----------
+    t_s : ndarray, shape (N,)
+        Output times (s).
+    states : ndarray, shape (N, m)
+    segment : ndarray of int, shape (N,)
+        The segment of each row (an event time belongs to the segment it ends).
+    status : {"ok", "failed", "diverged"}
+    message : str
+    """
+
+    t_s: np.ndarray
+    states: np.ndarray
+    segment: np.ndarray
+    status: str
+    message: str
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A run as a backend poses it to `integrate`.
+
+    Attributes
+    ----------
+    name : str
+        Name of its casadi integrators (part of their cache key).
+    segments : sequence of Segment
+        The scenario's segments (`schedule.segments`).
+    models : sequence of SegmentModel
+        The model on each segment.
+    x0 : ndarray, shape (m,)
+        The state at t = 0.
+    n : int
+        Number of inverters: the first 3n states are [Δω (rad/s), e_d, e_q (V)] per inverter
+        (`polar` False) or [Δω, |E| (V), δ (rad)] (`polar` True), what the divergence check
+        reads.
+    polar : bool
+    v_nom_v : float
+        Nominal voltage (V, line-to-line rms) of the divergence band.
+    omega_nom : float
+        Nominal angular frequency (rad/s) of the frequency band.
+    outputs : callable
+        `Trajectory` → the named outputs (`SimulationResult.outputs`).
+    piece_s : float
+        Longest piece (s) integrated between two divergence checks (default `CHECK_S`; ``inf``:
+        a segment in one piece).
+    """
+
+    name: str
+    segments: Sequence[Segment]
+    models: Sequence[SegmentModel]
+    x0: np.ndarray
+    n: int
+    polar: bool
+    v_nom_v: float
+    omega_nom: float
+    outputs: Callable[[Trajectory], dict[str, np.ndarray]]
+    piece_s: float = CHECK_S
+
+
+def integrate(
+    problem: Problem,
+    scenario: SimulationSpec,
+    solver: str,
+    cache: IntegratorCache | None = None,
+) -> Trajectory:
+    """Integrate `problem` through its segments (module docstring).
+
+    Parameters
+    ----------
+    problem : Problem
+    scenario : SimulationSpec
+        Output grid (t_end_s, dt_s, s) and tolerances (rtol, atol).
+    solver : {"cvodes", "scipy"}
+    cache : IntegratorCache, optional
+        CVODES integrators kept across runs; default: this run's own.
+    """
+    cache = IntegratorCache() if cache is None else cache
+    grid = output_grid(scenario)
+    x = np.array(problem.x0, float)
+    ts, xs, idx = [np.array([0.0])], [x[None, :]], [np.zeros(1, int)]
+    status, message = "ok", ""
+    for k, (seg, model) in enumerate(zip(problem.segments, problem.models, strict=True)):
+        if model.enter is not None:
+            x = model.enter(x)
+        for t0, t1 in _pieces(seg, problem.piece_s):
+            tout = segment_times(grid, t0, t1)
+            try:
+                xk = _solve(problem, model, x, t0, t1, tout, scenario, solver, cache)
+            except RuntimeError as exc:
+                status, message = "failed", f"{solver} failed in [{t0:g}, {t1:g}] s: {_reason(exc)}"
+                break
+            j = _first_bad_row(problem, xk, tout.size)
+            if j is not None:
+                ts.append(tout[:j])
+                xs.append(xk[:j])
+                idx.append(np.full(j, k))
+                status, message = (
+                    "diverged",
+                    (
+                        f"voltage left {DIVERGENCE_PU:g} pu or frequency left "
+                        f"{DIVERGENCE_FREQ_REL:g} × nominal at t = {tout[min(j, tout.size - 1)]:.4g} s"
+                    ),
+                )
+                break
+            ts.append(tout)
+            xs.append(xk)
+            idx.append(np.full(tout.size, k))
+            x = xk[-1]
+        if status != "ok":
+            break
+    t = np.concatenate(ts)
+    keep = np.isin(t, grid)  # drop the extra points that only landed on event times
+    return Trajectory(
+        t_s=t[keep],
+        states=np.concatenate(xs)[keep],
+        segment=np.concatenate(idx)[keep],
+        status=status,
+        message=message,
+    )
+
+
+def _pieces(seg: Segment, piece_s: float) -> list[tuple[float, float]]:
+    """`seg` cut into consecutive pieces of at most `piece_s` (s)."""
+    out = []
+    a = seg.t0
+    while a < seg.t1 - 1e-12:
+        t1 = seg.t1 if seg.t1 - a <= piece_s * (1 + 1e-9) else a + piece_s
+        out.append((a, t1))
+        a = t1
+    return out
+
+
+def _reason(exc: Exception) -> str:
+    """The last non-empty line of a solver's message (CVODES' own reason)."""
+    lines = [ln for ln in str(exc).strip().splitlines() if ln.strip()]
+    return lines[-1] if lines else repr(exc)
+
+
+def _magnitudes(problem: Problem, x: np.ndarray) -> np.ndarray:
+    """The inverter voltage magnitudes (V), shape (N, n), of the state rows `x` (N, m)."""
+    n = problem.n
+    if problem.polar:
+        return np.abs(x[:, 1 : 3 * n : 3])
+    return np.hypot(x[:, 1 : 3 * n : 3], x[:, 2 : 3 * n : 3])
+
+
+def _first_bad_row(problem: Problem, xk: np.ndarray, n_out: int) -> int | None:
+    """The first row of `xk` that is not finite, has an inverter voltage above `DIVERGENCE_PU`
+    × nominal or a frequency deviation above `DIVERGENCE_FREQ_REL` × nominal; the row count
+    of `xk` when it has fewer than the `n_out` requested (the scipy guard stopped it); None
+    when every row is fine."""
+    dw = xk[:, 0 : 3 * problem.n : 3]
+    bad = (
+        ~np.isfinite(xk).all(axis=1)
+        | ~(_magnitudes(problem, xk) <= DIVERGENCE_PU * problem.v_nom_v).all(axis=1)
+        | ~(np.abs(dw) <= DIVERGENCE_FREQ_REL * problem.omega_nom).all(axis=1)
+    )
+    if bad.any():
+        return int(np.argmax(bad))
+    return xk.shape[0] if xk.shape[0] < n_out else None
+
+
+def _solve(
+    problem: Problem,
+    model: SegmentModel,
+    x0: np.ndarray,
+    t0: float,
+    t1: float,
+    tout: np.ndarray,
+    scenario: SimulationSpec,
+    solver: str,
+    cache: IntegratorCache,
+) -> np.ndarray:
+    """The states at `tout` (rows) of one piece [t0, t1] (s) from `x0`.
+
+    Raises
+    ------
+    RuntimeError
+        When the solver fails.
+    """
+    if solver == "cvodes":
+        rel = np.round(tout - t0, 12)
+        f, timed = _cvodes(problem.name, model, rel, scenario, cache)
+        p = np.append(model.params, t0) if timed else model.params
+        return call_integrator(f, x0, p, rel.size)
+    v_guard = GUARD_FACTOR * DIVERGENCE_PU * problem.v_nom_v
+
+    def guard(_t: float, y: np.ndarray) -> float:
+        return v_guard - float(np.max(_magnitudes(problem, y[None, :])))
+
+    guard.terminal = True  # type: ignore[attr-defined]
+    sol = solve_ivp(
+        model.numpy,
+        (t0, max(t1, float(tout[-1]))),
+        x0,
+        method="Radau" if model.stiff else "DOP853",
+        t_eval=tout,
+        rtol=scenario.rtol,
+        atol=scenario.atol,
+        events=guard,
+    )
+    if sol.status == -1:
+        raise RuntimeError(sol.message)
+    return sol.y.T
+
+
+def _cvodes(
+    name: str,
+    model: SegmentModel,
+    rel: np.ndarray,
+    scenario: SimulationSpec,
+    cache: IntegratorCache,
+) -> tuple[ca.Function, bool]:
+    """The CVODES integrator of `model` with outputs at `rel` (s from the piece start), from
+    `cache` or built and kept there, and whether it takes the piece start as a last parameter.
+
+    Building one (the SX expression and CVODES' setup, milliseconds) can cost more than a
+    short run's integration.
+    """
+    opts = {**CVODES_OPTIONS, "abstol": float(scenario.atol), "reltol": float(scenario.rtol)}
+    opts["max_num_steps"] = int(MAX_STEPS * max(1.0, np.ceil(float(rel[-1]) / CHECK_S - 1e-9)))
+    key = (name, model.key, repr(sorted(opts.items())), rel.tobytes())
+    hit = cache.get(key)
+    if hit is not None:
+        return hit
+    rhs = model.casadi()
+    dae = {"x": rhs.x, "p": rhs.p, "ode": rhs.ode}
+    if rhs.t is not None:
+        start = ca.SX.sym("t_start")
+        ode = ca.substitute(rhs.ode, rhs.t, rhs.t + start)
+        dae = {"t": rhs.t, "x": rhs.x, "p": ca.vertcat(rhs.p, start), "ode": ode}
+    f = ca.integrator(name, "cvodes", dae, 0.0, rel.tolist(), opts)  # floats, not np.float64
+    entry = (f, rhs.t is not None)
+    cache.put(key, entry)
+    return entry

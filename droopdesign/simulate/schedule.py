@@ -1,0 +1,369 @@
+"""The run's schedule: segments between events, their output times, and the network switching.
+
+A scenario is cut at its event times into segments of constant set-points and network
+(`segments`); each is integrated on the output times `segment_times` of the scenario's grid
+(`output_grid`). The network events (load steps, line trips) change the network: the
+quasi-static network of a segment is `Segment.network`; the dynamic network, for the levels
+with network dynamics, is `segment_network`, and `event_jump` is the state's jump at the
+switching.
+
+Dynamic-network events
+----------------------
+Load steps (``load_scale``) and line trips change the network operator: the segment's network
+is the dynamic network of the config with the bus's load admittance scaled (R and L of its
+branch scaled by 1/s) and the line removed (`event_config`), written in the state layout of the
+initial network (`segment_network`): a branch that is gone (a tripped line, a load scaled to 0)
+keeps its current state, held at 0, so the state vector and its names are those of the whole
+run. Across an event the state is treated as the EMT backend (`droopdesign.simulate.emt`) treats
+its own:
+
+- continuous: the droop states [Δω, e_d, e_q], every closed R-L branch current (an inductor
+  current; a scaled load keeps its current and changes R, L), every node voltage (a capacitor
+  voltage; a tripped line's B/2 leaves its nodes);
+- an opened branch's current drops to 0;
+- at a bus that EMT treats as an algebraic node (no inverter, no line with shunt B) and that
+  is left with R-L branches only, the EMT backend restores Kirchhoff's current law by the
+  inductance-weighted least-squares correction of the branch currents (flux conservation
+  through the switching). The same correction is applied here, to the dynamic model's
+  version of the law: the branch currents leaving the bus sum to the current of its small
+  node capacitor just before the event (0 in the limit of no node capacitance, EMT's law),
+  and the node voltage is set to EMT's algebraic value (Σ di/dt = 0 over those branches), so
+  the fictitious node capacitance does not ring after the switching.
+
+Since the phasor ↔ abc map is real-linear and the same for the three phases, these jumps are
+exactly the EMT backend's jumps written for the phasors. Buses where EMT has a resistive
+branch keep their node voltage; the node capacitance relaxes in R·C (microseconds).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from droopdesign._arrays import frozen
+from droopdesign.config import Config, SimulationSpec
+from droopdesign.config.types import LoadSpec
+from droopdesign.errors import ConfigError
+from droopdesign.model import DroopSystem, OperatingPoint
+from droopdesign.model.dynamic import (
+    GROUND,
+    DynamicModel,
+    DynamicNetwork,
+    LinearNetwork,
+    dynamic_network,
+    linear_network,
+    network_phasors,
+)
+from droopdesign.network import Network, build_network
+
+
+@dataclass(frozen=True)
+class Segment:
+    """An interval with constant set-points and network.
+
+    `load_scale` (bus, factor) and `tripped` (line names) are the network events in force,
+    `network_event` the index in ``scenario.events`` of the last of them (−1: none).
+    """
+
+    t0: float
+    t1: float
+    p0_w: np.ndarray
+    q0_var: np.ndarray
+    network: Network
+    load_scale: tuple[tuple[str, float], ...] = ()
+    tripped: tuple[str, ...] = ()
+    network_event: int = -1
+
+
+def segments(
+    config: Config, system: DroopSystem, op: OperatingPoint, scenario: SimulationSpec
+) -> list[Segment]:
+    """Split the run at the event times; each segment carries its set-points and network."""
+    p0, q0 = np.array(op.p0_w), np.array(op.q0_var)
+    names = system.network.inverter_names
+    scale: dict[str, float] = {}
+    tripped: list[str] = []
+    net_event = -1
+    out = []
+    t = 0.0
+    net = system.network
+    times = sorted({ev.t_s for ev in scenario.events if ev.t_s > 0.0})
+    pending = list(scenario.events)
+    for t_next in [*times, scenario.t_end_s]:
+        changed = False
+        last = None
+        for ev in [e for e in pending if e.t_s <= t]:
+            last = scenario.events.index(ev)
+            pending.remove(ev)
+            if ev.kind in ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var"):
+                i = names.index(ev.target)
+                arr = p0 if ev.kind.startswith("p_") else q0
+                base = (op.p0_w if ev.kind.startswith("p_") else op.q0_var)[i]
+                arr[i] += ev.value * abs(base) if ev.kind.endswith("_rel") else ev.value
+            elif ev.kind == "load_scale":
+                scale[ev.target] = ev.value
+                changed, net_event = True, last
+            else:
+                if ev.target not in tripped:
+                    tripped.append(ev.target)
+                changed, net_event = True, last
+        if changed:
+            try:
+                net = build_network(config, load_scale=scale, tripped=tripped)
+            except ConfigError as exc:
+                raise ConfigError(
+                    f"simulation.events[{last}]",
+                    f"after this event the network cannot be reduced: {exc.rule}",
+                ) from None
+        out.append(
+            Segment(
+                t,
+                t_next,
+                p0.copy(),
+                q0.copy(),
+                net,
+                tuple(scale.items()),
+                tuple(tripped),
+                net_event,
+            )
+        )
+        t = t_next
+    return out
+
+
+def segment_times(grid: np.ndarray, t0: float, t1: float) -> np.ndarray:
+    """The output times in (t0, t1], ending exactly on t1 (an event time need not be on the grid)."""
+    tout = grid[(grid > t0 + 1e-12) & (grid <= t1 + 1e-12)]
+    if tout.size == 0 or tout[-1] < t1 - 1e-12:
+        tout = np.append(tout, t1)
+    return tout
+
+
+def output_grid(scenario: SimulationSpec) -> np.ndarray:
+    """The scenario's output times (s): 0, dt, 2·dt, … up to t_end."""
+    return np.arange(0.0, scenario.t_end_s + 0.5 * scenario.dt_s, scenario.dt_s)
+
+
+def event_config(
+    config: Config, load_scale: Mapping[str, float] | None = None, tripped: Sequence[str] = ()
+) -> Config:
+    """`config` after network events: the loads of the buses in `load_scale` scaled (bus name
+    → factor, P and Q alike, i.e. the constant admittance y scaled), the lines named in
+    `tripped` removed."""
+    scale = dict(load_scale or {})
+    buses = tuple(
+        replace(b, load=LoadSpec(scale[b.name] * b.load.p_w, scale[b.name] * b.load.q_var))
+        if b.name in scale and b.load is not None
+        else b
+        for b in config.buses
+    )
+    gone = set(tripped)
+    return replace(
+        config, buses=buses, lines=tuple(ln for ln in config.lines if ln.name not in gone)
+    )
+
+
+@dataclass(frozen=True)
+class SegmentNetwork:
+    """The dynamic network of one segment, written in the state layout of the run's model.
+
+    Attributes
+    ----------
+    network : DynamicNetwork
+        The segment's branches and node capacitances (`event_config` of its events).
+    linear : LinearNetwork
+        Its operator on z = (e, i_RL, v_node) of the *initial* network, in the frame ω*
+        (the rows and columns of branches that are gone are zero).
+    closed : ndarray of bool, shape (n_rl,)
+        Which R-L branches of the initial network are present.
+    inductance : ndarray, shape (n_rl,)
+        Their inductance (H) in this segment (0 where open).
+    leaving : ndarray of complex, shape (n_bus, n_z)
+        Net branch current leaving every bus (A) as a linear map of z.
+    kcl_bus : ndarray of int
+        Buses whose branch currents and node voltage are re-initialized at a switching into
+        this segment: EMT's algebraic nodes (no inverter, no line with shunt B) with R-L
+        branches only (module docstring).
+    """
+
+    network: DynamicNetwork
+    linear: LinearNetwork
+    closed: np.ndarray
+    inductance: np.ndarray
+    leaving: np.ndarray
+    kcl_bus: np.ndarray
+
+
+def segment_network(
+    config: Config,
+    dm: DynamicModel,
+    load_scale: Mapping[str, float] | None = None,
+    tripped: Sequence[str] = (),
+    node_capacitance_f: float | None = None,
+    event_key: str = "simulation.events",
+) -> SegmentNetwork:
+    """The network after the events (`event_config`) in the state layout of `dm`.
+
+    Parameters
+    ----------
+    config : Config
+        The config `dm` was built from.
+    dm : DynamicModel
+        The run's initial model (its network fixes the state layout; its ω* the frame).
+    load_scale, tripped
+        As `event_config`.
+    node_capacitance_f : float, optional
+        The fictitious node capacitance (F) of `dm` (default ``config.model.node_capacitance_f``).
+    event_key : str
+        Config key named by an error.
+
+    Raises
+    ------
+    ConfigError
+        Naming `event_key`, for a post-event network the dynamic level cannot model.
+    """
+    base = dm.network
+    n = dm.system.n
+    c_node = config.model.node_capacitance_f if node_capacitance_f is None else node_capacitance_f
+    try:
+        net = dynamic_network(
+            event_config(config, load_scale, tripped), c_node, epsilon=base.epsilon
+        )
+    except ConfigError as exc:
+        raise ConfigError(event_key, f"after this event: {exc.rule}") from None
+    if tuple(net.bus_names) != tuple(base.bus_names) or not np.array_equal(
+        net.node_bus, base.node_bus
+    ):
+        raise ConfigError(event_key, "after this event the dynamic network has other buses")
+    lin = linear_network(net, dm.op.omega_rad_s)
+    rl0 = [b.name for b in base.rl]
+    rl1 = {b.name: j for j, b in enumerate(net.rl)}
+    if not set(rl1) <= set(rl0):
+        raise ConfigError(event_key, "after this event the dynamic network has a new branch")
+    k = base.node_bus.size
+    size0 = n + len(rl0) + k
+    # z1 = sel @ z0: the segment's own z from the initial layout's
+    sel = np.zeros((n + len(rl1) + k, size0))
+    sel[:n, :n] = np.eye(n)
+    for j0, name in enumerate(rl0):
+        if name in rl1:
+            sel[n + rl1[name], n + j0] = 1.0
+    sel[n + len(rl1) :, n + len(rl0) :] = np.eye(k)
+    f = np.zeros((len(rl0) + k, size0), complex)
+    inductance = np.zeros(len(rl0))
+    for j0, name in enumerate(rl0):
+        if name in rl1:
+            f[j0] = lin.f[rl1[name]] @ sel
+            inductance[j0] = net.rl[rl1[name]].l_h
+    f[len(rl0) :] = lin.f[len(rl1) :] @ sel
+    # net current leaving each bus, over z0
+    pos = {int(b): j for j, b in enumerate(base.inverter_bus)}
+    pos.update({int(b): n + len(rl0) + j for j, b in enumerate(base.node_bus)})
+    col = {name: n + j for j, name in enumerate(rl0)}
+    nb = len(base.bus_names)
+    leaving = np.zeros((nb, size0), complex)
+    resistive = np.zeros(nb, bool)
+    for br in net.branches:
+        row = np.zeros(size0, complex)
+        ends = [b for b in (br.a, br.b) if b != GROUND]
+        if br.l_h > 0:
+            row[col[br.name]] = 1.0
+        else:
+            for b, sign in zip((br.a, br.b), (1.0, -1.0), strict=True):
+                if b != GROUND:
+                    row[pos[b]] += sign / br.r_ohm
+            resistive[ends] = True
+        leaving[br.a] += row
+        if br.b != GROUND:
+            leaving[br.b] -= row
+    # EMT's algebraic nodes: no inverter and no line with shunt B (any line of the config)
+    index = {name: i for i, name in enumerate(base.bus_names)}
+    has_b = np.zeros(nb, bool)
+    for ln in config.lines:
+        if ln.b_siemens > 0:
+            has_b[[index[ln.from_bus], index[ln.to_bus]]] = True
+    kcl = [
+        int(b)
+        for b in base.node_bus
+        if not has_b[b] and not resistive[b] and np.any(leaving[b, n : n + len(rl0)] != 0)
+    ]
+    return SegmentNetwork(
+        network=net,
+        linear=replace(lin, f=f, h=lin.h @ sel, m=lin.m @ sel, n_rl=len(rl0), n_node=k),
+        closed=frozen(np.array([name in rl1 for name in rl0], bool)),
+        inductance=frozen(inductance),
+        leaving=frozen(leaving),
+        kcl_bus=frozen(np.array(kcl, dtype=int)),
+    )
+
+
+def event_jump(before: SegmentNetwork, after: SegmentNetwork, x: np.ndarray, n: int) -> np.ndarray:
+    """The state just after the switching from network `before` to `after` (module docstring).
+
+    Parameters
+    ----------
+    before, after : SegmentNetwork
+        The networks before and after the event (same layout).
+    x : ndarray, shape (m,)
+        The state just before: the dynamic-network block first; any further states (E-PLL)
+        are continuous and kept.
+    n : int
+        Number of inverters.
+
+    Returns
+    -------
+    ndarray, shape (m,)
+    """
+    x = np.array(x, float)
+    lin = after.linear
+    n_rl, k = lin.n_rl, lin.n_node
+    nb = 3 * n + 2 * (n_rl + k)
+    z = network_phasors(x, n, nb)
+    cur = slice(n, n + n_rl)
+    buses = after.kcl_bus
+    # the current of each re-initialized bus's node capacitor just before (kept continuous)
+    target = before.leaving[buses] @ z
+    z[cur] = np.where(after.closed, z[cur], 0.0)  # opened branches carry no current
+    if buses.size:
+        kcl = after.leaving[buses][:, cur].real  # ±1 over the closed R-L currents
+        w = np.divide(1.0, after.inductance, out=np.zeros(n_rl), where=after.closed)
+        kw = kcl * w[None, :]
+        # flux conservation: the inductance-weighted least-squares correction
+        z[cur] -= kw.T @ np.linalg.solve(kw @ kcl.T, kcl @ z[cur] - target)
+        # EMT's algebraic node voltage: Σ di/dt = 0 over the bus's branches
+        node = {int(b): n + n_rl + j for j, b in enumerate(after.network.node_bus)}
+        vpos = np.array([node[int(b)] for b in buses])
+        g = kcl @ lin.f[:n_rl]  # d(Σ leaving)/dt as a map of z
+        rest = np.ones(z.size, bool)
+        rest[vpos] = False
+        z[vpos] = np.linalg.solve(g[:, vpos], -(g[:, rest] @ z[rest]))
+    out = x.copy()
+    out[3 * n : nb : 2], out[3 * n + 1 : nb : 2] = z[n:].real, z[n:].imag
+    return out
+
+
+def network_schedule(
+    config: Config,
+    dm: DynamicModel,
+    segs: list[Segment],
+    node_capacitance_f: float | None = None,
+) -> tuple[SegmentNetwork, list[SegmentNetwork]]:
+    """The initial network and that of every segment (one object per distinct network), from
+    the network events each segment carries (`Segment.load_scale`, `Segment.tripped`)."""
+    initial = segment_network(config, dm, node_capacitance_f=node_capacitance_f)
+    out: list[SegmentNetwork] = []
+    for k, seg in enumerate(segs):
+        if k > 0 and seg.network is segs[k - 1].network:
+            out.append(out[-1])
+        elif seg.network_event < 0:
+            out.append(initial)
+        else:
+            key = f"simulation.events[{seg.network_event}]"
+            out.append(
+                segment_network(
+                    config, dm, dict(seg.load_scale), seg.tripped, node_capacitance_f, key
+                )
+            )
+    return initial, out
