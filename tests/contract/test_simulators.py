@@ -1,0 +1,130 @@
+"""Contract of every simulation backend, parametrized from the registry: for every backend,
+every level it is judged on and both solvers, a small set-point step on paper case I follows
+the linear response of that level's A (expm), as each level's own test checks from a perturbed
+initial state (tests/test_phasor_sim.py, test_phasor_dynamic.py, test_phasor_epll.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from droopdesign import names
+from droopdesign.config import EventSpec, SimulationSpec, load_config
+from droopdesign.model import equilibrium_state, operating_point, state_matrix, system_from_config
+from droopdesign.model.dynamic import build_dynamic_model
+from droopdesign.model.dynamic_epll import build_epll_model
+from droopdesign.simulate import REGISTRY, get_simulator
+
+ROOT = Path(__file__).resolve().parents[2]
+INVERTER = 1  # DG2 takes the step
+#: The step of DG2's P0, relative to |P0|: small enough that the run is linear to well below
+#: the tolerance. The phasor states e_d, e_q rotate with the angle the frequency step builds
+#: up, quadratically in the step (measured on case I at 1e-4: 2.7e-2 of e_d's linear motion,
+#: at 1e-5: 2.7e-3); EMT is compared on Δω and |E|, which do not rotate.
+STEP_REL = {names.PHASOR: 1e-6, names.EMT: 1e-4}
+#: Largest |run − linear response| over the largest |linear response| of each state: the
+#: levels' own expm tests' 1e-3 for the phasor models; EMT is a different model of the same
+#: level (no node capacitance, abc circuit), compared on its droop states Δω and |E|.
+TOL = {names.PHASOR: 1e-3, names.EMT: 1e-3}
+#: EMT measuring with its E-PLLs against the E-PLL level: their dominant modes differ by
+#: |Δλ| = 1.63 1/s (+8.15 + 151.48j against +9.27 + 150.30j, docs/epll_model.md: the ripple
+#: the level does not model), so within a window T they agree to |Δλ|·T; over T = 50 ms, 8 %
+#: (test_phasor_epll.py::test_follows_the_emt_epll_run_of_the_paper_step).
+EMT_EPLL_WINDOW_S = 0.05
+EMT_EPLL_TOL = abs((8.15 + 151.48j) - (9.27 + 150.30j)) * EMT_EPLL_WINDOW_S
+#: Solver tolerances: the levels' own expm tests'; EMT's, those of its agreement tests.
+SOLVER_TOL = {
+    names.PHASOR: {"rtol": 1e-11, "atol": 1e-11},
+    names.EMT: {"rtol": 1e-10, "atol": 1e-8},
+}
+
+
+def _cases():
+    for backend in REGISTRY:
+        for level in get_simulator(backend, names.CVODES).levels:
+            for solver in names.SIMULATION_SOLVERS:
+                if backend == names.EMT and solver == names.SCIPY:
+                    continue  # the scipy EMT run takes seconds; cvodes ↔ scipy: test_emt.py
+                yield pytest.param(backend, level, solver, id=f"{backend}-{level}-{solver}")
+
+
+@pytest.fixture(scope="module")
+def paper():
+    cfg = load_config(ROOT / "configs" / "paper_case1.toml")
+    system = system_from_config(cfg)
+    return cfg, system, operating_point(system)
+
+
+def _level_model(level, cfg, system, op):
+    """(A, equilibrium state) of `level`'s model, in the phasor backend's state layout."""
+    if not names.level_info(level).network_dynamics:
+        g = system.gains
+        a = state_matrix(op.e, system.network.y_reduced, g.kp, g.kv / system.basis_scale, g.wf)
+        return a, equilibrium_state(op)
+    if names.level_info(level).measurement == names.EPLL:
+        em = build_epll_model(
+            cfg, system, epll=cfg.simulation.epll, harmonics=cfg.model.epll_harmonics
+        )
+        return em.state_matrix(), np.asarray(em.x0)
+    dm = build_dynamic_model(cfg, system)
+    return dm.state_matrix(), np.asarray(dm.x0)
+
+
+def _step_response(a: np.ndarray, b: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """∫₀ᵗ expm(A·s)·b ds at every t (rows): the linear response to a unit input step."""
+    m = a.shape[0]
+    aug = np.zeros((m + 1, m + 1))
+    aug[:m, :m], aug[:m, m] = a, b
+    return np.stack([expm(aug * t)[:m, m] for t in t_s])
+
+
+@pytest.mark.parametrize(("backend", "level", "solver"), list(_cases()))
+def test_a_small_setpoint_step_follows_the_levels_linear_response(paper, backend, level, solver):
+    cfg, system, op = paper
+    a, x_eq = _level_model(level, cfg, system, op)
+    base_p0 = abs(op.p0_w[INVERTER]) if level == names.QUASI_STATIC else None
+    if base_p0 is None:  # a dynamic level's own equilibrium set-points are the steps' base
+        base_p0 = abs(build_dynamic_model(cfg, system).op.p0_w[INVERTER])
+    dp = STEP_REL[backend] * base_p0
+    sc = SimulationSpec(
+        backend=backend,
+        solver=solver,
+        fidelity=level,
+        measurement=names.level_info(level).measurement,
+        epll=cfg.simulation.epll,
+        t_end_s=0.3,
+        dt_s=1e-3,
+        events=(EventSpec(0.0, "p_step_w", system.network.inverter_names[INVERTER], dp),),
+        **SOLVER_TOL[backend],
+    )
+    res = get_simulator(backend, solver).run(cfg, system, op, sc)
+    assert res.status == "ok", res.message
+    assert res.level == level
+    # the droop law's input: dΔω_i/dt = … + kp_i·wf_i·P0_i
+    g, n = system.gains, system.n
+    b = np.zeros(a.shape[0])
+    b[3 * INVERTER] = np.broadcast_to(g.kp, (n,))[INVERTER] * np.broadcast_to(g.wf, (n,))[INVERTER]
+    rows, tol = slice(None, None, 10), TOL[backend]
+    if backend == names.EMT and names.level_info(level).measurement == names.EPLL:
+        rows, tol = slice(0, int(round(EMT_EPLL_WINDOW_S / sc.dt_s)) + 1), EMT_EPLL_TOL
+    lin = _step_response(a, b * dp, res.t_s[rows])
+    if backend == names.EMT:
+        # EMT's droop states [Δω, |E|, δ]: compare Δω and |E| (|e| linearized at x_eq)
+        ed, eq = x_eq[1 : 3 * n : 3], x_eq[2 : 3 * n : 3]
+        mag = np.hypot(ed, eq)
+        lin = np.hstack(
+            [lin[:, 0 : 3 * n : 3], (ed * lin[:, 1 : 3 * n : 3] + eq * lin[:, 2 : 3 * n : 3]) / mag]
+        )
+        x = res.states[rows]
+        dev = np.hstack([x[:, 0 : 3 * n : 3], x[:, 1 : 3 * n : 3]]) - np.hstack(
+            [res.states[0, 0 : 3 * n : 3], res.states[0, 1 : 3 * n : 3]]
+        )
+    else:
+        dev = res.states[rows] - x_eq
+    scale = np.max(np.abs(lin), axis=0)
+    moving = scale > 1e-6 * np.max(scale)
+    worst = np.max(np.abs(dev - lin)[:, moving] / scale[moving])
+    assert worst < tol, worst
