@@ -33,9 +33,11 @@ import casadi
 import numpy as np
 import scipy
 
+import droopdesign.simulate.integrate as integrate_mod
 import droopdesign.simulate.phasor as phasor_mod
+import droopdesign.simulate.phasor_quasi_static as qs_mod
 from droopdesign.config import load_config
-from droopdesign.model import equilibrium_state, operating_point, system_from_config
+from droopdesign.model import operating_point, system_from_config
 from droopdesign.simulate import get_simulator
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -78,18 +80,18 @@ def rel_error(res, ref) -> float:
 
 @contextmanager
 def phasor_probe(cvodes_stats: bool = False):
-    """Time `PhasorSimulator._integrate` and count the scipy RHS calls; with `cvodes_stats`, also
-    count the CVODES steps (by a second, plain evaluation of every integrator call, which then
-    also lands in the integration time)."""
+    """Time the integration loop's solver calls (`integrate._solve`) and count the scipy RHS
+    calls of the quasi-static model; with `cvodes_stats`, also count the CVODES steps (by a
+    second, plain evaluation of every integrator call, which then also lands in the
+    integration time)."""
     stats = {"t_integrate": 0.0, "rhs_calls": 0, "cv_steps": 0, "cv_rhs": 0, "cv_lsetups": 0}
-    sim_cls = phasor_mod.PhasorSimulator
-    orig_integrate, orig_rhs = sim_cls._integrate, phasor_mod.phasor_rhs
-    orig_call = phasor_mod.call_integrator
+    orig_solve, orig_rhs = integrate_mod._solve, qs_mod._numpy_rhs
+    orig_call = integrate_mod.call_integrator
 
-    def integrate(self, *args, **kwargs):
+    def solve(*args, **kwargs):
         t0 = time.perf_counter()
         try:
-            return orig_integrate(self, *args, **kwargs)
+            return orig_solve(*args, **kwargs)
         finally:
             stats["t_integrate"] += time.perf_counter() - t0
 
@@ -108,38 +110,36 @@ def phasor_probe(cvodes_stats: bool = False):
         stats["cv_lsetups"] += st["nlinsetups"]
         return out
 
-    sim_cls._integrate, phasor_mod.phasor_rhs, phasor_mod.call_integrator = integrate, rhs, call
+    integrate_mod._solve, qs_mod._numpy_rhs, integrate_mod.call_integrator = solve, rhs, call
     try:
         yield stats
     finally:
-        sim_cls._integrate = orig_integrate
-        phasor_mod.phasor_rhs, phasor_mod.call_integrator = orig_rhs, orig_call
+        integrate_mod._solve, qs_mod._numpy_rhs = orig_solve, orig_rhs
+        integrate_mod.call_integrator = orig_call
 
 
 def cvodes_output_cost(system, op, cfg, sc) -> float:
-    """Seconds CVODES spends on the output grid: the cached integrators of the run on their
-    grid minus the same integration with only the segment's end point as output."""
-    grid = np.arange(0.0, sc.t_end_s + 0.5 * sc.dt_s, sc.dt_s)
-    total, x = 0.0, None
-    for seg in phasor_mod.segments(cfg, system, op, sc):
-        tout = phasor_mod.segment_times(grid, seg.t0, seg.t1)
-        rel = np.round(tout - seg.t0, 12)
-        digest = phasor_mod._network_digest(seg.network)
-        par = phasor_mod._rhs_params(system, op, seg)
-        x = equilibrium_state(op) if x is None else x
-        cost = []
-        for r in (rel, rel[-1:]):
-            f = phasor_mod._cvodes_integrator(
-                system, op, seg.network, digest, r, sc.rtol, sc.atol, phasor_mod.IntegratorCache()
-            )
-            best = np.inf
-            for _ in range(7):
-                t0 = time.perf_counter()
-                xs = phasor_mod.call_integrator(f, x, par, r.size)
-                best = min(best, time.perf_counter() - t0)
-            cost.append(best)
-        total += cost[0] - cost[1]
-        x = xs[-1]
+    """Seconds CVODES spends on the output grid: the integrators of the run's pieces on their
+    grid minus the same integration with only the piece's end point as output."""
+    grid = integrate_mod.output_grid(sc)
+    problem = qs_mod.quasi_static_problem(cfg, system, op, sc)
+    total, x = 0.0, np.asarray(problem.x0)
+    for seg, model in zip(problem.segments, problem.models, strict=True):
+        for t0, t1 in integrate_mod._pieces(seg, problem.piece_s):
+            rel = np.round(integrate_mod.segment_times(grid, t0, t1) - t0, 12)
+            cost = []
+            for r in (rel, rel[-1:]):
+                f, _ = integrate_mod._cvodes(
+                    problem.name, model, r, sc, integrate_mod.IntegratorCache()
+                )
+                best = np.inf
+                for _ in range(7):
+                    t_start = time.perf_counter()
+                    xs = integrate_mod.call_integrator(f, x, model.params, r.size)
+                    best = min(best, time.perf_counter() - t_start)
+                cost.append(best)
+            total += cost[0] - cost[1]
+            x = xs[-1]
     return total
 
 
@@ -165,7 +165,7 @@ def main() -> None:
             atol=atol,
         )
 
-    kept = phasor_mod.IntegratorCache()  # the "cached" runs' integrators, across runs
+    kept = integrate_mod.IntegratorCache()  # the "cached" runs' integrators, across runs
 
     def run(backend, solver, meas, fid, rtol, atol, cache=None):
         if cache is not None:

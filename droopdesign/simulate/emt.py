@@ -676,7 +676,7 @@ class EmtSimulator:
         for j, k in enumerate(topo.cap_bus):
             z[topo.n_ind + j] = f"v[{config.buses[int(k)].name}]"
         names += [f"{ph}.{s}" for ph in "abc" for s in z]
-        if measurement == "epll":
+        if measurement == names.EPLL:
             names += [
                 f"{inv}.epll_{s}"
                 for inv in system.network.inverter_names
@@ -747,7 +747,7 @@ def emt_problem(
     model_key = content_digest(mdl)
     models = [_segment_model(mdl, net, seg, model_key) for seg, net in zip(segs, nets, strict=True)]
     return Problem(
-        name="emt",
+        name=names.EMT,
         segments=segs,
         models=models,
         x0=x,
@@ -808,7 +808,7 @@ def _model(
         n=system.n,
         n_z=topo.n_z,
         coupled=not np.array_equal(topo.meas_bus, topo.src_bus),
-        epll=scenario.measurement == "epll",
+        epll=scenario.measurement == names.EPLL,
         omega_star=float(op.omega_rad_s),
         omega0=np.asarray(op.omega0, float),
         e0=np.asarray(op.e0_ll_v, float),

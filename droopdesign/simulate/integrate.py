@@ -17,8 +17,9 @@ switching into the segment), plus the initial state and the outputs of a traject
   expression and relative grid; integrators are kept in the `IntegratorCache` handed in (an
   object owned by the caller, never module state), keyed by the content of everything they
   are built from, so a cache changes the cost of a run, never its result;
-- ``scipy``: `scipy.integrate.solve_ivp`, DOP853, or Radau for a segment its backend marks
-  stiff, with a terminal guard far beyond the divergence band;
+- ``scipy``: DOP853, or Radau for a segment its backend marks stiff, stepped through the
+  pieces of a segment without a restart (`solve_ivp`'s stepping and dense output: the pieces
+  change nothing but where the check runs), with a guard far beyond the divergence band;
 - the trajectory (t, states, segment of every row) on the scenario's output grid (the extra
   points that only land on event times dropped), with its status and message.
 """
@@ -30,11 +31,13 @@ import threading
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields, is_dataclass
+from functools import partial
 
 import casadi as ca
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy.integrate import DOP853, Radau
 
+from droopdesign import names
 from droopdesign.config import SimulationSpec
 from droopdesign.simulate.schedule import Segment, output_grid, segment_times
 
@@ -281,32 +284,13 @@ def integrate(
     for k, (seg, model) in enumerate(zip(problem.segments, problem.models, strict=True)):
         if model.enter is not None:
             x = model.enter(x)
-        for t0, t1 in _pieces(seg, problem.piece_s):
-            tout = segment_times(grid, t0, t1)
-            try:
-                xk = _solve(problem, model, x, t0, t1, tout, scenario, solver, cache)
-            except RuntimeError as exc:
-                status, message = "failed", f"{solver} failed in [{t0:g}, {t1:g}] s: {_reason(exc)}"
-                break
-            j = _first_bad_row(problem, xk, tout.size)
-            if j is not None:
-                ts.append(tout[:j])
-                xs.append(xk[:j])
-                idx.append(np.full(j, k))
-                status, message = (
-                    "diverged",
-                    (
-                        f"voltage left {DIVERGENCE_PU:g} pu or frequency left "
-                        f"{DIVERGENCE_FREQ_REL:g} × nominal at t = {tout[min(j, tout.size - 1)]:.4g} s"
-                    ),
-                )
-                break
-            ts.append(tout)
-            xs.append(xk)
-            idx.append(np.full(tout.size, k))
-            x = xk[-1]
+        t_k, x_k, status, message = _segment(problem, model, seg, x, grid, scenario, solver, cache)
+        ts.append(t_k)
+        xs.append(x_k)
+        idx.append(np.full(t_k.size, k))
         if status != "ok":
             break
+        x = x_k[-1] if t_k.size else x
     t = np.concatenate(ts)
     keep = np.isin(t, grid)  # drop the extra points that only landed on event times
     return Trajectory(
@@ -316,6 +300,45 @@ def integrate(
         status=status,
         message=message,
     )
+
+
+def _segment(
+    problem: Problem,
+    model: SegmentModel,
+    seg: Segment,
+    x: np.ndarray,
+    grid: np.ndarray,
+    scenario: SimulationSpec,
+    solver: str,
+    cache: IntegratorCache,
+) -> tuple[np.ndarray, np.ndarray, str, str]:
+    """One segment from `x`, piece by piece: (times, states, status, message)."""
+    if solver == names.CVODES:
+        step = partial(_cvodes_piece, problem.name, model, scenario, cache)
+    else:
+        t_bound = max(seg.t1, float(segment_times(grid, seg.t0, seg.t1)[-1]))
+        step = _ScipySegment(problem, model, x, seg.t0, t_bound, scenario).advance
+    ts, xs = [np.empty(0)], [np.empty((0, x.size))]
+    for t0, t1 in _pieces(seg, problem.piece_s):
+        tout = segment_times(grid, t0, t1)
+        try:
+            xk = step(x, t0, tout)
+        except RuntimeError as exc:
+            reason = f"{solver} failed in [{t0:g}, {t1:g}] s: {_reason(exc)}"
+            return np.concatenate(ts), np.concatenate(xs), "failed", reason
+        j = _first_bad_row(problem, xk, tout.size)
+        if j is not None:
+            ts.append(tout[:j])
+            xs.append(xk[:j])
+            reason = (
+                f"voltage left {DIVERGENCE_PU:g} pu or frequency left "
+                f"{DIVERGENCE_FREQ_REL:g} × nominal at t = {tout[min(j, tout.size - 1)]:.4g} s"
+            )
+            return np.concatenate(ts), np.concatenate(xs), "diverged", reason
+        ts.append(tout)
+        xs.append(xk)
+        x = xk[-1]
+    return np.concatenate(ts), np.concatenate(xs), "ok", ""
 
 
 def _pieces(seg: Segment, piece_s: float) -> list[tuple[float, float]]:
@@ -359,48 +382,76 @@ def _first_bad_row(problem: Problem, xk: np.ndarray, n_out: int) -> int | None:
     return xk.shape[0] if xk.shape[0] < n_out else None
 
 
-def _solve(
-    problem: Problem,
+def _cvodes_piece(
+    name: str,
     model: SegmentModel,
+    scenario: SimulationSpec,
+    cache: IntegratorCache,
     x0: np.ndarray,
     t0: float,
-    t1: float,
     tout: np.ndarray,
-    scenario: SimulationSpec,
-    solver: str,
-    cache: IntegratorCache,
 ) -> np.ndarray:
-    """The states at `tout` (rows) of one piece [t0, t1] (s) from `x0`.
+    """The states at `tout` (rows) of one piece from `x0` at `t0` (s), by CVODES.
 
     Raises
     ------
     RuntimeError
-        When the solver fails.
+        When CVODES fails.
     """
-    if solver == "cvodes":
-        rel = np.round(tout - t0, 12)
-        f, timed = _cvodes(problem.name, model, rel, scenario, cache)
-        p = np.append(model.params, t0) if timed else model.params
-        return call_integrator(f, x0, p, rel.size)
-    v_guard = GUARD_FACTOR * DIVERGENCE_PU * problem.v_nom_v
+    rel = np.round(tout - t0, 12)
+    f, timed = _cvodes(name, model, rel, scenario, cache)
+    p = np.append(model.params, t0) if timed else model.params
+    return call_integrator(f, x0, p, rel.size)
 
-    def guard(_t: float, y: np.ndarray) -> float:
-        return v_guard - float(np.max(_magnitudes(problem, y[None, :])))
 
-    guard.terminal = True  # type: ignore[attr-defined]
-    sol = solve_ivp(
-        model.numpy,
-        (t0, max(t1, float(tout[-1]))),
-        x0,
-        method="Radau" if model.stiff else "DOP853",
-        t_eval=tout,
-        rtol=scenario.rtol,
-        atol=scenario.atol,
-        events=guard,
-    )
-    if sol.status == -1:
-        raise RuntimeError(sol.message)
-    return sol.y.T
+class _ScipySegment:
+    """One segment's scipy solver (DOP853, or Radau when stiff), advanced piece by piece
+    without a restart: `solve_ivp`'s stepping and dense output, so the pieces of a segment
+    give `solve_ivp`'s result over the whole segment. A step whose inverter voltage exceeds
+    `GUARD_FACTOR` × the divergence band ends the segment (its rows stop short)."""
+
+    def __init__(
+        self,
+        problem: Problem,
+        model: SegmentModel,
+        x0: np.ndarray,
+        t0: float,
+        t_bound: float,
+        scenario: SimulationSpec,
+    ) -> None:
+        method = Radau if model.stiff else DOP853
+        self._solver = method(
+            model.numpy, t0, np.array(x0, float), t_bound, rtol=scenario.rtol, atol=scenario.atol
+        )
+        self._dense: Callable | None = None
+        self._problem = problem
+        self._v_guard = GUARD_FACTOR * DIVERGENCE_PU * problem.v_nom_v
+        self._stopped = False
+
+    def advance(self, _x0: np.ndarray, _t0: float, tout: np.ndarray) -> np.ndarray:
+        """The states at `tout` (rows; the piece's output times, after the previous piece's).
+
+        Raises
+        ------
+        RuntimeError
+            When the solver fails.
+        """
+        s, rows, i = self._solver, [np.empty((0, self._solver.n))], 0
+        while i < tout.size:
+            if self._dense is not None:
+                j = int(np.searchsorted(tout, s.t, side="right"))
+                if j > i:
+                    rows.append(self._dense(tout[i:j]).T)
+                    i = j
+                    continue
+            if self._stopped or s.status != "running":
+                break
+            message = s.step()
+            if s.status == "failed":
+                raise RuntimeError(message)
+            self._dense = s.dense_output()
+            self._stopped = bool(np.max(_magnitudes(self._problem, s.y[None, :])) > self._v_guard)
+        return np.concatenate(rows)
 
 
 def _cvodes(

@@ -113,6 +113,29 @@ def level_problem(
     x0 = np.asarray(model.x0 if initial_state is None else initial_state, float)
     if x0.shape != model.x0.shape:
         raise ValueError(f"initial_state must have shape {model.x0.shape}, got {x0.shape}")
+    return Problem(
+        name=name,
+        segments=segs,
+        models=_segment_models(model, segs, initial, nets, casadi_rhs, name),
+        x0=x0,
+        n=system.n,
+        polar=False,
+        v_nom_v=system.network.voltage_v,
+        omega_nom=config.system.omega_rad_s,
+        outputs=partial(outputs, model, nets),
+    )
+
+
+def _segment_models(
+    model: Any,
+    segs: list[Segment],
+    initial: SegmentNetwork,
+    nets: list[SegmentNetwork],
+    casadi_rhs: Callable[[Any], tuple[ca.SX, ca.SX, ca.SX]],
+    name: str,
+) -> list[SegmentModel]:
+    """`model` on every segment's network with its set-points; a switching of the network
+    into a segment is `event_jump`."""
     # an explicit method for non-stiff networks; load-only buses with small node capacitance
     # make the network stiff (fast node-branch modes), for which scipy gets Radau
     stiff = _spectral_radius(model, nets) >= STIFF_RAD_S
@@ -127,22 +150,12 @@ def level_problem(
                 casadi=partial(_as_casadi_rhs, casadi_rhs, seg_model),
                 numpy=partial(_numpy_rhs, seg_model),
                 params=np.concatenate([seg.p0_w, seg.q0_var]),
-                enter=None if net is prev else partial(event_jump, prev, net, n=system.n),
+                enter=None if net is prev else partial(event_jump, prev, net, n=model.system.n),
                 stiff=stiff,
             )
         )
         prev = net
-    return Problem(
-        name=name,
-        segments=segs,
-        models=models,
-        x0=x0,
-        n=system.n,
-        polar=False,
-        v_nom_v=system.network.voltage_v,
-        omega_nom=config.system.omega_rad_s,
-        outputs=partial(outputs, model, nets),
-    )
+    return models
 
 
 def _as_casadi_rhs(casadi_rhs: Callable[[Any], tuple], model: Any) -> CasadiRhs:

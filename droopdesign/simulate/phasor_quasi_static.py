@@ -18,6 +18,7 @@ from functools import partial
 import casadi as ca
 import numpy as np
 
+from droopdesign import names
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.model import DroopSystem, OperatingPoint, equilibrium_state, injections, phasor_rhs
 from droopdesign.network import Network
@@ -44,7 +45,7 @@ def quasi_static_problem(
     models = []
     for seg in segs:
         if id(seg.network) not in digests:
-            digests[id(seg.network)] = content_digest("quasi_static", system.n, seg.network)
+            digests[id(seg.network)] = content_digest(names.QUASI_STATIC, system.n, seg.network)
         models.append(
             SegmentModel(
                 key=digests[id(seg.network)],
@@ -59,7 +60,7 @@ def quasi_static_problem(
         )
     x0 = equilibrium_state(op) if initial_state is None else np.asarray(initial_state, float)
     return Problem(
-        name="phasor",
+        name=names.PHASOR,
         segments=segs,
         models=models,
         x0=x0,

@@ -35,9 +35,11 @@ TOL = {names.PHASOR: 1e-3, names.EMT: 1e-3}
 #: (test_phasor_epll.py::test_follows_the_emt_epll_run_of_the_paper_step).
 EMT_EPLL_WINDOW_S = 0.05
 EMT_EPLL_TOL = abs((8.15 + 151.48j) - (9.27 + 150.30j)) * EMT_EPLL_WINDOW_S
-#: Solver tolerances: the levels' own expm tests'; EMT's, those of its agreement tests.
+#: Solver tolerances: the phasor runs' atol below the levels' own expm tests' 1e-11, as the
+#: E-PLL level's ripple states move by only ~1e-7 for this step (measured worst 2.7e-4 of
+#: 1e-3, the linearization's own error); EMT's, those of its agreement tests.
 SOLVER_TOL = {
-    names.PHASOR: {"rtol": 1e-11, "atol": 1e-11},
+    names.PHASOR: {"rtol": 1e-11, "atol": 1e-13},
     names.EMT: {"rtol": 1e-10, "atol": 1e-8},
 }
 
