@@ -80,20 +80,24 @@ def rel_error(res, ref) -> float:
 
 @contextmanager
 def phasor_probe(cvodes_stats: bool = False):
-    """Time the integration loop's solver calls (`integrate._solve`) and count the scipy RHS
+    """Time the integration loop's solver calls (CVODES pieces, scipy segment steppers) and
+    count the scipy RHS
     calls of the quasi-static model; with `cvodes_stats`, also count the CVODES steps (by a
     second, plain evaluation of every integrator call, which then also lands in the
     integration time)."""
     stats = {"t_integrate": 0.0, "rhs_calls": 0, "cv_steps": 0, "cv_rhs": 0, "cv_lsetups": 0}
-    orig_solve, orig_rhs = integrate_mod._solve, qs_mod._numpy_rhs
-    orig_call = integrate_mod.call_integrator
+    orig_piece, orig_advance = integrate_mod._cvodes_piece, integrate_mod._ScipySegment.advance
+    orig_rhs, orig_call = qs_mod._numpy_rhs, integrate_mod.call_integrator
 
-    def solve(*args, **kwargs):
-        t0 = time.perf_counter()
-        try:
-            return orig_solve(*args, **kwargs)
-        finally:
-            stats["t_integrate"] += time.perf_counter() - t0
+    def timing(fn):
+        def wrapped(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                stats["t_integrate"] += time.perf_counter() - t0
+
+        return wrapped
 
     def rhs(*args, **kwargs):
         stats["rhs_calls"] += 1
@@ -110,12 +114,14 @@ def phasor_probe(cvodes_stats: bool = False):
         stats["cv_lsetups"] += st["nlinsetups"]
         return out
 
-    integrate_mod._solve, qs_mod._numpy_rhs, integrate_mod.call_integrator = solve, rhs, call
+    integrate_mod._cvodes_piece = timing(orig_piece)
+    integrate_mod._ScipySegment.advance = timing(orig_advance)
+    qs_mod._numpy_rhs, integrate_mod.call_integrator = rhs, call
     try:
         yield stats
     finally:
-        integrate_mod._solve, qs_mod._numpy_rhs = orig_solve, orig_rhs
-        integrate_mod.call_integrator = orig_call
+        integrate_mod._cvodes_piece, integrate_mod._ScipySegment.advance = orig_piece, orig_advance
+        qs_mod._numpy_rhs, integrate_mod.call_integrator = orig_rhs, orig_call
 
 
 def cvodes_output_cost(system, op, cfg, sc) -> float:
