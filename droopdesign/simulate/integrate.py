@@ -38,6 +38,7 @@ import numpy as np
 from scipy.integrate import DOP853, Radau
 
 from droopdesign import names
+from droopdesign._arrays import frozen
 from droopdesign.config import SimulationSpec
 from droopdesign.simulate.schedule import Segment, output_grid, segment_times
 
@@ -194,6 +195,9 @@ class SegmentModel:
     enter: Callable[[np.ndarray], np.ndarray] | None = None
     stiff: bool = False
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "params", frozen(self.params, float))
+
 
 @dataclass(frozen=True)
 class Trajectory:
@@ -215,6 +219,10 @@ class Trajectory:
     segment: np.ndarray
     status: str
     message: str
+
+    def __post_init__(self) -> None:
+        for name in ("t_s", "states", "segment"):
+            object.__setattr__(self, name, frozen(getattr(self, name)))
 
 
 @dataclass(frozen=True)
@@ -257,6 +265,11 @@ class Problem:
     omega_nom: float
     outputs: Callable[[Trajectory], dict[str, np.ndarray]]
     piece_s: float = CHECK_S
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "x0", frozen(self.x0, float))
+        object.__setattr__(self, "segments", tuple(self.segments))
+        object.__setattr__(self, "models", tuple(self.models))
 
 
 def integrate(

@@ -5,6 +5,7 @@ initial state (tests/test_phasor_sim.py, test_phasor_dynamic.py, test_phasor_epl
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -130,3 +131,36 @@ def test_a_small_setpoint_step_follows_the_levels_linear_response(paper, backend
     moving = scale > 1e-6 * np.max(scale)
     worst = np.max(np.abs(dev - lin)[:, moving] / scale[moving])
     assert worst < tol, worst
+
+
+@pytest.mark.parametrize(("backend", "level", "solver"), list(_cases()))
+def test_an_unstable_design_stops_as_diverged_where_the_band_is_left(paper, backend, level, solver):
+    """An unstable design and a set-point step: every backend, level and solver stops with
+    status ``diverged`` at the first output outside the divergence band (the one check of the
+    integration loop), its arrays ending there. The design: kp × 50 (test_emt.py's, unstable
+    with network dynamics), and for the quasi-static level, which that leaves stable,
+    kp × 1000, kv × 100 (+43 1/s)."""
+    from droopdesign.simulate.integrate import DIVERGENCE_PU
+
+    cfg, system, _ = paper
+    g = system.gains
+    kp, kv = (50, 1) if names.level_info(level).network_dynamics else (1000, 100)
+    unstable = system.with_gains(dataclasses.replace(g, kp=kp * g.kp, kv=kv * g.kv))
+    op = operating_point(unstable)
+    name = system.network.inverter_names[INVERTER]
+    sc = SimulationSpec(
+        backend=backend,
+        solver=solver,
+        fidelity=level,
+        measurement=names.level_info(level).measurement,
+        epll=cfg.simulation.epll,
+        t_end_s=1.0,
+        dt_s=1e-4,
+        events=(EventSpec(0.01, "p_step_rel", name, 0.1),),
+    )
+    res = get_simulator(backend, solver).run(cfg, unstable, op, sc)
+    assert res.status == "diverged", res.message
+    assert res.t_s[-1] < 0.1 and "at t = " in res.message
+    assert res.t_s.size == res.states.shape[0] == res.outputs[f"{name}.v_ll_v"].size
+    v_max = DIVERGENCE_PU * system.network.voltage_v
+    assert np.all(np.isfinite(res.states)) and np.max(res.outputs[f"{name}.v_ll_v"]) <= v_max
