@@ -131,7 +131,7 @@ def cvodes_output_cost(system, op, cfg, sc) -> float:
     problem = qs_mod.quasi_static_problem(cfg, system, op, sc)
     total, x = 0.0, np.asarray(problem.x0)
     for seg, model in zip(problem.segments, problem.models, strict=True):
-        for t0, t1 in integrate_mod._pieces(seg, problem.piece_s):
+        for t0, t1 in integrate_mod._pieces(seg, problem.cvodes_piece_s):
             rel = np.round(integrate_mod.segment_times(grid, t0, t1) - t0, 12)
             cost = []
             for r in (rel, rel[-1:]):

@@ -71,14 +71,14 @@ State vector (``SimulationResult.states``)
 see `EmtSimulator.state_names`.
 
 Solvers: ``cvodes`` (a casadi SX right-hand side integrated by SUNDIALS CVODES, BDF) and
-``scipy`` (an independent numpy right-hand side integrated by `scipy.integrate.solve_ivp`:
-DOP853, or Radau when the network is stiff, see `STIFF_RAD_S`), both on the one integration
-loop of every backend (`droopdesign.simulate.integrate`: 50 ms pieces, the divergence check
-between them, a run stopped and marked ``diverged`` when an inverter voltage leaves
-``DIVERGENCE_PU`` × nominal or its frequency deviation exceeds ``DIVERGENCE_FREQ_REL`` ×
-nominal; a solver failure is ``failed``, with the trajectory up to the failed piece). The run is
-judged on the level with network dynamics that models its measurement
-(``SimulationResult.level``).
+``scipy`` (an independent numpy right-hand side: DOP853, or Radau when the network is stiff,
+see `STIFF_RAD_S`), both on the one integration loop of every backend
+(`droopdesign.simulate.integrate`): scipy checks for divergence every 50 ms, CVODES at the end
+of each segment (`CVODES_PIECE_S`); a run is stopped and marked ``diverged`` when an inverter
+voltage leaves ``DIVERGENCE_PU`` × nominal or its frequency deviation exceeds
+``DIVERGENCE_FREQ_REL`` × nominal; a solver failure is ``failed``, with the trajectory up to
+the failed piece. The run is judged on the level with network dynamics that models its
+measurement (``SimulationResult.level``).
 """
 
 from __future__ import annotations
@@ -115,11 +115,12 @@ SQ3 = math.sqrt(3.0)
 SQ2 = math.sqrt(2.0)
 #: Phase shifts of phases a, b, c (rad).
 PHASE_SHIFT = np.array([0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0])
-#: EMT integrates a segment in one piece: an integrator restart within a segment leaves an
+#: CVODES integrates an EMT segment in one piece: a CVODES restart within a segment leaves an
 #: offset of the order of the tolerances in the settled signals (at rtol 1e-8, atol 1e-6 on
 #: the paper's case 1.5e-3 var of 5.5 kvar; tests/test_emt.py holds the run before a step
-#: to 2e-5 of the step, 5.2e-3 var), so a divergence is seen at the segment's end.
-PIECE_S = math.inf
+#: to 2e-5 of the step, 5.2e-3 var), so a CVODES divergence is seen at the segment's end
+#: (scipy checks every 50 ms: it does not restart).
+CVODES_PIECE_S = math.inf
 #: ``scipy`` solver: a network with an eigenvalue beyond this (rad/s; e.g. the L-C resonance of
 #: a pi section) is integrated with the implicit Radau method instead of DOP853.
 STIFF_RAD_S = 2e4
@@ -756,7 +757,7 @@ def emt_problem(
         v_nom_v=system.network.voltage_v,
         omega_nom=w_nom,
         outputs=partial(_trajectory_outputs, config, system, mdl, segs, nets, topo),
-        piece_s=PIECE_S,
+        cvodes_piece_s=CVODES_PIECE_S,
     )
 
 

@@ -9,9 +9,12 @@ switching into the segment), plus the initial state and the outputs of a traject
 - the segments in order, the switching map applied at each segment start;
 - each segment cut into pieces of at most `CHECK_S` (s), with one divergence check between
   pieces (`DIVERGENCE_PU`, `DIVERGENCE_FREQ_REL`): a diverging run stops early instead of
-  driving the integrator through an exponential blow-up to the segment's end;
+  driving the integrator through an exponential blow-up to the segment's end (a backend may
+  give CVODES longer pieces, `Problem.cvodes_piece_s`: a CVODES piece is a restart);
 - ``cvodes``: SUNDIALS CVODES (BDF, Newton; `CVODES_OPTIONS`, at most `MAX_STEPS` steps per
-  piece, so a piece needing more is a failed run, not a long wait) on the output times
+  `CHECK_S` of a piece, so a piece needing more is a failed run, not a long wait; each piece
+  a restart, which costs the quasi-static level about 2x its one-call-per-segment time on the
+  paper's scenario, benchmarks/bench_simulate.py) on the output times
   relative to the piece start (a non-autonomous right-hand side gets the piece start as an
   extra parameter), so one integrator serves every piece, segment and run with the same
   expression and relative grid; integrators are kept in the `IntegratorCache` handed in (an
@@ -250,9 +253,10 @@ class Problem:
         Nominal angular frequency (rad/s) of the frequency band.
     outputs : callable
         `Trajectory` → the named outputs (`SimulationResult.outputs`).
-    piece_s : float
-        Longest piece (s) integrated between two divergence checks (default `CHECK_S`; ``inf``:
-        a segment in one piece).
+    cvodes_piece_s : float
+        Longest CVODES piece (s): CVODES restarts at every piece start (default `CHECK_S`;
+        ``inf``: a segment in one piece, checked at its end). scipy, which steps through the
+        pieces without a restart, always checks every `CHECK_S`.
     """
 
     name: str
@@ -264,7 +268,7 @@ class Problem:
     v_nom_v: float
     omega_nom: float
     outputs: Callable[[Trajectory], dict[str, np.ndarray]]
-    piece_s: float = CHECK_S
+    cvodes_piece_s: float = CHECK_S
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "x0", frozen(self.x0, float))
@@ -332,7 +336,8 @@ def _segment(
         t_bound = max(seg.t1, float(segment_times(grid, seg.t0, seg.t1)[-1]))
         step = _ScipySegment(problem, model, x, seg.t0, t_bound, scenario).advance
     ts, xs = [np.empty(0)], [np.empty((0, x.size))]
-    for t0, t1 in _pieces(seg, problem.piece_s):
+    piece_s = problem.cvodes_piece_s if solver == names.CVODES else CHECK_S
+    for t0, t1 in _pieces(seg, piece_s):
         tout = segment_times(grid, t0, t1)
         try:
             xk = step(x, t0, tout)
