@@ -12,6 +12,7 @@ serves every run on the same network and grid), and `droopdesign.model.phasor_rh
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from functools import partial
 
@@ -69,6 +70,9 @@ def quasi_static_problem(
         v_nom_v=system.network.voltage_v,
         omega_nom=config.system.omega_rad_s,
         outputs=partial(_trajectory_outputs, config, system, segs, op.omega_rad_s),
+        # one CVODES call per segment (a restart per check piece costs this level ~2x its time
+        # and accuracy); the outputs are still checked for divergence
+        cvodes_piece_s=math.inf,
     )
 
 
