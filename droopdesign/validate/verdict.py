@@ -17,10 +17,11 @@ from typing import Any
 
 import numpy as np
 
+from droopdesign import names
 from droopdesign.analysis import modal_analysis
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.errors import InputError
-from droopdesign.model import DroopSystem, OperatingPoint, operating_point, state_matrix
+from droopdesign.model import DroopSystem, OperatingPoint, operating_point
 from droopdesign.model.dynamic import (
     build_dynamic_model,
     dynamic_network,
@@ -31,6 +32,7 @@ from droopdesign.model.dynamic_epll import (
     current_peaks,
     operating_point_current_peaks,
 )
+from droopdesign.model.levels import build_quasi_static_model
 from droopdesign.names import EPLL, PHASOR, level_info
 from droopdesign.simulate import SimulationResult
 from droopdesign.simulate.schedule import Segment, event_config, segments
@@ -85,7 +87,7 @@ class Verdict:
     identified_modes: list[dict[str, Any]]
     model_eigenvalues: list[complex]
     tolerances: Tolerances = field(default_factory=Tolerances)
-    model_level: str = "quasi_static"
+    model_level: str = names.PAPER_LEVEL
     notes: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
@@ -170,81 +172,83 @@ def _fail(status: str, reasons: list[str], tol: Tolerances) -> Verdict:
     return Verdict(False, tuple(reasons), status, False, {}, {}, {}, {}, {}, [], [], tol)
 
 
-def validate_run(
+def judged_level(scenario: SimulationSpec, result: SimulationResult) -> str:
+    """The level a run is judged against: a run measured by E-PLLs (EMT with them, or the
+    phasor model of a level that models them) on the level of its run; any other on the
+    low-pass level with the scenario's network treatment."""
+    if level_info(result.level).measurement == EPLL:
+        return result.level
+    return names.judged_level(level_info(scenario.fidelity).network_dynamics, names.LOWPASS)
+
+
+@dataclass(frozen=True)
+class _Judged:
+    """The model a run is judged against: its level, the predicted equilibrium for the final
+    set-points on the network after every event, and that level's model there."""
+
+    level: str
+    op: OperatingPoint
+    system: DroopSystem
+    model: Any
+
+
+def _judged_model(
     config: Config,
     system: DroopSystem,
     op: OperatingPoint,
     scenario: SimulationSpec,
     result: SimulationResult,
-    tol: Tolerances | None = None,
-) -> Verdict:
-    """The verdict of `result`, a run of `scenario` from `op` (never raises for a bad design)."""
-    tol = tol or Tolerances()
-    if result.status != "ok":
-        return _fail(result.status, [f"simulation {result.status}: {result.message}"], tol)
-    t = result.t_s
-    names = [
-        k
-        for k in result.outputs
-        if k.split(".")[0] in system.network.inverter_names
-        and k.split(".")[1] in ("p_w", "q_var", "v_ll_v", "f_hz")
-    ]
-    scales = _scales(system, names)
-    t_event = max([ev.t_s for ev in scenario.events], default=0.0)
-    i_event = int(np.searchsorted(t, t_event, side="right")) - 1
-    islands = inverter_islands(config, scenario)
-    if len(islands) > 1:
-        return _fail(
-            result.status,
-            [
-                f"the events split the inverters into {len(islands)} islands "
-                f"({'; '.join(', '.join(i) for i in islands)}); the verdict does not cover "
-                "islanded operation yet (one droop power flow per island)"
-            ],
-            tol,
-        )
-    # the model the run is judged against: the scenario's fidelity level where it applies, on
-    # the network after every event
+) -> _Judged:
+    """The predicted end of `result` (raises InputError when there is none)."""
+    level = judged_level(scenario, result)
+    info = level_info(level)
     post = final_config(config, segments(config, system, op, scenario)[-1])
-    epll_run = level_info(result.level).measurement == EPLL
-    dynamic_level = scenario.fidelity in ("dynamic_network", "dynamic_network_epll") or epll_run
     c_model = config.model.node_capacitance_f
-    try:
-        if scenario.backend == PHASOR and level_info(result.level).network_dynamics:
-            # a dynamic phasor run starts at its own equilibrium (with the node capacitances):
-            # its set-points are the base of the steps, and the same network predicts the end
-            c_node = c_model
-            start = build_dynamic_model(config, system, node_capacitance_f=c_node)
-            base, peaks = start.op, current_peaks(start)
-        else:
-            # EMT (or quasi-static) runs start at `op`; EMT has no fictitious node capacitance
-            c_node, base = 0.0, op
-            peaks = operating_point_current_peaks(op, system.network.measure_bus)
-        new_sys, new_op = predicted_equilibrium(config, system, base, scenario)
-        if dynamic_level:
-            new_op = dynamic_operating_point(
-                new_sys, dynamic_network(post, node_capacitance_f=c_node)
-            )[1]
-            if epll_run:
-                # a run measured by the E-PLLs (EMT, or the phasor model of that level) is
-                # judged against the E-PLL level's A
-                # the current E-PLLs keep the run's initial normalization through the events
-                dm = build_epll_model(
-                    post,
-                    new_sys,
-                    node_capacitance_f=c_model,
-                    epll=scenario.epll,
-                    current_peak_a=peaks,
-                )
-            else:
-                dm = build_dynamic_model(post, new_sys, node_capacitance_f=c_model)
-    except InputError as exc:
-        return _fail(result.status, [f"no equilibrium for the final set-points: {exc.rule}"], tol)
+    if scenario.backend == PHASOR and level_info(result.level).network_dynamics:
+        # a dynamic phasor run starts at its own equilibrium: its set-points are the base of
+        # the steps, and the same network predicts the end
+        c_node = c_model
+        start = build_dynamic_model(config, system, node_capacitance_f=c_node)
+        base, peaks = start.op, current_peaks(start)
+    else:
+        # EMT (or quasi-static) runs start at `op`; EMT has no fictitious node capacitance
+        c_node, base = 0.0, op
+        peaks = operating_point_current_peaks(op, system.network.measure_bus)
+    new_sys, new_op = predicted_equilibrium(config, system, base, scenario)
+    if not info.network_dynamics:
+        return _Judged(level, new_op, new_sys, build_quasi_static_model(post, new_sys, new_op))
+    new_op = dynamic_operating_point(new_sys, dynamic_network(post, node_capacitance_f=c_node))[1]
+    if info.measurement == EPLL:
+        # the current E-PLLs keep the run's initial normalization through the events
+        model = build_epll_model(
+            post, new_sys, node_capacitance_f=c_model, epll=scenario.epll, current_peak_a=peaks
+        )
+    else:
+        model = build_dynamic_model(post, new_sys, node_capacitance_f=c_model)
+    return _Judged(level, new_op, new_sys, model)
+
+
+def _judged_outputs(system: DroopSystem, result: SimulationResult) -> list[str]:
+    """The inverter outputs (P, Q, |V|, f) the verdict judges."""
+    inverters = set(system.network.inverter_names)
+    keys = ("p_w", "q_var", "v_ll_v", "f_hz")
+    return [k for k in result.outputs if _split(k)[0] in inverters and _split(k)[1] in keys]
+
+
+def _split(key: str) -> tuple[str, str]:
+    """(element, quantity) of an output key ``<element>.<quantity>`` (the element's name may
+    itself hold dots)."""
+    element, _, quantity = key.rpartition(".")
+    return element, quantity
+
+
+def _predicted(system: DroopSystem, new_op: OperatingPoint, outputs: list[str]) -> dict[str, float]:
     inv = {n: i for i, n in enumerate(system.network.inverter_names)}
-    predicted = {}
-    for name in names:
-        i, q = inv[name.split(".")[0]], name.split(".")[1]
-        predicted[name] = float(
+    out = {}
+    for key in outputs:
+        name, q = _split(key)
+        i = inv[name]
+        out[key] = float(
             {
                 "p_w": new_op.p_w[i],
                 "q_var": new_op.q_var[i],
@@ -252,61 +256,71 @@ def validate_run(
                 "f_hz": new_op.omega_rad_s / (2 * np.pi),
             }[q]
         )
-    reasons: list[str] = []
-    final, eq_err, t_settle, overshoot, refs, floors = {}, {}, {}, {}, {}, {}
+    return out
+
+
+@dataclass
+class _Response:
+    """What the responses after the last event show, per output (local to one verdict)."""
+
+    reasons: list[str] = field(default_factory=list)
+    settled: bool = True
+    final: dict[str, float] = field(default_factory=dict)
+    eq_err: dict[str, float] = field(default_factory=dict)
+    t_settle: dict[str, float] = field(default_factory=dict)
+    overshoot: dict[str, float] = field(default_factory=dict)
+    refs: dict[str, float] = field(default_factory=dict)
+    floors: dict[str, float] = field(default_factory=dict)
+
+
+def _responses(
+    result: SimulationResult,
+    outputs: list[str],
+    predicted: dict[str, float],
+    scales: dict[str, float],
+    i_event: int,
+    t_event: float,
+    tol: Tolerances,
+) -> _Response:
+    """Settled, on the predicted equilibrium, settling time (2 % band) and overshoot."""
+    t = result.t_s
+    out = _Response()
     window = t >= t[-1] - tol.final_window_s
-    settled = True
-    for name in names:
+    for name in outputs:
         y = result.outputs[name]
         y_end = float(y[-1])
-        final[name] = y_end
+        out.final[name] = y_end
         step = abs(predicted[name] - float(y[i_event]))
         floor = tol.floor_rel * scales[name]
         ref = max(step, floor)
-        refs[name], floors[name] = ref, floor
+        out.refs[name], out.floors[name] = ref, floor
         spread = float(np.max(np.abs(y[window] - y_end)))
         flat = spread <= tol.settle_band * ref + floor
         if not flat:
-            settled = False
-            reasons.append(
+            out.settled = False
+            out.reasons.append(
                 f"{name} not settled: it still moves by {spread / ref * 100:.3g} % of its step "
                 f"in the final {tol.final_window_s:g} s"
             )
-        eq_err[name] = abs(y_end - predicted[name]) / ref
+        out.eq_err[name] = abs(y_end - predicted[name]) / ref
         if flat and abs(y_end - predicted[name]) > tol.equilibrium * ref + floor:
-            reasons.append(
+            out.reasons.append(
                 f"{name} settles at {y_end:.6g}, the model predicts {predicted[name]:.6g} "
-                f"({eq_err[name] * 100:.2f} % of the step)"
+                f"({out.eq_err[name] * 100:.2f} % of the step)"
             )
         post = y[i_event:]
         outside = np.flatnonzero(np.abs(post - y_end) > tol.settle_band * ref + floor)
-        t_settle[name] = float(t[i_event + outside[-1] + 1] - t_event) if outside.size else 0.0
+        out.t_settle[name] = float(t[i_event + outside[-1] + 1] - t_event) if outside.size else 0.0
         direction = np.sign(y_end - float(y[i_event])) or 1.0
-        overshoot[name] = float(max(0.0, np.max((post - y_end) * direction)) / ref * 100)
+        out.overshoot[name] = float(max(0.0, np.max((post - y_end) * direction)) / ref * 100)
+    return out
 
-    g = new_sys.gains
-    if dynamic_level:
-        modes = modal_analysis(
-            dm.state_matrix(),
-            dm.op.e,
-            new_sys.network.inverter_names,
-            structural=dm.structural_vector(),
-            extra_states=dm.state_names[3 * new_sys.n :],
-        )
-    else:
-        a = state_matrix(
-            new_op.e,
-            new_sys.network.y_reduced,
-            g.kp,
-            g.kv / new_sys.basis_scale,
-            g.wf,
-            new_sys.network.measure,
-        )
-        modes = modal_analysis(a, new_op.e, new_sys.network.inverter_names)
-    lam_a = np.asarray(modes.eigenvalues)[~np.asarray(modes.structural)]
-    window_s = max(float(t[-1] - t_event), 1e-9)
-    identified = _identify(result, names, i_event, predicted, refs, floors, lam_a, tol, window_s)
-    # growth is judged on every strong pole (stable across model orders or not)
+
+def _mode_findings(
+    identified: list[dict[str, Any]], window_s: float, tol: Tolerances
+) -> tuple[list[str], list[str], tuple[str, ...]]:
+    """(growth reasons, mode-mismatch reasons, notes) from the identified poles. Growth is
+    judged on every strong pole (stable across model orders or not)."""
     growing = [
         m
         for m in identified
@@ -320,38 +334,86 @@ def validate_run(
         for m in identified
         if m["strong"] and not m["well_excited"] and m["im"] >= 0
     )
-    reasons[:0] = [
+    growth = [
         f"unstable: the response grows with the identified mode {m['re']:.2f} ± {m['im']:.2f}j "
         f"(1/s; A's nearest eigenvalue {m['nearest_re']:.2f} ± {abs(m['nearest_im']):.2f}j)"
         for m in growing
     ]
-    for m in identified:
-        if m["well_excited"] and m["rel_error"] > tol.mode_rel:
-            reasons.append(
-                f"identified mode {m['re']:.2f}{m['im']:+.2f}j is {m['rel_error'] * 100:.1f} % "
-                f"from the nearest eigenvalue of A"
-            )
+    mismatch = [
+        f"identified mode {m['re']:.2f}{m['im']:+.2f}j is {m['rel_error'] * 100:.1f} % "
+        f"from the nearest eigenvalue of A"
+        for m in identified
+        if m["well_excited"] and m["rel_error"] > tol.mode_rel
+    ]
+    return growth, mismatch, notes
+
+
+def _islanded(config: Config, scenario: SimulationSpec) -> str | None:
+    islands = inverter_islands(config, scenario)
+    if len(islands) <= 1:
+        return None
+    return (
+        f"the events split the inverters into {len(islands)} islands "
+        f"({'; '.join(', '.join(i) for i in islands)}); the verdict does not cover "
+        "islanded operation yet (one droop power flow per island)"
+    )
+
+
+def validate_run(
+    config: Config,
+    system: DroopSystem,
+    op: OperatingPoint,
+    scenario: SimulationSpec,
+    result: SimulationResult,
+    tol: Tolerances | None = None,
+) -> Verdict:
+    """The verdict of `result`, a run of `scenario` from `op` (never raises for a bad design)."""
+    tol = tol or Tolerances()
+    if result.status != "ok":
+        return _fail(result.status, [f"simulation {result.status}: {result.message}"], tol)
+    islanded = _islanded(config, scenario)
+    if islanded is not None:
+        return _fail(result.status, [islanded], tol)
+    t = result.t_s
+    outputs = _judged_outputs(system, result)
+    t_event = max([ev.t_s for ev in scenario.events], default=0.0)
+    i_event = int(np.searchsorted(t, t_event, side="right")) - 1
+    try:
+        judged = _judged_model(config, system, op, scenario, result)
+    except InputError as exc:
+        return _fail(result.status, [f"no equilibrium for the final set-points: {exc.rule}"], tol)
+    predicted = _predicted(system, judged.op, outputs)
+    resp = _responses(result, outputs, predicted, _scales(system, outputs), i_event, t_event, tol)
+    dm, new_sys = judged.model, judged.system
+    modes = modal_analysis(
+        dm.state_matrix(),
+        dm.op.e,
+        new_sys.network.inverter_names,
+        structural=dm.structural_vector(),
+        extra_states=dm.state_names[3 * new_sys.n :],
+    )
+    lam_a = np.asarray(modes.eigenvalues)[~np.asarray(modes.structural)]
+    window_s = max(float(t[-1] - t_event), 1e-9)
+    identified = _identify(
+        result, outputs, i_event, predicted, resp.refs, resp.floors, lam_a, tol, window_s
+    )
+    growth, mismatch, notes = _mode_findings(identified, window_s, tol)
+    reasons = growth + resp.reasons + mismatch
     return Verdict(
         passed=not reasons,
         reasons=tuple(reasons),
         simulation_status=result.status,
-        settled=settled,
-        equilibrium_error=eq_err,
-        settling_time_s=t_settle,
-        overshoot_pct=overshoot,
+        settled=resp.settled,
+        equilibrium_error=resp.eq_err,
+        settling_time_s=resp.t_settle,
+        overshoot_pct=resp.overshoot,
         predicted=predicted,
-        final=final,
+        final=resp.final,
         identified_modes=identified,
         model_eigenvalues=[complex(z) for z in lam_a],
         tolerances=tol,
         notes=notes,
-        model_level=(
-            "dynamic_network_epll"
-            if epll_run
-            else "dynamic_network"
-            if dynamic_level
-            else "quasi_static"
-        ),
+        model_level=judged.level,
     )
 
 
