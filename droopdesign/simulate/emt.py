@@ -95,9 +95,10 @@ from droopdesign import names
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
+from droopdesign.model.components.droop import DroopLaw
+from droopdesign.model.components.epll import EpllGains, epll_rhs
 from droopdesign.model.dynamic_epll import operating_point_current_peaks
 from droopdesign.network import expand_coupling
-from droopdesign.simulate.epll import EpllGains, epll_rhs
 from droopdesign.simulate.integrate import (
     CasadiRhs,
     IntegratorCache,
@@ -571,13 +572,14 @@ def _np_eval(
         qm = 3.0 * av * ai * np.sin(pv - pi_)
     else:
         qm = q
-    de = -mdl.wf * (e - mdl.e0) - mdl.kv * mdl.wf * (qm - q0)
+    law = DroopLaw(mdl.kp, mdl.kv, mdl.wf, mdl.omega_star - mdl.omega0, p0, q0, mdl.e0)
+    de = law.magnitude_rate(e, qm)
     ud = ud0 + SQ23 * de[:, :, None] * cs
     cur = iq + net.c_src[:, None] * SQ23 * de[:, :, None] * cs
     p = np.sum(vm * cur, axis=2)
     if not mdl.epll:
         pm = p
-    ddw = -mdl.wf * (dw + mdl.omega_star - mdl.omega0) - mdl.kp * mdl.wf * (pm - p0)
+    ddw = law.frequency_rate(dw, pm)
     out = np.empty_like(x)
     out[:, 0 : 3 * n : 3] = ddw
     out[:, 1 : 3 * n : 3] = de
@@ -626,12 +628,13 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
         qm = 3.0 * av * ai * ca.sin(pv - pi_)
     else:
         qm = q
-    de = -wf * (e - ca.DM(mdl.e0)) - kv * wf * (qm - q0)
+    law = DroopLaw(kp, kv, wf, ca.DM(ws - mdl.omega0), p0, q0, ca.DM(mdl.e0))
+    de = law.magnitude_rate(e, qm)
     cur = iq + ca.mtimes(csrc, ca.horzcat(*[SQ23 * de * c for c in cs]))
     p = sum(vm[:, k] * cur[:, k] for k in range(3))
     if not mdl.epll:
         pm = p
-    ddw = -wf * (dw + ws - ca.DM(mdl.omega0)) - kp * wf * (pm - p0)
+    ddw = law.frequency_rate(dw, pm)
     parts = [ca.reshape(ca.horzcat(ddw, de, dw).T, 3 * n, 1), ca.reshape(dz, 3 * nz, 1)]
     if mdl.epll:
         gv = EpllGains(ca.DM(mdl.gains_v.k1), ca.DM(mdl.gains_v.k2), ca.DM(mdl.gains_v.k3))

@@ -27,6 +27,7 @@ import numpy as np
 
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.model import DroopSystem, OperatingPoint
+from droopdesign.model.components.droop import DroopLaw
 from droopdesign.model.dynamic import (
     GROUND,
     DynamicModel,
@@ -213,12 +214,16 @@ def casadi_droop_rhs(dm: Any, x: ca.SX, p_m: ca.SX, q_m: ca.SX, par: ca.SX) -> c
     g, op = dm.system.gains, dm.op
     dw = x[0 : 3 * n : 3]
     ed, eq = x[1 : 3 * n : 3], x[2 : 3 * n : 3]
-    mag = ca.sqrt(ed * ed + eq * eq)
-    wf, kp, kv = ca.DM(g.wf), ca.DM(g.kp), ca.DM(g.kv / dm.system.basis_scale)
-    ddw = -wf * (dw + ca.DM(op.omega_rad_s - op.omega0)) - kp * wf * (p_m - par[:n])
-    dmag = -wf * (mag - ca.DM(op.e0_ll_v)) - kv * wf * (q_m - par[n:])
-    ded = ed / mag * dmag - eq * dw
-    deq = eq / mag * dmag + ed * dw
+    law = DroopLaw(
+        kp=ca.DM(g.kp),
+        kv_ll=ca.DM(g.kv / dm.system.basis_scale),
+        wf=ca.DM(g.wf),
+        omega_offset=ca.DM(op.omega_rad_s - op.omega0),
+        p0=par[:n],
+        q0=par[n:],
+        e0=ca.DM(op.e0_ll_v),
+    )
+    ddw, ded, deq = law.cartesian_rates(dw, ed, eq, p_m, q_m)
     return ca.reshape(ca.horzcat(ddw, ded, deq).T, 3 * n, 1)
 
 

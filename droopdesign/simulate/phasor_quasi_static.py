@@ -22,6 +22,7 @@ import numpy as np
 from droopdesign import names
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.model import DroopSystem, OperatingPoint, equilibrium_state, injections, phasor_rhs
+from droopdesign.model.components.droop import DroopLaw
 from droopdesign.network import Network
 from droopdesign.simulate.integrate import (
     CasadiRhs,
@@ -108,12 +109,9 @@ def _casadi_rhs(n: int, net: Network) -> CasadiRhs:
         vq = ca.mtimes(mi, ed) + ca.mtimes(mr, eq)
     p = vd * i_d + vq * i_q
     q = vq * i_d - vd * i_q
-    mag = ca.sqrt(ed * ed + eq * eq)
     wf, kp, kv, w_shift, e0 = (par[k * n : (k + 1) * n] for k in range(2, 7))
-    dw = -wf * (w + w_shift) - kp * wf * (p - par[:n])
-    dmag = -wf * (mag - e0) - kv * wf * (q - par[n : 2 * n])
-    ded = ed / mag * dmag - eq * w
-    deq = eq / mag * dmag + ed * w
+    law = DroopLaw(kp, kv, wf, w_shift, par[:n], par[n : 2 * n], e0)
+    dw, ded, deq = law.cartesian_rates(w, ed, eq, p, q)
     rhs = ca.reshape(ca.horzcat(dw, ded, deq).T, 3 * n, 1)
     return CasadiRhs(x, par, rhs)
 
