@@ -97,7 +97,7 @@ from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
 from droopdesign.model.components.droop import DroopLaw
 from droopdesign.model.components.epll import EpllGains, epll_rhs
-from droopdesign.model.dynamic_epll import operating_point_current_peaks
+from droopdesign.model.dynamic_epll import EpllLoopGains, operating_point_current_peaks
 from droopdesign.network import expand_coupling
 from droopdesign.simulate.integrate import (
     CasadiRhs,
@@ -807,7 +807,7 @@ def _model(
     i_peak = operating_point_current_peaks(op, topo.meas_bus)
     floor = np.max(i_peak) if np.max(i_peak) > 0 else 1.0
     i_peak = np.where(i_peak > 1e-9 * floor, i_peak, floor)
-    gi = EpllGains.from_spec(spec, 1.0)
+    loop = EpllLoopGains.at(spec, i_peak)  # the current E-PLLs normalized to the peaks
     return _Model(
         n=system.n,
         n_z=topo.n_z,
@@ -819,8 +819,8 @@ def _model(
         kp=np.asarray(g.kp, float),
         kv=np.asarray(g.kv, float) / system.basis_scale,
         wf=np.asarray(g.wf, float),
-        gains_v=EpllGains.from_spec(spec),
-        gains_i=EpllGains(k1=spec.k1, k2=gi.k2 / i_peak, k3=gi.k3 / i_peak),
+        gains_v=loop.voltage,
+        gains_i=loop.current,
     )
 
 

@@ -33,6 +33,7 @@ import numpy as np
 
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.model import DroopSystem, OperatingPoint
+from droopdesign.model.components.epll import EpllGains, epll_rhs
 from droopdesign.model.dynamic import realify, state_to_z
 from droopdesign.model.dynamic_epll import SQRT2, SQRT3, EpllModel, build_epll_model
 from droopdesign.simulate.integrate import Problem, Trajectory
@@ -43,9 +44,10 @@ from droopdesign.simulate.schedule import SegmentNetwork
 def casadi_epll_rhs(em: EpllModel) -> tuple[ca.SX, ca.SX, ca.SX]:
     """(x, p, dx/dt) of the E-PLL level as casadi SX, p = [P0 (n); Q0 (n)].
 
-    The same equations as `EpllModel.rhs` (its module docstring), written independently:
-    every E-PLL state sampled at the quadrature angles θ_k, the instantaneous E-PLL
-    equations at those samples, their Fourier projections plus the ±2hω* shifts.
+    The same model as `EpllModel.rhs` (its module docstring), assembled independently
+    from the same component equations (`droopdesign.model.components.epll.epll_rhs`): every
+    E-PLL state sampled at the quadrature angles θ_k, the instantaneous E-PLL equations at
+    those samples, their Fourier projections plus the ±2hω* shifts.
     """
     n, nb, m = em.system.n, em.n_base, em.x0.size
     qd, lp = em.quadrature, em.loop
@@ -75,17 +77,10 @@ def casadi_epll_rhs(em: EpllModel) -> tuple[ca.SX, ca.SX, ca.SX]:
     theta = ca.repmat(ca.DM(qd.theta[None, :]), n, 1)
 
     def instant(xr: ca.SX, xi: ca.SX, amp: ca.SX, dw: ca.SX, psi: ca.SX, k1, k2, k3):
-        # signal √2·Re(X·e^{jθ}) for X = xr + j·xi (n × 1), samples (n × N)
+        # the component's E-PLL on the samples (n × N) of the signal √2·Re(X·e^{jθ})
         sig = SQRT2 * (ca.mtimes(xr, cos_t) - ca.mtimes(xi, sin_t))
-        phi = theta + psi
-        cphi, sphi = ca.cos(phi), ca.sin(phi)
-        err = sig - SQRT2 * amp * cphi
-        d1, d2, d3 = (ca.DM(np.diag(np.asarray(k, float))) for k in (k1, k2, k3))
-        return (
-            2.0 * ca.mtimes(d1, err * cphi),
-            -2.0 * ca.mtimes(d2, err * sphi),
-            dw - 2.0 * ca.mtimes(d3, err * sphi),
-        )
+        gains = EpllGains(*(ca.repmat(ca.DM(np.asarray(k, float)), 1, n_pts) for k in (k1, k2, k3)))
+        return epll_rhs(sig, amp, dw, psi, theta, gains, xp=ca)
 
     fv = instant(v_d / SQRT3, v_q / SQRT3, av, wv, pv, lp.k1, lp.k2_v, lp.k3_v)
     fi = instant(i_d / SQRT3, i_q / SQRT3, ai, wi, pi_, lp.k1, lp.k2_i, lp.k3_i)
