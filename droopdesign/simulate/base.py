@@ -3,7 +3,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
 from typing import Protocol
 
 import numpy as np
@@ -48,7 +49,9 @@ def _emt(solver: str) -> Simulator:
 
 
 #: name -> factory(solver) of every available backend.
-REGISTRY: dict[str, Callable[[str], Simulator]] = {names.PHASOR: _phasor, names.EMT: _emt}
+REGISTRY: Mapping[str, Callable[[str], Simulator]] = MappingProxyType(
+    {names.PHASOR: _phasor, names.EMT: _emt}
+)
 
 
 def get_simulator(backend: str, solver: str) -> Simulator:
