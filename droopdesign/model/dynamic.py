@@ -47,7 +47,7 @@ import numpy as np
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
 from droopdesign.errors import ConfigError, OperatingPointError
-from droopdesign.model.components.droop import droop_law
+from droopdesign.model.components.droop import droop_law, droop_linear_parts
 from droopdesign.model.elimination import (
     Elimination,
     algebraic_voltages,
@@ -518,19 +518,11 @@ def build_dynamic_model(
         hd, hq, md, mq = h_real[2 * i], h_real[2 * i + 1], m_real[2 * i], m_real[2 * i + 1]
         jp[i] = vm[i].real * hd + vm[i].imag * hq + cur[i].real * md + cur[i].imag * mq
         jq[i] = vm[i].imag * hd - vm[i].real * hq + cur[i].real * mq - cur[i].imag * md
-    mag = np.abs(e)
-    cs, sn = e.real / mag, e.imag / mag
     a0, w_part, p_part, v_part = (np.zeros((m, m)) for _ in range(4))
     a0[3 * n :] = f_real
-    for i in range(n):
-        om, d, q = 3 * i, 3 * i + 1, 3 * i + 2
-        a0[d, om], a0[q, om] = -e[i].imag, e[i].real
-        w_part[om, om] = -1.0
-        w_part[d, d], w_part[d, q] = -(cs[i] ** 2), -cs[i] * sn[i]
-        w_part[q, d], w_part[q, q] = -cs[i] * sn[i], -(sn[i] ** 2)
-        p_part[om] = -jp[i]
-        v_part[d] = -cs[i] * jq[i]
-        v_part[q] = -sn[i] * jq[i]
+    rows = droop_linear_parts(e.real, e.imag, jp, jq)
+    for part, r in zip((a0, w_part, p_part, v_part), rows, strict=True):
+        part[: 3 * n] = r
     names = [f"{inv}.{s}" for inv in net.inverter_names for s in ("omega", "e_d", "e_q")]
     names += [f"{b.name}.{s}" for b in net.current_states for s in ("i_d", "i_q")]
     names += [f"bus:{net.bus_names[b]}.{s}" for b in net.node_bus for s in ("v_d", "v_q")]

@@ -46,8 +46,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from droopdesign._arrays import frozen
+from droopdesign.model.components.droop import droop_linear_parts
 from droopdesign.model.dynamic import DynamicNetwork, linear_network, realify, state_to_z
 from droopdesign.model.operating_point import solve_droop_newton, unpack_unknowns
+from droopdesign.model.state_matrix import combine_parts
 from droopdesign.model.system import DroopSystem
 
 #: Fixed-point iterations on ω* at most (as `dynamic_operating_point`).
@@ -227,7 +229,7 @@ class DynamicOperators:
         kp (rad/s per W), kv_ll = kv / basis scale (V per var), wf (rad/s), each (..., n).
         Real arithmetic and sqrt only (complex-step safe).
         """
-        n, m = self.n, self.m
+        n = self.n
         _, _, i_d, i_q, v_d, v_q = self.powers(zr)
         hx = self.h @ self.kz
         mx = self.meas @ self.kz
@@ -239,23 +241,7 @@ class DynamicOperators:
         jp = col(v_d) * hd + col(v_q) * hq + col(i_d) * md + col(i_q) * mq  # dP/dx (..., n, m)
         jq = col(v_q) * hd - col(v_d) * hq - col(i_q) * md + col(i_d) * mq  # dQ/dx
         ed, eq = zr[..., 0 : 2 * n : 2], zr[..., 1 : 2 * n : 2]
-        mag = np.sqrt(ed * ed + eq * eq)
-        cs, sn = ed / mag, eq / mag
-        dtype = np.result_type(zr, kp, kv_ll, wf, float)
-        rows = np.zeros(zr.shape[:-1] + (n, 3, m), dtype)
-        rows[..., 0, :] = -col(kp * wf) * jp
-        rows[..., 1, :] = -col(kv_ll * wf * cs) * jq
-        rows[..., 2, :] = -col(kv_ll * wf * sn) * jq
-        k = np.arange(n)
-        om, d, q = 3 * k, 3 * k + 1, 3 * k + 2
-        rows[..., k, 0, om] -= wf
-        rows[..., k, 1, om] -= eq
-        rows[..., k, 2, om] += ed
-        rows[..., k, 1, d] -= wf * cs * cs
-        rows[..., k, 1, q] -= wf * cs * sn
-        rows[..., k, 2, d] -= wf * sn * cs
-        rows[..., k, 2, q] -= wf * sn * sn
-        return rows.reshape(zr.shape[:-1] + (3 * n, m))
+        return combine_parts(droop_linear_parts(ed, eq, jp, jq), kp, kv_ll, wf)
 
     def network_rows(self) -> tuple[np.ndarray, np.ndarray]:
         """(R0, R1) with the network rows of A = R0 + ω·R1, each (2·(n_rl + n_node), m)."""

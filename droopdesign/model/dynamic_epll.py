@@ -77,7 +77,7 @@ import numpy as np
 from droopdesign._arrays import frozen
 from droopdesign.config import Config, EpllSpec
 from droopdesign.errors import ConfigError
-from droopdesign.model.components.droop import droop_law
+from droopdesign.model.components.droop import droop_law, droop_linear_parts
 from droopdesign.model.components.epll import EpllGains, epll_rhs
 from droopdesign.model.dynamic import (
     DynamicModel,
@@ -486,19 +486,15 @@ def _measured_power_parts(
     n, m0 = base.system.n, base.x0.size
     a_v, a_i = xe0[:, 0], xe0[:, 3]
     s_m = 3.0 * a_v * a_i * np.exp(1j * (xe0[:, 2] - xe0[:, 5]))
-    e = base.op.e
-    mag = np.abs(e)
-    cs, sn = e.real / mag, e.imag / mag
-    p_part, v_part = np.zeros((m, m)), np.zeros((m, m))
+    ds = np.zeros((n, m), complex)
     for i in range(n):
         off = m0 + 6 * i
-        ds = np.zeros(m, complex)
-        ds[off], ds[off + 2] = s_m[i] / a_v[i], 1j * s_m[i]
-        ds[off + 3], ds[off + 5] = s_m[i] / a_i[i], -1j * s_m[i]
-        p_part[3 * i] = -ds.real
-        v_part[3 * i + 1] = -cs[i] * ds.imag
-        v_part[3 * i + 2] = -sn[i] * ds.imag
-    return p_part, v_part
+        ds[i, off], ds[i, off + 2] = s_m[i] / a_v[i], 1j * s_m[i]
+        ds[i, off + 3], ds[i, off + 5] = s_m[i] / a_i[i], -1j * s_m[i]
+    e = base.op.e
+    _, _, p_part, v_part = droop_linear_parts(e.real, e.imag, ds.real, ds.imag)
+    pad = ((0, m - 3 * n), (0, 0))
+    return np.pad(p_part, pad), np.pad(v_part, pad)
 
 
 def _epll_state_names(base: DynamicModel, h_max: int) -> list[str]:

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from droopdesign._arrays import frozen
+from droopdesign.model.components.droop import droop_linear_parts
 
 
 def real_admittance(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -70,8 +71,6 @@ def state_matrix_parts(
     dtype = np.result_type(ed, eq, float)
     i_d = ed @ g.T - eq @ b.T
     i_q = ed @ b.T + eq @ g.T
-    mag = np.sqrt(ed * ed + eq * eq)
-    cs, sn = ed / mag, eq / mag
     if measure is None:
         mr, mi, vd, vq = np.eye(n), np.zeros((n, n)), ed, eq
     else:
@@ -85,27 +84,12 @@ def state_matrix_parts(
     dq_ded = mi * i_d_ - mr * i_q_ + vq_ * g - vd_ * b
     dq_deq = mr * i_d_ + mi * i_q_ - vd_ * g - vq_ * b
 
-    shape = lead + (3 * n, 3 * n)
-    a0 = np.zeros(shape, dtype)
-    w = np.zeros(shape, dtype)
-    p = np.zeros(shape, dtype)
-    v = np.zeros(shape, dtype)
-    k = np.arange(n)
-    om, d, q = 3 * k, 3 * k + 1, 3 * k + 2
-    a0[..., d, om] = -eq
-    a0[..., q, om] = ed
-    w[..., om, om] = -1.0
-    w[..., d, d] = -cs * cs
-    w[..., d, q] = -cs * sn
-    w[..., q, d] = -sn * cs
-    w[..., q, q] = -sn * sn
-    p[..., om[:, None], d[None, :]] = -dp_ded
-    p[..., om[:, None], q[None, :]] = -dp_deq
-    v[..., d[:, None], d[None, :]] = -cs[..., :, None] * dq_ded
-    v[..., d[:, None], q[None, :]] = -cs[..., :, None] * dq_deq
-    v[..., q[:, None], d[None, :]] = -sn[..., :, None] * dq_ded
-    v[..., q[:, None], q[None, :]] = -sn[..., :, None] * dq_deq
-    return a0, w, p, v
+    # ∂P/∂x, ∂Q/∂x over the 3n states (nothing depends on Δω)
+    jp = np.zeros(lead + (n, 3 * n), dtype)
+    jq = np.zeros(lead + (n, 3 * n), dtype)
+    jp[..., 1::3], jp[..., 2::3] = dp_ded, dp_deq
+    jq[..., 1::3], jq[..., 2::3] = dq_ded, dq_deq
+    return droop_linear_parts(ed, eq, jp, jq)
 
 
 def _rows(g: np.ndarray) -> np.ndarray:

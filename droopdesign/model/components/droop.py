@@ -19,6 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from droopdesign.model.operating_point import OperatingPoint
 from droopdesign.model.system import DroopSystem
 
@@ -72,3 +74,48 @@ def droop_law(system: DroopSystem, op: OperatingPoint) -> DroopLaw:
         q0=op.q0_var,
         e0=op.e0_ll_v,
     )
+
+
+def droop_linear_parts(
+    ed: np.ndarray, eq: np.ndarray, jp: np.ndarray, jq: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The linearization of `DroopLaw.cartesian_rates`: the inverters' rows of A's gain parts.
+
+    With the inverter states first ([Δω, e_d, e_q] of inverter i at columns 3i, 3i+1, 3i+2)
+    and the measured powers' rows ∂P/∂x, ∂Q/∂x over the level's m states, the droop rows of A
+    at an equilibrium are a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v, rows(g) scaling
+    inverter i's three rows by g_i:
+
+        a0: ∂(j·Δω·e)/∂Δω = (−e_q, e_d)              w: −1 on Δω; −u·uᵀ on e (u = e/|e|)
+        p:  −∂P/∂x on the Δω row                      v: −u·∂Q/∂x on the e rows
+
+    Parameters
+    ----------
+    ed, eq : ndarray, shape (..., n)
+        The equilibrium voltages (V, LL rms). Real arithmetic and sqrt only (complex-step safe).
+    jp, jq : ndarray, shape (..., n, m)
+        ∂P_i/∂x and ∂Q_i/∂x (W and var per state unit) of the power each droop law sees.
+
+    Returns
+    -------
+    a0, w, p, v : ndarray, shape (..., 3n, m)
+    """
+    n, m = jp.shape[-2], jp.shape[-1]
+    lead = jp.shape[:-2]
+    dtype = np.result_type(ed, eq, jp, jq, float)
+    mag = np.sqrt(ed * ed + eq * eq)
+    cs, sn = ed / mag, eq / mag
+    a0, w, p, v = (np.zeros(lead + (n, 3, m), dtype) for _ in range(4))
+    k = np.arange(n)
+    om, d, q = 3 * k, 3 * k + 1, 3 * k + 2
+    a0[..., k, 1, om] = -eq
+    a0[..., k, 2, om] = ed
+    w[..., k, 0, om] = -1.0
+    w[..., k, 1, d] = -cs * cs
+    w[..., k, 1, q] = -cs * sn
+    w[..., k, 2, d] = -sn * cs
+    w[..., k, 2, q] = -sn * sn
+    p[..., 0, :] = -jp
+    v[..., 1, :] = -cs[..., :, None] * jq
+    v[..., 2, :] = -sn[..., :, None] * jq
+    return tuple(x.reshape(lead + (3 * n, m)) for x in (a0, w, p, v))  # type: ignore[return-value]
