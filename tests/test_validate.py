@@ -180,3 +180,28 @@ def test_network_events_are_judged_on_the_post_event_dynamic_network(
     assert v.passed, v.reasons
     assert max(v.equilibrium_error.values()) < 0.01
     assert any(m["well_excited"] and m["rel_error"] < 0.05 for m in v.identified_modes)
+
+
+def test_pencil_at_two_orders_from_one_factorization():
+    """The verdict's stabilization check identifies at two orders from one QR and SVD: both
+    orders find the true poles, which do not move between the orders (a spurious pole of the
+    noise does)."""
+    from droopdesign.validate.pencil import matrix_pencil_orders
+
+    t = np.arange(600) * 1e-3
+    rng = np.random.default_rng(5)
+    sig = np.vstack(
+        [
+            np.exp(-20 * t) * np.cos(90 * t + k)
+            + 0.3 * np.exp(-45 * t)
+            + 1e-4 * rng.standard_normal(t.size)
+            for k in range(3)
+        ]
+    )
+    low, high = matrix_pencil_orders(sig, 1e-3, (4, 7))
+    assert low.eigenvalues.size == 4 and high.eigenvalues.size == 7
+    for true in (complex(-20, 90), complex(-20, -90), complex(-45, 0)):
+        for ident in (low, high):
+            assert np.min(np.abs(ident.eigenvalues - true)) < 0.05 * abs(true)
+    strong = low.eigenvalues[low.energy > 0.05]
+    assert all(np.min(np.abs(high.eigenvalues - lam)) < 1e-2 * abs(lam) for lam in strong)

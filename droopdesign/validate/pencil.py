@@ -60,6 +60,19 @@ def matrix_pencil(
         Divide each signal by this before identification (e.g. the size of its step), so that
         a signal that barely moves weighs little. By default each signal is scaled to unit norm.
     """
+    return matrix_pencil_orders(signals, dt, (order,), rel_tol=rel_tol, scales=scales)[0]
+
+
+def matrix_pencil_orders(
+    signals: np.ndarray,
+    dt: float,
+    orders: tuple[int | None, ...],
+    *,
+    rel_tol: float = 1e-6,
+    scales: np.ndarray | None = None,
+) -> list[IdentifiedModes]:
+    """`matrix_pencil` at several model orders from one factorization of the Hankel matrix
+    (its QR and SVD are the costly part; a stabilization check needs two orders)."""
     y = np.atleast_2d(np.asarray(signals, dtype=float))
     n_sig, n = y.shape
     if n < 8:
@@ -74,9 +87,20 @@ def matrix_pencil(
     # the SVD of the tall Hankel matrix through its R factor: same σ and right vectors, cheaper
     _, sv, vh = np.linalg.svd(np.linalg.qr(hankel, mode="r"), full_matrices=False)
     sv_rel = sv / sv[0]
-    m = int(np.sum(sv_rel > rel_tol)) if order is None else int(order)
-    m = max(1, min(m, pencil))
-    v = vh[:m].conj().T  # (pencil + 1, m)
+    out = []
+    for order in orders:
+        m = int(np.sum(sv_rel > rel_tol)) if order is None else int(order)
+        m = max(1, min(m, pencil))
+        out.append(_modes_of_subspace(vh[:m].conj().T, yn, norms, dt, sv_rel))
+    return out
+
+
+def _modes_of_subspace(
+    v: np.ndarray, yn: np.ndarray, norms: np.ndarray, dt: float, sv_rel: np.ndarray
+) -> IdentifiedModes:
+    """Poles of the shifted signal subspace `v` (pencil + 1, m), their residues and energy."""
+    n = yn.shape[1]
+    m = v.shape[1]
     z = np.linalg.eigvals(np.linalg.pinv(v[:-1]) @ v[1:])
     lam = np.log(z.astype(complex)) / dt
     vander = z[None, :] ** np.arange(n)[:, None]

@@ -36,7 +36,7 @@ from droopdesign.model.levels import build_quasi_static_model
 from droopdesign.names import EPLL, PHASOR, level_info
 from droopdesign.simulate import SimulationResult
 from droopdesign.simulate.schedule import Segment, event_config, segments
-from droopdesign.validate.pencil import matrix_pencil
+from droopdesign.validate.pencil import matrix_pencil_orders
 
 #: An identified pole is "stable" when the identification at a higher model order has one
 #: within this fraction of its magnitude (a stabilization check, as in modal analysis).
@@ -452,13 +452,13 @@ def _identify(
     resolvable = int(np.sum(np.abs(lam_a) < band))
     order = max(2, min(resolvable, sig.shape[1] // 4))
     scales = ref * np.sqrt(sig.shape[1])
-    ident = matrix_pencil(sig, dt * stride, order=order, scales=scales)
-    # a stabilization check: the same identification at a higher model order. A pole that
-    # moves with the order is the fit of dynamics the record does not resolve (e.g. a cluster
-    # of heavily damped modes seen in a few samples), not a mode; it is never "well excited"
-    alt = matrix_pencil(
-        sig, dt * stride, order=min(order + max(2, order // 4), sig.shape[1] // 3), scales=scales
-    ).eigenvalues
+    # a stabilization check: the same identification at a higher model order (from the same
+    # factorization). A pole that moves with the order is the fit of dynamics the record does
+    # not resolve (e.g. a cluster of heavily damped modes seen in a few samples), not a mode;
+    # it is never "well excited"
+    alt_order = min(order + max(2, order // 4), sig.shape[1] // 3)
+    ident, alt_ident = matrix_pencil_orders(sig, dt * stride, (order, alt_order), scales=scales)
+    alt = alt_ident.eigenvalues
     out = []
     for lam, energy in zip(ident.eigenvalues, ident.energy, strict=True):
         k = int(np.argmin(np.abs(lam_a - lam)))
