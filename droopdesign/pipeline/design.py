@@ -265,10 +265,10 @@ def validation_scenarios(config: Config, spec: DesignSpec) -> list[tuple[str, Co
                 measurement=measurement,
                 fidelity=spec.fidelity,
             )
-        elif backend == "emt":
-            sc = replace(base, backend="emt", measurement="lowpass")
-        else:
-            sc = replace(with_epll, backend="emt", measurement="epll")
+        elif backend == names.EMT:
+            sc = replace(base, backend=names.EMT, measurement=names.LOWPASS)
+        else:  # emt_epll: EMT measuring with the E-PLLs
+            sc = replace(with_epll, backend=names.EMT, measurement=names.EPLL)
         out.append((backend, replace(config, simulation=sc)))
     return out
 
