@@ -53,8 +53,6 @@ class LevelInfo:
         The LMI method and certificate run on it.
     droop_batch : bool
         Its batched evaluator (sweeps) handles ``droop`` operating-point mode.
-    droop_sensitivities : bool
-        ∂λ/∂gains are available in ``droop`` mode (with the motion of the equilibrium).
     """
 
     name: str
@@ -64,7 +62,6 @@ class LevelInfo:
     forced_validation: str | None = None
     lmi: bool = True
     droop_batch: bool = True
-    droop_sensitivities: bool = True
 
 
 #: Every level, from the lowest fidelity up (the order analyses and reports list them in).
@@ -85,7 +82,6 @@ LEVELS = MappingProxyType(
             forced_validation="emt_epll",
             lmi=False,
             droop_batch=False,
-            droop_sensitivities=False,
         ),
     }
 )

@@ -36,7 +36,8 @@ class LevelAnalysis:
         Labelled ``droop``, ``voltage``, ``network`` or ``measurement``.
     sensitivities : ndarray of complex, shape (m, n, 3) or None
         ∂λ/∂(kp_i, kv_i, wf_i); in ``droop`` mode with the motion of the equilibrium. None
-        where the level has no droop-mode sensitivities (`LevelInfo.droop_sensitivities`).
+        where the level's model has no equilibrium motion implemented in ``droop`` mode
+        (`level_sensitivities`).
     """
 
     level: str
