@@ -116,13 +116,6 @@ class Analysis:
         """The level named by ``[model] fidelity``."""
         return self.level(self.fidelity)
 
-    @property
-    def compared(self) -> LevelAnalysis | None:
-        """The dynamic level the trust verdict compares with the paper's (None when it could
-        not be computed or was not asked for)."""
-        name = compared_level(self.fidelity)
-        return self.levels.get(name)
-
 
 def analysis_levels(model: ModelSpec) -> tuple[str, ...]:
     """The levels `run_analysis` computes for a ``[model]`` table, lowest first: the paper's;
