@@ -3,6 +3,7 @@ imported is a clear one-line error that names the format, never a silent fallbac
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -37,6 +38,7 @@ def test_unreadable_file_names_the_file(tmp_path):
         capture_output=True,
         text=True,
         cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
     assert out.returncode == 2
     assert out.stderr.strip().splitlines() == [
