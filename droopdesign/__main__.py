@@ -2,6 +2,10 @@
 
 import sys
 
-from droopdesign.cli.main import main
+try:
+    from droopdesign.cli.main import main
+except KeyboardInterrupt:  # interrupted while importing: one line, no traceback
+    print("droopdesign: interrupted", file=sys.stderr)
+    sys.exit(130)
 
 sys.exit(main())

@@ -27,15 +27,21 @@ def run(args: argparse.Namespace) -> int:
     from droopdesign.pipeline import analyze_file
     from droopdesign.report import analysis_dict, analysis_markdown, analysis_text, dumps
     from droopdesign.report.files import write_atomic
+    from droopdesign.report.run_folder import finish_run, run_in
 
     an = analyze_file(args.config)
     out = Path(args.out) if args.out else Path("results") / Path(args.config).stem
     data = dumps(analysis_dict(an))
-    write_atomic(out / "analysis.json", data)
-    write_atomic(out / "analysis.md", analysis_markdown(an))
+    with run_in(out, "analyze") as run:
+        paths = [write_atomic(out / "analysis.md", analysis_markdown(an))]
+        paths.insert(0, write_atomic(out / "analysis.json", data))
+        finish_run(run, paths)
+    final = f"wrote {out / 'analysis.json'} and {out / 'analysis.md'}\n"
     if args.json:
         sys.stdout.write(data)
+    elif args.quiet:
+        sys.stdout.write(final)
     else:
         sys.stdout.write(analysis_text(an))
-        sys.stdout.write(f"\nwrote {out / 'analysis.json'} and {out / 'analysis.md'}\n")
+        sys.stdout.write("\n" + final)
     return 0

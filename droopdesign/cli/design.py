@@ -33,14 +33,19 @@ def run(args: argparse.Namespace) -> int:
     from droopdesign.pipeline.design import run_design
     from droopdesign.report.design import design_dict, design_text, write_design
     from droopdesign.report.files import dumps
+    from droopdesign.report.run_folder import finish_run, run_in
 
     out = Path(args.out) if args.out else Path("results") / Path(args.config).stem / "design"
     config = load_config(args.config)
-    out.mkdir(parents=True, exist_ok=True)
-    result = run_design(config, workdir=out)
-    paths = write_design(result, out)
+    with run_in(out, "design") as run:
+        result = run_design(config, workdir=out)
+        paths = write_design(result, out)
+        finish_run(run, paths)
     if args.json:
         sys.stdout.write(dumps(design_dict(result)))
+    elif args.quiet:
+        verdict = "validated design" if result.passed else "no validated design"
+        sys.stdout.write(f"design: {verdict}; wrote {len(paths)} files to {out}/\n")
     else:
         sys.stdout.write(design_text(result))
         sys.stdout.write(f"wrote {len(paths)} files to {out}/\n")

@@ -1,5 +1,7 @@
 """Command-line interface (SPEC §7). Holds no numerics: it parses arguments, calls the pipeline
-and the report layer, and maps errors to exit codes (0 ok, 2 bad input, 1 internal error)."""
+and the report layer, and maps errors to exit codes (README, "Exit codes"): 0 ok, 1 internal
+error, 2 bad input, 3 a ``fail`` verdict or no validated design, 130 interrupted (SIGINT or
+SIGTERM)."""
 
 from __future__ import annotations
 
@@ -9,11 +11,16 @@ import sys
 import warnings
 
 from droopdesign import __version__
+from droopdesign._interrupt import InterruptHandler
+from droopdesign.cli.logs import add_log_arguments, setup_logging
 from droopdesign.errors import DroopDesignError, InputError
 
 #: Commands, in help order: each is a module of this package with ``add_parser(sub)`` and
 #: ``run(args) -> exit code``.
 COMMANDS = ("analyze", "design", "simulate", "report", "sweep")
+
+#: Exit code of an interrupted command (128 + SIGINT, the shell's convention).
+EXIT_INTERRUPTED = 130
 
 
 def _module(name: str):  # noqa: ANN202 - a command module
@@ -30,15 +37,14 @@ def _parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         _module(name).add_parser(sub)
+        add_log_arguments(sub.choices[name])
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``droopdesign`` command; returns the exit code."""
-    args = _parser().parse_args(argv)
-    if not args.debug:  # numerical warnings would break "one line on stderr"; results say enough
-        warnings.simplefilter("ignore", RuntimeWarning)
+def _run(args: argparse.Namespace) -> int:
+    """The command's exit code; errors mapped to exit codes with one line on stderr."""
     try:
+        setup_logging(args)
         return _module(args.command).run(args)
     except InputError as exc:
         print(f"droopdesign: error: {exc}", file=sys.stderr)
@@ -59,6 +65,30 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``droopdesign`` command; returns the exit code.
+
+    SIGINT and SIGTERM end any command with one line on stderr and exit code 130.
+    """
+    handler = InterruptHandler().install()
+    try:
+        args = _parser().parse_args(argv)
+        if not args.debug:  # numerical warnings would break "one line on stderr"
+            warnings.simplefilter("ignore", RuntimeWarning)
+        code = _run(args)
+        handler.disarm()
+        if handler.hit and code != EXIT_INTERRUPTED:  # swallowed by native code, then ended
+            print("droopdesign: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        return code
+    except KeyboardInterrupt:
+        handler.disarm()
+        print("droopdesign: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        handler.restore()
 
 
 if __name__ == "__main__":

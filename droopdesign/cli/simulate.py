@@ -6,6 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
+#: Exit code of a run whose verdict is ``fail`` (as ``design`` without a validated design).
+EXIT_FAIL = 3
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the ``simulate`` command."""
@@ -26,10 +29,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``simulate``; returns the exit code."""
+    """Run ``simulate``; exit 0 on a ``pass`` verdict, 3 on a ``fail``."""
     from droopdesign.config import load_config
     from droopdesign.pipeline import run_simulation
     from droopdesign.report import dumps, simulation_dict, simulation_text, write_simulation
+    from droopdesign.report.run_folder import finish_run, run_in
 
     sim = run_simulation(load_config(args.config), backend=args.backend, solver=args.solver)
     out = (
@@ -37,10 +41,15 @@ def run(args: argparse.Namespace) -> int:
         if args.out
         else Path("results") / Path(args.config).stem / f"simulate_{sim.scenario.backend}"
     )
-    paths = write_simulation(sim, out)
+    with run_in(out, "simulate") as run:
+        paths = write_simulation(sim, out)
+        finish_run(run, paths)
+    verdict = "PASS" if sim.verdict.passed else "FAIL"
     if args.json:
         sys.stdout.write(dumps(simulation_dict(sim)))
+    elif args.quiet:
+        sys.stdout.write(f"simulate: {verdict}; wrote {len(paths)} files to {out}/\n")
     else:
         sys.stdout.write(simulation_text(sim))
         sys.stdout.write(f"wrote {len(paths)} files to {out}/\n")
-    return 0
+    return 0 if sim.verdict.passed else EXIT_FAIL

@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 import scipy.optimize
 
+from droopdesign._interrupt import raise_if_interrupted
 from droopdesign.design.base import MethodResult, SlotCache, latin_hypercube
 from droopdesign.design.problem import DesignProblem
 
@@ -245,7 +246,9 @@ class IpoptMethod:
         try:
             sol = solver(**kw)
             status = solver.stats().get("return_status", "unknown")
+            raise_if_interrupted()  # IPOPT catches a SIGINT and stops (User_Requested_Stop)
             z_opt = np.clip(np.array(sol["x"]).ravel()[:d], 0.0, 1.0)
         except RuntimeError as exc:  # an evaluation failed inside IPOPT: keep the start
+            raise_if_interrupted()
             status, z_opt = f"error: {str(exc).splitlines()[0]}", np.asarray(z0)
         return z_opt, status

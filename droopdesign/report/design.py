@@ -289,13 +289,14 @@ def write_design(run: DesignRun, out: str | Path) -> list[Path]:
     """Write ``design.json``, the figures and each validation run (``validate_<backend>/``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [write_atomic(out / "design.json", dumps(design_dict(run)))]
-    paths.append(_fig_eigen(run, out / "eigenvalues_before_after.png"))
+    paths = [_fig_eigen(run, out / "eigenvalues_before_after.png")]
     paths.append(_fig_trajectory(run, out / "optimizer_trajectory.png"))
     if run.result.pareto_z is not None:
         paths.append(_fig_pareto(run, out / "pareto_front.png"))
     for label, v in zip(_labels(run), run.validations, strict=True):
         paths += write_simulation(v, out / f"validate_{label}")
+    # the record last: a run stopped before it leaves no design.json
+    paths.insert(0, write_atomic(out / "design.json", dumps(design_dict(run))))
     return paths
 
 

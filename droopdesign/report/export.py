@@ -31,6 +31,7 @@ from droopdesign.report.document import RUN_FILES, Document, Run, build_document
 from droopdesign.report.files import dumps, write_atomic
 from droopdesign.report.pdf import ENGINES, find_chromium, render_pdf
 from droopdesign.report.render import to_csv, to_html, to_json_dict, to_markdown
+from droopdesign.report.run_folder import check_run_files, is_image, owning_run, read_run
 
 #: Report formats, in the order they are written.
 FORMATS = ("html", "md", "json", "csv", "pdf")
@@ -111,28 +112,53 @@ def _read(path: Path) -> tuple[dict | None, str]:
     return data, ""
 
 
-def _folder_runs(folder: Path, rel: str) -> list[Run]:
+def _listing(folder: Path, rel: str, notes: list[str]) -> list[Path]:
+    """The folder's entries (hidden ones aside); links are never followed, only named."""
     try:
         entries = sorted(p for p in folder.iterdir() if not p.name.startswith("."))
     except OSError:
         return []
-    pngs = [p for p in entries if p.is_file() and p.suffix.lower() == ".png"]
+    links = [p for p in entries if p.is_symlink()]
+    for p in links:
+        notes.append(f"{rel}/{p.name}: a link, not followed")
+    return [p for p in entries if not p.is_symlink()]
+
+
+def _folder_runs(folder: Path, rel: str, notes: list[str]) -> list[Run]:
+    entries = _listing(folder, rel, notes)
+    pngs = []
+    for p in entries:
+        if p.is_file() and p.suffix.lower() == ".png":
+            if is_image(p):
+                pngs.append(p)
+            else:
+                notes.append(f"{rel}/{p.name}: not a PNG image, not embedded")
     extra = [
         p
         for p in entries
         if p.is_file() and p.suffix.lower() in _DATA_SUFFIXES and p.name not in RUN_FILES
     ]
+    records = [folder / n for n in RUN_FILES if folder / n in entries and (folder / n).is_file()]
+    skipped = check_run_files(folder, records + pngs, rel)
+    if skipped:
+        notes.append(skipped)
+        return []
+    if read_run(folder) is not None or owning_run(folder)[0] is not None:
+        run, prefix = owning_run(folder)
+        listed = run.get("files", {}) if run else {}
+        extra = [p for p in extra if isinstance(listed, dict) and prefix + p.name in listed]
     if (folder / "manifest.json").is_file() and (folder / "chunks").is_dir():
-        extra += sorted((folder / "chunks").glob("*.parquet"))  # a sweep's chunk files
+        extra += sorted(  # a sweep's chunk files
+            p for p in (folder / "chunks").glob("*.parquet") if not p.is_symlink()
+        )
     runs = []
-    for name, kind in RUN_FILES.items():
-        f = folder / name
-        if f.is_file():
-            data, err = _read(f)
-            runs.append(Run(kind, folder, rel, f, data, err))
+    for f in records:
+        data, err = _read(f)
+        runs.append(Run(RUN_FILES[f.name], folder, rel, f, data, err))
     sweep = next((r for r in runs if r.kind == "sweep"), None)
-    if sweep is not None and (folder / "summary.json").is_file():
-        data, err = _read(folder / "summary.json")
+    summary = folder / "summary.json"
+    if sweep is not None and summary.is_file() and not summary.is_symlink():
+        data, err = _read(summary)
         sweep.attachments["summary.json"] = data if data is not None else f"unreadable: {err}"
     if not runs and pngs:
         runs.append(Run("figures", folder, rel, None))
@@ -142,43 +168,52 @@ def _folder_runs(folder: Path, rel: str) -> list[Run]:
     return runs
 
 
-def find_runs(run_dir: str | Path, exclude: tuple[Path, ...] = ()) -> list[Run]:
+def _is_sub(p: Path) -> bool:
+    """A sub-folder to look into: a real folder (not a link), not hidden."""
+    return p.is_dir() and not p.is_symlink() and not p.name.startswith(".")
+
+
+def find_runs(
+    run_dir: str | Path, exclude: tuple[Path, ...] = (), notes: list[str] | None = None
+) -> list[Run]:
     """The runs of a results folder: its own result files first, then those of each
     sub-folder (one level down, in name order); folders in `exclude` and earlier reports are
-    skipped.
+    skipped. Links are never followed; only verified PNG images are figures; a folder with a
+    ``run.json`` is reported only when its run finished and wrote every file reported (what is
+    left out is said in `notes`).
 
     Raises
     ------
     InputError
-        When `run_dir` is missing, not a folder, or holds no readable run result.
+        When `run_dir` is missing, not a folder, or holds no readable run result, or a folder
+        mixes the files of two runs.
     """
+    notes = [] if notes is None else notes
     path = Path(run_dir)
     if not path.exists():
         raise InputError("RUN_DIR", f"no such folder; {_RULE}", str(run_dir))
     if not path.is_dir():
         raise InputError("RUN_DIR", f"not a folder; {_RULE}", str(run_dir))
     skip = {p.resolve() for p in exclude}
-    runs = _folder_runs(path, ".")
+    runs = _folder_runs(path, ".", notes)
     try:
-        subs = sorted(p for p in path.iterdir() if p.is_dir() and not p.name.startswith("."))
+        subs = sorted(p for p in path.iterdir() if _is_sub(p))
     except OSError as exc:
         raise InputError("RUN_DIR", f"not readable ({exc.strerror or exc})", str(run_dir)) from None
     for sub in subs:
         if sub.resolve() in skip or _is_report_folder(sub):
             continue
-        found = _folder_runs(sub, sub.name)
+        found = _folder_runs(sub, sub.name, notes)
         runs += found
         if any(r.kind != "figures" for r in found):  # runs nested in a run (design validations)
             try:
-                nested = sorted(
-                    p for p in sub.iterdir() if p.is_dir() and not p.name.startswith(".")
-                )
+                nested = sorted(p for p in sub.iterdir() if _is_sub(p))
             except OSError:
                 nested = []
             for deep in nested:
                 if deep.resolve() in skip or _is_report_folder(deep):
                     continue
-                runs += _folder_runs(deep, f"{sub.name}/{deep.name}")
+                runs += _folder_runs(deep, f"{sub.name}/{deep.name}", notes)
     if not any(r.kind != "figures" for r in runs):
         raise InputError("RUN_DIR", f"no run results found; {_RULE}", str(run_dir))
     if all(r.data is None for r in runs if r.kind != "figures"):
@@ -250,7 +285,8 @@ def write_report(
         )
     run_dir = Path(run_dir)
     out_dir = Path(out) if out is not None else run_dir / "report"
-    runs = find_runs(run_dir, exclude=(out_dir, out_dir / "figures"))
+    found: list[str] = []
+    runs = find_runs(run_dir, exclude=(out_dir, out_dir / "figures"), notes=found)
     doc = build_document(run_dir, runs, __version__)
     paths: list[Path] = []
     engine = None
@@ -270,4 +306,4 @@ def write_report(
         except RuntimeError as exc:
             raise DroopDesignError(f"PDF export failed: {exc}") from None
         paths.append(write_atomic(out_dir / FILE_NAMES["pdf"], data))
-    return ReportResult(out_dir, paths, runs, engine, list(doc.notes))
+    return ReportResult(out_dir, paths, runs, engine, found + list(doc.notes))

@@ -42,6 +42,7 @@ from scipy.integrate import DOP853, Radau
 
 from droopdesign import names
 from droopdesign._arrays import frozen
+from droopdesign._interrupt import raise_if_interrupted
 from droopdesign.config import SimulationSpec
 from droopdesign.simulate.schedule import Segment, output_grid, segment_times
 
@@ -342,6 +343,7 @@ def _segment(
         try:
             xk = step(x, t0, tout)
         except RuntimeError as exc:
+            raise_if_interrupted()  # CVODES fails its step on a SIGINT: not a failed run
             reason = f"{solver} failed in [{t0:g}, {t1:g}] s: {_reason(exc)}"
             return np.concatenate(ts), np.concatenate(xs), "failed", reason
         j = _first_bad_row(problem, xk, tout.size)

@@ -1,0 +1,110 @@
+"""Interrupts (SIGINT, SIGTERM) that reach the command even through native solvers.
+
+casadi's CVODES and IPOPT catch a SIGINT themselves: CVODES then fails its step
+(``CV_LSETUP_FAIL``) and IPOPT stops with ``User_Requested_Stop``, and both return normally.
+The CLI installs an `InterruptHandler` for SIGINT and SIGTERM; it raises `KeyboardInterrupt`,
+remembers that it fired, and raises it again every `REPEAT_S` until the command has ended, so
+an interrupt swallowed by native code still stops the run. Native code also prints its own warnings on catching it (casadi's
+``KeyboardInterruptException``): from the first signal until `disarm`, file descriptor 2 is
+pointed at /dev/null, so the command's one line is all that reaches stderr. A layer that turns a solver
+failure into a result calls `raise_if_interrupted` first, so an interrupt is never recorded
+as a failed run. The state lives in the handler object the CLI installs, not in this module.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+from types import FrameType
+
+#: Interval (s) at which a fired handler raises the interrupt again until it is disarmed.
+REPEAT_S = 0.5
+#: The signals handled.
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class InterruptHandler:
+    """A signal handler that raises `KeyboardInterrupt` and records that it did.
+
+    Attributes
+    ----------
+    hit : bool
+        True once a signal arrived.
+    """
+
+    def __init__(self) -> None:
+        self.hit = False
+        self._armed = True
+        self._timer: threading.Timer | None = None
+        self._previous: dict[int, object] = {}
+        self._saved_fd: int | None = None
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        """Raise `KeyboardInterrupt` (and schedule it again while armed)."""
+        self.hit = True
+        if not self._armed:
+            return
+        self._silence_stderr()
+        self._timer = threading.Timer(REPEAT_S, self._repeat)
+        self._timer.daemon = True
+        self._timer.start()
+        raise KeyboardInterrupt
+
+    def _silence_stderr(self) -> None:
+        if self._saved_fd is not None:
+            return
+        try:
+            sys.stderr.flush()
+            self._saved_fd = os.dup(2)
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, 2)
+            os.close(null)
+        except OSError:
+            self._saved_fd = None
+
+    def _repeat(self) -> None:
+        if self._armed:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    def install(self) -> InterruptHandler:
+        """Handle `SIGNALS` by this object (main thread only); returns self."""
+        if threading.current_thread() is threading.main_thread():
+            for sig in SIGNALS:
+                self._previous[sig] = signal.signal(sig, self)
+        return self
+
+    def disarm(self) -> None:
+        """Stop raising: further signals are only recorded (the command is ending)."""
+        self._armed = False
+        if self._timer is not None:
+            self._timer.cancel()
+        if self._saved_fd is not None:
+            os.dup2(self._saved_fd, 2)
+            os.close(self._saved_fd)
+            self._saved_fd = None
+
+    def restore(self) -> None:
+        """Disarm and put back the handlers that were installed before."""
+        self.disarm()
+        for sig, old in self._previous.items():
+            signal.signal(sig, old)  # type: ignore[arg-type]
+        self._previous.clear()
+
+
+def interrupted() -> bool:
+    """Whether the installed SIGINT handler is an `InterruptHandler` that has fired."""
+    return bool(getattr(signal.getsignal(signal.SIGINT), "hit", False))
+
+
+def raise_if_interrupted() -> None:
+    """Raise `KeyboardInterrupt` when an installed `InterruptHandler` has fired.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        After a SIGINT or SIGTERM that native code swallowed.
+    """
+    if interrupted():
+        raise KeyboardInterrupt

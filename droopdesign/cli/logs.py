@@ -1,0 +1,87 @@
+"""``-q/--quiet``, ``-v/--verbose`` and ``--log-file`` of every command (the logging module).
+
+Messages go to the ``droopdesign`` logger. By default only warnings and errors reach stderr;
+``-v`` adds the run's steps (INFO), ``-vv`` debugging detail, ``-q`` leaves only errors.
+Progress lines (logger ``droopdesign.progress``: design starts and trials, simulation
+segments) are shown on a terminal (stderr a tty) unless ``-q``, and with ``-v`` anywhere.
+``--log-file PATH`` writes every message (DEBUG and up, with times) to PATH as well.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from droopdesign.errors import InputError
+
+#: The package's logger; `PROGRESS` is its child for progress lines.
+LOGGER = "droopdesign"
+PROGRESS = "droopdesign.progress"
+
+
+def add_log_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``-q``, ``-v`` and ``--log-file`` to a command's parser."""
+    g = parser.add_argument_group("output")
+    level = g.add_mutually_exclusive_group()
+    level.add_argument(
+        "-q", "--quiet", action="store_true", help="print only errors and the one-line result"
+    )
+    level.add_argument(
+        "-v", "--verbose", action="count", default=0, help="log the run's steps (-vv: more)"
+    )
+    g.add_argument("--log-file", metavar="PATH", help="also write every log message to PATH")
+
+
+def _stderr_level(args: argparse.Namespace) -> int:
+    if getattr(args, "quiet", False):
+        return logging.ERROR
+    verbose = getattr(args, "verbose", 0) or 0
+    return logging.DEBUG if verbose >= 2 else logging.INFO if verbose == 1 else logging.WARNING
+
+
+class _ProgressFilter(logging.Filter):
+    """Lets progress records through on a terminal even below the handler's level."""
+
+    def __init__(self, level: int, show_progress: bool) -> None:
+        super().__init__()
+        self.level = level
+        self.show_progress = show_progress
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.name.startswith(PROGRESS):
+            return self.show_progress or record.levelno >= self.level
+        return record.levelno >= self.level
+
+
+def setup_logging(args: argparse.Namespace) -> None:
+    """Configure the ``droopdesign`` logger from the command's options.
+
+    Raises
+    ------
+    InputError
+        ``--log-file`` cannot be opened.
+    """
+    logger = logging.getLogger(LOGGER)
+    for h in list(logger.handlers):
+        logger.removeHandler(h)
+        h.close()
+    logger.setLevel(logging.DEBUG)
+    logger.propagate = False
+    level = _stderr_level(args)
+    tty = bool(getattr(sys.stderr, "isatty", lambda: False)())
+    show = not getattr(args, "quiet", False) and (tty or level <= logging.INFO)
+    err = logging.StreamHandler(sys.stderr)
+    err.setLevel(logging.DEBUG)
+    err.addFilter(_ProgressFilter(level, show))
+    err.setFormatter(logging.Formatter("droopdesign: %(message)s"))
+    logger.addHandler(err)
+    path = getattr(args, "log_file", None)
+    if path:
+        try:
+            fh = logging.FileHandler(path, encoding="utf-8")
+        except OSError as exc:
+            raise InputError("--log-file", f"cannot open {path!r}: {exc.strerror or exc}") from None
+        fh.setLevel(logging.DEBUG)
+        fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        logger.addHandler(fh)
