@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 
@@ -29,6 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from droopdesign.report.files import write_atomic
     from droopdesign.report.run_folder import finish_run, run_in
 
+    logging.getLogger("droopdesign.progress").info("analyze: %s", args.config)
     an = analyze_file(args.config)
     out = Path(args.out) if args.out else Path("results") / Path(args.config).stem
     data = dumps(analysis_dict(an))
@@ -39,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     final = f"wrote {out / 'analysis.json'} and {out / 'analysis.md'}\n"
     if args.json:
         sys.stdout.write(data)
-    elif args.quiet:
+    elif getattr(args, "quiet", False):
         sys.stdout.write(final)
     else:
         sys.stdout.write(analysis_text(an))

@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
         finish_run(run, paths)
     if args.json:
         sys.stdout.write(dumps(design_dict(result)))
-    elif args.quiet:
+    elif getattr(args, "quiet", False):
         verdict = "validated design" if result.passed else "no validated design"
         sys.stdout.write(f"design: {verdict}; wrote {len(paths)} files to {out}/\n")
     else:

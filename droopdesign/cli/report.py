@@ -22,6 +22,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     r.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/report/)")
     r.add_argument(
+        "--json",
+        action="store_true",
+        help="print what was reported (runs, notes, files written) as one JSON object",
+    )
+    r.add_argument(
         "--pdf-engine",
         choices=("auto", "chromium", "matplotlib"),
         default="auto",
@@ -30,18 +35,36 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
 
 
+def report_dict(res: object) -> dict:
+    """The JSON object of ``report --json``: the output folder, the runs reported (kind and
+    folder relative to RUN_DIR), the notes, the PDF engine and the files written."""
+    return {
+        "out_dir": str(res.out_dir),
+        "runs": [{"kind": r.kind, "folder": r.rel} for r in res.runs],
+        "notes": list(res.notes),
+        "pdf_engine": res.pdf_engine,
+        "files": [str(p) for p in res.paths],
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``report``; returns the exit code."""
     from droopdesign.report.export import parse_formats, write_report
 
     formats = parse_formats(args.format)
     res = write_report(args.run_dir, formats, out=args.out, pdf_engine=args.pdf_engine)
+    if args.json:
+        from droopdesign.report.files import dumps
+
+        sys.stdout.write(dumps(report_dict(res)))
+        return 0
     kinds = ", ".join(f"{r.kind} ({r.rel})" for r in res.runs)
-    sys.stdout.write(f"runs: {kinds}\n")
-    for note in res.notes:
-        sys.stdout.write(f"note: {note}\n")
-    if res.pdf_engine:
-        sys.stdout.write(f"pdf: made by {res.pdf_engine}\n")
+    if not getattr(args, "quiet", False):
+        sys.stdout.write(f"runs: {kinds}\n")
+        for note in res.notes:
+            sys.stdout.write(f"note: {note}\n")
+        if res.pdf_engine:
+            sys.stdout.write(f"pdf: made by {res.pdf_engine}\n")
     main = [p for p in res.paths if p.parent == res.out_dir]
     names = ", ".join(p.name for p in main)
     extra = len(res.paths) - len(main)

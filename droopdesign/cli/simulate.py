@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     verdict = "PASS" if sim.verdict.passed else "FAIL"
     if args.json:
         sys.stdout.write(dumps(simulation_dict(sim)))
-    elif args.quiet:
+    elif getattr(args, "quiet", False):
         sys.stdout.write(f"simulate: {verdict}; wrote {len(paths)} files to {out}/\n")
     else:
         sys.stdout.write(simulation_text(sim))

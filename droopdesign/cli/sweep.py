@@ -65,6 +65,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="discard the results of a different sweep in DIR instead of refusing",
     )
     s.add_argument("--no-figures", action="store_true", help="write summary.json only")
+    s.add_argument(
+        "--json", action="store_true", help="print the sweep's summary (summary.json) as JSON"
+    )
 
 
 class Progress:
@@ -110,6 +113,13 @@ class Progress:
             self.stream.flush()
 
 
+class _Null:
+    """A stream that is not a terminal (no progress bar)."""
+
+    def isatty(self) -> bool:
+        return False
+
+
 def _clock(seconds: float) -> str:
     s = int(round(seconds))
     return (
@@ -143,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         if config.sweep.out
         else Path("results") / Path(args.config).stem / "sweep"
     )
-    bar = Progress(sys.stderr)
+    bar = Progress(_Null() if getattr(args, "quiet", False) else sys.stderr)
     try:
         result = run_sweep(
             config,
@@ -166,6 +176,14 @@ def run(args: argparse.Namespace) -> int:
     bar.close()
     summary = sweep_summary(result.plan, out)
     paths = write_sweep_report(result.plan, out, figures=not args.no_figures, summary=summary)
-    sys.stdout.write(sweep_text(summary, result))
-    sys.stdout.write(f"wrote {result.plan.n_chunks} chunk files and {len(paths)} files to {out}/\n")
+    final = f"wrote {result.plan.n_chunks} chunk files and {len(paths)} files to {out}/\n"
+    if args.json:
+        from droopdesign.report.files import dumps
+
+        sys.stdout.write(dumps(summary))
+    elif getattr(args, "quiet", False):
+        sys.stdout.write(final)
+    else:
+        sys.stdout.write(sweep_text(summary, result))
+        sys.stdout.write(final)
     return 0

@@ -17,6 +17,7 @@ objective follows, and is kept only if it improves.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -147,6 +148,9 @@ class IpoptMethod:
         trace: list[tuple[int, float]] = []
         finals, statuses = [], []
         for k, z0 in enumerate(starts):
+            logging.getLogger("droopdesign.progress").info(
+                "ipopt: start %d of %d", k + 1, len(starts)
+            )
             cache = _Cached(problem)
             cache.at(z0)
             z_opt, status = self._one(problem, cache, z0, f"slots{k}")

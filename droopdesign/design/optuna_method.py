@@ -15,6 +15,9 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
+import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +27,8 @@ import optuna
 from droopdesign.design.base import MethodResult, scalar_loss
 from droopdesign.design.problem import DesignProblem
 from droopdesign.errors import ConfigError
+
+_progress = logging.getLogger("droopdesign.progress")
 
 
 def study_name(problem: DesignProblem) -> str:
@@ -62,6 +67,61 @@ def study_name(problem: DesignProblem) -> str:
     return f"droopdesign-{spec.objective}-{digest}"
 
 
+#: A journal lock file older than this (s) is stale: a journal write holds the lock for
+#: milliseconds, so it was left by a killed process (optuna's own lock releases such a lock
+#: after its grace period; this is that period, and the check at opening the journal).
+STALE_LOCK_S = 10
+#: User attribute of a trial: ``host:pid`` of the process that asked for it.
+OWNER_ATTR = "droopdesign_owner"
+
+
+def remove_stale_lock(journal: Path) -> bool:
+    """Remove the journal's lock file (``<journal>.lock``, optuna's symlink or open lock)
+    when it is older than `STALE_LOCK_S`; returns whether one was removed."""
+    lock = Path(str(journal) + optuna.storages.journal._file.LOCK_FILE_SUFFIX)
+    try:
+        age = time.time() - lock.lstat().st_mtime
+    except OSError:
+        return False
+    if age <= STALE_LOCK_S:
+        return False
+    lock.unlink(missing_ok=True)
+    logging.getLogger(__name__).warning("removed the stale journal lock %s", lock)
+    return True
+
+
+def _owner() -> str:
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
+def _dead(owner: object) -> bool:
+    """Whether a trial's owner (``host:pid``) is a process of this host that has ended; an
+    unrecorded owner counts as ended, one of another host as alive."""
+    host, _, pid = str(owner).rpartition(":") if owner else ("", "", "")
+    if not owner:
+        return True
+    if host != socket.gethostname() or not pid.isdigit():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except OSError:  # exists, owned by someone else
+        return False
+    return False
+
+
+def fail_orphans(study: optuna.Study) -> int:
+    """Mark the study's RUNNING trials whose process has ended (`_dead`) as FAIL; returns
+    how many (a resumed study then asks for their replacements)."""
+    n = 0
+    for t in study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.RUNNING,)):
+        if _dead(t.user_attrs.get(OWNER_ATTR)):
+            study.tell(t.number, state=optuna.trial.TrialState.FAIL)
+            n += 1
+    return n
+
+
 def open_storage(storage: str | None, workdir: Path | None) -> optuna.storages.BaseStorage:
     """The study storage: an RDB URL, a journal file path, or ``workdir/optuna.journal``."""
     if storage is not None and "://" in storage:
@@ -75,9 +135,15 @@ def open_storage(storage: str | None, workdir: Path | None) -> optuna.storages.B
         path = Path(workdir) / "optuna.journal"
     else:
         path = Path(storage)
+    if path.is_dir():
+        raise ConfigError(
+            "design.storage", f"{str(path)!r} is a folder; name a journal file or an RDB URL"
+        )
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        backend = optuna.storages.journal.JournalFileBackend(str(path))
+        remove_stale_lock(path)
+        lock = optuna.storages.journal.JournalFileSymlinkLock(str(path), grace_period=STALE_LOCK_S)
+        backend = optuna.storages.journal.JournalFileBackend(str(path), lock_obj=lock)
     except OSError as exc:
         raise ConfigError(
             "design.storage", f"cannot open journal file {str(path)!r}: {exc.strerror or exc}"
@@ -126,6 +192,11 @@ class OptunaMethod:
             storage=storage,
             sampler=_sampler(spec.sampler, spec.seed + resumed_from),
         )
+        orphans = fail_orphans(study)
+        if orphans:
+            logging.getLogger(__name__).warning(
+                "marked %d trials of a killed run as failed", orphans
+            )
         names = [f"z_{n}" for n in problem.variables.names]
         first = resumed_from == 0
         while True:
@@ -137,6 +208,11 @@ class OptunaMethod:
                 study.enqueue_trial(dict(zip(names, map(float, problem.z_nominal), strict=True)))
                 first = False
             trials = [study.ask() for _ in range(min(self.batch, left))]
+            for t in trials:
+                t.set_user_attr(OWNER_ATTR, _owner())
+            _progress.info(
+                "optuna: trials %d-%d of %d", complete + 1, complete + len(trials), spec.trials
+            )
             z = np.array([[t.suggest_float(nm, 0.0, 1.0) for nm in names] for t in trials]).reshape(
                 len(trials), problem.d
             )

@@ -26,6 +26,7 @@ constraints; the best margin found is reported), ``check_failed``, ``unstable_dy
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -47,6 +48,9 @@ from droopdesign.model.dynamic_epll import epll_spec
 from droopdesign.model.uncertainty import droop_equivalent, perturbed
 from droopdesign.pipeline.analyze import Analysis, analysis_levels, run_analysis
 from droopdesign.pipeline.simulate import SimulationRun, run_simulation
+
+_log = logging.getLogger(__name__)
+_progress = logging.getLogger("droopdesign.progress")
 
 #: An ``emt_epll`` validation runs at least this long after the last event (s).
 EPLL_SETTLE_S = 1.5
@@ -511,8 +515,10 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
     method = get_method(spec.method, spec.objective)
     timings["setup_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    _log.info("design: %s, objective %s, %d variables", spec.method, spec.objective, problem.d)
     result = method.solve(problem, workdir=workdir)
     timings["solve_s"] = time.perf_counter() - t0
+    _log.info("design: %s (%.2f s); re-checking", result.message, timings["solve_s"])
 
     t0 = time.perf_counter()
     evaluation = problem.evaluate(result.z)
@@ -538,6 +544,7 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
     labels: list[str] = []
     if simulate:
         t0 = time.perf_counter()
+        _progress.info("design: validating by simulation (%s)", ", ".join(spec.validate))
         validations, labels = _validations(found, designed, spec)
         timings["validation_s"] = time.perf_counter() - t0
     elif found.status == "success":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, replace
 
@@ -12,6 +13,8 @@ from droopdesign.model import DroopSystem, OperatingPoint, operating_point, syst
 from droopdesign.model.dynamic_epll import epll_spec
 from droopdesign.simulate import SimulationResult, get_simulator
 from droopdesign.validate import Verdict, validate_run
+
+_progress = logging.getLogger("droopdesign.progress")
 
 
 @dataclass(frozen=True)
@@ -83,8 +86,12 @@ def run_simulation(
         op = operating_point(system)
         sim = get_simulator(scenario.backend, scenario.solver)
         t0 = time.perf_counter()
+        _progress.info(
+            "simulate: %s/%s to t = %g s", scenario.backend, scenario.solver, scenario.t_end_s
+        )
         result = sim.run(config, system, op, scenario)
         wall = time.perf_counter() - t0
+        _progress.info("simulate: %s in %.2f s; judging", result.status, wall)
     except InputError as exc:
         raise exc.with_file(config.source) from None
     verdict = validate_run(config, system, op, scenario, result)

@@ -23,6 +23,11 @@ switching into the segment), plus the initial state and the outputs of a traject
 - ``scipy``: DOP853, or Radau for a segment its backend marks stiff, stepped through the
   pieces of a segment without a restart (`solve_ivp`'s stepping and dense output: the pieces
   change nothing but where the check runs), with a guard far beyond the divergence band;
+- a wall-time bound per run (`wall_limit_s`: `WALL_S_PER_SIM_S` per simulated second, at
+  least `WALL_FLOOR_S`): a run that needs longer (a step of 1e6 × rated power) ends as a
+  ``failed`` run with the reason, never a hang. The bound is a SIGALRM timer, so it applies
+  where the run is on the main thread (the CLI, process-pool sweep workers); CVODES checks
+  Python's signals at its steps, so the timer stops it mid-call;
 - the trajectory (t, states, segment of every row) on the scenario's output grid (the extra
   points that only land on event times dropped), with its status and message.
 """
@@ -30,6 +35,8 @@ switching into the segment), plus the initial state and the outputs of a traject
 from __future__ import annotations
 
 import hashlib
+import os
+import signal
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
@@ -62,6 +69,75 @@ GUARD_FACTOR = 1e3
 #: rest ~150-300 steps), and BDF is the more accurate at equal tolerance (Adams' error is up to
 #: 80x larger on the outputs with a small range); Adams is faster only at rtol <= 1e-12.
 CVODES_OPTIONS: Mapping[str, object] = {"max_num_steps": MAX_STEPS}
+#: Wall-time bound of a run (s): this many seconds per simulated second (`t_end_s`) ...
+WALL_S_PER_SIM_S = 20.0
+#: ... and at least this many (s).
+WALL_FLOOR_S = 20.0
+
+
+def wall_limit_s(scenario: SimulationSpec) -> float:
+    """The wall-time bound (s) of a run of `scenario`: `WALL_S_PER_SIM_S` × t_end_s, at
+    least `WALL_FLOOR_S`."""
+    return max(WALL_FLOOR_S, WALL_S_PER_SIM_S * float(scenario.t_end_s))
+
+
+class WallTimeExceeded(Exception):
+    """Raised by `WallClock`'s timer in the running code when a run's bound has passed."""
+
+
+class WallClock:
+    """A SIGALRM timer of `limit_s` seconds (on the main thread; elsewhere it never fires).
+
+    Use as a context manager; `expired` tells whether it fired. Its handler raises
+    `WallTimeExceeded` once (inside CVODES that fails the step: `_segment` then reads
+    `expired`).
+    """
+
+    def __init__(self, limit_s: float) -> None:
+        self.limit_s = float(limit_s)
+        self.expired = False
+        self._old: object = None
+        self._armed = False
+        self._saved_fd: int | None = None
+
+    def _fire(self, signum: int, frame: object) -> None:
+        if not self.expired:
+            self.expired = True
+            self._quiet()  # CVODES prints its own failure on stderr: the verdict says it
+            raise WallTimeExceeded(f"wall-time limit of {self.limit_s:g} s exceeded")
+
+    def __enter__(self) -> WallClock:
+        if threading.current_thread() is threading.main_thread() and hasattr(signal, "SIGALRM"):
+            self._old = signal.signal(signal.SIGALRM, self._fire)
+            signal.setitimer(signal.ITIMER_REAL, self.limit_s)
+            self._armed = True
+        return self
+
+    def _quiet(self) -> None:
+        try:
+            self._saved_fd = os.dup(2)
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, 2)
+            os.close(null)
+        except OSError:
+            self._saved_fd = None
+
+    def __exit__(self, *exc: object) -> None:
+        if self._saved_fd is not None:
+            os.dup2(self._saved_fd, 2)
+            os.close(self._saved_fd)
+            self._saved_fd = None
+        if self._armed:
+            signal.setitimer(signal.ITIMER_REAL, 0.0)
+            signal.signal(signal.SIGALRM, self._old)  # type: ignore[arg-type]
+            self._armed = False
+
+    def reason(self) -> str:
+        """The failed run's reason."""
+        return (
+            f"wall-time limit of {self.limit_s:g} s exceeded ({WALL_S_PER_SIM_S:g} s per "
+            f"simulated second, at least {WALL_FLOOR_S:g} s): stopped"
+        )
 
 
 class IntegratorCache:
@@ -299,16 +375,24 @@ def integrate(
     x = np.array(problem.x0, float)
     ts, xs, idx = [np.array([0.0])], [x[None, :]], [np.zeros(1, int)]
     status, message = "ok", ""
-    for k, (seg, model) in enumerate(zip(problem.segments, problem.models, strict=True)):
-        if model.enter is not None:
-            x = model.enter(x)
-        t_k, x_k, status, message = _segment(problem, model, seg, x, grid, scenario, solver, cache)
-        ts.append(t_k)
-        xs.append(x_k)
-        idx.append(np.full(t_k.size, k))
-        if status != "ok":
-            break
-        x = x_k[-1] if t_k.size else x
+    with WallClock(wall_limit_s(scenario)) as clock:
+        for k, (seg, model) in enumerate(zip(problem.segments, problem.models, strict=True)):
+            try:
+                if model.enter is not None:
+                    x = model.enter(x)
+                t_k, x_k, status, message = _segment(
+                    problem, model, seg, x, grid, scenario, solver, cache, clock
+                )
+            except WallTimeExceeded:  # fired in Python code, between solver calls
+                t_k, x_k, status, message = np.empty(0), np.empty((0, x.size)), "failed", ""
+            if clock.expired and status != "ok":
+                message = clock.reason()
+            ts.append(t_k)
+            xs.append(x_k)
+            idx.append(np.full(t_k.size, k))
+            if status != "ok":
+                break
+            x = x_k[-1] if t_k.size else x
     t = np.concatenate(ts)
     keep = np.isin(t, grid)  # drop the extra points that only landed on event times
     return Trajectory(
@@ -329,8 +413,10 @@ def _segment(
     scenario: SimulationSpec,
     solver: str,
     cache: IntegratorCache,
+    clock: WallClock,
 ) -> tuple[np.ndarray, np.ndarray, str, str]:
-    """One segment from `x`, piece by piece: (times, states, status, message)."""
+    """One segment from `x`, piece by piece: (times, states, status, message); a piece
+    stopped by `clock` ends it as failed (raised as `WallTimeExceeded` in Python code)."""
     if solver == names.CVODES:
         step = partial(_cvodes_piece, problem.name, model, scenario, cache)
     else:
@@ -342,8 +428,10 @@ def _segment(
         tout = segment_times(grid, t0, t1)
         try:
             xk = step(x, t0, tout)
-        except RuntimeError as exc:
+        except (RuntimeError, WallTimeExceeded) as exc:
             raise_if_interrupted()  # CVODES fails its step on a SIGINT: not a failed run
+            if clock.expired:
+                return np.concatenate(ts), np.concatenate(xs), "failed", clock.reason()
             reason = f"{solver} failed in [{t0:g}, {t1:g}] s: {_reason(exc)}"
             return np.concatenate(ts), np.concatenate(xs), "failed", reason
         j = _first_bad_row(problem, xk, tout.size)
