@@ -23,3 +23,8 @@ def paper_text():
         return (CONFIGS / f"{name}.toml").read_text()
 
     return text
+
+
+def pytest_configure(config):
+    """The ``slow`` marker: tests of a minute or so (real-time interrupts and limits)."""
+    config.addinivalue_line("markers", "slow: a test that takes tens of seconds (kept in CI)")

@@ -1,0 +1,296 @@
+"""The CLI at run time, through real subprocesses: exit codes (3 on a fail), interrupts
+(SIGINT/SIGTERM: exit 130, one line, nothing that looks finished), time limits, the optuna
+journal after a SIGKILL, one run per folder, what `report` embeds, and the output options."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+CASE1 = (ROOT / "configs" / "paper_case1.toml").read_text()
+ENV = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+
+
+def run_cli(*args: str, cwd: Path, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "droopdesign", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=ENV,
+        timeout=timeout,
+    )
+
+
+def start_cli(*args: str, cwd: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "droopdesign", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=cwd,
+        env=ENV,
+    )
+
+
+def _optuna_case(tmp_path: Path, trials: int, extra: str = "") -> Path:
+    """Case I designed by optuna (fast trials), validated by the phasor model only."""
+    text = CASE1.replace('method = "ipopt"', f'method = "optuna"\ntrials = {trials}{extra}')
+    text = text.replace('validate = ["phasor", "emt", "emt_epll"]', 'validate = ["phasor"]')
+    path = tmp_path / "optuna_case.toml"
+    path.write_text(text)
+    return path
+
+
+def _runaway_case(tmp_path: Path) -> Path:
+    """A quasi-static phasor run with a set-point step of 1e6 × rated: it never settles."""
+    text = CASE1.replace('backend = "emt"', 'backend = "phasor"\nfidelity = "quasi_static"')
+    text = text.replace('measurement = "epll"', 'measurement = "lowpass"')
+    text = text.replace("t_end_s = 1.0", "t_end_s = 0.2").replace("t_s = 0.5", "t_s = 0.1")
+    text = text.replace("p_step_rel = 0.10", "p_step_rel = 1e6")
+    path = tmp_path / "runaway.toml"
+    path.write_text(text)
+    return path
+
+
+def _interrupt(proc: subprocess.Popen, sig: int, wait_for: Path | None, delay: float) -> float:
+    """Send `sig` `delay` s after `wait_for` exists (or after start); the seconds it took the
+    process to end."""
+    t_end = time.monotonic() + 60
+    while wait_for is not None and not wait_for.exists() and time.monotonic() < t_end:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    time.sleep(delay)
+    assert proc.poll() is None, "the command ended before the signal"
+    t0 = time.monotonic()
+    proc.send_signal(sig)
+    proc.wait(timeout=30)
+    return time.monotonic() - t0
+
+
+# --- exit codes ----------------------------------------------------------------------------
+
+
+def test_simulate_fail_verdict_exits_3(tmp_path):
+    # the paper's case I with its E-PLLs in EMT is unstable (README): a fail verdict
+    r = run_cli(
+        "simulate", str(ROOT / "configs/paper_case1.toml"), "-q", "--out", "o", cwd=tmp_path
+    )
+    assert r.returncode == 3, r.stderr
+    assert r.stdout.splitlines() == ["simulate: FAIL; wrote 6 files to o/"]
+    assert r.stderr == ""
+    assert json.loads((tmp_path / "o" / "verdict.json").read_text())["verdict"] == "fail"
+
+
+def test_readme_has_one_exit_code_table():
+    readme = (ROOT / "README.md").read_text()
+    assert readme.count("## Exit codes") == 1
+    table = readme.split("## Exit codes", 1)[1].split("\n## ", 1)[0]
+    for code in ("0", "1", "2", "3", "130"):
+        assert f"| {code} |" in table, code
+
+
+# --- interrupts ----------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_interrupted_design_exits_130_with_one_line(tmp_path, sig):
+    out = tmp_path / "out"
+    proc = start_cli(
+        "design", str(ROOT / "configs/paper_case1.toml"), "--out", str(out), cwd=tmp_path
+    )
+    took = _interrupt(proc, sig, out / "PARTIAL", 1.0)
+    stdout, stderr = proc.communicate()
+    assert proc.returncode == 130, stderr
+    assert stderr.splitlines() == ["droopdesign: interrupted"]
+    assert took < 3.0
+    assert not (out / "design.json").exists()
+    assert (out / "PARTIAL").exists()
+    assert json.loads((out / "run.json").read_text())["status"] == "interrupted"
+    r = run_cli("report", str(out), cwd=tmp_path)  # nothing of it is reported as a result
+    assert r.returncode == 2 and "no run results found" in r.stderr
+
+
+@pytest.mark.slow
+def test_interrupted_simulate_is_not_a_failed_run(tmp_path):
+    out = tmp_path / "out"
+    proc = start_cli("simulate", str(_runaway_case(tmp_path)), "--out", str(out), cwd=tmp_path)
+    took = _interrupt(proc, signal.SIGINT, None, 3.0)
+    stdout, stderr = proc.communicate()
+    assert proc.returncode == 130, stderr
+    assert stderr.splitlines() == ["droopdesign: interrupted"]
+    assert took < 3.0
+    assert not (out / "verdict.json").exists()
+
+
+# --- time limits ---------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_runaway_simulation_ends_as_failed_within_its_wall_time_bound(tmp_path):
+    t0 = time.monotonic()
+    r = run_cli("simulate", str(_runaway_case(tmp_path)), "--json", "--out", "o", cwd=tmp_path)
+    took = time.monotonic() - t0
+    assert r.returncode == 3, r.stderr
+    assert r.stderr == ""
+    data = json.loads(r.stdout)
+    assert data["verdict"] == "fail"
+    assert any("wall-time limit of 20 s exceeded" in str(x) for x in data["reasons"]), data
+    assert took < 60
+
+
+@pytest.mark.slow
+def test_optuna_run_killed_by_sigkill_resumes(tmp_path):
+    cfg = _optuna_case(tmp_path, 4000)
+    out = tmp_path / "out"
+    proc = start_cli("design", str(cfg), "--out", str(out), cwd=tmp_path)
+    journal = out / "optuna.journal"
+    t_end = time.monotonic() + 60
+    while (not journal.exists() or journal.stat().st_size < 50_000) and time.monotonic() < t_end:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    # what a kill inside a journal write leaves: optuna's lock, 20 s old
+    lock = Path(str(journal) + ".lock")
+    if not lock.exists():
+        os.symlink(journal, lock)
+    old = time.time() - 20
+    os.utime(lock, (old, old), follow_symlinks=False)
+    cfg.write_text(cfg.read_text().replace("trials = 4000", "trials = 200"))
+    t0 = time.monotonic()
+    r = run_cli("design", str(cfg), "--out", str(out), cwd=tmp_path, timeout=120)
+    assert r.returncode in (0, 3), r.stderr
+    assert time.monotonic() - t0 < 60
+    assert not lock.exists()
+    assert json.loads((out / "run.json").read_text())["status"] == "complete"
+    import optuna
+
+    storage = optuna.storages.JournalStorage(
+        optuna.storages.journal.JournalFileBackend(str(journal))
+    )
+    (summary,) = optuna.get_all_study_summaries(storage)
+    study = optuna.load_study(study_name=summary.study_name, storage=storage)
+    states = {t.state for t in study.trials}
+    assert optuna.trial.TrialState.RUNNING not in states
+
+
+def test_storage_that_is_a_folder_names_design_storage(tmp_path):
+    (tmp_path / "adir").mkdir()
+    cfg = _optuna_case(tmp_path, 8, f'\nstorage = "{(tmp_path / "adir").as_posix()}"')
+    r = run_cli("design", str(cfg), "--out", "o", cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "design.storage" in lines[0] and "--out" not in lines[0]
+
+
+# --- one run per folder --------------------------------------------------------------------
+
+
+def test_rerun_clears_what_the_previous_run_owned(tmp_path):
+    cfg = _optuna_case(tmp_path, 16)
+    out = tmp_path / "out"
+    stale = out / "validate_emt"
+    stale.mkdir(parents=True)
+    (stale / "verdict.json").write_text('{"verdict": "pass"}')
+    r = run_cli("design", str(cfg), "--out", str(out), cwd=tmp_path)
+    assert r.returncode in (0, 3), r.stderr
+    assert not stale.exists()
+    first = json.loads((out / "run.json").read_text())
+    assert first["status"] == "complete" and first["command"] == "design"
+    assert "design.json" in first["files"] and "validate_phasor/verdict.json" in first["files"]
+    assert not (out / "PARTIAL").exists()
+    r = run_cli("design", str(cfg), "--out", str(out), cwd=tmp_path)
+    assert r.returncode in (0, 3), r.stderr
+    assert json.loads((out / "run.json").read_text())["run_id"] != first["run_id"]
+    r = run_cli("report", str(out), "--format", "json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+
+
+def _simulated(tmp_path: Path) -> Path:
+    out = tmp_path / "sim"
+    cfg = tmp_path / "short.toml"
+    cfg.write_text(
+        CASE1.replace('backend = "emt"', 'backend = "phasor"').replace(
+            'measurement = "epll"', 'measurement = "lowpass"'
+        )
+    )
+    r = run_cli("simulate", str(cfg), "-q", "--out", str(out), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+def test_report_refuses_files_of_two_runs_in_one_folder(tmp_path):
+    out = _simulated(tmp_path)
+    r = run_cli("analyze", str(ROOT / "configs/paper_case1.toml"), "-q", "--out", "a", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    (out / "analysis.json").write_bytes((tmp_path / "a" / "analysis.json").read_bytes())
+    r = run_cli("report", str(out), cwd=tmp_path)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "analysis.json" in lines[0] and "two runs" in lines[0]
+
+
+def test_report_never_follows_links_and_embeds_only_images(tmp_path):
+    out = _simulated(tmp_path)
+    secret = tmp_path / "secret.txt"
+    secret.write_text("root:x:0:0:TOP-SECRET-LINE\n")
+    (out / "passwd.png").symlink_to(secret)
+    (out / "fake.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really an image")
+    (out / "linked").symlink_to(tmp_path, target_is_directory=True)
+    r = run_cli("report", str(out), "--json", "--format", "html,md", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert any("passwd.png: a link, not followed" in n for n in data["notes"])
+    assert any("fake.png: not a PNG image" in n for n in data["notes"])
+    html = (out / "report" / "report.html").read_text()
+    md = (out / "report" / "report.md").read_text()
+    import base64
+
+    leaked = base64.b64encode(secret.read_bytes()).decode()[:16]
+    for text in (html, md):
+        assert "TOP-SECRET" not in text and leaked not in text
+    figures = {p.name for p in (out / "report" / "figures").iterdir()}
+    assert "passwd.png" not in figures and "fake.png" not in figures
+    assert "voltage.png" in figures
+
+
+# --- output options ------------------------------------------------------------------------
+
+
+def test_quiet_verbose_and_log_file(tmp_path):
+    cfg = str(ROOT / "configs/paper_case1.toml")
+    r = run_cli("analyze", cfg, "-q", "--out", "o", cwd=tmp_path)
+    assert r.returncode == 0 and r.stderr == ""
+    assert r.stdout.splitlines() == ["wrote o/analysis.json and o/analysis.md"]
+    log = tmp_path / "run.log"
+    r = run_cli("analyze", cfg, "-v", "--log-file", str(log), "--out", "o", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "droopdesign: analyze:" in r.stderr
+    assert "INFO droopdesign.progress: analyze:" in log.read_text()
+    r = run_cli("analyze", cfg, "--log-file", str(tmp_path / "no" / "such" / "x.log"), cwd=tmp_path)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    assert "--log-file" in r.stderr
+
+
+def test_sweep_json(tmp_path):
+    text = CASE1 + (
+        '\n[sweep]\nmethod = "grid"\n[[sweep.axes]]\nparam = "kp"\nmin = 1e-4\nmax = 1e-3\n'
+        "points = 3\n"
+    )
+    cfg = tmp_path / "sw.toml"
+    cfg.write_text(text)
+    r = run_cli(
+        "sweep", str(cfg), "--json", "--workers", "1", "--no-figures", "--out", "s", cwd=tmp_path
+    )
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert sum(data["status_counts"].values()) == 3
