@@ -54,7 +54,7 @@ def _runaway_case(tmp_path: Path) -> Path:
     """A quasi-static phasor run with a set-point step of 1e6 × rated: it never settles."""
     text = CASE1.replace('backend = "emt"', 'backend = "phasor"\nfidelity = "quasi_static"')
     text = text.replace('measurement = "epll"', 'measurement = "lowpass"')
-    text = text.replace("t_end_s = 1.0", "t_end_s = 0.2").replace("t_s = 0.5", "t_s = 0.1")
+    text = text.replace("t_end_s = 1.0", "t_end_s = 0.6").replace("t_s = 0.5", "t_s = 0.1")
     text = text.replace("p_step_rel = 0.10", "p_step_rel = 1e6")
     path = tmp_path / "runaway.toml"
     path.write_text(text)
@@ -159,28 +159,31 @@ def test_optuna_run_killed_by_sigkill_resumes(tmp_path):
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=30)
-    # what a kill inside a journal write leaves: optuna's lock, 20 s old
+    import optuna
+
+    def study() -> optuna.Study:
+        backend = optuna.storages.journal.JournalFileBackend(str(journal))
+        storage = optuna.storages.JournalStorage(backend)
+        (summary,) = optuna.get_all_study_summaries(storage)
+        return optuna.load_study(study_name=summary.study_name, storage=storage)
+
     lock = Path(str(journal) + ".lock")
-    if not lock.exists():
-        os.symlink(journal, lock)
+    lock.unlink(missing_ok=True)  # (set again below: this process's optuna would wait on it)
+    orphan = study().ask().number  # a trial left RUNNING by a process that has ended
+    # what a kill inside a journal write leaves: optuna's lock, here 20 s old
+    os.symlink(journal, lock)
     old = time.time() - 20
     os.utime(lock, (old, old), follow_symlinks=False)
-    cfg.write_text(cfg.read_text().replace("trials = 4000", "trials = 200"))
+    cfg.write_text(cfg.read_text().replace("trials = 4000", "trials = 120"))
     t0 = time.monotonic()
     r = run_cli("design", str(cfg), "--out", str(out), cwd=tmp_path, timeout=120)
     assert r.returncode in (0, 3), r.stderr
     assert time.monotonic() - t0 < 60
     assert not lock.exists()
     assert json.loads((out / "run.json").read_text())["status"] == "complete"
-    import optuna
-
-    storage = optuna.storages.JournalStorage(
-        optuna.storages.journal.JournalFileBackend(str(journal))
-    )
-    (summary,) = optuna.get_all_study_summaries(storage)
-    study = optuna.load_study(study_name=summary.study_name, storage=storage)
-    states = {t.state for t in study.trials}
-    assert optuna.trial.TrialState.RUNNING not in states
+    trials = study().trials
+    assert trials[orphan].state == optuna.trial.TrialState.FAIL
+    assert optuna.trial.TrialState.RUNNING not in {t.state for t in trials}
 
 
 def test_storage_that_is_a_folder_names_design_storage(tmp_path):

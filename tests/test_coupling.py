@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 import tomllib
@@ -191,6 +192,8 @@ def test_cli_analyze_of_a_coupled_config(tmp_path):
         capture_output=True,
         text=True,
         check=True,
+        cwd=tmp_path,  # its default results/ folder goes under tmp_path
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])},
     )
     data = json.loads(out.stdout)
     _, system, op = _load(_doc())

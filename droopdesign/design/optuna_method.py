@@ -67,24 +67,28 @@ def study_name(problem: DesignProblem) -> str:
     return f"droopdesign-{spec.objective}-{digest}"
 
 
-#: A journal lock file older than this (s) is stale: a journal write holds the lock for
-#: milliseconds, so it was left by a killed process (optuna's own lock releases such a lock
-#: after its grace period; this is that period, and the check at opening the journal).
-STALE_LOCK_S = 10
+#: A journal lock file held longer than this (s) is stale: a journal write holds the lock for
+#: milliseconds, so it was left by a killed process. At opening the journal such a lock is
+#: removed (waiting until it is this old); optuna's own lock releases one after this grace
+#: period while the study runs.
+STALE_LOCK_S = 3
 #: User attribute of a trial: ``host:pid`` of the process that asked for it.
 OWNER_ATTR = "droopdesign_owner"
 
 
 def remove_stale_lock(journal: Path) -> bool:
-    """Remove the journal's lock file (``<journal>.lock``, optuna's symlink or open lock)
-    when it is older than `STALE_LOCK_S`; returns whether one was removed."""
+    """Remove the journal's lock file (``<journal>.lock``, optuna's symlink or open lock) once
+    it has existed, unchanged, for `STALE_LOCK_S`; returns whether one was removed (a lock
+    released meanwhile is left alone)."""
     lock = Path(str(journal) + optuna.storages.journal._file.LOCK_FILE_SUFFIX)
-    try:
-        age = time.time() - lock.lstat().st_mtime
-    except OSError:
-        return False
-    if age <= STALE_LOCK_S:
-        return False
+    while True:
+        try:
+            age = time.time() - lock.lstat().st_mtime
+        except OSError:
+            return False
+        if age > STALE_LOCK_S:
+            break
+        time.sleep(0.05)
     lock.unlink(missing_ok=True)
     logging.getLogger(__name__).warning("removed the stale journal lock %s", lock)
     return True
