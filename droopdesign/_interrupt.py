@@ -32,6 +32,8 @@ class InterruptHandler:
     ----------
     hit : bool
         True once a signal arrived.
+    plain : bool
+        Raise once per signal only (`plain_interrupts`).
     """
 
     def __init__(self) -> None:
@@ -40,12 +42,15 @@ class InterruptHandler:
         self._timer: threading.Timer | None = None
         self._previous: dict[int, object] = {}
         self._saved_fd: int | None = None
+        self.plain = False
 
     def __call__(self, signum: int, frame: FrameType | None) -> None:
         """Raise `KeyboardInterrupt` (and schedule it again while armed)."""
         self.hit = True
         if not self._armed:
             return
+        if self.plain:
+            raise KeyboardInterrupt
         self._silence_stderr()
         self._timer = threading.Timer(REPEAT_S, self._repeat)
         self._timer.daemon = True
@@ -91,6 +96,16 @@ class InterruptHandler:
         for sig, old in self._previous.items():
             signal.signal(sig, old)  # type: ignore[arg-type]
         self._previous.clear()
+
+
+def plain_interrupts() -> None:
+    """Make the installed `InterruptHandler`, if any, raise once per signal, with neither
+    repeats nor a silenced stderr: for a command that runs no native solver in this process
+    and handles the interrupt itself (a sweep waiting on its workers, whose pool shutdown a
+    repeated interrupt would break)."""
+    handler = signal.getsignal(signal.SIGINT)
+    if isinstance(handler, InterruptHandler):
+        handler.plain = True
 
 
 def interrupted() -> bool:

@@ -132,6 +132,19 @@ def test_interrupted_simulate_is_not_a_failed_run(tmp_path):
     assert not (out / "verdict.json").exists()
 
 
+@pytest.mark.slow
+def test_sigterm_stops_a_sweep_and_keeps_its_chunks(tmp_path):
+    out = tmp_path / "sweep"
+    cfg = str(ROOT / "configs/paper_case1_sweep.toml")
+    proc = start_cli("sweep", cfg, "--workers", "2", "--out", str(out), cwd=tmp_path)
+    took = _interrupt(proc, signal.SIGTERM, out / "chunks" / "chunk-000000.parquet", 0.5)
+    stdout, stderr = proc.communicate()
+    assert proc.returncode == 130, stderr
+    assert len(stderr.splitlines()) == 1 and "finished chunks are kept" in stderr
+    assert took < 5.0
+    assert list((out / "chunks").glob("chunk-*.parquet"))
+
+
 # --- time limits ---------------------------------------------------------------------------
 
 

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 from typing import TextIO
 
+from droopdesign._interrupt import plain_interrupts
 from droopdesign.errors import InputError
 
 
@@ -137,6 +138,7 @@ def _rate(rate: float) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``sweep``; returns the exit code."""
+    plain_interrupts()  # the sweep handles an interrupt itself: its chunks are kept
     from droopdesign.config import load_config
     from droopdesign.pipeline import run_sweep
     from droopdesign.report.sweep import sweep_summary, sweep_text, write_sweep_report
