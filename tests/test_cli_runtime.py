@@ -310,3 +310,32 @@ def test_sweep_json(tmp_path):
     assert r.returncode == 0, r.stderr
     data = json.loads(r.stdout)
     assert sum(data["status_counts"].values()) == 3
+
+
+def test_progress_on_a_terminal_only(tmp_path):
+    import pty
+
+    cfg = str(ROOT / "configs/paper_case1.toml")
+    r = run_cli("analyze", cfg, "--out", "o", cwd=tmp_path)
+    assert r.returncode == 0 and r.stderr == ""  # piped: no progress
+    main, tty = pty.openpty()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "droopdesign", "analyze", cfg, "--out", "o"],
+        stdout=subprocess.DEVNULL,
+        stderr=tty,
+        cwd=tmp_path,
+        env=ENV,
+    )
+    os.close(tty)
+    seen = b""
+    while True:
+        try:
+            data = os.read(main, 4096)
+        except OSError:  # the terminal's other end closed
+            break
+        if not data:
+            break
+        seen += data
+    os.close(main)
+    assert proc.wait(timeout=60) == 0
+    assert b"droopdesign: analyze: " in seen

@@ -18,10 +18,11 @@ import json
 import shutil
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 
 from droopdesign import __version__
 from droopdesign._files import write_atomic
@@ -31,7 +32,7 @@ from droopdesign._interrupt import raise_if_interrupted
 RUN_FILE = "run.json"
 PARTIAL = "PARTIAL"
 #: Sub-folders a command owns outright (cleared before it runs), by command.
-OWNED_DIRS: dict[str, tuple[str, ...]] = {"design": ("validate_*",)}
+OWNED_DIRS: Mapping[str, tuple[str, ...]] = MappingProxyType({"design": ("validate_*",)})
 #: Run statuses.
 RUNNING, COMPLETE, INTERRUPTED = "running", "complete", "interrupted"
 
