@@ -227,8 +227,10 @@ def test_rerun_clears_what_the_previous_run_owned(tmp_path):
     r = run_cli("design", str(cfg), "--out", str(out), cwd=tmp_path)
     assert r.returncode in (0, 3), r.stderr
     assert json.loads((out / "run.json").read_text())["run_id"] != first["run_id"]
-    r = run_cli("report", str(out), "--format", "json", cwd=tmp_path)
+    r = run_cli("report", str(out), "--format", "json", "--json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
+    second = json.loads((out / "run.json").read_text())["run_id"]
+    assert {run["run_id"] for run in json.loads(r.stdout)["runs"]} == {second}
 
 
 def _simulated(tmp_path: Path) -> Path:

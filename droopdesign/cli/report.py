@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from droopdesign.report.run_folder import owning_run
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the ``report`` command."""
@@ -37,10 +39,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def report_dict(res: object) -> dict:
     """The JSON object of ``report --json``: the output folder, the runs reported (kind and
-    folder relative to RUN_DIR), the notes, the PDF engine and the files written."""
+    folder relative to RUN_DIR, and the run id of its ``run.json``, None for a folder no run
+    recorded), the notes, the PDF engine and the files written."""
     return {
         "out_dir": str(res.out_dir),
-        "runs": [{"kind": r.kind, "folder": r.rel} for r in res.runs],
+        "runs": [
+            {
+                "kind": r.kind,
+                "folder": r.rel,
+                "run_id": (owning_run(r.folder)[0] or {}).get("run_id"),
+            }
+            for r in res.runs
+        ],
         "notes": list(res.notes),
         "pdf_engine": res.pdf_engine,
         "files": [str(p) for p in res.paths],
