@@ -17,6 +17,7 @@ objective follows, and is kept only if it improves.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +25,7 @@ import casadi as ca
 import numpy as np
 import scipy.optimize
 
+from droopdesign._interrupt import raise_if_interrupted
 from droopdesign.design.base import MethodResult, SlotCache, latin_hypercube
 from droopdesign.design.problem import DesignProblem
 
@@ -146,6 +148,9 @@ class IpoptMethod:
         trace: list[tuple[int, float]] = []
         finals, statuses = [], []
         for k, z0 in enumerate(starts):
+            logging.getLogger("droopdesign.progress").info(
+                "ipopt: start %d of %d", k + 1, len(starts)
+            )
             cache = _Cached(problem)
             cache.at(z0)
             z_opt, status = self._one(problem, cache, z0, f"slots{k}")
@@ -245,7 +250,9 @@ class IpoptMethod:
         try:
             sol = solver(**kw)
             status = solver.stats().get("return_status", "unknown")
+            raise_if_interrupted()  # IPOPT catches a SIGINT and stops (User_Requested_Stop)
             z_opt = np.clip(np.array(sol["x"]).ravel()[:d], 0.0, 1.0)
         except RuntimeError as exc:  # an evaluation failed inside IPOPT: keep the start
+            raise_if_interrupted()
             status, z_opt = f"error: {str(exc).splitlines()[0]}", np.asarray(z0)
         return z_opt, status
