@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import io
 from dataclasses import asdict
 from pathlib import Path
@@ -16,13 +17,24 @@ from droopdesign.report.provenance import config_record
 
 
 def timeseries_csv(run: SimulationRun) -> str:
-    """All outputs as CSV, first column ``t_s``."""
+    """All outputs as CSV (RFC 4180, fields quoted where needed), first column ``t_s``.
+
+    Column names are the output keys ``<element>.<quantity>`` (the quantity after the last dot),
+    so any printable element name survives a round trip through `csv.reader`.
+    """
     res = run.result
     names = list(res.outputs)
     data = np.column_stack([res.t_s] + [res.outputs[k] for k in names])
     buf = io.StringIO()
-    np.savetxt(buf, data, delimiter=",", header=",".join(["t_s", *names]), comments="", fmt="%.10g")
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["t_s", *names])
+    writer.writerows([[f"{x:.10g}" for x in row] for row in data])
     return buf.getvalue()
+
+
+def output_element(key: str) -> str:
+    """The element of the output key ``<element>.<quantity>`` (element names may hold dots)."""
+    return key.rpartition(".")[0]
 
 
 def simulation_dict(run: SimulationRun) -> dict[str, Any]:
@@ -60,7 +72,7 @@ def _figures(run: SimulationRun, out: Path) -> list[Path]:
     res = run.result
     t = res.t_s
     invs = run.system.network.inverter_names
-    loads = sorted({k.split(".")[0] for k in res.outputs if k.startswith("load@")})
+    loads = sorted({output_element(k) for k in res.outputs if k.startswith("load@")})
     title = f"{run.config.system.name}: {res.backend}"
     paths = []
 
