@@ -13,7 +13,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "analyze",
         help="operating point, state matrix, eigenvalues, damping, participation, sensitivities",
     )
-    a.add_argument("config", help="TOML config file")
+    a.add_argument("config", help="TOML config file (- reads it from standard input)")
     a.add_argument("--json", action="store_true", help="print the result as one JSON object")
     a.add_argument(
         "--out",
@@ -24,12 +24,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``analyze``; returns the exit code."""
+    from droopdesign.config import config_stem
     from droopdesign.pipeline import analyze_file
     from droopdesign.report import analysis_dict, analysis_markdown, analysis_text, dumps
     from droopdesign.report.files import write_atomic
 
     an = analyze_file(args.config)
-    out = Path(args.out) if args.out else Path("results") / Path(args.config).stem
+    out = Path(args.out) if args.out else Path("results") / config_stem(args.config)
     data = dumps(analysis_dict(an))
     write_atomic(out / "analysis.json", data)
     write_atomic(out / "analysis.md", analysis_markdown(an))

@@ -1,6 +1,6 @@
 """Config loading and validation (the only place user input is checked)."""
 
-from droopdesign.config.loader import build_config, load_config, parse_config
+from droopdesign.config.loader import build_config, config_stem, load_config, parse_config
 from droopdesign.config.types import (
     VOLTAGE_BASIS_SCALE,
     BusSpec,
@@ -30,6 +30,7 @@ __all__ = [
     "SimulationSpec",
     "SystemSpec",
     "build_config",
+    "config_stem",
     "load_config",
     "parse_config",
 ]

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from droopdesign import names
-from droopdesign.config.reader import TableReader
+from droopdesign.config.reader import MAX_MAGNITUDE, TableReader, as_number
 from droopdesign.errors import ConfigError
 
 DESIGN_OBJECTIVES = names.DESIGN_OBJECTIVES
@@ -176,12 +176,18 @@ class DesignSpec:
         return sum(0 if g.fixed else len(g.lo) for g in self.gains)
 
 
-def _integer(r: TableReader, name: str, default: int, lo: int) -> int:
+#: Largest accepted count (starts, trials, iterations, vertices).
+MAX_COUNT = 10**9
+
+
+def _integer(r: TableReader, name: str, default: int, lo: int, hi: int = MAX_COUNT) -> int:
     value = r.value(name, default)
     if isinstance(value, bool) or not isinstance(value, int):
         raise r.error(name, f"must be an integer, got {value!r}")
     if value < lo:
         raise r.error(name, f"must be ≥ {lo}, got {value}")
+    if value > hi:
+        raise r.error(name, f"must be ≤ {hi}, got {value}")
     return value
 
 
@@ -205,11 +211,14 @@ def _number_or_band(r: TableReader, name: str) -> tuple[float, float] | None:
     value = r.value(name)
 
     def positive(x: Any, where: str) -> float:
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-            raise r.error(name, f"{where} must be a finite number, got {x!r}")
-        if x <= 0:
+        v = as_number(x)
+        if v is None:
+            raise r.error(
+                name, f"{where} must be a finite number within ±{MAX_MAGNITUDE:g}, got {x!r}"
+            )
+        if v <= 0:
             raise r.error(name, f"{where} must be > 0, got {x!r}")
-        return float(x)
+        return v
 
     if isinstance(value, list):
         if len(value) != 2:
@@ -335,7 +344,7 @@ def _targets(r: TableReader, objective: str) -> tuple[complex, ...]:
             or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in t)
         ):
             raise ConfigError(key, f"must be [re, im] (1/s), got {t!r}")
-        if not all(math.isfinite(x) for x in t) or t[0] >= 0:
+        if any(as_number(x) is None for x in t) or t[0] >= 0:
             raise ConfigError(key, f"must be finite with re < 0 (a stable target), got {t!r}")
         if t[1] < 0:
             raise ConfigError(key, "give the upper half-plane (im ≥ 0)")
@@ -353,7 +362,7 @@ def _search(r: TableReader, objective: str, method: str) -> dict[str, Any]:
     }
     default_sampler = "nsga2" if objective == "pareto" else "tpe"
     out["sampler"] = sampler = r.choice("sampler", OPTUNA_SAMPLERS, default=default_sampler)
-    out["storage"] = r.string("storage", default=None)
+    out["storage"] = r.string("storage", default=None, max_length=4096)
     raw_p = r.value("pareto", ["min_damping", "kp"])
     if (
         not isinstance(raw_p, list)
@@ -424,7 +433,7 @@ def parse_design(
     """
     objective = r.choice("objective", DESIGN_OBJECTIVES, default="max_damping")
     method, fidelity = _level_and_method(r, objective, default_fidelity, fidelity_levels)
-    seed = _integer(r, "seed", 0, 0)
+    seed = _integer(r, "seed", 0, 0, 2**63 - 1)
     min_share = r.number("count_min_share", default=0.1, gt=0.0, le=1.0)
     per_inv = _per_inverter(r)
     gains = tuple(_gain_spec(r, g, per_inv, inverter_gains, ratings_va) for g in GAIN_NAMES)

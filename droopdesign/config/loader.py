@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import sys
 from collections import deque
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from droopdesign.config.design import parse_design
 from droopdesign.config.reader import TableReader
@@ -31,7 +32,7 @@ from droopdesign.config.types import (
     SystemSpec,
 )
 from droopdesign.errors import ConfigError, InputError
-from droopdesign.io import read_document
+from droopdesign.io import MAX_FILE_BYTES, read_document
 from droopdesign.io import toml as toml_format
 
 GAIN_KEYS = ("kp", "kv", "wf")
@@ -51,13 +52,43 @@ TOP_LEVEL = (
 )
 
 
+#: The config path that means standard input, and the name it has in messages and results.
+STDIN_PATH = "-"
+STDIN_SOURCE = "<stdin>"
+
+
+def config_stem(path: str | Path) -> str:
+    """The name of a config's default results folder: the file's stem, ``stdin`` for ``-``."""
+    return "stdin" if str(path) == STDIN_PATH else Path(path).stem
+
+
+def read_stdin(stream: BinaryIO | None = None) -> str:
+    """The config text on standard input (or `stream`), at most `MAX_FILE_BYTES` of UTF-8.
+
+    Raises
+    ------
+    ConfigError
+        Too large, or not UTF-8 (named ``<stdin>``).
+    """
+    stream = sys.stdin.buffer if stream is None else stream
+    raw = stream.read(MAX_FILE_BYTES + 1)
+    if len(raw) > MAX_FILE_BYTES:
+        raise ConfigError(
+            "", f"config is larger than the limit of {MAX_FILE_BYTES} bytes", STDIN_SOURCE
+        )
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError("", "config is not valid UTF-8 text", STDIN_SOURCE) from None
+
+
 def load_config(path: str | Path) -> Config:
     """Read, parse and validate a config file.
 
     Parameters
     ----------
     path : str or Path
-        The TOML file.
+        The TOML file; ``"-"`` reads TOML from standard input (named ``<stdin>``).
 
     Returns
     -------
@@ -69,6 +100,8 @@ def load_config(path: str | Path) -> Config:
         With the file, the dotted key and the rule broken in its message.
     """
     source = str(path)
+    if source == STDIN_PATH:
+        return parse_config(read_stdin(), STDIN_SOURCE)
     try:
         data = read_document(path)
     except InputError as exc:
@@ -137,6 +170,7 @@ def _build(data: dict[str, Any], source: str) -> Config:
     root.finish()
 
     _check_topology(buses, lines, inverters)
+    _check_distinct_keys(buses, lines, inverters)
     if simulation is not None:
         _check_events(simulation, buses, lines, inverters)
     return Config(
@@ -453,6 +487,27 @@ def _check_topology(
         raise ConfigError(
             "lines", f"network is not connected: bus(es) {cut} cannot be reached from bus {start!r}"
         )
+
+
+#: Prefix of a load's element name in results and state names (``load@<bus>.p_w``).
+LOAD_PREFIX = "load@"
+
+
+def _check_distinct_keys(
+    buses: tuple[BusSpec, ...], lines: tuple[LineSpec, ...], inverters: tuple[InverterSpec, ...]
+) -> None:
+    """Reject a line or inverter named like a load (``load@<bus>`` of a bus with a load): its
+    results and states would share the load's keys (``load@<bus>.p_w``, ``load@<bus>.i_d``)."""
+    loads = {LOAD_PREFIX + b.name: i for i, b in enumerate(buses) if b.load is not None}
+    for table, specs in (("lines", lines), ("inverters", inverters)):
+        for i, spec in enumerate(specs):
+            if spec.name in loads:
+                j = loads[spec.name]
+                raise ConfigError(
+                    f"{table}[{i}].name",
+                    f"{spec.name!r} is the name of the load of buses[{j}] ({buses[j].name!r}) "
+                    "in results; rename one of them",
+                )
 
 
 def _unique(table: str, names: list[str]) -> None:

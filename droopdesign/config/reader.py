@@ -9,12 +9,41 @@ from __future__ import annotations
 
 import difflib
 import math
+import unicodedata
 from collections.abc import Iterator, Sequence
 from typing import Any
 
 from droopdesign.errors import ConfigError
 
 _MISSING = object()
+
+#: Largest magnitude of any number in a config: every physical quantity droopdesign reads
+#: (W, var, V, Hz, ohm, S, s, gains) lies far inside it, and squares and products of such
+#: numbers stay finite in double precision.
+MAX_MAGNITUDE = 1e12
+#: Longest accepted name (of a system, bus, line, inverter) or other string value, in characters.
+MAX_NAME_LENGTH = 200
+
+
+def as_number(value: Any) -> float | None:
+    """`value` as a float when it is a TOML number (not a boolean), finite and within
+    ±`MAX_MAGNITUDE`; None otherwise (integers too large for a float included)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    if isinstance(value, int) and abs(value) > MAX_MAGNITUDE:
+        return None
+    x = float(value)
+    return x if math.isfinite(x) and abs(x) <= MAX_MAGNITUDE else None
+
+
+def control_character(text: str) -> str | None:
+    """The first control character of `text` (Unicode category Cc, e.g. tab, newline, NUL,
+    DEL), shown as an escape like ``'\\x00'``; None when it has none."""
+    for ch in text:
+        if unicodedata.category(ch) == "Cc":
+            return repr(ch)
+    return None
+
 
 _TYPE_NAMES = {
     bool: "a boolean",
@@ -118,9 +147,13 @@ class TableReader:
         value = self._data[name]
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.error(name, f"must be a number, got {_describe(value)}")
+        if isinstance(value, int) and abs(value) > MAX_MAGNITUDE:
+            raise self.error(name, f"must be within ±{MAX_MAGNITUDE:g}, got {value}")
         value = float(value)
         if not math.isfinite(value):
             raise self.error(name, f"must be a finite number, got {value}")
+        if abs(value) > MAX_MAGNITUDE:
+            raise self.error(name, f"must be within ±{MAX_MAGNITUDE:g}, got {value:g}")
         if gt is not None and not value > gt:
             raise self.error(name, f"must be > {gt:g}, got {value:g}")
         if ge is not None and not value >= ge:
@@ -138,15 +171,28 @@ class TableReader:
             raise self.error(name, f"must be true or false, got {_describe(value)}")
         return value
 
-    def string(self, name: str, default: Any = _MISSING, *, nonempty: bool = True) -> str:
-        """A string (non-empty unless told otherwise)."""
+    def string(
+        self,
+        name: str,
+        default: Any = _MISSING,
+        *,
+        nonempty: bool = True,
+        max_length: int | None = MAX_NAME_LENGTH,
+    ) -> str:
+        """A string without control characters, non-empty unless told otherwise and at most
+        `max_length` characters long (None: any length)."""
         if not self._present(name, default):
             return default
         value = self._data[name]
         if not isinstance(value, str):
             raise self.error(name, f"must be a string, got {_describe(value)}")
+        bad = control_character(value)
+        if bad is not None:
+            raise self.error(name, f"must not contain control characters, got {bad}")
         if nonempty and not value.strip():
             raise self.error(name, "must be a non-empty string")
+        if max_length is not None and len(value) > max_length:
+            raise self.error(name, f"must be at most {max_length} characters, got {len(value)}")
         return value
 
     def choice(self, name: str, choices: Sequence[str], default: Any = _MISSING) -> str:

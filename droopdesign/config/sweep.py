@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from droopdesign import names
-from droopdesign.config.reader import TableReader
+from droopdesign.config.reader import MAX_MAGNITUDE, TableReader, as_number
 
 SWEEP_METHODS = ("grid", "random", "lhs")
 GAIN_PARAMS = names.GAIN_NAMES
@@ -228,9 +228,12 @@ def _numbers(r: TableReader, name: str) -> tuple[float, ...]:
         raise r.error(name, "must be a non-empty array of numbers")
     out = []
     for k, v in enumerate(value):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise r.error(name, f"element {k} must be a finite number, got {v!r}")
-        out.append(float(v))
+        x = as_number(v)
+        if x is None:
+            raise r.error(
+                name, f"element {k} must be a finite number within ±{MAX_MAGNITUDE:g}, got {v!r}"
+            )
+        out.append(x)
     if any(b <= a for a, b in zip(out, out[1:], strict=False)):
         raise r.error(name, "must be strictly increasing")
     return tuple(out)
@@ -421,7 +424,7 @@ def parse_sweep(
     eigenvalues = r.boolean("eigenvalues", default=True)
     margins, count_min_share = _margins(r)
     chunk_size = _integer(r, "chunk_size", None, ge=1, le=10**7)
-    out = r.string("out", default=None)
+    out = r.string("out", default=None, max_length=4096)
     spec = SweepSpec(
         axes=_axes(r, method, elements),
         method=method,

@@ -10,6 +10,8 @@ format's elements onto the config schema (SPEC §6) and names what it cannot map
 from __future__ import annotations
 
 import importlib
+import os
+import stat
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,13 +60,44 @@ def format_for(path: str | Path) -> Format:
     return FORMATS["toml"]
 
 
-def read_document(path: str | Path) -> dict[str, Any]:
-    """The config document of the file `path` (its format chosen by `format_for`).
+#: Largest accepted input file (bytes); a config is a few kB, a 10,000-bus network about 2 MB.
+MAX_FILE_BYTES = 10 * 1024 * 1024
+
+
+def check_file(path: str | Path) -> None:
+    """Refuse, before reading, what is not a regular file of at most `MAX_FILE_BYTES`.
+
+    A FIFO, a device such as ``/dev/zero`` or a directory would hang a reader or exhaust its
+    memory; `os.stat` tells them apart without opening the file.
 
     Raises
     ------
     ConfigError
-        The file cannot be read or is not valid in its format (without the file name: the
+        The file is missing, not a regular file or too large (without the file name: the
         caller attaches it).
     """
+    try:
+        st = os.stat(path)
+    except OSError as exc:
+        raise ConfigError("", f"cannot read config file: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "a pipe, socket or device"
+        raise ConfigError("", f"config must be a regular file, this is {kind}")
+    if st.st_size > MAX_FILE_BYTES:
+        raise ConfigError(
+            "", f"config file is {st.st_size} bytes, larger than the limit of {MAX_FILE_BYTES}"
+        )
+
+
+def read_document(path: str | Path) -> dict[str, Any]:
+    """The config document of the file `path` (its format chosen by `format_for`), after
+    `check_file`.
+
+    Raises
+    ------
+    ConfigError
+        The file cannot be read, is not a regular file of at most `MAX_FILE_BYTES`, or is not
+        valid in its format (without the file name: the caller attaches it).
+    """
+    check_file(path)
     return format_for(path).read(Path(path))

@@ -16,6 +16,8 @@ from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
+from scipy.sparse import linalg as splinalg
 
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
@@ -166,18 +168,10 @@ def reduce_network(
         If the buses without an inverter form a singular network.
     """
     inv = np.asarray(inverter_bus, dtype=int)
-    other = np.array([k for k in range(ybus.shape[0]) if k not in set(inv.tolist())], dtype=int)
+    other = np.setdiff1d(np.arange(ybus.shape[0]), inv).astype(int)
     yaa = ybus[np.ix_(inv, inv)]
     if other.size:
-        ybb = ybus[np.ix_(other, other)]
-        yba = ybus[np.ix_(other, inv)]
-        if np.linalg.cond(ybb) > 1e12:
-            raise ConfigError(
-                "buses",
-                "the buses without an inverter form a singular network (resonance or floating "
-                "part) and cannot be eliminated by Kron reduction",
-            )
-        recover = -np.linalg.solve(ybb, yba)
+        recover = -_eliminate(ybus[np.ix_(other, other)], ybus[np.ix_(other, inv)])
         yred = yaa + ybus[np.ix_(inv, other)] @ recover
     else:
         recover = np.zeros((0, inv.size), dtype=complex)
@@ -201,6 +195,44 @@ def reduce_network(
         measure_bus=frozen(mbus),
         measure=measure,
     )
+
+
+#: Largest accepted (1-norm) condition number of the admittances among the buses without an
+#: inverter; above it they form a singular network that Kron reduction cannot eliminate.
+MAX_CONDITION = 1e12
+
+
+def _eliminate(ybb: np.ndarray, yba: np.ndarray) -> np.ndarray:
+    """``ybb⁻¹ · yba`` by a sparse LU of `ybb` (a network's Y is sparse: O(n) for a chain).
+
+    The 1-norm condition number of `ybb` is estimated from the same LU (Higham's
+    `onenormest` of ``ybb⁻¹``, a few solves) instead of a dense SVD, O(n³).
+
+    Raises
+    ------
+    ConfigError
+        `ybb` is singular or its condition number exceeds `MAX_CONDITION`.
+    """
+    singular = ConfigError(
+        "buses",
+        "the buses without an inverter form a singular network (resonance or floating "
+        "part) and cannot be eliminated by Kron reduction",
+    )
+    a = sparse.csc_matrix(ybb)
+    try:
+        lu = splinalg.splu(a)
+    except RuntimeError:  # "Factor is exactly singular"
+        raise singular from None
+    n = ybb.shape[0]
+    inverse = splinalg.LinearOperator(
+        (n, n), matvec=lu.solve, rmatvec=lambda x: lu.solve(x, trans="H"), dtype=complex
+    )
+    norm_inv = splinalg.onenormest(inverse) if n > 1 else abs(1.0 / ybb[0, 0])
+    cond = splinalg.norm(a, 1) * norm_inv
+    out = lu.solve(np.ascontiguousarray(yba, dtype=complex))
+    if not (np.isfinite(cond) and cond <= MAX_CONDITION and np.all(np.isfinite(out))):
+        raise singular
+    return out
 
 
 def load_admittances(config: Config, load_scale: Mapping[str, float] | None = None) -> np.ndarray:
