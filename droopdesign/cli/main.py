@@ -13,7 +13,7 @@ from droopdesign.errors import DroopDesignError, InputError
 
 #: Commands, in help order: each is a module of this package with ``add_parser(sub)`` and
 #: ``run(args) -> exit code``.
-COMMANDS = ("analyze", "design", "simulate", "report", "sweep")
+COMMANDS = ("init", "analyze", "design", "simulate", "report", "sweep")
 
 
 def _module(name: str):  # noqa: ANN202 - a command module
