@@ -36,11 +36,17 @@ def as_number(value: Any) -> float | None:
     return x if math.isfinite(x) and abs(x) <= MAX_MAGNITUDE else None
 
 
+#: Unicode categories refused in names: controls and the line and paragraph separators (each
+#: would break a message, a CSV row or a log line).
+_CONTROL_CATEGORIES = frozenset({"Cc", "Zl", "Zp"})
+
+
 def control_character(text: str) -> str | None:
     """The first control character of `text` (Unicode category Cc, e.g. tab, newline, NUL,
-    DEL), shown as an escape like ``'\\x00'``; None when it has none."""
+    DEL, or a line or paragraph separator, Zl and Zp), shown as an escape like ``'\\x00'``;
+    None when it has none."""
     for ch in text:
-        if unicodedata.category(ch) == "Cc":
+        if unicodedata.category(ch) in _CONTROL_CATEGORIES:
             return repr(ch)
     return None
 
@@ -81,8 +87,10 @@ class TableReader:
 
     # -- helpers -----------------------------------------------------------------------------
     def key(self, name: str) -> str:
-        """Dotted path of `name` inside this table."""
-        return f"{self._path}.{name}" if self._path else name
+        """Dotted path of `name` inside this table (a name with control characters, or one
+        longer than `MAX_NAME_LENGTH`, shown escaped and cut, so a message stays one line)."""
+        shown = _shown_key(name)
+        return f"{self._path}.{shown}" if self._path else shown
 
     def error(self, name: str, rule: str) -> ConfigError:
         """A `ConfigError` for key `name` of this table."""
@@ -245,6 +253,14 @@ class TableReader:
                 hint = _did_you_mean(name, self._allowed)
                 allowed = _quote(sorted(set(self._allowed)))
                 raise self.error(name, f"unknown key{hint} (allowed here: {allowed})")
+
+
+def _shown_key(name: str) -> str:
+    """`name` as a message shows it: as is when printable, else its escaped repr; cut at
+    `MAX_NAME_LENGTH` characters."""
+    printable = name and control_character(name) is None and name.strip() == name
+    shown = name if printable else repr(name)
+    return shown if len(shown) <= MAX_NAME_LENGTH else shown[:MAX_NAME_LENGTH] + "…"
 
 
 def _quote(names: Sequence[str]) -> str:
