@@ -64,7 +64,7 @@ _TYPE_NAMES = {
 def _describe(value: Any) -> str:
     for t, name in _TYPE_NAMES.items():
         if type(value) is t:
-            shown = repr(value) if not isinstance(value, (dict, list)) else ""
+            shown = _short(value) if not isinstance(value, (dict, list)) else ""
             return f"{name} {shown}".strip()
     return type(value).__name__
 
@@ -212,7 +212,7 @@ class TableReader:
             raise self.error(name, f"must be one of {_quote(choices)}, got {_describe(value)}")
         if value not in choices:
             hint = _did_you_mean(value, choices)
-            raise self.error(name, f"must be one of {_quote(choices)}, got {value!r}{hint}")
+            raise self.error(name, f"must be one of {_quote(choices)}, got {_short(value)}{hint}")
         return value
 
     def table(self, name: str, *, required: bool = True) -> TableReader | None:
@@ -253,6 +253,12 @@ class TableReader:
                 hint = _did_you_mean(name, self._allowed)
                 allowed = _quote(sorted(set(self._allowed)))
                 raise self.error(name, f"unknown key{hint} (allowed here: {allowed})")
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr(value)``, cut to about `limit` characters (a message quotes a value, not a file)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "…"
 
 
 def _shown_key(name: str) -> str:
