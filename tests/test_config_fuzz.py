@@ -31,9 +31,12 @@ CASE1_TEXT = (ROOT / "configs" / "paper_case1.toml").read_text()
 CASE1 = tomllib.loads(CASE1_TEXT)
 SWEEP = tomllib.loads((ROOT / "configs" / "paper_case1_sweep.toml").read_text())
 
+#: Fast enough for every run of the suite; no example database (the suite writes only under
+#: temporary folders).
 FUZZ = settings(
     max_examples=200,
     deadline=None,
+    database=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
 
