@@ -211,14 +211,22 @@ def _number_or_band(r: TableReader, name: str) -> tuple[float, float] | None:
     value = r.value(name)
 
     def positive(x: Any, where: str) -> float:
-        v = as_number(x)
-        if v is None:
-            raise r.error(
-                name, f"{where} must be a finite number within ±{MAX_MAGNITUDE:g}, got {x!r}"
-            )
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise r.error(name, f"{where} must be a finite number, got {_short_repr(x)}")
+        try:
+            v = float(x)
+        except OverflowError:  # an integer beyond any float
+            raise r.error(name, f"{where} must be ≤ {MAX_MAGNITUDE:g}") from None
+        if not math.isfinite(v):
+            raise r.error(name, f"{where} must be a finite number, got {x!r}")
         if v <= 0:
-            raise r.error(name, f"{where} must be > 0, got {x!r}")
-        return v
+            raise r.error(name, f"{where} must be > 0, got {_short_repr(x)}")
+        return v  # its magnitude is checked after the band's rules (`bounded`)
+
+    def bounded(x: float, where: str) -> float:
+        if x > MAX_MAGNITUDE:
+            raise r.error(name, f"{where} must be ≤ {MAX_MAGNITUDE:g}, got {x:g}")
+        return x
 
     if isinstance(value, list):
         if len(value) != 2:
@@ -231,9 +239,14 @@ def _number_or_band(r: TableReader, name: str) -> tuple[float, float] | None:
                 name,
                 f"a band wider than hi/lo = {MAX_BAND_RATIO:g} is refused, got [{lo:g}, {hi:g}]",
             )
-        return lo, hi
-    x = positive(value, "the value")
+        return bounded(lo, "lo"), bounded(hi, "hi")
+    x = bounded(positive(value, "the value"), "the value")
     return x, x
+
+
+def _short_repr(x: Any, limit: int = 80) -> str:
+    text = repr(x)
+    return text if len(text) <= limit else text[:limit] + "…"
 
 
 def _level_and_method(
