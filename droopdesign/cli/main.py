@@ -17,7 +17,7 @@ from droopdesign.errors import DroopDesignError, InputError
 
 #: Commands, in help order: each is a module of this package with ``add_parser(sub)`` and
 #: ``run(args) -> exit code``.
-COMMANDS = ("analyze", "design", "simulate", "report", "sweep")
+COMMANDS = ("init", "analyze", "design", "simulate", "report", "sweep")
 
 #: Exit code of an interrupted command (128 + SIGINT, the shell's convention).
 EXIT_INTERRUPTED = 130

@@ -9,12 +9,47 @@ from __future__ import annotations
 
 import difflib
 import math
+import unicodedata
 from collections.abc import Iterator, Sequence
 from typing import Any
 
 from droopdesign.errors import ConfigError
 
 _MISSING = object()
+
+#: Largest magnitude of any number in a config: every physical quantity droopdesign reads
+#: (W, var, V, Hz, ohm, S, s, gains) lies far inside it, and squares and products of such
+#: numbers stay finite in double precision.
+MAX_MAGNITUDE = 1e12
+#: Longest accepted name (of a system, bus, line, inverter) or other string value, in characters.
+MAX_NAME_LENGTH = 200
+
+
+def as_number(value: Any) -> float | None:
+    """`value` as a float when it is a TOML number (not a boolean), finite and within
+    ±`MAX_MAGNITUDE`; None otherwise (integers too large for a float included)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    if isinstance(value, int) and abs(value) > MAX_MAGNITUDE:
+        return None
+    x = float(value)
+    return x if math.isfinite(x) and abs(x) <= MAX_MAGNITUDE else None
+
+
+#: Unicode categories refused in names: controls and the line and paragraph separators (each
+#: would break a message, a CSV row or a log line).
+_CONTROL_CATEGORIES = frozenset({"Cc", "Zl", "Zp"})
+
+
+def control_character(text: str) -> str | None:
+    """The first control character of `text` (Unicode category Cc, e.g. tab, newline, NUL,
+    DEL, or a line or paragraph separator, Zl and Zp), shown as an escape like ``'\\x00'``;
+    None when it has none."""
+    for ch in text:
+        if unicodedata.category(ch) in _CONTROL_CATEGORIES:
+            return repr(ch)
+    return None
+
 
 _TYPE_NAMES = {
     bool: "a boolean",
@@ -29,7 +64,7 @@ _TYPE_NAMES = {
 def _describe(value: Any) -> str:
     for t, name in _TYPE_NAMES.items():
         if type(value) is t:
-            shown = repr(value) if not isinstance(value, (dict, list)) else ""
+            shown = _short(value) if not isinstance(value, (dict, list)) else ""
             return f"{name} {shown}".strip()
     return type(value).__name__
 
@@ -52,8 +87,10 @@ class TableReader:
 
     # -- helpers -----------------------------------------------------------------------------
     def key(self, name: str) -> str:
-        """Dotted path of `name` inside this table."""
-        return f"{self._path}.{name}" if self._path else name
+        """Dotted path of `name` inside this table (a name with control characters, or one
+        longer than `MAX_NAME_LENGTH`, shown escaped and cut, so a message stays one line)."""
+        shown = _shown_key(name)
+        return f"{self._path}.{shown}" if self._path else shown
 
     def error(self, name: str, rule: str) -> ConfigError:
         """A `ConfigError` for key `name` of this table."""
@@ -118,9 +155,13 @@ class TableReader:
         value = self._data[name]
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.error(name, f"must be a number, got {_describe(value)}")
+        if isinstance(value, int) and abs(value) > MAX_MAGNITUDE:
+            raise self.error(name, f"must be within ±{MAX_MAGNITUDE:g}, got {value}")
         value = float(value)
         if not math.isfinite(value):
             raise self.error(name, f"must be a finite number, got {value}")
+        if abs(value) > MAX_MAGNITUDE:
+            raise self.error(name, f"must be within ±{MAX_MAGNITUDE:g}, got {value:g}")
         if gt is not None and not value > gt:
             raise self.error(name, f"must be > {gt:g}, got {value:g}")
         if ge is not None and not value >= ge:
@@ -138,15 +179,28 @@ class TableReader:
             raise self.error(name, f"must be true or false, got {_describe(value)}")
         return value
 
-    def string(self, name: str, default: Any = _MISSING, *, nonempty: bool = True) -> str:
-        """A string (non-empty unless told otherwise)."""
+    def string(
+        self,
+        name: str,
+        default: Any = _MISSING,
+        *,
+        nonempty: bool = True,
+        max_length: int | None = MAX_NAME_LENGTH,
+    ) -> str:
+        """A string without control characters, non-empty unless told otherwise and at most
+        `max_length` characters long (None: any length)."""
         if not self._present(name, default):
             return default
         value = self._data[name]
         if not isinstance(value, str):
             raise self.error(name, f"must be a string, got {_describe(value)}")
+        bad = control_character(value)
+        if bad is not None:
+            raise self.error(name, f"must not contain control characters, got {bad}")
         if nonempty and not value.strip():
             raise self.error(name, "must be a non-empty string")
+        if max_length is not None and len(value) > max_length:
+            raise self.error(name, f"must be at most {max_length} characters, got {len(value)}")
         return value
 
     def choice(self, name: str, choices: Sequence[str], default: Any = _MISSING) -> str:
@@ -158,7 +212,7 @@ class TableReader:
             raise self.error(name, f"must be one of {_quote(choices)}, got {_describe(value)}")
         if value not in choices:
             hint = _did_you_mean(value, choices)
-            raise self.error(name, f"must be one of {_quote(choices)}, got {value!r}{hint}")
+            raise self.error(name, f"must be one of {_quote(choices)}, got {_short(value)}{hint}")
         return value
 
     def table(self, name: str, *, required: bool = True) -> TableReader | None:
@@ -199,6 +253,20 @@ class TableReader:
                 hint = _did_you_mean(name, self._allowed)
                 allowed = _quote(sorted(set(self._allowed)))
                 raise self.error(name, f"unknown key{hint} (allowed here: {allowed})")
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr(value)``, cut to about `limit` characters (a message quotes a value, not a file)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "…"
+
+
+def _shown_key(name: str) -> str:
+    """`name` as a message shows it: as is when printable, else its escaped repr; cut at
+    `MAX_NAME_LENGTH` characters."""
+    printable = name and control_character(name) is None and name.strip() == name
+    shown = name if printable else repr(name)
+    return shown if len(shown) <= MAX_NAME_LENGTH else shown[:MAX_NAME_LENGTH] + "…"
 
 
 def _quote(names: Sequence[str]) -> str:
