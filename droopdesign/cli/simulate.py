@@ -30,7 +30,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``simulate``; exit 0 on a ``pass`` verdict, 3 on a ``fail``."""
-    from droopdesign.config import load_config
+    from droopdesign.config import config_stem, load_config
     from droopdesign.pipeline import run_simulation
     from droopdesign.report import dumps, simulation_dict, simulation_text, write_simulation
     from droopdesign.report.run_folder import finish_run, run_in
@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     out = (
         Path(args.out)
         if args.out
-        else Path("results") / Path(args.config).stem / f"simulate_{sim.scenario.backend}"
+        else Path("results") / config_stem(args.config) / f"simulate_{sim.scenario.backend}"
     )
     with run_in(out, "simulate") as run:
         paths = write_simulation(sim, out)

@@ -139,7 +139,7 @@ def _rate(rate: float) -> str:
 def run(args: argparse.Namespace) -> int:
     """Run ``sweep``; returns the exit code."""
     plain_interrupts()  # the sweep handles an interrupt itself: its chunks are kept
-    from droopdesign.config import load_config
+    from droopdesign.config import config_stem, load_config
     from droopdesign.pipeline import run_sweep
     from droopdesign.report.sweep import sweep_summary, sweep_text, write_sweep_report
 
@@ -153,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         if args.out
         else Path(config.sweep.out)
         if config.sweep.out
-        else Path("results") / Path(args.config).stem / "sweep"
+        else Path("results") / config_stem(args.config) / "sweep"
     )
     bar = Progress(_Null() if getattr(args, "quiet", False) else sys.stderr)
     try:
