@@ -209,6 +209,11 @@ BAD = [
         "simulation.events[0].t_s: must be < simulation.t_end_s = 1, got 2",
     ),
     (
+        "output-step-as-long-as-the-run",
+        _sub("dt_s = 0.0001", "dt_s = 1.0"),
+        "simulation.dt_s: must be ≤ t_end_s / 20 = 0.05 s (the verdict needs the response sampled), got 1",
+    ),
+    (
         "simulation-unknown-key",
         _sub("dt_s = 0.0001", "dts = 0.0001"),
         "simulation.dts: unknown key; did you mean 'dt_s'",

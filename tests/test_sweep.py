@@ -605,3 +605,25 @@ def test_a_sweep_without_operating_point_axes_is_prepared_once(monkeypatch, tmp_
     assert len(prepared) == plan.n_chunks
     for a, b in zip(tables, own, strict=True):
         assert a.equals(b)
+
+
+def test_resume_recomputes_a_damaged_chunk(tmp_path):
+    """A chunk file cut short after it was written (disk full, a copy interrupted) is found on
+    resume and computed again: the resumed table equals the uninterrupted one."""
+    from droopdesign.pipeline.sweep.store import chunk_path
+
+    config = _config(
+        "",
+        [
+            _axis("kp", min=2e-4, max=2e-3, points=4, spacing="log"),
+            _axis("wf", min=30.0, max=250.0, points=5),
+        ],
+    )
+    ref = run_sweep(config, tmp_path / "ref", workers=1, chunk_size=6)
+    out = tmp_path / "cut"
+    run_sweep(config, out, workers=1, chunk_size=6)
+    path = chunk_path(out, 1)
+    path.write_bytes(path.read_bytes()[:40])
+    again = run_sweep(config, out, workers=1)
+    assert again.computed_chunks == 1 and again.resumed_chunks == ref.plan.n_chunks - 1
+    assert load_results(again.plan, out).equals(load_results(ref.plan, tmp_path / "ref"))

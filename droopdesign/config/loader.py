@@ -57,6 +57,10 @@ STDIN_PATH = "-"
 STDIN_SOURCE = "<stdin>"
 
 
+#: The fewest output steps a simulation may have (the verdict identifies modes from them).
+MIN_OUTPUT_STEPS = 20
+
+
 def config_stem(path: str | Path) -> str:
     """The name of a config's default results folder: the file's stem, ``stdin`` for ``-``."""
     return "stdin" if str(path) == STDIN_PATH else Path(path).stem
@@ -269,8 +273,12 @@ def _simulation(r: TableReader, model: ModelSpec) -> SimulationSpec:
         rtol=r.number("rtol", default=d.rtol, gt=0.0, le=1e-2),
         atol=r.number("atol", default=d.atol, gt=0.0),
     )
-    if spec.dt_s > spec.t_end_s:
-        raise r.error("dt_s", f"must be ≤ t_end_s = {spec.t_end_s:g}, got {spec.dt_s:g}")
+    if spec.t_end_s / spec.dt_s < MIN_OUTPUT_STEPS:
+        raise r.error(
+            "dt_s",
+            f"must be ≤ t_end_s / {MIN_OUTPUT_STEPS} = {spec.t_end_s / MIN_OUTPUT_STEPS:g} s "
+            f"(the verdict needs the response sampled), got {spec.dt_s:g}",
+        )
     if spec.t_end_s / spec.dt_s > 2e6:
         raise r.error("dt_s", f"gives {spec.t_end_s / spec.dt_s:.3g} output points (at most 2e6)")
     events = []

@@ -63,6 +63,15 @@ def simulation_dict(run: SimulationRun) -> dict[str, Any]:
     }
 
 
+def _verdict_line(run: SimulationRun) -> str:
+    """PASS, or FAIL with its first reason (cut to fit a figure title)."""
+    v = run.verdict
+    if v.passed:
+        return "PASS"
+    first = v.reasons[0] if v.reasons else "no reason recorded"
+    return "FAIL\n" + (first if len(first) <= 100 else first[:99] + "…")
+
+
 def _figures(run: SimulationRun, out: Path) -> list[Path]:
     import matplotlib
 
@@ -73,7 +82,7 @@ def _figures(run: SimulationRun, out: Path) -> list[Path]:
     t = res.t_s
     invs = run.system.network.inverter_names
     loads = sorted({output_element(k) for k in res.outputs if k.startswith("load@")})
-    title = f"{run.config.system.name}: {res.backend}"
+    title = f"{run.config.system.name}: {res.backend}, verdict {_verdict_line(run)}"
     paths = []
 
     def save(fig, name: str) -> None:

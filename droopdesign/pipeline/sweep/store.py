@@ -239,7 +239,25 @@ def open_store(
         plan = replace(plan, chunk_size=old_size)
     remove_temporaries(out)
     done = {k for k in finished_chunks(out) if k < plan.n_chunks}
-    return plan, done
+    return plan, done - set(damaged_chunks(out, done))
+
+
+def damaged_chunks(out: str | Path, chunks: set[int]) -> list[int]:
+    """The chunks of `chunks` whose file is not a readable Parquet table (truncated or damaged
+    after it was written: the writer itself is atomic); their files are removed, so a resume
+    computes them again."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    bad = []
+    for k in sorted(chunks):
+        path = chunk_path(out, k)
+        try:
+            pq.ParquetFile(path).metadata  # noqa: B018 - reads the footer, which a cut file lacks
+        except (OSError, pa.ArrowInvalid):
+            path.unlink(missing_ok=True)
+            bad.append(k)
+    return bad
 
 
 def load_results(plan: SweepPlan, out: str | Path, columns: list[str] | None = None) -> Any:
