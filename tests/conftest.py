@@ -1,9 +1,12 @@
 """Shared test set-up: the test helpers (`netgen`, `refmodel`) importable from every test folder,
-the repository's paths, and the shipped configs."""
+the repository's paths, and the shipped configs. The suite writes only under temporary
+folders: hypothesis keeps its caches in one (pytest's own cache is off, pyproject.toml)."""
 
 from __future__ import annotations
 
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -13,6 +16,9 @@ ROOT = TESTS.parent
 CONFIGS = ROOT / "configs"
 if str(TESTS) not in sys.path:  # the helpers sit beside this file
     sys.path.insert(0, str(TESTS))
+os.environ.setdefault(
+    "HYPOTHESIS_STORAGE_DIRECTORY", str(Path(tempfile.gettempdir()) / "droopdesign-hypothesis")
+)
 
 
 @pytest.fixture(scope="session")
