@@ -58,16 +58,8 @@ class InterruptHandler:
         raise KeyboardInterrupt
 
     def _silence_stderr(self) -> None:
-        if self._saved_fd is not None:
-            return
-        try:
-            sys.stderr.flush()
-            self._saved_fd = os.dup(2)
-            null = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(null, 2)
-            os.close(null)
-        except OSError:
-            self._saved_fd = None
+        if self._saved_fd is None:
+            self._saved_fd = silence_stderr()
 
     def _repeat(self) -> None:
         if self._armed:
@@ -85,10 +77,8 @@ class InterruptHandler:
         self._armed = False
         if self._timer is not None:
             self._timer.cancel()
-        if self._saved_fd is not None:
-            os.dup2(self._saved_fd, 2)
-            os.close(self._saved_fd)
-            self._saved_fd = None
+        restore_stderr(self._saved_fd)
+        self._saved_fd = None
 
     def restore(self) -> None:
         """Disarm and put back the handlers that were installed before."""
@@ -96,6 +86,27 @@ class InterruptHandler:
         for sig, old in self._previous.items():
             signal.signal(sig, old)  # type: ignore[arg-type]
         self._previous.clear()
+
+
+def silence_stderr() -> int | None:
+    """Point file descriptor 2 at /dev/null (native code prints there behind Python's back);
+    returns the saved descriptor for `restore_stderr` (None where it could not be done)."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 2)
+        os.close(null)
+    except OSError:
+        return None
+    return saved
+
+
+def restore_stderr(saved: int | None) -> None:
+    """Undo `silence_stderr` (nothing for None)."""
+    if saved is not None:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def plain_interrupts() -> None:

@@ -35,7 +35,6 @@ switching into the segment), plus the initial state and the outputs of a traject
 from __future__ import annotations
 
 import hashlib
-import os
 import signal
 import threading
 from collections import OrderedDict
@@ -49,7 +48,7 @@ from scipy.integrate import DOP853, Radau
 
 from droopdesign import names
 from droopdesign._arrays import frozen
-from droopdesign._interrupt import raise_if_interrupted
+from droopdesign._interrupt import raise_if_interrupted, restore_stderr, silence_stderr
 from droopdesign.config import SimulationSpec
 from droopdesign.simulate.schedule import Segment, output_grid, segment_times
 
@@ -103,7 +102,8 @@ class WallClock:
     def _fire(self, signum: int, frame: object) -> None:
         if not self.expired:
             self.expired = True
-            self._quiet()  # CVODES prints its own failure on stderr: the verdict says it
+            # CVODES prints its own failure on stderr: the verdict says it
+            self._saved_fd = silence_stderr()
             raise WallTimeExceeded(f"wall-time limit of {self.limit_s:g} s exceeded")
 
     def __enter__(self) -> WallClock:
@@ -113,20 +113,9 @@ class WallClock:
             self._armed = True
         return self
 
-    def _quiet(self) -> None:
-        try:
-            self._saved_fd = os.dup(2)
-            null = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(null, 2)
-            os.close(null)
-        except OSError:
-            self._saved_fd = None
-
     def __exit__(self, *exc: object) -> None:
-        if self._saved_fd is not None:
-            os.dup2(self._saved_fd, 2)
-            os.close(self._saved_fd)
-            self._saved_fd = None
+        restore_stderr(self._saved_fd)
+        self._saved_fd = None
         if self._armed:
             signal.setitimer(signal.ITIMER_REAL, 0.0)
             signal.signal(signal.SIGALRM, self._old)  # type: ignore[arg-type]
