@@ -9,14 +9,12 @@ every sweep method and axis, every design objective and method)."""
 from __future__ import annotations
 
 import json
-import os
 import re
-import subprocess
-import sys
 from collections import defaultdict
 from pathlib import Path
 
 import pytest
+from clirun import run_cli
 
 from droopdesign.config import parse_config
 from droopdesign.config.example import EXAMPLE_TOML
@@ -196,24 +194,14 @@ def test_the_documented_limits_are_the_parser_s():
 
 
 # -- droopdesign init: the commented example --------------------------------------------------
-def _run_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run(
-        [sys.executable, "-m", "droopdesign", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=env,
-        timeout=120,
-    )
 
 
 def test_init_writes_an_example_that_analyzes(tmp_path):
-    r = _run_cli("init", cwd=tmp_path)
+    r = run_cli("init", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     cfg = tmp_path / "droopdesign.toml"
     assert cfg.read_text(encoding="utf-8") == EXAMPLE_TOML
-    r = _run_cli("analyze", "droopdesign.toml", "--json", "--out", "out", cwd=tmp_path)
+    r = run_cli("analyze", "droopdesign.toml", "--json", "--out", "out", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     data = json.loads(r.stdout)
     assert data["model"]["fidelity"] == "dynamic_network" and len(data["eigenvalues"]) == 21
@@ -225,16 +213,16 @@ def test_init_writes_an_example_that_analyzes(tmp_path):
 def test_init_refuses_to_overwrite_without_force(tmp_path):
     target = tmp_path / "mine.toml"
     target.write_text("keep me")
-    r = _run_cli("init", str(target), cwd=tmp_path)
+    r = run_cli("init", str(target), cwd=tmp_path)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "mine.toml" in r.stderr and "--force" in r.stderr
     assert target.read_text() == "keep me"
-    r = _run_cli("init", str(target), "--force", cwd=tmp_path)
+    r = run_cli("init", str(target), "--force", cwd=tmp_path)
     assert r.returncode == 0 and target.read_text(encoding="utf-8") == EXAMPLE_TOML
 
 
 def test_init_to_stdout(tmp_path):
-    r = _run_cli("init", "-", cwd=tmp_path)
+    r = run_cli("init", "-", cwd=tmp_path)
     assert r.returncode == 0 and r.stdout == EXAMPLE_TOML
     assert not list(tmp_path.iterdir())
 

@@ -8,11 +8,11 @@ import io
 import json
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from clirun import run_cli
 
 from droopdesign.config import config_stem, load_config, parse_config
 from droopdesign.config.loader import read_stdin
@@ -22,19 +22,6 @@ from droopdesign.io.toml import MAX_DEPTH, nesting_error
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE1 = (ROOT / "configs" / "paper_case1.toml").read_text()
-
-
-def run_cli(*args: str, cwd: Path, stdin: str | None = None) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run(
-        [sys.executable, "-m", "droopdesign", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=env,
-        input=stdin,
-        timeout=120,
-    )
 
 
 def _one_line_error(r: subprocess.CompletedProcess, *needles: str) -> str:

@@ -6,12 +6,11 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from clirun import run_cli
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE1 = (ROOT / "configs" / "paper_case1.toml").read_text()
@@ -41,18 +40,6 @@ def _renamed(design: bool = False) -> str:
     return head + (
         '[design]\nobjective = "max_damping"\nmethod = "ipopt"\nkp = 0.0005\nkv = 0.0005\n'
         'wf = [20.0, 300.0]\nper_inverter = ["wf"]\nstarts = 1\nseed = 0\nvalidate = ["phasor"]\n'
-    )
-
-
-def run_cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.run(
-        [sys.executable, "-m", "droopdesign", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=env,
-        timeout=300,
     )
 
 
