@@ -390,3 +390,19 @@ def test_readme_links_the_example_report():
     for img in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md):
         assert (ROOT / "docs" / "example_report" / img).is_file(), img
     assert "data:image/png;base64," in (ROOT / "docs/example_report/report.html").read_text()
+
+
+def test_figures_draw_decimated_series_that_keep_every_extreme():
+    """A long series is drawn from at most FIGURE_POINTS points, in time order, with each
+    bucket's minimum and maximum: the peak of an overshoot and the global extremes survive."""
+    from droopdesign.report.simulation import FIGURE_POINTS, decimated
+
+    t = np.linspace(0.0, 1.0, 10_001)
+    y = np.exp(-5.0 * t) * np.sin(150.0 * t)
+    y[3333] = 7.0  # a one-sample spike
+    td, yd = decimated(t, y)
+    assert td.size <= FIGURE_POINTS and np.all(np.diff(td) > 0)
+    assert yd.max() == 7.0 and yd.min() == y.min()
+    assert set(td) <= set(t)
+    short_t, short_y = decimated(t[:500], y[:500])
+    assert short_t.size == 500 and np.array_equal(short_y, y[:500])

@@ -5,8 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from droopdesign.report.run_folder import owning_run
-
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the ``report`` command."""
@@ -41,6 +39,8 @@ def report_dict(res: object) -> dict:
     """The JSON object of ``report --json``: the output folder, the runs reported (kind and
     folder relative to RUN_DIR, and the run id of its ``run.json``, None for a folder no run
     recorded), the notes, the PDF engine and the files written."""
+    from droopdesign.report.run_folder import owning_run
+
     return {
         "out_dir": str(res.out_dir),
         "runs": [

@@ -72,6 +72,28 @@ def _verdict_line(run: SimulationRun) -> str:
     return "FAIL\n" + (first if len(first) <= 100 else first[:99] + "…")
 
 
+#: The most points a figure draws per line: longer series are reduced to the minimum and the
+#: maximum of each bucket (`decimated`), so peaks and overshoots stay where they are.
+FIGURE_POINTS = 2000
+
+
+def decimated(t: np.ndarray, y: np.ndarray, max_points: int = FIGURE_POINTS) -> tuple:
+    """(t, y) with at most `max_points` points: each of ``max_points // 2`` buckets keeps its
+    minimum and maximum in time order (a series that short is returned as it is)."""
+    n = t.size
+    buckets = max_points // 2
+    if n <= max_points:
+        return t, y
+    edges = np.linspace(0, n, buckets + 1).astype(int)
+    keep = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        seg = y[lo:hi]
+        a, b = lo + int(np.argmin(seg)), lo + int(np.argmax(seg))
+        keep += [a, b] if a <= b else [b, a]
+    idx = np.unique(np.asarray(keep))
+    return t[idx], y[idx]
+
+
 def _figures(run: SimulationRun, out: Path) -> list[Path]:
     import matplotlib
 
@@ -101,8 +123,8 @@ def _figures(run: SimulationRun, out: Path) -> list[Path]:
             continue
         fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
         for name in group:
-            ax[0].plot(t, res.outputs[f"{name}.p_w"] / 1e3, label=name)
-            ax[1].plot(t, res.outputs[f"{name}.q_var"] / 1e3, label=name)
+            ax[0].plot(*decimated(t, res.outputs[f"{name}.p_w"] / 1e3), label=name)
+            ax[1].plot(*decimated(t, res.outputs[f"{name}.q_var"] / 1e3), label=name)
         ax[0].set_ylabel("P (kW)")
         ax[1].set_ylabel("Q (kvar)")
         ax[1].set_xlabel("t (s)")
@@ -113,9 +135,10 @@ def _figures(run: SimulationRun, out: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(8, 3.5))
     peak = np.sqrt(2.0 / 3.0)
     for name in invs:
-        ax.plot(t, res.outputs[f"{name}.v_ll_v"] * peak, label=f"{name} commanded")
+        ax.plot(*decimated(t, res.outputs[f"{name}.v_ll_v"] * peak), label=f"{name} commanded")
         if f"{name}.epll_v_amp_v" in res.outputs:
-            ax.plot(t, res.outputs[f"{name}.epll_v_amp_v"], "--", label=f"{name} E-PLL")
+            amp = res.outputs[f"{name}.epll_v_amp_v"]
+            ax.plot(*decimated(t, amp), "--", label=f"{name} E-PLL")
     ax.set_ylabel("phase-to-neutral peak (V)")
     ax.set_xlabel("t (s)")
     ax.legend(loc="best", fontsize=8)
@@ -124,9 +147,9 @@ def _figures(run: SimulationRun, out: Path) -> list[Path]:
 
     fig, ax = plt.subplots(figsize=(8, 3.5))
     for name in invs:
-        ax.plot(t, res.outputs[f"{name}.f_hz"], label=f"{name} droop")
+        ax.plot(*decimated(t, res.outputs[f"{name}.f_hz"]), label=f"{name} droop")
         if f"{name}.epll_f_hz" in res.outputs:
-            ax.plot(t, res.outputs[f"{name}.epll_f_hz"], "--", label=f"{name} E-PLL")
+            ax.plot(*decimated(t, res.outputs[f"{name}.epll_f_hz"]), "--", label=f"{name} E-PLL")
     ax.set_ylabel("frequency (Hz)")
     ax.set_xlabel("t (s)")
     ax.legend(loc="best", fontsize=8)
