@@ -12,6 +12,7 @@ import warnings
 
 from droopdesign import __version__
 from droopdesign._interrupt import InterruptHandler
+from droopdesign._threads import limit_blas_threads
 from droopdesign.cli.logs import add_log_arguments, setup_logging
 from droopdesign.errors import DroopDesignError, InputError
 
@@ -34,6 +35,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"droopdesign {__version__}")
     p.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    p.add_argument(
+        "--threads",
+        type=int,
+        metavar="N",
+        help="BLAS threads (default 1, or the count OPENBLAS_NUM_THREADS / OMP_NUM_THREADS set)",
+    )
     sub = p.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         _module(name).add_parser(sub)
@@ -45,6 +52,9 @@ def _run(args: argparse.Namespace) -> int:
     """The command's exit code; errors mapped to exit codes with one line on stderr."""
     try:
         setup_logging(args)
+        if args.threads is not None and args.threads < 1:
+            raise InputError("--threads", f"must be a whole number ≥ 1, got {args.threads}")
+        limit_blas_threads(args.threads)
         return _module(args.command).run(args)
     except InputError as exc:
         print(f"droopdesign: error: {exc}", file=sys.stderr)

@@ -17,6 +17,7 @@ import threading
 from collections.abc import Callable, Iterable
 from typing import Any
 
+from droopdesign._threads import limit_blas_threads as limit_threads
 from droopdesign.errors import InputError
 from droopdesign.pipeline.sweep.chunk import ChunkJob, PreparedCache, evaluate_chunk
 
@@ -63,39 +64,14 @@ def _run_bounded(ex: Any, jobs: Iterable[ChunkJob], finish: Finish) -> None:
     drain(0)
 
 
-def limit_blas_threads(n: int = 1) -> int:
-    """Limit the OpenBLAS libraries loaded in this process to `n` threads (best effort).
+def limit_blas_threads(n: int = 1) -> None:
+    """Limit every BLAS loaded in this process to `n` threads (a pool worker's initializer).
 
-    Each pool worker is one of several processes sharing the cores: OpenBLAS's own threads
-    (which spin while waiting) then only compete with the other workers. Dask's workers get
-    the same through ``OPENBLAS_NUM_THREADS=1`` in their environment. Returns how many
-    libraries were limited (0 where none is found, e.g. not on Linux).
+    Each pool worker is one of several processes sharing the cores: BLAS's own threads (which
+    spin while waiting) then only compete with the other workers. Dask's workers get the same
+    through ``OPENBLAS_NUM_THREADS=1`` in their environment.
     """
-    import ctypes
-
-    try:
-        with open("/proc/self/maps", encoding="utf-8") as fh:
-            paths = {ln.split()[-1] for ln in fh if "openblas" in ln.lower() and ".so" in ln}
-    except OSError:
-        return 0
-    fn_names = [
-        f"{pre}openblas_set_num_threads{suf}"
-        for pre in ("", "scipy_")
-        for suf in ("", "64_", "_64")
-    ]
-    done = 0
-    for path in sorted(paths):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for fn_name in fn_names:
-            fn = getattr(lib, fn_name, None)
-            if fn is not None:
-                fn(ctypes.c_int(n))
-                done += 1
-                break
-    return done
+    limit_threads(n)
 
 
 class ProcessPool:
