@@ -331,3 +331,23 @@ def test_progress_on_a_terminal_only(tmp_path):
     os.close(main)
     assert proc.wait(timeout=60) == 0
     assert b"droopdesign: analyze: " in seen
+
+
+def test_clearing_a_previous_run_never_removes_a_file_outside_the_folder(tmp_path):
+    """A run.json that lists a file behind a linked folder (or with ..) removes nothing
+    outside the run folder."""
+    from droopdesign.report.run_folder import clear_previous
+
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    victim = outside / "keep.txt"
+    victim.write_text("mine")
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "link").symlink_to(outside, target_is_directory=True)
+    (folder / "own.csv").write_text("x")
+    files = {"link/keep.txt": "0", "../outside/keep.txt": "0", "own.csv": "0"}
+    (folder / "run.json").write_text(json.dumps({"run_id": "r", "files": files}))
+    clear_previous(folder, "simulate")
+    assert victim.read_text() == "mine"
+    assert not (folder / "own.csv").exists() and not (folder / "run.json").exists()

@@ -88,11 +88,17 @@ def read_run(folder: Path) -> dict | None:
 
 
 def _inside(folder: Path, rel: str) -> Path | None:
-    """`folder / rel` when it names a path inside `folder` (no ``..``, not absolute)."""
+    """`folder / rel` when it names a path inside `folder` (no ``..``, not absolute, no linked
+    folder on the way that leads out of it); None otherwise."""
     p = Path(rel)
     if p.is_absolute() or ".." in p.parts or not p.parts:
         return None
-    return folder / p
+    target = folder / p
+    try:  # a linked folder on the way must not lead outside
+        inside = target.parent.resolve().is_relative_to(folder.resolve())
+    except OSError:
+        return None
+    return target if inside else None
 
 
 def clear_previous(folder: Path, command: str) -> None:
