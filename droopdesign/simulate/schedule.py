@@ -21,14 +21,14 @@ its own:
   current; a scaled load keeps its current and changes R, L), every node voltage (a capacitor
   voltage; a tripped line's B/2 leaves its nodes);
 - an opened branch's current drops to 0;
-- at a bus that EMT treats as an algebraic node (no inverter, no line with shunt B) and that
-  is left with R-L branches only, the EMT backend restores Kirchhoff's current law by the
-  inductance-weighted least-squares correction of the branch currents (flux conservation
-  through the switching). The same correction is applied here, to the dynamic model's
-  version of the law: the branch currents leaving the bus sum to the current of its small
-  node capacitor just before the event (0 in the limit of no node capacitance, EMT's law),
-  and the node voltage is set to EMT's algebraic value (Σ di/dt = 0 over those branches), so
-  the fictitious node capacitance does not ring after the switching.
+- at a bus without a source or capacitance, which the dynamic levels eliminate exactly
+  (`droopdesign.model.elimination`), each segment uses its own eliminated network, mapped into
+  the run's state layout, and the branch currents are projected at the switching by the
+  inductance-weighted least squares EMT applies (flux conservation through the switching); a
+  bus that loses its pi-section capacitance takes its algebraic voltage. With a configured
+  ``[model] node_capacitance_f`` the buses keep that capacitor, and the same correction makes
+  the currents leaving such a bus sum to the capacitor's current before the event, with the
+  node voltage set to EMT's algebraic value, so the capacitance does not ring after it.
 
 Since the phasor ↔ abc map is real-linear and the same for the three phases, these jumps are
 exactly the EMT backend's jumps written for the phasors. Buses where EMT has a resistive
