@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import textwrap
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -64,12 +65,13 @@ def simulation_dict(run: SimulationRun) -> dict[str, Any]:
 
 
 def _verdict_line(run: SimulationRun) -> str:
-    """PASS, or FAIL with its first reason (cut to fit a figure title)."""
+    """PASS, or FAIL with its first reason (cut and wrapped to fit a figure's title)."""
     v = run.verdict
     if v.passed:
         return "PASS"
     first = v.reasons[0] if v.reasons else "no reason recorded"
-    return "FAIL\n" + (first if len(first) <= 100 else first[:99] + "…")
+    short = textwrap.shorten(first, width=150, placeholder=" …")
+    return "FAIL\n" + "\n".join(textwrap.wrap(short, width=78))
 
 
 #: The most points a figure draws per line: longer series are reduced to the minimum and the
