@@ -106,6 +106,19 @@ def _(model: DynamicModel, system: DroopSystem, modes: Modes) -> np.ndarray:
     return dynamic_eigen_sensitivities(system, model, modes)
 
 
+def model_modes(model: LevelModel, a: np.ndarray | None = None) -> Modes:
+    """The labelled modes of `model`'s A (`a` when already computed): its states after the
+    first 3n are network or measurement states."""
+    net = model.system.network
+    return modal_analysis(
+        model.state_matrix() if a is None else a,
+        model.op.e,
+        net.inverter_names,
+        structural=model.structural_vector(),
+        extra_states=model.state_names[3 * model.system.n :],
+    )
+
+
 def level_analysis(
     config: Config, system: DroopSystem, level: str, op: OperatingPoint | None = None
 ) -> LevelAnalysis:
@@ -123,14 +136,7 @@ def level_analysis(
         raise ConfigError(
             "droop", "the state matrix is not finite: a gain or network value is out of range"
         )
-    n = system.n
-    modes = modal_analysis(
-        a,
-        model.op.e,
-        system.network.inverter_names,
-        structural=model.structural_vector(),
-        extra_states=model.state_names[3 * n :],
-    )
+    modes = model_modes(model, a)
     sens = level_sensitivities(model, system, modes)
     return LevelAnalysis(level=level, model=model, a=frozen(a), modes=modes, sensitivities=sens)
 

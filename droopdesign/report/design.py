@@ -26,11 +26,6 @@ def _not_counted(level: str) -> str:
     return "network and E-PLL measurement modes" if measured else "network modes"
 
 
-def _has(an: Any, level: str) -> bool:
-    """Whether the analysis `an` holds `level`."""
-    return level in an.levels
-
-
 def _modes(an: Any, level: str) -> Modes:
     return an.level(level).modes
 
@@ -318,7 +313,7 @@ def design_text(run: DesignRun) -> str:
         )
     shown = []
     for level in run.after.levels:
-        if not _has(run.before, level):
+        if level not in run.before.levels:
             continue
         shown.append(level)
         zb, db = margins(run.before, level, spec.min_share)

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from droopdesign import names
-from droopdesign.analysis import modal_analysis
+from droopdesign.analysis.levels import model_modes
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.errors import InputError
 from droopdesign.model import DroopSystem, OperatingPoint, operating_point
@@ -188,7 +188,6 @@ class _Judged:
 
     level: str
     op: OperatingPoint
-    system: DroopSystem
     model: Any
 
 
@@ -216,7 +215,7 @@ def _judged_model(
         peaks = operating_point_current_peaks(op, system.network.measure_bus)
     new_sys, new_op = predicted_equilibrium(config, system, base, scenario)
     if not info.network_dynamics:
-        return _Judged(level, new_op, new_sys, build_quasi_static_model(post, new_sys, new_op))
+        return _Judged(level, new_op, build_quasi_static_model(post, new_sys, new_op))
     new_op = dynamic_operating_point(new_sys, dynamic_network(post, node_capacitance_f=c_node))[1]
     if info.measurement == EPLL:
         # the current E-PLLs keep the run's initial normalization through the events
@@ -225,7 +224,7 @@ def _judged_model(
         )
     else:
         model = build_dynamic_model(post, new_sys, node_capacitance_f=c_model)
-    return _Judged(level, new_op, new_sys, model)
+    return _Judged(level, new_op, model)
 
 
 def _judged_outputs(system: DroopSystem, result: SimulationResult) -> list[str]:
@@ -384,14 +383,7 @@ def validate_run(
         return _fail(result.status, [f"no equilibrium for the final set-points: {exc.rule}"], tol)
     predicted = _predicted(system, judged.op, outputs)
     resp = _responses(result, outputs, predicted, _scales(system, outputs), i_event, t_event, tol)
-    dm, new_sys = judged.model, judged.system
-    modes = modal_analysis(
-        dm.state_matrix(),
-        dm.op.e,
-        new_sys.network.inverter_names,
-        structural=dm.structural_vector(),
-        extra_states=dm.state_names[3 * new_sys.n :],
-    )
+    modes = model_modes(judged.model)
     lam_a = np.asarray(modes.eigenvalues)[~np.asarray(modes.structural)]
     window_s = max(float(t[-1] - t_event), 1e-9)
     identified = _identify(
