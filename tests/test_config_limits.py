@@ -4,6 +4,7 @@ a large network. Each bad input gives exit 2 and one line naming the file and th
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -137,6 +138,12 @@ def test_analyze_reads_the_config_from_stdin(tmp_path):
     assert r.returncode == 0, r.stderr
     data = json.loads(r.stdout)
     assert data["config"]["path"] == "<stdin>"
+    # the record keeps what was read (no file to re-read): the text and its hash
+    assert data["config"]["text"] == CASE1
+    assert data["config"]["sha256"] == hashlib.sha256(CASE1.encode("utf-8")).hexdigest()
+    assert data["config"]["sha256"] == hashlib.sha256(
+        (ROOT / "configs" / "paper_case1.toml").read_bytes()
+    ).hexdigest()
     assert (tmp_path / "results" / "stdin" / "analysis.json").is_file()
 
 

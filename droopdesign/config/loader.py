@@ -125,7 +125,7 @@ def parse_config(text: str, source: str = "<string>") -> Config:
         data = toml_format.loads(text)
     except InputError as exc:
         raise exc.with_file(source) from None
-    return build_config(data, source)
+    return replace(build_config(data, source), source_text=text)
 
 
 def build_config(data: dict[str, Any], source: str = "<document>") -> Config:

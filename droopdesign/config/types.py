@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 from droopdesign import names
 from droopdesign.config.design import DesignSpec
@@ -351,6 +351,9 @@ class Config:
         Where it was read from (used in messages).
     voltage_basis : str
         Quantity E in the voltage droop law (see `VOLTAGE_BASIS_SCALE`).
+    source_text : str or None
+        The text the config was parsed from when it came from a string or standard input
+        (no file to re-read for the record's hash); None for a file. Not compared.
     """
 
     source: str
@@ -364,6 +367,7 @@ class Config:
     model: ModelSpec = ModelSpec()
     design: DesignSpec | None = None
     sweep: SweepSpec | None = None
+    source_text: str | None = field(default=None, compare=False, repr=False)
 
     def with_gains(self, kp: Sequence[float], kv: Sequence[float], wf: Sequence[float]) -> Config:
         """The same config with every inverter's gains replaced.

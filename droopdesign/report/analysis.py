@@ -278,7 +278,7 @@ def analysis_dict(an: Analysis, full: bool = False) -> dict[str, Any]:
     out = {
         "droopdesign_version": __version__,
         "version": __version__,
-        "config": config_record(an.config.source),
+        "config": config_record(an.config.source, an.config.source_text),
         "system": an.config.system.name,
         "model": {"fidelity": an.fidelity, "voltage_basis": an.config.voltage_basis},
         "states": list(an.primary.state_names),

@@ -84,7 +84,7 @@ def design_dict(run: DesignRun) -> dict[str, Any]:
         "kind": "design",
         "version": __version__,
         "system": run.config.system.name,
-        "config": config_record(run.config.source),
+        "config": config_record(run.config.source, run.config.source_text),
         "status": run.status,
         "passed": run.passed,
         "reasons": list(run.reasons),

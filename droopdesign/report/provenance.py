@@ -7,13 +7,16 @@ from pathlib import Path
 from typing import Any
 
 
-def config_record(source: str | Path) -> dict[str, Any]:
+def config_record(source: str | Path, text: str | None = None) -> dict[str, Any]:
     """The ``config`` entry of a result file: the config's path, SHA-256 and text.
 
     Parameters
     ----------
     source : str or Path
         The config file the run was made from (``Config.source``).
+    text : str, optional
+        The text the config was parsed from (``Config.source_text``: a string or standard
+        input); when given it is recorded and hashed (as UTF-8) instead of re-reading `source`.
 
     Returns
     -------
@@ -23,6 +26,9 @@ def config_record(source: str | Path) -> dict[str, Any]:
         file removed since) ``sha256`` and ``text`` are None and ``note`` says why.
     """
     path = str(source)
+    if text is not None:
+        raw = text.encode("utf-8")
+        return {"path": path, "sha256": hashlib.sha256(raw).hexdigest(), "text": text}
     try:
         raw = Path(path).read_bytes()
     except OSError as exc:

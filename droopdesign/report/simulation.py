@@ -53,7 +53,7 @@ def simulation_dict(run: SimulationRun) -> dict[str, Any]:
     return {
         "droopdesign_version": __version__,
         "version": __version__,
-        "config": config_record(run.config.source),
+        "config": config_record(run.config.source, run.config.source_text),
         "system": run.config.system.name,
         "backend": run.result.backend,
         "measurement": sc.measurement,
