@@ -141,9 +141,10 @@ def test_analyze_reads_the_config_from_stdin(tmp_path):
     # the record keeps what was read (no file to re-read): the text and its hash
     assert data["config"]["text"] == CASE1
     assert data["config"]["sha256"] == hashlib.sha256(CASE1.encode("utf-8")).hexdigest()
-    assert data["config"]["sha256"] == hashlib.sha256(
-        (ROOT / "configs" / "paper_case1.toml").read_bytes()
-    ).hexdigest()
+    assert (
+        data["config"]["sha256"]
+        == hashlib.sha256((ROOT / "configs" / "paper_case1.toml").read_bytes()).hexdigest()
+    )
     assert (tmp_path / "results" / "stdin" / "analysis.json").is_file()
 
 
