@@ -406,3 +406,24 @@ def test_figures_draw_decimated_series_that_keep_every_extreme():
     assert set(td) <= set(t)
     short_t, short_y = decimated(t[:500], y[:500])
     assert short_t.size == 500 and np.array_equal(short_y, y[:500])
+
+
+def test_dominant_states_with_commas_stay_whole_in_the_csv_rows():
+    # a state name may itself hold ", " (a user's inverter name): the CSV cell separates the
+    # states by "; " without splitting inside a name
+    from droopdesign.report.document import Run, _eigen_table
+
+    run = Run(kind="analyze", folder=Path("."), rel=".", file=None, data={})
+    eig = {
+        "re": -1.0,
+        "im": 2.0,
+        "damping": 0.4472,
+        "freq_hz": 0.3183,
+        "dominant_states": [
+            {"state": "G1, west.angle", "participation": 0.6},
+            {"state": "G2.p_filt", "participation": 0.3},
+        ],
+    }
+    sink: list[dict] = []
+    _eigen_table([eig], "modes", run, "quasi_static", sink)
+    assert sink[0]["dominant_states"] == "G1, west.angle 0.60; G2.p_filt 0.30"

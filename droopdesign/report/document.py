@@ -338,14 +338,15 @@ def _eigen_table(
         if has["counted"]:
             row.append(fvalue(e.get("counted")) if "counted" in e else "")
         dom = e.get("dominant_states")
-        dom_text = ""
+        dom_parts = []
         if isinstance(dom, list):
-            dom_text = ", ".join(
+            dom_parts = [
                 f"{fvalue(d.get('state'))} {fnum(d.get('participation'), '.2f')}"
                 if isinstance(d, dict)
                 else fvalue(d, 40)
                 for d in dom
-            )
+            ]
+        dom_text = ", ".join(dom_parts)
         if has_dom:
             row.append(dom_text)
         rows.append(row)
@@ -366,7 +367,7 @@ def _eigen_table(
                 "structural": e.get("structural"),
                 "counted": e.get("counted"),
                 "label": e.get("label"),
-                "dominant_states": "; ".join(dom_text.split(", ")) if dom_text else "",
+                "dominant_states": "; ".join(dom_parts),
             }
         )
     if len(items) < len(eigs):
