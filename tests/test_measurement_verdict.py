@@ -17,6 +17,7 @@ from netgen import to_toml
 from droopdesign.config import SimulationSpec, parse_config
 from droopdesign.config.types import EventSpec
 from droopdesign.model import operating_point, system_from_config
+from droopdesign.pipeline import run_simulation
 from droopdesign.simulate import get_simulator
 from droopdesign.validate import validate_run
 from droopdesign.validate.growth import envelope_growth
@@ -69,6 +70,28 @@ def test_a_cancelling_pole_pair_explains_nothing_alone():
     assert share[0] > 0.99 and share[2] < 0.01
 
 
+def _near(mode: dict, lam: complex) -> bool:
+    return abs(complex(mode["re"], abs(mode["im"])) - lam) < 0.05 * abs(lam)
+
+
+def test_the_issues_growing_emt_pair_is_the_strong_mode():
+    # issue 14's case: case I's EMT run with the paper's single-phase E-PLLs and A0 at the
+    # phase peak grows; its growing pair (+10.7 ± 150.7j, alone 97 % of the response) was
+    # identified but not strong, because the pencil's least squares lost the energy of every
+    # column next to the |z|^n-large ones of fast spurious growing poles
+    text = (ROOT / "configs" / "paper_case1.toml").read_text()
+    old = "a0_v = 678.8225099390856"
+    assert old in text
+    run = run_simulation(parse_config(text.replace(old, "a0_v = 391.9183588")))
+    v = run.verdict
+    assert not v.passed and v.growth is not None
+    strong = [m for m in v.identified_modes if m["strong"]]
+    assert strong and _near(strong[0], complex(v.growth.rate_1_s, 150.7)), strong[:2]
+    # it is the pole A predicts (A's E-PLL level: its nearest eigenvalue, within 2 %)
+    lam_a = complex(strong[0]["nearest_re"], abs(strong[0]["nearest_im"]))
+    assert _near(strong[0], lam_a) and lam_a.real > 0
+
+
 @pytest.fixture(scope="module")
 def paper_run():
     doc = tomllib.loads((ROOT / "configs" / "paper_case1.toml").read_text())
@@ -106,6 +129,14 @@ def test_a_growing_response_is_always_named_with_its_rate(paper_run):
             assert m["in_band"] and m["explained_share"] >= 0.5 * v.tolerances.mode_energy
         if abs(m["im"]) > 0.9 * HF:
             assert not m["strong"], m
+    # the growing pair itself is found and strong: its energy is not lost to the pencil's
+    # least squares (whose columns of growing poles are |z|^n larger than the others')
+    grow = [
+        m
+        for m in v.identified_modes
+        if abs(complex(m["re"], abs(m["im"])) - (SIGMA + OMEGA * 1j)) < 0.05 * OMEGA
+    ]
+    assert grow and all(m["strong"] for m in grow), grow
     # a growing identified mode is never shown as consistent-and-stable: the key is gone
     assert all("stable" not in m for m in v.identified_modes)
 

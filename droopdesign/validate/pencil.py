@@ -108,10 +108,14 @@ def _modes_of_subspace(
     # a spurious pole whose powers leave the floating-point range over the record (|z|^n past
     # 1e150) explains nothing: its column is zeroed, so its residue and energy are 0
     vander[:, ~(np.abs(vander) <= 1e150).all(axis=0)] = 0.0
-    coef, *_ = np.linalg.lstsq(vander, yn.T.astype(complex), rcond=None)  # (m, n_sig)
-    energy = np.array(
-        [np.sum(np.abs(coef[k]) ** 2) * np.sum(np.abs(vander[:, k]) ** 2) for k in range(m)]
-    )
+    # the columns scaled to unit norm before the solve: a growing pole's column is |z|^n
+    # larger than a decaying one's, and lstsq's rank cut (relative to the largest singular
+    # value) would otherwise drop the decaying columns and hand their energy to fit noise
+    col = np.linalg.norm(vander, axis=0)
+    col[col == 0] = 1.0
+    scaled, *_ = np.linalg.lstsq(vander / col, yn.T.astype(complex), rcond=None)  # (m, n_sig)
+    coef = scaled / col[:, None]
+    energy = np.sum(np.abs(scaled) ** 2, axis=1)
     energy = energy / max(energy.sum(), 1e-300)
     order_ = np.argsort(-energy)
     amps = (coef * norms[None, :]).T  # (n_sig, m), in the signals' units
