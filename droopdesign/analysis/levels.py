@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from functools import singledispatch
 
 import numpy as np
+import scipy.sparse
 
 from droopdesign import names
 from droopdesign._arrays import frozen
@@ -37,6 +38,8 @@ class LevelAnalysis:
     model : LevelModel
         Its equilibrium, state names and affine A.
     a : ndarray, shape (m, m)
+        A; a read-only CSR matrix where the level was built sparse (more than ``[model]
+        dense_max_states`` states, `droopdesign.model.dynamic_sparse`).
     modes : Modes
         Labelled ``droop``, ``voltage``, ``network`` or ``measurement``.
     sensitivities : ndarray of complex, shape (m, n, 3) or None
@@ -74,8 +77,10 @@ def affine_sensitivities(model: LevelModel, system: DroopSystem, modes: Modes) -
     rows = 3 * n
 
     def per_inverter(x: np.ndarray) -> np.ndarray:
-        """w_kᴴ·X_i·v_k for every inverter i (n, m): one product over the inverter rows."""
-        contrib = left[:rows].conj() * (np.asarray(x)[:rows] @ right)
+        """w_kᴴ·X_i·v_k for every inverter i (n, m): one product over the inverter rows (X
+        dense, or CSR from a sparse build)."""
+        x_rows = x[:rows] if scipy.sparse.issparse(x) else np.asarray(x)[:rows]
+        contrib = left[:rows].conj() * (x_rows @ right)
         return contrib.reshape(n, 3, -1).sum(axis=1)
 
     s_w, s_p, s_v = (per_inverter(x) for x in model.parts[1:])
@@ -171,7 +176,8 @@ def model_modes(
             certified_re=fm.certified_re,
             **kwargs,
         )
-    return modal_analysis(a, model.op.e, net.inverter_names, **kwargs)
+    dense = a.toarray() if scipy.sparse.issparse(a) else a  # the fallback of a sparse build
+    return modal_analysis(dense, model.op.e, net.inverter_names, **kwargs)
 
 
 def level_analysis(
@@ -185,15 +191,24 @@ def level_analysis(
     InputError
         A network or operating point the level cannot model.
     """
-    model = build_level(level, config, system, op)
+    model = build_level(level, config, system, op, sparse=True)
     a = model.state_matrix()
-    if not np.all(np.isfinite(a)):
+    if not np.all(np.isfinite(a.data if scipy.sparse.issparse(a) else a)):
         raise ConfigError(
             "droop", "the state matrix is not finite: a gain or network value is out of range"
         )
     modes = model_modes(model, a, (config.model.dense_max_states, config.model.few_modes))
     sens = level_sensitivities(model, system, modes)
-    return LevelAnalysis(level=level, model=model, a=frozen(a), modes=modes, sensitivities=sens)
+    a = _sealed_sparse(a) if scipy.sparse.issparse(a) else frozen(a)
+    return LevelAnalysis(level=level, model=model, a=a, modes=modes, sensitivities=sens)
+
+
+def _sealed_sparse(a: scipy.sparse.spmatrix) -> scipy.sparse.csr_matrix:
+    """A CSR copy of `a` with read-only arrays (the sparse build's A)."""
+    out = scipy.sparse.csr_matrix(a, copy=True)
+    for arr in (out.data, out.indices, out.indptr):
+        arr.flags.writeable = False
+    return out
 
 
 def level_evaluator(config: Config, system: DroopSystem, level: str) -> BatchEvaluator:

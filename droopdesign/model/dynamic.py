@@ -40,9 +40,11 @@ scale the inverters' rows.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
+import scipy.sparse
 
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
@@ -412,6 +414,15 @@ class DynamicModel:
         a0, w, p, v = self.parts
         kv_ll = np.asarray(g.kv) / self.system.basis_scale
 
+        if scipy.sparse.issparse(a0):  # the sparse build (`droopdesign.model.dynamic_sparse`)
+
+            def scale(x: np.ndarray) -> scipy.sparse.dia_matrix:
+                return scipy.sparse.diags(np.concatenate([np.repeat(x, 3), np.zeros(m - 3 * n)]))
+
+            m = a0.shape[0]
+            out = a0 + scale(g.wf) @ w + scale(g.kp * g.wf) @ p + scale(kv_ll * g.wf) @ v
+            return scipy.sparse.csr_matrix(out)
+
         def rows(x: np.ndarray) -> np.ndarray:
             out = np.zeros((a0.shape[0], 1))
             out[: 3 * n, 0] = np.repeat(x, 3)
@@ -432,7 +443,10 @@ class DynamicModel:
         for i in range(n):
             rows = slice(3 * i, 3 * i + 3)
             for t, part in enumerate((w, p, v)):
-                basis[1 + t * n + i, rows] = part[rows]
+                block = part[rows]
+                basis[1 + t * n + i, rows] = (
+                    block.toarray() if scipy.sparse.issparse(block) else block
+                )
         return AffineStateMatrix(basis=frozen(basis))
 
     def structural_vector(self) -> np.ndarray:
@@ -530,10 +544,53 @@ def build_dynamic_model(
     """
     net = dynamic_network(config, node_capacitance_f, epsilon)
     sys_w, op = dynamic_operating_point(system, net, op=op)
+    lin = linear_network(net, op.omega_rad_s)
+    return assemble_dynamic_model(net, sys_w, op, lin, dense_parts)
+
+
+def dynamic_state_count(net: DynamicNetwork) -> int:
+    """m, the number of states of the dynamic-network level of `net`."""
+    return 3 * net.inverter_bus.size + 2 * (net.current_basis.shape[1] + net.node_bus.size)
+
+
+def dense_parts(
+    lin: LinearNetwork, e: np.ndarray, z0: np.ndarray, m: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A's gain parts (a0, w, p, v), dense m × m, of the linear network `lin` at the
+    equilibrium phasors z0 (`e`: the inverters' voltages)."""
+    n = lin.n
+    f_real = z_columns(realify(lin.f), n, m)  # network rows
+    h_real = z_columns(realify(lin.h), n, m)  # inverter currents (2n × m)
+    m_real = z_columns(realify(lin.m), n, m)  # measured voltages (2n × m)
+    cur = lin.h @ z0
+    vm = lin.m @ z0
+    # S = v·conj(c): dP = v_d·dc_d + v_q·dc_q + c_d·dv_d + c_q·dv_q,
+    #                dQ = v_q·dc_d − v_d·dc_q + c_d·dv_q − c_q·dv_d
+    hd, hq, md, mq = h_real[0::2], h_real[1::2], m_real[0::2], m_real[1::2]
+    vr, vi, cr, ci = (x[:, None] for x in (vm.real, vm.imag, cur.real, cur.imag))
+    jp = vr * hd + vi * hq + cr * md + ci * mq
+    jq = vi * hd - vr * hq + cr * mq - ci * md
+    a0, w_part, p_part, v_part = (np.zeros((m, m)) for _ in range(4))
+    a0[3 * n :] = f_real
+    rows = droop_linear_parts(e.real, e.imag, jp, jq)
+    for part, r in zip((a0, w_part, p_part, v_part), rows, strict=True):
+        part[: 3 * n] = r
+    return tuple(_sealed(x) for x in (a0, w_part, p_part, v_part))  # type: ignore[return-value]
+
+
+def assemble_dynamic_model(
+    net: DynamicNetwork,
+    sys_w: DroopSystem,
+    op: OperatingPoint,
+    lin: LinearNetwork,
+    parts_of: Callable[[LinearNetwork, np.ndarray, np.ndarray, int], tuple],
+) -> DynamicModel:
+    """The `DynamicModel` of `net` at its equilibrium `op` (`sys_w`: the system on the network
+    at ω*), its linear network `lin` (dense or sparse) and A's parts from `parts_of`
+    (`dense_parts`, or the sparse build's)."""
     w = op.omega_rad_s
-    lin = linear_network(net, w)
-    n, n_rl, k = lin.n, lin.n_rl, lin.n_node
-    m = 3 * n + 2 * (n_rl + k)
+    n = lin.n
+    m = dynamic_state_count(net)
     # equilibrium: e from the power flow, node voltages by Kron recovery, branch currents by Ohm
     v_bus = sys_w.network.bus_voltages(op.e)
     i_rl = np.array(
@@ -547,24 +604,6 @@ def build_dynamic_model(
     x0 = np.zeros(m)
     x0[1 : 3 * n : 3], x0[2 : 3 * n : 3] = op.e.real, op.e.imag
     x0[3 * n :: 2], x0[3 * n + 1 :: 2] = z0[n:].real, z0[n:].imag
-
-    f_real = z_columns(realify(lin.f), n, m)  # network rows
-    h_real = z_columns(realify(lin.h), n, m)  # inverter currents (2n × m)
-    m_real = z_columns(realify(lin.m), n, m)  # measured voltages (2n × m)
-    cur = lin.h @ z0
-    vm = lin.m @ z0
-    e = op.e
-    # S = v·conj(c): dP = v_d·dc_d + v_q·dc_q + c_d·dv_d + c_q·dv_q,
-    #                dQ = v_q·dc_d − v_d·dc_q + c_d·dv_q − c_q·dv_d
-    hd, hq, md, mq = h_real[0::2], h_real[1::2], m_real[0::2], m_real[1::2]
-    vr, vi, cr, ci = (x[:, None] for x in (vm.real, vm.imag, cur.real, cur.imag))
-    jp = vr * hd + vi * hq + cr * md + ci * mq
-    jq = vi * hd - vr * hq + cr * mq - ci * md
-    a0, w_part, p_part, v_part = (np.zeros((m, m)) for _ in range(4))
-    a0[3 * n :] = f_real
-    rows = droop_linear_parts(e.real, e.imag, jp, jq)
-    for part, r in zip((a0, w_part, p_part, v_part), rows, strict=True):
-        part[: 3 * n] = r
     names = [f"{inv}.{s}" for inv in net.inverter_names for s in ("omega", "e_d", "e_q")]
     names += [f"{b.name}.{s}" for b in net.current_states for s in ("i_d", "i_q")]
     names += [f"bus:{net.bus_names[b]}.{s}" for b in net.node_bus for s in ("v_d", "v_q")]
@@ -574,6 +613,6 @@ def build_dynamic_model(
         system=sys_w,
         op=op,
         x0=frozen(x0),
-        parts=tuple(_sealed(x) for x in (a0, w_part, p_part, v_part)),
+        parts=parts_of(lin, op.e, z0, m),
         state_names=tuple(names),
     )

@@ -24,6 +24,7 @@ from droopdesign._arrays import frozen
 from droopdesign.config import Config
 from droopdesign.errors import ConfigError
 from droopdesign.model.dynamic import DynamicNetwork, build_dynamic_model, dynamic_network
+from droopdesign.model.dynamic_sparse import build_dynamic_model_sparse
 from droopdesign.model.epll_filter import build_epll_level
 from droopdesign.model.inverter_level import build_inverter_model
 from droopdesign.model.operating_point import OperatingPoint, operating_point
@@ -51,7 +52,8 @@ class LevelModel(Protocol):
         The equilibrium state; the first 3n states are [Δω (rad/s), e_d (V), e_q (V)] per
         inverter.
     parts : tuple of 4 ndarrays, shape (m, m)
-        (a0, w, p, v) with A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v.
+        (a0, w, p, v) with A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v (CSR
+        matrices, and A too, from a level's sparse build: `build_level` with ``sparse=True``).
     state_names : tuple of str
     """
 
@@ -128,6 +130,13 @@ def _dynamic(config: Config, system: DroopSystem, op: OperatingPoint | None = No
     return build_dynamic_model(config, system, node_capacitance_f=c_node, op=op)
 
 
+def _dynamic_sparse(
+    config: Config, system: DroopSystem, op: OperatingPoint | None = None
+) -> LevelModel:
+    c_node = config.model.node_capacitance_f
+    return build_dynamic_model_sparse(config, system, node_capacitance_f=c_node, op=op)
+
+
 def _epll(config: Config, system: DroopSystem, op: OperatingPoint | None = None) -> LevelModel:
     return build_epll_level(config, system, node_capacitance_f=config.model.node_capacitance_f)
 
@@ -155,11 +164,15 @@ class Level:
         What the batched evaluator keeps in ``droop`` mode, where every design solves its own
         equilibrium: the level's network operators (None: the Kron-reduced network of the
         system is enough).
+    build_sparse : callable (config, system, op=None) -> LevelModel, or None
+        The same model with sparse parts above ``[model] dense_max_states`` states, for the
+        analysis (`build_level` with ``sparse=True``); None: `build` serves.
     """
 
     info: names.LevelInfo
     build: Callable[..., LevelModel]
     droop_network: Callable[[Config], DynamicNetwork] | None = None
+    build_sparse: Callable[..., LevelModel] | None = None
 
     @property
     def name(self) -> str:
@@ -171,7 +184,10 @@ LEVELS = MappingProxyType(
     {
         names.QUASI_STATIC: Level(names.LEVELS[names.QUASI_STATIC], build_quasi_static_model),
         names.DYNAMIC_NETWORK: Level(
-            names.LEVELS[names.DYNAMIC_NETWORK], _dynamic, droop_network=_dynamic_network
+            names.LEVELS[names.DYNAMIC_NETWORK],
+            _dynamic,
+            droop_network=_dynamic_network,
+            build_sparse=_dynamic_sparse,
         ),
         names.DYNAMIC_NETWORK_EPLL: Level(names.LEVELS[names.DYNAMIC_NETWORK_EPLL], _epll),
         names.INVERTER_DYNAMICS: Level(names.LEVELS[names.INVERTER_DYNAMICS], _inverter),
@@ -198,13 +214,22 @@ def get_level(name: str) -> Level:
 
 
 def build_level(
-    name: str, config: Config, system: DroopSystem, op: OperatingPoint | None = None
+    name: str,
+    config: Config,
+    system: DroopSystem,
+    op: OperatingPoint | None = None,
+    sparse: bool = False,
 ) -> LevelModel:
     """The model of level `name` for `config` / `system` at its own equilibrium.
+
+    `sparse`: the level's sparse build where it has one (`Level.build_sparse`: its parts and
+    A as scipy.sparse matrices above ``[model] dense_max_states`` states, for the analysis).
 
     Raises
     ------
     InputError
         A network or operating point the level cannot model.
     """
-    return get_level(name).build(config, system, op)
+    lv = get_level(name)
+    build = lv.build_sparse if sparse and lv.build_sparse is not None else lv.build
+    return build(config, system, op)

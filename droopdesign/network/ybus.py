@@ -249,3 +249,16 @@ def load_admittances(config: Config, load_scale: Mapping[str, float] | None = No
             for b in config.buses
         ]
     )
+
+
+def sparse_incidence(n_bus: int, a: np.ndarray, b: np.ndarray) -> sparse.csr_matrix:
+    """The (n_bus × branches) incidence of branches from bus a[j] to bus b[j] (b[j] = −1: to
+    ground), sparse: +1 at (a[j], j), −1 at (b[j], j). Inc·i is the net current leaving every
+    bus; Incᵀ·v the voltage across every branch (v_a − v_b, ground at 0)."""
+    a, b = np.asarray(a, dtype=int), np.asarray(b, dtype=int)
+    cols = np.arange(a.size)
+    to = b >= 0
+    rows = np.concatenate([a, b[to]])
+    vals = np.concatenate([np.ones(a.size), -np.ones(int(to.sum()))])
+    shape = (n_bus, a.size)
+    return sparse.csr_matrix((vals, (rows, np.concatenate([cols, cols[to]]))), shape=shape)

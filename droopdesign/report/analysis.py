@@ -228,7 +228,7 @@ def matrices_in_record(an: Analysis, full: bool = False) -> bool:
     """Whether the JSON record holds A, the participation table and the sensitivities (else
     they are in the side file `SIDE_FILE`): when asked for (`full`), or when the primary
     level has at most `JSON_MATRIX_STATES` states."""
-    return full or np.asarray(an.primary.a).shape[0] <= JSON_MATRIX_STATES
+    return full or an.primary.a.shape[0] <= JSON_MATRIX_STATES
 
 
 def across_table(an: Analysis) -> str:
@@ -301,7 +301,7 @@ def analysis_dict(an: Analysis, full: bool = False) -> dict[str, Any]:
     return out | {
         "participation": np.asarray(m.participation)[:, kept].T.tolist(),
         "sensitivities": _sensitivities_record(an, kept),
-        "a_matrix": np.asarray(an.primary.a).tolist(),
+        "a_matrix": _dense(an.primary.a).tolist(),
     }
 
 
@@ -314,7 +314,7 @@ def analysis_arrays(an: Analysis) -> dict[str, np.ndarray]:
     where not computed), ``states`` (m,), ``certified_re`` (nan: every mode computed)."""
     lv = an.primary
     m = lv.modes
-    a = scipy.sparse.csr_matrix(np.asarray(lv.a))
+    a = scipy.sparse.csr_matrix(_dense(lv.a) if not scipy.sparse.issparse(lv.a) else lv.a)
     out = {
         "a_data": a.data,
         "a_indices": a.indices,
@@ -330,6 +330,11 @@ def analysis_arrays(an: Analysis) -> dict[str, np.ndarray]:
     if lv.sensitivities is not None:
         out["sensitivities"] = np.asarray(lv.sensitivities)
     return out
+
+
+def _dense(a: Any) -> np.ndarray:
+    """A level's A as an ndarray (a sparse build's CSR matrix densified)."""
+    return a.toarray() if scipy.sparse.issparse(a) else np.asarray(a)
 
 
 def side_file_matrix(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
