@@ -61,6 +61,22 @@ RESIDUAL_TOL = 1e-8
 ARPACK_TOL = 1e-12
 #: Searches with the line moved right before the number of modes is doubled.
 MAX_TRIES = 4
+#: `_unstable_batches`: a batch after one whose smallest |c| is below 1 + LAST_BATCH_GAP
+#: takes h = LAST_BATCH_SCALE (1000 inverters at the paper's gains, 180 modes in three
+#: batches of 60: 17.1 s with h = 150 in the last, 26.1 s with 400, 27.6 s with 60).
+LAST_BATCH_GAP = 0.02
+LAST_BATCH_SCALE = 150.0
+#: The first line holds about this share of the probe's modes (`_first_line`).
+PROBE_SHARE = 0.75
+#: h of the first search as a multiple of its α (between 2α and `DEFAULT_SCALE`): where the
+#: modes near the line are slow and crowd near the axis, a small h spreads them (1000
+#: inverters, kp = 1e-4, α = 0.3: h = 50 took 2237 Arnoldi steps, h = 100 2491, h = 25 3859,
+#: h = 400 about 7800).
+PROBE_SCALE = 150.0
+
+
+#: The probe's shift σ₀ and its solver x ↦ (A − σ₀I)⁻¹x (transposed: (A − σ₀I)⁻ᵀx).
+Probe = tuple[float, Callable[[np.ndarray, bool], np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -111,6 +127,81 @@ def _arnoldi(
     return scipy.sparse.linalg.eigs(op, k=k, which="LM", v0=v0, ncv=ncv, tol=ARPACK_TOL)
 
 
+def _locked_batch(
+    solve: Callable[[np.ndarray, bool], np.ndarray], q: np.ndarray, k: int, h: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The next k largest-modulus eigenpairs (c, v) of C = I + 2h·(A − σ₁I)⁻¹ outside the
+    invariant subspace spanned by the orthonormal, real columns of q: ARPACK on
+    P·C (P = I − q·qᵀ), whose spectrum is C's less the locked modes (0 on span q), each
+    eigenvector then completed to C's own, v = u + q·x with (T₁₁ − c)·x = −qᵀ·C·u,
+    T₁₁ = qᵀ·C·q."""
+    m = q.shape[0]
+
+    def c_of(x: np.ndarray) -> np.ndarray:
+        if np.iscomplexobj(x):
+            return x + 2 * h * (solve(x.real, False) + 1j * solve(x.imag, False))
+        return x + 2 * h * solve(x, False)
+
+    def deflated(x: np.ndarray) -> np.ndarray:  # P·C·P = P·C, as C maps span q into itself
+        y = c_of(np.asarray(x).ravel())
+        return y - q @ (q.T @ y)
+
+    op = scipy.sparse.linalg.LinearOperator((m, m), matvec=deflated, dtype=float)
+    v0 = np.random.default_rng(seed).standard_normal(m)
+    ncv = min(m - 1, 2 * k + 20)
+    c, u = scipy.sparse.linalg.eigs(op, k=k, which="LM", v0=v0, ncv=ncv, tol=ARPACK_TOL)
+    t11 = q.T @ np.column_stack([c_of(q[:, j]) for j in range(q.shape[1])])
+    qcu = q.T @ np.column_stack([c_of(u[:, j]) for j in range(k)])
+    v = np.empty_like(u)
+    for j in range(k):
+        v[:, j] = u[:, j] - q @ np.linalg.solve(t11 - c[j] * np.eye(t11.shape[0]), qcu[:, j])
+    return c, v
+
+
+def _lock(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """q extended by an orthonormal real basis of the span of the complex vectors v (and
+    their conjugates): the invariant subspace of the modes found so far."""
+    basis = np.concatenate([q, v.real, v.imag], axis=1)
+    u, sv, _ = np.linalg.svd(basis - q @ (q.T @ basis), full_matrices=False)
+    new = u[:, sv > 1e-10 * max(float(sv[0]), 1e-300)]
+    return np.concatenate([q, new], axis=1)
+
+
+def _unstable_batches(
+    a: scipy.sparse.csc_matrix, k: int, alpha: float, h: float, lam: np.ndarray, vr: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float, Callable[[np.ndarray, bool], np.ndarray]]:
+    """Spectrum slicing in |c| where a search of k modes found only unstable ones: the modes
+    found are locked (deflated) and the next k sought outside them, with the same Cayley
+    transform and factorization, until a batch reaches |c| ≤ 1 (its smallest |c| certifies
+    the line, as one search would); each batch costs ARPACK m·k², not m·(total)² as one
+    search for every mode at once. A batch after one whose smallest |c| came within
+    `LAST_BATCH_GAP` of 1 (near the line, where the droop modes crowd at the axis) takes
+    h = `LAST_BATCH_SCALE`: the locked modes span an invariant subspace of A, so they are
+    deflated from any Cayley transform of it, and the last batch's certificate is its own
+    transform's. (λ, right vectors, bound or inf, the last shift's solver.)"""
+    m = a.shape[0]
+    solve = _shift_solver(a, -alpha + h)
+    q = _lock(np.zeros((m, 0)), vr)
+    lams, vrs = [lam], [vr]
+    rho = np.inf
+    for batch in range(1, m):
+        if q.shape[1] + k > m - 2:
+            break
+        if rho < 1.0 + LAST_BATCH_GAP and h > max(2.0 * alpha, LAST_BATCH_SCALE):
+            h = max(2.0 * alpha, LAST_BATCH_SCALE)  # near the line: the crowd at the axis
+            solve = _shift_solver(a, -alpha + h)
+        s1, s2 = -alpha + h, -alpha - h
+        c, v = _locked_batch(solve, q, k, h, batch)
+        lams.append(s1 + 2 * h / (c - 1.0))
+        vrs.append(v)
+        rho = float(np.min(np.abs(c)))
+        if rho <= 1.0:
+            bound = (s2 + rho * s1) / (1.0 + rho)
+            return np.concatenate(lams), np.concatenate(vrs, axis=1), float(bound), solve
+        q = _lock(q, v)
+    return np.concatenate(lams), np.concatenate(vrs, axis=1), np.inf, solve
+
+
 def _cayley_search(
     a: scipy.sparse.csc_matrix, k: int, alpha: float, h: float
 ) -> tuple[np.ndarray, np.ndarray, float, Callable[[np.ndarray, bool], np.ndarray]]:
@@ -133,17 +224,25 @@ def _left_vectors(
     solve: Callable[[np.ndarray, bool], np.ndarray],
     alpha: float,
     h: float,
+    probe: Probe | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Left eigenvectors: inverse iteration on (A − λI)ᴴ per mode for a sparse A; for a dense
+    """Left eigenvectors: for a sparse A, the k eigenvectors of Aᵀ nearest the probe's shift
+    σ₀ (ARPACK on (A − σ₀I)⁻ᵀ, the probe's factorization: a few hundred steps) matched to
+    the modes by eigenvalue, inverse iteration on (A − λI)ᴴ for a mode left unmatched; for a dense
     one (a dense LU per mode would cost O(m³) each), ARPACK on Cᵀ (the same factorization,
     transposed; Aᵀu = λu gives the left vector w = ū), each matched to its right pair by
     eigenvalue, inverse iteration for a mode left unmatched. λ refined by wᴴAv / wᴴv."""
     m, k = vr.shape
     vl = np.empty_like(vr)
     if a.nnz <= DENSE_FILL * m * m:  # a sparse LU per mode is cheaper than a second search
+        lam_t, u = _probe_left(probe, m, k)
         for j, mate in enumerate(_conjugate_mates(lam)):
             # A real: the left vector of conj(λ) is conj of λ's (one LU per pair)
-            vl[:, j] = _inverse_iteration(a, lam[j]) if mate < 0 else vl[:, mate].conj()
+            if mate >= 0:
+                vl[:, j] = vl[:, mate].conj()
+                continue
+            best = _match(lam_t, lam[j])
+            vl[:, j] = _inverse_iteration(a, lam[j]) if best < 0 else u[:, best].conj()
         w_a_v = np.einsum("ik,ik->k", vl.conj(), a @ vr)
         return w_a_v / np.einsum("ik,ik->k", vl.conj(), vr), vl
     s1 = -alpha + h
@@ -158,6 +257,34 @@ def _left_vectors(
             vl[:, j] = _inverse_iteration(a, z)
     w_a_v = np.einsum("ik,ik->k", vl.conj(), a @ vr)
     return w_a_v / np.einsum("ik,ik->k", vl.conj(), vr), vl
+
+
+def _probe_left(probe: Probe | None, m: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """(λ, u): the k eigenpairs of Aᵀ nearest the probe's shift (Aᵀu = λu; the left vector
+    of λ is ū), or none where there is no probe or ARPACK does not converge."""
+    if probe is None:
+        return np.zeros(0, complex), np.zeros((m, 0), complex)
+    sigma, solve = probe
+    op = scipy.sparse.linalg.LinearOperator(
+        (m, m), matvec=lambda x: solve(np.asarray(x), True), dtype=float
+    )
+    v0 = np.random.default_rng(3).standard_normal(m)
+    try:
+        mu, u = scipy.sparse.linalg.eigs(
+            op, k=k, which="LM", v0=v0, ncv=min(m - 1, 2 * k + 20), tol=ARPACK_TOL
+        )
+    except scipy.sparse.linalg.ArpackNoConvergence:
+        return np.zeros(0, complex), np.zeros((m, 0), complex)
+    return sigma + 1.0 / mu, u
+
+
+def _match(candidates: np.ndarray, z: complex) -> int:
+    """The index of the one candidate within 1e-6 (relative) of z, else −1."""
+    if candidates.size == 0:
+        return -1
+    d = np.abs(candidates - z)
+    near = d <= 1e-6 * max(1.0, abs(z))
+    return int(np.argmin(d)) if int(near.sum()) == 1 else -1
 
 
 def _conjugate_mates(lam: np.ndarray) -> np.ndarray:
@@ -206,6 +333,38 @@ def _check_residuals(
         raise ValueError(f"few-modes eigenpairs not converged (relative residual {worst:.2g})")
 
 
+def _first_line(
+    a: scipy.sparse.csc_matrix, k: int, window: float, scale: float
+) -> tuple[float, float, Probe]:
+    """(α, h) of the first Cayley search from a cheap probe: the k eigenvalues nearest
+    σ₀ = window/2 (plain shift-invert, whose far spectrum maps to 0 and converges in a few
+    hundred steps). α puts about `PROBE_SHARE` of them right of the line Re λ = −α; h is
+    `PROBE_SCALE`·α, at least 2α and at most `scale`. Where that line is not right of
+    Re λ = −window (the probe sees only the modes near σ₀: others, far from it, may be right
+    of the line too), where the probe fails or finds mostly unstable modes: the defaults
+    (window, scale). The probe only places the line: the certificate is the Cayley
+    search's own."""
+    sigma = 0.5 * window
+    solve = _shift_solver(a, sigma)
+    op = scipy.sparse.linalg.LinearOperator(
+        a.shape, matvec=lambda x: solve(np.asarray(x), False), dtype=float
+    )
+    v0 = np.random.default_rng(2).standard_normal(a.shape[0])
+    try:
+        mu = scipy.sparse.linalg.eigs(
+            op, k=k, which="LM", v0=v0, ncv=min(a.shape[0] - 1, 2 * k + 20), tol=1e-6,
+            return_eigenvectors=False,
+        )  # fmt: skip
+    except scipy.sparse.linalg.ArpackNoConvergence:
+        return window, max(2.0 * window, scale), (sigma, solve)
+    re = np.sort((sigma + 1.0 / mu).real)[::-1]
+    alpha = -float(re[min(k - 1, int(PROBE_SHARE * k))])
+    if not 0.0 < alpha < window:  # modes far from σ₀ may be right of the line too: at most
+        return window, max(2.0 * window, scale), (sigma, solve)  # the default line
+    h = float(min(max(PROBE_SCALE * alpha, 2.0 * alpha), max(scale, 2.0 * alpha)))
+    return alpha, h, (sigma, solve)
+
+
 def rightmost_modes(
     a: np.ndarray | scipy.sparse.spmatrix,
     count: int = DEFAULT_COUNT,
@@ -236,16 +395,24 @@ def rightmost_modes(
     k = int(count)
     if k < 1 or k > m - 2:
         raise ValueError(f"{k} modes of a {m}-state matrix: use the dense decomposition")
-    alpha, searches = float(window), 0
+    alpha, h_first, probe = _first_line(a, k, float(window), float(scale))
+    searches = 0
     while True:
         for _ in range(MAX_TRIES):
-            h = max(2.0 * alpha, scale)
+            h = h_first if searches == 0 else max(2.0 * alpha, scale)
             lam, vr, bound, solve = _cayley_search(a, k, alpha, h)
             searches += 1
             if np.isfinite(bound):
-                lam, vl = _left_vectors(a, lam, vr, solve, alpha, h)
+                lam, vl = _left_vectors(a, lam, vr, solve, alpha, h, probe)
                 _check_residuals(a, lam, vr, vl)
                 return FewModes(frozen(lam), frozen(vr), frozen(vl), bound, searches)
+            if np.min(lam.real) > 0.0:  # every mode found unstable: slice on
+                lam, vr, bound, solve = _unstable_batches(a, k, alpha, h, lam, vr)
+                searches += 1
+                if np.isfinite(bound):
+                    lam, vl = _left_vectors(a, lam, vr, solve, alpha, h, probe)
+                    _check_residuals(a, lam, vr, vl)
+                    return FewModes(frozen(lam), frozen(vr), frozen(vl), bound, searches)
             closer = -float(np.sort(lam.real)[::-1][k // 2])  # half of them right of it
             if not 0.0 < closer < alpha:
                 break

@@ -106,6 +106,8 @@ def level_sensitivities(model: LevelModel, system: DroopSystem, modes: Modes) ->
 
 @level_sensitivities.register
 def _(model: QuasiStaticModel, system: DroopSystem, modes: Modes) -> np.ndarray:
+    if system.mode == "dispatch" and scipy.sparse.issparse(model.parts[1]):
+        return affine_sensitivities(model, system, modes)  # the same products, sparse parts
     return eigen_sensitivities(system, model.op, modes)
 
 

@@ -415,13 +415,7 @@ class DynamicModel:
         kv_ll = np.asarray(g.kv) / self.system.basis_scale
 
         if scipy.sparse.issparse(a0):  # the sparse build (`droopdesign.model.dynamic_sparse`)
-
-            def scale(x: np.ndarray) -> scipy.sparse.dia_matrix:
-                return scipy.sparse.diags(np.concatenate([np.repeat(x, 3), np.zeros(m - 3 * n)]))
-
-            m = a0.shape[0]
-            out = a0 + scale(g.wf) @ w + scale(g.kp * g.wf) @ p + scale(kv_ll * g.wf) @ v
-            return scipy.sparse.csr_matrix(out)
+            return combine_sparse_parts(self.parts, g.kp, kv_ll, g.wf)
 
         def rows(x: np.ndarray) -> np.ndarray:
             out = np.zeros((a0.shape[0], 1))
@@ -469,6 +463,22 @@ class DynamicModel:
         ).cartesian_rates(x[0 : 3 * n : 3], z[:n].real, z[:n].imag, s.real, s.imag)
         out[3 * n :: 2], out[3 * n + 1 :: 2] = dnet.real, dnet.imag
         return out
+
+
+def combine_sparse_parts(
+    parts: tuple, kp: np.ndarray, kv_ll: np.ndarray, wf: np.ndarray
+) -> scipy.sparse.csr_matrix:
+    """A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v of sparse parts (a sparse build:
+    `droopdesign.model.dynamic_sparse`), rows(g) scaling inverter i's three rows by g_i and
+    the network rows by 0."""
+    a0, *gain_parts = parts
+    m = a0.shape[0]
+    out = a0
+    for s, part in zip((wf, kp * wf, kv_ll * wf), gain_parts, strict=True):
+        row = np.zeros(m)
+        row[: 3 * np.size(s)] = np.repeat(s, 3)
+        out = out + scipy.sparse.diags(row) @ part
+    return scipy.sparse.csr_matrix(out)
 
 
 def _same_network(a: Network, b: Network) -> bool:

@@ -29,6 +29,7 @@ from droopdesign.model.dynamic import (
     DynamicNetwork,
     LinearNetwork,
     assemble_dynamic_model,
+    combine_sparse_parts,
     dense_parts,
     dynamic_network,
     dynamic_operating_point,
@@ -40,6 +41,14 @@ from droopdesign.model.system import DroopSystem
 from droopdesign.network.ybus import sparse_incidence
 
 Sparse = scipy.sparse.csr_matrix
+
+__all__ = [
+    "build_dynamic_model_sparse",
+    "combine_sparse_parts",
+    "linear_network_sparse",
+    "quasi_static_parts_sparse",
+    "sparse_parts",
+]
 
 
 def _incidence(net: DynamicNetwork, branches: tuple[Branch, ...]) -> Sparse:
@@ -245,3 +254,39 @@ def build_dynamic_model_sparse(
     if dynamic_state_count(net) <= config.model.dense_max_states:
         return assemble_dynamic_model(net, sys_w, op, linear_network(net, w), dense_parts)
     return assemble_dynamic_model(net, sys_w, op, linear_network_sparse(net, w), sparse_parts)
+
+
+def quasi_static_parts_sparse(
+    e: np.ndarray, y: np.ndarray, measure: np.ndarray | None = None
+) -> tuple[Sparse, Sparse, Sparse, Sparse]:
+    """`droopdesign.model.state_matrix.state_matrix_parts` at one operating point with the
+    Kron-reduced admittance `y` held sparse (its exact zeros dropped): the same ∂P/∂e, ∂Q/∂e
+    (dS_i = (M de)_i·conj(I_i) + v_i·conj((Y de)_i)) and the droop rows of
+    `droop_linear_parts`, as (3n × 3n) CSR matrices."""
+    n = e.size
+    ys = Sparse(y)
+    ys.eliminate_zeros()
+    g, b = Sparse(ys.real), Sparse(ys.imag)
+    ed, eq = e.real, e.imag
+    i_d, i_q = g @ ed - b @ eq, b @ ed + g @ eq
+    if measure is None:
+        mr, mi, vd, vq = scipy.sparse.identity(n, format="csr"), Sparse((n, n)), ed, eq
+    else:
+        ms = Sparse(measure)
+        ms.eliminate_zeros()
+        mr, mi = Sparse(ms.real), Sparse(ms.imag)
+        vd, vq = mr @ ed - mi @ eq, mi @ ed + mr @ eq
+
+    def d(x: np.ndarray) -> scipy.sparse.dia_matrix:
+        return scipy.sparse.diags(x)
+
+    dp_ded = d(i_d) @ mr + d(i_q) @ mi + d(vd) @ g + d(vq) @ b
+    dp_deq = d(i_q) @ mr - d(i_d) @ mi + d(vq) @ g - d(vd) @ b
+    dq_ded = d(i_d) @ mi - d(i_q) @ mr + d(vq) @ g - d(vd) @ b
+    dq_deq = d(i_d) @ mr + d(i_q) @ mi - d(vd) @ g - d(vq) @ b
+    # ∂P/∂x, ∂Q/∂x over the 3n states [Δω, e_d, e_q] (nothing depends on Δω)
+    place_d = Sparse((np.ones(n), (np.arange(n), 3 * np.arange(n) + 1)), shape=(n, 3 * n))
+    place_q = Sparse((np.ones(n), (np.arange(n), 3 * np.arange(n) + 2)), shape=(n, 3 * n))
+    jp = Sparse(dp_ded @ place_d + dp_deq @ place_q)
+    jq = Sparse(dq_ded @ place_d + dq_deq @ place_q)
+    return droop_parts_sparse(e, jp, jq)  # type: ignore[return-value]

@@ -18,13 +18,18 @@ from types import MappingProxyType
 from typing import Protocol
 
 import numpy as np
+import scipy.sparse
 
 from droopdesign import names
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
 from droopdesign.errors import ConfigError
 from droopdesign.model.dynamic import DynamicNetwork, build_dynamic_model, dynamic_network
-from droopdesign.model.dynamic_sparse import build_dynamic_model_sparse
+from droopdesign.model.dynamic_sparse import (
+    build_dynamic_model_sparse,
+    combine_sparse_parts,
+    quasi_static_parts_sparse,
+)
 from droopdesign.model.epll_filter import build_epll_level
 from droopdesign.model.inverter_level import build_inverter_model
 from droopdesign.model.operating_point import OperatingPoint, operating_point
@@ -96,6 +101,8 @@ class QuasiStaticModel:
 
     def state_matrix(self, gains: Gains | None = None) -> np.ndarray:
         g = gains or self.system.gains
+        if scipy.sparse.issparse(self.parts[0]):  # the sparse build
+            return combine_sparse_parts(self.parts, g.kp, g.kv / self.system.basis_scale, g.wf)
         return combine_parts(self.parts, g.kp, g.kv / self.system.basis_scale, g.wf)
 
     def affine(self) -> AffineStateMatrix:
@@ -121,6 +128,25 @@ def build_quasi_static_model(
         op=op,
         x0=frozen(equilibrium_state(op)),
         parts=tuple(frozen(p) for p in parts),
+        state_names=system.state_names(),
+    )
+
+
+def build_quasi_static_model_sparse(
+    config: Config, system: DroopSystem, op: OperatingPoint | None = None
+) -> QuasiStaticModel:
+    """`build_quasi_static_model` with sparse parts (`quasi_static_parts_sparse`) when the
+    level has more than ``[model] dense_max_states`` states; else the dense build itself."""
+    if 3 * system.n <= config.model.dense_max_states:
+        return build_quasi_static_model(config, system, op)
+    op = op if op is not None else operating_point(system)
+    net = system.network
+    parts = quasi_static_parts_sparse(op.e, net.y_reduced, net.measure)
+    return QuasiStaticModel(
+        system=system,
+        op=op,
+        x0=frozen(equilibrium_state(op)),
+        parts=parts,
         state_names=system.state_names(),
     )
 
@@ -182,7 +208,11 @@ class Level:
 #: The registry: level name → implementation (the only mapping of names to code).
 LEVELS = MappingProxyType(
     {
-        names.QUASI_STATIC: Level(names.LEVELS[names.QUASI_STATIC], build_quasi_static_model),
+        names.QUASI_STATIC: Level(
+            names.LEVELS[names.QUASI_STATIC],
+            build_quasi_static_model,
+            build_sparse=build_quasi_static_model_sparse,
+        ),
         names.DYNAMIC_NETWORK: Level(
             names.LEVELS[names.DYNAMIC_NETWORK],
             _dynamic,
