@@ -75,8 +75,9 @@ PROBE_SHARE = 0.75
 PROBE_SCALE = 150.0
 
 
-#: The probe's shift σ₀ and its solver x ↦ (A − σ₀I)⁻¹x (transposed: (A − σ₀I)⁻ᵀx).
-Probe = tuple[float, Callable[[np.ndarray, bool], np.ndarray]]
+#: The probe's shift σ₀, its solver x ↦ (A − σ₀I)⁻¹x (transposed: (A − σ₀I)⁻ᵀx) and the
+#: radius of its disk |λ − σ₀| ≤ r (the modes it found; inf where it found none).
+Probe = tuple[float, Callable[[np.ndarray, bool], np.ndarray], float]
 
 
 @dataclass(frozen=True)
@@ -202,6 +203,11 @@ def _unstable_batches(
     return np.concatenate(lams), np.concatenate(vrs, axis=1), np.inf, solve
 
 
+def _batches(lam: np.ndarray, k: int) -> int:
+    """The ARPACK runs behind `lam` found in batches of k (`_unstable_batches`)."""
+    return -(-lam.size // k)
+
+
 def _cayley_search(
     a: scipy.sparse.csc_matrix, k: int, alpha: float, h: float
 ) -> tuple[np.ndarray, np.ndarray, float, Callable[[np.ndarray, bool], np.ndarray]]:
@@ -235,14 +241,19 @@ def _left_vectors(
     m, k = vr.shape
     vl = np.empty_like(vr)
     if a.nnz <= DENSE_FILL * m * m:  # a sparse LU per mode is cheaper than a second search
-        lam_t, u = _probe_left(probe, m, k)
+        lam_t, u = _probe_left(a, probe, lam)
         for j, mate in enumerate(_conjugate_mates(lam)):
             # A real: the left vector of conj(λ) is conj of λ's (one LU per pair)
             if mate >= 0:
                 vl[:, j] = vl[:, mate].conj()
                 continue
-            best = _match(lam_t, lam[j])
-            vl[:, j] = _inverse_iteration(a, lam[j]) if best < 0 else u[:, best].conj()
+            best, mirror = _match(lam_t, lam[j]), _match(lam_t, np.conj(lam[j]))
+            if best >= 0:
+                vl[:, j] = u[:, best].conj()
+            elif mirror >= 0:  # the left vector of λ̄ is ū: λ's is its conjugate, u
+                vl[:, j] = u[:, mirror]
+            else:
+                vl[:, j] = _inverse_iteration(a, lam[j])
         w_a_v = np.einsum("ik,ik->k", vl.conj(), a @ vr)
         return w_a_v / np.einsum("ik,ik->k", vl.conj(), vr), vl
     s1 = -alpha + h
@@ -259,23 +270,41 @@ def _left_vectors(
     return w_a_v / np.einsum("ik,ik->k", vl.conj(), vr), vl
 
 
-def _probe_left(probe: Probe | None, m: int, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """(λ, u): the k eigenpairs of Aᵀ nearest the probe's shift (Aᵀu = λu; the left vector
-    of λ is ū), or none where there is no probe or ARPACK does not converge."""
+def _probe_left(
+    a: scipy.sparse.csc_matrix, probe: Probe | None, lam: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(λ, u): eigenpairs of Aᵀ (Aᵀu = λu; the left vector of λ is ū) nearest the probe's
+    shift σ₀, as many as `lam` has modes in the probe's disk (and 10 more), by shift-invert
+    ARPACK on Aᵀ with the probe's factorization (a few hundred steps at 1000 inverters);
+    none without a probe. (A complex shift amid the unstable modes of the paper's gains at
+    1000 inverters, k = 116, took 4.5 s against 5 s for their 64 inverse iterations: not
+    used.)"""
+    m = a.shape[0]
     if probe is None:
         return np.zeros(0, complex), np.zeros((m, 0), complex)
-    sigma, solve = probe
+    sigma, solve, radius = probe
+    inside = int(np.sum(np.abs(lam - sigma) <= 1.05 * radius))
+    if not inside:
+        return np.zeros(0, complex), np.zeros((m, 0), complex)
+    return _transposed_near(solve, sigma, m, inside + 10, float)
+
+
+def _transposed_near(
+    solve: Callable[[np.ndarray, bool], np.ndarray], shift: complex, m: int, k: int, dtype: type
+) -> tuple[np.ndarray, np.ndarray]:
+    """The k eigenpairs of Aᵀ nearest `shift` (ARPACK on (A − shift·I)⁻ᵀ), or none."""
+    k = min(k, m - 2)
     op = scipy.sparse.linalg.LinearOperator(
-        (m, m), matvec=lambda x: solve(np.asarray(x), True), dtype=float
+        (m, m), matvec=lambda x: solve(np.asarray(x), True), dtype=dtype
     )
-    v0 = np.random.default_rng(3).standard_normal(m)
+    v0 = np.random.default_rng(3).standard_normal(m).astype(dtype)
     try:
         mu, u = scipy.sparse.linalg.eigs(
             op, k=k, which="LM", v0=v0, ncv=min(m - 1, 2 * k + 20), tol=ARPACK_TOL
         )
     except scipy.sparse.linalg.ArpackNoConvergence:
         return np.zeros(0, complex), np.zeros((m, 0), complex)
-    return sigma + 1.0 / mu, u
+    return shift + 1.0 / mu, u
 
 
 def _match(candidates: np.ndarray, z: complex) -> int:
@@ -356,13 +385,14 @@ def _first_line(
             return_eigenvectors=False,
         )  # fmt: skip
     except scipy.sparse.linalg.ArpackNoConvergence:
-        return window, max(2.0 * window, scale), (sigma, solve)
+        return window, max(2.0 * window, scale), (sigma, solve, np.inf)
+    radius = float(np.max(np.abs(1.0 / mu)))
     re = np.sort((sigma + 1.0 / mu).real)[::-1]
     alpha = -float(re[min(k - 1, int(PROBE_SHARE * k))])
     if not 0.0 < alpha < window:  # modes far from σ₀ may be right of the line too: at most
-        return window, max(2.0 * window, scale), (sigma, solve)  # the default line
+        return window, max(2.0 * window, scale), (sigma, solve, radius)  # the default line
     h = float(min(max(PROBE_SCALE * alpha, 2.0 * alpha), max(scale, 2.0 * alpha)))
-    return alpha, h, (sigma, solve)
+    return alpha, h, (sigma, solve, radius)
 
 
 def rightmost_modes(
@@ -408,7 +438,7 @@ def rightmost_modes(
                 return FewModes(frozen(lam), frozen(vr), frozen(vl), bound, searches)
             if np.min(lam.real) > 0.0:  # every mode found unstable: slice on
                 lam, vr, bound, solve = _unstable_batches(a, k, alpha, h, lam, vr)
-                searches += 1
+                searches += _batches(lam, k) - 1
                 if np.isfinite(bound):
                     lam, vl = _left_vectors(a, lam, vr, solve, alpha, h, probe)
                     _check_residuals(a, lam, vr, vl)
