@@ -63,7 +63,9 @@ ARPACK_TOL = 1e-12
 MAX_TRIES = 4
 #: `_unstable_batches`: a batch after one whose smallest |c| is below 1 + LAST_BATCH_GAP
 #: takes h = LAST_BATCH_SCALE (1000 inverters at the paper's gains, 180 modes in three
-#: batches of 60: 17.1 s with h = 150 in the last, 26.1 s with 400, 27.6 s with 60).
+#: batches of 60: 17.1 s with h = 150 in the last, 26.1 s with 400, 27.6 s with 60; with
+#: h = 150 in every search 17.7 s; a default h of 150 weakens the certified line of a
+#: small search: the modes near ±ω₀ then fill it).
 LAST_BATCH_GAP = 0.02
 LAST_BATCH_SCALE = 150.0
 #: The first line holds about this share of the probe's modes (`_first_line`).
@@ -169,7 +171,11 @@ def _lock(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def _unstable_batches(
-    a: scipy.sparse.csc_matrix, k: int, alpha: float, h: float, lam: np.ndarray, vr: np.ndarray
+    a: scipy.sparse.csc_matrix,
+    k: int,
+    alpha: float,
+    h: float,
+    first: tuple[np.ndarray, np.ndarray, Callable[[np.ndarray, bool], np.ndarray]],
 ) -> tuple[np.ndarray, np.ndarray, float, Callable[[np.ndarray, bool], np.ndarray]]:
     """Spectrum slicing in |c| where a search of k modes found only unstable ones: the modes
     found are locked (deflated) and the next k sought outside them, with the same Cayley
@@ -179,9 +185,10 @@ def _unstable_batches(
     `LAST_BATCH_GAP` of 1 (near the line, where the droop modes crowd at the axis) takes
     h = `LAST_BATCH_SCALE`: the locked modes span an invariant subspace of A, so they are
     deflated from any Cayley transform of it, and the last batch's certificate is its own
-    transform's. (λ, right vectors, bound or inf, the last shift's solver.)"""
+    transform's. (λ, right vectors, bound or inf, the last shift's solver; `first`: the
+    first search's λ, right vectors and solver.)"""
     m = a.shape[0]
-    solve = _shift_solver(a, -alpha + h)
+    lam, vr, solve = first
     q = _lock(np.zeros((m, 0)), vr)
     lams, vrs = [lam], [vr]
     rho = np.inf
@@ -192,7 +199,10 @@ def _unstable_batches(
             h = max(2.0 * alpha, LAST_BATCH_SCALE)  # near the line: the crowd at the axis
             solve = _shift_solver(a, -alpha + h)
         s1, s2 = -alpha + h, -alpha - h
-        c, v = _locked_batch(solve, q, k, h, batch)
+        try:
+            c, v = _locked_batch(solve, q, k, h, batch)
+        except scipy.sparse.linalg.ArpackNoConvergence:  # not certified: the caller grows k
+            break
         lams.append(s1 + 2 * h / (c - 1.0))
         vrs.append(v)
         rho = float(np.min(np.abs(c)))
@@ -437,7 +447,7 @@ def rightmost_modes(
                 _check_residuals(a, lam, vr, vl)
                 return FewModes(frozen(lam), frozen(vr), frozen(vl), bound, searches)
             if np.min(lam.real) > 0.0:  # every mode found unstable: slice on
-                lam, vr, bound, solve = _unstable_batches(a, k, alpha, h, lam, vr)
+                lam, vr, bound, solve = _unstable_batches(a, k, alpha, h, (lam, vr, solve))
                 searches += _batches(lam, k) - 1
                 if np.isfinite(bound):
                     lam, vl = _left_vectors(a, lam, vr, solve, alpha, h, probe)
