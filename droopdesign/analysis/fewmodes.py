@@ -12,17 +12,28 @@ c = (λ − σ₂)/(λ − σ₁), and |c| > 1 exactly when Re λ > −α. ARPAC
 C of largest modulus; with ρ the smallest modulus among them, *every* eigenvalue of A with
 |c| > ρ is among the k. When ρ ≤ 1 that region holds the half-plane Re λ > x_ρ with
 x_ρ = (σ₂ + ρσ₁)/(1 + ρ) ≤ −α (the rightmost point of the Apollonius circle |c| = ρ): no mode
-right of x_ρ is missed (`FewModes.certified_re`). When ρ > 1 (more than k modes right of
-−α) the line is moved right and the search repeated; after `MAX_TRIES`, or when half of the
-modes found are unstable (the line stays at or left of the imaginary axis: every unstable
-mode is wanted), the number of modes is doubled, quadrupled when every mode found is
-unstable (a large network at unstable gains has unstable modes in proportion to its size).
+right of x_ρ is missed (`FewModes.certified_re`).
 
-The left eigenvectors come from inverse iteration on (A − λI)ᴴ per mode (sparse A; one
-sparse LU per complex-conjugate pair, A being real: the left vector of λ̄ is w̄), or from
-the same search on Cᵀ (dense A: the same factorization, transposed), matched to the right
-ones by eigenvalue, and each eigenvalue is refined by the two-sided Rayleigh quotient wᴴAv / wᴴv; every pair's
-relative residual is checked.
+The first line and its h come from a cheap **probe** (`_first_line`): the k eigenvalues
+nearest σ₀ = window/2 by plain shift-invert. Where the slow modes crowd at the axis (a large
+network at small gains: more than k modes right of −window), the line moves right to hold
+about `PROBE_SHARE` of them and h shrinks to `PROBE_SCALE`·α, which spreads the crowd in |c|
+(one search instead of two, each about three times faster at 1000 inverters). When ρ > 1
+(more than k modes right of −α) the line is moved right and the search repeated; when every
+mode found is unstable (the line stays at or left of the imaginary axis: every unstable mode
+is wanted), the spectrum is **sliced in |c|** (`_unstable_batches`): the modes found are
+locked (deflated: an orthonormal basis of their invariant subspace, real) and the next k
+sought outside them with the same factorization, batch after batch, until a batch reaches
+|c| ≤ 1; its smallest |c| certifies the line for all of them, each batch costing ARPACK
+m·k² instead of one search of every mode at m·(total)². After `MAX_TRIES`, or when the line
+cannot move, the number of modes is doubled.
+
+The left eigenvectors come, for a sparse A, from the transposed probe (the eigenvectors of
+Aᵀ nearest σ₀, the probe's factorization) matched to the modes by eigenvalue, and from
+inverse iteration on (A − λI)ᴴ for the others (one sparse LU per complex-conjugate pair, A
+being real: the left vector of λ̄ is w̄); for a dense A from the same search on Cᵀ (the same
+factorization, transposed). Each eigenvalue is refined by the two-sided Rayleigh quotient
+wᴴAv / wᴴv; every pair's relative residual is checked.
 
 The certificate holds as far as ARPACK's converged Ritz values are the k largest of C: a
 Krylov method started from one vector may miss a second copy of an eigenvalue of geometric
