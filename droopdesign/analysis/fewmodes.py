@@ -89,7 +89,7 @@ PROBE_SCALE = 150.0
 
 
 #: The probe's shift σ₀, its solver x ↦ (A − σ₀I)⁻¹x (transposed: (A − σ₀I)⁻ᵀx) and the
-#: radius of its disk |λ − σ₀| ≤ r (the modes it found; inf where it found none).
+#: radius of its disk |λ − σ₀| ≤ r (the modes it found; 0 where it found none).
 Probe = tuple[float, Callable[[np.ndarray, bool], np.ndarray], float]
 
 
@@ -323,7 +323,7 @@ def _transposed_near(
         mu, u = scipy.sparse.linalg.eigs(
             op, k=k, which="LM", v0=v0, ncv=min(m - 1, 2 * k + 20), tol=ARPACK_TOL
         )
-    except scipy.sparse.linalg.ArpackNoConvergence:
+    except scipy.sparse.linalg.ArpackError:  # the modes are left to inverse iteration
         return np.zeros(0, complex), np.zeros((m, 0), complex)
     return shift + 1.0 / mu, u
 
@@ -385,8 +385,8 @@ def _check_residuals(
 
 def _first_line(
     a: scipy.sparse.csc_matrix, k: int, window: float, scale: float
-) -> tuple[float, float, Probe]:
-    """(α, h) of the first Cayley search from a cheap probe: the k eigenvalues nearest
+) -> tuple[float, float, Probe | None]:
+    """(α, h, probe) of the first Cayley search from a cheap probe: the k eigenvalues nearest
     σ₀ = window/2 (plain shift-invert, whose far spectrum maps to 0 and converges in a few
     hundred steps). α puts about `PROBE_SHARE` of them right of the line Re λ = −α; h is
     `PROBE_SCALE`·α, at least 2α and at most `scale`. Where that line is not right of
@@ -395,7 +395,10 @@ def _first_line(
     (window, scale). The probe only places the line: the certificate is the Cayley
     search's own."""
     sigma = 0.5 * window
-    solve = _shift_solver(a, sigma)
+    try:
+        solve = _shift_solver(a, sigma)
+    except (RuntimeError, ValueError, scipy.linalg.LinAlgError):  # σ₀ an eigenvalue: no probe
+        return window, max(2.0 * window, scale), None
     op = scipy.sparse.linalg.LinearOperator(
         a.shape, matvec=lambda x: solve(np.asarray(x), False), dtype=float
     )
@@ -405,8 +408,8 @@ def _first_line(
             op, k=k, which="LM", v0=v0, ncv=min(a.shape[0] - 1, 2 * k + 20), tol=1e-6,
             return_eigenvectors=False,
         )  # fmt: skip
-    except scipy.sparse.linalg.ArpackNoConvergence:
-        return window, max(2.0 * window, scale), (sigma, solve, np.inf)
+    except scipy.sparse.linalg.ArpackError:  # no convergence: the defaults, an empty disk
+        return window, max(2.0 * window, scale), (sigma, solve, 0.0)
     radius = float(np.max(np.abs(1.0 / mu)))
     re = np.sort((sigma + 1.0 / mu).real)[::-1]
     alpha = -float(re[min(k - 1, int(PROBE_SHARE * k))])
