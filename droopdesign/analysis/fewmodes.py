@@ -28,9 +28,10 @@ sought outside them with the same factorization, batch after batch, until a batc
 m·k² instead of one search of every mode at m·(total)². After `MAX_TRIES`, or when the line
 cannot move, the number of modes is doubled.
 
-The left eigenvectors come, for a sparse A, from the transposed probe (the eigenvectors of
-Aᵀ nearest σ₀, the probe's factorization) matched to the modes by eigenvalue, and from
-inverse iteration on (A − λI)ᴴ for the others (one sparse LU per complex-conjugate pair, A
+The left eigenvectors come, for a sparse A, from transposed shift-invert searches (the
+eigenvectors of Aᵀ nearest σ₀, the probe's factorization; then nearest complex shifts amid
+the complex modes still unmatched, a dozen a shift) matched to the modes by eigenvalue, and
+from inverse iteration on (A − λI)ᴴ for the others (one sparse LU per complex-conjugate pair, A
 being real: the left vector of λ̄ is w̄); for a dense A from the same search on Cᵀ (the same
 factorization, transposed). Each eigenvalue is refined by the two-sided Rayleigh quotient
 wᴴAv / wᴴv; every pair's relative residual is checked.
@@ -79,6 +80,8 @@ MAX_TRIES = 4
 #: small search: the modes near ±ω₀ then fill it).
 LAST_BATCH_GAP = 0.02
 LAST_BATCH_SCALE = 150.0
+#: Modes per complex shift of the left vectors' transposed searches (`_probe_left`).
+LEFT_GROUP = 12
 #: The first line holds about this share of the probe's modes (`_first_line`).
 PROBE_SHARE = 0.75
 #: h of the first search as a multiple of its α (between 2α and `DEFAULT_SCALE`): where the
@@ -294,20 +297,48 @@ def _left_vectors(
 def _probe_left(
     a: scipy.sparse.csc_matrix, probe: Probe | None, lam: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(λ, u): eigenpairs of Aᵀ (Aᵀu = λu; the left vector of λ is ū) nearest the probe's
-    shift σ₀, as many as `lam` has modes in the probe's disk (and 10 more), by shift-invert
-    ARPACK on Aᵀ with the probe's factorization (a few hundred steps at 1000 inverters);
-    none without a probe. (A complex shift amid the unstable modes of the paper's gains at
-    1000 inverters, k = 116, took 4.5 s against 5 s for their 64 inverse iterations: not
-    used.)"""
+    """(λ, u): eigenpairs of Aᵀ (Aᵀu = λu; the left vector of λ is ū) near the modes `lam`,
+    by shift-invert ARPACK on Aᵀ (a few hundred steps each): nearest the probe's shift σ₀
+    (its factorization), as many as `lam` has modes in the probe's disk and 10 more; then,
+    for the modes with Im λ > 0 still unmatched, in groups of `LEFT_GROUP` (ordered by angle
+    about their mean) at each group's mean, a complex shift (their conjugates' vectors are
+    the conjugates). Whatever ARPACK does not give is left to inverse iteration. (1000
+    inverters at the paper's gains, 65 unstable pairs: six shifts took 1.2 s and matched 54,
+    against about 6 s for 65 inverse iterations; one shift amid all of them, k = 116, 4.5 s.)"""
     m = a.shape[0]
-    if probe is None:
-        return np.zeros(0, complex), np.zeros((m, 0), complex)
-    sigma, solve, radius = probe
-    inside = int(np.sum(np.abs(lam - sigma) <= 1.05 * radius))
-    if not inside:
-        return np.zeros(0, complex), np.zeros((m, 0), complex)
-    return _transposed_near(solve, sigma, m, inside + 10, float)
+    lams, us = [np.zeros(0, complex)], [np.zeros((m, 0), complex)]
+    if probe is not None:
+        sigma, solve, radius = probe
+        inside = int(np.sum(np.abs(lam - sigma) <= 1.05 * radius))
+        if inside:
+            got = _transposed_near(solve, sigma, m, inside + 10, float)
+            lams.append(got[0])
+            us.append(got[1])
+    found = np.concatenate(lams)
+    rest = np.array([z for z in lam if z.imag > 0 and _match(found, z) < 0], complex)
+    if rest.size >= LEFT_GROUP // 2:
+        rest = rest[np.argsort(np.angle(rest - rest.mean()))]
+        for lo in range(0, rest.size, LEFT_GROUP):
+            group = rest[lo : lo + LEFT_GROUP]
+            shift = complex(group.mean())
+            try:
+                solve_c = _shift_solver(a, shift)
+            except (RuntimeError, ValueError, scipy.linalg.LinAlgError):
+                continue
+            got = _transposed_near(solve_c, shift, m, group.size + 8, complex)
+            known = np.concatenate(lams)
+            new = [j for j, z in enumerate(got[0]) if not _seen(known, z)]  # neighbours' too
+            lams.append(got[0][new])
+            us.append(got[1][:, new])
+    return np.concatenate(lams), np.concatenate(us, axis=1)
+
+
+def _seen(candidates: np.ndarray, z: complex) -> bool:
+    """Whether z is already among `candidates` (to 1e-10 relative: the same eigenvalue found
+    by two searches, not two close ones)."""
+    return bool(candidates.size) and bool(
+        np.min(np.abs(candidates - z)) <= 1e-10 * max(1.0, abs(z))
+    )
 
 
 def _transposed_near(
