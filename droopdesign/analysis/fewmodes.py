@@ -12,17 +12,29 @@ c = (λ − σ₂)/(λ − σ₁), and |c| > 1 exactly when Re λ > −α. ARPAC
 C of largest modulus; with ρ the smallest modulus among them, *every* eigenvalue of A with
 |c| > ρ is among the k. When ρ ≤ 1 that region holds the half-plane Re λ > x_ρ with
 x_ρ = (σ₂ + ρσ₁)/(1 + ρ) ≤ −α (the rightmost point of the Apollonius circle |c| = ρ): no mode
-right of x_ρ is missed (`FewModes.certified_re`). When ρ > 1 (more than k modes right of
-−α) the line is moved right and the search repeated; after `MAX_TRIES`, or when half of the
-modes found are unstable (the line stays at or left of the imaginary axis: every unstable
-mode is wanted), the number of modes is doubled, quadrupled when every mode found is
-unstable (a large network at unstable gains has unstable modes in proportion to its size).
+right of x_ρ is missed (`FewModes.certified_re`).
 
-The left eigenvectors come from inverse iteration on (A − λI)ᴴ per mode (sparse A; one
-sparse LU per complex-conjugate pair, A being real: the left vector of λ̄ is w̄), or from
-the same search on Cᵀ (dense A: the same factorization, transposed), matched to the right
-ones by eigenvalue, and each eigenvalue is refined by the two-sided Rayleigh quotient wᴴAv / wᴴv; every pair's
-relative residual is checked.
+The first line and its h come from a cheap **probe** (`_first_line`): the k eigenvalues
+nearest σ₀ = window/2 by plain shift-invert. Where the slow modes crowd at the axis (a large
+network at small gains: more than k modes right of −window), the line moves right to hold
+about `PROBE_SHARE` of them and h shrinks to `PROBE_SCALE`·α, which spreads the crowd in |c|
+(one search instead of two, each about three times faster at 1000 inverters). When ρ > 1
+(more than k modes right of −α) the line is moved right and the search repeated; when every
+mode found is unstable (the line stays at or left of the imaginary axis: every unstable mode
+is wanted), the spectrum is **sliced in |c|** (`_unstable_batches`): the modes found are
+locked (deflated: an orthonormal basis of their invariant subspace, real) and the next k
+sought outside them with the same factorization, batch after batch, until a batch reaches
+|c| ≤ 1; its smallest |c| certifies the line for all of them, each batch costing ARPACK
+m·k² instead of one search of every mode at m·(total)². After `MAX_TRIES`, or when the line
+cannot move, the number of modes is doubled.
+
+The left eigenvectors come, for a sparse A, from transposed shift-invert searches (the
+eigenvectors of Aᵀ nearest σ₀, the probe's factorization; then nearest complex shifts amid
+the complex modes still unmatched, a dozen a shift) matched to the modes by eigenvalue, and
+from inverse iteration on (A − λI)ᴴ for the others (one sparse LU per complex-conjugate pair, A
+being real: the left vector of λ̄ is w̄); for a dense A from the same search on Cᵀ (the same
+factorization, transposed). Each eigenvalue is refined by the two-sided Rayleigh quotient
+wᴴAv / wᴴv; every pair's relative residual is checked.
 
 The certificate holds as far as ARPACK's converged Ritz values are the k largest of C: a
 Krylov method started from one vector may miss a second copy of an eigenvalue of geometric
@@ -61,6 +73,27 @@ RESIDUAL_TOL = 1e-8
 ARPACK_TOL = 1e-12
 #: Searches with the line moved right before the number of modes is doubled.
 MAX_TRIES = 4
+#: `_unstable_batches`: a batch after one whose smallest |c| is below 1 + LAST_BATCH_GAP
+#: takes h = LAST_BATCH_SCALE (1000 inverters at the paper's gains, 180 modes in three
+#: batches of 60: 17.1 s with h = 150 in the last, 26.1 s with 400, 27.6 s with 60; with
+#: h = 150 in every search 17.7 s; a default h of 150 weakens the certified line of a
+#: small search: the modes near ±ω₀ then fill it).
+LAST_BATCH_GAP = 0.02
+LAST_BATCH_SCALE = 150.0
+#: Modes per complex shift of the left vectors' transposed searches (`_probe_left`).
+LEFT_GROUP = 12
+#: The first line holds about this share of the probe's modes (`_first_line`).
+PROBE_SHARE = 0.75
+#: h of the first search as a multiple of its α (between 2α and `DEFAULT_SCALE`): where the
+#: modes near the line are slow and crowd near the axis, a small h spreads them (1000
+#: inverters, kp = 1e-4, α = 0.3: h = 50 took 2237 Arnoldi steps, h = 100 2491, h = 25 3859,
+#: h = 400 about 7800).
+PROBE_SCALE = 150.0
+
+
+#: The probe's shift σ₀, its solver x ↦ (A − σ₀I)⁻¹x (transposed: (A − σ₀I)⁻ᵀx) and the
+#: radius of its disk |λ − σ₀| ≤ r (the modes it found; 0 where it found none).
+Probe = tuple[float, Callable[[np.ndarray, bool], np.ndarray], float]
 
 
 @dataclass(frozen=True)
@@ -111,6 +144,94 @@ def _arnoldi(
     return scipy.sparse.linalg.eigs(op, k=k, which="LM", v0=v0, ncv=ncv, tol=ARPACK_TOL)
 
 
+def _locked_batch(
+    solve: Callable[[np.ndarray, bool], np.ndarray], q: np.ndarray, k: int, h: float, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The next k largest-modulus eigenpairs (c, v) of C = I + 2h·(A − σ₁I)⁻¹ outside the
+    invariant subspace spanned by the orthonormal, real columns of q: ARPACK on
+    P·C (P = I − q·qᵀ), whose spectrum is C's less the locked modes (0 on span q), each
+    eigenvector then completed to C's own, v = u + q·x with (T₁₁ − c)·x = −qᵀ·C·u,
+    T₁₁ = qᵀ·C·q."""
+    m = q.shape[0]
+
+    def c_of(x: np.ndarray) -> np.ndarray:
+        if np.iscomplexobj(x):
+            return x + 2 * h * (solve(x.real, False) + 1j * solve(x.imag, False))
+        return x + 2 * h * solve(x, False)
+
+    def deflated(x: np.ndarray) -> np.ndarray:  # P·C·P = P·C, as C maps span q into itself
+        y = c_of(np.asarray(x).ravel())
+        return y - q @ (q.T @ y)
+
+    op = scipy.sparse.linalg.LinearOperator((m, m), matvec=deflated, dtype=float)
+    v0 = np.random.default_rng(seed).standard_normal(m)
+    ncv = min(m - 1, 2 * k + 20)
+    c, u = scipy.sparse.linalg.eigs(op, k=k, which="LM", v0=v0, ncv=ncv, tol=ARPACK_TOL)
+    t11 = q.T @ np.column_stack([c_of(q[:, j]) for j in range(q.shape[1])])
+    qcu = q.T @ np.column_stack([c_of(u[:, j]) for j in range(k)])
+    v = np.empty_like(u)
+    for j in range(k):
+        v[:, j] = u[:, j] - q @ np.linalg.solve(t11 - c[j] * np.eye(t11.shape[0]), qcu[:, j])
+    return c, v
+
+
+def _lock(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """q extended by an orthonormal real basis of the span of the complex vectors v (and
+    their conjugates): the invariant subspace of the modes found so far."""
+    basis = np.concatenate([q, v.real, v.imag], axis=1)
+    u, sv, _ = np.linalg.svd(basis - q @ (q.T @ basis), full_matrices=False)
+    new = u[:, sv > 1e-10 * max(float(sv[0]), 1e-300)]
+    return np.concatenate([q, new], axis=1)
+
+
+def _unstable_batches(
+    a: scipy.sparse.csc_matrix,
+    k: int,
+    alpha: float,
+    h: float,
+    first: tuple[np.ndarray, np.ndarray, Callable[[np.ndarray, bool], np.ndarray]],
+) -> tuple[np.ndarray, np.ndarray, float, Callable[[np.ndarray, bool], np.ndarray]]:
+    """Spectrum slicing in |c| where a search of k modes found only unstable ones: the modes
+    found are locked (deflated) and the next k sought outside them, with the same Cayley
+    transform and factorization, until a batch reaches |c| ≤ 1 (its smallest |c| certifies
+    the line, as one search would); each batch costs ARPACK m·k², not m·(total)² as one
+    search for every mode at once. A batch after one whose smallest |c| came within
+    `LAST_BATCH_GAP` of 1 (near the line, where the droop modes crowd at the axis) takes
+    h = `LAST_BATCH_SCALE`: the locked modes span an invariant subspace of A, so they are
+    deflated from any Cayley transform of it, and the last batch's certificate is its own
+    transform's. (λ, right vectors, bound or inf, the last shift's solver; `first`: the
+    first search's λ, right vectors and solver.)"""
+    m = a.shape[0]
+    lam, vr, solve = first
+    q = _lock(np.zeros((m, 0)), vr)
+    lams, vrs = [lam], [vr]
+    rho = np.inf
+    for batch in range(1, m):
+        if q.shape[1] + k > m - 2:
+            break
+        if rho < 1.0 + LAST_BATCH_GAP and h > max(2.0 * alpha, LAST_BATCH_SCALE):
+            h = max(2.0 * alpha, LAST_BATCH_SCALE)  # near the line: the crowd at the axis
+            solve = _shift_solver(a, -alpha + h)
+        s1, s2 = -alpha + h, -alpha - h
+        try:
+            c, v = _locked_batch(solve, q, k, h, batch)
+        except scipy.sparse.linalg.ArpackNoConvergence:  # not certified: the caller grows k
+            break
+        lams.append(s1 + 2 * h / (c - 1.0))
+        vrs.append(v)
+        rho = float(np.min(np.abs(c)))
+        if rho <= 1.0:
+            bound = (s2 + rho * s1) / (1.0 + rho)
+            return np.concatenate(lams), np.concatenate(vrs, axis=1), float(bound), solve
+        q = _lock(q, v)
+    return np.concatenate(lams), np.concatenate(vrs, axis=1), np.inf, solve
+
+
+def _batches(lam: np.ndarray, k: int) -> int:
+    """The ARPACK runs behind `lam` found in batches of k (`_unstable_batches`)."""
+    return -(-lam.size // k)
+
+
 def _cayley_search(
     a: scipy.sparse.csc_matrix, k: int, alpha: float, h: float
 ) -> tuple[np.ndarray, np.ndarray, float, Callable[[np.ndarray, bool], np.ndarray]]:
@@ -133,17 +254,30 @@ def _left_vectors(
     solve: Callable[[np.ndarray, bool], np.ndarray],
     alpha: float,
     h: float,
+    probe: Probe | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Left eigenvectors: inverse iteration on (A − λI)ᴴ per mode for a sparse A; for a dense
+    """Left eigenvectors: for a sparse A, the k eigenvectors of Aᵀ nearest the probe's shift
+    σ₀ (ARPACK on (A − σ₀I)⁻ᵀ, the probe's factorization: a few hundred steps) matched to
+    the modes by eigenvalue, inverse iteration on (A − λI)ᴴ for a mode left unmatched; for a dense
     one (a dense LU per mode would cost O(m³) each), ARPACK on Cᵀ (the same factorization,
     transposed; Aᵀu = λu gives the left vector w = ū), each matched to its right pair by
     eigenvalue, inverse iteration for a mode left unmatched. λ refined by wᴴAv / wᴴv."""
     m, k = vr.shape
     vl = np.empty_like(vr)
     if a.nnz <= DENSE_FILL * m * m:  # a sparse LU per mode is cheaper than a second search
+        lam_t, u = _probe_left(a, probe, lam)
         for j, mate in enumerate(_conjugate_mates(lam)):
             # A real: the left vector of conj(λ) is conj of λ's (one LU per pair)
-            vl[:, j] = _inverse_iteration(a, lam[j]) if mate < 0 else vl[:, mate].conj()
+            if mate >= 0:
+                vl[:, j] = vl[:, mate].conj()
+                continue
+            best, mirror = _match(lam_t, lam[j]), _match(lam_t, np.conj(lam[j]))
+            if best >= 0:
+                vl[:, j] = u[:, best].conj()
+            elif mirror >= 0:  # the left vector of λ̄ is ū: λ's is its conjugate, u
+                vl[:, j] = u[:, mirror]
+            else:
+                vl[:, j] = _inverse_iteration(a, lam[j])
         w_a_v = np.einsum("ik,ik->k", vl.conj(), a @ vr)
         return w_a_v / np.einsum("ik,ik->k", vl.conj(), vr), vl
     s1 = -alpha + h
@@ -158,6 +292,80 @@ def _left_vectors(
             vl[:, j] = _inverse_iteration(a, z)
     w_a_v = np.einsum("ik,ik->k", vl.conj(), a @ vr)
     return w_a_v / np.einsum("ik,ik->k", vl.conj(), vr), vl
+
+
+def _probe_left(
+    a: scipy.sparse.csc_matrix, probe: Probe | None, lam: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(λ, u): eigenpairs of Aᵀ (Aᵀu = λu; the left vector of λ is ū) near the modes `lam`,
+    by shift-invert ARPACK on Aᵀ (a few hundred steps each): nearest the probe's shift σ₀
+    (its factorization), as many as `lam` has modes in the probe's disk and 10 more; then,
+    for the modes with Im λ > 0 still unmatched, in groups of `LEFT_GROUP` (ordered by angle
+    about their mean) at each group's mean, a complex shift (their conjugates' vectors are
+    the conjugates). Whatever ARPACK does not give is left to inverse iteration. (1000
+    inverters at the paper's gains, 65 unstable pairs: six shifts took 1.2 s and matched 54,
+    against about 6 s for 65 inverse iterations; one shift amid all of them, k = 116, 4.5 s.)"""
+    m = a.shape[0]
+    lams, us = [np.zeros(0, complex)], [np.zeros((m, 0), complex)]
+    if probe is not None:
+        sigma, solve, radius = probe
+        inside = int(np.sum(np.abs(lam - sigma) <= 1.05 * radius))
+        if inside:
+            got = _transposed_near(solve, sigma, m, inside + 10, float)
+            lams.append(got[0])
+            us.append(got[1])
+    found = np.concatenate(lams)
+    rest = np.array([z for z in lam if z.imag > 0 and _match(found, z) < 0], complex)
+    if rest.size >= LEFT_GROUP // 2:
+        rest = rest[np.argsort(np.angle(rest - rest.mean()))]
+        for lo in range(0, rest.size, LEFT_GROUP):
+            group = rest[lo : lo + LEFT_GROUP]
+            shift = complex(group.mean())
+            try:
+                solve_c = _shift_solver(a, shift)
+            except (RuntimeError, ValueError, scipy.linalg.LinAlgError):
+                continue
+            got = _transposed_near(solve_c, shift, m, group.size + 8, complex)
+            known = np.concatenate(lams)
+            new = [j for j, z in enumerate(got[0]) if not _seen(known, z)]  # neighbours' too
+            lams.append(got[0][new])
+            us.append(got[1][:, new])
+    return np.concatenate(lams), np.concatenate(us, axis=1)
+
+
+def _seen(candidates: np.ndarray, z: complex) -> bool:
+    """Whether z is already among `candidates` (to 1e-10 relative: the same eigenvalue found
+    by two searches, not two close ones)."""
+    return bool(candidates.size) and bool(
+        np.min(np.abs(candidates - z)) <= 1e-10 * max(1.0, abs(z))
+    )
+
+
+def _transposed_near(
+    solve: Callable[[np.ndarray, bool], np.ndarray], shift: complex, m: int, k: int, dtype: type
+) -> tuple[np.ndarray, np.ndarray]:
+    """The k eigenpairs of Aᵀ nearest `shift` (ARPACK on (A − shift·I)⁻ᵀ), or none."""
+    k = min(k, m - 2)
+    op = scipy.sparse.linalg.LinearOperator(
+        (m, m), matvec=lambda x: solve(np.asarray(x), True), dtype=dtype
+    )
+    v0 = np.random.default_rng(3).standard_normal(m).astype(dtype)
+    try:
+        mu, u = scipy.sparse.linalg.eigs(
+            op, k=k, which="LM", v0=v0, ncv=min(m - 1, 2 * k + 20), tol=ARPACK_TOL
+        )
+    except scipy.sparse.linalg.ArpackError:  # the modes are left to inverse iteration
+        return np.zeros(0, complex), np.zeros((m, 0), complex)
+    return shift + 1.0 / mu, u
+
+
+def _match(candidates: np.ndarray, z: complex) -> int:
+    """The index of the one candidate within 1e-6 (relative) of z, else −1."""
+    if candidates.size == 0:
+        return -1
+    d = np.abs(candidates - z)
+    near = d <= 1e-6 * max(1.0, abs(z))
+    return int(np.argmin(d)) if int(near.sum()) == 1 else -1
 
 
 def _conjugate_mates(lam: np.ndarray) -> np.ndarray:
@@ -206,6 +414,42 @@ def _check_residuals(
         raise ValueError(f"few-modes eigenpairs not converged (relative residual {worst:.2g})")
 
 
+def _first_line(
+    a: scipy.sparse.csc_matrix, k: int, window: float, scale: float
+) -> tuple[float, float, Probe | None]:
+    """(α, h, probe) of the first Cayley search from a cheap probe: the k eigenvalues nearest
+    σ₀ = window/2 (plain shift-invert, whose far spectrum maps to 0 and converges in a few
+    hundred steps). α puts about `PROBE_SHARE` of them right of the line Re λ = −α; h is
+    `PROBE_SCALE`·α, at least 2α and at most `scale`. Where that line is not right of
+    Re λ = −window (the probe sees only the modes near σ₀: others, far from it, may be right
+    of the line too), where the probe fails or finds mostly unstable modes: the defaults
+    (window, scale). The probe only places the line: the certificate is the Cayley
+    search's own."""
+    sigma = 0.5 * window
+    try:
+        solve = _shift_solver(a, sigma)
+    except (RuntimeError, ValueError, scipy.linalg.LinAlgError):  # σ₀ an eigenvalue: no probe
+        return window, max(2.0 * window, scale), None
+    op = scipy.sparse.linalg.LinearOperator(
+        a.shape, matvec=lambda x: solve(np.asarray(x), False), dtype=float
+    )
+    v0 = np.random.default_rng(2).standard_normal(a.shape[0])
+    try:
+        mu = scipy.sparse.linalg.eigs(
+            op, k=k, which="LM", v0=v0, ncv=min(a.shape[0] - 1, 2 * k + 20), tol=1e-6,
+            return_eigenvectors=False,
+        )  # fmt: skip
+    except scipy.sparse.linalg.ArpackError:  # no convergence: the defaults, an empty disk
+        return window, max(2.0 * window, scale), (sigma, solve, 0.0)
+    radius = float(np.max(np.abs(1.0 / mu)))
+    re = np.sort((sigma + 1.0 / mu).real)[::-1]
+    alpha = -float(re[min(k - 1, int(PROBE_SHARE * k))])
+    if not 0.0 < alpha < window:  # modes far from σ₀ may be right of the line too: at most
+        return window, max(2.0 * window, scale), (sigma, solve, radius)  # the default line
+    h = float(min(max(PROBE_SCALE * alpha, 2.0 * alpha), max(scale, 2.0 * alpha)))
+    return alpha, h, (sigma, solve, radius)
+
+
 def rightmost_modes(
     a: np.ndarray | scipy.sparse.spmatrix,
     count: int = DEFAULT_COUNT,
@@ -236,16 +480,24 @@ def rightmost_modes(
     k = int(count)
     if k < 1 or k > m - 2:
         raise ValueError(f"{k} modes of a {m}-state matrix: use the dense decomposition")
-    alpha, searches = float(window), 0
+    alpha, h_first, probe = _first_line(a, k, float(window), float(scale))
+    searches = 0
     while True:
         for _ in range(MAX_TRIES):
-            h = max(2.0 * alpha, scale)
+            h = h_first if searches == 0 else max(2.0 * alpha, scale)
             lam, vr, bound, solve = _cayley_search(a, k, alpha, h)
             searches += 1
             if np.isfinite(bound):
-                lam, vl = _left_vectors(a, lam, vr, solve, alpha, h)
+                lam, vl = _left_vectors(a, lam, vr, solve, alpha, h, probe)
                 _check_residuals(a, lam, vr, vl)
                 return FewModes(frozen(lam), frozen(vr), frozen(vl), bound, searches)
+            if np.min(lam.real) > 0.0:  # every mode found unstable: slice on
+                lam, vr, bound, solve = _unstable_batches(a, k, alpha, h, (lam, vr, solve))
+                searches += _batches(lam, k) - 1
+                if np.isfinite(bound):
+                    lam, vl = _left_vectors(a, lam, vr, solve, alpha, h, probe)
+                    _check_residuals(a, lam, vr, vl)
+                    return FewModes(frozen(lam), frozen(vr), frozen(vl), bound, searches)
             closer = -float(np.sort(lam.real)[::-1][k // 2])  # half of them right of it
             if not 0.0 < closer < alpha:
                 break

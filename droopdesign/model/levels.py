@@ -18,12 +18,18 @@ from types import MappingProxyType
 from typing import Protocol
 
 import numpy as np
+import scipy.sparse
 
 from droopdesign import names
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
 from droopdesign.errors import ConfigError
 from droopdesign.model.dynamic import DynamicNetwork, build_dynamic_model, dynamic_network
+from droopdesign.model.dynamic_sparse import (
+    build_dynamic_model_sparse,
+    combine_sparse_parts,
+    quasi_static_parts_sparse,
+)
 from droopdesign.model.epll_filter import build_epll_level
 from droopdesign.model.inverter_level import build_inverter_model
 from droopdesign.model.operating_point import OperatingPoint, operating_point
@@ -51,7 +57,8 @@ class LevelModel(Protocol):
         The equilibrium state; the first 3n states are [Δω (rad/s), e_d (V), e_q (V)] per
         inverter.
     parts : tuple of 4 ndarrays, shape (m, m)
-        (a0, w, p, v) with A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v.
+        (a0, w, p, v) with A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v (CSR
+        matrices, and A too, from a level's sparse build: `build_level` with ``sparse=True``).
     state_names : tuple of str
     """
 
@@ -94,6 +101,8 @@ class QuasiStaticModel:
 
     def state_matrix(self, gains: Gains | None = None) -> np.ndarray:
         g = gains or self.system.gains
+        if scipy.sparse.issparse(self.parts[0]):  # the sparse build
+            return combine_sparse_parts(self.parts, g.kp, g.kv / self.system.basis_scale, g.wf)
         return combine_parts(self.parts, g.kp, g.kv / self.system.basis_scale, g.wf)
 
     def affine(self) -> AffineStateMatrix:
@@ -123,9 +132,35 @@ def build_quasi_static_model(
     )
 
 
+def build_quasi_static_model_sparse(
+    config: Config, system: DroopSystem, op: OperatingPoint | None = None
+) -> QuasiStaticModel:
+    """`build_quasi_static_model` with sparse parts (`quasi_static_parts_sparse`) when the
+    level has more than ``[model] dense_max_states`` states; else the dense build itself."""
+    if 3 * system.n <= config.model.dense_max_states:
+        return build_quasi_static_model(config, system, op)
+    op = op if op is not None else operating_point(system)
+    net = system.network
+    parts = quasi_static_parts_sparse(op.e, net.y_reduced, net.measure)
+    return QuasiStaticModel(
+        system=system,
+        op=op,
+        x0=frozen(equilibrium_state(op)),
+        parts=parts,
+        state_names=system.state_names(),
+    )
+
+
 def _dynamic(config: Config, system: DroopSystem, op: OperatingPoint | None = None) -> LevelModel:
     c_node = config.model.node_capacitance_f
     return build_dynamic_model(config, system, node_capacitance_f=c_node, op=op)
+
+
+def _dynamic_sparse(
+    config: Config, system: DroopSystem, op: OperatingPoint | None = None
+) -> LevelModel:
+    c_node = config.model.node_capacitance_f
+    return build_dynamic_model_sparse(config, system, node_capacitance_f=c_node, op=op)
 
 
 def _epll(config: Config, system: DroopSystem, op: OperatingPoint | None = None) -> LevelModel:
@@ -155,11 +190,15 @@ class Level:
         What the batched evaluator keeps in ``droop`` mode, where every design solves its own
         equilibrium: the level's network operators (None: the Kron-reduced network of the
         system is enough).
+    build_sparse : callable (config, system, op=None) -> LevelModel, or None
+        The same model with sparse parts above ``[model] dense_max_states`` states, for the
+        analysis (`build_level` with ``sparse=True``); None: `build` serves.
     """
 
     info: names.LevelInfo
     build: Callable[..., LevelModel]
     droop_network: Callable[[Config], DynamicNetwork] | None = None
+    build_sparse: Callable[..., LevelModel] | None = None
 
     @property
     def name(self) -> str:
@@ -169,9 +208,16 @@ class Level:
 #: The registry: level name → implementation (the only mapping of names to code).
 LEVELS = MappingProxyType(
     {
-        names.QUASI_STATIC: Level(names.LEVELS[names.QUASI_STATIC], build_quasi_static_model),
+        names.QUASI_STATIC: Level(
+            names.LEVELS[names.QUASI_STATIC],
+            build_quasi_static_model,
+            build_sparse=build_quasi_static_model_sparse,
+        ),
         names.DYNAMIC_NETWORK: Level(
-            names.LEVELS[names.DYNAMIC_NETWORK], _dynamic, droop_network=_dynamic_network
+            names.LEVELS[names.DYNAMIC_NETWORK],
+            _dynamic,
+            droop_network=_dynamic_network,
+            build_sparse=_dynamic_sparse,
         ),
         names.DYNAMIC_NETWORK_EPLL: Level(names.LEVELS[names.DYNAMIC_NETWORK_EPLL], _epll),
         names.INVERTER_DYNAMICS: Level(names.LEVELS[names.INVERTER_DYNAMICS], _inverter),
@@ -198,13 +244,22 @@ def get_level(name: str) -> Level:
 
 
 def build_level(
-    name: str, config: Config, system: DroopSystem, op: OperatingPoint | None = None
+    name: str,
+    config: Config,
+    system: DroopSystem,
+    op: OperatingPoint | None = None,
+    sparse: bool = False,
 ) -> LevelModel:
     """The model of level `name` for `config` / `system` at its own equilibrium.
+
+    `sparse`: the level's sparse build where it has one (`Level.build_sparse`: its parts and
+    A as scipy.sparse matrices above ``[model] dense_max_states`` states, for the analysis).
 
     Raises
     ------
     InputError
         A network or operating point the level cannot model.
     """
-    return get_level(name).build(config, system, op)
+    lv = get_level(name)
+    build = lv.build_sparse if sparse and lv.build_sparse is not None else lv.build
+    return build(config, system, op)
