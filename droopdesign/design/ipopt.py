@@ -87,6 +87,49 @@ class _Cached(SlotCache):
         return float(vals[0])
 
 
+class _Progress(ca.Callback):
+    """IPOPT's iteration callback: stops a run whose best design (`_Cached.best`, the true
+    max-min, not IPOPT's epigraph variable) gained less than `tol` over the last `window`
+    iterations (IPOPT stalls where the max-min is not differentiable; see the module
+    docstring)."""
+
+    def __init__(self, name: str, cache: _Cached, nx: int, ng: int, window: int, tol: float):
+        ca.Callback.__init__(self)
+        self._cache, self._nx, self._ng = cache, nx, ng
+        self._window, self._tol = window, tol
+        self.history: list[float] = []
+        self.stalled = False
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        name = ca.nlpsol_out(i)
+        if name == "f":
+            return ca.Sparsity.scalar()
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self._nx)
+        if name in ("g", "lam_g"):
+            return ca.Sparsity.dense(self._ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg: list) -> list:
+        self.history.append(self._cache.best[0])
+        h, w = self.history, self._window
+        self.stalled = len(h) > w and np.isfinite(h[-1]) and h[-w - 1] - h[-1] < self._tol
+        return [1 if self.stalled else 0]
+
+
 class _Slots(ca.Callback):
     def __init__(self, name: str, cache: _Cached, d: int) -> None:
         ca.Callback.__init__(self)
@@ -166,6 +209,10 @@ class IpoptMethod:
     warm_start_min_d: int = 8
     #: A start that stops without converging ends at the best design it evaluated.
     keep_best: bool = True
+    #: A start stops when its best design gained less than `stall_tol` (loss: ζ, decay/100,
+    #: ...) over the last `stall_window` iterations (0: IPOPT's own tests only) ...
+    stall_window: int = 15
+    stall_tol: float = 1e-4
     #: Polish every stalled start by trust-region SLP on the slots (`slp_polish`;
     #: ``max_damping``, ``max_decay``) ...
     slp: bool = True
@@ -298,6 +345,13 @@ class IpoptMethod:
             nlp = {"x": x, "f": slots[0]}
             x0, lbx, ubx = z0, np.zeros(d), np.ones(d)
             lbg = ubg = np.zeros(0)
+        progress = None
+        maxmin = spec.objective in names.MAXMIN_OBJECTIVES or least_violation
+        if self.stall_window > 0 and maxmin:
+            progress = _Progress(
+                f"progress_{name}", cache, x0.size, lbg.size, self.stall_window, self.stall_tol
+            )
+            opts["iteration_callback"] = progress
         solver = ca.nlpsol(f"ipopt_{name}", "ipopt", nlp, opts)
         kw = {"x0": x0, "lbx": lbx, "ubx": ubx}
         if lbg.size:
@@ -306,6 +360,8 @@ class IpoptMethod:
             sol = solver(**kw)
             status = solver.stats().get("return_status", "unknown")
             raise_if_interrupted()  # IPOPT catches a SIGINT and stops (User_Requested_Stop)
+            if progress is not None and progress.stalled:
+                status = f"Stalled (gain < {self.stall_tol:g} over {self.stall_window} iterations)"
             z_opt = np.clip(np.array(sol["x"]).ravel()[:d], 0.0, 1.0)
         except RuntimeError as exc:  # an evaluation failed inside IPOPT: keep the start
             raise_if_interrupted()
