@@ -117,6 +117,7 @@ def guard_gradient(
     droop_states: np.ndarray,
     blocks: np.ndarray,
     dcoef: np.ndarray,
+    transform_inv: np.ndarray | None = None,
 ) -> np.ndarray:
     """∂ρ/∂z (m, d), analytic: nonzero only for the modes inside the band (0 < ρ_k < 1).
 
@@ -127,11 +128,13 @@ def guard_gradient(
     min_share : float
         s, the counting threshold.
 
-    Other parameters are those of `share_gradient`.
+    Other parameters are those of `share_gradient` (`transform_inv`: T⁻¹ where the caller
+    has it, else computed once here when a mode is in the band).
     """
     out = np.zeros((eigenvalues.size, dcoef.shape[1]))
     band = np.flatnonzero((guard > 0) & (guard < 1))
-    t_inv = np.linalg.inv(transform) if band.size else None  # one T⁻¹ for every mode
+    if band.size and transform_inv is None:
+        transform_inv = np.linalg.inv(transform)  # one T⁻¹ for every mode
     for k in band:
         ds = share_gradient(
             eigenvalues,
@@ -142,7 +145,7 @@ def guard_gradient(
             droop_states=droop_states,
             blocks=blocks,
             dcoef=dcoef,
-            transform_inv=t_inv,
+            transform_inv=transform_inv,
         )
         out[k] = -ds / (0.25 * min_share)
     return out

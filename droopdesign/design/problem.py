@@ -36,6 +36,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 
 from droopdesign._arrays import frozen
@@ -269,6 +270,13 @@ class DesignProblem:
         by forward differences (d extra eigen-decompositions) instead of analytically, and
         the eigenvalue sensitivities from the full products W·B_j·V (3n·m³) instead of the
         inverter row blocks (9n·m²).
+    transform_inv : ndarray, shape (m, m) or None
+        T⁻¹, once per problem (None: computed where needed).
+    row_blocks : ndarray, shape (3, n, 3, m) or None
+        The inverter rows of the gain terms of the affine basis
+        (`droopdesign.analysis.sensitivity.affine_row_blocks`), where the basis is affine in
+        the standard coefficients and its gain terms live on those rows only (checked once,
+        `_row_blocks`); None otherwise.
     """
 
     config: Config
@@ -285,6 +293,8 @@ class DesignProblem:
     sigma_ref: float = 1.0
     zeta_ref: float = 1.0
     finite_difference_guard: bool = False
+    transform_inv: np.ndarray | None = None
+    row_blocks: np.ndarray | None = None
 
     @property
     def level(self) -> str:
@@ -303,29 +313,76 @@ class DesignProblem:
 
     # -- the modes ---------------------------------------------------------------------------
     def state_matrices(self, z: np.ndarray) -> np.ndarray:
-        """A (batch, m, m) at z (batch, d)."""
+        """A (batch, m, m) at z (batch, d): A0 plus the gain terms on the inverter rows
+        (`row_blocks`, 9n·m per design instead of the basis product's 3n·m²), or the
+        affine basis' own product where the basis has no such rows."""
         kp, kv, wf = self.variables.gains(z)
         aff = self.evaluator.affine
-        return aff.evaluate(kp, kv / self.system.basis_scale, wf)
+        kv_ll = kv / self.system.basis_scale
+        if self.row_blocks is None:
+            return aff.evaluate(kp, kv_ll, wf)
+        blocks = self.row_blocks  # (3, n, 3, m)
+        n, m = blocks.shape[1], blocks.shape[-1]
+        coef = np.stack([wf, kp * wf, kv_ll * wf], axis=1)  # (batch, term, inverter)
+        rows = np.einsum("bti,tiam->biam", coef, blocks, optimize=True)
+        a = np.repeat(np.asarray(aff.basis[0])[None], coef.shape[0], axis=0)
+        a[:, : 3 * n] += rows.reshape(-1, 3 * n, m)
+        return a
 
-    def _decompose(self, a: np.ndarray) -> tuple[np.ndarray, ...]:
+    @property
+    def all_droop(self) -> bool:
+        """Every state is a droop or voltage state (``quasi_static``): every share is 1, so
+        no mode is outside the count and the guard band is always empty."""
+        return bool(np.all(self.droop_states))
+
+    def _decompose(self, a: np.ndarray, left: bool = True) -> tuple[np.ndarray, ...]:
+        """(λ, V, W, counted, structural, ρ) of a batch A (batch, m, m); W = V⁻¹ (rows: left
+        eigenvectors, w_k·v_k = 1), None where `left` is False and the shares need none
+        (`all_droop`: every share 1)."""
         lam, v = np.linalg.eig(a)
-        w = np.linalg.inv(v)  # rows: left eigenvectors with w_k·v_k = 1
-        t = self.transform
-        vp = t @ v
-        wp = w @ np.linalg.inv(t)
-        part = np.abs(np.swapaxes(wp, -1, -2) * vp)  # (batch, state, mode)
-        part /= part.sum(axis=-2, keepdims=True)
-        share = part[:, self.droop_states, :].sum(axis=-2)  # (batch, mode)
+        w = np.linalg.inv(v) if left or not self.all_droop else None
+        if self.all_droop:
+            share = np.ones(lam.shape)
+        else:
+            t = self.transform
+            t_inv = self.transform_inv if self.transform_inv is not None else np.linalg.inv(t)
+            part = np.abs(np.swapaxes(w @ t_inv, -1, -2) * (t @ v))  # (batch, state, mode)
+            part /= part.sum(axis=-2, keepdims=True)
+            share = part[:, self.droop_states, :].sum(axis=-2)  # (batch, mode)
         v0 = self.structural / np.linalg.norm(self.structural)
         align = np.abs(np.einsum("bsm,s->bm", v.conj(), v0)) / np.linalg.norm(v, axis=-2)
         structural = np.zeros(lam.shape, bool)
         np.put_along_axis(structural, np.argmax(align, axis=-1)[:, None], True, axis=-1)
-        counted = (share >= self.spec.min_share) & ~structural
+        counted, guard = self._count(share, structural)
+        return lam, v, w, counted, structural, guard
+
+    def _count(self, share: np.ndarray, structural: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(counted, ρ) of the modes from their shares: the count threshold and guard band."""
         s = self.spec.min_share
+        counted = (share >= s) & ~structural
         guard = np.clip((0.5 * s - share) / (0.25 * s), 0.0, 1.0)
         guard[structural] = np.inf
-        return lam, v, w, counted, structural, guard
+        return counted, guard
+
+    def _modes(self, a: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(λ, counted, structural, ρ) of a batch A: `_decompose` without the vectors where
+        none are needed (`all_droop`: the structural mode is then the eigenvalue nearest 0,
+        A·v0 = 0 for every design; designs where a second eigenvalue is as near 0 (within
+        1e-8 of the largest |λ|), so that only the eigenvector tells them apart, are
+        decomposed with vectors)."""
+        if not self.all_droop:
+            lam, _, _, counted, structural, guard = self._decompose(a)
+            return lam, counted, structural, guard
+        lam = np.linalg.eigvals(a)
+        mag = np.sort(np.abs(lam), axis=-1)
+        ambiguous = mag[:, 1] <= 1e-8 * mag[:, -1]
+        structural = np.zeros(lam.shape, bool)
+        np.put_along_axis(structural, np.argmin(np.abs(lam), axis=-1)[:, None], True, axis=-1)
+        if ambiguous.any():
+            lam_v, _, _, _, structural_v, _ = self._decompose(a[ambiguous], left=False)
+            lam[ambiguous], structural[ambiguous] = lam_v, structural_v
+        counted, guard = self._count(np.ones(lam.shape), structural)
+        return lam, counted, structural, guard
 
     def evaluate(self, z: np.ndarray) -> Evaluation:
         """Evaluate a batch of designs z (batch, d) (or one, (d,))."""
@@ -333,7 +390,7 @@ class DesignProblem:
         if self.cases:
             return self._evaluate_cases(z)
         gains = self.variables.gains(z)
-        lam, _, _, counted, structural, guard = self._decompose(self.state_matrices(z))
+        lam, counted, structural, guard = self._modes(self.state_matrices(z))
         min_damping, decay, zeta_g, decay_g, none = _margins(lam, counted, structural, guard)
         loss, violation, pareto = self._objective(
             z, gains, zeta_g, decay_g, none, lambda b: self._placement(lam[b], counted[b])[0]
@@ -414,37 +471,51 @@ class DesignProblem:
 
     # -- smooth pieces with analytic gradients (for ipopt and local polish) -------------------
     def eigen_gradients(
-        self, z: np.ndarray
+        self,
+        z: np.ndarray,
+        select: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(λ (m,), counted (m,), ∂λ/∂z (m, d), guard ρ (m,), ∂ρ/∂z (m, d)) at one design z (d,).
 
         ∂λ_k/∂c_j = w_k·B_j·v_k from the affine basis B, chained through c(gains) and gains(z).
         ∂ρ/∂z (nonzero only for modes inside the guard band) analytic, from the eigenvector
         derivatives (`droopdesign.design.guard`), or by forward differences where
-        `finite_difference_guard` is set (the previous code path).
+        `finite_difference_guard` is set (the previous code path). `select`: (λ, ρ) ↦ the modes
+        whose ∂λ/∂z is needed (the rows of the others are 0; `slots` asks for its
+        candidates, `_slot_candidates`); where the shares need no left vectors (`all_droop`)
+        only those modes' left vectors are computed, by one LU of V.
         """
         z = np.asarray(z, float)
         if hasattr(self.evaluator.affine, "gain_derivatives"):  # not the standard basis
             return coupled_eigen_gradients(self, z)
+        fd = self.finite_difference_guard
         a = self.state_matrices(z[None])
-        lam, v, w, counted, _, guard = (x[0] for x in self._decompose(a))
+        subset = select is not None and not fd
+        lam, v, w, counted, _, guard = (
+            x if x is None else x[0] for x in self._decompose(a, left=not subset)
+        )
+        rows = np.asarray(select(lam, guard), int) if subset else np.arange(lam.size)
+        w_rows = _left_rows(v, rows) if w is None else w[rows]
         basis = np.asarray(self.evaluator.affine.basis)  # (1 + 3n, m, m)
         kp, kv, wf = self.variables.gains(z[None])[:, 0]
         c = self.system.basis_scale
         n = kp.size
-        blocks = affine_row_blocks(basis, n)
-        if self.finite_difference_guard:  # the previous path: full products W·B_j·V
+        blocks = self.row_blocks if self.row_blocks is not None else affine_row_blocks(basis, n)
+        if fd:  # the previous path: full products W·B_j·V
             s = np.einsum("km,jmn,nk->kj", w, basis[1:], v, optimize=True)
-        else:
-            s = modal_gain_products(blocks, w, v)  # (modes, 3n): w_k·B_j·v_k, gain terms
+        else:  # (modes, 3n): w_k·B_j·v_k, gain terms
+            s = modal_gain_products(blocks, w_rows, v[:, rows])
         s_w, s_p, s_v = s[:, :n], s[:, n : 2 * n], s[:, 2 * n :]
         d_kp = s_p * wf
         d_kv = s_v * wf / c
         d_wf = s_w + s_p * kp + s_v * kv / c
         jac = self.variables.gain_jacobian(z)  # (3, n, d)
-        dlam = d_kp @ jac[0] + d_kv @ jac[1] + d_wf @ jac[2]
-        if self.finite_difference_guard:
+        dlam = np.zeros((lam.size, self.d), complex)
+        dlam[rows] = d_kp @ jac[0] + d_kv @ jac[1] + d_wf @ jac[2]
+        if fd:
             dguard = guard_gradient_fd(z, lam, guard, self._guard_at)
+        elif self.all_droop:  # every share 1: the band is empty
+            dguard = np.zeros((lam.size, self.d))
         else:
             dguard = guard_gradient(
                 lam,
@@ -456,6 +527,7 @@ class DesignProblem:
                 droop_states=self.droop_states,
                 blocks=blocks,
                 dcoef=coefficient_jacobian(kp, kv, wf, c, jac),
+                transform_inv=self.transform_inv,
             )
         return lam, counted, dlam, guard, dguard
 
@@ -475,7 +547,8 @@ class DesignProblem:
         """
         if self.cases:
             return self._case_slots(z)
-        return self.slot_rows(*self.eigen_gradients(z))
+        select = None if self.spec.objective == "place" else _slot_candidates
+        return self.slot_rows(*self.eigen_gradients(z, select))
 
     def slot_rows(
         self,
@@ -495,10 +568,7 @@ class DesignProblem:
             diff = lam[assigned] - t
             grad = 2 * (diff.conj()[:, None] * dlam[assigned]).real / np.abs(t)[:, None] ** 2
             return np.array([loss]), grad.sum(axis=0)[None]
-        live = np.isfinite(guard) & (guard < 1.0)
-        sel = np.flatnonzero(live & (lam.imag >= -1e-9 * np.abs(lam)))
-        if sel.size == 0:
-            sel = np.flatnonzero(live)
+        sel = _slot_modes(lam, guard)
         x, y = lam.real[sel], lam.imag[sel]
         mag = np.abs(lam[sel])
         rho, drho = guard[sel], dguard[sel]
@@ -653,6 +723,35 @@ def _margins(
     return min_damping, decay, zeta_g, decay_g, none
 
 
+def _slot_modes(lam: np.ndarray, guard: np.ndarray) -> np.ndarray:
+    """The modes a design's slots are taken from: outside the guard (ρ < 1, not the
+    structural mode), in the upper half-plane (all of them where none is)."""
+    live = np.isfinite(guard) & (guard < 1.0)
+    sel = np.flatnonzero(live & (lam.imag >= -1e-9 * np.abs(lam)))
+    return sel if sel.size else np.flatnonzero(live)
+
+
+def _slot_candidates(lam: np.ndarray, guard: np.ndarray) -> np.ndarray:
+    """The modes any slot of `slot_rows` can take (whatever the objective): the
+    MAX_SLOTS + 4 lowest guarded damping ratios and decay rates of `_slot_modes` (4 spare
+    against ties ordered otherwise after a shift or scale)."""
+    sel = _slot_modes(lam, guard)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zeta = -lam.real[sel] / np.abs(lam[sel]) + guard[sel]
+    decay = -lam.real[sel] / DECAY_SCALE + guard[sel]
+    k = MAX_SLOTS + 4
+    return np.union1d(sel[np.argsort(zeta)[:k]], sel[np.argsort(decay)[:k]])
+
+
+def _left_rows(right: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Rows `rows` of V⁻¹ (the left eigenvectors w_k, w_k·v_k = 1), (len(rows), m), from one
+    LU of V instead of the whole inverse."""
+    lu = scipy.linalg.lu_factor(right, check_finite=False)
+    unit = np.zeros((right.shape[0], rows.size), right.dtype)
+    unit[rows, np.arange(rows.size)] = 1.0
+    return scipy.linalg.lu_solve(lu, unit, trans=1, check_finite=False).T
+
+
 def _fixed_rows(values: np.ndarray, jac: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
     """The MAX_SLOTS smallest `values` ascending with their Jacobian rows, padded to exactly
     MAX_SLOTS rows by repeating the largest kept one (so every slot keeps its meaning and the
@@ -716,12 +815,32 @@ def _problem(
         evaluator=evaluator,
         state_names=tuple(names),
         transform=frozen(t),
+        transform_inv=frozen(np.linalg.inv(t)),
+        row_blocks=_row_blocks(evaluator, n) if not cases else None,
         droop_states=frozen(droop),
         structural=frozen(structural),
         z_nominal=frozen(z0),
         cases=cases,
     )
     return _with_region_shape(problem) if spec.objective == MAX_REGION else problem
+
+
+def _row_blocks(evaluator: BatchEvaluator, n: int) -> np.ndarray | None:
+    """`affine_row_blocks` of the evaluator's affine basis, None where there is none, it is
+    not in the standard coefficients (``gain_derivatives``) or a gain term of inverter i
+    has a nonzero outside rows 3i..3i+2."""
+    aff = evaluator.affine
+    if aff is None or hasattr(aff, "gain_derivatives") or not hasattr(aff, "basis"):
+        return None
+    basis = np.asarray(aff.basis)
+    if basis.shape[0] != 1 + 3 * n:
+        return None
+    blocks = affine_row_blocks(basis, n)
+    rest = basis[1:].copy()
+    t, i = np.divmod(np.arange(3 * n), n)
+    for a in range(3):
+        rest[t * n + i, 3 * i + a] = 0.0
+    return frozen(blocks) if not rest.any() else None
 
 
 def _participation_frame(
