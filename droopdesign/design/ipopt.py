@@ -24,7 +24,7 @@ run; always for ``place``); a polish is kept only if it improves.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import casadi as ca
@@ -34,7 +34,8 @@ import scipy.optimize
 from droopdesign import names
 from droopdesign._interrupt import raise_if_interrupted
 from droopdesign.design.base import MethodResult, SlotCache, latin_hypercube
-from droopdesign.design.polish import slp_polish
+from droopdesign.design.optimality import stop_diagnosis
+from droopdesign.design.polish import slp_maximize
 from droopdesign.design.problem import DesignProblem
 from droopdesign.design.warm import warm_start
 
@@ -205,8 +206,15 @@ class IpoptMethod:
     #: With per-inverter gains, one more start: the optimum of the shared-gain design
     #: (`droopdesign.design.warm`).
     warm_start: bool = True
+    #: ... solved with at most this many screened points (it has a few variables) ...
+    warm_screen: int = 32
     #: ... from this many variables on (below, IPOPT's own starts are cheap and enough).
     warm_start_min_d: int = 8
+    #: From `warm_start_min_d` variables on, IPOPT's epigraph form holds this many slots of
+    #: each set (`DesignProblem.slot_count`; below, MAX_SLOTS): more variables equalize more
+    #: modes at the optimum (ζ 0.7032/0.6404/0.5458 at 10/30/100 inverters with 6 slots,
+    #: 0.7157/0.6714/0.5778 with 12; benchmarks/bench_design_scale.py).
+    large_slots: int = 12
     #: A start that stops without converging ends at the best design it evaluated.
     keep_best: bool = True
     #: A start stops when its best design gained less than `stall_tol` (loss: ζ, decay/100,
@@ -216,6 +224,10 @@ class IpoptMethod:
     #: Polish every stalled start by trust-region SLP on the slots (`slp_polish`;
     #: ``max_damping``, ``max_decay``) ...
     slp: bool = True
+    #: ... on this many slots of each set (`DesignProblem.slot_count`; IPOPT's six miss the
+    #: seventh least-damped mode where six or more are equal, and the LP then fails at every
+    #: radius: 100 inverters, ζ 0.5317 with 6 slots against 0.58 with 24) ...
+    polish_slots: int = 24
     #: ... and the best stalled one then by Nelder–Mead (one design per call, up to 100·d
     #: iterations; always for ``place``, which has no max-min slots).
     nelder_mead: bool = False
@@ -224,6 +236,8 @@ class IpoptMethod:
         """Run IPOPT from every start; the best final design (feasible first) wins."""
         spec = problem.spec
         d = problem.d
+        if d >= self.warm_start_min_d and problem.slot_count < self.large_slots:
+            problem = replace(problem, slot_count=self.large_slots)
         rng = np.random.default_rng(spec.seed)
         starts = [np.asarray(problem.z_nominal)]
         total = 0
@@ -237,7 +251,8 @@ class IpoptMethod:
             starts += list(pool[order[: spec.starts - 1]])
         if warm:  # the shared-gain design first
             small: list[MethodResult] = []
-            z_warm = warm_start(problem, lambda p: small.append(self.solve(p)) or small[0].z)
+            inner = replace(self, max_screen=self.warm_screen)
+            z_warm = warm_start(problem, lambda p: small.append(inner.solve(p)) or small[0].z)
             if z_warm is not None:
                 starts.append(z_warm)
                 total += small[0].evaluations
@@ -247,17 +262,10 @@ class IpoptMethod:
             logging.getLogger("droopdesign.progress").info(
                 "ipopt: start %d of %d", k + 1, len(starts)
             )
-            cache = _Cached(problem)
-            cache.at(z0)
-            z_opt, status = self._one(problem, cache, z0, f"slots{k}")
-            if status not in CONVERGED and self.keep_best:
-                z_opt = cache.best_of(z_opt)
-            if status not in CONVERGED and self.slp and spec.objective in SLP_OBJECTIVES:
-                z_opt = slp_polish(cache.at, z_opt)[0]  # through the cache: counted, traced
-                status += " + SLP polish"
-            total_before = total
-            total += cache.count
-            trace += [(total_before + c, v) for c, v in cache.trace]
+            z_opt, status, caches = self._start(problem, z0, f"slots{k}")
+            for cache in caches:  # counted and traced
+                trace += [(total + c, v) for c, v in cache.trace]
+                total += cache.count
             finals.append(z_opt)
             statuses.append(status)
         ev = problem.evaluate(np.array(finals))
@@ -290,16 +298,43 @@ class IpoptMethod:
         hist = np.array(trace, float)
         hist[:, 1] = np.minimum.accumulate(np.where(np.isfinite(hist[:, 1]), hist[:, 1], np.inf))
         ok = sum(s in CONVERGED for s in statuses)
+        message = (
+            f"IPOPT from {len(starts)} starts: {ok} converged; best start {best} ({statuses[best]})"
+        )
+        info = {"statuses": statuses, "start_losses": [float(x) for x in ev.loss]}
+        if statuses[best] not in CONVERGED and spec.objective in names.MAXMIN_OBJECTIVES:
+            diagnosis = stop_diagnosis(problem, np.asarray(ev.z[best]))  # why it stopped
+            total += 1
+            message += f"; at the result: {diagnosis.text()}"
+            info |= {"stationarity": diagnosis.stationarity, "separation": diagnosis.separation}
         return MethodResult(
             z=np.array(ev.z[best]),
             loss=float(ev.loss[best]),
             violation=float(viol[best]),
             history=hist,
             evaluations=total,
-            message=f"IPOPT from {len(starts)} starts: {ok} converged; best start {best} "
-            f"({statuses[best]})",
-            info={"statuses": statuses, "start_losses": [float(x) for x in ev.loss]},
+            message=message,
+            info=info,
         )
+
+    def _start(
+        self, problem: DesignProblem, z0: np.ndarray, name: str
+    ) -> tuple[np.ndarray, str, list[_Cached]]:
+        """One start: IPOPT, then (stalled) its best design and the SLP polish on
+        `polish_slots` slots; (design, status, the caches of the evaluations)."""
+        cache = _Cached(problem)
+        cache.at(z0)
+        z_opt, status = self._one(problem, cache, z0, name)
+        caches = [cache]
+        if status not in CONVERGED and self.keep_best:
+            z_opt = cache.best_of(z_opt)
+        if status not in CONVERGED and self.slp and problem.spec.objective in SLP_OBJECTIVES:
+            count = max(self.polish_slots, problem.slot_count)
+            caches.append(_Cached(replace(problem, slot_count=count)))
+            polished = slp_maximize(caches[-1].at, z_opt)
+            z_opt = polished.z
+            status += f" + SLP polish ({polished.reason})"
+        return z_opt, status, caches
 
     def _one(
         self,

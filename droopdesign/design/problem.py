@@ -34,6 +34,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 import scipy.linalg
@@ -277,6 +278,9 @@ class DesignProblem:
         (`droopdesign.analysis.sensitivity.affine_row_blocks`), where the basis is affine in
         the standard coefficients and its gain terms live on those rows only (checked once,
         `_row_blocks`); None otherwise.
+    slot_count : int
+        K, the number of slots of each set (`slots`): the least-damped modes that enter the
+        smooth forms (MAX_SLOTS unless a method asks for more).
     """
 
     config: Config
@@ -295,6 +299,7 @@ class DesignProblem:
     finite_difference_guard: bool = False
     transform_inv: np.ndarray | None = None
     row_blocks: np.ndarray | None = None
+    slot_count: int = MAX_SLOTS
 
     @property
     def level(self) -> str:
@@ -539,7 +544,7 @@ class DesignProblem:
     def slots(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Smooth pieces of the objective at one design, with their Jacobian (K, d).
 
-        ``max_damping``: ζ_k + ρ_k of the K = MAX_SLOTS lowest modes (upper half-plane, guard
+        ``max_damping``: ζ_k + ρ_k of the K = `slot_count` lowest modes (upper half-plane, guard
         band ρ, see the module docstring), ascending, always K rows (see `_fixed_rows`); ``max_decay``: −Re λ_k / DECAY_SCALE + ρ_k;
         ``region``: both sets (minus σ_min/DECAY_SCALE, ζ_min); ``place``: the placement loss
         (K = 1). A max-min of smooth pieces: an epigraph constraint per slot makes it smooth
@@ -547,7 +552,9 @@ class DesignProblem:
         """
         if self.cases:
             return self._case_slots(z)
-        select = None if self.spec.objective == "place" else _slot_candidates
+        select = None
+        if self.spec.objective != "place":
+            select = partial(_slot_candidates, count=self.slot_count)
         return self.slot_rows(*self.eigen_gradients(z, select))
 
     def slot_rows(
@@ -581,17 +588,19 @@ class DesignProblem:
         decay = -x / DECAY_SCALE + rho
         ddecay = -dlam[sel].real / DECAY_SCALE + drho
         if spec.objective == "max_decay":
-            return _fixed_rows(decay, ddecay, self.d)
+            return _fixed_rows(decay, ddecay, self.d, self.slot_count)
         if spec.objective == "max_damping":
-            return _fixed_rows(zeta, dzeta, self.d)
+            return _fixed_rows(zeta, dzeta, self.d, self.slot_count)
         if spec.objective == MAX_REGION:  # the scaled D-region: both sets, each by its reference
             scale = DECAY_SCALE / self.sigma_ref
-            vd, jd = _fixed_rows(decay * scale, ddecay * scale, self.d)
-            vz, jz = _fixed_rows(zeta / self.zeta_ref, dzeta / self.zeta_ref, self.d)
+            vd, jd = _fixed_rows(decay * scale, ddecay * scale, self.d, self.slot_count)
+            vz, jz = _fixed_rows(
+                zeta / self.zeta_ref, dzeta / self.zeta_ref, self.d, self.slot_count
+            )
             return np.concatenate([vd, vz]), np.concatenate([jd, jz])
         # region: decay − σ_min ≥ 0 and ζ − ζ_min ≥ 0 on every slot
-        vd, jd = _fixed_rows(decay - spec.sigma_min / DECAY_SCALE, ddecay, self.d)
-        vz, jz = _fixed_rows(zeta - spec.zeta_min, dzeta, self.d)
+        vd, jd = _fixed_rows(decay - spec.sigma_min / DECAY_SCALE, ddecay, self.d, self.slot_count)
+        vz, jz = _fixed_rows(zeta - spec.zeta_min, dzeta, self.d, self.slot_count)
         return np.concatenate([vd, vz]), np.concatenate([jd, jz])
 
     # -- cases: droop mode and scenarios (the worst case over the nominal system and each) ----
@@ -693,7 +702,7 @@ class DesignProblem:
             g = self.case_gradients(case, z)
             if g is None:
                 reps = 2 if self.spec.objective in ("region", MAX_REGION) else 1
-                v, j = _fixed_rows(np.array([-1.0]), np.zeros((1, self.d)), self.d)
+                v, j = _fixed_rows(np.array([-1.0]), np.zeros((1, self.d)), self.d, self.slot_count)
                 v, j = np.tile(v, reps), np.tile(j, (reps, 1))
                 if self.spec.objective == "place":
                     v, j = np.array([1e3]), np.zeros((1, self.d))
@@ -731,15 +740,15 @@ def _slot_modes(lam: np.ndarray, guard: np.ndarray) -> np.ndarray:
     return sel if sel.size else np.flatnonzero(live)
 
 
-def _slot_candidates(lam: np.ndarray, guard: np.ndarray) -> np.ndarray:
-    """The modes any slot of `slot_rows` can take (whatever the objective): the
-    MAX_SLOTS + 4 lowest guarded damping ratios and decay rates of `_slot_modes` (4 spare
+def _slot_candidates(lam: np.ndarray, guard: np.ndarray, count: int) -> np.ndarray:
+    """The modes any of the `count` slots of `slot_rows` can take (whatever the objective):
+    the count + 4 lowest guarded damping ratios and decay rates of `_slot_modes` (4 spare
     against ties ordered otherwise after a shift or scale)."""
     sel = _slot_modes(lam, guard)
     with np.errstate(invalid="ignore", divide="ignore"):
         zeta = -lam.real[sel] / np.abs(lam[sel]) + guard[sel]
     decay = -lam.real[sel] / DECAY_SCALE + guard[sel]
-    k = MAX_SLOTS + 4
+    k = count + 4
     return np.union1d(sel[np.argsort(zeta)[:k]], sel[np.argsort(decay)[:k]])
 
 
@@ -752,14 +761,17 @@ def _left_rows(right: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return scipy.linalg.lu_solve(lu, unit, trans=1, check_finite=False).T
 
 
-def _fixed_rows(values: np.ndarray, jac: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
-    """The MAX_SLOTS smallest `values` ascending with their Jacobian rows, padded to exactly
-    MAX_SLOTS rows by repeating the largest kept one (so every slot keeps its meaning and the
-    smooth forms see a fixed number of constraints); 10 with a zero row when there is none."""
+def _fixed_rows(
+    values: np.ndarray, jac: np.ndarray, d: int, k: int = MAX_SLOTS
+) -> tuple[np.ndarray, np.ndarray]:
+    """The k (`DesignProblem.slot_count`) smallest `values` ascending with their Jacobian
+    rows, padded to exactly k rows by repeating the largest kept one (so every slot keeps its
+    meaning and the smooth forms see a fixed number of constraints); 10 with a zero row when
+    there is none."""
     if values.size == 0:
-        return np.full(MAX_SLOTS, 10.0), np.zeros((MAX_SLOTS, d))
-    order = np.argsort(values)[:MAX_SLOTS]
-    pad = MAX_SLOTS - order.size
+        return np.full(k, 10.0), np.zeros((k, d))
+    order = np.argsort(values)[:k]
+    pad = k - order.size
     order = np.concatenate([order, np.repeat(order[-1:], pad)])
     return values[order], jac[order]
 
