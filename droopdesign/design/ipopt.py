@@ -217,8 +217,10 @@ class IpoptMethod:
     large_slots: int = 12
     #: A start that stops without converging ends at the best design it evaluated.
     keep_best: bool = True
-    #: A start stops when its best design gained less than `stall_tol` (loss: ζ, decay/100,
-    #: ...) over the last `stall_window` iterations (0: IPOPT's own tests only) ...
+    #: From `warm_start_min_d` variables on, a max-min start stops when its best design gained
+    #: less than `stall_tol` (loss: ζ, decay/100, ...) over the last `stall_window` iterations
+    #: (0: IPOPT's own tests only; smaller problems converge, and the rule would only cut
+    #: their last iterations short) ...
     stall_window: int = 15
     stall_tol: float = 1e-4
     #: Polish every stalled start by trust-region SLP on the slots (`slp_polish`;
@@ -382,7 +384,7 @@ class IpoptMethod:
             lbg = ubg = np.zeros(0)
         progress = None
         maxmin = spec.objective in names.MAXMIN_OBJECTIVES or least_violation
-        if self.stall_window > 0 and maxmin:
+        if self.stall_window > 0 and maxmin and d >= self.warm_start_min_d:
             progress = _Progress(
                 f"progress_{name}", cache, x0.size, lbg.size, self.stall_window, self.stall_tol
             )
