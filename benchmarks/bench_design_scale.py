@@ -1,6 +1,7 @@
 """Benchmark: design with per-inverter kp and wf at 3, 10, 30 and 100 inverters.
 
 Run by hand (not in CI):  python3 benchmarks/bench_design_scale.py [--quick] [--sizes 3,10,30] [--new]
+                                 [--baseline DIR]
                           python3 benchmarks/bench_design_scale.py --gradients
 
 Random dispatch networks (tests/netgen.py, seed 7 + n, the networks of bench_design.py's
@@ -34,6 +35,7 @@ path (forward-difference guard band, dense modal products) and the analytic one,
 from __future__ import annotations
 
 import os
+import subprocess
 import sys
 import time
 import warnings
@@ -66,9 +68,15 @@ def problem_of(n_inv: int):
     return design_problem(parse_config(to_toml(doc) + DESIGN, f"random{n_inv}"))
 
 
+#: The previous session's optimizer settings (``prev``).
+PREVIOUS = {"stall_window": 0, "large_slots": 6, "polish_slots": 6, "warm_screen": 2048}
 PATHS = {
-    "old": ({"warm_start": False, "keep_best": False, "slp": False, "nelder_mead": True}, True),
-    "fd": ({}, True),
+    "old": (
+        {"warm_start": False, "keep_best": False, "slp": False, "nelder_mead": True} | PREVIOUS,
+        True,
+    ),
+    "fd": (PREVIOUS, True),
+    "prev": (PREVIOUS, False),
     "new": ({}, False),
 }
 
@@ -130,6 +138,17 @@ def gradients() -> None:
             )
 
 
+def baseline(root: Path, n_inv: int) -> None:
+    """The ``new`` row of the code in `root` at `n_inv` inverters, as its own process."""
+    out = subprocess.run(
+        [sys.executable, str(root / "benchmarks" / "bench_design_scale.py"), "--sizes",
+         str(n_inv), "--new"],
+        cwd=root, capture_output=True, text=True, check=True, env=os.environ | {"PYTHONPATH": str(root)},
+    ).stdout  # fmt: skip
+    for line in out.splitlines()[2:]:
+        print(line.replace(" new ", " base", 1), flush=True)
+
+
 def main() -> None:
     warnings.simplefilter("ignore", RuntimeWarning)
     sizes = (3, 10, 30, 100)
@@ -149,9 +168,12 @@ def main() -> None:
         run(problem_of(3), path)
     for n_inv in sizes:
         problem = problem_of(n_inv)
-        paths = (
-            ("old", "fd", "new") if n_inv <= OLD_LIMIT_N and "--new" not in sys.argv else ("new",)
-        )
+        if "--baseline" in sys.argv:
+            baseline(Path(sys.argv[sys.argv.index("--baseline") + 1]), n_inv)
+        if "--new" in sys.argv:
+            paths: tuple[str, ...] = ("new",)
+        else:
+            paths = ("old", "fd", "prev", "new") if n_inv <= OLD_LIMIT_N else ("prev", "new")
         rows = {path: run(problem, path) for path in paths}
         t_new = rows["new"][0]
         for path, (el, res) in rows.items():

@@ -278,6 +278,9 @@ class DesignProblem:
         (`droopdesign.analysis.sensitivity.affine_row_blocks`), where the basis is affine in
         the standard coefficients and its gain terms live on those rows only (checked once,
         `_row_blocks`); None otherwise.
+    frame_blocks : ndarray, shape (2, n, 3, 3) or None
+        The diagonal 3×3 blocks of T and of T⁻¹ where T is block-diagonal on the first 3n
+        states and the identity on the others (the polar map, `_frame_blocks`); None otherwise.
     slot_count : int
         K, the number of slots of each set (`slots`): the least-damped modes that enter the
         smooth forms (MAX_SLOTS unless a method asks for more).
@@ -300,6 +303,7 @@ class DesignProblem:
     transform_inv: np.ndarray | None = None
     row_blocks: np.ndarray | None = None
     slot_count: int = MAX_SLOTS
+    frame_blocks: np.ndarray | None = None
 
     @property
     def level(self) -> str:
@@ -349,9 +353,8 @@ class DesignProblem:
         if self.all_droop:
             share = np.ones(lam.shape)
         else:
-            t = self.transform
-            t_inv = self.transform_inv if self.transform_inv is not None else np.linalg.inv(t)
-            part = np.abs(np.swapaxes(w @ t_inv, -1, -2) * (t @ v))  # (batch, state, mode)
+            vp, wp = self._polar(v, w)
+            part = np.abs(np.swapaxes(wp, -1, -2) * vp)  # (batch, state, mode)
             part /= part.sum(axis=-2, keepdims=True)
             share = part[:, self.droop_states, :].sum(axis=-2)  # (batch, mode)
         v0 = self.structural / np.linalg.norm(self.structural)
@@ -360,6 +363,24 @@ class DesignProblem:
         np.put_along_axis(structural, np.argmax(align, axis=-1)[:, None], True, axis=-1)
         counted, guard = self._count(share, structural)
         return lam, v, w, counted, structural, guard
+
+    def _polar(self, v: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(T·V, W·T⁻¹) of a batch: block by block on the first 3n states where T is the
+        polar map there and the identity elsewhere (`frame_blocks`: 9n·m per matrix against
+        m³), else the dense products."""
+        if self.frame_blocks is None:
+            t = self.transform
+            t_inv = self.transform_inv if self.transform_inv is not None else np.linalg.inv(t)
+            return t @ v, w @ t_inv
+        blocks, inv_blocks = self.frame_blocks
+        n, m = blocks.shape[0], v.shape[-1]
+        k = 3 * n
+        vp, wp = v.copy(), w.copy()
+        head = v[..., :k, :].reshape(*v.shape[:-2], n, 3, m)
+        vp[..., :k, :] = np.einsum("iab,...ibm->...iam", blocks, head).reshape(*v.shape[:-2], k, m)
+        left = w[..., :, :k].reshape(*w.shape[:-1], n, 3)
+        wp[..., :, :k] = np.einsum("...jia,iab->...jib", left, inv_blocks).reshape(*w.shape[:-1], k)
+        return vp, wp
 
     def _count(self, share: np.ndarray, structural: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(counted, ρ) of the modes from their shares: the count threshold and guard band."""
@@ -829,6 +850,7 @@ def _problem(
         transform=frozen(t),
         transform_inv=frozen(np.linalg.inv(t)),
         row_blocks=_row_blocks(evaluator, n) if not cases else None,
+        frame_blocks=_frame_blocks(t, n),
         droop_states=frozen(droop),
         structural=frozen(structural),
         z_nominal=frozen(z0),
@@ -853,6 +875,21 @@ def _row_blocks(evaluator: BatchEvaluator, n: int) -> np.ndarray | None:
     for a in range(3):
         rest[t * n + i, 3 * i + a] = 0.0
     return frozen(blocks) if not rest.any() else None
+
+
+def _frame_blocks(t: np.ndarray, n: int) -> np.ndarray | None:
+    """(T's, T⁻¹'s) diagonal 3×3 blocks (2, n, 3, 3) where T is block-diagonal on the first 3n
+    states and the identity on the others, else None."""
+    k = 3 * n
+    idx = np.arange(n)
+    blocks = np.asarray(t)[:k, :k].reshape(n, 3, n, 3)[idx, :, idx, :]  # (n, 3, 3)
+    rebuilt = np.eye(t.shape[0])
+    rebuilt[:k, :k] = 0.0
+    for i in range(n):
+        rebuilt[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = blocks[i]
+    if not np.array_equal(rebuilt, t):
+        return None
+    return frozen(np.stack([blocks, np.linalg.inv(blocks)]))
 
 
 def _participation_frame(
