@@ -5,20 +5,29 @@ counted modes, not smooth where the least-damped mode changes. Its epigraph form
 
     maximize t  subject to  ζ_k(z) ≥ t  for the K least-damped counted modes,  0 ≤ z ≤ 1,
 
-with one constraint per slot; ``region`` minimizes |z − z_config|² subject to
+with one constraint per slot (K = 6, from 8 variables on 12: more variables equalize more
+modes at the optimum); ``region`` minimizes |z − z_config|² subject to
 −Re λ_k ≥ σ_min and ζ_k ≥ ζ_min on every slot; ``place`` minimizes the placement loss. The slot
 values and their Jacobian come from `DesignProblem.slots` (∂λ = wᴴ·∂A·v), wrapped as a casadi
 `Callback` with an analytic Jacobian; IPOPT runs with a limited-memory Hessian. Starts: the
 config's gains, then the best points of a screened Latin hypercube (seeded, one batch), and
 for a problem of 8 or more variables with per-inverter gains the optimum of the same design
-with shared gains (`droopdesign.design.warm`; the screen is then at most 256 points). A start that stops without converging keeps
-the best design it evaluated (IPOPT's last iterate need not be it). A start that stops
-without converging (IPOPT stalls where eigenvalues coalesce or the least-damped mode changes,
-points at which the objective is not differentiable) is polished by trust-region SLP on the
-slots (`droopdesign.design.polish.slp_polish`: an LP on all active pieces at once, a few
-dozen evaluations); the best start, where it stalled, optionally then by bounded Nelder–Mead
-(`nelder_mead`, one design per call, the previous polish: at 10 inverters it took 61 % of the
-run; always for ``place``); a polish is kept only if it improves.
+with shared gains (`droopdesign.design.warm`; the screen is then at most 256 points, the
+small problem's 32).
+
+From 8 variables on, a max-min start also stops when its best design gained less than 1e-4
+over 15 iterations (IPOPT's iteration callback; status ``Stalled``): at 10-100 inverters no
+start converges, because the optimum of a damping ratio drives the least-damped modes
+together until two nearly coincide (a near-double eigenvalue, where ∂ζ/∂z grows as
+1/√|Δλ| and the max-min is not Lipschitz), and the 150 iterations that followed gained
+nothing the polish does not. A start that stops without converging keeps the best design it
+evaluated (IPOPT's last iterate need not be it) and is polished by trust-region SLP on 24
+slots (`droopdesign.design.polish.slp_maximize`: an LP on all active pieces at once, a few
+dozen evaluations; it states why it stopped); the best start, where it stalled, optionally
+then by bounded Nelder–Mead (`nelder_mead`, one design per call, the previous polish: at 10
+inverters it took 61 % of the run; always for ``place``); a polish is kept only if it
+improves. Where the best start did not converge, the message ends with the result's
+stationarity and eigenvalue structure (`droopdesign.design.optimality.stop_diagnosis`).
 """
 
 from __future__ import annotations
