@@ -207,3 +207,33 @@ def test_a_stalled_design_states_its_near_double_eigenvalue():
     assert diagnosis.near_double and "near-double eigenvalue" in res.message
     assert diagnosis.max_gradient > 10.0  # ∂ζ/∂z grows as 1/√|Δλ| there
     assert f"stationarity {diagnosis.stationarity:.2g}" in res.message
+
+
+def test_guard_rows_of_the_slots_match_the_full_path_and_central_differences():
+    """dynamic_network with `min_share` set so that a mode lies inside the guard band (ρ = 2/3)
+    and among the slots: the slots' Jacobian (∂ρ/∂z only for the candidate modes) equals the
+    full path (every band mode) and central differences."""
+    base = _random(8, 4, "dynamic_network")
+    z = np.full(base.d, 0.5)
+    lam, v, w, _, structural, _ = (x[0] for x in base._decompose(base.state_matrices(z[None])))
+    vp, wp = base._polar(v, w)
+    part = np.abs(wp.T * vp)
+    share = part[np.asarray(base.droop_states)].sum(axis=0) / part.sum(axis=0)
+    upper = np.flatnonzero(~structural & (lam.imag > 1e-6) & (share < 0.3))
+    k = upper[np.argmin(share[upper])]
+    spec = replace(base.spec, min_share=3.0 * float(share[k]))
+    problem = replace(base, spec=spec, slot_count=24)
+    values, jac = problem.slots(z)
+    guard = problem.eigen_gradients(z)[3]
+    assert 0.0 < guard[k] < 1.0
+    full_values, full_jac = problem.slot_rows(*problem.eigen_gradients(z))
+    assert np.array_equal(values, full_values)
+    assert np.allclose(jac, full_jac, rtol=1e-9, atol=1e-12)
+    zeta_k = -lam[k].real / abs(lam[k]) + guard[k]
+    row = int(np.argmin(np.abs(values - zeta_k)))
+    assert values[row] == pytest.approx(zeta_k, abs=1e-12)  # mode k's slot
+    rows = _separated_rows(values)
+    assert row in rows
+    fd = _central_slots(problem, z, h=1e-5)[rows]  # shares carry ~1e-12 of rounding
+    assert np.allclose(jac[rows], fd, rtol=1e-4, atol=1e-6 * max(1.0, np.abs(fd).max()))
+    assert np.abs(jac[row]).max() > 0

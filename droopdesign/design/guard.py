@@ -118,6 +118,7 @@ def guard_gradient(
     blocks: np.ndarray,
     dcoef: np.ndarray,
     transform_inv: np.ndarray | None = None,
+    modes: np.ndarray | None = None,
 ) -> np.ndarray:
     """∂ρ/∂z (m, d), analytic: nonzero only for the modes inside the band (0 < ρ_k < 1).
 
@@ -128,11 +129,18 @@ def guard_gradient(
     min_share : float
         s, the counting threshold.
 
+    modes : ndarray of int, optional
+        Only these modes' rows (the others 0): the slots' candidates (a 100-inverter
+        dynamic_network design had 84 modes in the band, 29 ms each, of which only a few can
+        be a slot).
+
     Other parameters are those of `share_gradient` (`transform_inv`: T⁻¹ where the caller
     has it, else computed once here when a mode is in the band).
     """
     out = np.zeros((eigenvalues.size, dcoef.shape[1]))
     band = np.flatnonzero((guard > 0) & (guard < 1))
+    if modes is not None:
+        band = np.intersect1d(band, modes)
     if band.size and transform_inv is None:
         transform_inv = np.linalg.inv(transform)  # one T⁻¹ for every mode
     for k in band:

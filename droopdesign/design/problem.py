@@ -507,7 +507,7 @@ class DesignProblem:
         ∂ρ/∂z (nonzero only for modes inside the guard band) analytic, from the eigenvector
         derivatives (`droopdesign.design.guard`), or by forward differences where
         `finite_difference_guard` is set (the previous code path). `select`: (λ, ρ) ↦ the modes
-        whose ∂λ/∂z is needed (the rows of the others are 0; `slots` asks for its
+        whose ∂λ/∂z and ∂ρ/∂z are needed (the rows of the others are 0; `slots` asks for its
         candidates, `_slot_candidates`); where the shares need no left vectors (`all_droop`)
         only those modes' left vectors are computed, by one LU of V.
         """
@@ -554,6 +554,7 @@ class DesignProblem:
                 blocks=blocks,
                 dcoef=coefficient_jacobian(kp, kv, wf, c, jac),
                 transform_inv=self.transform_inv,
+                modes=rows if subset else None,
             )
         return lam, counted, dlam, guard, dguard
 
