@@ -168,7 +168,7 @@ def test_slp_states_why_it_stops():
 @pytest.fixture(scope="module")
 def converged():
     """configs/paper_case1.toml's problem posed for max_damping: IPOPT converges from five of
-    its six starts (the best result may be the sixth's, polished by SLP to a stationary point
+    its six starts (the best result may be the first's, polished by SLP to a stationary point
     within 1e-9 of theirs)."""
     config = load_config(ROOT / "configs" / "paper_case1.toml")
     problem = with_objective(design_problem(config), "max_damping")
