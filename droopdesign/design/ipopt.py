@@ -5,26 +5,35 @@ counted modes, not smooth where the least-damped mode changes. Its epigraph form
 
     maximize t  subject to  ζ_k(z) ≥ t  for the K least-damped counted modes,  0 ≤ z ≤ 1,
 
-with one constraint per slot; ``region`` minimizes |z − z_config|² subject to
+with one constraint per slot (K = 6, from 8 variables on 12: more variables equalize more
+modes at the optimum); ``region`` minimizes |z − z_config|² subject to
 −Re λ_k ≥ σ_min and ζ_k ≥ ζ_min on every slot; ``place`` minimizes the placement loss. The slot
 values and their Jacobian come from `DesignProblem.slots` (∂λ = wᴴ·∂A·v), wrapped as a casadi
 `Callback` with an analytic Jacobian; IPOPT runs with a limited-memory Hessian. Starts: the
 config's gains, then the best points of a screened Latin hypercube (seeded, one batch), and
 for a problem of 8 or more variables with per-inverter gains the optimum of the same design
-with shared gains (`droopdesign.design.warm`; the screen is then at most 256 points). A start that stops without converging keeps
-the best design it evaluated (IPOPT's last iterate need not be it). A start that stops
-without converging (IPOPT stalls where eigenvalues coalesce or the least-damped mode changes,
-points at which the objective is not differentiable) is polished by trust-region SLP on the
-slots (`droopdesign.design.polish.slp_polish`: an LP on all active pieces at once, a few
-dozen evaluations); the best start, where it stalled, optionally then by bounded Nelder–Mead
-(`nelder_mead`, one design per call, the previous polish: at 10 inverters it took 61 % of the
-run; always for ``place``); a polish is kept only if it improves.
+with shared gains (`droopdesign.design.warm`; the screen is then at most 256 points, the
+small problem's 32).
+
+From 8 variables on, a max-min start also stops when its best design gained less than 1e-4
+over 15 iterations (IPOPT's iteration callback; status ``Stalled``): at 10-100 inverters no
+start converges, because the optimum of a damping ratio drives the least-damped modes
+together until two nearly coincide (a near-double eigenvalue, where ∂ζ/∂z grows as
+1/√|Δλ| and the max-min is not Lipschitz), and the 150 iterations that followed gained
+nothing the polish does not. A start that stops without converging keeps the best design it
+evaluated (IPOPT's last iterate need not be it) and is polished by trust-region SLP on 24
+slots (`droopdesign.design.polish.slp_maximize`: an LP on all active pieces at once, a few
+dozen evaluations; it states why it stopped); the best start, where it stalled, optionally
+then by bounded Nelder–Mead (`nelder_mead`, one design per call, the previous polish: at 10
+inverters it took 61 % of the run; always for ``place``); a polish is kept only if it
+improves. Where the best start did not converge, the message ends with the result's
+stationarity and eigenvalue structure (`droopdesign.design.optimality.stop_diagnosis`).
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import casadi as ca
@@ -34,7 +43,8 @@ import scipy.optimize
 from droopdesign import names
 from droopdesign._interrupt import raise_if_interrupted
 from droopdesign.design.base import MethodResult, SlotCache, latin_hypercube
-from droopdesign.design.polish import slp_polish
+from droopdesign.design.optimality import stop_diagnosis
+from droopdesign.design.polish import slp_maximize
 from droopdesign.design.problem import DesignProblem
 from droopdesign.design.warm import warm_start
 
@@ -85,6 +95,49 @@ class _Cached(SlotCache):
             feasible = vals.min() >= -1e-6
             return float(np.sum((z - self.problem.z_nominal) ** 2)) if feasible else np.inf
         return float(vals[0])
+
+
+class _Progress(ca.Callback):
+    """IPOPT's iteration callback: stops a run whose best design (`_Cached.best`, the true
+    max-min, not IPOPT's epigraph variable) gained less than `tol` over the last `window`
+    iterations (IPOPT stalls where the max-min is not differentiable; see the module
+    docstring)."""
+
+    def __init__(self, name: str, cache: _Cached, nx: int, ng: int, window: int, tol: float):
+        ca.Callback.__init__(self)
+        self._cache, self._nx, self._ng = cache, nx, ng
+        self._window, self._tol = window, tol
+        self.history: list[float] = []
+        self.stalled = False
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "ret"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        name = ca.nlpsol_out(i)
+        if name == "f":
+            return ca.Sparsity.scalar()
+        if name in ("x", "lam_x"):
+            return ca.Sparsity.dense(self._nx)
+        if name in ("g", "lam_g"):
+            return ca.Sparsity.dense(self._ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg: list) -> list:
+        self.history.append(self._cache.best[0])
+        h, w = self.history, self._window
+        self.stalled = len(h) > w and np.isfinite(h[-1]) and h[-w - 1] - h[-1] < self._tol
+        return [1 if self.stalled else 0]
 
 
 class _Slots(ca.Callback):
@@ -162,13 +215,30 @@ class IpoptMethod:
     #: With per-inverter gains, one more start: the optimum of the shared-gain design
     #: (`droopdesign.design.warm`).
     warm_start: bool = True
+    #: ... solved with at most this many screened points (it has a few variables) ...
+    warm_screen: int = 32
     #: ... from this many variables on (below, IPOPT's own starts are cheap and enough).
     warm_start_min_d: int = 8
+    #: From `warm_start_min_d` variables on, IPOPT's epigraph form holds this many slots of
+    #: each set (`DesignProblem.slot_count`; below, MAX_SLOTS): more variables equalize more
+    #: modes at the optimum (ζ 0.7032/0.6404/0.5458 at 10/30/100 inverters with 6 slots,
+    #: 0.7157/0.6714/0.5778 with 12; benchmarks/bench_design_scale.py).
+    large_slots: int = 12
     #: A start that stops without converging ends at the best design it evaluated.
     keep_best: bool = True
+    #: From `warm_start_min_d` variables on, a max-min start stops when its best design gained
+    #: less than `stall_tol` (loss: ζ, decay/100, ...) over the last `stall_window` iterations
+    #: (0: IPOPT's own tests only; smaller problems converge, and the rule would only cut
+    #: their last iterations short) ...
+    stall_window: int = 15
+    stall_tol: float = 1e-4
     #: Polish every stalled start by trust-region SLP on the slots (`slp_polish`;
     #: ``max_damping``, ``max_decay``) ...
     slp: bool = True
+    #: ... on this many slots of each set (`DesignProblem.slot_count`; IPOPT's six miss the
+    #: seventh least-damped mode where six or more are equal, and the LP then fails at every
+    #: radius: 100 inverters, ζ 0.5317 with 6 slots against 0.58 with 24) ...
+    polish_slots: int = 24
     #: ... and the best stalled one then by Nelder–Mead (one design per call, up to 100·d
     #: iterations; always for ``place``, which has no max-min slots).
     nelder_mead: bool = False
@@ -177,6 +247,8 @@ class IpoptMethod:
         """Run IPOPT from every start; the best final design (feasible first) wins."""
         spec = problem.spec
         d = problem.d
+        if d >= self.warm_start_min_d and problem.slot_count < self.large_slots:
+            problem = replace(problem, slot_count=self.large_slots)
         rng = np.random.default_rng(spec.seed)
         starts = [np.asarray(problem.z_nominal)]
         total = 0
@@ -190,7 +262,8 @@ class IpoptMethod:
             starts += list(pool[order[: spec.starts - 1]])
         if warm:  # the shared-gain design first
             small: list[MethodResult] = []
-            z_warm = warm_start(problem, lambda p: small.append(self.solve(p)) or small[0].z)
+            inner = replace(self, max_screen=self.warm_screen)
+            z_warm = warm_start(problem, lambda p: small.append(inner.solve(p)) or small[0].z)
             if z_warm is not None:
                 starts.append(z_warm)
                 total += small[0].evaluations
@@ -200,17 +273,10 @@ class IpoptMethod:
             logging.getLogger("droopdesign.progress").info(
                 "ipopt: start %d of %d", k + 1, len(starts)
             )
-            cache = _Cached(problem)
-            cache.at(z0)
-            z_opt, status = self._one(problem, cache, z0, f"slots{k}")
-            if status not in CONVERGED and self.keep_best:
-                z_opt = cache.best_of(z_opt)
-            if status not in CONVERGED and self.slp and spec.objective in SLP_OBJECTIVES:
-                z_opt = slp_polish(cache.at, z_opt)[0]  # through the cache: counted, traced
-                status += " + SLP polish"
-            total_before = total
-            total += cache.count
-            trace += [(total_before + c, v) for c, v in cache.trace]
+            z_opt, status, caches = self._start(problem, z0, f"slots{k}")
+            for cache in caches:  # counted and traced
+                trace += [(total + c, v) for c, v in cache.trace]
+                total += cache.count
             finals.append(z_opt)
             statuses.append(status)
         ev = problem.evaluate(np.array(finals))
@@ -243,16 +309,43 @@ class IpoptMethod:
         hist = np.array(trace, float)
         hist[:, 1] = np.minimum.accumulate(np.where(np.isfinite(hist[:, 1]), hist[:, 1], np.inf))
         ok = sum(s in CONVERGED for s in statuses)
+        message = (
+            f"IPOPT from {len(starts)} starts: {ok} converged; best start {best} ({statuses[best]})"
+        )
+        info = {"statuses": statuses, "start_losses": [float(x) for x in ev.loss]}
+        if statuses[best] not in CONVERGED and spec.objective in names.MAXMIN_OBJECTIVES:
+            diagnosis = stop_diagnosis(problem, np.asarray(ev.z[best]))  # why it stopped
+            total += 1
+            message += f"; at the result: {diagnosis.text()}"
+            info |= {"stationarity": diagnosis.stationarity, "separation": diagnosis.separation}
         return MethodResult(
             z=np.array(ev.z[best]),
             loss=float(ev.loss[best]),
             violation=float(viol[best]),
             history=hist,
             evaluations=total,
-            message=f"IPOPT from {len(starts)} starts: {ok} converged; best start {best} "
-            f"({statuses[best]})",
-            info={"statuses": statuses, "start_losses": [float(x) for x in ev.loss]},
+            message=message,
+            info=info,
         )
+
+    def _start(
+        self, problem: DesignProblem, z0: np.ndarray, name: str
+    ) -> tuple[np.ndarray, str, list[_Cached]]:
+        """One start: IPOPT, then (stalled) its best design and the SLP polish on
+        `polish_slots` slots; (design, status, the caches of the evaluations)."""
+        cache = _Cached(problem)
+        cache.at(z0)
+        z_opt, status = self._one(problem, cache, z0, name)
+        caches = [cache]
+        if status not in CONVERGED and self.keep_best:
+            z_opt = cache.best_of(z_opt)
+        if status not in CONVERGED and self.slp and problem.spec.objective in SLP_OBJECTIVES:
+            count = max(self.polish_slots, problem.slot_count)
+            caches.append(_Cached(replace(problem, slot_count=count)))
+            polished = slp_maximize(caches[-1].at, z_opt)
+            z_opt = polished.z
+            status += f" + SLP polish ({polished.reason})"
+        return z_opt, status, caches
 
     def _one(
         self,
@@ -298,6 +391,13 @@ class IpoptMethod:
             nlp = {"x": x, "f": slots[0]}
             x0, lbx, ubx = z0, np.zeros(d), np.ones(d)
             lbg = ubg = np.zeros(0)
+        progress = None
+        maxmin = spec.objective in names.MAXMIN_OBJECTIVES or least_violation
+        if self.stall_window > 0 and maxmin and d >= self.warm_start_min_d:
+            progress = _Progress(
+                f"progress_{name}", cache, x0.size, lbg.size, self.stall_window, self.stall_tol
+            )
+            opts["iteration_callback"] = progress
         solver = ca.nlpsol(f"ipopt_{name}", "ipopt", nlp, opts)
         kw = {"x0": x0, "lbx": lbx, "ubx": ubx}
         if lbg.size:
@@ -306,6 +406,8 @@ class IpoptMethod:
             sol = solver(**kw)
             status = solver.stats().get("return_status", "unknown")
             raise_if_interrupted()  # IPOPT catches a SIGINT and stops (User_Requested_Stop)
+            if progress is not None and progress.stalled:
+                status = f"Stalled (gain < {self.stall_tol:g} over {self.stall_window} iterations)"
             z_opt = np.clip(np.array(sol["x"]).ravel()[:d], 0.0, 1.0)
         except RuntimeError as exc:  # an evaluation failed inside IPOPT: keep the start
             raise_if_interrupted()
