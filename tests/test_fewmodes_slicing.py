@@ -6,6 +6,7 @@ spectrum: every eigenvalue right of the certified line is found, and only A's.""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import scipy.sparse
 import scipy.sparse.linalg
 
@@ -71,9 +72,31 @@ def test_many_unstable_modes_are_sliced_and_all_found():
     assert unstable.size == 80 > 20  # more than one search's worth
     assert fm.certified_re < 0.0  # every unstable mode is among them
     # sliced: batches of 20 (the first search and at least three more), not one of 80
-    assert fm.searches >= 4 and fm.eigenvalues.size % 20 == 0
+    assert fm.searches >= 4 and fm.eigenvalues.size >= 4 * 20
     assert fm.eigenvalues.size >= unstable.size
     _check(fm, a, lam)
+
+
+@pytest.mark.parametrize("count", [5, 6, 7, 20])
+def test_a_pair_split_at_a_batch_boundary_is_not_lost(count):
+    # 30 unstable pairs and one unstable real mode (block diagonal: the spectrum exact): ARPACK
+    # returns exactly `count` eigenvalues and may keep one half of a pair at the boundary;
+    # locking its vector locks the partner too, which must then be reported with it
+    blocks, lam = [np.array([[3.0]])], [3.0 + 0j]
+    for j in range(30):
+        re, im = 0.5 + 0.1 * j, 5.0 + 3.0 * j
+        blocks.append(np.array([[re, im], [-im, re]]))
+        lam += [re + 1j * im, re - 1j * im]
+    for j in range(70):
+        re, im = -2.0 - 0.3 * j, 4.0 + 2.0 * j
+        blocks.append(np.array([[re, im], [-im, re]]))
+        lam += [re + 1j * im, re - 1j * im]
+    a, lam = scipy.sparse.block_diag(blocks, format="csc"), np.array(lam)
+    fm = rightmost_modes(a, count=count)
+    found = np.asarray(fm.eigenvalues)
+    want = lam[lam.real > fm.certified_re]
+    assert fm.certified_re < 0.0 and want.size >= 61
+    assert all(np.min(np.abs(found - z)) < 1e-8 * abs(z) for z in want)
 
 
 def test_modes_crowding_at_the_axis_move_the_first_line_right():

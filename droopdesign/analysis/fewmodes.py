@@ -53,6 +53,9 @@ import scipy.sparse.linalg
 
 from droopdesign._arrays import frozen
 
+#: Smallest accepted |wᴴv| / (‖w‖‖v‖) of a mode's left and right vectors (below it the left
+#: vector is recomputed by inverse iteration: a neighbour's, at a near-double eigenvalue).
+PAIRED_COS = 1e-8
 #: Default number of modes computed on the few-modes path.
 DEFAULT_COUNT = 60
 #: Default line of the first search, Re λ = −DEFAULT_WINDOW (1/s): near the imaginary axis,
@@ -175,6 +178,19 @@ def _locked_batch(
     return c, v
 
 
+def _with_conjugates(lam: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(λ, v) with the missing conjugate partners added: ARPACK returns exactly k pairs and
+    may keep one of a complex pair at the k boundary; A (and every shift) being real, λ̄ is an
+    eigenvalue with the vector v̄. Locking λ's vector locks λ̄'s too (`_lock` spans Re v and
+    Im v), so a partner not added here would never be found, nor reported."""
+    tol = 1e-8 * np.maximum(1.0, np.abs(lam))
+    complex_ = np.abs(lam.imag) > 1e-10 * np.maximum(1.0, np.abs(lam))
+    lone = [j for j in np.flatnonzero(complex_) if np.min(np.abs(lam - np.conj(lam[j]))) > tol[j]]
+    if not lone:
+        return lam, v
+    return np.concatenate([lam, lam[lone].conj()]), np.concatenate([v, v[:, lone].conj()], axis=1)
+
+
 def _lock(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """q extended by an orthonormal real basis of the span of the complex vectors v (and
     their conjugates): the invariant subspace of the modes found so far."""
@@ -190,7 +206,7 @@ def _unstable_batches(
     alpha: float,
     h: float,
     first: tuple[np.ndarray, np.ndarray, Callable[[np.ndarray, bool], np.ndarray]],
-) -> tuple[np.ndarray, np.ndarray, float, Callable[[np.ndarray, bool], np.ndarray]]:
+) -> tuple[np.ndarray, np.ndarray, float, Callable[[np.ndarray, bool], np.ndarray], float, int]:
     """Spectrum slicing in |c| where a search of k modes found only unstable ones: the modes
     found are locked (deflated) and the next k sought outside them, with the same Cayley
     transform and factorization, until a batch reaches |c| ≤ 1 (its smallest |c| certifies
@@ -199,10 +215,13 @@ def _unstable_batches(
     `LAST_BATCH_GAP` of 1 (near the line, where the droop modes crowd at the axis) takes
     h = `LAST_BATCH_SCALE`: the locked modes span an invariant subspace of A, so they are
     deflated from any Cayley transform of it, and the last batch's certificate is its own
-    transform's. (λ, right vectors, bound or inf, the last shift's solver; `first`: the
-    first search's λ, right vectors and solver.)"""
+    transform's. Each batch's lone halves of complex pairs get their partners
+    (`_with_conjugates`) before they are locked. (λ, right vectors, bound or inf, the last
+    shift's solver, its h (1/s), the number of ARPACK runs; `first`: the first search's λ,
+    right vectors and solver.)"""
     m = a.shape[0]
     lam, vr, solve = first
+    lam, vr = _with_conjugates(lam, vr)
     q = _lock(np.zeros((m, 0)), vr)
     lams, vrs = [lam], [vr]
     rho = np.inf
@@ -217,19 +236,16 @@ def _unstable_batches(
             c, v = _locked_batch(solve, q, k, h, batch)
         except scipy.sparse.linalg.ArpackNoConvergence:  # not certified: the caller grows k
             break
-        lams.append(s1 + 2 * h / (c - 1.0))
+        lam_b, v = _with_conjugates(s1 + 2 * h / (c - 1.0), v)
+        lams.append(lam_b)
         vrs.append(v)
         rho = float(np.min(np.abs(c)))
         if rho <= 1.0:
             bound = (s2 + rho * s1) / (1.0 + rho)
-            return np.concatenate(lams), np.concatenate(vrs, axis=1), float(bound), solve
+            lam_all, v_all = np.concatenate(lams), np.concatenate(vrs, axis=1)
+            return lam_all, v_all, float(bound), solve, h, batch + 1
         q = _lock(q, v)
-    return np.concatenate(lams), np.concatenate(vrs, axis=1), np.inf, solve
-
-
-def _batches(lam: np.ndarray, k: int) -> int:
-    """The ARPACK runs behind `lam` found in batches of k (`_unstable_batches`)."""
-    return -(-lam.size // k)
+    return np.concatenate(lams), np.concatenate(vrs, axis=1), np.inf, solve, h, len(lams)
 
 
 def _cayley_search(
@@ -278,8 +294,7 @@ def _left_vectors(
                 vl[:, j] = u[:, mirror]
             else:
                 vl[:, j] = _inverse_iteration(a, lam[j])
-        w_a_v = np.einsum("ik,ik->k", vl.conj(), a @ vr)
-        return w_a_v / np.einsum("ik,ik->k", vl.conj(), vr), vl
+        return _rayleigh(a, lam, vr, _paired(a, lam, vr, vl))
     s1 = -alpha + h
     c, u = _arnoldi(solve, m, k, h, transpose=True)
     lam_t = s1 + 2 * h / (c - 1.0)
@@ -290,6 +305,28 @@ def _left_vectors(
             vl[:, j] = u[:, best].conj()
         else:  # a close pair, or missed by the transposed run
             vl[:, j] = _inverse_iteration(a, z)
+    return _rayleigh(a, lam, vr, _paired(a, lam, vr, vl))
+
+
+def _paired(
+    a: scipy.sparse.csc_matrix, lam: np.ndarray, vr: np.ndarray, vl: np.ndarray
+) -> np.ndarray:
+    """`vl` with every left vector that is (nearly) orthogonal to its right vector replaced
+    by inverse iteration: matched by eigenvalue at a near-double eigenvalue, a mode can get
+    its neighbour's left vector (wᴴv = 0 for distinct eigenvalues), which passes the
+    residual check but not wᴴv ≠ 0."""
+    cos = np.abs(np.einsum("ik,ik->k", vl.conj(), vr))
+    cos /= np.maximum(np.linalg.norm(vl, axis=0) * np.linalg.norm(vr, axis=0), 1e-300)
+    out = vl.copy()
+    for j in np.flatnonzero(cos < PAIRED_COS):
+        out[:, j] = _inverse_iteration(a, lam[j])
+    return out
+
+
+def _rayleigh(
+    a: scipy.sparse.csc_matrix, lam: np.ndarray, vr: np.ndarray, vl: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(λ refined by the two-sided Rayleigh quotient wᴴAv / wᴴv, left vectors)."""
     w_a_v = np.einsum("ik,ik->k", vl.conj(), a @ vr)
     return w_a_v / np.einsum("ik,ik->k", vl.conj(), vr), vl
 
@@ -492,10 +529,12 @@ def rightmost_modes(
                 _check_residuals(a, lam, vr, vl)
                 return FewModes(frozen(lam), frozen(vr), frozen(vl), bound, searches)
             if np.min(lam.real) > 0.0:  # every mode found unstable: slice on
-                lam, vr, bound, solve = _unstable_batches(a, k, alpha, h, (lam, vr, solve))
-                searches += _batches(lam, k) - 1
+                lam, vr, bound, solve, h_last, runs = _unstable_batches(
+                    a, k, alpha, h, (lam, vr, solve)
+                )
+                searches += runs - 1
                 if np.isfinite(bound):
-                    lam, vl = _left_vectors(a, lam, vr, solve, alpha, h, probe)
+                    lam, vl = _left_vectors(a, lam, vr, solve, alpha, h_last, probe)
                     _check_residuals(a, lam, vr, vl)
                     return FewModes(frozen(lam), frozen(vr), frozen(vl), bound, searches)
             closer = -float(np.sort(lam.real)[::-1][k // 2])  # half of them right of it
