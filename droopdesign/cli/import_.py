@@ -69,6 +69,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="PU",
         help="coupling reactance of every inverter (output filter, virtual reactance), pu of its rating (default 0: none)",
     )
+    i.add_argument(
+        "--coupling-r-pu",
+        type=float,
+        default=0.0,
+        metavar="PU",
+        help="coupling resistance of every inverter (its transformer's or filter's losses), pu of its rating (default 0: none)",
+    )
     i.add_argument("--name", help="the config's system name (default: the net's name)")
 
 
@@ -119,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
         drop=tuple(args.drop),
         name=args.name,
         coupling_x_pu=args.coupling_x_pu,
+        coupling_r_pu=args.coupling_r_pu,
     )
     try:
         result = import_network(args.source, opts, args.format)
@@ -152,6 +160,7 @@ def _command(args: argparse.Namespace) -> str:
         ("--voltage-kv", args.voltage_kv),
         ("--ext-grid", None if args.ext_grid == "error" else args.ext_grid),
         ("--coupling-x-pu", args.coupling_x_pu or None),
+        ("--coupling-r-pu", args.coupling_r_pu or None),
         ("--name", args.name),
     ):
         if v is not None:

@@ -63,6 +63,9 @@ class ImportOptions:
     coupling_x_pu : float
         Coupling reactance of every inverter (its output filter or virtual reactance), per unit
         of its rating at the config's voltage: X = x·V²/rating (ohm). 0: none.
+    coupling_r_pu : float
+        Coupling resistance of every inverter (its transformer's or filter's losses), per unit
+        of its rating: R = r·V²/rating (ohm). 0: none.
     """
 
     frequency_droop_hz: float | None = None
@@ -74,6 +77,7 @@ class ImportOptions:
     drop: tuple[str, ...] = ()
     name: str | None = None
     coupling_x_pu: float = 0.0
+    coupling_r_pu: float = 0.0
 
     def __post_init__(self) -> None:
         if self.ext_grid not in EXT_GRID_MODES:
@@ -87,6 +91,7 @@ class ImportOptions:
             ("--wf", self.wf_rad_s),
             ("--voltage-kv", self.voltage_kv),
             ("--coupling-x-pu", self.coupling_x_pu or None),
+            ("--coupling-r-pu", self.coupling_r_pu or None),
         ):
             if v is not None and not (0 < v < 1e12):
                 raise ConfigError(key, f"must be a number > 0, got {v}")

@@ -459,6 +459,8 @@ def _inverters(
         )
         if opts.coupling_x_pu > 0:
             out[-1]["coupling_x_ohm"] = opts.coupling_x_pu * v_v**2 / rating
+        if opts.coupling_r_pu > 0:
+            out[-1]["coupling_r_ohm"] = opts.coupling_r_pu * v_v**2 / rating
     return out
 
 
@@ -544,5 +546,6 @@ def _notes(net: Any, v_kv: float, opts: ImportOptions, f_hz: float) -> tuple[str
         "loads and shunts: constant impedance at nominal voltage; bus angles: pandapower's less the",
         "transformer phase shifts; inverters: every gen, sgen, storage (and ext_grid with",
         f"--ext-grid inverter), one per bus, dispatched by pandapower's power flow, kp = 2π·{df:g} Hz/rating,",
-        f"kv = {dv:g} V/rating, wf = {opts.wf_rad_s:g} rad/s, coupling reactance {opts.coupling_x_pu:g} pu of the rating.",
+        f"kv = {dv:g} V/rating, wf = {opts.wf_rad_s:g} rad/s, coupling reactance {opts.coupling_x_pu:g} pu of the rating"
+        + (f", resistance {opts.coupling_r_pu:g} pu." if opts.coupling_r_pu else "."),
     )
