@@ -46,3 +46,52 @@ def test_feeder100_import_matches_pandapower_power_flow(tmp_path):
     assert total_p == pytest.approx((ref.res_sgen.p_mw.sum() + ref.res_gen.p_mw.sum()) * 1e6)
     total_load = sum(b["load"]["p_w"] for b in doc["buses"] if "load" in b)
     assert abs(total_p / total_load - 1) < 0.02  # loads at nominal voltage, plus the losses
+
+
+def test_quasi_static_mx_rhs_equals_numpy_rhs_and_sx_run():
+    """From `MX_MIN_INVERTERS` inverters on, the quasi-static phasor model's casadi form is MX:
+    its dx/dt equals the numpy model's (`phasor_rhs`) at random states, and a short CVODES run
+    of it equals the SX form's run (the form below the threshold)."""
+    import casadi as ca
+    import numpy as np
+    from scalegen import radial_feeder
+
+    from droopdesign.config import SimulationSpec
+    from droopdesign.config.loader import parse_config
+    from droopdesign.model import operating_point, phasor_rhs, system_from_config
+    from droopdesign.simulate import phasor_quasi_static as qs
+    from droopdesign.simulate.schedule import segments
+
+    n = qs.MX_MIN_INVERTERS
+    cfg = parse_config(radial_feeder(n, seed=3))
+    system = system_from_config(cfg)
+    op = operating_point(system)
+    scenario = cfg.simulation or SimulationSpec()
+    seg = segments(cfg, system, op, scenario)[0]
+    rhs = qs._casadi_rhs(n, system.network)
+    assert isinstance(rhs.ode, ca.MX)
+    p = qs._rhs_params(system, op, seg)
+    f = ca.Function("f", [rhs.x, rhs.p], [rhs.ode])
+    rng = np.random.default_rng(0)
+    x0 = np.zeros(3 * n)
+    x0[1::3], x0[2::3] = op.e.real, op.e.imag
+    for _ in range(3):
+        x = x0 * (1 + 0.01 * rng.standard_normal(3 * n)) + 0.1 * rng.standard_normal(3 * n)
+        ref = phasor_rhs(x, system, op)
+        got = np.asarray(f(x, p)).ravel()
+        assert np.max(np.abs(got - ref)) <= 1e-9 * np.max(np.abs(ref))
+    # the SX form of the same expression (what fewer inverters get), integrated alike
+    xs, ps = ca.SX.sym("x", 3 * n), ca.SX.sym("p", 7 * n)
+    sx_ode = ca.Function("g", [rhs.x, rhs.p], [rhs.ode]).expand()(xs, ps)
+    kick = x0.copy()
+    kick[0::3] += 0.5  # rad/s off the equilibrium
+    grid = [0.01, 0.02]
+    runs = [
+        np.asarray(
+            ca.integrator("i", "cvodes", {"x": xx, "p": pp, "ode": ode}, 0.0, grid)(x0=kick, p=p)[
+                "xf"
+            ]
+        )
+        for xx, pp, ode in ((rhs.x, rhs.p, rhs.ode), (xs, ps, sx_ode))
+    ]
+    assert np.max(np.abs(runs[0] - runs[1])) <= 1e-6 * np.max(np.abs(runs[1]))

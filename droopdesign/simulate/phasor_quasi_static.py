@@ -88,16 +88,26 @@ def _trajectory_outputs(
     return _outputs(config, system, segs, rows, run.states, omega_frame)
 
 
+#: From this many inverters on, the right-hand side is casadi MX (the dense network products
+#: kept as matrix products) instead of SX (expanded to scalars): CVODES' Jacobian of the SX form
+#: of a dense 100-inverter network took 11.5 s to build per integrator, the MX form 0.2 s, for
+#: 0.26 s instead of 0.18 s per 0.1 s simulated (results/benchmarks/study100.md). Below it the
+#: SX form (every shipped config, bit for bit as before).
+MX_MIN_INVERTERS = 30
+
+
 def _casadi_rhs(n: int, net: Network) -> CasadiRhs:
-    """The phasor right-hand side as casadi SX: states x (3n), parameters p (7n), dx/dt.
+    """The phasor right-hand side as casadi SX (MX from `MX_MIN_INVERTERS` inverters on):
+    states x (3n), parameters p (7n), dx/dt.
 
     Only the network (`Network.y_reduced`, `Network.measure`) is built into the expression; the
     set-points, the gains and the operating point enter through p (see `_rhs_params`), so one
     integrator serves every run on the same network.
     """
     y, measure = net.y_reduced, net.measure
-    x = ca.SX.sym("x", 3 * n)
-    par = ca.SX.sym("p", 7 * n)
+    sym = ca.MX if n >= MX_MIN_INVERTERS else ca.SX
+    x = sym.sym("x", 3 * n)
+    par = sym.sym("p", 7 * n)
     w, ed, eq = x[0::3], x[1::3], x[2::3]
     gm, bm = ca.DM(y.real), ca.DM(y.imag)
     i_d = ca.mtimes(gm, ed) - ca.mtimes(bm, eq)

@@ -54,6 +54,12 @@ from droopdesign.validate.pencil import explained_shares, matrix_pencil_orders
 #: one within this fraction of its magnitude (a stabilization check, as in modal analysis).
 ORDER_REL = 0.02
 
+#: The most outputs the matrix pencil identifies from: the ones that move most relative to
+#: their step. The Hankel matrix stacks one block per output, so its QR grows with their
+#: number (400 outputs of a 100-inverter run: 6.8 s of a 10 s verdict); every shipped config
+#: has no more (cigre_lv: 32), so its verdict is unchanged.
+PENCIL_MAX_OUTPUTS = 32
+
 
 @dataclass(frozen=True)
 class Tolerances:
@@ -536,6 +542,10 @@ def _identify(
     sig, ref = sig[moving], ref[moving]  # an output that barely moves carries only solver noise
     if sig.size == 0:
         return []
+    if sig.shape[0] > PENCIL_MAX_OUTPUTS:  # the common poles from the outputs that move most
+        energy = np.linalg.norm(sig / ref[:, None], axis=1)
+        keep = np.sort(np.argsort(-energy, kind="stable")[:PENCIL_MAX_OUTPUTS])
+        sig, ref = sig[keep], ref[keep]
     # model order: the modes of A that the sampling resolves (below a quarter of the sample rate)
     band = 0.25 * np.pi / (dt * stride)
     resolvable = int(np.sum(np.abs(lam_a) < band))
