@@ -60,9 +60,10 @@ def test_quasi_static_mx_rhs_equals_numpy_rhs_and_sx_run():
     from droopdesign.config.loader import parse_config
     from droopdesign.model import operating_point, phasor_rhs, system_from_config
     from droopdesign.simulate import phasor_quasi_static as qs
+    from droopdesign.simulate.integrate import MX_MIN_INVERTERS
     from droopdesign.simulate.schedule import segments
 
-    n = qs.MX_MIN_INVERTERS
+    n = MX_MIN_INVERTERS
     cfg = parse_config(radial_feeder(n, seed=3))
     system = system_from_config(cfg)
     op = operating_point(system)
@@ -95,3 +96,30 @@ def test_quasi_static_mx_rhs_equals_numpy_rhs_and_sx_run():
         for xx, pp, ode in ((rhs.x, rhs.p, rhs.ode), (xs, ps, sx_ode))
     ]
     assert np.max(np.abs(runs[0] - runs[1])) <= 1e-6 * np.max(np.abs(runs[1]))
+
+
+def test_dynamic_mx_rhs_equals_numpy_rhs():
+    """The dynamic phasor model's casadi form from `MX_MIN_INVERTERS` inverters on (MX) equals
+    the level's own numpy right-hand side at random states."""
+    import casadi as ca
+    import numpy as np
+    from scalegen import radial_feeder
+
+    from droopdesign.config.loader import parse_config
+    from droopdesign.model import system_from_config
+    from droopdesign.model.dynamic import build_dynamic_model
+    from droopdesign.simulate.integrate import MX_MIN_INVERTERS
+    from droopdesign.simulate.phasor_dynamic import casadi_dynamic_rhs
+
+    cfg = parse_config(radial_feeder(MX_MIN_INVERTERS, seed=3))
+    dm = build_dynamic_model(cfg, system_from_config(cfg))
+    x, p, ode = casadi_dynamic_rhs(dm)
+    assert isinstance(ode, ca.MX)
+    f = ca.Function("f", [x, p], [ode])
+    par = np.concatenate([dm.op.p0_w, dm.op.q0_var])
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        xs = np.asarray(dm.x0) * (1 + 0.01 * rng.standard_normal(dm.x0.size))
+        ref = dm.rhs(xs)
+        got = np.asarray(f(xs, par)).ravel()
+        assert np.max(np.abs(got - ref)) <= 1e-9 * np.max(np.abs(ref))

@@ -68,6 +68,14 @@ GUARD_FACTOR = 1e3
 #: rest ~150-300 steps), and BDF is the more accurate at equal tolerance (Adams' error is up to
 #: 80x larger on the outputs with a small range); Adams is faster only at rtol <= 1e-12.
 CVODES_OPTIONS: Mapping[str, object] = {"max_num_steps": MAX_STEPS}
+#: From this many inverters on, a phasor model's casadi right-hand side is MX (the dense network products
+#: kept as matrix products) instead of SX (expanded to scalars): CVODES' Jacobian of the SX form
+#: of a dense 100-inverter network took 11.5 s to build per integrator, the MX form 0.2 s, for
+#: 0.26 s instead of 0.18 s per 0.1 s simulated (results/benchmarks/study100.md). Below it the
+#: SX form (every shipped config, bit for bit as before). The quasi-static and dynamic phasor
+#: models use it.
+MX_MIN_INVERTERS = 30
+
 #: Wall-time bound of a run (s): this many seconds per simulated second (`t_end_s`) ...
 WALL_S_PER_SIM_S = 20.0
 #: ... and at least this many (s).

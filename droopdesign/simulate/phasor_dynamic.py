@@ -36,6 +36,7 @@ from droopdesign.model.dynamic import (
     state_to_z,
 )
 from droopdesign.simulate.integrate import (
+    MX_MIN_INVERTERS,
     CasadiRhs,
     Problem,
     SegmentModel,
@@ -176,10 +177,13 @@ def _z_map(dm: DynamicModel) -> np.ndarray:
 
 
 def casadi_dynamic_rhs(dm: DynamicModel) -> tuple[ca.SX, ca.SX, ca.SX]:
-    """(x, p, dx/dt) of the dynamic model as casadi SX, p = [P0 (n); Q0 (n)]."""
+    """(x, p, dx/dt) of the dynamic model as casadi SX (MX from
+    `droopdesign.simulate.integrate.MX_MIN_INVERTERS` inverters on: the dense network
+    products kept as matrix products), p = [P0 (n); Q0 (n)]."""
     n, m = dm.system.n, dm.x0.size
-    x = ca.SX.sym("x", m)
-    par = ca.SX.sym("p", 2 * n)
+    sym = ca.MX if n >= MX_MIN_INVERTERS else ca.SX
+    x = sym.sym("x", m)
+    par = sym.sym("p", 2 * n)
     kz = _z_map(dm)
     cur = ca.mtimes(ca.DM(realify(dm.linear.h) @ kz), x)  # currents out of the inverters
     vm = ca.mtimes(ca.DM(realify(dm.linear.m) @ kz), x)  # voltages where P, Q are measured

@@ -25,6 +25,7 @@ from droopdesign.model import DroopSystem, OperatingPoint, equilibrium_state, in
 from droopdesign.model.components.droop import DroopLaw
 from droopdesign.network import Network
 from droopdesign.simulate.integrate import (
+    MX_MIN_INVERTERS,
     CasadiRhs,
     Problem,
     SegmentModel,
@@ -86,14 +87,6 @@ def _trajectory_outputs(
 ) -> dict[str, np.ndarray]:
     rows = np.bincount(run.segment, minlength=len(segs))
     return _outputs(config, system, segs, rows, run.states, omega_frame)
-
-
-#: From this many inverters on, the right-hand side is casadi MX (the dense network products
-#: kept as matrix products) instead of SX (expanded to scalars): CVODES' Jacobian of the SX form
-#: of a dense 100-inverter network took 11.5 s to build per integrator, the MX form 0.2 s, for
-#: 0.26 s instead of 0.18 s per 0.1 s simulated (results/benchmarks/study100.md). Below it the
-#: SX form (every shipped config, bit for bit as before).
-MX_MIN_INVERTERS = 30
 
 
 def _casadi_rhs(n: int, net: Network) -> CasadiRhs:
