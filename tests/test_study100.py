@@ -123,3 +123,31 @@ def test_dynamic_mx_rhs_equals_numpy_rhs():
         ref = dm.rhs(xs)
         got = np.asarray(f(xs, par)).ravel()
         assert np.max(np.abs(got - ref)) <= 1e-9 * np.max(np.abs(ref))
+
+
+def test_emt_mx_rhs_equals_numpy_rhs():
+    """EMT's casadi right-hand side from `MX_MIN_INVERTERS` inverters on (MX, with the time
+    symbol) equals its independent numpy right-hand side (the scipy solver's)."""
+    import casadi as ca
+    import numpy as np
+    from scalegen import radial_feeder
+
+    from droopdesign.config import SimulationSpec
+    from droopdesign.config.loader import parse_config
+    from droopdesign.model import operating_point, system_from_config
+    from droopdesign.simulate.emt import emt_problem
+    from droopdesign.simulate.integrate import MX_MIN_INVERTERS
+
+    cfg = parse_config(radial_feeder(MX_MIN_INVERTERS, seed=3))
+    system = system_from_config(cfg)
+    problem = emt_problem(cfg, system, operating_point(system), SimulationSpec(backend="emt"))
+    model = problem.models[0]
+    rhs = model.casadi()
+    assert isinstance(rhs.ode, ca.MX)
+    f = ca.Function("f", [rhs.t, rhs.x, rhs.p], [rhs.ode])
+    rng = np.random.default_rng(2)
+    for t in (0.0, 0.0131):
+        x = np.asarray(problem.x0) * (1 + 0.01 * rng.standard_normal(problem.x0.size))
+        ref = model.numpy(t, x)
+        got = np.asarray(f(t, x, model.params)).ravel()
+        assert np.max(np.abs(got - ref)) <= 1e-9 * np.max(np.abs(ref))

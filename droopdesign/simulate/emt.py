@@ -117,6 +117,7 @@ from droopdesign.model.dynamic_epll import (
 )
 from droopdesign.network import expand_coupling
 from droopdesign.simulate.integrate import (
+    MX_MIN_INVERTERS,
     CasadiRhs,
     IntegratorCache,
     Problem,
@@ -635,11 +636,13 @@ def _inst_q(v: np.ndarray, i: np.ndarray) -> np.ndarray:
 
 
 def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
-    """dx/dt(t, x, p) as casadi SX, p = [P0 (W); Q0 (var)]."""
+    """dx/dt(t, x, p) as casadi SX (MX from `MX_MIN_INVERTERS` inverters on), p = [P0 (W);
+    Q0 (var)]."""
     n, nz = mdl.n, mdl.n_z
-    t = ca.SX.sym("t")
-    x = ca.SX.sym("x", mdl.n_x)
-    par = ca.SX.sym("p", 2 * n)
+    sym = ca.MX if n >= MX_MIN_INVERTERS else ca.SX
+    t = sym.sym("t")
+    x = sym.sym("x", mdl.n_x)
+    par = sym.sym("p", 2 * n)
     dw, e, dl = x[0 : 3 * n : 3], x[1 : 3 * n : 3], x[2 : 3 * n : 3]
     ws = mdl.omega_star
     p0, q0 = par[:n], par[n:]

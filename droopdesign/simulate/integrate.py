@@ -581,7 +581,7 @@ def _cvodes(
     rhs = model.casadi()
     dae = {"x": rhs.x, "p": rhs.p, "ode": rhs.ode}
     if rhs.t is not None:
-        start = ca.SX.sym("t_start")
+        start = type(rhs.t).sym("t_start")  # SX or MX, as the expression
         ode = ca.substitute(rhs.ode, rhs.t, rhs.t + start)
         dae = {"t": rhs.t, "x": rhs.x, "p": ca.vertcat(rhs.p, start), "ode": ode}
     f = ca.integrator(name, "cvodes", dae, 0.0, rel.tolist(), opts)  # floats, not np.float64
