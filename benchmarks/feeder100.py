@@ -52,7 +52,7 @@ validate = ["phasor"]
 
 [simulation]
 backend = "phasor"
-fidelity = "quasi_static"     # the dynamic phasor model of 762 states: its integrator alone 130 s
+fidelity = "quasi_static"     # the dynamic phasor model (766 states) exceeds its wall-time limit
 epll = {{ chain = "three_phase" }}  # the sites' E-PLLs (the design's E-PLL re-check)
 t_end_s = 0.6
 dt_s = 0.0005
