@@ -1,5 +1,5 @@
 """The 100-inverter feeder of issue 15's done-when, built as a pandapower net (what an engineer
-keeps): an islanded 20 kV, 50 Hz rural cable feeder with 100 grid-forming sites.
+keeps): an islanded 20 kV, 50 Hz rural overhead-line feeder with 100 grid-forming sites.
 
     python3 benchmarks/feeder100_net.py OUT.json [--n 100] [--seed 0]
 
@@ -34,22 +34,13 @@ import numpy as np
 #: Trunks leaving the busbar.
 TRUNKS = 3
 #: Line types: the trunks' first sections, then the rest (charging neglected).
-TRUNK_CABLE = "243-AL1/39-ST1A 20.0"
-LATERAL_CABLE = "149-AL1/24-ST1A 20.0"
-#: Sections per trunk that use the heavier cable.
+TRUNK_LINE = "243-AL1/39-ST1A 20.0"
+LATERAL_LINE = "149-AL1/24-ST1A 20.0"
+#: Sections per trunk that use the heavier line.
 HEAVY_SECTIONS = 4
 #: Site ratings (MVA) and the busbar battery's.
 SITE_RATINGS_MVA = (0.10, 0.16, 0.25)
 HEAD_RATING_MVA = 1.5
-#: The sites' transformers: pandapower's standard type, and the battery's (vk, vkr %; kW, %).
-SITE_TRAFO = "0.25 MVA 20/0.4 kV"
-HEAD_TRAFO = {
-    "sn_mva": 1.6,
-    "vk_percent": 6.0,
-    "vkr_percent": 0.9,
-    "pfe_kw": 2.6,
-    "i0_percent": 0.3,
-}
 #: Power factors of the loads and of the sites' dispatch.
 LOAD_PF, SITE_PF = 0.95, 0.96
 
@@ -66,9 +57,9 @@ def feeder_net(n_inv: int = 100, seed: int = 0) -> Any:
     for k in range(1, nb):
         trunk = trunks[k % TRUNKS]
         parent = trunk[-1 - int(rng.integers(0, min(4, len(trunk))))]
-        cable = TRUNK_CABLE if len(trunk) <= HEAVY_SECTIONS else LATERAL_CABLE
+        line_type = TRUNK_LINE if len(trunk) <= HEAVY_SECTIONS else LATERAL_LINE
         km = float(np.round(rng.uniform(0.3, 1.5), 3))
-        data = pp.load_std_type(net, cable, "line")
+        data = pp.load_std_type(net, line_type, "line")
         pp.create_line_from_parameters(
             net,
             buses[parent],
