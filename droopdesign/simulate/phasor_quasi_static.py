@@ -25,6 +25,7 @@ from droopdesign.model import DroopSystem, OperatingPoint, equilibrium_state, in
 from droopdesign.model.components.droop import DroopLaw
 from droopdesign.network import Network
 from droopdesign.simulate.integrate import (
+    MX_MIN_INVERTERS,
     CasadiRhs,
     Problem,
     SegmentModel,
@@ -89,15 +90,17 @@ def _trajectory_outputs(
 
 
 def _casadi_rhs(n: int, net: Network) -> CasadiRhs:
-    """The phasor right-hand side as casadi SX: states x (3n), parameters p (7n), dx/dt.
+    """The phasor right-hand side as casadi SX (MX from `MX_MIN_INVERTERS` inverters on):
+    states x (3n), parameters p (7n), dx/dt.
 
     Only the network (`Network.y_reduced`, `Network.measure`) is built into the expression; the
     set-points, the gains and the operating point enter through p (see `_rhs_params`), so one
     integrator serves every run on the same network.
     """
     y, measure = net.y_reduced, net.measure
-    x = ca.SX.sym("x", 3 * n)
-    par = ca.SX.sym("p", 7 * n)
+    sym = ca.MX if n >= MX_MIN_INVERTERS else ca.SX
+    x = sym.sym("x", 3 * n)
+    par = sym.sym("p", 7 * n)
     w, ed, eq = x[0::3], x[1::3], x[2::3]
     gm, bm = ca.DM(y.real), ca.DM(y.imag)
     i_d = ca.mtimes(gm, ed) - ca.mtimes(bm, eq)
