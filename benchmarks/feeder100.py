@@ -52,7 +52,8 @@ validate = ["phasor"]
 
 [simulation]
 backend = "phasor"
-fidelity = "quasi_static"     # the dynamic phasor model (766 states) exceeds its wall-time limit
+solver = "scipy"              # scipy's BDF on the numpy rhs: 0.9 s for the dynamic phasor run
+                              # of these 766 states, where casadi's CVODES exceeds its 20 s limit
 epll = {{ chain = "three_phase" }}  # the sites' E-PLLs (the design's E-PLL re-check)
 t_end_s = 0.6
 dt_s = 0.0005
