@@ -151,3 +151,38 @@ def test_emt_mx_rhs_equals_numpy_rhs():
         ref = model.numpy(t, x)
         got = np.asarray(f(t, x, model.params)).ravel()
         assert np.max(np.abs(got - ref)) <= 1e-9 * np.max(np.abs(ref))
+
+
+def test_mx_form_under_cvodes_agrees_with_scipy():
+    """The MX form's CVODES run (LAPACK's LU, `MX_LINEAR_SOLVER`) through the simulator equals
+    the independent scipy backend's run of the same scenario (its numpy right-hand side)."""
+    import dataclasses
+
+    import numpy as np
+    from scalegen import radial_feeder
+
+    from droopdesign.config import SimulationSpec
+    from droopdesign.config.loader import parse_config
+    from droopdesign.config.types import EventSpec
+    from droopdesign.model import operating_point, system_from_config
+    from droopdesign.simulate import get_simulator
+    from droopdesign.simulate.integrate import MX_MIN_INVERTERS
+
+    cfg = parse_config(radial_feeder(MX_MIN_INVERTERS, seed=3))
+    system = system_from_config(cfg)
+    op = operating_point(system)
+    name = cfg.inverters[0].name
+    sc = dataclasses.replace(
+        cfg.simulation or SimulationSpec(),
+        t_end_s=0.3,
+        dt_s=1e-3,
+        rtol=1e-9,
+        atol=1e-8,
+        events=(EventSpec(0.05, "p_step_rel", name, 0.1),),
+    )
+    runs = [get_simulator("phasor", s).run(cfg, system, op, sc) for s in ("cvodes", "scipy")]
+    assert all(r.status == "ok" for r in runs), [r.message for r in runs]
+    key = f"{name}.p_w"
+    a, b = (np.asarray(r.outputs[key]) for r in runs)
+    step = abs(b[-1] - b[0])
+    assert step > 0 and np.max(np.abs(a - b)) <= 1e-4 * step + 1e-6 * np.max(np.abs(b))

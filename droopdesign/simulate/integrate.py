@@ -75,6 +75,11 @@ CVODES_OPTIONS: Mapping[str, object] = {"max_num_steps": MAX_STEPS}
 #: SX form (every shipped config, bit for bit as before). The quasi-static and dynamic phasor
 #: models use it.
 MX_MIN_INVERTERS = 30
+#: CVODES' linear solver for the MX form: its Jacobian is dense (the network's products are
+#: dense matrix products), where the default sparse LU (csparse) is slow. The 100-inverter
+#: feeder's dynamic phasor run (762 states, 0.6 s): 8.3 s with LAPACK's LU against the 20 s
+#: wall-time limit exceeded with csparse (scipy's BDF on the numpy rhs: 0.9 s).
+MX_LINEAR_SOLVER = "lapacklu"
 
 #: Wall-time bound of a run (s): this many seconds per simulated second (`t_end_s`) ...
 WALL_S_PER_SIM_S = 20.0
@@ -579,6 +584,8 @@ def _cvodes(
     if hit is not None:
         return hit
     rhs = model.casadi()
+    if isinstance(rhs.x, ca.MX):  # the large networks' form: its Jacobian is dense
+        opts["linear_solver"] = MX_LINEAR_SOLVER
     dae = {"x": rhs.x, "p": rhs.p, "ode": rhs.ode}
     if rhs.t is not None:
         start = type(rhs.t).sym("t_start")  # SX or MX, as the expression

@@ -100,7 +100,6 @@ def _modes_of_subspace(
 ) -> IdentifiedModes:
     """Poles of the shifted signal subspace `v` (pencil + 1, m), their residues and energy."""
     n = yn.shape[1]
-    m = v.shape[1]
     z = np.linalg.eigvals(np.linalg.pinv(v[:-1]) @ v[1:])
     lam = np.log(z.astype(complex)) / dt
     with np.errstate(over="ignore", invalid="ignore"):
