@@ -42,6 +42,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import scipy.sparse
@@ -49,7 +50,9 @@ import scipy.sparse
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
 from droopdesign.errors import ConfigError, OperatingPointError
-from droopdesign.model.components.droop import droop_law, droop_linear_parts
+from droopdesign.model.array_ops import DENSE, GROUND, ArrayOps
+from droopdesign.model.array_ops import realify as realify  # re-exported: its users import it here
+from droopdesign.model.components.droop import droop_law
 from droopdesign.model.elimination import (
     Elimination,
     algebraic_voltages,
@@ -57,7 +60,7 @@ from droopdesign.model.elimination import (
     eliminate,
 )
 from droopdesign.model.operating_point import OperatingPoint, operating_point
-from droopdesign.model.state_matrix import AffineStateMatrix
+from droopdesign.model.state_matrix import AffineStateMatrix, combine_parts
 from droopdesign.model.system import DroopSystem, Gains
 from droopdesign.network import Network, expand_coupling, reduce_network
 from droopdesign.network.ybus import measure_buses
@@ -65,8 +68,6 @@ from droopdesign.network.ybus import measure_buses
 #: The shunt capacitance (F) the dynamic levels added at every bus without an inverter before
 #: the exact elimination of those buses (the capacitance variant, ``node_capacitance_f``).
 NODE_CAPACITANCE_F = 1e-6
-
-GROUND = -1
 
 
 @dataclass(frozen=True)
@@ -254,103 +255,70 @@ class LinearNetwork:
     branch: np.ndarray
 
 
-def _voltage_rows(net: DynamicNetwork, size: int, n_x: int) -> np.ndarray:
-    """The rows over z of the buses whose voltage is e or a state (zero rows elsewhere)."""
-    n = net.inverter_bus.size
-    known = np.zeros((len(net.bus_names), size), complex)
-    known[net.inverter_bus, np.arange(n)] = 1.0
-    known[net.node_bus, n + n_x + np.arange(net.node_bus.size)] = 1.0
-    return known
-
-
-def _leaving(net: DynamicNetwork, branches: tuple[Branch, ...], rows: np.ndarray) -> np.ndarray:
-    """Inc·rows, Inc the (n_bus × len(branches)) incidence (+1 where a branch leaves its bus a,
-    −1 where it enters b): the net current leaving every bus over the columns of `rows`,
-    summed branch by branch in branch order (O(branches · columns); as the dense product,
-    bit for bit)."""
-    out = np.zeros((len(net.bus_names), rows.shape[1]), np.result_type(rows, float))
-    for j, br in enumerate(branches):
-        out[br.a] += rows[j]
-        if br.b != GROUND:
-            out[br.b] -= rows[j]
-    return out
-
-
-def _sealed(a: np.ndarray) -> np.ndarray:
-    """`a` itself made read-only: `frozen` without its copy, for an array built here and held
-    by nothing else (the m × m parts: 470 MB each at 1000 inverters, a copy 1.3 s)."""
-    a.flags.writeable = False
-    return a
-
-
-def _ends_all(rows: np.ndarray, branches: tuple[Branch, ...]) -> np.ndarray:
-    """rows[a] − rows[b] of every branch (rows[GROUND] = 0), stacked (len(branches) × columns
-    of `rows`)."""
-    a = np.array([br.a for br in branches], dtype=int)
-    b = np.array([br.b for br in branches], dtype=int)
-    grounded = (b == GROUND)[:, None]
-    return rows[a] - np.where(grounded, 0.0, rows[np.where(b == GROUND, 0, b)])
-
-
-def linear_network(net: DynamicNetwork, omega: float) -> LinearNetwork:
+def linear_network(net: DynamicNetwork, omega: float, ops: ArrayOps = DENSE) -> LinearNetwork:
     """The linear network operator in the frame rotating at `omega` (rad/s), with the buses
-    without a source and without capacitance eliminated (`droopdesign.model.elimination`)."""
+    without a source and without capacitance eliminated (`droopdesign.model.elimination`).
+
+    `ops`: the arrays' kind (`droopdesign.model.array_ops`): `DENSE` (ndarrays) or `SPARSE`
+    (the same equations with complex CSR operators: the sparse build above ``[model]
+    dense_max_states``, `droopdesign.model.dynamic_sparse`)."""
     n, k = net.inverter_bus.size, net.node_bus.size
-    rl = net.rl
-    t = net.current_basis
+    rl, nb = net.rl, len(net.bus_names)
+    t = ops.mat(net.current_basis)
     n_x = t.shape[1]
     size = n + n_x + k
-    i_rl = np.zeros((len(rl), size), complex)
-    i_rl[:, n : n + n_x] = t
-    known = _voltage_rows(net, size, n_x)
+    i_rl = ops.place_cols([(ops.mat(t, complex), slice(n, n + n_x))], size)  # A per unit of z
+    # the rows (V per unit of z) of the buses whose voltage is e or a state
+    src = np.concatenate([net.inverter_bus, net.node_bus]).astype(int)
+    cols = np.concatenate([np.arange(n), n + n_x + np.arange(k)])
+    known = ops.entries((nb, size), src, cols, 1.0 + 0j)
     v_bus = known
     elim = net.elimination
     if elim is not None:
-        v_bus = algebraic_voltages(elim, net.branches, known, _leaving(net, rl, i_rl))
+        leaving_rl = ops.leaving(i_rl, rl, nb)
+        v_bus = algebraic_voltages(elim, net.branches, known, leaving_rl, ops)
     # the R-L branches: ε·L·di/dt = drive·z + offsets (the clusters' voltage offsets) − jωL·i
-    r_rl = np.array([br.r_ohm for br in rl], dtype=float)[:, None]
-    drive = (_ends_all(v_bus, rl) - r_rl * i_rl).reshape(len(rl), size)
+    r_rl = np.array([br.r_ohm for br in rl], dtype=float)
+    drive = ops.ends(v_bus, rl, nb) - ops.scale_rows(r_rl, i_rl)  # V per unit of z
     inv_l = np.array([1.0 / br.l_h for br in rl])
     if elim is not None and elim.constraint.shape[0]:
-        w = np.asarray(elim.cluster)
-        offset = _ends_all(w, rl).reshape(len(rl), -1)
-        v_bus = v_bus + w @ cluster_offsets(elim, inv_l, drive, offset)
-        drive = (_ends_all(v_bus, rl) - r_rl * i_rl).reshape(len(rl), size)
-    cur = np.zeros((len(net.branches), size), complex)
-    has_l = np.array([br.l_h > 0 for br in net.branches], dtype=bool)
-    cur[has_l] = i_rl
-    resistive = tuple(br for br in net.branches if br.l_h <= 0)
-    if resistive:
-        r_res = np.array([br.r_ohm for br in resistive], dtype=float)[:, None]
-        cur[~has_l] = _ends_all(v_bus, resistive) / r_res
+        w = ops.mat(elim.cluster)
+        offsets = cluster_offsets(elim, inv_l, drive, ops.ends(w, rl, nb), ops)
+        v_bus = v_bus + w @ offsets
+        drive = ops.ends(v_bus, rl, nb) - ops.scale_rows(r_rl, i_rl)
+    cur = _branch_currents(net, i_rl, v_bus, ops)
     eps = net.epsilon
-    f = np.zeros((n_x + k, size), complex)
     sel = np.arange(n_x) if elim is None else np.asarray(elim.independent)
-    f[:n_x] = (inv_l[:, None] * drive)[sel] / eps
-    f[np.arange(n_x), n + np.arange(n_x)] -= 1j * omega / eps
-    leaving = _leaving(net, net.branches, cur)
-    node = np.arange(k)
-    f[n_x:] = -leaving[np.asarray(net.node_bus)] / (eps * np.asarray(net.node_c_f))[:, None]
-    f[n_x + node, n + n_x + node] -= 1j * omega / eps
+    leaving = ops.leaving(cur, net.branches, nb)
+    f_v = ops.divide_rows(-leaving[np.asarray(net.node_bus)], eps * np.asarray(net.node_c_f))
+    rot = np.arange(n_x + k)  # −jω/ε on every state's own column (the rotating frame)
+    f = ops.vstack([ops.scale_rows(inv_l, drive)[sel] / eps, f_v]) - ops.entries(
+        (n_x + k, size), rot, n + rot, 1j * omega / eps
+    )
     mbus = net.inverter_bus if net.measure_bus is None else net.measure_bus
     return LinearNetwork(
         f=f,
-        h=leaving[net.inverter_bus].reshape(n, size),
+        h=leaving[np.asarray(net.inverter_bus)],
         n=n,
         n_rl=n_x,
         n_node=k,
-        m=v_bus[mbus].reshape(n, size),
+        m=v_bus[np.asarray(mbus)],
         bus=v_bus,
         branch=cur,
     )
 
 
-def realify(m: np.ndarray) -> np.ndarray:
-    """The real (2p × 2q) matrix, interleaved (re, im), of a complex (p × q) matrix."""
-    out = np.zeros((2 * m.shape[0], 2 * m.shape[1]))
-    out[0::2, 0::2], out[0::2, 1::2] = m.real, -m.imag
-    out[1::2, 0::2], out[1::2, 1::2] = m.imag, m.real
-    return out
+def _branch_currents(net: DynamicNetwork, i_rl: Any, v_bus: Any, ops: ArrayOps) -> Any:
+    """Every branch's current over z (A per unit of z, branch order): the R-L ones from
+    `i_rl`, the resistive ones by Ohm's law on the voltage across."""
+    has_l = np.array([br.l_h > 0 for br in net.branches], dtype=bool)
+    cur = ops.place_rows(i_rl, np.flatnonzero(has_l), has_l.size)
+    resistive = tuple(br for br in net.branches if br.l_h <= 0)
+    if resistive:
+        r_res = np.array([br.r_ohm for br in resistive], dtype=float)
+        across = ops.ends(v_bus, resistive, len(net.bus_names))
+        cur = ops.set_rows(cur, np.flatnonzero(~has_l), ops.divide_rows(across, r_res))
+    return cur
 
 
 def network_phasors(x: np.ndarray, n: int, m: int | None = None) -> np.ndarray:
@@ -372,13 +340,15 @@ def state_to_z(n: int, m: int) -> np.ndarray:
     return kz
 
 
-def z_columns(mat: np.ndarray, n: int, m: int) -> np.ndarray:
+def z_columns(mat: Any, n: int, m: int, ops: ArrayOps = DENSE) -> Any:
     """``mat @ state_to_z(n, m)`` (bit for bit: each column of the map holds one 1) by column
-    placement, O(rows·m) instead of a dense product."""
-    out = np.zeros((mat.shape[0], m))
-    out[:, 1 : 3 * n : 3], out[:, 2 : 3 * n : 3] = mat[:, 0 : 2 * n : 2], mat[:, 1 : 2 * n : 2]
-    out[:, 3 * n :] = mat[:, 2 * n :]
-    return out
+    placement, O(rows·m) instead of a dense product (`ops`: dense or CSR `mat`)."""
+    blocks = [
+        (mat[:, 0 : 2 * n : 2], slice(1, 3 * n, 3)),
+        (mat[:, 1 : 2 * n : 2], slice(2, 3 * n, 3)),
+        (mat[:, 2 * n :], slice(3 * n, m)),
+    ]
+    return ops.place_cols(blocks, m)
 
 
 @dataclass(frozen=True)
@@ -407,22 +377,11 @@ class DynamicModel:
     parts: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     state_names: tuple[str, ...]
 
-    def state_matrix(self, gains: Gains | None = None) -> np.ndarray:
-        """A at `gains` (default: the system's), shape (m, m)."""
+    def state_matrix(self, gains: Gains | None = None) -> Any:
+        """A (1/s) at `gains` (default: the system's), shape (m, m); CSR from the sparse build
+        (`droopdesign.model.dynamic_sparse`)."""
         g = gains or self.system.gains
-        n = self.system.n
-        a0, w, p, v = self.parts
-        kv_ll = np.asarray(g.kv) / self.system.basis_scale
-
-        if scipy.sparse.issparse(a0):  # the sparse build (`droopdesign.model.dynamic_sparse`)
-            return combine_sparse_parts(self.parts, g.kp, kv_ll, g.wf)
-
-        def rows(x: np.ndarray) -> np.ndarray:
-            out = np.zeros((a0.shape[0], 1))
-            out[: 3 * n, 0] = np.repeat(x, 3)
-            return out
-
-        return a0 + rows(g.wf) * w + rows(g.kp * g.wf) * p + rows(kv_ll * g.wf) * v
+        return combine_parts(self.parts, g.kp, np.asarray(g.kv) / self.system.basis_scale, g.wf)
 
     def affine(self) -> AffineStateMatrix:
         """The per-inverter affine basis (1 + 3n, m, m) for batched evaluation.
@@ -463,22 +422,6 @@ class DynamicModel:
         ).cartesian_rates(x[0 : 3 * n : 3], z[:n].real, z[:n].imag, s.real, s.imag)
         out[3 * n :: 2], out[3 * n + 1 :: 2] = dnet.real, dnet.imag
         return out
-
-
-def combine_sparse_parts(
-    parts: tuple, kp: np.ndarray, kv_ll: np.ndarray, wf: np.ndarray
-) -> scipy.sparse.csr_matrix:
-    """A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v of sparse parts (a sparse build:
-    `droopdesign.model.dynamic_sparse`), rows(g) scaling inverter i's three rows by g_i and
-    the network rows by 0."""
-    a0, *gain_parts = parts
-    m = a0.shape[0]
-    out = a0
-    for s, part in zip((wf, kp * wf, kv_ll * wf), gain_parts, strict=True):
-        row = np.zeros(m)
-        row[: 3 * np.size(s)] = np.repeat(s, 3)
-        out = out + scipy.sparse.diags(row) @ part
-    return scipy.sparse.csr_matrix(out)
 
 
 def _same_network(a: Network, b: Network) -> bool:
@@ -563,29 +506,38 @@ def dynamic_state_count(net: DynamicNetwork) -> int:
     return 3 * net.inverter_bus.size + 2 * (net.current_basis.shape[1] + net.node_bus.size)
 
 
-def dense_parts(
-    lin: LinearNetwork, e: np.ndarray, z0: np.ndarray, m: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """A's gain parts (a0, w, p, v), dense m × m, of the linear network `lin` at the
-    equilibrium phasors z0 (`e`: the inverters' voltages)."""
+def gain_parts(
+    lin: LinearNetwork, e: np.ndarray, z0: np.ndarray, m: int, ops: ArrayOps = DENSE
+) -> tuple[Any, Any, Any, Any]:
+    """A's gain parts (a0, w, p, v), m × m, read-only, of the linear network `lin` at the
+    equilibrium phasors z0 (V and A; `e`: the inverters' voltages, V): dense, or CSR with
+    ``ops=SPARSE`` from the sparse `lin` (`droopdesign.model.dynamic_sparse`)."""
     n = lin.n
-    f_real = z_columns(realify(lin.f), n, m)  # network rows
-    h_real = z_columns(realify(lin.h), n, m)  # inverter currents (2n × m)
-    m_real = z_columns(realify(lin.m), n, m)  # measured voltages (2n × m)
+    f_real = z_columns(ops.realify(lin.f), n, m, ops)  # network rows
+    h_real = z_columns(ops.realify(lin.h), n, m, ops)  # inverter currents (2n × m)
+    m_real = z_columns(ops.realify(lin.m), n, m, ops)  # measured voltages (2n × m)
     cur = lin.h @ z0
     vm = lin.m @ z0
     # S = v·conj(c): dP = v_d·dc_d + v_q·dc_q + c_d·dv_d + c_q·dv_q,
     #                dQ = v_q·dc_d − v_d·dc_q + c_d·dv_q − c_q·dv_d
     hd, hq, md, mq = h_real[0::2], h_real[1::2], m_real[0::2], m_real[1::2]
-    vr, vi, cr, ci = (x[:, None] for x in (vm.real, vm.imag, cur.real, cur.imag))
-    jp = vr * hd + vi * hq + cr * md + ci * mq
-    jq = vi * hd - vr * hq + cr * mq - ci * md
-    a0, w_part, p_part, v_part = (np.zeros((m, m)) for _ in range(4))
-    a0[3 * n :] = f_real
-    rows = droop_linear_parts(e.real, e.imag, jp, jq)
-    for part, r in zip((a0, w_part, p_part, v_part), rows, strict=True):
-        part[: 3 * n] = r
-    return tuple(_sealed(x) for x in (a0, w_part, p_part, v_part))  # type: ignore[return-value]
+    vr, vi, cr, ci = vm.real, vm.imag, cur.real, cur.imag
+    sc = ops.scale_rows
+    jp = sc(vr, hd) + sc(vi, hq) + sc(cr, md) + sc(ci, mq)
+    jq = sc(vi, hd) - sc(vr, hq) + sc(cr, mq) - sc(ci, md)
+    a0, w_part, p_part, v_part = ops.droop_rows(e.real, e.imag, jp, jq)
+    low = ops.zeros((m - 3 * n, m))
+    return (
+        ops.seal(ops.vstack([a0, f_real])),
+        *(ops.seal(ops.vstack([x, low])) for x in (w_part, p_part, v_part)),
+    )  # type: ignore[return-value]
+
+
+def dense_parts(
+    lin: LinearNetwork, e: np.ndarray, z0: np.ndarray, m: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`gain_parts`, dense m × m."""
+    return gain_parts(lin, e, z0, m, DENSE)
 
 
 def assemble_dynamic_model(

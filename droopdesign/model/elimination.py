@@ -28,14 +28,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from droopdesign._arrays import frozen
 from droopdesign.errors import ConfigError
-
-GROUND = -1
+from droopdesign.model.array_ops import DENSE, GROUND, ArrayOps
 
 
 class _Branch(Protocol):
@@ -161,59 +160,57 @@ def eliminate(n_bus: int, algebraic_bus: np.ndarray, branches: Sequence[_Branch]
 def algebraic_voltages(
     elim: Elimination,
     branches: Sequence[_Branch],
-    known: np.ndarray,
-    leaving_rl: np.ndarray,
-) -> np.ndarray:
+    known: Any,
+    leaving_rl: Any,
+    ops: ArrayOps = DENSE,
+) -> Any:
     """Bus voltages (n_bus × size) over z, up to the clusters' offsets: the known rows
     (sources, capacitor nodes) plus the algebraic buses' KCL solved for their voltages.
 
     Parameters
     ----------
-    known : ndarray, shape (n_bus, size)
-        Voltage rows of the buses with a source or a capacitance (zero rows elsewhere).
-    leaving_rl : ndarray, shape (n_bus, size)
-        Net R-L current leaving every bus, over z.
+    known : ndarray or CSR, shape (n_bus, size)
+        Voltage rows (V per unit of z) of the buses with a source or a capacitance (zero rows
+        elsewhere).
+    leaving_rl : ndarray or CSR, shape (n_bus, size)
+        Net R-L current leaving every bus (A per unit of z).
+    ops : ArrayOps
+        The arrays' kind (`droopdesign.model.array_ops`: dense, or sparse above ``[model]
+        dense_max_states``).
     """
     alg = np.asarray(elim.algebraic_bus)
     if alg.size == 0:
         return known
     n_bus = known.shape[0]
-    lap = np.zeros((n_bus, n_bus))
-    for br in branches:
-        if br.l_h > 0:
-            continue
-        g = 1.0 / br.r_ohm
-        for p, q in ((br.a, br.b), (br.b, br.a)):
-            if p != GROUND:
-                lap[p, p] += g
-                if q != GROUND:
-                    lap[p, q] -= g
-    w = np.asarray(elim.cluster)[alg]
+    res = tuple(br for br in branches if br.l_h <= 0)
+    g = np.array([1.0 / br.r_ohm for br in res], dtype=float)
+    # the conductance Laplacian Inc·G·Incᵀ of the resistive branches (S)
+    lap = ops.laplacian(res, g, n_bus)
+    w = ops.mat(elim.cluster)[alg]
     c = w.shape[1]
-    border = np.block([[lap[np.ix_(alg, alg)], w], [w.T, np.zeros((c, c))]])
-    rhs = np.zeros((alg.size + c, known.shape[1]), complex)
-    rhs[: alg.size] = -(lap[alg] @ known + leaving_rl[alg])
-    out = np.array(known)
-    out[alg] = np.linalg.solve(border, rhs)[: alg.size]
-    return out
+    border = ops.block([[lap[alg][:, alg], w], [w.T, None]])
+    rhs = ops.vstack([-(lap[alg] @ known + leaving_rl[alg]), ops.zeros((c, known.shape[1]))])
+    return ops.set_rows(known, alg, ops.solve(border, rhs)[: alg.size])
 
 
 def cluster_offsets(
-    elim: Elimination, inv_l: np.ndarray, drive: np.ndarray, offset_drive: np.ndarray
-) -> np.ndarray:
-    """The clusters' voltage offsets y (c × size) over z (module docstring).
+    elim: Elimination, inv_l: np.ndarray, drive: Any, offset_drive: Any, ops: ArrayOps = DENSE
+) -> Any:
+    """The clusters' voltage offsets y (c × size, V per unit of z) over z (module docstring).
 
     Parameters
     ----------
     inv_l : ndarray, shape (n_rl,)
         1/L of the R-L branches (1/H).
-    drive : ndarray, shape (n_rl, size)
-        D: the R-L branches' voltage across minus R·i, over z, without the offsets.
-    offset_drive : ndarray, shape (n_rl, c)
-        D_y: the offsets' part of the voltage across.
+    drive : ndarray or CSR, shape (n_rl, size)
+        D: the R-L branches' voltage across minus R·i (V per unit of z), without the offsets.
+    offset_drive : ndarray or CSR, shape (n_rl, c)
+        D_y: the offsets' part of the voltage across (V per V of offset).
+    ops : ArrayOps
+        The arrays' kind (as `algebraic_voltages`).
     """
-    con = np.asarray(elim.constraint)
+    con = ops.mat(elim.constraint)
     if con.shape[0] == 0:
-        return np.zeros((0, drive.shape[1]), complex)
-    cl = con * inv_l[None, :]
-    return -np.linalg.solve(cl @ offset_drive, cl @ drive)
+        return ops.zeros((0, drive.shape[1]), complex)
+    cl = ops.scale_cols(con, inv_l)
+    return -ops.solve(cl @ offset_drive, cl @ drive)

@@ -31,21 +31,26 @@ designs costs one matrix product.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from droopdesign._arrays import frozen
-from droopdesign.model.components.droop import droop_linear_parts
+from droopdesign.model.array_ops import DENSE, ArrayOps, ops_of
 
 
 def real_admittance(y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """G = Re Y and B = Im Y (S)."""
-    return np.ascontiguousarray(y.real), np.ascontiguousarray(y.imag)
+    return DENSE.real_imag(y)
 
 
 def state_matrix_parts(
-    ed: np.ndarray, eq: np.ndarray, y: np.ndarray, measure: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    ed: np.ndarray,
+    eq: np.ndarray,
+    y: np.ndarray,
+    measure: np.ndarray | None = None,
+    ops: ArrayOps = DENSE,
+) -> tuple[Any, Any, Any, Any]:
     """The gain-free parts of A at an operating point.
 
     Parameters
@@ -58,43 +63,47 @@ def state_matrix_parts(
     measure : ndarray of complex, shape (n, n), optional
         `Network.measure`: the powers are measured at v = measure·e (a coupling impedance),
         S = v·conj(Y e); None: at the sources, v = e.
+    ops : ArrayOps
+        The arrays' kind (`droopdesign.model.array_ops`): `DENSE`, or `SPARSE` for CSR parts
+        with `y` and `measure` held sparse (their exact zeros dropped; no batch: ed, eq real
+        of shape (n,)).
 
     Returns
     -------
-    a0, w, p, v : ndarray, shape (..., 3n, 3n)
-        A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v, where rows(g) scales inverter i's
-        three rows by g_i.
+    a0, w, p, v : ndarray or CSR, shape (..., 3n, 3n)
+        A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v (1/s and 1/s per unit of gain),
+        where rows(g) scales inverter i's three rows by g_i.
     """
-    g, b = real_admittance(y)
+    g, b = ops.real_imag(y)
     n = g.shape[0]
-    lead = ed.shape[:-1]
-    dtype = np.result_type(ed, eq, float)
-    i_d = ed @ g.T - eq @ b.T
-    i_q = ed @ b.T + eq @ g.T
+    i_d = ops.apply(g, ed) - ops.apply(b, eq)
+    i_q = ops.apply(b, ed) + ops.apply(g, eq)
     if measure is None:
-        mr, mi, vd, vq = np.eye(n), np.zeros((n, n)), ed, eq
+        mr, mi, vd, vq = ops.eye(n), ops.zeros((n, n)), ed, eq
     else:
-        mr, mi = real_admittance(measure)
-        vd, vq = ed @ mr.T - eq @ mi.T, ed @ mi.T + eq @ mr.T
-    i_d_, i_q_ = i_d[..., :, None], i_q[..., :, None]
-    vd_, vq_ = vd[..., :, None], vq[..., :, None]
+        mr, mi = ops.real_imag(measure)
+        vd, vq = ops.apply(mr, ed) - ops.apply(mi, eq), ops.apply(mi, ed) + ops.apply(mr, eq)
+    sc = ops.scale_rows
     # dP_i/de_j and dQ_i/de_j, (..., n, n) each, from dS_i = (M de)_i·conj(I_i) + v_i·conj((Y de)_i)
-    dp_ded = mr * i_d_ + mi * i_q_ + vd_ * g + vq_ * b
-    dp_deq = mr * i_q_ - mi * i_d_ + vq_ * g - vd_ * b
-    dq_ded = mi * i_d_ - mr * i_q_ + vq_ * g - vd_ * b
-    dq_deq = mr * i_d_ + mi * i_q_ - vd_ * g - vq_ * b
+    dp_ded = sc(i_d, mr) + sc(i_q, mi) + sc(vd, g) + sc(vq, b)
+    dp_deq = sc(i_q, mr) - sc(i_d, mi) + sc(vq, g) - sc(vd, b)
+    dq_ded = sc(i_d, mi) - sc(i_q, mr) + sc(vq, g) - sc(vd, b)
+    dq_deq = sc(i_d, mr) + sc(i_q, mi) - sc(vd, g) - sc(vq, b)
 
-    # ∂P/∂x, ∂Q/∂x over the 3n states (nothing depends on Δω)
-    jp = np.zeros(lead + (n, 3 * n), dtype)
-    jq = np.zeros(lead + (n, 3 * n), dtype)
-    jp[..., 1::3], jp[..., 2::3] = dp_ded, dp_deq
-    jq[..., 1::3], jq[..., 2::3] = dq_ded, dq_deq
-    return droop_linear_parts(ed, eq, jp, jq)
+    # ∂P/∂x, ∂Q/∂x over the 3n states [Δω, e_d, e_q] (nothing depends on Δω)
+    d, q = slice(1, 3 * n, 3), slice(2, 3 * n, 3)
+    jp = ops.place_cols([(dp_ded, d), (dp_deq, q)], 3 * n)
+    jq = ops.place_cols([(dq_ded, d), (dq_deq, q)], 3 * n)
+    return ops.droop_rows(ed, eq, jp, jq)
 
 
-def _rows(g: np.ndarray) -> np.ndarray:
-    """Per-row scale (..., 3n, 1) from per-inverter values (..., n)."""
-    return np.repeat(g, 3, axis=-1)[..., :, None]
+def _rows(g: np.ndarray, m: int) -> np.ndarray:
+    """Per-row scale (..., m) from per-inverter values (..., n): g_i on inverter i's three
+    rows, 0 on the m − 3n rows after them."""
+    rep = np.repeat(g, 3, axis=-1)
+    if rep.shape[-1] == m:
+        return rep
+    return np.concatenate([rep, np.zeros(rep.shape[:-1] + (m - rep.shape[-1],))], axis=-1)
 
 
 def state_matrix(
@@ -130,14 +139,20 @@ def state_matrix(
 
 
 def combine_parts(
-    parts: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    parts: tuple[Any, Any, Any, Any],
     kp: np.ndarray,
     kv_ll: np.ndarray,
     wf: np.ndarray,
-) -> np.ndarray:
-    """A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v from `state_matrix_parts`."""
+) -> Any:
+    """A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v (1/s) from `state_matrix_parts`
+    or a level's parts (m × m, the inverters' 3n rows first; dense, batched over (...,), or
+    CSR: then A is CSR). kp in rad/s per W, kv_ll in V per var, wf in rad/s."""
     a0, w, p, v = parts
-    return a0 + _rows(wf) * w + _rows(kp * wf) * p + _rows(kv_ll * wf) * v
+    ops, m = ops_of(a0), a0.shape[-2]
+    sc = ops.scale_rows
+    return ops.mat(
+        a0 + sc(_rows(wf, m), w) + sc(_rows(kp * wf, m), p) + sc(_rows(kv_ll * wf, m), v)
+    )
 
 
 def structural_vector(e: np.ndarray) -> np.ndarray:
