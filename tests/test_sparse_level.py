@@ -14,7 +14,7 @@ import scipy.sparse
 from scalegen import radial_feeder
 
 from droopdesign import names
-from droopdesign.analysis.levels import level_analysis
+from droopdesign.analysis.levels import level_analysis, level_sensitivities
 from droopdesign.config.loader import load_config, parse_config
 from droopdesign.errors import InputError
 from droopdesign.model import operating_point, system_from_config
@@ -49,6 +49,9 @@ def _rel(x, y) -> float:
 
 def _check_equal(sparse_model, dense_model) -> None:
     assert all(scipy.sparse.issparse(p) for p in sparse_model.parts)
+    for p in sparse_model.parts:  # read-only like the dense parts
+        assert not any(x.flags.writeable for x in (p.data, p.indices, p.indptr))
+    assert not any(p.flags.writeable for p in dense_model.parts)
     for p_s, p_d in zip(sparse_model.parts, dense_model.parts, strict=True):
         assert p_s.shape == p_d.shape
         assert _rel(p_s, p_d) <= 1e-12
@@ -146,3 +149,21 @@ def test_sparse_build_with_resistive_branches_and_capacitor_nodes(model):
     _check_equal(sparse_model, dense_model)
     for key in ("f", "h", "m", "bus", "branch"):
         assert _rel(getattr(sparse_model.linear, key), getattr(dense_model.linear, key)) <= 1e-12
+
+
+def test_quasi_static_sensitivities_from_the_sparse_parts_equal_the_dense_ones():
+    """The quasi-static level's ∂λ/∂gains from its sparse parts (`affine_sensitivities`, the
+    products w_kᴴ·∂A/∂g·v_k on CSR parts) against the dense level's own formulation
+    (`eigen_sensitivities`), at the same modes."""
+    config = parse_config(radial_feeder(12, seed=3))
+    system = system_from_config(config)
+    op = operating_point(system)
+    dense = level_analysis(config, system, names.PAPER_LEVEL, op)
+    assert isinstance(dense.model.parts[1], np.ndarray) and dense.modes.complete
+    low = _low_threshold(config, 10)
+    sparse_model = build_level(names.PAPER_LEVEL, low, system, op, sparse=True)
+    assert scipy.sparse.issparse(sparse_model.parts[1])
+    sens = level_sensitivities(sparse_model, system, dense.modes)
+    ref = np.asarray(dense.sensitivities)
+    assert sens.shape == ref.shape
+    assert np.max(np.abs(sens - ref)) <= 1e-10 * np.max(np.abs(ref))

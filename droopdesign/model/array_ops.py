@@ -77,13 +77,21 @@ class ArrayOps:
         return scipy.sparse.identity(n, format="csr") if self.sparse else np.eye(n)
 
     def entries(self, shape: tuple[int, int], rows: Any, cols: Any, vals: Any) -> Any:
-        """A matrix with `vals` at (rows, cols) (distinct positions) and zeros elsewhere."""
-        vals = np.broadcast_to(vals, np.shape(rows))
+        """A matrix with `vals` (an array or one value) at (rows, cols) (distinct positions)
+        and zeros elsewhere."""
         if self.sparse:
-            return Sparse((vals, (rows, cols)), shape=shape)
+            return Sparse((np.broadcast_to(vals, np.shape(rows)), (rows, cols)), shape=shape)
         out = np.zeros(shape, np.result_type(vals, float))
         out[rows, cols] = vals
         return out
+
+    def minus_entries(self, mat: Any, rows: Any, cols: Any, vals: Any) -> Any:
+        """mat − `entries` (vals at (rows, cols)). Dense: subtracted in place and `mat`
+        returned, so pass an array the caller has just built and holds alone."""
+        if self.sparse:
+            return Sparse(mat - self.entries(mat.shape, rows, cols, vals))
+        mat[rows, cols] -= vals
+        return mat
 
     def real_imag(self, y: Any) -> tuple[Any, Any]:
         """(Re y, Im y), each without explicit zeros (sparse) or contiguous (dense)."""
@@ -101,6 +109,14 @@ class ArrayOps:
         if self.sparse:
             return Sparse(scipy.sparse.diags(x) @ mat)
         return x[..., :, None] * mat
+
+    def row_scales(self, *xs: np.ndarray) -> tuple[Any, ...]:
+        """For each x, a factor d with ``d * mat`` = diag(x)·mat for a matrix of this kind:
+        dense, the column x[..., :, None] (broadcast); sparse, the `scipy.sparse.diags`
+        matrix (whose ``*`` is the matrix product)."""
+        if self.sparse:
+            return tuple(scipy.sparse.diags(x) for x in xs)
+        return tuple(x[..., :, None] for x in xs)
 
     def divide_rows(self, mat: Any, x: np.ndarray) -> Any:
         """diag(x)⁻¹·mat by division (row r of `mat` divided by x[r])."""
@@ -132,13 +148,21 @@ class ArrayOps:
             out[..., cols] = mat
         return out
 
-    def place_rows(self, mat: Any, rows: np.ndarray, n_rows: int) -> Any:
-        """mat's row j at row rows[j] of an n_rows-row result, zeros elsewhere."""
+    def place_rows(self, blocks: Sequence[tuple[Any, Any]], n_rows: int) -> Any:
+        """Σ blocks placed by row: each (mat, rows) puts mat's row j at row rows[j] (an index
+        array or a slice) of an n_rows-row result, zeros elsewhere (the row sets disjoint)."""
         if self.sparse:
-            shape = (n_rows, rows.size)
-            return Sparse(Sparse((np.ones(rows.size), (rows, np.arange(rows.size))), shape) @ mat)
-        out = np.zeros((n_rows,) + mat.shape[1:], mat.dtype)
-        out[rows] = mat
+            out = None
+            for mat, rows in blocks:
+                rows = np.arange(n_rows)[rows] if isinstance(rows, slice) else np.asarray(rows)
+                shape = (n_rows, rows.size)
+                place = Sparse((np.ones(rows.size), (rows, np.arange(rows.size))), shape=shape)
+                out = place @ mat if out is None else out + place @ mat
+            return Sparse(out)
+        dtype = np.result_type(*(mat for mat, _ in blocks))
+        out = np.zeros((n_rows,) + blocks[0][0].shape[1:], dtype)
+        for mat, rows in blocks:
+            out[rows] = mat
         return out
 
     def set_rows(self, base: Any, rows: np.ndarray, mat: Any) -> Any:
@@ -149,7 +173,8 @@ class ArrayOps:
             return out
         keep = np.ones(base.shape[0])
         keep[rows] = 0.0
-        return Sparse(scipy.sparse.diags(keep) @ base + self.place_rows(mat, rows, base.shape[0]))
+        moved = self.place_rows([(mat, rows)], base.shape[0])
+        return Sparse(scipy.sparse.diags(keep) @ base + moved)
 
     def vstack(self, blocks: Sequence[Any]) -> Any:
         """The blocks stacked by rows."""

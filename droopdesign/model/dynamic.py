@@ -292,9 +292,9 @@ def linear_network(net: DynamicNetwork, omega: float, ops: ArrayOps = DENSE) -> 
     leaving = ops.leaving(cur, net.branches, nb)
     f_v = ops.divide_rows(-leaving[np.asarray(net.node_bus)], eps * np.asarray(net.node_c_f))
     rot = np.arange(n_x + k)  # −jω/ε on every state's own column (the rotating frame)
-    f = ops.vstack([ops.scale_rows(inv_l, drive)[sel] / eps, f_v]) - ops.entries(
-        (n_x + k, size), rot, n + rot, 1j * omega / eps
-    )
+    f_x = ops.scale_rows(inv_l, drive)[sel] / eps
+    f = ops.place_rows([(f_x, slice(0, n_x)), (f_v, slice(n_x, n_x + k))], n_x + k)
+    f = ops.minus_entries(f, rot, n + rot, 1j * omega / eps)  # a fresh f: in place
     mbus = net.inverter_bus if net.measure_bus is None else net.measure_bus
     return LinearNetwork(
         f=f,
@@ -312,12 +312,13 @@ def _branch_currents(net: DynamicNetwork, i_rl: Any, v_bus: Any, ops: ArrayOps) 
     """Every branch's current over z (A per unit of z, branch order): the R-L ones from
     `i_rl`, the resistive ones by Ohm's law on the voltage across."""
     has_l = np.array([br.l_h > 0 for br in net.branches], dtype=bool)
-    cur = ops.place_rows(i_rl, np.flatnonzero(has_l), has_l.size)
+    blocks = [(i_rl, np.flatnonzero(has_l))]
     resistive = tuple(br for br in net.branches if br.l_h <= 0)
     if resistive:
         r_res = np.array([br.r_ohm for br in resistive], dtype=float)
         across = ops.ends(v_bus, resistive, len(net.bus_names))
-        cur = ops.set_rows(cur, np.flatnonzero(~has_l), ops.divide_rows(across, r_res))
+        blocks.append((ops.divide_rows(across, r_res), np.flatnonzero(~has_l)))
+    cur = ops.place_rows(blocks, has_l.size)
     return cur
 
 
@@ -521,15 +522,14 @@ def gain_parts(
     # S = v·conj(c): dP = v_d·dc_d + v_q·dc_q + c_d·dv_d + c_q·dv_q,
     #                dQ = v_q·dc_d − v_d·dc_q + c_d·dv_q − c_q·dv_d
     hd, hq, md, mq = h_real[0::2], h_real[1::2], m_real[0::2], m_real[1::2]
-    vr, vi, cr, ci = vm.real, vm.imag, cur.real, cur.imag
-    sc = ops.scale_rows
-    jp = sc(vr, hd) + sc(vi, hq) + sc(cr, md) + sc(ci, mq)
-    jq = sc(vi, hd) - sc(vr, hq) + sc(cr, mq) - sc(ci, md)
+    vr, vi, cr, ci = ops.row_scales(vm.real, vm.imag, cur.real, cur.imag)  # "x * mat": diag(x)·mat
+    jp = vr * hd + vi * hq + cr * md + ci * mq
+    jq = vi * hd - vr * hq + cr * mq - ci * md
     a0, w_part, p_part, v_part = ops.droop_rows(e.real, e.imag, jp, jq)
-    low = ops.zeros((m - 3 * n, m))
+    inv, net_rows = slice(0, 3 * n), slice(3 * n, m)
     return (
-        ops.seal(ops.vstack([a0, f_real])),
-        *(ops.seal(ops.vstack([x, low])) for x in (w_part, p_part, v_part)),
+        ops.seal(ops.place_rows([(a0, inv), (f_real, net_rows)], m)),
+        *(ops.seal(ops.place_rows([(x, inv)], m)) for x in (w_part, p_part, v_part)),
     )  # type: ignore[return-value]
 
 

@@ -83,12 +83,12 @@ def state_matrix_parts(
     else:
         mr, mi = ops.real_imag(measure)
         vd, vq = ops.apply(mr, ed) - ops.apply(mi, eq), ops.apply(mi, ed) + ops.apply(mr, eq)
-    sc = ops.scale_rows
+    i_d_, i_q_, vd_, vq_ = ops.row_scales(i_d, i_q, vd, vq)  # "x_ * mat" = diag(x)·mat
     # dP_i/de_j and dQ_i/de_j, (..., n, n) each, from dS_i = (M de)_i·conj(I_i) + v_i·conj((Y de)_i)
-    dp_ded = sc(i_d, mr) + sc(i_q, mi) + sc(vd, g) + sc(vq, b)
-    dp_deq = sc(i_q, mr) - sc(i_d, mi) + sc(vq, g) - sc(vd, b)
-    dq_ded = sc(i_d, mi) - sc(i_q, mr) + sc(vq, g) - sc(vd, b)
-    dq_deq = sc(i_d, mr) + sc(i_q, mi) - sc(vd, g) - sc(vq, b)
+    dp_ded = i_d_ * mr + i_q_ * mi + vd_ * g + vq_ * b
+    dp_deq = i_q_ * mr - i_d_ * mi + vq_ * g - vd_ * b
+    dq_ded = i_d_ * mi - i_q_ * mr + vq_ * g - vd_ * b
+    dq_deq = i_d_ * mr + i_q_ * mi - vd_ * g - vq_ * b
 
     # ∂P/∂x, ∂Q/∂x over the 3n states [Δω, e_d, e_q] (nothing depends on Δω)
     d, q = slice(1, 3 * n, 3), slice(2, 3 * n, 3)
