@@ -166,4 +166,4 @@ def test_quasi_static_sensitivities_from_the_sparse_parts_equal_the_dense_ones()
     sens = level_sensitivities(sparse_model, system, dense.modes)
     ref = np.asarray(dense.sensitivities)
     assert sens.shape == ref.shape
-    assert np.max(np.abs(sens - ref)) <= 1e-10 * np.max(np.abs(ref))
+    assert np.max(np.abs(sens - ref)) <= 1e-12 * np.max(np.abs(ref))

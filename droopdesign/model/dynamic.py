@@ -364,9 +364,10 @@ class DynamicModel:
         The equilibrium of this level.
     x0 : ndarray, shape (m,)
         The equilibrium state.
-    parts : tuple of 4 ndarrays, shape (m, m)
-        (a0, w, p, v) with A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v, where rows(g)
-        scales inverter i's three rows by g_i (w, p, v are zero on the network rows).
+    parts : tuple of 4 read-only ndarrays (CSR from the sparse build), shape (m, m)
+        (a0, w, p, v) with A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v (1/s, and
+        1/s per unit of gain), where rows(g) scales inverter i's three rows by g_i (w, p, v
+        are zero on the network rows; `gain_parts`).
     state_names : tuple of str
     """
 
@@ -549,7 +550,7 @@ def assemble_dynamic_model(
 ) -> DynamicModel:
     """The `DynamicModel` of `net` at its equilibrium `op` (`sys_w`: the system on the network
     at ω*), its linear network `lin` (dense or sparse) and A's parts from `parts_of`
-    (`dense_parts`, or the sparse build's)."""
+    (`dense_parts`, or the sparse build's: both `gain_parts`)."""
     w = op.omega_rad_s
     n = lin.n
     m = dynamic_state_count(net)

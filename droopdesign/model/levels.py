@@ -52,8 +52,9 @@ class LevelModel(Protocol):
         The equilibrium state; the first 3n states are [Δω (rad/s), e_d (V), e_q (V)] per
         inverter.
     parts : tuple of 4 ndarrays, shape (m, m)
-        (a0, w, p, v) with A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v (CSR
-        matrices, and A too, from a level's sparse build: `build_level` with ``sparse=True``).
+        (a0, w, p, v) with A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v, read-only
+        (CSR matrices, and A too, from a level's sparse build: `build_level` with
+        ``sparse=True``; the same equations over `droopdesign.model.array_ops.SPARSE`).
     state_names : tuple of str
     """
 
