@@ -148,17 +148,24 @@ class ArrayOps:
             out[..., cols] = mat
         return out
 
+    def move_cols(self, mat: Any, moves: Sequence[tuple[slice, slice]], n_cols: int) -> Any:
+        """mat's columns moved: each (src, dst) puts mat[:, src] at columns dst of a
+        (rows × n_cols) result, zeros elsewhere (sparse: one placement product)."""
+        if self.sparse:
+            src = np.concatenate([np.arange(mat.shape[1])[a] for a, _ in moves])
+            dst = np.concatenate([np.arange(n_cols)[b] for _, b in moves])
+            place = Sparse((np.ones(src.size), (src, dst)), shape=(mat.shape[1], n_cols))
+            return Sparse(mat @ place)
+        out = np.zeros((mat.shape[0], n_cols), mat.dtype)
+        for a, b in moves:
+            out[:, b] = mat[:, a]
+        return out
+
     def place_rows(self, blocks: Sequence[tuple[Any, Any]], n_rows: int) -> Any:
         """Σ blocks placed by row: each (mat, rows) puts mat's row j at row rows[j] (an index
         array or a slice) of an n_rows-row result, zeros elsewhere (the row sets disjoint)."""
         if self.sparse:
-            out = None
-            for mat, rows in blocks:
-                rows = np.arange(n_rows)[rows] if isinstance(rows, slice) else np.asarray(rows)
-                shape = (n_rows, rows.size)
-                place = Sparse((np.ones(rows.size), (rows, np.arange(rows.size))), shape=shape)
-                out = place @ mat if out is None else out + place @ mat
-            return Sparse(out)
+            return _place_rows_sparse(blocks, n_rows)
         dtype = np.result_type(*(mat for mat, _ in blocks))
         out = np.zeros((n_rows,) + blocks[0][0].shape[1:], dtype)
         for mat, rows in blocks:
@@ -292,6 +299,30 @@ class ArrayOps:
             return x
         x.flags.writeable = False
         return x
+
+
+def _place_rows_sparse(blocks: Sequence[tuple[Any, Any]], n_rows: int) -> Sparse:
+    """`ArrayOps.place_rows` of CSR blocks: stacked where every block's rows are a slice
+    (zero blocks in the gaps), else by placement products."""
+    n_cols = blocks[0][0].shape[1]
+    if all(isinstance(r, slice) and r.step in (None, 1) for _, r in blocks):
+        parts, at = [], 0
+        for mat, rows in sorted(blocks, key=lambda b: b[1].indices(n_rows)[0]):
+            start, stop, _ = rows.indices(n_rows)
+            if start > at:
+                parts.append(Sparse((start - at, n_cols)))
+            parts.append(mat)
+            at = stop
+        if at < n_rows:
+            parts.append(Sparse((n_rows - at, n_cols)))
+        return Sparse(scipy.sparse.vstack(parts))
+    out = None
+    for mat, rows in blocks:
+        rows = np.arange(n_rows)[rows] if isinstance(rows, slice) else np.asarray(rows)
+        shape = (n_rows, rows.size)
+        place = Sparse((np.ones(rows.size), (rows, np.arange(rows.size))), shape=shape)
+        out = place @ mat if out is None else out + place @ mat
+    return Sparse(out)
 
 
 #: Dense numpy arrays.

@@ -344,12 +344,12 @@ def state_to_z(n: int, m: int) -> np.ndarray:
 def z_columns(mat: Any, n: int, m: int, ops: ArrayOps = DENSE) -> Any:
     """``mat @ state_to_z(n, m)`` (bit for bit: each column of the map holds one 1) by column
     placement, O(rows·m) instead of a dense product (`ops`: dense or CSR `mat`)."""
-    blocks = [
-        (mat[:, 0 : 2 * n : 2], slice(1, 3 * n, 3)),
-        (mat[:, 1 : 2 * n : 2], slice(2, 3 * n, 3)),
-        (mat[:, 2 * n :], slice(3 * n, m)),
+    moves = [
+        (slice(0, 2 * n, 2), slice(1, 3 * n, 3)),
+        (slice(1, 2 * n, 2), slice(2, 3 * n, 3)),
+        (slice(2 * n, None), slice(3 * n, m)),
     ]
-    return ops.place_cols(blocks, m)
+    return ops.move_cols(mat, moves, m)
 
 
 @dataclass(frozen=True)
