@@ -245,7 +245,7 @@ class ArrayOps:
             inc = sparse_incidence(n_bus, a, b)
             return Sparse(inc @ scipy.sparse.diags(g) @ inc.T)
         out = np.zeros((n_bus, n_bus))
-        for br, gb in zip(branches, g, strict=True):
+        for br, gb in zip(branches, np.asarray(g, float).tolist(), strict=True):
             for p, q in ((br.a, br.b), (br.b, br.a)):
                 if p != GROUND:
                     out[p, p] += gb
