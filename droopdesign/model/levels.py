@@ -18,18 +18,13 @@ from types import MappingProxyType
 from typing import Protocol
 
 import numpy as np
-import scipy.sparse
 
 from droopdesign import names
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
 from droopdesign.errors import ConfigError
 from droopdesign.model.dynamic import DynamicNetwork, build_dynamic_model, dynamic_network
-from droopdesign.model.dynamic_sparse import (
-    build_dynamic_model_sparse,
-    combine_sparse_parts,
-    quasi_static_parts_sparse,
-)
+from droopdesign.model.dynamic_sparse import build_dynamic_model_sparse, quasi_static_parts_sparse
 from droopdesign.model.epll_filter import build_epll_level
 from droopdesign.model.inverter_level import build_inverter_model
 from droopdesign.model.operating_point import OperatingPoint, operating_point
@@ -57,8 +52,9 @@ class LevelModel(Protocol):
         The equilibrium state; the first 3n states are [Δω (rad/s), e_d (V), e_q (V)] per
         inverter.
     parts : tuple of 4 ndarrays, shape (m, m)
-        (a0, w, p, v) with A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v (CSR
-        matrices, and A too, from a level's sparse build: `build_level` with ``sparse=True``).
+        (a0, w, p, v) with A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v, read-only
+        (CSR matrices, and A too, from a level's sparse build: `build_level` with
+        ``sparse=True``; the same equations over `droopdesign.model.array_ops.SPARSE`).
     state_names : tuple of str
     """
 
@@ -101,8 +97,6 @@ class QuasiStaticModel:
 
     def state_matrix(self, gains: Gains | None = None) -> np.ndarray:
         g = gains or self.system.gains
-        if scipy.sparse.issparse(self.parts[0]):  # the sparse build
-            return combine_sparse_parts(self.parts, g.kp, g.kv / self.system.basis_scale, g.wf)
         return combine_parts(self.parts, g.kp, g.kv / self.system.basis_scale, g.wf)
 
     def affine(self) -> AffineStateMatrix:
