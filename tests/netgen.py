@@ -123,3 +123,14 @@ def random_network_doc(rng: np.random.Generator, mode: str, n_inv: int | None = 
         for i, inv in enumerate(invs):
             inv["p_w"], inv["q_var"] = float(s[i].real), float(s[i].imag)
     return doc
+
+
+def without_capacitance(doc: dict) -> dict:
+    """`doc` (a `random_network_doc`) with inductive loads and lines without charging: the
+    dynamic levels do not model shunt capacitance yet. Modified in place and returned."""
+    for bus in doc["buses"]:
+        if "load" in bus:
+            bus["load"]["q_var"] = abs(bus["load"]["q_var"])
+    for line in doc["lines"]:
+        line.pop("b_siemens", None)
+    return doc

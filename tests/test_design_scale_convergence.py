@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from netgen import random_network_doc, to_toml
+from netgen import random_network_doc, to_toml, without_capacitance
 
 from droopdesign.config import load_config
 from droopdesign.config.loader import parse_config
@@ -33,12 +33,8 @@ DESIGN = (
 
 def _random(seed: int, n_inv: int, level: str = "quasi_static"):
     doc = random_network_doc(np.random.default_rng(seed), "dispatch", n_inv)
-    if level != "quasi_static":  # the dynamic level does not model shunt capacitance yet
-        for bus in doc["buses"]:
-            if "load" in bus:
-                bus["load"]["q_var"] = abs(bus["load"]["q_var"])
-        for line in doc["lines"]:
-            line.pop("b_siemens", None)
+    if level != "quasi_static":
+        doc = without_capacitance(doc)
     return design_problem(parse_config(to_toml(doc) + DESIGN.format(level=level), "random"))
 
 

@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import scipy.linalg
-from netgen import random_network_doc, to_toml
+from netgen import random_network_doc, to_toml, without_capacitance
 
 from droopdesign.analysis.sensitivity import (
     affine_row_blocks,
@@ -32,12 +32,8 @@ DESIGN = (
 def _problem(seed: int, n_inv: int, level: str = "quasi_static"):
     rng = np.random.default_rng(seed)
     doc = random_network_doc(rng, "dispatch", n_inv)
-    if level != "quasi_static":  # the dynamic level does not model shunt capacitance yet
-        for bus in doc["buses"]:
-            if "load" in bus:
-                bus["load"]["q_var"] = abs(bus["load"]["q_var"])
-        for line in doc["lines"]:
-            line.pop("b_siemens", None)
+    if level != "quasi_static":
+        doc = without_capacitance(doc)
     problem = design_problem(parse_config(to_toml(doc) + DESIGN.format(level=level), "rand"))
     return problem, rng.uniform(0.15, 0.85, problem.d)
 
