@@ -52,7 +52,7 @@ from droopdesign.config import Config
 from droopdesign.errors import ConfigError, OperatingPointError
 from droopdesign.model.array_ops import DENSE, GROUND, ArrayOps
 from droopdesign.model.array_ops import realify as realify  # re-exported: its users import it here
-from droopdesign.model.components.droop import droop_law
+from droopdesign.model.components.droop import droop_law, power_linearization
 from droopdesign.model.elimination import (
     Elimination,
     algebraic_voltages,
@@ -520,12 +520,9 @@ def gain_parts(
     m_real = z_columns(ops.realify(lin.m), n, m, ops)  # measured voltages (2n × m)
     cur = lin.h @ z0
     vm = lin.m @ z0
-    # S = v·conj(c): dP = v_d·dc_d + v_q·dc_q + c_d·dv_d + c_q·dv_q,
-    #                dQ = v_q·dc_d − v_d·dc_q + c_d·dv_q − c_q·dv_d
     hd, hq, md, mq = h_real[0::2], h_real[1::2], m_real[0::2], m_real[1::2]
     vr, vi, cr, ci = ops.row_scales(vm.real, vm.imag, cur.real, cur.imag)  # "x * mat": diag(x)·mat
-    jp = vr * hd + vi * hq + cr * md + ci * mq
-    jq = vi * hd - vr * hq + cr * mq - ci * md
+    jp, jq = power_linearization(vr, vi, cr, ci, hd, hq, md, mq)
     a0, w_part, p_part, v_part = ops.droop_rows(e.real, e.imag, jp, jq)
     inv, net_rows = slice(0, 3 * n), slice(3 * n, m)
     return (

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from droopdesign._arrays import frozen
-from droopdesign.model.components.droop import droop_linear_parts
+from droopdesign.model.components.droop import droop_linear_parts, power_linearization
 from droopdesign.model.dynamic import DynamicNetwork, linear_network, realify, state_to_z
 from droopdesign.model.operating_point import solve_droop_newton, unpack_unknowns
 from droopdesign.model.state_matrix import combine_parts
@@ -238,8 +238,7 @@ class DynamicOperators:
         def col(a: np.ndarray) -> np.ndarray:
             return a[..., :, None]
 
-        jp = col(v_d) * hd + col(v_q) * hq + col(i_d) * md + col(i_q) * mq  # dP/dx (..., n, m)
-        jq = col(v_q) * hd - col(v_d) * hq - col(i_q) * md + col(i_d) * mq  # dQ/dx
+        jp, jq = power_linearization(col(v_d), col(v_q), col(i_d), col(i_q), hd, hq, md, mq)
         ed, eq = zr[..., 0 : 2 * n : 2], zr[..., 1 : 2 * n : 2]
         return combine_parts(droop_linear_parts(ed, eq, jp, jq), kp, kv_ll, wf)
 

@@ -32,7 +32,7 @@ import numpy as np
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
 from droopdesign.errors import OperatingPointError
-from droopdesign.model.components.droop import droop_law, droop_linear_parts
+from droopdesign.model.components.droop import droop_law, droop_linear_parts, power_linearization
 from droopdesign.model.components.inverter import (
     N_INNER,
     InnerLoops,
@@ -291,8 +291,9 @@ def _state_matrix_parts(
     jp, jq = np.zeros((n, m)), np.zeros((n, m))
     for i in range(n):
         hd, hq, md, mq = h_real[2 * i], h_real[2 * i + 1], m_real[2 * i], m_real[2 * i + 1]
-        jp[i] = vm[i].real * hd + vm[i].imag * hq + cur[i].real * md + cur[i].imag * mq
-        jq[i] = vm[i].imag * hd - vm[i].real * hq + cur[i].real * mq - cur[i].imag * md
+        jp[i], jq[i] = power_linearization(
+            vm[i].real, vm[i].imag, cur[i].real, cur[i].imag, hd, hq, md, mq
+        )
     parts = [np.zeros((m, m)) for _ in range(4)]
     for part, rows in zip(parts, droop_linear_parts(e.real, e.imag, jp, jq), strict=True):
         part[: 3 * n] = rows

@@ -76,6 +76,19 @@ def droop_law(system: DroopSystem, op: OperatingPoint) -> DroopLaw:
     )
 
 
+def power_linearization(
+    vd: Any, vq: Any, cd: Any, cq: Any, dcd: Any, dcq: Any, dvd: Any, dvq: Any
+) -> tuple[Any, Any]:
+    """(∂P/∂x, ∂Q/∂x) of the power an inverter measures, S = v·conj(c): P = v_d·c_d + v_q·c_q,
+    Q = v_q·c_d − v_d·c_q (W, var), linearized at its voltage (vd, vq; V) and current (cd, cq;
+    A), from the rows of the current (dcd, dcq; A per state unit) and voltage (dvd, dvq; V per
+    state unit) in the states. Any operands with ``*`` and ``+`` (arrays broadcasting per
+    inverter, sparse row scalings)."""
+    dp = vd * dcd + vq * dcq + cd * dvd + cq * dvq
+    dq = vq * dcd - vd * dcq + cd * dvq - cq * dvd
+    return dp, dq
+
+
 def droop_linear_parts(
     ed: np.ndarray, eq: np.ndarray, jp: np.ndarray, jq: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
