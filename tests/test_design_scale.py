@@ -14,7 +14,7 @@ from droopdesign.config import load_config
 from droopdesign.config.loader import parse_config
 from droopdesign.design.base import get_method
 from droopdesign.design.ipopt import IpoptMethod
-from droopdesign.design.polish import slp_polish
+from droopdesign.design.polish import slp_maximize
 from droopdesign.design.problem import design_problem, with_objective
 from droopdesign.design.warm import shared_problem, warm_start
 
@@ -92,7 +92,8 @@ def test_slp_polish_finds_the_minimax_centre():
     def slots(z):
         return -np.sum((z - c) ** 2, axis=1), -2 * (z - c)
 
-    z, value, count = slp_polish(slots, np.array([0.9, 0.9]))
+    res = slp_maximize(slots, np.array([0.9, 0.9]))
+    z, value, count = res.z, res.value, res.evaluations
     assert np.allclose(z, centre, atol=1e-5)
     assert value == pytest.approx(-np.sum((centre - a) ** 2), abs=1e-9)
     assert count < 100
@@ -101,6 +102,7 @@ def test_slp_polish_finds_the_minimax_centre():
 def test_slp_polish_never_worsens_a_design():
     problem = _random(17, 6)
     z0 = np.full(problem.d, 0.5)
-    z, value, _ = slp_polish(problem.slots, z0)
+    res = slp_maximize(problem.slots, z0)
+    z, value = res.z, res.value
     assert value >= problem.slots(z0)[0].min()
     assert value == pytest.approx(-problem.evaluate(z).loss[0], abs=1e-12)

@@ -51,7 +51,7 @@ from droopdesign.design.warm import warm_start
 CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 
 
-#: The objectives whose slots are pieces of a max-min (polished by `slp_polish`).
+#: The objectives whose slots are pieces of a max-min (polished by `slp_maximize`).
 SLP_OBJECTIVES = ("max_damping", "max_decay")
 
 
@@ -232,7 +232,7 @@ class IpoptMethod:
     #: their last iterations short) ...
     stall_window: int = 15
     stall_tol: float = 1e-4
-    #: Polish every stalled start by trust-region SLP on the slots (`slp_polish`;
+    #: Polish every stalled start by trust-region SLP on the slots (`slp_maximize`;
     #: ``max_damping``, ``max_decay``) ...
     slp: bool = True
     #: ... on this many slots of each set (`DesignProblem.slot_count`; IPOPT's six miss the

@@ -2,7 +2,7 @@
 
 IPOPT on the epigraph form stalls where the objective min_k s_k(z) is not differentiable: where
 the least-damped mode changes (several pieces active at once) or eigenvalues coalesce. A
-trust-region sequential LP (`slp_polish`) linearizes every slot (`DesignProblem.slots`, analytic
+trust-region sequential LP (`slp_maximize`) linearizes every slot (`DesignProblem.slots`, analytic
 Jacobians) and moves along all active pieces at once; it needs a few dozen evaluations where
 Nelder–Mead, one design per call, needed thousands (10 inverters: 31 against 2,847 from the
 same stalled point, ζ 0.7095 against 0.7105; 30 inverters, whole runs: ζ 0.6373 against
@@ -41,19 +41,6 @@ class SlpResult:
     value: float
     evaluations: int
     reason: str
-
-
-def slp_polish(
-    slots: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
-    z0: np.ndarray,
-    *,
-    radius: float = 0.05,
-    min_radius: float = 1e-6,
-    max_iter: int = 300,
-) -> tuple[np.ndarray, float, int]:
-    """`slp_maximize` as (z, value, evaluations)."""
-    res = slp_maximize(slots, z0, radius=radius, min_radius=min_radius, max_iter=max_iter)
-    return res.z, res.value, res.evaluations
 
 
 def slp_maximize(
