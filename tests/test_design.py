@@ -434,3 +434,43 @@ def test_claim_is_checked_on_the_design_level_whatever_model_says():
         run.after.level("dynamic_network").modes.margins()[0], rel=1e-12
     )
     assert claim.passed
+
+
+def test_slot_cache_reevaluates_after_the_caller_changes_its_array_in_place():
+    """SciPy 1.17's SLSQP updates its iterate in place: a cache keyed on a view of it would
+    return the first point's slots for every later point (the polish then never moves)."""
+    from droopdesign.design.base import SlotCache
+
+    problem = design_problem(
+        _config(
+            "paper_case1", 'kp = 0.0005\nkv = 0.0005\nwf = [20.0, 300.0]\nper_inverter = ["wf"]\n'
+        )
+    )
+    cache = SlotCache(problem)
+    z = np.full(problem.d, 0.2)
+    first = cache.at(z)[0].copy()
+    z[:] = 0.7  # the caller's array changed in place
+    values, jac = cache.at(z)
+    expected, expected_jac = problem.slots(np.full(problem.d, 0.7))
+    assert cache.count == 2
+    assert np.array_equal(values, expected) and np.array_equal(jac, expected_jac)
+    assert not np.allclose(values, first)
+
+
+def test_scipy_polish_moves_from_its_start():
+    """The SLSQP polish of the `scipy` method, started away from the optimum of a 3-variable
+    max-min problem, reaches the IPOPT optimum (a second solver) instead of stalling at its start."""
+    from droopdesign.design.scipy_method import ScipyMethod
+
+    problem = design_problem(
+        _config(
+            "paper_case1", 'kp = 0.0005\nkv = 0.0005\nwf = [20.0, 300.0]\nper_inverter = ["wf"]\n'
+        )
+    )
+    z0 = np.full(problem.d, 0.5)
+    start = float(problem.evaluate(z0[None, :]).loss[0])
+    z = ScipyMethod._polish(problem, z0)
+    polished = float(problem.evaluate(z[None, :]).loss[0])
+    best = get_method("ipopt", problem.spec.objective).solve(problem).loss
+    assert polished < start - 1e-3
+    assert polished <= best + 1e-4

@@ -124,8 +124,11 @@ class SlotCache:
         return self.values.size
 
     def at(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(values (K,), Jacobian (K, d)) at z."""
-        z = np.asarray(z, float).ravel()
+        """(values (K,), Jacobian (K, d)) at z.
+
+        The cache keeps its own copy of z: a solver that changes its iterate in place (SciPy
+        1.17's SLSQP does) must not change the point the cached values belong to."""
+        z = np.array(z, float).ravel()  # a copy, never a view of the caller's array
         if self.z is None or not np.array_equal(z, self.z):
             self.values, self.jac = self.problem.slots(z)
             self.z = z
