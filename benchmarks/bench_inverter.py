@@ -10,7 +10,8 @@ Run by hand (not in CI):  python3 benchmarks/bench_inverter.py [--quick]
 3. The mp stability limit at each level (quasi-static, dynamic network, inner loops): every
    inverter's kp scaled by one factor s (droop mode: the equilibrium moves with it), the
    least-damped non-structural mode found by bisection on s; with EMT runs (averaged converter)
-   at 0.8 and 1.25 times the inverter level's limit.
+   at 0.8 and 1.25 times the inverter level's limit. Every level measures P, Q at the same
+   point, the filter capacitor (the ideal-source levels: their source, behind Lc).
 """
 
 from __future__ import annotations
@@ -100,16 +101,23 @@ def bench_emt() -> None:
         )
 
 
-def decay(cfg, system, level: str, s: float) -> float:
-    """Largest real part of the non-structural modes at kp × s (1/s); inf without equilibrium."""
+def critical(cfg, system, level: str, s: float) -> tuple[complex, str] | None:
+    """The rightmost non-structural mode at kp × s and its label; None without equilibrium."""
     g = system.gains
     sys_s = system.with_gains(dataclasses.replace(g, kp=np.asarray(g.kp) * s))
     try:
         modes = model_modes(build_level(level, cfg, sys_s))
     except InputError:
-        return float("inf")
-    lam = np.asarray(modes.eigenvalues)[~np.asarray(modes.structural)]
-    return float(np.max(lam.real))
+        return None
+    lam = np.where(np.asarray(modes.structural), -np.inf, np.asarray(modes.eigenvalues).real)
+    k = int(np.argmax(lam))
+    return complex(modes.eigenvalues[k]), str(modes.labels[k])
+
+
+def decay(cfg, system, level: str, s: float) -> float:
+    """Largest real part of the non-structural modes at kp × s (1/s); inf without equilibrium."""
+    found = critical(cfg, system, level, s)
+    return float("inf") if found is None else found[0].real
 
 
 def limit(cfg, system, level: str, lo: float = 0.1, hi: float = 200.0) -> float:
@@ -154,8 +162,10 @@ def limits() -> None:
         s = limit(cfg, system, level)
         found[level] = s
         lam = model_modes(build_level(level, cfg, system)).margins()
+        z, label = critical(cfg, system, level, s)
         print(
-            f"  {level:<20} s* = {s:8.4f}  (mp DG1 = {kp[0] * s:.4g} rad/s/W); at s = 1: "
+            f"  {level:<20} s* = {s:8.4f}  (mp DG1 = {kp[0] * s:.4g} rad/s/W; critical: "
+            f"{label}, {abs(z.imag) / (2 * np.pi):.1f} Hz); at s = 1: "
             f"least-damped droop/voltage decay {lam[1]:.3f} 1/s, ζ {lam[0]:.4f}"
         )
     s_inv = found[LEVEL]

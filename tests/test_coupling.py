@@ -1,4 +1,6 @@
-"""Inverters behind a coupling impedance, measured at their bus (the PCC), at every model level.
+"""Inverters behind a coupling impedance, measured at their bus (the PCC), at every model level;
+an inverter with an LC filter (``[inverters.filter]``), whose coupling impedance is the output
+inductor Lc, measured at its source (the filter capacitor of the inverter level) at every level.
 
 References: Ohm's law on the solved bus voltages (the measured power is V_pcc·conj(I) with
 I = (E − V_pcc)/Z_c, and equals the source's power less Z_c·|I|²); the numerical Jacobians of
@@ -46,6 +48,18 @@ def _doc(mode: str = "dispatch", zc: complex = ZC) -> dict:
     return doc
 
 
+#: Pogaku et al. (2007) Table I filter and the DG3–4 loop gains (as tests/test_inverter_level.py).
+FILTER = {"lf_h": 1.35e-3, "rlf_ohm": 0.1, "cf_f": 50e-6}
+CONTROL = {"kpv": 0.05, "kiv": 390.0, "kpc": 10.5, "kic": 16e3, "feedforward": 0.75}
+
+
+def _filtered_doc(mode: str = "dispatch") -> dict:
+    """`_doc` with an LC filter and inner loops at DG1 only (DG2, DG3 plain coupling)."""
+    doc = _doc(mode)
+    doc["inverters"][0]["filter"], doc["inverters"][0]["control"] = dict(FILTER), dict(CONTROL)
+    return doc
+
+
 def _load(doc: dict):
     cfg = parse_config(to_toml(doc))
     system = system_from_config(cfg)
@@ -63,6 +77,36 @@ def test_expansion_is_idempotent_and_the_identity_without_coupling():
     net = build_network(cfg)
     assert net.measure is not None and net.measure_bus.tolist() == [0, 1, 2]
     assert build_network(plain).measure is None
+
+
+def test_an_inverter_with_a_filter_is_measured_at_its_source():
+    cfg = parse_config(to_toml(_filtered_doc()))
+    once = expand_coupling(cfg)
+    assert [i.measure_bus for i in once.inverters] == [None, "2", "3"]
+    net = build_network(cfg)
+    index = {b: k for k, b in enumerate(net.bus_names)}
+    assert net.measure_bus.tolist() == [index["DG1:internal"], 1, 2]
+    np.testing.assert_array_equal(net.measure[0], np.eye(3)[0])  # v_m = e for DG1
+
+
+@pytest.mark.parametrize("mode", ["dispatch", "droop"])
+def test_measured_power_with_a_filter_is_the_source_power_by_ohms_law(mode):
+    """DG1 (filter, Lc) measures S = E·conj(I); DG2, DG3 (plain coupling) V_pcc·conj(I), with I
+    = (E − V_pcc)/Z_c from the solved bus voltages, at the quasi-static level (X at the nominal
+    frequency) and the dynamic level (its equilibrium at ω*, X = ω*·L)."""
+    cfg, system, op = _load(_filtered_doc(mode))
+    w_nom = cfg.system.omega_rad_s
+    dyn = build_dynamic_model(cfg, system).op
+    for o, w in ((op, w_nom), (dyn, dyn.omega_rad_s)):
+        v = np.asarray(o.bus_voltages)
+        e = np.asarray(o.e)
+        v_pcc = v[[0, 1, 2]]  # buses "1", "2", "3"
+        cur = (e - v_pcc) / complex(ZC.real, ZC.imag * w / w_nom)
+        want = np.where(np.arange(3) == 0, e, v_pcc) * np.conj(cur)
+        np.testing.assert_allclose(o.p_w + 1j * o.q_var, want, rtol=1e-9)
+        if mode == "dispatch":  # DG1's dispatch is met at its source, the others' at the PCC
+            dispatched = np.array([complex(i.p_w, i.q_var) for i in cfg.inverters])
+            assert np.max(np.abs(want - dispatched)) < 0.01 * np.max(np.abs(want))
 
 
 @pytest.mark.parametrize("mode", ["dispatch", "droop"])
@@ -99,10 +143,11 @@ def test_coupling_changes_the_model():
     assert np.max(np.abs(match(lam_p, lam_c)[0] - match(lam_p, lam_c)[1])) > 1.0
 
 
+@pytest.mark.parametrize("filtered", [False, True], ids=["plain", "DG1 filtered"])
 @pytest.mark.parametrize("node_c", [None, 1e-6])
 @pytest.mark.parametrize("level", ["dynamic_network", "dynamic_network_epll"])
-def test_dynamic_levels_equal_the_jacobian_of_their_nonlinear_model(level, node_c):
-    doc = _doc()
+def test_dynamic_levels_equal_the_jacobian_of_their_nonlinear_model(level, node_c, filtered):
+    doc = _filtered_doc() if filtered else _doc()
     doc["lines"][0]["b_siemens"] = 2e-4  # a pi section at a PCC (not allowed at a source)
     cfg, system, _ = _load(doc)
     build = build_dynamic_model if level == "dynamic_network" else build_epll_model
@@ -129,9 +174,13 @@ def test_singular_perturbation_limit_recovers_the_quasi_static_pcc_measurement()
     assert errs[-1] < 0.01 and errs[0] > errs[1] > errs[2]
 
 
+@pytest.mark.parametrize("filtered", [False, True], ids=["plain", "DG1 filtered"])
 @pytest.mark.parametrize("measurement", ["lowpass", "epll"])
-def test_emt_holds_the_coupled_equilibrium(measurement):
-    cfg, system, op = _load(_doc())
+def test_emt_holds_the_coupled_equilibrium(measurement, filtered):
+    """The ideal-source EMT (its own circuit assembly) rests at the equilibrium with the powers
+    measured where the level measures; its voltage E-PLL locks onto the PCC voltage of a plain
+    coupling and onto the source voltage of an inverter with a filter."""
+    cfg, system, op = _load(_filtered_doc() if filtered else _doc())
     sc = SimulationSpec(backend="emt", measurement=measurement, t_end_s=0.1, dt_s=1e-4)
     res = get_simulator("emt", "cvodes").run(cfg, system, op, sc)
     assert res.status == "ok"
@@ -139,10 +188,11 @@ def test_emt_holds_the_coupled_equilibrium(measurement):
         s = abs(complex(op.p_w[k], op.q_var[k]))
         assert np.max(np.abs(res.outputs[f"{m}.p_w"] - op.p_w[k])) < 1e-6 * s
         assert np.max(np.abs(res.outputs[f"{m}.q_var"] - op.q_var[k])) < 1e-6 * s
-        if measurement == "epll":  # the voltage E-PLL locks onto the PCC voltage, not the source
-            v_pcc = abs(op.bus_voltages[int(system.network.measure_bus[k])])
+        if measurement == "epll":  # the voltage E-PLL locks onto the measurement point's voltage
+            v_pcc = abs(op.bus_voltages[k])  # buses "1", "2", "3": the PCCs
+            at_source = filtered and k == 0
             amp = res.outputs[f"{m}.epll_v_amp_v"] * np.sqrt(3 / 2)
-            np.testing.assert_allclose(amp, v_pcc, rtol=1e-6)
+            np.testing.assert_allclose(amp, abs(op.e[k]) if at_source else v_pcc, rtol=1e-6)
             assert abs(v_pcc - abs(op.e[k])) > 1.0
 
 

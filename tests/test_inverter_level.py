@@ -20,7 +20,7 @@ from refmodel import central_jacobian
 
 from droopdesign import names
 from droopdesign.analysis.levels import level_analysis, model_modes
-from droopdesign.config import parse_config
+from droopdesign.config import load_config, parse_config
 from droopdesign.errors import ConfigError
 from droopdesign.model import system_from_config
 from droopdesign.model.components.inverter import inner_loops
@@ -170,6 +170,71 @@ def test_fast_inner_loops_converge_to_the_ideal_source_dynamic_level():
     e1, e2, e3 = error(1.0), error(0.1), error(0.01)
     assert e1 > 0.05  # the real inverter is far from the ideal source here
     assert e3 < 2e-3 and e3 < 0.15 * e2 < 0.15 * e1
+
+
+def _limit_errors(config, epsilons):
+    """Largest relative distance of the ideal-source dynamic_network level's droop and voltage
+    modes from this level's eigenvalues with the loops made 1/ε times faster, per ε."""
+    system = system_from_config(config)
+    ideal = model_modes(build_level(names.DYNAMIC_NETWORK, config, system))
+    keep = np.isin(ideal.labels, ("droop", "voltage")) & ~np.asarray(ideal.structural)
+    ref = np.asarray(ideal.eigenvalues)[keep]
+    out = []
+    for eps in epsilons:
+        model = build_inverter_model(config, system, loops=inner_loops(config).scaled(eps))
+        lam = np.linalg.eigvals(model.state_matrix())
+        out.append(max(np.min(np.abs(lam - r)) / abs(r) for r in ref))
+    return np.array(out)
+
+
+@pytest.mark.parametrize(
+    "name", ["pogaku_microgrid", "case2+loops+Lc", "case1_coupling+loops"], ids=str
+)
+def test_fast_loops_behind_an_output_inductor_converge_to_the_dynamic_level_at_rate_eps(name):
+    """The singular-perturbation limit *with* an output inductor Lc (the coupling impedance
+    after the LC filter; Lc is a network branch and is not scaled). With φ' = φ/ε, γ' = γ/ε the
+    scaled loops are ε·dz/dt = g(x, z) (z: the loop and filter states, x: the droop and network
+    states), and the fast system is the ε = 1 loops themselves (Hurwitz), so the slow
+    eigenvalues are those of the reduced system plus O(ε) (Tikhonov; Kokotović, Khalil &
+    O'Reilly 1986, ch. 2). The reduced system holds v_o on the reference e (no virtual
+    impedance): an ideal source at the capacitor with Lc a branch to the PCC, measured at the
+    capacitor, which is the dynamic_network level where both measure at the same point
+    (`droopdesign.network.coupling`). So error/ε tends to a constant: between ε = 1e-2 and
+    1e-3 it may change by the O(ε) relative correction (≤ 10 %, a loose bound for the 1e-2
+    step); a limit off the dynamic level by δ would instead give error/ε growing 10×."""
+    if name == "pogaku_microgrid":
+        config = load_config(CONFIGS / "pogaku_microgrid.toml")
+    else:
+        config = contract._config(DOCS[name], LEVEL)
+    assert all(inv.has_coupling and inv.has_inner_loops for inv in config.inverters)
+    e2, e3 = _limit_errors(config, (1e-2, 1e-3))
+    assert abs(e3 / 1e-3 - e2 / 1e-2) <= 0.1 * (e2 / 1e-2)
+    assert e3 < 5e-3  # the issue's bar: within 0.5 % of the limit
+
+
+def test_the_pogaku_droop_mode_is_the_limit_of_the_inverter_level():
+    """On configs/pogaku_microgrid.toml the least-damped droop mode of the dynamic_network level
+    is the ε → 0 limit of the inverter level's (Richardson extrapolation of ε = 1e-3, 1e-4 at
+    the O(ε) rate, its error O(ε²) ≈ 1e-7 of the mode): the capacitor-point reduction,
+    −9.857 ± 49.975j (it was −9.621 ± 50.144j while the ideal-source levels measured at the
+    PCC behind Lc)."""
+    config = load_config(CONFIGS / "pogaku_microgrid.toml")
+    system = system_from_config(config)
+    modes = model_modes(build_level(names.DYNAMIC_NETWORK, config, system))
+    keep = np.isin(modes.labels, ("droop", "voltage")) & ~np.asarray(modes.structural)
+    lam = np.asarray(modes.eigenvalues)[keep]
+    top = lam[np.argmax(np.where(lam.imag > 0, lam.real, -np.inf))]
+
+    def nearest(eps: float) -> complex:
+        model = build_inverter_model(config, system, loops=inner_loops(config).scaled(eps))
+        mu = np.linalg.eigvals(model.state_matrix())
+        return complex(mu[np.argmin(np.abs(mu - top))])
+
+    a, b = nearest(1e-3), nearest(1e-4)
+    limit = (b * 1e-3 - a * 1e-4) / (1e-3 - 1e-4)
+    assert abs(top - limit) < 1e-5 * abs(top)
+    # the issue's capacitor-point reduction, quoted to 3 decimals (±5e-4 in each part)
+    assert abs(top.real + 9.857) <= 5e-4 and abs(top.imag - 49.975) <= 5e-4
 
 
 def test_mode_labels_tell_the_inverter_s_modes_apart():

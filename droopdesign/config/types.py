@@ -147,11 +147,13 @@ class InverterSpec:
         Optional coupling impedance R + jX per phase (ohm, X at the nominal frequency) between
         the inverter's internal voltage source (the E of the droop law) and its bus, the point
         of common coupling (PCC) where P, Q (and the E-PLLs' voltage and current) are
-        measured. 0 and 0 (the default): the source sits at the bus.
+        measured; with `filter` given, the output inductor Lc after the LC filter, and P, Q
+        are measured at the source (the filter capacitor; `droopdesign.network.coupling`).
+        0 and 0 (the default): the source sits at the bus.
     measure_bus : str or None
         Not a config key: set by `droopdesign.network.expand_coupling`, which moves a coupled
         inverter onto an internal bus and names here the bus its powers are measured at (the
-        PCC). None: measured at its own bus.
+        PCC). None: measured at its own bus (with a filter: the internal bus, the source).
     filter, control : InverterFilterSpec and InverterControlSpec, or None
         The LC filter and the inner voltage and current loops (``[inverters.filter]``,
         ``[inverters.control]``, `droopdesign.config.inverter`), modelled by the

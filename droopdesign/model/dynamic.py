@@ -22,7 +22,8 @@ with the controller of the quasi-static model, their P and Q now computed from t
 currents: S_i = e_i·conj(i_inv,i). An inverter behind a coupling impedance
 (`droopdesign.network.coupling`) is a source at an internal bus whose coupling branch is an R-L
 branch like a line; its bus (the PCC) is then a load-only bus, and the powers are measured
-there: S_i = v_pcc,i·conj(i_inv,i).
+there: S_i = v_pcc,i·conj(i_inv,i), or at the source for an inverter with an LC filter (the
+coupling impedance its output inductor; `droopdesign.network.coupling`).
 
 Not modelled yet (a clear `ConfigError` says so): capacitive loads (q_var < 0) and pi-section
 shunt capacitance at an inverter bus.

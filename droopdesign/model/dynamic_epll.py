@@ -44,7 +44,8 @@ exactly with ``harmonics = 0`` (forced for that chain), with no ripple anywhere 
 Inputs: X_v = e/√3 (the phase-a voltage of the ideal source; e is the line-to-line rms phasor of
 the single-phase equivalent; behind a coupling impedance the PCC voltage v_pcc/√3 instead) and
 X_i = i_inv/√3 (the phase-a current; S = e·conj(i_inv) is the three-phase total, behind a
-coupling impedance S = v_pcc·conj(i_inv)). Gains as in the EMT backend: the voltage E-PLL k2 = ωn²/A0, k3 = 2ξωn/A0
+coupling impedance S = v_pcc·conj(i_inv); an inverter with an LC filter is measured at its
+source, `droopdesign.network.coupling`). Gains as in the EMT backend: the voltage E-PLL k2 = ωn²/A0, k3 = 2ξωn/A0
 (`EpllSpec`), the current E-PLL the same k1, ξ, ωn with A0 replaced by the equilibrium
 phase-current peak √2·|i_inv|/√3, so its loop runs at the design ωn, ξ at the operating point; the
 voltage loop runs at ωn·√(x̂/A0), ξ·√(x̂/A0) for the phase-voltage peak x̂ = √2·|e|/√3.

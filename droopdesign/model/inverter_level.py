@@ -7,8 +7,10 @@ averaged converter into an LC filter (`droopdesign.model.components.inverter`). 
 capacitor is the inverter's source node in the network of the ``dynamic_network`` level
 (`droopdesign.model.dynamic`): its coupling impedance is the output inductor Lc, rLc, and P, Q
 are measured where Pogaku measures them, at the filter output (v_o·conj(i_o)), through the
-droop law's low-pass. An inverter without these tables stays the ideal source of the
-``dynamic_network`` level (measured at its PCC). Without any, this level is that level.
+droop law's low-pass; the ideal-source levels measure at the same point, their source E
+(`droopdesign.network.coupling`). An inverter without these tables stays the ideal source of
+the ``dynamic_network`` level (behind a coupling impedance, measured at its PCC). Without any,
+this level is that level.
 
 State vector: [Δω, e_d, e_q] per inverter (e: the droop law's voltage, the loop reference),
 the network states of `droopdesign.model.dynamic` (the output currents i_o among them), then
@@ -168,15 +170,10 @@ def _broadcast(loops: InnerLoops, extra: int) -> InnerLoops:
 
 
 def inverter_network(config: Config, node_capacitance_f: float | None = None) -> DynamicNetwork:
-    """The dynamic network with every inverter with inner loops measured at its capacitor."""
-    net = dynamic_network(config, node_capacitance_f)
-    loops = inner_loops(config)
-    if not loops.size:
-        return net
-    mbus = np.array(net.inverter_bus if net.measure_bus is None else net.measure_bus)
-    mbus[loops.index] = np.asarray(net.inverter_bus)[loops.index]
-    same = np.array_equal(mbus, net.inverter_bus)
-    return replace(net, measure_bus=None if same else frozen(mbus))
+    """The dynamic network of this level: the ``dynamic_network`` level's, in which every
+    inverter with inner loops is measured at its source node, the filter capacitor
+    (`droopdesign.network.coupling.measures_at_source`, the same point at every level)."""
+    return dynamic_network(config, node_capacitance_f)
 
 
 def _virtual_ybus(

@@ -163,7 +163,7 @@ class _Topology:
 
     n_bus: int
     src_bus: np.ndarray  # (n,) bus of each inverter
-    meas_bus: np.ndarray  # (n,) bus where each inverter's power is measured (its PCC)
+    meas_bus: np.ndarray  # (n,) bus where each inverter's power is measured (network.coupling)
     cap_bus: np.ndarray  # buses whose voltage is a state (no inverter, shunt capacitance)
     branches: tuple[_Branch, ...]
     shunt_load_bus: tuple[int, ...]  # buses whose load is a pure shunt capacitor
