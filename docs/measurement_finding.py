@@ -1,5 +1,6 @@
 """The measurement chain on the paper's cases: which chain is stable at the paper's gains,
-and what makes the E-PLL chain unstable (one change at a time).
+what makes the E-PLL chain unstable (one change at a time), and which conventions each
+reading depends on.
 
 Run from the repository root:  PYTHONPATH=. python3 docs/measurement_finding.py
 
@@ -9,7 +10,20 @@ variant of the measurement it gives the least-damped (non-structural) mode of th
 and the least-damped mode identified from an EMT run with the same chain (+0.01 % steps of
 DG1's P0 and DG3's Q0 at 20 ms, window cut where the response leaves the linear range, matrix
 pencil of order 12 on the derivatives of every inverter's P and Q at 1 ms: the procedure of
-docs/fidelity_comparison.py).
+docs/fidelity_comparison.py); then the single-phase chain with one convention changed at a
+time (the robust part of the finding), and the verdicts of the paper's scenario in EMT.
+
+The conventions a reading of the paper's E-PLL chain must fix (``[model.epll]`` keys;
+docs/config.md): the chain (``chain``: two single-phase E-PLLs on phase a, or two three-phase
+E-PLLs on abc), the design amplitude A0 (``a0_v``: 480·√2, a line-to-line peak, or 480·√(2/3),
+the phase peak the E-PLL reads), what the E-PLLs read (``input``: phase or line-to-line
+quantities), how k2, k3 are normalized (``normalization``: by A0, or by each input's
+operating-point peak), how a three-phase E-PLL combines its phases' updates (``combine``: mean
+or sum), what filters P and Q (``filter``: the low-pass at wf in series, or the E-PLL itself)
+and, with the E-PLL as the filter, the phase loop's bandwidth (``phase_loop``: its own
+``wn_rad_s``, or ωn = wf). A row's name gives the values that differ from the paper's reading
+as the tool takes it: single-phase, A0 LL, phase input, normalization by A0, mean, low-pass,
+k1 = 200 1/s, ξ = 0.85, ωn = 200 rad/s.
 
 Variants (each changes one thing against the row it names):
 
@@ -22,9 +36,14 @@ Variants (each changes one thing against the row it names):
 - ``... H = 0`` (A only): the same A without the ripple harmonics (first-order average).
 - ``epll line-to-line input, A0 LL``: the E-PLLs read v_a − v_b and i_a − i_b
   (``epll.input = "line_to_line"``), for which the paper's A0 is the input's peak.
+- ``epll A0 LL, normalization at the operating point``: k2, k3 of both E-PLLs normalized by
+  their input's operating-point peak (``normalization = "operating_point"``, A0 unused).
+- ``epll A0 LL, ωn = 100 / 50``: the single-phase chain's phase loop slower (not a
+  convention: the bandwidth on which the E-PLL-filter reading's instability hinges).
 - ``epll three-phase``: the three-phase E-PLL chain (``epll.chain = "three_phase"``: one
   E-PLL on the abc voltages and one on the abc currents per inverter, no double-frequency
-  ripple), then the same low-pass; its averaged model has no ripple harmonics (exact).
+  ripple), the mean of the three phases' updates, then the same low-pass; its averaged model
+  has no ripple harmonics (exact). ``... sum``: the updates summed (``combine = "sum"``).
 - ``epll fast``: A0 phase with k1 and ωn ×10: the E-PLL loops ten times faster, the series
   low-pass unchanged (isolates the E-PLL loops' lag and ripple from the low-pass).
 - ``epll three-phase fast`` / ``epll three-phase filter``: the same two changes on the
@@ -33,12 +52,15 @@ Variants (each changes one thing against the row it names):
   10 000 rad/s, far above every E-PLL bandwidth) and the amplitude loop set to the paper's
   corner, √2·k1 = 75.4 rad/s.
 - ``... the E-PLL is the filter``: the chain ``epll.filter = "epll"`` (three-phase E-PLLs, no
-  low-pass at all, the droop law reads the E-PLLs' P and Q, wf = 75.4 rad/s sets k1 = wf/√2);
-  A: `droopdesign.model.epll_filter` (the ``dynamic_network_epll`` level with that key).
+  low-pass at all, the droop law reads the E-PLLs' P and Q, wf = 75.4 rad/s sets the amplitude
+  loops, k1 = wf/√2), the phase loop at ωn = 200 (``phase_loop = "own"``), 100, 50 rad/s, or
+  tied to wf (``phase_loop = "wf"``: ωn = 75.4 rad/s); A: `droopdesign.model.epll_filter`
+  (the ``dynamic_network_epll`` level with that key).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import tomllib
@@ -63,58 +85,73 @@ A0_LL = 480.0 * math.sqrt(2.0)
 A0_PHASE = 480.0 * math.sqrt(2.0 / 3.0)
 WF_PAPER = 75.4
 
+
+def _spec(a0: float = A0_LL, **kw) -> EpllSpec:
+    return EpllSpec(a0_v=a0, **kw)
+
+
+THREE = {"chain": "three_phase"}
+FILTER = {"chain": "three_phase", "filter": "epll"}
+#: The single-phase chain, one convention (or the phase loop's bandwidth) changed at a time
+#: from the paper's reading as the tool takes it (A0 LL): the robust part of the finding.
+SINGLE_PHASE_READINGS = (
+    "epll A0 LL",
+    "epll A0 phase",
+    "epll line-to-line input, A0 LL",
+    "epll A0 LL, normalization at the operating point",
+    "epll A0 LL, ωn = 100",
+    "epll A0 LL, ωn = 50",
+    "epll fast (k1, ωn ×10)",
+)
 #: name → (measurement, E-PLL spec or None, droop overrides, harmonics)
 VARIANTS = {
     "lowpass": ("lowpass", None, {}, 1),
-    "epll A0 LL": ("epll", EpllSpec(a0_v=A0_LL), {}, 1),
-    "epll A0 LL, H = 0": ("epll", EpllSpec(a0_v=A0_LL), {}, 0),
-    "epll A0 phase": ("epll", EpllSpec(a0_v=A0_PHASE), {}, 1),
-    "epll line-to-line input, A0 LL": (
-        "epll",
-        EpllSpec(a0_v=A0_LL, input="line_to_line"),
-        {},
-        1,
+    "epll A0 LL": ("epll", _spec(), {}, 1),
+    "epll A0 LL, H = 0": ("epll", _spec(), {}, 0),
+    "epll A0 phase": ("epll", _spec(A0_PHASE), {}, 1),
+    "epll line-to-line input, A0 LL": ("epll", _spec(input="line_to_line"), {}, 1),
+    "epll A0 LL, normalization at the operating point": (
+        "epll", _spec(normalization="operating_point"), {}, 1,
     ),
-    "epll A0 phase, H = 0": ("epll", EpllSpec(a0_v=A0_PHASE), {}, 0),
-    "epll three-phase A0 LL": ("epll", EpllSpec(a0_v=A0_LL, chain="three_phase"), {}, 1),
-    "epll three-phase A0 phase": ("epll", EpllSpec(a0_v=A0_PHASE, chain="three_phase"), {}, 1),
-    "epll fast (k1, ωn ×10)": (
-        "epll",
-        EpllSpec(a0_v=A0_PHASE, k1=2000.0, wn_rad_s=2000.0),
-        {},
-        1,
-    ),
+    "epll A0 LL, ωn = 100": ("epll", _spec(wn_rad_s=100.0), {}, 1),
+    "epll A0 LL, ωn = 50": ("epll", _spec(wn_rad_s=50.0), {}, 1),
+    "epll A0 phase, H = 0": ("epll", _spec(A0_PHASE), {}, 0),
+    "epll three-phase A0 LL": ("epll", _spec(**THREE), {}, 1),
+    "epll three-phase A0 phase": ("epll", _spec(A0_PHASE, **THREE), {}, 1),
+    "epll three-phase sum A0 LL": ("epll", _spec(combine="sum", **THREE), {}, 1),
+    "epll three-phase sum A0 phase": ("epll", _spec(A0_PHASE, combine="sum", **THREE), {}, 1),
+    "epll fast (k1, ωn ×10)": ("epll", _spec(A0_PHASE, k1=2000.0, wn_rad_s=2000.0), {}, 1),
     "epll filter (wf 1e4, √2·k1 = 75.4)": (
-        "epll",
-        EpllSpec(a0_v=A0_PHASE, k1=WF_PAPER / math.sqrt(2.0)),
-        {"wf": 1.0e4},
-        1,
+        "epll", _spec(A0_PHASE, k1=WF_PAPER / math.sqrt(2.0)), {"wf": 1.0e4}, 1,
     ),
     "epll three-phase fast (k1, ωn ×10)": (
-        "epll",
-        EpllSpec(a0_v=A0_PHASE, k1=2000.0, wn_rad_s=2000.0, chain="three_phase"),
-        {},
-        1,
+        "epll", _spec(A0_PHASE, k1=2000.0, wn_rad_s=2000.0, **THREE), {}, 1,
     ),
     "epll three-phase filter (wf 1e4, √2·k1 = 75.4)": (
-        "epll",
-        EpllSpec(a0_v=A0_PHASE, k1=WF_PAPER / math.sqrt(2.0), chain="three_phase"),
-        {"wf": 1.0e4},
-        1,
+        "epll", _spec(A0_PHASE, k1=WF_PAPER / math.sqrt(2.0), **THREE), {"wf": 1.0e4}, 1,
     ),
     "epll three-phase A0 LL, the E-PLL is the filter (k1 = wf/√2)": (
-        "epll",
-        EpllSpec(a0_v=A0_LL, chain="three_phase", filter="epll"),
-        {},
-        1,
+        "epll", _spec(**FILTER), {}, 1,
     ),
     "epll three-phase A0 phase, the E-PLL is the filter (k1 = wf/√2)": (
-        "epll",
-        EpllSpec(a0_v=A0_PHASE, chain="three_phase", filter="epll"),
-        {},
-        1,
+        "epll", _spec(A0_PHASE, **FILTER), {}, 1,
     ),
-}
+    "epll three-phase A0 LL, the E-PLL is the filter, ωn = 100": (
+        "epll", _spec(wn_rad_s=100.0, **FILTER), {}, 1,
+    ),
+    "epll three-phase A0 LL, the E-PLL is the filter, ωn = 50": (
+        "epll", _spec(wn_rad_s=50.0, **FILTER), {}, 1,
+    ),
+    "epll three-phase A0 LL, the E-PLL is the filter, ωn tied to wf (75.4)": (
+        "epll", _spec(phase_loop="wf", **FILTER), {}, 1,
+    ),
+    "epll three-phase A0 phase, the E-PLL is the filter, ωn tied to wf (75.4)": (
+        "epll", _spec(A0_PHASE, phase_loop="wf", **FILTER), {}, 1,
+    ),
+    "epll three-phase sum A0 LL, the E-PLL is the filter, ωn tied to wf (75.4)": (
+        "epll", _spec(phase_loop="wf", combine="sum", **FILTER), {}, 1,
+    ),
+}  # fmt: skip
 #: The paper's own model in the time domain (phasor backend, quasi-static network, low-pass).
 QUASI_STATIC_RUN = "the paper's model (phasor, quasi_static)"
 #: The variants whose EMT run is made (H only changes A).
@@ -130,16 +167,7 @@ def _config(case: str, spec: EpllSpec | None, droop: dict, harmonics: int):
         doc["model"] = {
             "fidelity": "dynamic_network_epll",
             "epll_harmonics": harmonics,
-            "epll": {
-                "a0_v": spec.a0_v,
-                "k1": spec.k1,
-                "xi": spec.xi,
-                "wn_rad_s": spec.wn_rad_s,
-                "chain": spec.chain,
-                "input": spec.input,
-                "normalization": spec.normalization,
-                "filter": spec.filter,
-            },
+            "epll": dataclasses.asdict(spec),
         }
     else:
         doc["model"] = {"fidelity": "dynamic_network"}
@@ -241,6 +269,48 @@ def _fmt(z: complex) -> str:
     return f"{z.real:+.2f} ± {abs(z.imag):.2f}j"
 
 
+#: The variants whose run of the paper's scenario is reported.
+SCENARIO_VARIANTS = (
+    QUASI_STATIC_RUN,
+    "lowpass",
+    "epll A0 LL",
+    "epll A0 phase",
+    "epll three-phase A0 LL",
+    "epll three-phase A0 phase",
+    "epll three-phase sum A0 LL",
+    "epll three-phase fast (k1, ωn ×10)",
+    "epll three-phase A0 LL, the E-PLL is the filter (k1 = wf/√2)",
+    "epll three-phase A0 phase, the E-PLL is the filter (k1 = wf/√2)",
+    "epll three-phase A0 LL, the E-PLL is the filter, ωn tied to wf (75.4)",
+)
+
+
+def _stable(z: complex) -> str:
+    return "—" if not np.isfinite(z) else ("yes" if z.real < 0 else "no")
+
+
+def case_rows(case: str) -> dict[str, tuple[complex, complex | None, float]]:
+    """variant → (A's least-damped mode, EMT's identified one or None (A only), window end)."""
+    out = {}
+    for v in VARIANTS:
+        lam = least_damped_a(case, v)
+        out[v] = (lam, *emt_mode(case, v)) if v in EMT_VARIANTS else (lam, None, float("nan"))
+    return out
+
+
+def robustness(rows: dict[str, tuple[complex, complex | None, float]]) -> str:
+    """The single-phase chain under every reading tried, one change at a time: does it grow
+    in A and in EMT (the second model)?"""
+    grows = [rows[v][0].real > 0 and rows[v][1].real > 0 for v in SINGLE_PHASE_READINGS]
+    a_min = min(rows[v][0].real for v in SINGLE_PHASE_READINGS)
+    e_min = min(rows[v][1].real for v in SINGLE_PHASE_READINGS)
+    return (
+        f"Single-phase chain, {len(grows)} readings (one change at a time from `epll A0 LL`): "
+        f"grows in A and in EMT under {sum(grows)} of {len(grows)}; slowest growth "
+        f"{a_min:+.2f} 1/s (A), {e_min:+.2f} 1/s (EMT)."
+    )
+
+
 def tables() -> str:
     out = []
     for case, label in (("paper_case1", "I"), ("paper_case2", "II")):
@@ -250,27 +320,18 @@ def tables() -> str:
             "(window end) | stable (A / EMT) |"
         )
         out.append("|---|---|---|---|")
-        for v in VARIANTS:
-            lam = least_damped_a(case, v)
-            if v in EMT_VARIANTS:
-                z, t1 = emt_mode(case, v)
-                emt = f"{_fmt(z)} ({t1:.3f} s)"
-                st = f"{'yes' if lam.real < 0 else 'no'} / {'yes' if z.real < 0 else 'no'}"
+        rows = case_rows(case)
+        for v, (lam, z, t1) in rows.items():
+            if z is None:
+                out.append(f"| {v} | {_fmt(lam)} | (A only) | {_stable(lam)} / — |")
             else:
-                emt, st = "(A only)", f"{'yes' if lam.real < 0 else 'no'} / —"
-            out.append(f"| {v} | {_fmt(lam)} | {emt} | {st} |")
-        out.append(f"\nThe paper's scenario in EMT (case I's steps at 0.5 s, to 1.0 s), {label}:\n")
-        for v in (
-            QUASI_STATIC_RUN,
-            "lowpass",
-            "epll A0 LL",
-            "epll A0 phase",
-            "epll three-phase A0 LL",
-            "epll three-phase A0 phase",
-            "epll three-phase fast (k1, ωn ×10)",
-            "epll three-phase A0 LL, the E-PLL is the filter (k1 = wf/√2)",
-            "epll three-phase A0 phase, the E-PLL is the filter (k1 = wf/√2)",
-        ):
+                out.append(
+                    f"| {v} | {_fmt(lam)} | {_fmt(z)} ({t1:.3f} s) | "
+                    f"{_stable(lam)} / {_stable(z)} |"
+                )
+        out.append("\n" + robustness(rows) + "\n")
+        out.append(f"The paper's scenario in EMT (case I's steps at 0.5 s, to 1.0 s), {label}:\n")
+        for v in SCENARIO_VARIANTS:
             out.append(f"- {v}: {paper_scenario(case, v)}")
         z = _least_damped(run_analysis(_config(case, None, {}, 1)).modes)
         out.append(f"\nThe paper's A (quasi_static, low-pass): {_fmt(z)}.\n")

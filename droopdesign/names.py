@@ -24,8 +24,9 @@ EPLL = "epll"
 MEASUREMENTS = (LOWPASS, EPLL)
 #: The E-PLL chains (``epll.chain``): two single-phase E-PLLs per inverter on the phase-a
 #: voltage and current (the paper's eqs. 25–28; their estimates ripple at 2ω), or two
-#: three-phase E-PLLs on the abc voltages and currents (the mean of the three phases' updates,
-#: one set of states: no double-frequency ripple, its averaged model is exact).
+#: three-phase E-PLLs on the abc voltages and currents (the three phases' updates combined as
+#: ``epll.combine`` says, one set of states: no double-frequency ripple, its averaged model is
+#: exact).
 EPLL_SINGLE_PHASE = "single_phase"
 EPLL_THREE_PHASE = "three_phase"
 EPLL_CHAINS = (EPLL_SINGLE_PHASE, EPLL_THREE_PHASE)
@@ -46,6 +47,17 @@ EPLL_NORMALIZATIONS = (EPLL_A0_NORMALIZATION, EPLL_OP_NORMALIZATION)
 #: E-PLLs' amplitude-loop gain k1 = wf/√2, so their amplitude trackers lag with corner wf, and
 #: the droop law reads the E-PLLs' P and Q directly).
 EPLL_FILTERS = (LOWPASS, EPLL)
+#: How the three-phase chain combines its three phases' updates (``epll.combine``): their mean
+#: (``average``) or their sum (``sum``, three times the mean: every loop gain in effect ×3).
+EPLL_AVERAGE = "average"
+EPLL_SUM = "sum"
+EPLL_COMBINATIONS = (EPLL_AVERAGE, EPLL_SUM)
+#: The phase/frequency loop's natural frequency (``epll.phase_loop``): its own key
+#: (``own``: ωn = ``wn_rad_s``), or, with ``filter = "epll"``, tied to the filter corner
+#: (``wf``: ωn = wf, ξ and the normalization kept).
+EPLL_OWN_PHASE_LOOP = "own"
+EPLL_WF_PHASE_LOOP = "wf"
+EPLL_PHASE_LOOPS = (EPLL_OWN_PHASE_LOOP, EPLL_WF_PHASE_LOOP)
 
 #: Level names (the ``[model] fidelity`` values).
 QUASI_STATIC = "quasi_static"

@@ -15,9 +15,11 @@ from droopdesign.config.scenarios import NetworkNames
 from droopdesign.config.sweep import parse_sweep
 from droopdesign.config.types import (
     EPLL_CHAINS,
+    EPLL_COMBINATIONS,
     EPLL_FILTERS,
     EPLL_INPUTS,
     EPLL_NORMALIZATIONS,
+    EPLL_PHASE_LOOPS,
     EVENT_KINDS,
     FIDELITY_LEVELS,
     MEASUREMENTS,
@@ -244,8 +246,8 @@ def _design_epll(model: ModelSpec, simulation: SimulationSpec | None) -> EpllSpe
 
 
 def _epll(er: TableReader) -> EpllSpec:
-    """An E-PLL table ({a0_v, k1, xi, wn_rad_s, chain, input, normalization}; each key defaults to the paper's
-    value)."""
+    """An E-PLL table ({a0_v, k1, xi, wn_rad_s, chain, input, normalization, filter, combine,
+    phase_loop}; each key defaults to the paper's value)."""
     de = EpllSpec()
     spec = EpllSpec(
         a0_v=er.number("a0_v", default=de.a0_v, gt=0.0),
@@ -256,12 +258,26 @@ def _epll(er: TableReader) -> EpllSpec:
         input=er.choice("input", EPLL_INPUTS, default=de.input),
         normalization=er.choice("normalization", EPLL_NORMALIZATIONS, default=de.normalization),
         filter=er.choice("filter", EPLL_FILTERS, default=de.filter),
+        combine=er.choice("combine", EPLL_COMBINATIONS, default=de.combine),
+        phase_loop=er.choice("phase_loop", EPLL_PHASE_LOOPS, default=de.phase_loop),
     )
     if spec.filter == EPLL_FILTERS[1] and spec.chain != EPLL_CHAINS[1]:
         raise er.error(
             "filter",
             "'epll' (the E-PLL is the filter) needs chain = 'three_phase': a single-phase "
             "E-PLL's 2ω ripple would reach the droop law unfiltered",
+        )
+    if spec.combine != EPLL_COMBINATIONS[0] and spec.chain != EPLL_CHAINS[1]:
+        raise er.error(
+            "combine",
+            f"{spec.combine!r} needs chain = 'three_phase' (a single-phase E-PLL has one "
+            "update, nothing to combine)",
+        )
+    if spec.phase_loop != EPLL_PHASE_LOOPS[0] and spec.filter != EPLL_FILTERS[1]:
+        raise er.error(
+            "phase_loop",
+            f"{spec.phase_loop!r} (ωn tied to wf) needs filter = 'epll' (wf is the E-PLL's own "
+            "bandwidth only where the E-PLL is the filter)",
         )
     er.finish()
     return spec

@@ -210,6 +210,8 @@ EPLL_CHAINS = names.EPLL_CHAINS
 EPLL_FILTERS = names.EPLL_FILTERS
 EPLL_INPUTS = names.EPLL_INPUTS
 EPLL_NORMALIZATIONS = names.EPLL_NORMALIZATIONS
+EPLL_COMBINATIONS = names.EPLL_COMBINATIONS
+EPLL_PHASE_LOOPS = names.EPLL_PHASE_LOOPS
 EVENT_KINDS = ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var", "load_scale", "trip")
 
 
@@ -257,8 +259,9 @@ class EpllSpec:
     chain : str
         ``single_phase`` (default, the paper's: one E-PLL on the phase-a voltage and one on the
         phase-a current per inverter, estimates rippling at 2ω) or ``three_phase`` (one
-        E-PLL on the abc voltages and one on the abc currents, each the mean of the three
-        phases' updates: no double-frequency ripple); `droopdesign.names.EPLL_CHAINS`.
+        E-PLL on the abc voltages and one on the abc currents, each combining the three
+        phases' updates as `combine` says: no double-frequency ripple);
+        `droopdesign.names.EPLL_CHAINS`.
     input : str
         What both E-PLLs read: ``phase`` (default: v_a and i_a) or ``line_to_line`` (v_a − v_b
         and i_a − i_b, √3 larger and 30° ahead; the 30° cancel in P + jQ, which is then
@@ -271,8 +274,18 @@ class EpllSpec:
     filter : str
         ``lowpass`` (default: P and Q from the E-PLLs pass the droop law's low-pass of corner
         wf) or ``epll`` (the E-PLL is the filter: no low-pass, the droop law reads the E-PLLs'
-        P and Q, and wf sets both E-PLLs' amplitude-loop gain k1 = wf/√2, replacing `k1`);
+        P and Q, and wf sets both E-PLLs' amplitude-loop gain k1 = wf/√2 (÷ 3 with ``combine =
+        "sum"``), replacing `k1`);
         ``epll`` needs ``chain = "three_phase"``; `droopdesign.names.EPLL_FILTERS`.
+    combine : str
+        How the ``three_phase`` chain combines the three phases' updates: ``average`` (default,
+        their mean) or ``sum`` (their sum: every loop gain in effect ×3); ``sum`` needs
+        ``chain = "three_phase"``; `droopdesign.names.EPLL_COMBINATIONS`.
+    phase_loop : str
+        The phase/frequency loop's natural frequency: ``own`` (default, ωn = `wn_rad_s`) or,
+        with ``filter = "epll"``, ``wf`` (ωn = each inverter's wf, the filter corner: the
+        phase loop's bandwidth tied to the amplitude loops'; ξ and the normalization kept,
+        `wn_rad_s` unused); `droopdesign.names.EPLL_PHASE_LOOPS`.
     """
 
     a0_v: float = 480.0 * math.sqrt(2.0)
@@ -283,6 +296,8 @@ class EpllSpec:
     input: str = names.EPLL_PHASE_INPUT
     normalization: str = names.EPLL_A0_NORMALIZATION
     filter: str = names.LOWPASS
+    combine: str = names.EPLL_AVERAGE
+    phase_loop: str = names.EPLL_OWN_PHASE_LOOP
 
     def wf_band(self) -> tuple[float, float]:
         """The ``[design] wf = "epll"`` band (rad/s): [√2·k1/10, √2·k1], up to the E-PLL's own

@@ -36,10 +36,12 @@ is not modelled (docs/epll_model.md gives its size: the dominant mode of the pap
 comes out 1–4 1/s better damped than in EMT). ``harmonics = 0`` is the first-order average.
 
 The ``three_phase`` chain (``epll.chain``, `droopdesign.names.EPLL_CHAINS`) replaces each
-single-phase E-PLL by a three-phase one on the abc quantities, the mean of the three phases'
-updates (`droopdesign.model.components.epll.epll_chain_rhs`): for balanced inputs its
-right-hand side *is* the first-order average above at every instant, so the level models it
-exactly with ``harmonics = 0`` (forced for that chain), with no ripple anywhere in the loop.
+single-phase E-PLL by a three-phase one on the abc quantities, the mean (``epll.combine =
+"average"``) or the sum (``"sum"``) of the three phases' updates
+(`droopdesign.model.components.epll.epll_chain_rhs`): for balanced inputs its right-hand side
+*is* the first-order average above at every instant, with every gain times `combination_gain`
+(1 or 3), so the level models it exactly with ``harmonics = 0`` (forced for that chain), with
+no ripple anywhere in the loop.
 
 Inputs: X_v = e/√3 (the phase-a voltage of the ideal source; e is the line-to-line rms phasor of
 the single-phase equivalent; behind a coupling impedance the PCC voltage v_pcc/√3 instead) and
@@ -86,7 +88,14 @@ from droopdesign._arrays import frozen
 from droopdesign.config import Config, EpllSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model.components.droop import droop_law, droop_linear_parts
-from droopdesign.model.components.epll import EpllGains, epll_rhs, input_gain, power_scale
+from droopdesign.model.components.epll import (
+    EpllGains,
+    averaged_gains,
+    epll_rhs,
+    filter_gains,
+    input_gain,
+    power_scale,
+)
 from droopdesign.model.dynamic import (
     DynamicModel,
     DynamicNetwork,
@@ -160,6 +169,21 @@ class EpllLoopGains:
             ),
         )
 
+    def averaged(self, spec: EpllSpec) -> EpllLoopGains:
+        """The gains of the first-order average of `spec`'s chain (`averaged_gains`: × 3 for
+        the three-phase chain that sums its phases' updates)."""
+        return EpllLoopGains(*(_frozen_gains(averaged_gains(g, spec)) for g in self._pair))
+
+    def as_filter(self, wf: Any, spec: EpllSpec) -> EpllLoopGains:
+        """The per-update gains of the E-PLLs that are the power filter of corners `wf` (rad/s,
+        shape (n,); `filter_gains`: k1 from wf, the phase loop's ωn tied to wf with
+        ``phase_loop = "wf"``)."""
+        return EpllLoopGains(*(filter_gains(g, wf, spec) for g in self._pair))
+
+    @property
+    def _pair(self) -> tuple[EpllGains, EpllGains]:
+        return self.voltage, self.current
+
     @property
     def k1(self) -> np.ndarray:
         return self.voltage.k1
@@ -179,6 +203,10 @@ class EpllLoopGains:
     @property
     def k3_i(self) -> np.ndarray:
         return self.current.k3
+
+
+def _frozen_gains(g: EpllGains) -> EpllGains:
+    return EpllGains(frozen(np.asarray(g.k1)), frozen(np.asarray(g.k2)), frozen(np.asarray(g.k3)))
 
 
 def current_peaks(model: DynamicModel) -> np.ndarray:
@@ -343,7 +371,7 @@ class EpllModel:
 
     base: DynamicModel
     spec: EpllSpec
-    loop: EpllLoopGains
+    loop: EpllLoopGains  # the gains of the chain's average (`EpllLoopGains.averaged`)
     quadrature: RippleQuadrature
     system: DroopSystem
     op: OperatingPoint
@@ -644,7 +672,7 @@ def build_epll_model(
         spec,
         SQRT2 * np.abs(xa_i) if current_peak_a is None else current_peak_a,
         SQRT2 * np.abs(xa_v) if voltage_peak_v is None else voltage_peak_v,
-    )
+    ).averaged(spec)  # the chain's first-order average (× 3 for a summing three-phase chain)
     xe0 = np.stack([a_v, 0 * a_v, np.angle(xv), a_i, 0 * a_i, np.angle(xi)], axis=1)
     x0 = np.zeros(m)
     x0[:m0] = np.asarray(base.x0)

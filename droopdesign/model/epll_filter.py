@@ -10,9 +10,12 @@ P_m + j·Q_m = s·Â_v·Â_i·e^{j(ψ̂_v − ψ̂_i)}, and the droop law is the
 
 With no low-pass, Δω and |E| are outputs, not states: the inverter keeps one state, its angle
 δ, and e = |E|·e^{jδ}. **wf is the E-PLLs' amplitude bandwidth**: both E-PLLs' amplitude-loop
-gains are k1 = wf/√2, so that their averaged amplitude trackers dÂ/dt = √2·k1·(|X| − Â) are
-first-order lags of corner wf, exactly the paper's P, Q filter when the E-PLL is replaced by
-a first-order tracker; the phase/frequency loops keep the configured ωn, ξ, A0.
+gains are set by wf (`droopdesign.model.components.epll.filter_gains`) so that their averaged
+amplitude trackers dÂ/dt = √2·g_c·k1·(|X| − Â) are first-order lags of corner wf (g_c·k1 =
+wf/√2; g_c = 3 for a chain that sums its phases' updates, else 1), exactly the paper's P, Q
+filter when the E-PLL is replaced by a first-order tracker. The phase/frequency loops keep the
+configured ωn, ξ, A0 (``epll.phase_loop = "own"``, the default), or their ωn is tied to wf
+(``"wf"``: k2 ∝ wf², k3 ∝ wf).
 
 State vector: [δ] per inverter (rad), the ``dynamic_network`` network states (its states after
 the 3n droop states), then the E-PLL states [Â_v, Δω̂_v, ψ̂_v, Â_i, Δω̂_i, ψ̂_i] per inverter
@@ -22,8 +25,8 @@ of the measured power, which is the ``dynamic_network`` level exactly).
 Gains: kp enters the δ rows, kv' the rows fed by |E| (network and E-PLLs), wf the amplitude
 rows, wf_i·kv'_j the amplitude rows of inverter i through an input that |E_j| moves
 algebraically, so A is affine in the coefficients [1, wf_i, kp_i, kv'_i, wf_i·kv'_j] (not in
-the low-pass levels' [1, wf, kp·wf, kv'·wf]):
-`FilterAffine`. A is the complex-step derivative (exact to rounding) of `rhs`, taken once per
+the low-pass levels' [1, wf, kp·wf, kv'·wf]); with the phase loop tied to wf its k2 adds
+[wf_i², wf_i²·kv'_j]: `FilterAffine`. A is the complex-step derivative (exact to rounding) of `rhs`, taken once per
 coefficient. `build_epll_level` returns this model for ``epll.filter = "epll"`` (so the
 ``dynamic_network_epll`` level, the verdict and the analysis use it); its droop block has one
 state per inverter, so it gives its modes' groups itself (`state_groups`).
@@ -44,7 +47,6 @@ from droopdesign.errors import ConfigError
 from droopdesign.model.components.droop import DroopLaw
 from droopdesign.model.components.epll import (
     algebraic_droop,
-    epll_filter_k1,
     input_gain,
     power_scale,
 )
@@ -69,28 +71,39 @@ EPLL_BLOCK, TRACKER_BLOCK = "epll", "tracker"
 class FilterAffine(AffineStateMatrix):
     """A = Σ_k coeff_k·basis_k with the coefficients [1, wf_i, kp_i, kv'_i, wf_i·kv'_j]: an
     inverter's |E| (kv'_j) reaches the amplitude rows (wf_i) of every E-PLL whose input it
-    moves algebraically (its own voltage; behind coupling impedances, the PCC voltages).
+    moves algebraically (its own voltage; behind coupling impedances, the PCC voltages). With
+    `quadratic` (the phase loop tied to wf, k2 ∝ wf²) also [wf_i², wf_i²·kv'_j].
 
     Attributes
     ----------
-    basis : ndarray, shape (1 + 3n + n², m, m)
+    basis : ndarray, shape (1 + 3n + n², m, m), or (1 + 4n + 2n², m, m) with `quadratic`
+    quadratic : bool
     """
 
-    @staticmethod
-    def coefficients(kp: np.ndarray, kv_ll: np.ndarray, wf: np.ndarray) -> np.ndarray:
-        """Coefficients (..., 1 + 3n + n²): [1, wf, kp, kv', wf_i·kv'_j (i-major)]."""
+    quadratic: bool = False
+
+    def coefficients(self, kp: np.ndarray, kv_ll: np.ndarray, wf: np.ndarray) -> np.ndarray:
+        """Coefficients (..., 1 + 3n + n²): [1, wf, kp, kv', wf_i·kv'_j (i-major)]; with
+        `quadratic` then [wf², wf_i²·kv'_j] (..., 1 + 4n + 2n²)."""
         kp, kv_ll, wf = np.broadcast_arrays(kp, kv_ll, wf)
         one = np.ones(kp.shape[:-1] + (1,))
-        cross = (wf[..., :, None] * kv_ll[..., None, :]).reshape(kp.shape[:-1] + (-1,))
-        return np.concatenate([one, wf, kp, kv_ll, cross], axis=-1)
+
+        def cross(x: np.ndarray) -> np.ndarray:  # x_i·kv'_j, i-major
+            return (x[..., :, None] * kv_ll[..., None, :]).reshape(kp.shape[:-1] + (-1,))
+
+        out = [one, wf, kp, kv_ll, cross(wf)]
+        if self.quadratic:
+            out += [wf * wf, cross(wf * wf)]
+        return np.concatenate(out, axis=-1)
 
     def gain_derivatives(
         self, kp: np.ndarray, kv_ll: np.ndarray, wf: np.ndarray, basis_scale: float = 1.0
     ) -> np.ndarray:
         """∂A/∂(kp_i, kv_i, wf_i) for gains (..., n), shape (..., n, 3, m, m), kv = basis_scale·kv'.
 
-        From the coefficients: ∂c/∂kp_i picks P_i, ∂c/∂kv'_j picks V_j + Σ_i wf_i·VW_ij,
-        ∂c/∂wf_i picks W_i + Σ_j kv'_j·VW_ij (kv' = kv / basis_scale, so ∂/∂kv = ∂/∂kv' / c).
+        From the coefficients: ∂c/∂kp_i picks P_i, ∂c/∂kv'_j picks V_j + Σ_i wf_i·VW_ij
+        (+ Σ_i wf_i²·VW2_ij), ∂c/∂wf_i picks W_i + Σ_j kv'_j·VW_ij (+ 2·wf_i·(W2_i +
+        Σ_j kv'_j·VW2_ij)) (kv' = kv / basis_scale, so ∂/∂kv = ∂/∂kv' / c).
         """
         kp, kv_ll, wf = np.broadcast_arrays(
             np.asarray(kp, float), np.asarray(kv_ll, float), np.asarray(wf, float)
@@ -99,13 +112,20 @@ class FilterAffine(AffineStateMatrix):
         lead, n = kp.shape[:-1], kp.shape[-1]
         wf2, kv2 = wf.reshape(-1, n), kv_ll.reshape(-1, n)
         w, p, v = b[1 : 1 + n], b[1 + n : 1 + 2 * n], b[1 + 2 * n : 1 + 3 * n]
-        vw = b[1 + 3 * n :].reshape((n, n) + b.shape[1:])  # [i, j]: wf_i·kv'_j
+        end = 1 + 3 * n + n * n
+        vw = b[1 + 3 * n : end].reshape((n, n) + b.shape[1:])  # [i, j]: wf_i·kv'_j
         out = np.empty((wf2.shape[0], n, 3) + b.shape[1:])
         out[:, :, 0] = p
-        out[:, :, 1] = (v + np.einsum("bi,ijrc->bjrc", wf2, vw)) / basis_scale
+        out[:, :, 1] = v + np.einsum("bi,ijrc->bjrc", wf2, vw)
         out[:, :, 2] = w + np.einsum("bj,ijrc->birc", kv2, vw)
-        out = out.reshape(lead + out.shape[1:])
-        return out
+        if self.quadratic:
+            w2 = b[end : end + n]
+            vw2 = b[end + n :].reshape((n, n) + b.shape[1:])  # [i, j]: wf_i²·kv'_j
+            out[:, :, 1] += np.einsum("bi,ijrc->bjrc", wf2 * wf2, vw2)
+            d2 = w2[None] + np.einsum("bj,ijrc->birc", kv2, vw2)
+            out[:, :, 2] += 2.0 * wf2[:, :, None, None] * d2
+        out[:, :, 1] /= basis_scale
+        return out.reshape(lead + out.shape[1:])
 
 
 @dataclass(frozen=True)
@@ -120,7 +140,8 @@ class EpllFilterModel:
     block : str
         ``epll`` or ``tracker``.
     loop : EpllLoopGains
-        The E-PLLs' k2, k3 (k1 is wf/√2, set by the gains).
+        The E-PLLs' configured per-update gains (k1, and with ``phase_loop = "wf"`` k2, k3,
+        are then set by wf: `EpllLoopGains.as_filter`).
     x0 : ndarray, shape (m,)
     state_names : tuple of str
     basis : ndarray, shape (1 + 3n + n², m, m)
@@ -171,8 +192,9 @@ class EpllFilterModel:
         )
 
     def affine(self) -> FilterAffine:
-        """The affine basis in [1, wf_i, kp_i, kv'_i, wf_i·kv'_j]."""
-        return FilterAffine(basis=self.basis)
+        """The affine basis in [1, wf_i, kp_i, kv'_i, wf_i·kv'_j] (and [wf_i², wf_i²·kv'_j]
+        with the phase loop tied to wf)."""
+        return FilterAffine(basis=self.basis, quadratic=_tied(self.spec))
 
     def structural_vector(self) -> np.ndarray:
         """Right null vector of A: every angle and phasor rotated alike."""
@@ -262,8 +284,8 @@ def filter_rhs(
         out[n + nn :: 2], out[n + nn + 1 :: 2] = wf * (p - pm), wf * (q - qm)
         return out
     c = input_gain(model.spec)
-    lp = model.loop
-    k1 = epll_filter_k1(wf)
+    lp = model.loop.as_filter(wf, model.spec).averaged(model.spec)  # the chain's average
+    k1 = lp.k1
     for j, (sig, k2, k3) in enumerate(((vm, lp.k2_v, lp.k3_v), (cur, lp.k2_i, lp.k3_i))):
         xr = (c.real * sig[0::2] - c.imag * sig[1::2]) / SQRT3
         xi = (c.imag * sig[0::2] + c.real * sig[1::2]) / SQRT3
@@ -289,23 +311,36 @@ def _jacobian(model: EpllFilterModel, kp: Any, kvl: Any, wf: Any) -> np.ndarray:
     return jac
 
 
+def _tied(spec: EpllSpec) -> bool:
+    """The phase loop's ωn is wf (``epll.phase_loop = "wf"``): A is quadratic in wf."""
+    return spec.phase_loop == names.EPLL_WF_PHASE_LOOP
+
+
 def _basis(model: EpllFilterModel) -> np.ndarray:
-    """The affine basis [A0, W_i, P_i, V_i, VW_ij] (coefficients of `FilterAffine`)."""
+    """The affine basis [A0, W_i, P_i, V_i, VW_ij] (and [W2_i, VW2_ij] with the phase loop tied
+    to wf; the coefficients of `FilterAffine`). A is a polynomial in wf_i of degree 1 (2 when
+    tied) and in kv'_j of degree 1, so the parts follow from its Jacobians at the unit gains
+    (and twice the unit wf) exactly, to rounding."""
     n = model.system.n
-    zero = np.zeros(n)
+    zero, unit = np.zeros(n), np.eye(n)
     a0 = _jacobian(model, zero, zero, zero)
-    out = [a0]
-    unit = np.eye(n)
-    w = [_jacobian(model, zero, zero, unit[i]) - a0 for i in range(n)]
     p = [_jacobian(model, unit[i], zero, zero) - a0 for i in range(n)]
     v = [_jacobian(model, zero, unit[i], zero) - a0 for i in range(n)]
-    vw = [
-        _jacobian(model, zero, unit[j], unit[i]) - a0 - w[i] - v[j]
-        for i in range(n)
-        for j in range(n)
-    ]
-    out += w + p + v + vw
-    return np.stack(out)
+    f1 = [_jacobian(model, zero, zero, unit[i]) for i in range(n)]  # a0 + W + W2
+    g1 = [[_jacobian(model, zero, unit[j], unit[i]) for j in range(n)] for i in range(n)]
+    if not _tied(model.spec):
+        w = [f - a0 for f in f1]
+        vw = [g1[i][j] - a0 - w[i] - v[j] for i in range(n) for j in range(n)]
+        return np.stack([a0, *w, *p, *v, *vw])
+    f2 = [_jacobian(model, zero, zero, 2.0 * unit[i]) for i in range(n)]  # a0 + 2W + 4W2
+    g2 = [[_jacobian(model, zero, unit[j], 2.0 * unit[i]) for j in range(n)] for i in range(n)]
+    w2 = [(f2[i] - 2.0 * f1[i] + a0) / 2.0 for i in range(n)]
+    w = [f1[i] - a0 - w2[i] for i in range(n)]
+    d1 = [[g1[i][j] - f1[i] - v[j] for j in range(n)] for i in range(n)]  # VW + VW2
+    d2 = [[g2[i][j] - f2[i] - v[j] for j in range(n)] for i in range(n)]  # 2VW + 4VW2
+    vw2 = [(d2[i][j] - 2.0 * d1[i][j]) / 2.0 for i in range(n) for j in range(n)]
+    vw = [d1[i][j] - vw2[i * n + j] for i in range(n) for j in range(n)]
+    return np.stack([a0, *w, *p, *v, *vw, *w2, *vw2])
 
 
 def _names(base: DynamicModel, block: str) -> tuple[str, ...]:

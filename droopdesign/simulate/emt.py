@@ -54,8 +54,9 @@ low-pass (corner wf) of P, Q, so the low-pass needs no extra states. P and Q are
   Â is an rms amplitude (the E-PLL's model is √2·Â·cos φ̂), so
   P = 3·Â_v·Â_i·cos(φ̂_v − φ̂_i) and Q = 3·Â_v·Â_i·sin(φ̂_v − φ̂_i). With ``epll.chain =
   "three_phase"`` each of the two is a three-phase E-PLL on the abc voltages (currents), the
-  mean of the three phases' updates on one set of states (`epll_chain_rhs`): no
-  double-frequency ripple.
+  mean (``epll.combine = "average"``) or the sum (``"sum"``) of the three phases' updates on
+  one set of states (`epll_chain_rhs`): no double-frequency ripple. With ``epll.filter =
+  "epll"`` the gains are `filter_gains`' (k1 from wf; ωn = wf with ``phase_loop = "wf"``).
 
 Initialization
 --------------
@@ -106,7 +107,6 @@ from droopdesign.model.components.epll import (
     algebraic_droop,
     chain_signals,
     epll_chain_rhs,
-    epll_filter_k1,
     input_gain,
     power_scale,
 )
@@ -610,8 +610,8 @@ def _np_eval(
         ref = mdl.omega_star * t[:, None]
         xv = chain_signals([vm[:, :, k] for k in range(3)], mdl.spec)
         xi = chain_signals([cur[:, :, k] for k in range(3)], mdl.spec)
-        dv = epll_chain_rhs(xv, av, wv, pv, ref, mdl.gains_v)
-        di = epll_chain_rhs(xi, ai, wi, pi_, ref, mdl.gains_i)
+        dv = epll_chain_rhs(xv, av, wv, pv, ref, mdl.gains_v, np, mdl.spec.combine)
+        di = epll_chain_rhs(xi, ai, wi, pi_, ref, mdl.gains_i, np, mdl.spec.combine)
         for j, d in enumerate((*dv, *di)):
             out[:, 3 * n + 3 * nz + j :: 6] = d
     vb = net.ez @ z + net.eu @ u  # (N, n_bus, 3)
@@ -678,8 +678,8 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
         gi = EpllGains(ca.DM(mdl.gains_i.k1), ca.DM(mdl.gains_i.k2), ca.DM(mdl.gains_i.k3))
         xv = chain_signals([vm[:, k] for k in range(3)], mdl.spec)
         xi = chain_signals([cur[:, k] for k in range(3)], mdl.spec)
-        dv = epll_chain_rhs(xv, av, wv, pv, ws * t, gv, xp=ca)
-        di = epll_chain_rhs(xi, ai, wi, pi_, ws * t, gi, xp=ca)
+        dv = epll_chain_rhs(xv, av, wv, pv, ws * t, gv, ca, mdl.spec.combine)
+        di = epll_chain_rhs(xi, ai, wi, pi_, ws * t, gi, ca, mdl.spec.combine)
         parts.append(ca.reshape(ca.horzcat(*dv, *di).T, 6 * n, 1))
     return CasadiRhs(x, par, ca.vertcat(*parts), t)
 
@@ -853,12 +853,8 @@ def _model(
     v_peak = operating_point_voltage_peaks(op, topo.meas_bus)
     loop = EpllLoopGains.at(spec, i_peak, v_peak)  # normalized to the operating point's peaks
     filt = scenario.measurement == names.EPLL and spec.filter == names.EPLL
-    if filt:  # the E-PLL is the filter: wf sets both amplitude loops, k1 = wf/√2
-        k1 = epll_filter_k1(np.asarray(g.wf, float))
-        loop = EpllLoopGains(
-            EpllGains(k1, loop.voltage.k2, loop.voltage.k3),
-            EpllGains(k1, loop.current.k2, loop.current.k3),
-        )
+    if filt:  # the E-PLL is the filter: wf sets both amplitude loops (and ωn, if tied to wf)
+        loop = loop.as_filter(np.asarray(g.wf, float), spec)
     return _Model(
         n=system.n,
         n_z=topo.n_z,

@@ -44,7 +44,6 @@ from droopdesign.model.components.epll import (
     EpllGains,
     algebraic_droop,
     epll_chain_rhs,
-    epll_filter_k1,
     epll_rhs,
     input_gain,
     power_scale,
@@ -175,17 +174,20 @@ def casadi_filter_rhs(fm: EpllFilterModel) -> tuple[ca.SX, ca.SX, ca.SX]:
     lin = base.linear
     rates = [dw, ca.mtimes(ca.DM(realify(lin.f)), zr)]
     c = input_gain(fm.spec)
-    k1 = ca.DM(epll_filter_k1(np.asarray(g.wf, float)))
-    lp = fm.loop
+    lp = fm.loop.as_filter(np.asarray(g.wf, float), fm.spec)  # the per-update gains
     d = []
-    for j, (mat, k2, k3) in enumerate(((lin.m, lp.k2_v, lp.k3_v), (lin.h, lp.k2_i, lp.k3_i))):
+    for j, (mat, gn) in enumerate(((lin.m, lp.voltage), (lin.h, lp.current))):
         sig = ca.mtimes(ca.DM(realify(c * mat / SQRT3)), zr)  # (re, im) of X, interleaved
         xs = tuple(  # phase k: √2·Re(X·e^{−j2πk/3}) at carrier angle 0
             SQRT2 * (sig[0::2] * math.cos(sh) + sig[1::2] * math.sin(sh))
             for sh in THREE_PHASE_SHIFTS
         )
-        gains = EpllGains(k1, ca.DM(np.asarray(k2, float)), ca.DM(np.asarray(k3, float)))
-        d.append(epll_chain_rhs(xs, xm[3 * j], xm[3 * j + 1], xm[3 * j + 2], 0.0, gains, xp=ca))
+        gains = EpllGains(*(ca.DM(np.asarray(k, float)) for k in (gn.k1, gn.k2, gn.k3)))
+        d.append(
+            epll_chain_rhs(
+                xs, xm[3 * j], xm[3 * j + 1], xm[3 * j + 2], 0.0, gains, ca, fm.spec.combine
+            )
+        )
     meas = ca.horzcat(*d[0], *d[1])  # (n, 6)
     return x, par, ca.vertcat(*rates, ca.reshape(meas.T, 6 * n, 1))
 

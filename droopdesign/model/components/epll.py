@@ -135,16 +135,21 @@ def epll_chain_rhs(
     theta_ref: Any,
     gains: EpllGains,
     xp: ModuleType = np,
+    combine: str = names.EPLL_AVERAGE,
 ) -> tuple[Any, Any, Any]:
     """Derivatives of one E-PLL of a chain (`droopdesign.names.EPLL_CHAINS`) from its phase
     inputs `xs`: one signal (phase a), the single-phase E-PLL `epll_rhs`; three (phases a, b,
-    c), the three-phase E-PLL, the mean of the single-phase updates of the three phases with
-    the phase estimates φ̂ − 2πk/3 of one set of states (its states are phase a's).
+    c), the three-phase E-PLL, the error-driven updates of the three phases (2·k1·e_k·cos φ̂_k,
+    −2·k2·e_k·sin φ̂_k, −2·k3·e_k·sin φ̂_k with the phase estimates φ̂_k = φ̂ − 2πk/3 of one
+    set of states, its states phase a's) combined by `combine` (``epll.combine``): their mean
+    (``average``) or their sum (``sum``); the phase integrates ω̂ once, dψ̂/dt = Δω̂ + the
+    combined phase update.
 
     For a balanced input x_k = √2·A·cos(θ − 2πk/3) the double-frequency terms of the three
     updates cancel exactly: the three-phase E-PLL is, at every instant, the first-order average
-    of the single-phase one (dÂ/dt = √2·k1·(A·cos(θ − φ̂) − Â), dΔω̂/dt = √2·k2·A·sin(θ − φ̂),
-    dψ̂/dt = Δω̂ + √2·k3·A·sin(θ − φ̂)), so its estimates carry no ripple and the averaged
+    of the single-phase one with its gains times g_c = `combination_gain` (1 for the mean, 3
+    for the sum): dÂ/dt = √2·g_c·k1·(A·cos(θ − φ̂) − Â), dΔω̂/dt = √2·g_c·k2·A·sin(θ − φ̂),
+    dψ̂/dt = Δω̂ + √2·g_c·k3·A·sin(θ − φ̂), so its estimates carry no ripple and the averaged
     level with no ripple harmonics models it exactly.
 
     Parameters
@@ -153,24 +158,56 @@ def epll_chain_rhs(
         The phase signals (signal unit).
     a_hat, dw_hat, psi_hat, theta_ref, gains, xp
         As in `epll_rhs`.
+    combine : str
+        ``average`` or ``sum`` (`droopdesign.names.EPLL_COMBINATIONS`); unused for one phase.
     """
     if len(xs) == 1:
         return epll_rhs(xs[0], a_hat, dw_hat, psi_hat, theta_ref, gains, xp)
     if len(xs) != 3:
         raise ValueError(f"an E-PLL reads 1 or 3 phases, got {len(xs)}")
+    if combine not in names.EPLL_COMBINATIONS:
+        raise ValueError(f"combine must be one of {names.EPLL_COMBINATIONS}, got {combine!r}")
     parts = [
         epll_rhs(x, a_hat, dw_hat, psi_hat - s, theta_ref, gains, xp)
         for x, s in zip(xs, THREE_PHASE_SHIFTS, strict=True)
     ]
-    return tuple(sum(p[j] for p in parts) / 3.0 for j in range(3))  # type: ignore[return-value]
+    weight = 1.0 if combine == names.EPLL_SUM else 1.0 / len(parts)
+    d_amp = weight * (parts[0][0] + parts[1][0] + parts[2][0])
+    d_dw = weight * (parts[0][1] + parts[1][1] + parts[2][1])
+    d_psi = dw_hat + weight * sum(p[2] - dw_hat for p in parts)  # ω̂ itself once
+    return d_amp, d_dw, d_psi
 
 
-def epll_filter_k1(wf: Any) -> Any:
-    """The amplitude-loop gain k1 (1/s) of an E-PLL that is the power filter of corner `wf`
-    (rad/s; ``epll.filter = "epll"``): k1 = wf/√2, so that the averaged amplitude tracker
-    dÂ/dt = √2·k1·(|X| − Â) (the three-phase E-PLL's exact one) is the first-order lag of
-    corner wf."""
-    return wf / SQRT2
+def combination_gain(spec: EpllSpec) -> float:
+    """g_c: the factor on k1, k2, k3 of the chain's first-order average (`epll_chain_rhs`):
+    3 for the ``three_phase`` chain with ``combine = "sum"``, else 1 (the mean of the three
+    phases' updates, or the single phase's own update)."""
+    three = spec.chain == names.EPLL_THREE_PHASE and spec.combine == names.EPLL_SUM
+    return float(len(THREE_PHASE_SHIFTS)) if three else 1.0
+
+
+def averaged_gains(gains: EpllGains, spec: EpllSpec) -> EpllGains:
+    """The gains of the first-order average of `spec`'s chain whose E-PLL has the per-update
+    gains `gains`: each times `combination_gain`."""
+    g = combination_gain(spec)
+    return EpllGains(gains.k1 * g, gains.k2 * g, gains.k3 * g)
+
+
+def filter_gains(gains: EpllGains, wf: Any, spec: EpllSpec) -> EpllGains:
+    """The per-update gains of an E-PLL of `spec`'s chain that is the power filter of corner
+    `wf` (rad/s; ``epll.filter = "epll"``), from its configured gains `gains` (k2 = ωn²/A0,
+    k3 = 2ξωn/A0 with ωn = ``wn_rad_s``, or the operating-point normalization).
+
+    k1 = wf/(√2·g_c), g_c = `combination_gain`: the chain's averaged amplitude tracker
+    dÂ/dt = √2·g_c·k1·(|X| − Â) is then the first-order lag of corner wf. With
+    ``phase_loop = "wf"`` the phase/frequency loop's ωn is wf too (ξ and the normalization
+    kept): k2·(wf/ωn)², k3·(wf/ωn); with ``own`` it keeps `gains`' k2, k3. Arithmetic only
+    (numpy arrays of wf per inverter, complex-step safe)."""
+    k1 = wf / (SQRT2 * combination_gain(spec))
+    if spec.phase_loop == names.EPLL_WF_PHASE_LOOP:
+        r = wf / spec.wn_rad_s
+        return EpllGains(k1, gains.k2 * r * r, gains.k3 * r)
+    return EpllGains(k1, gains.k2, gains.k3)
 
 
 def algebraic_droop(law: Any, p_m: Any, q_m: Any) -> tuple[Any, Any]:

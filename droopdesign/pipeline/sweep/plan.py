@@ -135,7 +135,7 @@ def _definition(
         },
     }
     if names.level_info(spec.fidelity).measurement == names.EPLL:  # they set its eigenvalues
-        out["epll"] = asdict(epll_spec(config))
+        out["epll"] = _epll_definition(epll_spec(config))
         out["epll_harmonics"] = config.model.epll_harmonics
     if spec.margins == "counted":  # absent otherwise: "all" sweeps keep their earlier hash
         out["sweep"]["margins"] = spec.margins
@@ -145,6 +145,19 @@ def _definition(
             "backend": spec.simulate_backend,
             "scenario": asdict(scenario),
         }
+    return out
+
+
+def _epll_definition(spec: Any) -> dict[str, Any]:
+    """The E-PLL's part of the sweep definition: ``combine`` and ``phase_loop`` (added later)
+    only when not their defaults, so an E-PLL sweep begun before they existed keeps its hash."""
+    out = asdict(spec)
+    for key, default in (
+        ("combine", names.EPLL_AVERAGE),
+        ("phase_loop", names.EPLL_OWN_PHASE_LOOP),
+    ):
+        if out.get(key) == default:
+            out.pop(key)
     return out
 
 
