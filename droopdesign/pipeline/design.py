@@ -214,8 +214,12 @@ def epll_margins(an: Analysis, min_share: float) -> dict[str, Any]:
     label += f"; {spec.chain.replace('_', '-')} chain, {spec.input.replace('_', '-')} input"
     if spec.normalization != EpllSpec().normalization:
         label += f", normalized at the {spec.normalization.replace('_', ' ')}"
+    if spec.combine != EpllSpec().combine:
+        label += f", the phases' updates combined by their {spec.combine}"
     if spec.filter == names.EPLL:  # k1 then only sets the band of wf = "epll"
-        label += "; the E-PLL is the filter (k1 = wf/√2, no low-pass)"
+        k1 = "wf/√2" if spec.combine == EpllSpec().combine else "wf/(3·√2)"
+        tied = ", ωn = wf" if spec.phase_loop == names.EPLL_WF_PHASE_LOOP else ""
+        label += f"; the E-PLL is the filter (k1 = {k1}{tied}, no low-pass)"
     return {
         "epll": label,
         "min_damping_counted": zeta,
