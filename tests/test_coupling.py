@@ -161,8 +161,11 @@ def test_dynamic_levels_equal_the_jacobian_of_their_nonlinear_model(level, node_
     )
 
 
-def test_singular_perturbation_limit_recovers_the_quasi_static_pcc_measurement():
-    cfg, system, _ = _load(_doc())
+@pytest.mark.parametrize("filtered", [False, True], ids=["plain", "DG1 filtered"])
+def test_singular_perturbation_limit_recovers_the_quasi_static_pcc_measurement(filtered):
+    """ε → 0 on the dynamic level's branches gives the quasi-static A, each inverter measured
+    at the same point in both (the PCC, or the source of DG1 with its filter)."""
+    cfg, system, _ = _load(_filtered_doc() if filtered else _doc())
     errs = []
     for eps in (1e-2, 1e-3, 1e-4):
         dm = build_dynamic_model(cfg, system, epsilon=eps)
