@@ -147,11 +147,13 @@ class InverterSpec:
         Optional coupling impedance R + jX per phase (ohm, X at the nominal frequency) between
         the inverter's internal voltage source (the E of the droop law) and its bus, the point
         of common coupling (PCC) where P, Q (and the E-PLLs' voltage and current) are
-        measured. 0 and 0 (the default): the source sits at the bus.
+        measured; with `filter` given, the output inductor Lc after the LC filter, and P, Q
+        are measured at the source (the filter capacitor; `droopdesign.network.coupling`).
+        0 and 0 (the default): the source sits at the bus.
     measure_bus : str or None
         Not a config key: set by `droopdesign.network.expand_coupling`, which moves a coupled
         inverter onto an internal bus and names here the bus its powers are measured at (the
-        PCC). None: measured at its own bus.
+        PCC). None: measured at its own bus (with a filter: the internal bus, the source).
     filter, control : InverterFilterSpec and InverterControlSpec, or None
         The LC filter and the inner voltage and current loops (``[inverters.filter]``,
         ``[inverters.control]``, `droopdesign.config.inverter`), modelled by the
@@ -208,6 +210,8 @@ EPLL_CHAINS = names.EPLL_CHAINS
 EPLL_FILTERS = names.EPLL_FILTERS
 EPLL_INPUTS = names.EPLL_INPUTS
 EPLL_NORMALIZATIONS = names.EPLL_NORMALIZATIONS
+EPLL_COMBINATIONS = names.EPLL_COMBINATIONS
+EPLL_PHASE_LOOPS = names.EPLL_PHASE_LOOPS
 EVENT_KINDS = ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var", "load_scale", "trip")
 
 
@@ -255,8 +259,9 @@ class EpllSpec:
     chain : str
         ``single_phase`` (default, the paper's: one E-PLL on the phase-a voltage and one on the
         phase-a current per inverter, estimates rippling at 2ω) or ``three_phase`` (one
-        E-PLL on the abc voltages and one on the abc currents, each the mean of the three
-        phases' updates: no double-frequency ripple); `droopdesign.names.EPLL_CHAINS`.
+        E-PLL on the abc voltages and one on the abc currents, each combining the three
+        phases' updates as `combine` says: no double-frequency ripple);
+        `droopdesign.names.EPLL_CHAINS`.
     input : str
         What both E-PLLs read: ``phase`` (default: v_a and i_a) or ``line_to_line`` (v_a − v_b
         and i_a − i_b, √3 larger and 30° ahead; the 30° cancel in P + jQ, which is then
@@ -269,8 +274,18 @@ class EpllSpec:
     filter : str
         ``lowpass`` (default: P and Q from the E-PLLs pass the droop law's low-pass of corner
         wf) or ``epll`` (the E-PLL is the filter: no low-pass, the droop law reads the E-PLLs'
-        P and Q, and wf sets both E-PLLs' amplitude-loop gain k1 = wf/√2, replacing `k1`);
+        P and Q, and wf sets both E-PLLs' amplitude-loop gain k1 = wf/√2 (÷ 3 with ``combine =
+        "sum"``), replacing `k1`);
         ``epll`` needs ``chain = "three_phase"``; `droopdesign.names.EPLL_FILTERS`.
+    combine : str
+        How the ``three_phase`` chain combines the three phases' updates: ``average`` (default,
+        their mean) or ``sum`` (their sum: every loop gain in effect ×3); ``sum`` needs
+        ``chain = "three_phase"``; `droopdesign.names.EPLL_COMBINATIONS`.
+    phase_loop : str
+        The phase/frequency loop's natural frequency: ``own`` (default, ωn = `wn_rad_s`) or,
+        with ``filter = "epll"``, ``wf`` (ωn = each inverter's wf, the filter corner: the
+        phase loop's bandwidth tied to the amplitude loops'; ξ and the normalization kept,
+        `wn_rad_s` unused); `droopdesign.names.EPLL_PHASE_LOOPS`.
     """
 
     a0_v: float = 480.0 * math.sqrt(2.0)
@@ -281,6 +296,8 @@ class EpllSpec:
     input: str = names.EPLL_PHASE_INPUT
     normalization: str = names.EPLL_A0_NORMALIZATION
     filter: str = names.LOWPASS
+    combine: str = names.EPLL_AVERAGE
+    phase_loop: str = names.EPLL_OWN_PHASE_LOOP
 
     def wf_band(self) -> tuple[float, float]:
         """The ``[design] wf = "epll"`` band (rad/s): [√2·k1/10, √2·k1], up to the E-PLL's own
