@@ -123,15 +123,28 @@ class InnerLoops:
         io : (i_od, i_oq), the output current (A)
         s : the eight states (φ_d, φ_q, γ_d, γ_q, i_ld, i_lq, v_od, v_oq)
         """
-        phd, phq, gmd, gmq, ild, ilq, vod, voq = s
+        *loop, vid, viq = self.controller_rates(dw, vref, io, s)
+        return (*loop, *self.filter_rates(omega, (vid, viq), io, s[4:6], s[6:8]))
+
+    def controller_rates(
+        self, dw: Any, vref: tuple[Any, Any], io: tuple[Any, Any], s: tuple
+    ) -> tuple[Any, ...]:
+        """(dφ_d, dφ_q, dγ_d, dγ_q, v_id, v_iq): the integrators' rates with the rotation of the
+        controller's frame at Δω = `dw` (rad/s) against the common one, and the converter's
+        output voltage v_i (V); arguments as `rates`."""
+        phd, phq, gmd, gmq = s[:4]
         dpd, dpq, dgd, dgq, vid, viq = self.control(vref, io, s)
+        return dpd - dw * phq, dpq + dw * phd, dgd - dw * gmq, dgq + dw * gmd, vid, viq
+
+    def filter_rates(
+        self, omega: Any, vi: tuple[Any, Any], io: tuple[Any, Any], il: tuple, vo: tuple
+    ) -> tuple[Any, Any, Any, Any]:
+        """(di_ld, di_lq, dv_od, dv_oq)/dt of the LC filter in the frame at `omega` (rad/s), driven
+        by the converter's v_i (V), loaded by the output current i_o (A)."""
+        (ild, ilq), (vod, voq) = il, vo
         return (
-            dpd - dw * phq,
-            dpq + dw * phd,
-            dgd - dw * gmq,
-            dgq + dw * gmd,
-            (vid - vod - self.rlf * ild) / self.lf + omega * ilq,
-            (viq - voq - self.rlf * ilq) / self.lf - omega * ild,
+            (vi[0] - vod - self.rlf * ild) / self.lf + omega * ilq,
+            (vi[1] - voq - self.rlf * ilq) / self.lf - omega * ild,
             (ild - io[0]) / self.cf + omega * voq,
             (ilq - io[1]) / self.cf - omega * vod,
         )

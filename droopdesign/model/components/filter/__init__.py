@@ -1,0 +1,1 @@
+"""Filter components (none, the LC filter)."""

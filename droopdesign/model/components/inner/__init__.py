@@ -1,0 +1,1 @@
+"""Inner control components (the ideal source, the PI loops)."""

@@ -1,0 +1,1 @@
+"""Measurement components (the low-pass, the E-PLL chains)."""

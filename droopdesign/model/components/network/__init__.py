@@ -1,0 +1,1 @@
+"""Network treatments (algebraic, dynamic R-L)."""

@@ -1,0 +1,140 @@
+"""Network treatment: algebraic (the paper's quasi-static network). The network reduced to the
+inverters' source nodes (`droopdesign.network.Network`, Kron reduction): i_o = Y_red·v_s, the
+powers measured at v_m = M·v_s (`Network.measure`: the PCC behind a coupling impedance) or
+at the sources. No states. Its equilibrium is the droop power flow
+(`droopdesign.model.operating_point`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from droopdesign.errors import ConfigError
+from droopdesign.model.components import base
+from droopdesign.model.components.base import ArrayModule, Equilibrium, State
+from droopdesign.model.operating_point import OperatingPoint, operating_point
+from droopdesign.network import Network
+
+
+@dataclass(frozen=True)
+class AlgebraicNetwork:
+    """The Kron-reduced network of one segment (module docstring).
+
+    Attributes
+    ----------
+    network : Network
+    at_source : ndarray of bool, shape (n,)
+        Inverters measured at their source node whatever `Network.measure` says.
+    load_buses : tuple of (int, str)
+        The config's buses with a load (index, name), for the reported load powers.
+    """
+
+    network: Network
+    at_source: np.ndarray
+    load_buses: tuple[tuple[int, str], ...] = ()
+
+    name = "algebraic"
+    facts: tuple[str, ...] = ()
+
+    @property
+    def n_states(self) -> int:
+        return 0
+
+    def block_states(self) -> list[tuple[str, State]]:
+        return []
+
+    def with_network(self, network: Network) -> AlgebraicNetwork:
+        """The same treatment on another (post-event) network."""
+        return replace(self, network=network)
+
+    def _measure(self) -> np.ndarray | None:
+        m = self.network.measure
+        if m is None or not self.at_source.any():
+            return m
+        m = np.array(m)
+        k = np.flatnonzero(self.at_source)
+        m[k] = 0.0
+        m[k, k] = 1.0
+        return m
+
+    def outputs(self, xp: ArrayModule, vs: tuple[Any, Any], block: Any) -> dict[str, Any]:
+        """i_o = Y·v_s and v_m = M·v_s (d, q parts)."""
+        y = self.network.y_reduced
+        g, b = y.real, y.imag
+        vd, vq = vs
+        out = {
+            base.IO_D: xp.mm(g, vd) - xp.mm(b, vq),
+            base.IO_Q: xp.mm(b, vd) + xp.mm(g, vq),
+        }
+        m = self._measure()
+        if m is None:
+            return out | {base.VM_D: vd, base.VM_Q: vq}
+        mr, mi = m.real, m.imag
+        return out | {
+            base.VM_D: xp.mm(mr, vd) - xp.mm(mi, vq),
+            base.VM_Q: xp.mm(mi, vd) + xp.mm(mr, vq),
+        }
+
+    def rates(self, xp: ArrayModule, vs: tuple[Any, Any], block: Any) -> Any:
+        return xp.cat([])
+
+    def report(self, vs: np.ndarray, block: np.ndarray) -> dict[str, np.ndarray]:
+        """The loads' P, Q (W, var) of rows of source voltages `vs` (N, n), complex."""
+        net = self.network
+        vb = np.zeros((vs.shape[0], len(net.bus_names)), complex)
+        vb[:, net.inverter_bus] = vs
+        vb[:, net.other_bus] = vs @ net.recover.T
+        s = (vb.real**2 + vb.imag**2) * np.conj(net.load_admittance)
+        out = {}
+        for k, name in self.load_buses:
+            out[f"load@{name}.p_w"], out[f"load@{name}.q_var"] = s[:, k].real, s[:, k].imag
+        return out
+
+
+def build(
+    config: Any,
+    system: Any,
+    at_source: np.ndarray,
+    series_z: np.ndarray | None,
+    op: OperatingPoint | None,
+) -> tuple[AlgebraicNetwork, Any, Equilibrium, np.ndarray]:
+    """(treatment, system, equilibrium without the components' signals, network states).
+
+    Raises
+    ------
+    ConfigError
+        A series (virtual) impedance between the outer control and the source: not modelled on
+        the algebraic network.
+    """
+    if series_z is not None and np.any(series_z != 0):
+        raise ConfigError(
+            "model.fidelity", "a virtual impedance is not modelled on the algebraic network yet"
+        )
+    op = op if op is not None else operating_point(system)
+    loads = tuple((k, b.name) for k, b in enumerate(config.buses) if b.load is not None)
+    net = AlgebraicNetwork(system.network, frozen_mask(at_source), loads)
+    vs = np.asarray(op.e, complex)
+    io = net.network.y_reduced @ vs
+    m = net._measure()
+    vm = vs if m is None else m @ vs
+    eq = Equilibrium(
+        omega=op.omega_rad_s,
+        op=op,
+        e=vs,
+        vs=vs,
+        io=io,
+        vm=vm,
+        basis_scale=system.basis_scale,
+        gains=system.gains,
+        inverter_names=system.network.inverter_names,
+    )
+    return net, system, eq, np.zeros(0)
+
+
+def frozen_mask(mask: np.ndarray) -> np.ndarray:
+    """A read-only boolean copy."""
+    out = np.array(mask, bool)
+    out.flags.writeable = False
+    return out

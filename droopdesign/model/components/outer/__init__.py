@@ -1,0 +1,1 @@
+"""Outer control components (the droop law)."""

@@ -1,0 +1,135 @@
+"""One phasor simulator over any composition (issue 22, item 3; `simulate/phasor_any.py`).
+
+- Contract, for every registered component combination that fits (and a mixed one): on every
+  segment of a run with a set-point step and a load step, the casadi right-hand side the
+  integrator gets equals the composed model's numpy right-hand side on that segment's
+  network and set-points.
+- Its runs equal today's per-level phasor runs (`simulate.phasor.PHASOR_MODELS`, written
+  separately) on the shipped scenarios, with both solvers: the same output names, and every
+  output within 1000·rtol of its largest magnitude (the two runs integrate right-hand sides
+  equal to rounding under the same error control: CVODES at the scenario's tolerances, whose
+  step sequences then coincide, measured ≤ 3e-11; scipy at rtol = 1e-10, whose steps differ,
+  measured ≤ 2e-8; 1000 steps' worth of local error as the bound).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import casadi as ca
+import numpy as np
+import pytest
+from conftest import CONFIGS
+from contract.test_compositions import COMBOS, THREE, _composition, _config, _fits
+
+from droopdesign import names
+from droopdesign.config import SimulationSpec, load_config
+from droopdesign.config.types import EventSpec
+from droopdesign.model import operating_point, system_from_config
+from droopdesign.model.compose import Composition, Slots
+from droopdesign.simulate.integrate import integrate
+from droopdesign.simulate.phasor import PHASOR_MODELS
+from droopdesign.simulate.phasor_any import composed_problem
+
+EVENTS = {
+    "pogaku_design": (
+        EventSpec(0.01, "p_step_rel", "DG1", 0.1),
+        EventSpec(0.02, "load_scale", "3", 1.2),
+    ),
+    "paper_case1_coupling": (
+        EventSpec(0.01, "q_step_rel", "DG2", 0.1),
+        EventSpec(0.02, "load_scale", "2", 1.3),
+    ),
+}
+
+
+def _scenario(level: str = names.DYNAMIC_NETWORK, events=(), **kw) -> SimulationSpec:
+    return SimulationSpec(fidelity=level, t_end_s=0.03, dt_s=1e-3, events=events, **kw)
+
+
+def _contract_problem(stem: str, comp: Composition):
+    config = _config(stem)
+    system = system_from_config(config)
+    op = operating_point(system)
+    problem = composed_problem(config, system, op, _scenario(events=EVENTS[stem]), comp=comp)
+    assert len(problem.models) == 3
+    rng = np.random.default_rng(3)
+    x0 = np.asarray(problem.x0)
+    x = x0 + 1e-3 * np.maximum(np.abs(x0), 1.0) * rng.standard_normal(x0.size)
+    for k, seg_model in enumerate(problem.models):
+        rhs = seg_model.casadi()
+        f_ca = np.array(ca.Function("f", [rhs.x, rhs.p], [rhs.ode])(x, seg_model.params)).ravel()
+        f_np = seg_model.numpy(0.0, x)
+        np.testing.assert_allclose(f_ca, f_np, rtol=0, atol=1e-12 * np.abs(f_np).max())
+        if seg_model.enter is not None:
+            assert np.all(np.isfinite(seg_model.enter(x))), k
+    return problem
+
+
+def _applicable():
+    """(config, network, slots) of every fitting combination the config can build (the PI
+    loops and LC filter only where every inverter gives them)."""
+    out = []
+    for stem in sorted(EVENTS):
+        config = _config(stem)
+        names_ = tuple(i.name for i in config.inverters)
+        loops = all(i.has_inner_loops for i in config.inverters)
+        for network, slots in COMBOS:
+            if _fits(network, slots, names_) and (loops or slots.inner != "pi_loops"):
+                out.append((stem, network, slots))
+    return out
+
+
+@pytest.mark.parametrize(("stem", "network", "slots"), _applicable(), ids=str)
+def test_the_simulators_rhs_is_the_models_for_every_combination(stem, network, slots):
+    config = _config(stem)
+    _contract_problem(stem, _composition(network, slots, len(config.inverters)))
+
+
+def test_the_simulators_rhs_is_the_models_for_a_mixed_composition():
+    slots = (
+        Slots(measurement="epll_filter"),
+        Slots(measurement="epll", inner="pi_loops", filter="lc"),
+        Slots(inner="pi_loops", filter="lc"),
+        Slots(),
+    )
+    _contract_problem("pogaku_design", Composition("dynamic", slots, {"epll": THREE}))
+
+
+def _shipped(stem: str, level: str, **kw):
+    config = load_config(CONFIGS / f"{stem}.toml")
+    sc = config.simulation
+    events = tuple(replace(ev, t_s=0.01) for ev in sc.events)
+    return config, replace(sc, fidelity=level, t_end_s=0.03, events=events, **kw)
+
+
+RUNS = [
+    ("paper_case1", level, {})
+    for level in (names.QUASI_STATIC, names.DYNAMIC_NETWORK, names.DYNAMIC_NETWORK_EPLL)
+] + [
+    ("paper_case1", names.DYNAMIC_NETWORK_EPLL, {"epll": THREE}),
+    ("paper_case1_coupling", names.INVERTER_DYNAMICS, {}),
+    ("pogaku_design", names.QUASI_STATIC, {}),
+    ("pogaku_design", names.DYNAMIC_NETWORK, {}),
+    ("pogaku_design", names.INVERTER_DYNAMICS, {}),
+]
+
+
+@pytest.mark.parametrize("solver", [names.CVODES, names.SCIPY])
+@pytest.mark.parametrize(("stem", "level", "kw"), RUNS, ids=str)
+def test_its_runs_are_todays_phasor_runs(stem, level, kw, solver):
+    config, sc = _shipped(stem, level, **kw)
+    if solver == names.SCIPY:
+        sc = replace(sc, rtol=1e-10, atol=1e-9)
+    system = system_from_config(config)
+    op = operating_point(system)
+    old = PHASOR_MODELS[level](config, system, op, sc)
+    new = composed_problem(config, system, op, sc)
+    run_old, run_new = integrate(old, sc, solver), integrate(new, sc, solver)
+    assert run_old.status == run_new.status == "ok", (run_old.message, run_new.message)
+    np.testing.assert_array_equal(run_new.t_s, run_old.t_s)
+    out_old, out_new = old.outputs(run_old), new.outputs(run_new)
+    assert set(out_new) == set(out_old)
+    for key, ref in out_old.items():
+        tol = 1000 * sc.rtol * max(np.max(np.abs(ref)), 1e-9)
+        np.testing.assert_allclose(out_new[key], ref, rtol=0, atol=tol, err_msg=key)
