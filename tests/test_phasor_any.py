@@ -133,3 +133,39 @@ def test_its_runs_are_todays_phasor_runs(stem, level, kw, solver):
     for key, ref in out_old.items():
         tol = 1000 * sc.rtol * max(np.max(np.abs(ref)), 1e-9)
         np.testing.assert_allclose(out_new[key], ref, rtol=0, atol=tol, err_msg=key)
+
+
+def test_the_epll_filter_composition_follows_emt_through_a_load_step():
+    """Today's phasor backend refuses a network event with the E-PLL as the filter (its jump
+    was written for one state layout); the composition's jump acts on the network states of
+    any composition, the E-PLLs continuous: the run follows the EMT run with the same chain
+    (measured: within 7e-6 of each signal's excursion)."""
+    from droopdesign.simulate import get_simulator
+    from droopdesign.simulate.phasor_any import ComposedPhasorSimulator
+
+    config = load_config(CONFIGS / "paper_case1.toml")
+    system = system_from_config(config)
+    op = operating_point(system)
+    runs = {}
+    for backend in (names.PHASOR, names.EMT):
+        sc = SimulationSpec(
+            backend=backend,
+            fidelity=names.DYNAMIC_NETWORK_EPLL,
+            measurement=names.EPLL,
+            epll=THREE,
+            t_end_s=0.1,
+            dt_s=2e-4,
+            rtol=1e-10,
+            atol=1e-8,
+            events=(EventSpec(0.02, "load_scale", "2", 1.3),),
+        )
+        sim = (
+            ComposedPhasorSimulator()
+            if backend == names.PHASOR
+            else get_simulator(backend, names.CVODES)
+        )
+        runs[backend] = sim.run(config, system, op, sc)
+        assert runs[backend].status == "ok", runs[backend].message
+    for key in ("DG1.p_w", "DG3.q_var", "DG1.f_hz", "DG2.v_ll_v"):
+        ph, emt = runs[names.PHASOR].outputs[key], runs[names.EMT].outputs[key]
+        assert np.max(np.abs(ph - emt)) < 1e-3 * np.max(np.abs(emt - emt[0])), key

@@ -111,7 +111,7 @@ def check(composition: Composition, inverter_names: Sequence[str]) -> None:
     """
     net_facts = set(NETWORK_FACTS[_treatment_name(composition.network)])
     for inv, slots in zip(inverter_names, composition.inverters, strict=True):
-        classes = {s: component_class(s, slots.name(s)) for s in SLOTS}
+        classes = _classes(slots)
         given = set(NETWORK_SIGNALS).union(*(c.provides for c in classes.values()))
         facts = net_facts.union(*(c.facts for c in classes.values()))
         for slot, cls in classes.items():
@@ -132,14 +132,20 @@ def _treatment_name(name: str) -> str:
     return name
 
 
+def _classes(slots: Slots) -> dict[str, type[Component]]:
+    """slot → the registered component class of an inverter's `slots`."""
+    return {s: component_class(s, slots.name(s)) for s in SLOTS}
+
+
 def _slot_groups(composition: Composition) -> list[tuple[str, str, np.ndarray]]:
-    """(slot, component name, inverters) of every group, in `LAYOUT` order."""
+    """(slot, component name, inverters) of every group, slot by slot."""
     out = []
+    classes = [_classes(s) for s in composition.inverters]
     for slot in SLOTS:
         keys: dict[tuple, list[int]] = {}
-        for k, slots in enumerate(composition.inverters):
-            cls = component_class(slot, slots.name(slot))
-            keys.setdefault((cls.name, cls.variant(slots)), []).append(k)
+        for k, cls_k in enumerate(classes):
+            cls = cls_k[slot]
+            keys.setdefault((cls.name, cls.variant(cls_k)), []).append(k)
         out += [(slot, key[0], np.array(idx, int)) for key, idx in keys.items()]
     return out
 
@@ -167,7 +173,7 @@ def compose(
             slot,
             idx,
             component_class(slot, name).from_config(
-                config, idx, [composition.inverters[k] for k in idx], opts
+                config, idx, [_classes(composition.inverters[k]) for k in idx], opts
             ),
         )
         for slot, name, idx in _slot_groups(composition)

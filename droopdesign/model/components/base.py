@@ -360,14 +360,16 @@ class Component:
     def from_config(
         cls, config: Any, idx: np.ndarray, inverters: Sequence[Any], options: Mapping[str, Any]
     ) -> Component:
-        """The component for the inverters `idx` of `config` (their slots: `inverters`; the
-        composition's `options`, e.g. another E-PLL than the config's)."""
+        """The component for the inverters `idx` of `config` (`inverters`: each one's
+        components, slot → class; the composition's `options`, e.g. another E-PLL than the
+        config's)."""
         return cls()
 
     @classmethod
-    def variant(cls, slots: Any) -> Any:
-        """What splits a slot's inverters into groups beyond the component's name (e.g. the
-        droop law's form after its inverter's measurement); None: nothing."""
+    def variant(cls, classes: Mapping[str, Any]) -> Any:
+        """What splits a slot's inverters into groups beyond the component's name, from the
+        inverter's components (slot → class; e.g. the droop law's form after its
+        measurement); None: nothing."""
         return None
 
     def bind(self, eq: Equilibrium) -> Component:

@@ -50,11 +50,9 @@ class Droop(Component):
     filtered: bool = True
 
     @classmethod
-    def variant(cls, slots: Any) -> bool:
+    def variant(cls, classes: Mapping[str, Any]) -> bool:
         """Whether the inverter's measurement has the low-pass (`Component.lowpass`)."""
-        from droopdesign.model.components.registry import component_class
-
-        return component_class("measurement", slots.measurement).lowpass
+        return bool(classes["measurement"].lowpass)
 
     @classmethod
     def from_config(
