@@ -173,3 +173,21 @@ def test_the_evaluator_on_the_derived_basis_gives_the_levels_eigenvalues(level):
         lam_d, lam_h = match(np.asarray(res_d.eigenvalues[k]), np.asarray(res_h.eigenvalues[k]))
         np.testing.assert_allclose(lam_d, lam_h, rtol=0, atol=1e-9 * np.abs(lam_h).max())
     np.testing.assert_allclose(res_d.min_damping, res_h.min_damping, rtol=1e-9, atol=0)
+
+
+@pytest.mark.parametrize(
+    ("level", "variant"),
+    [(lv, None) for lv in names.LEVEL_NAMES] + [(names.DYNAMIC_NETWORK_EPLL, "filter")],
+)
+def test_the_analysis_labels_the_composed_modes_as_the_levels(level, variant):
+    """The mode labels and margins of `analysis.levels.model_modes` (participation in the
+    polar droop frame, or the model's own frame for the E-PLL filter) on the composed level."""
+    from droopdesign.analysis.levels import model_modes
+
+    doc = _doc(str(CONFIGS / "pogaku_design.toml"))
+    _, _, hand, composed = _pair(doc, level, FILTER_EPLL if variant else None, "pogaku")
+    modes_h, modes_c = model_modes(hand), model_modes(composed)
+    lam_h, lam_c = np.asarray(modes_h.eigenvalues), np.asarray(modes_c.eigenvalues)
+    order = [int(np.argmin(np.abs(lam_c - x))) for x in lam_h]
+    assert [modes_c.labels[k] for k in order] == list(modes_h.labels)
+    np.testing.assert_allclose(modes_c.margins(), modes_h.margins(), rtol=1e-7)
