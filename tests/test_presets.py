@@ -191,3 +191,45 @@ def test_the_analysis_labels_the_composed_modes_as_the_levels(level, variant):
     order = [int(np.argmin(np.abs(lam_c - x))) for x in lam_h]
     assert [modes_c.labels[k] for k in order] == list(modes_h.labels)
     np.testing.assert_allclose(modes_c.margins(), modes_h.margins(), rtol=1e-7)
+
+
+@pytest.mark.parametrize("level", [names.QUASI_STATIC, names.DYNAMIC_NETWORK])
+def test_the_sparse_build_is_held_to_the_derived_a(level):
+    """The sparse parts (`model/dynamic_sparse.py` over `array_ops.SPARSE`, the large-network
+    path) against the derived A, the build forced sparse on the CIGRE LV network."""
+    doc = _doc(str(CONFIGS / "cigre_lv.toml"))
+    doc["model"] = {"dense_max_states": 10}  # the smallest allowed: cigre has 24 and 68
+    config = _config(doc, level, None, "cigre")
+    system = system_from_config(config)
+    sparse = build_level(level, config, system, sparse=True)
+    composed = build_preset(level_preset(level, config), config, system)
+    perm = _permutation(composed, sparse)
+    a = sparse.state_matrix()
+    assert hasattr(a, "toarray"), "the build was not sparse"
+    ref = a.toarray()
+    delta = _delta(composed)
+    derived = composed.state_matrix()[np.ix_(perm, perm)]
+    np.testing.assert_allclose(derived, ref, rtol=0, atol=2 * delta + 1e-12 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("level", [names.QUASI_STATIC, names.DYNAMIC_NETWORK])
+def test_the_droop_mode_batch_is_held_to_the_derived_a(level):
+    """The vectorized droop-mode batch (every design's own equilibrium; `dynamic_batch.py` at
+    the dynamic level) against the composition built at each design's gains."""
+    from droopdesign.analysis.levels import level_evaluator
+
+    config = _config(_doc(str(CONFIGS / "paper_case1_scenarios.toml")), level, None, "scen")
+    system = system_from_config(config)
+    g = system.gains
+    factors = np.array([[1.0], [0.8], [1.3]])
+    kp, kv, wf = (factors * np.asarray(x)[None, :] for x in (g.kp, g.kv, g.wf))
+    res = level_evaluator(config, system, level).evaluate(kp, kv, wf)
+    assert np.all(res.ok)
+    for k in range(3):
+        design = system.with_gains(Gains(kp[k], kv[k], wf[k]))
+        composed = build_preset(level_preset(level, config), config, design)
+        a = composed.state_matrix()
+        ref = np.asarray(res.a[k])
+        delta = _delta(composed)
+        np.testing.assert_allclose(a, ref, rtol=0, atol=2 * delta + 1e-10 * np.abs(ref).max())
+        _assert_same_spectrum(a, ref, delta + 1e-10 * np.abs(ref).max())
