@@ -41,6 +41,7 @@ from droopdesign.model.components.base import (
     numpy_columns,
 )
 from droopdesign.model.components.registry import (
+    COMPONENTS,
     NETWORK_FACTS,
     component_class,
     network_treatment,
@@ -80,6 +81,16 @@ class Composition:
     network: str
     inverters: tuple[Slots, ...]
     options: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+
+    def __post_init__(self) -> None:
+        known = {"source_voltage_output"}.union(
+            *(c.reads_options for slot in COMPONENTS.values() for c in slot.values())
+        )
+        unknown = sorted(set(self.options) - known)
+        if unknown:
+            raise ValueError(f"unknown composition options {unknown}; known: {sorted(known)}")
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+        object.__setattr__(self, "inverters", tuple(self.inverters))
 
     @classmethod
     def uniform(cls, network: str, n: int, slots: Slots, **options: Any) -> Composition:
@@ -236,13 +247,14 @@ def _assemble(
             states += treat.block_states()
             off += treat.n_states
             continue
-        for s, idx, comp in sorted((m for m in made if m[0] == slot), key=lambda m: m[1][0]):
+        for _, idx, comp in sorted((m for m in made if m[0] == slot), key=lambda m: m[1][0]):
             size = comp.block_size(idx.size)
             sub = {k: v[idx] for k, v in params.items()}
             blocks.append(comp.pack_values(comp.initial(idx, eq, sub)))
             states += comp.block_states([names[int(k)] for k in idx])
             full = idx.size == len(names) and bool(np.all(idx == np.arange(idx.size)))
-            groups.append(Group(s, frozen(idx), comp, off, size, None if full else frozen(idx)))
+            sel = None if full else frozen(idx)
+            groups.append(Group(slot, frozen(idx), comp, off, size, sel))
             off += size
     return ComposedModel(
         composition=composition,

@@ -343,6 +343,8 @@ class Component:
         not at the point of common coupling.
     lowpass : bool
         A measurement the outer control's first-order low-pass of corner wf follows.
+    reads_options : tuple of str
+        The composition options (`Composition.options`) it reads.
     """
 
     slot: ClassVar[str] = ""
@@ -355,6 +357,7 @@ class Component:
     needs: ClassVar[tuple[str, ...]] = ()
     measured_at_source: ClassVar[bool] = False
     lowpass: ClassVar[bool] = False
+    reads_options: ClassVar[tuple[str, ...]] = ()
 
     @classmethod
     def from_config(

@@ -113,6 +113,7 @@ class EpllSeries(Component):
     provides = (base.P_M, base.Q_M)
     requires = (base.VM_D, base.VM_Q, base.IO_D, base.IO_Q)
     lowpass = True
+    reads_options = ("epll", "epll_harmonics", "epll_current_peak_a", "epll_voltage_peak_v")
     spec: EpllSpec = EpllSpec()
     harmonics: int = 0
     options: Mapping[str, Any] | None = None

@@ -53,6 +53,7 @@ class EpllFilter(Component):
     provides = (base.P_M, base.Q_M)
     requires = (base.VM_D, base.VM_Q, base.IO_D, base.IO_Q)
     lowpass = False
+    reads_options = ("epll", "epll_current_peak_a", "epll_voltage_peak_v")
     spec: EpllSpec = EpllSpec()
     options: Mapping[str, Any] | None = None
 
