@@ -152,18 +152,12 @@ class ArrayModule:
     N)) and parameters are shaped (r, 1) to broadcast against them (`param`).
     """
 
-    symbolic = False
-
     def __init__(self, columns: bool = False) -> None:
         self.columns = columns
 
     cos = staticmethod(np.cos)
     sin = staticmethod(np.sin)
     sqrt = staticmethod(np.sqrt)
-
-    def const(self, a: Any) -> Any:
-        """A numeric constant (matrix or vector) for products with the arrays."""
-        return np.asarray(a)
 
     def param(self, a: Any) -> Any:
         """A per-inverter parameter array (r,) shaped to act elementwise on the signals."""
@@ -216,8 +210,6 @@ class ArrayModule:
 class CasadiModule(ArrayModule):
     """The same operations on casadi SX or MX columns (shape (r × 1), or (r × N))."""
 
-    symbolic = True
-
     def __init__(self, ca: Any, sym: Any) -> None:
         super().__init__(columns=False)
         self.ca, self.sym = ca, sym
@@ -230,9 +222,6 @@ class CasadiModule(ArrayModule):
 
     def sqrt(self, x: Any) -> Any:  # type: ignore[override]
         return self.ca.sqrt(x)
-
-    def const(self, a: Any) -> Any:
-        return self.ca.DM(np.asarray(a, float))
 
     def param(self, a: Any) -> Any:
         return a if isinstance(a, self.sym) else self.ca.DM(np.asarray(a, float))
@@ -266,21 +255,20 @@ class CasadiModule(ArrayModule):
     def gather(self, x: Any, idx: np.ndarray | None, n: int) -> Any:
         if idx is None:
             return x
-        return self.ca.mtimes(self.ca.DM(_selection(idx, n)), x)
+        return self.ca.mtimes(self._selection(idx, n), x)
 
     def scatter(self, parts: Sequence[tuple[np.ndarray | None, Any]], n: int) -> Any:
         if len(parts) == 1 and parts[0][0] is None:
             return parts[0][1]
         out = 0
         for idx, val in parts:
-            out = out + self.ca.mtimes(self.ca.DM(_selection(idx, n).T), val)
+            out = out + self.ca.mtimes(self._selection(idx, n).T, val)
         return out
 
-
-def _selection(idx: np.ndarray, n: int) -> np.ndarray:
-    out = np.zeros((len(idx), n))
-    out[np.arange(len(idx)), np.asarray(idx, int)] = 1.0
-    return out
+    def _selection(self, idx: np.ndarray, n: int) -> Any:
+        """The sparse (r × n) matrix picking the inverters `idx`."""
+        rows = list(range(len(idx)))
+        return self.ca.DM.triplet(rows, [int(k) for k in idx], [1.0] * len(idx), len(idx), n)
 
 
 #: numpy arrays, one state vector.
