@@ -48,7 +48,6 @@ from droopdesign.simulate.integrate import (
 from droopdesign.simulate.phasor_dynamic import STIFF_RAD_S
 from droopdesign.simulate.result import SimulationResult
 from droopdesign.simulate.schedule import (
-    Segment,
     SegmentNetwork,
     event_jump,
     network_schedule,
@@ -243,4 +242,4 @@ class ComposedPhasorSimulator:
         )
 
 
-__all__ = ["ComposedPhasorSimulator", "Segment", "composed_problem", "scenario_composition"]
+__all__ = ["ComposedPhasorSimulator", "composed_problem", "scenario_composition"]
