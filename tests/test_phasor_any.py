@@ -169,3 +169,36 @@ def test_the_epll_filter_composition_follows_emt_through_a_load_step():
     for key in ("DG1.p_w", "DG3.q_var", "DG1.f_hz", "DG2.v_ll_v"):
         ph, emt = runs[names.PHASOR].outputs[key], runs[names.EMT].outputs[key]
         assert np.max(np.abs(ph - emt)) < 1e-3 * np.max(np.abs(emt - emt[0])), key
+
+
+def test_a_components_jump_at_a_set_point_step_is_applied():
+    """The hook a component's state jump at a change of its parameters goes through
+    (`Component.jump`, applied by the simulator at the switching into a segment): none of
+    today's components jumps; a droop law whose set-point enters after the low-pass (Δω +=
+    kp·ΔP0) is the example."""
+    from dataclasses import dataclass
+
+    from droopdesign.model.components.outer.droop import Droop
+    from droopdesign.model.compose import compose
+
+    @dataclass(frozen=True)
+    class SteppedDroop(Droop):
+        def jump(self, block, before, after):
+            out = np.array(block, float)
+            out[0::3] += before["kp"] * (after["p0"] - before["p0"])
+            return out
+
+    config = load_config(CONFIGS / "paper_case1.toml")
+    system = system_from_config(config)
+    model = compose(Composition.uniform("dynamic", system.n, Slots()), config, system)
+    step = np.array([0.0, 500.0, 0.0])
+    after = model.with_params(p0=np.asarray(model.params["p0"]) + step)
+    assert not model.jumps and after.parameter_jump(model.x0, model) is None
+    g = model.groups[0]
+    stepped = replace(model, groups=(replace(g, component=SteppedDroop()), *model.groups[1:]))
+    after = stepped.with_params(p0=np.asarray(model.params["p0"]) + step)
+    x = after.parameter_jump(model.x0, stepped)
+    expected = np.array(model.x0)
+    expected[0 : 3 * system.n : 3] += np.asarray(system.gains.kp) * step
+    assert stepped.jumps
+    np.testing.assert_array_equal(x, expected)

@@ -405,6 +405,23 @@ class ComposedModel:
             for g in self.groups
         )
 
+    @property
+    def jumps(self) -> bool:
+        """Some component's states may jump when its parameters change (`Component.jump`)."""
+        return any(type(g.component).jump is not Component.jump for g in self.groups)
+
+    def parameter_jump(self, x: np.ndarray, before: ComposedModel) -> np.ndarray | None:
+        """The state just after the switching from `before`'s parameters to this model's
+        (`Component.jump` of every group), or None where no component's states jump."""
+        out, jumped = np.array(x, float), False
+        pairs = zip(before.numpy_group_params, self.numpy_group_params, strict=True)
+        for g, (old, new) in zip(self.groups, pairs, strict=True):
+            block = g.component.jump(out[g.offset : g.offset + g.size], old, new)
+            if block is not None:
+                out[g.offset : g.offset + g.size] = block
+                jumped = True
+        return out if jumped else None
+
     def structural_vector(self) -> np.ndarray:
         """Right null vector of A: every phasor rotated by a common angle (`State.rotation`)."""
         x0 = np.asarray(self.x0)

@@ -106,11 +106,12 @@ def composed_problem(
         for t, seg in zip(treats, segs, strict=True)
     ]
     stiff = dynamic and _spectral_radius(model, nets) >= STIFF_RAD_S
-    models, prev = [], initial
+    models, prev, prev_model = [], initial, seg_models[0]
     for seg_model, net in zip(seg_models, nets, strict=True):
-        jump = None if net is prev else partial(_jump, model, prev, net)
-        models.append(_segment_model(seg_model, jump, stiff))
-        prev = net
+        network = None if net is prev else partial(_jump, model, prev, net)
+        enter = partial(_enter, network, prev_model, seg_model) if model.jumps else network
+        models.append(_segment_model(seg_model, enter, stiff))
+        prev, prev_model = net, seg_model
     return Problem(
         name=NAME,
         segments=segs,
@@ -174,6 +175,15 @@ def _jump(
     out = np.array(x, float)
     out[off : off + size] = event_jump(before, after, y, n=n)[3 * n :]
     return out
+
+
+def _enter(network: Any, before: ComposedModel, after: ComposedModel, x: np.ndarray) -> np.ndarray:
+    """The state just after a switching into a segment: the network states' jump (`_jump`,
+    None: the same network), then the components' at a change of their parameters
+    (`ComposedModel.parameter_jump`; today every component's states are continuous)."""
+    y = np.asarray(x, float) if network is None else network(x)
+    jumped = after.parameter_jump(y, before)
+    return y if jumped is None else jumped
 
 
 def _spectral_radius(model: ComposedModel, nets: list[SegmentNetwork]) -> float:

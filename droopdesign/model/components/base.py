@@ -400,6 +400,13 @@ class Component:
         """Its outputs along a run: local name → (N, r), from its block's rows (N, r·k)."""
         return {}
 
+    def jump(
+        self, block: np.ndarray, before: Mapping[str, Any], after: Mapping[str, Any]
+    ) -> np.ndarray | None:
+        """Its block just after its parameters change from `before` to `after` (each (r,),
+        e.g. a set-point step), or None: its states are continuous (numpy)."""
+        return None
+
     # --- layout (inverter-major by default) ---
     def block_size(self, r: int) -> int:
         """The number of states of a group of r inverters."""
