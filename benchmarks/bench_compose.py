@@ -36,7 +36,7 @@ def _filter_config():
     text = open("configs/paper_case1.toml").read().split("[design]")[0]
     text += (
         '\n[model]\nfidelity = "dynamic_network_epll"\n'
-        f"epll = {{ a0_v = {float(480 * np.sqrt(2 / 3))!r}, chain = \"three_phase\", filter = \"epll\" }}\n"
+        f'epll = {{ a0_v = {float(480 * np.sqrt(2 / 3))!r}, chain = "three_phase", filter = "epll" }}\n'
     )
     return parse_config(text, "paper_case1:filter")
 
@@ -47,8 +47,10 @@ def bench(batch: int, repeats: int) -> None:
     cases.insert(3, (names.DYNAMIC_NETWORK_EPLL, _filter_config()))
     rng = np.random.default_rng(0)
     print(f"paper case I, dispatch, batch {batch}: us/design and ratio to the eigvals floor")
-    print(f"{'preset':30} {'m':>4} {'hand':>8} {'ratio':>6} {'derived':>8} {'ratio':>6} "
-          f"{'floor':>8} {'no-A derived':>12} {'ratio':>6} {'compose+derive':>15}")
+    print(
+        f"{'preset':30} {'m':>4} {'hand':>8} {'ratio':>6} {'derived':>8} {'ratio':>6} "
+        f"{'floor':>8} {'no-A derived':>12} {'ratio':>6} {'compose+derive':>15}"
+    )
     for level, cfg in cases:
         system = system_from_config(cfg)
         preset = level_preset(level, cfg)
