@@ -108,6 +108,16 @@ RUNS = [
     for level in (names.QUASI_STATIC, names.DYNAMIC_NETWORK, names.DYNAMIC_NETWORK_EPLL)
 ] + [
     ("paper_case1", names.DYNAMIC_NETWORK_EPLL, {"epll": THREE}),
+    (
+        "paper_case1",
+        names.DYNAMIC_NETWORK_EPLL,
+        {"epll": replace(THREE, combine=names.EPLL_SUM, phase_loop=names.EPLL_WF_PHASE_LOOP)},
+    ),
+    (
+        "paper_case1",
+        names.DYNAMIC_NETWORK_EPLL,
+        {"epll": replace(THREE, filter=names.LOWPASS, combine=names.EPLL_SUM)},
+    ),
     ("paper_case1_coupling", names.INVERTER_DYNAMICS, {}),
     ("pogaku_design", names.QUASI_STATIC, {}),
     ("pogaku_design", names.DYNAMIC_NETWORK, {}),

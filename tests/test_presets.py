@@ -233,3 +233,26 @@ def test_the_droop_mode_batch_is_held_to_the_derived_a(level):
         delta = _delta(composed)
         np.testing.assert_allclose(a, ref, rtol=0, atol=2 * delta + 1e-10 * np.abs(ref).max())
         _assert_same_spectrum(a, ref, delta + 1e-10 * np.abs(ref).max())
+
+
+#: The E-PLL conventions of ``[model.epll]`` (``combine``, ``phase_loop``), each a variant of the
+#: three-phase chain in series with the low-pass or as the filter.
+CONVENTIONS = {
+    "sum": {"chain": "three_phase", "combine": "sum"},
+    "filter_sum": FILTER_EPLL | {"combine": "sum"},
+    "filter_tied": FILTER_EPLL | {"phase_loop": "wf"},
+    "filter_sum_tied": FILTER_EPLL | {"combine": "sum", "phase_loop": "wf"},
+}
+
+
+@pytest.mark.parametrize("convention", sorted(CONVENTIONS))
+@pytest.mark.parametrize("stem", ["paper_case1", "pogaku_design"])
+def test_the_epll_presets_honour_the_conventions(stem, convention):
+    """``epll.combine = "sum"`` (every gain of the chain's average × 3) and ``epll.phase_loop =
+    "wf"`` (ωn tied to wf: A quadratic in wf) on the composed E-PLL components, against the
+    level's hand model of each convention."""
+    doc = _doc(str(CONFIGS / f"{stem}.toml"))
+    epll = dict(CONVENTIONS[convention])
+    epll.setdefault("a0_v", FILTER_EPLL["a0_v"])
+    _, system, hand, composed = _pair(doc, names.DYNAMIC_NETWORK_EPLL, epll, stem)
+    _check(composed, hand, system)

@@ -43,7 +43,8 @@ from droopdesign.model.dynamic_epll import (
 )
 
 SQRT2, SQRT3 = math.sqrt(2.0), math.sqrt(3.0)
-#: The E-PLL loop gains, per inverter (the current loop's normalized at the equilibrium).
+#: The E-PLL loop gains, per inverter (the current loop's normalized at the equilibrium): the
+#: averaged chain's with the low-pass (`EpllSeries`), the per-update ones as the filter.
 LOOP_PARAMS = (
     Param("epll_k1", "1/s"),
     Param("epll_k2_v", "rad/s² per V"),
@@ -143,7 +144,10 @@ class EpllSeries(Component):
         return replace(self, quadrature=RippleQuadrature.at(self.harmonics, eq.omega))
 
     def parameters(self, config: Any, idx: np.ndarray, eq: Equilibrium) -> dict[str, Any]:
-        return loop_parameters(loop_gains(self.spec, idx, eq, self.options or {}))
+        """The gains of the chain's first-order average (`EpllLoopGains.averaged`: × 3 for a
+        three-phase chain that sums its phases' updates)."""
+        loop = loop_gains(self.spec, idx, eq, self.options or {})
+        return loop_parameters(loop.averaged(self.spec))
 
     def initial(self, idx: np.ndarray, eq: Equilibrium, params: Mapping[str, Any]) -> np.ndarray:
         c = input_gain(self.spec)

@@ -2,8 +2,10 @@
 docs/epll_model.md §6c and `droopdesign.model.epll_filter`).
 
 Two three-phase E-PLLs per inverter (`epll_chain_rhs` on the balanced abc samples of the
-inputs at carrier angle 0, whose first-order average is exact), their amplitude loops at
-k1 = wf/√2 (the droop law's wf, a shared parameter), and no low-pass after them: the outer
+inputs at carrier angle 0, whose first-order average is exact; their phases' updates combined
+as ``epll.combine`` says), their amplitude loops set by the droop law's wf, a shared parameter
+(`filter_gains`: k1 = wf/(√2·g_c), and with ``epll.phase_loop = "wf"`` the phase loop's ωn tied
+to wf, k2 ∝ wf², k3 ∝ wf), and no low-pass after them: the outer
 control reads P_m + jQ_m = s·Â_v·Â_i·e^{j(ψ̂_v − ψ̂_i)} directly. States per inverter
 [Â_v, Δω̂_v, ψ̂_v, Â_i, Δω̂_i, ψ̂_i].
 """
@@ -26,7 +28,7 @@ from droopdesign.model.components.epll import (
     THREE_PHASE_SHIFTS,
     EpllGains,
     epll_chain_rhs,
-    epll_filter_k1,
+    filter_gains,
     input_gain,
     power_scale,
 )
@@ -73,7 +75,7 @@ class EpllFilter(Component):
 
     def parameters(self, config: Any, idx: np.ndarray, eq: Equilibrium) -> dict[str, Any]:
         out = loop_parameters(loop_gains(self.spec, idx, eq, self.options or {}))
-        out.pop("epll_k1")  # k1 = wf/√2
+        out.pop("epll_k1")  # k1 from wf (`filter_gains`)
         return out | {"wf": np.asarray(eq.gains.wf, float)[idx]}
 
     def initial(self, idx: np.ndarray, eq: Equilibrium, params: Mapping[str, Any]) -> np.ndarray:
@@ -90,7 +92,6 @@ class EpllFilter(Component):
     def rates(self, ctx: Context) -> list:
         xp, p = ctx.xp, ctx.params
         vr, vi, ir, ii = epll_inputs(ctx, input_gain(self.spec))
-        k1 = epll_filter_k1(p["wf"])
         out = []
         for j, (xr, xi, k2, k3) in enumerate(
             ((vr, vi, "epll_k2_v", "epll_k3_v"), (ir, ii, "epll_k2_i", "epll_k3_i"))
@@ -99,7 +100,8 @@ class EpllFilter(Component):
                 SQRT2 * (xr * math.cos(sh) + xi * math.sin(sh)) for sh in THREE_PHASE_SHIFTS
             )
             amp, dwh, psi = ctx.states[3 * j : 3 * j + 3]
-            out += epll_chain_rhs(xs, amp, dwh, psi, 0.0, EpllGains(k1, p[k2], p[k3]), xp)
+            gains = filter_gains(EpllGains(0.0, p[k2], p[k3]), p["wf"], self.spec)
+            out += epll_chain_rhs(xs, amp, dwh, psi, 0.0, gains, xp, self.spec.combine)
         return out
 
     def report(
