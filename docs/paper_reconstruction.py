@@ -83,7 +83,7 @@ def report() -> str:
     out = []
     for case, label in (("paper_case1", "I (Table II)"), ("paper_case2", "II (Table IV)")):
         an = run_analysis(load_config(ROOT / "configs" / f"{case}.toml"))
-        lam = np.asarray(an.modes.eigenvalues)
+        lam = np.asarray(an.paper.modes.eigenvalues)
         pub = PUBLISHED[case]
         lit = paper_literal_eigenvalues(case)
         lit_m, lit_err, lit_left = match(lit, pub)
@@ -98,8 +98,10 @@ def report() -> str:
         out.append("| mode | eigenvalue (1/s) | damping | freq (Hz) |")
         out.append("|---|---|---|---|")
         for k, z in enumerate(lam):
-            zeta = "structural" if an.modes.structural[k] else f"{an.modes.damping[k]:.4f}"
-            out.append(f"| λ{k + 1} | {_fmt(z)} | {zeta} | {an.modes.freq_hz[k]:.3f} |")
+            zeta = (
+                "structural" if an.paper.modes.structural[k] else f"{an.paper.modes.damping[k]:.4f}"
+            )
+            out.append(f"| λ{k + 1} | {_fmt(z)} | {zeta} | {an.paper.modes.freq_hz[k]:.3f} |")
         phys_err = match(lam, pub)[1]
         out.append(
             f"\nmax |Δ| to the published values: paper-literal {lit_err.max():.3f} rad/s, "

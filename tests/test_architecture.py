@@ -17,6 +17,7 @@ ORDER = [
     "validate",
     "pipeline",
     "report",
+    "api",
     "cli",
 ]
 # design and simulate sit side by side: neither may import the other

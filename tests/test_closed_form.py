@@ -45,6 +45,8 @@ def test_two_inverters_lossless_line(basis, kp, kv, wf, x):
     expected = np.array(
         [0.0, -wf, -wf, -wf * (1 + 2 * (kv / c) * e / x), (-wf + root) / 2, (-wf - root) / 2]
     )
-    got, want = match(np.asarray(an.modes.eigenvalues), expected)
+    got, want = match(np.asarray(an.paper.modes.eigenvalues), expected)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * wf)
-    assert an.modes.eigenvalues[an.modes.structural][0] == pytest.approx(0.0, abs=1e-9 * wf)
+    assert an.paper.modes.eigenvalues[an.paper.modes.structural][0] == pytest.approx(
+        0.0, abs=1e-9 * wf
+    )

@@ -218,7 +218,7 @@ def test_trust_verdict(gains, trusted, dynamic_unstable):
     assert (an.trust.decay_dynamic < 0) is dynamic_unstable
     # the compared mode is one the droop states take part in, at both levels
     for modes, lam in (
-        (an.modes, an.trust.least_damped_quasi_static),
+        (an.paper.modes, an.trust.least_damped_quasi_static),
         (an.level("dynamic_network").modes, an.trust.least_damped_dynamic),
     ):
         k = int(np.argmin(np.abs(np.asarray(modes.eigenvalues) - lam)))
@@ -292,7 +292,11 @@ def test_compare_levels_switch():
     doc = tomllib.loads((ROOT / "configs" / "paper_case1.toml").read_text())
     doc["model"] = {"fidelity": "quasi_static", "compare_levels": False}
     an = run_analysis(parse_config(to_toml(doc)))
-    assert "dynamic_network" not in an.levels and an.trust is None and an.primary.modes is an.modes
+    assert (
+        "dynamic_network" not in an.levels
+        and an.trust is None
+        and an.primary.modes is an.paper.modes
+    )
     doc["model"] = {"fidelity": "dynamic_network", "compare_levels": False}
     with pytest.raises(ConfigError, match="model.compare_levels"):
         parse_config(to_toml(doc))

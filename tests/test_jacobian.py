@@ -65,8 +65,8 @@ def test_a_equals_central_difference_jacobian_of_phasor_model(case):
     assert np.max(np.abs(f0)) < 1e-8 * np.max(np.abs(x0))  # the operating point is an equilibrium
     steps = 1e-3 * np.maximum(np.abs(x0), 1.0)
     jac = central_jacobian(lambda x: phasor_rhs(x, an.system, an.op), x0, steps)
-    scale = np.max(np.abs(an.a))
-    np.testing.assert_allclose(an.a, jac, rtol=0, atol=1e-8 * scale)
+    scale = np.max(np.abs(an.paper.a))
+    np.testing.assert_allclose(an.paper.a, jac, rtol=0, atol=1e-8 * scale)
 
 
 def test_eigenvalues_equal_those_of_independent_polar_model(case):
@@ -90,7 +90,7 @@ def test_eigenvalues_equal_those_of_independent_polar_model(case):
     steps = np.tile([1e-4, 1e-4 * scale_s, 1e-4 * scale_s], op.e.size)
     jac = central_jacobian(ref.rhs, x0, steps)
     lam_ref = np.linalg.eigvals(jac)
-    lam, ref_m = match(np.asarray(an.modes.eigenvalues), lam_ref)
+    lam, ref_m = match(np.asarray(an.paper.modes.eigenvalues), lam_ref)
     radius = np.max(np.abs(lam_ref))
     err = np.abs(lam - ref_m) / np.maximum(np.abs(ref_m), 1e-3 * radius)
     assert np.max(err) < 1e-6, (lam, ref_m)

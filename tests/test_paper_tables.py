@@ -29,10 +29,10 @@ def test_paper_literal_model_reproduces_published_table(case):
 @pytest.mark.parametrize("case", ["paper_case1", "paper_case2"])
 def test_physical_model_differs_from_published_table(case):
     an = run_analysis(load_config(ROOT / "configs" / f"{case}.toml"))
-    lam = np.asarray(an.modes.eigenvalues)
+    lam = np.asarray(an.paper.modes.eigenvalues)
     _, err, _ = match(lam, PUBLISHED[case])
     assert err.max() > 30.0  # not bent to match: the lightly damped pairs are absent in the paper
-    assert an.modes.min_damping < 0.3
+    assert an.paper.modes.min_damping < 0.3
 
 
 def test_voltage_level_is_sharply_determined():

@@ -56,8 +56,8 @@ def _docs():
 @pytest.mark.parametrize(("name", "doc"), _docs(), ids=[d[0] for d in _docs()])
 def test_sensitivities_match_central_differences(name, doc):
     an = run_analysis(parse_config(to_toml(doc)))
-    lam = np.asarray(an.modes.eigenvalues)
-    keep = ~np.asarray(an.modes.structural)
+    lam = np.asarray(an.paper.modes.eigenvalues)
+    keep = ~np.asarray(an.paper.modes.structural)
     gap = np.array([np.min(np.abs(np.delete(lam, k) - lam[k])) for k in range(lam.size)])
     keep &= gap > 1e-3 * np.max(np.abs(lam))  # simple, well-separated eigenvalues only
     assert keep.sum() >= 2
@@ -73,7 +73,7 @@ def test_sensitivities_match_central_differences(name, doc):
                 pert = _rerun(an, Gains(kp=b[0], kv=b[1], wf=b[2]))
                 vals.append(pert[np.argmin(np.abs(pert[None, :] - lam[:, None]), axis=1)])
             fd = (vals[0] - vals[1]) / (2 * h)
-            analytic = an.sensitivities[:, i, j]
+            analytic = an.paper.sensitivities[:, i, j]
             scale = np.max(np.abs(fd[keep])) + 1e-30
             np.testing.assert_allclose(
                 analytic[keep], fd[keep], rtol=0, atol=1e-5 * scale, err_msg=f"{gname}[{i}]"

@@ -29,6 +29,8 @@ STATE_PREFIX_GROUPS = (
 )
 #: A mode is a droop/voltage mode for margins when those states carry this share of it.
 DROOP_SHARE = 0.1
+#: The label of the structural zero mode (a common rotation of every phasor; not a group).
+STRUCTURAL_LABEL = "structural"
 
 
 @dataclass(frozen=True)
@@ -54,8 +56,8 @@ class Modes:
         `participation_states` ([ω, angle, |E|] per inverter), so each mode's column sums to 1.
     participation_states : tuple of str
     labels : tuple of str
-        Per mode, the group with the largest participation: ``droop`` (frequency and angle
-        states), ``voltage`` (|E| states), ``inner_loop`` (the inverters' PI integrators),
+        Per mode, ``structural`` for the structural mode, else the group with the largest
+        participation: ``droop`` (frequency and angle states), ``voltage`` (|E| states), ``inner_loop`` (the inverters' PI integrators),
         ``filter`` (their LC-filter states), ``network`` (branch and node states) or
         ``measurement`` (E-PLL states).
     group_participation : ndarray, shape (m, len(MODE_GROUPS))
@@ -264,7 +266,10 @@ def modes_from_vectors(
     if state_groups is not None:
         names, group = tuple(state_groups[0]), np.array(state_groups[1])
     shares = np.stack([part[group == g].sum(axis=0) for g in MODE_GROUPS])  # (groups, modes)
-    labels = tuple(MODE_GROUPS[k] for k in np.argmax(shares, axis=0))
+    labels = tuple(
+        STRUCTURAL_LABEL if is_structural[j] else MODE_GROUPS[k]
+        for j, k in enumerate(np.argmax(shares, axis=0))
+    )
 
     damping = damping_ratio(lam)
     damping[is_structural] = np.nan

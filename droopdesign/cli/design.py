@@ -25,6 +25,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="folder for design.json, figures and validation runs "
         "(default results/<config name>/design/)",
     )
+    d.add_argument(
+        "--write-config",
+        metavar="PATH",
+        help="write the config with the designed gains (its comments kept) to PATH, a new "
+        "file, when the design is validated",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,16 +43,42 @@ def run(args: argparse.Namespace) -> int:
 
     out = Path(args.out) if args.out else Path("results") / config_stem(args.config) / "design"
     config = load_config(args.config)
+    target = _config_target(args.write_config)
     with run_in(out, "design") as run:
         result = run_design(config, workdir=out)
         paths = write_design(result, out)
         finish_run(run, paths)
+    written = _write_config(result, target) if target is not None else ""
     if args.json:
         sys.stdout.write(dumps(design_dict(result)))
+        sys.stderr.write(written)
     elif getattr(args, "quiet", False):
         verdict = "validated design" if result.passed else "no validated design"
-        sys.stdout.write(f"design: {verdict}; wrote {len(paths)} files to {out}/\n")
+        sys.stdout.write(f"design: {verdict}; wrote {len(paths)} files to {out}/\n{written}")
     else:
         sys.stdout.write(design_text(result))
-        sys.stdout.write(f"wrote {len(paths)} files to {out}/\n")
+        sys.stdout.write(f"wrote {len(paths)} files to {out}/\n{written}")
     return 0 if result.passed else EXIT_NOT_DESIGNED
+
+
+def _config_target(path: str | None) -> Path | None:
+    """The ``--write-config`` file, refused before the design runs if it exists already."""
+    from droopdesign.errors import InputError
+
+    if path is None:
+        return None
+    target = Path(path)
+    if target.exists() or target.is_symlink():
+        raise InputError("--write-config", "exists already; name a new file", str(target))
+    return target
+
+
+def _write_config(result, target: Path) -> str:  # noqa: ANN001 - a DesignRun
+    """Write the designed config of a validated design; the line that says so, or why none
+    was written."""
+    from droopdesign.report.designed_config import write_designed_config
+
+    if not result.passed:
+        return f"no designed config written to {target}: the design is not validated\n"
+    write_designed_config(result, target)
+    return f"wrote the designed config {target}\n"

@@ -362,6 +362,43 @@ def _simulation(r: TableReader, model: ModelSpec) -> SimulationSpec:
     return replace(spec, events=tuple(sorted(events, key=lambda e: e.t_s)))
 
 
+def simulation_from_table(config: Config, table: dict[str, Any], source: str) -> SimulationSpec:
+    """The scenario of a ``[simulation]`` table for `config`, read by the same rules as a
+    config file's (defaults, ranges, event kinds and targets; ``fidelity`` defaults to
+    ``[model] fidelity``).
+
+    Raises
+    ------
+    ConfigError
+        Naming `source`, the key (``simulation.…``) and the rule broken.
+    """
+    try:
+        root = TableReader({"simulation": table})
+        spec = _simulation(root.table("simulation"), config.model)  # type: ignore[arg-type]
+        _check_events(spec, config.buses, config.lines, config.inverters)
+    except InputError as exc:
+        raise exc.with_file(source) from None
+    return spec
+
+
+def check_simulation(
+    config: Config, spec: SimulationSpec, source: str | None = None
+) -> SimulationSpec:
+    """`spec` (a scenario built in Python) checked by the rules of a config file's
+    ``[simulation]`` table: written back as that table (`droopdesign.config.tables`) and read
+    by `simulation_from_table`. Returns the scenario read (events in time order).
+
+    Raises
+    ------
+    ConfigError
+        Naming `source` (default: the config's, marked as set in Python), the key and the rule.
+    """
+    from droopdesign.config.tables import simulation_table
+
+    where = source or f"{config.source} (scenario set in Python)"
+    return simulation_from_table(config, simulation_table(spec), where)
+
+
 def _check_events(
     sim: SimulationSpec,
     buses: tuple[BusSpec, ...],

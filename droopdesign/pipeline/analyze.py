@@ -3,6 +3,7 @@ comparison of the model fidelity levels (the trust verdict)."""
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -127,23 +128,39 @@ class Analysis:
 
     @property
     def a(self) -> np.ndarray:
-        """The paper level's A, shape (3n, 3n), in the states ``system.state_names()``."""
+        """Deprecated: the paper level's A whatever ``[model] fidelity`` says; use
+        ``an.paper.a`` (that level) or ``an.primary.a`` (the configured level)."""
+        _deprecated("a")
         return self.paper.a
 
     @property
     def modes(self) -> Modes:
-        """The paper level's modes."""
+        """Deprecated: the paper level's modes whatever ``[model] fidelity`` says; use
+        ``an.paper.modes`` (that level) or ``an.primary.modes`` (the configured level)."""
+        _deprecated("modes")
         return self.paper.modes
 
     @property
     def sensitivities(self) -> np.ndarray:
-        """The paper level's ∂λ_k/∂(kp_i, kv_i, wf_i), shape (3n, n, 3)."""
+        """Deprecated: the paper level's ∂λ_k/∂(kp_i, kv_i, wf_i); use
+        ``an.paper.sensitivities`` or ``an.primary.sensitivities``."""
+        _deprecated("sensitivities")
         return self.paper.sensitivities  # type: ignore[return-value]
 
     @property
     def primary(self) -> LevelAnalysis:
         """The level named by ``[model] fidelity``."""
         return self.level(self.fidelity)
+
+
+def _deprecated(name: str) -> None:
+    """Warn that ``Analysis.<name>`` is the paper level's, not the configured level's."""
+    warnings.warn(
+        f"Analysis.{name} is the quasi-static (paper) level's whatever [model] fidelity says; "
+        f"use .paper.{name} for that level or .primary.{name} for the configured level",
+        DeprecationWarning,
+        stacklevel=3,
+    )
 
 
 def analysis_levels(model: ModelSpec) -> tuple[str, ...]:

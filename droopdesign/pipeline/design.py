@@ -317,7 +317,8 @@ def validation_scenarios(config: Config, spec: DesignSpec) -> list[tuple[str, Co
         from droopdesign.config import SimulationSpec
 
         ev = EventSpec(t_s=0.2, kind="p_step_rel", target=config.inverters[0].name, value=0.1)
-        base = SimulationSpec(t_end_s=0.8, dt_s=2e-4, events=(ev,))
+        # judged at the configured level, as a [simulation] table without fidelity is
+        base = SimulationSpec(t_end_s=0.8, dt_s=2e-4, events=(ev,), fidelity=config.model.fidelity)
     # runs measured by the level's E-PLLs settle slowly
     t_last = max((ev.t_s for ev in base.events), default=0.0)
     with_epll = replace(

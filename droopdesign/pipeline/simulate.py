@@ -8,6 +8,7 @@ from dataclasses import dataclass, replace
 
 from droopdesign import names
 from droopdesign.config import Config, SimulationSpec
+from droopdesign.config.loader import check_simulation
 from droopdesign.errors import ConfigError, InputError
 from droopdesign.model import DroopSystem, OperatingPoint, operating_point, system_from_config
 from droopdesign.model.dynamic_epll import epll_spec
@@ -41,7 +42,8 @@ def scenario_for(
             "required table [simulation] is missing (simulate needs a scenario)",
             config.source,
         )
-    sc = config.simulation
+    # a scenario set in Python passes the rules of a file's [simulation] table
+    sc = check_simulation(config, config.simulation)
     notes: list[str] = []
     if backend is not None and backend != sc.backend:
         sc = replace(sc, backend=backend)

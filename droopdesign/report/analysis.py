@@ -484,7 +484,7 @@ def analysis_markdown(an: Analysis) -> str:
     if an.primary is not an.paper:
         out += (
             f"## Eigenvalues ({names.PAPER_LEVEL}, the paper's model)\n\n"
-            + _table(_EIG_HEADER, _eig_rows(an.modes), True)
+            + _table(_EIG_HEADER, _eig_rows(an.paper.modes), True)
             + "\n\n"
         )
     summary = modes_summary(m, recorded_modes(m))

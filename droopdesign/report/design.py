@@ -82,6 +82,7 @@ def design_dict(run: DesignRun) -> dict[str, Any]:
     res = run.result
     rec: dict[str, Any] = {
         "kind": "design",
+        "droopdesign_version": __version__,
         "version": __version__,
         "system": run.config.system.name,
         "config": config_record(run.config.source, run.config.source_text),

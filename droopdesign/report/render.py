@@ -374,6 +374,7 @@ def to_json_dict(doc: Document) -> dict[str, Any]:
             }
         )
     return {
+        "droopdesign_version": doc.version,
         "report": {"title": doc.title, "run_dir": str(doc.run_dir), "version": doc.version},
         "runs": runs,
         "sections": [

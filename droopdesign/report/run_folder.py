@@ -64,6 +64,7 @@ class RunFolder:
             "status": status,
             "started_utc": self.started_utc,
             "droopdesign": __version__,
+            "droopdesign_version": __version__,
         }
         if status == COMPLETE:
             rec["finished_utc"] = _now()

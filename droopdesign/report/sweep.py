@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from droopdesign import __version__
 from droopdesign.config.sweep import AxisSpec
 from droopdesign.pipeline.sweep import (
     COUNTED_COLUMNS,
@@ -86,6 +87,7 @@ def sweep_summary(plan: SweepPlan, out: str | Path) -> dict[str, Any]:
     ok = status == "ok"
     counts = {s: int(np.sum(status == s)) for s in STATUSES}
     summary: dict[str, Any] = {
+        "droopdesign_version": __version__,
         "system": plan.config.system.name,
         "config": plan.config.source,
         "fidelity": plan.spec.fidelity,

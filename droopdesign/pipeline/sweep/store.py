@@ -25,6 +25,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from droopdesign import __version__
 from droopdesign._files import atomic_path, write_atomic
 from droopdesign.config import Config
 from droopdesign.errors import InputError
@@ -156,6 +157,7 @@ def read_results(out: str | Path, n_chunks: int, columns: list[str] | None = Non
 def plan_manifest(plan: SweepPlan, complete: bool = False) -> dict[str, Any]:
     """The manifest of `plan`'s sweep (`complete`: every chunk file written)."""
     return {
+        "droopdesign_version": __version__,
         "definition_hash": plan.digest,
         "total_points": plan.total,
         "chunk_size": plan.chunk_size,
