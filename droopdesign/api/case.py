@@ -21,6 +21,8 @@ from droopdesign.errors import ConfigError, InputError
 
 #: The name of a case built in Python (no file), in messages and records.
 PYTHON_SOURCE = "<python>"
+#: Added to a file's name in messages and records once tables were set in Python.
+EDITED = " (tables set in Python)"
 
 
 @dataclass(frozen=True, repr=False)
@@ -80,7 +82,11 @@ class Case:
                 doc.pop(name, None)
             else:
                 doc[name] = _plain(table)
-        return _from_text(tomlkit.dumps(doc), self.source, self.warnings)
+        text = tomlkit.dumps(doc)
+        where = self.config.source
+        if where != PYTHON_SOURCE and not where.endswith(EDITED):
+            where += EDITED
+        return Case(parse_config(text, where), text, self.source, self.warnings)
 
     def save(self, path: str | Path) -> Path:
         """Write the TOML text to `path` (a new file; atomically); returns the path.
@@ -125,7 +131,13 @@ def _plain(value: Any) -> Any:
     from droopdesign.config.tables import event_table, simulation_table
 
     if isinstance(value, SimulationSpec):
-        return simulation_table(value)
+        # a fidelity or measurement left at the dataclass's default is the case's own (as a
+        # file's [simulation] table without them: [model] fidelity, the level's measurement)
+        table = simulation_table(value)
+        for key in ("fidelity", "measurement"):
+            if table[key] == getattr(SimulationSpec, key):
+                del table[key]
+        return table
     if isinstance(value, EventSpec):
         return event_table(value)
     if isinstance(value, Mapping):

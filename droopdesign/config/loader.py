@@ -338,6 +338,8 @@ def _simulation(r: TableReader, model: ModelSpec) -> SimulationSpec:
         if t_s >= spec.t_end_s:
             raise er.error("t_s", f"must be < simulation.t_end_s = {spec.t_end_s:g}, got {t_s:g}")
         present = [k for k in EVENT_KINDS if er.contains(k)]
+        if not present:
+            _unknown_event_kind(er)
         if len(present) != 1:
             raise er.error(
                 "t_s" if not present else present[1],
@@ -397,6 +399,16 @@ def check_simulation(
 
     where = source or f"{config.source} (scenario set in Python)"
     return simulation_from_table(config, simulation_table(spec), where)
+
+
+def _unknown_event_kind(er: TableReader) -> None:
+    """Name a key of an event without a kind that is close to one (a typo of a kind)."""
+    import difflib
+
+    for key in er.keys():
+        close = difflib.get_close_matches(key, EVENT_KINDS, n=1, cutoff=0.6)
+        if close and key not in ("t_s", "inverter", "bus", "line"):
+            raise er.error(key, f"unknown event kind; did you mean {close[0]!r}?")
 
 
 def _check_events(

@@ -100,6 +100,10 @@ class TableReader:
         """Whether `name` is present, without allowing it."""
         return name in self._data
 
+    def keys(self) -> tuple[str, ...]:
+        """The keys present in the table (none of them marked as allowed)."""
+        return tuple(self._data)
+
     def has(self, name: str) -> bool:
         """Whether `name` is present (and marks it as allowed)."""
         self._allowed.append(name)
