@@ -34,3 +34,22 @@ def paper_text():
 def pytest_configure(config):
     """The ``slow`` marker: tests of a minute or so (real-time interrupts and limits)."""
     config.addinivalue_line("markers", "slow: a test that takes tens of seconds (kept in CI)")
+
+
+@pytest.fixture(autouse=True)
+def _records_match_their_schemas(request):
+    """After each test that used ``tmp_path``: every record droopdesign wrote there
+    (analysis.json, verdict.json, design.json, run.json, manifest.json, summary.json,
+    report.json, carrying this version's ``droopdesign_version``) validates against its
+    schema (droopdesign/schemas, docs/records.md)."""
+    yield
+    folder = request.node.funcargs.get("tmp_path") if hasattr(request.node, "funcargs") else None
+    if folder is None:
+        return
+    from droopdesign import __version__
+    from droopdesign.schemas import check_folder
+
+    bad = check_folder(folder, __version__)
+    assert not bad, "records that break their schema: " + "; ".join(
+        f"{p}: {e[0]}" for p, e in bad.items()
+    )
