@@ -338,6 +338,8 @@ def _simulation(r: TableReader, model: ModelSpec) -> SimulationSpec:
         if t_s >= spec.t_end_s:
             raise er.error("t_s", f"must be < simulation.t_end_s = {spec.t_end_s:g}, got {t_s:g}")
         present = [k for k in EVENT_KINDS if er.contains(k)]
+        if not present:
+            _unknown_event_kind(er)
         if len(present) != 1:
             raise er.error(
                 "t_s" if not present else present[1],
@@ -360,6 +362,53 @@ def _simulation(r: TableReader, model: ModelSpec) -> SimulationSpec:
         events.append(EventSpec(t_s=t_s, kind=kind, target=target, value=value))
     r.finish()
     return replace(spec, events=tuple(sorted(events, key=lambda e: e.t_s)))
+
+
+def simulation_from_table(config: Config, table: dict[str, Any], source: str) -> SimulationSpec:
+    """The scenario of a ``[simulation]`` table for `config`, read by the same rules as a
+    config file's (defaults, ranges, event kinds and targets; ``fidelity`` defaults to
+    ``[model] fidelity``).
+
+    Raises
+    ------
+    ConfigError
+        Naming `source`, the key (``simulation.…``) and the rule broken.
+    """
+    try:
+        root = TableReader({"simulation": table})
+        spec = _simulation(root.table("simulation"), config.model)  # type: ignore[arg-type]
+        _check_events(spec, config.buses, config.lines, config.inverters)
+    except InputError as exc:
+        raise exc.with_file(source) from None
+    return spec
+
+
+def check_simulation(
+    config: Config, spec: SimulationSpec, source: str | None = None
+) -> SimulationSpec:
+    """`spec` (a scenario built in Python) checked by the rules of a config file's
+    ``[simulation]`` table: written back as that table (`droopdesign.config.tables`) and read
+    by `simulation_from_table`. Returns the scenario read (events in time order).
+
+    Raises
+    ------
+    ConfigError
+        Naming `source` (default: the config's, marked as set in Python), the key and the rule.
+    """
+    from droopdesign.config.tables import simulation_table
+
+    where = source or f"{config.source} (scenario set in Python)"
+    return simulation_from_table(config, simulation_table(spec), where)
+
+
+def _unknown_event_kind(er: TableReader) -> None:
+    """Name a key of an event without a kind that is close to one (a typo of a kind)."""
+    import difflib
+
+    for key in er.keys():
+        close = difflib.get_close_matches(key, EVENT_KINDS, n=1, cutoff=0.6)
+        if close and key not in ("t_s", "inverter", "bus", "line"):
+            raise er.error(key, f"unknown event kind; did you mean {close[0]!r}?")
 
 
 def _check_events(
