@@ -398,7 +398,11 @@ def _bus(r: TableReader) -> BusSpec:
     load = None
     lr = r.table("load", required=False)
     if lr is not None:
-        load = LoadSpec(p_w=lr.number("p_w", ge=0.0), q_var=lr.number("q_var"))
+        load = LoadSpec(
+            p_w=lr.number("p_w", ge=0.0),
+            q_var=lr.number("q_var"),
+            v_v=lr.number("v_v", default=None, ge=1.0),
+        )
         lr.finish()
     r.finish()
     return BusSpec(name=name, load=load)
@@ -416,6 +420,7 @@ def _line(r: TableReader) -> tuple[LineSpec, bool]:
         r_ohm=r.number("r_ohm", ge=0.0),
         x_ohm=r.number("x_ohm", ge=0.0),
         b_siemens=r.number("b_siemens", default=0.0, ge=0.0),
+        ratio=r.number("ratio", default=1.0, ge=0.01, le=100.0),
     )
     if spec.r_ohm == 0.0 and spec.x_ohm == 0.0:
         raise r.error(

@@ -95,10 +95,17 @@ class SystemSpec:
 
 @dataclass(frozen=True)
 class LoadSpec:
-    """A constant-impedance load sized at the nominal voltage: p_w (W, ≥ 0), q_var (var)."""
+    """A constant-impedance load: it draws p_w (W, ≥ 0) and q_var (var) at the line-to-line
+    rms voltage v_v (V; None: the system's nominal voltage), y = conj(S)/v_v²
+    (`droopdesign.network.ybus.load_admittances`)."""
 
     p_w: float
     q_var: float
+    v_v: float | None = None
+
+    def scaled(self, factor: float) -> LoadSpec:
+        """The load with its admittance times `factor` (P and Q alike, the same `v_v`)."""
+        return replace(self, p_w=self.p_w * factor, q_var=self.q_var * factor)
 
 
 @dataclass(frozen=True)
@@ -111,7 +118,10 @@ class BusSpec:
 
 @dataclass(frozen=True)
 class LineSpec:
-    """One ``[[lines]]`` entry: series R + jX per phase (ohm), optional total shunt B (S)."""
+    """One ``[[lines]]`` entry: series R + jX per phase (ohm), optional total shunt B (S) and
+    an ideal transformer of turns ratio `ratio` at the `from` end (v_from = ratio·v, with v the
+    voltage at the pi section's from terminal; 1: none), so a transformer at an off-nominal
+    tap is one line."""
 
     name: str
     from_bus: str
@@ -119,6 +129,7 @@ class LineSpec:
     r_ohm: float
     x_ohm: float
     b_siemens: float
+    ratio: float = 1.0
 
 
 @dataclass(frozen=True)

@@ -25,7 +25,6 @@ from droopdesign.analysis.inverter_batch import RebuildEvaluator, case_evaluator
 from droopdesign.analysis.levels import level_analysis
 from droopdesign.config import Config
 from droopdesign.config.scenarios import ScenarioSpec
-from droopdesign.config.types import LoadSpec
 from droopdesign.design.nonaffine import LV_ROW, RV_ROW, impedance_sensitivities, with_design
 from droopdesign.errors import InputError
 from droopdesign.model import system_from_config
@@ -44,7 +43,7 @@ def scenario_config(config: Config, scenario: ScenarioSpec | None) -> Config:
     buses = tuple(
         b
         if b.load is None or s.load_scale == 1.0
-        else replace(b, load=LoadSpec(b.load.p_w * s.load_scale, b.load.q_var * s.load_scale))
+        else replace(b, load=b.load.scaled(s.load_scale))
         for b in config.buses
     )
     lines = tuple(ln for ln in config.lines if ln.name != s.line_out)

@@ -36,7 +36,15 @@ __all__ = ["DENSE", "GROUND", "SPARSE", "ArrayOps", "ops_of", "realify"]
 
 class _Ends(Protocol):
     a: int
-    b: int
+    b: int  # GROUND: to the neutral; a branch may carry ``ratio`` (its a-end transformer)
+
+
+def _ends_of(branches: Sequence[_Ends]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The branches' a and b ends and the weight 1/ratio of their a end (1: no transformer)."""
+    a = np.array([br.a for br in branches], dtype=int)
+    b = np.array([br.b for br in branches], dtype=int)
+    wa = np.array([1.0 / getattr(br, "ratio", 1.0) for br in branches], dtype=float)
+    return a, b, wa
 
 
 def realify(m: np.ndarray) -> np.ndarray:
@@ -211,46 +219,46 @@ class ArrayOps:
         return _csr(lu.solve(np.asarray(rhs.toarray(), complex)))
 
     def ends(self, rows: Any, branches: Sequence[_Ends], n_bus: int) -> Any:
-        """Incᵀ·rows: rows[a] − rows[b] of every branch (rows[GROUND] = 0), one row per
-        branch (Inc: the n_bus × branches incidence, +1 at a, −1 at b)."""
-        a = np.array([br.a for br in branches], dtype=int)
-        b = np.array([br.b for br in branches], dtype=int)
+        """Incᵀ·rows: rows[a]/ratio − rows[b] of every branch (rows[GROUND] = 0), one row per
+        branch (Inc: the n_bus × branches incidence, 1/ratio at a, −1 at b; ratio: the branch's
+        ideal transformer at its a end, 1 where it has none)."""
+        a, b, wa = _ends_of(branches)
         if self.sparse:
-            return Sparse(sparse_incidence(n_bus, a, b).T @ rows)
+            return Sparse(sparse_incidence(n_bus, a, b, wa).T @ rows)
         grounded = (b == GROUND)[:, None]
-        out = rows[a] - np.where(grounded, 0.0, rows[np.where(b == GROUND, 0, b)])
+        out = wa[:, None] * rows[a] - np.where(grounded, 0.0, rows[np.where(b == GROUND, 0, b)])
         return out.reshape(len(branches), rows.shape[1])
 
     def leaving(self, rows: Any, branches: Sequence[_Ends], n_bus: int) -> Any:
-        """Inc·rows: the net of `rows` (one per branch) leaving every bus (dense: summed
-        branch by branch in branch order, O(branches · columns))."""
+        """Inc·rows: the net of `rows` (one per branch, the current at its b end) leaving every
+        bus (dense: summed branch by branch in branch order, O(branches · columns))."""
         if self.sparse:
-            a = np.array([br.a for br in branches], dtype=int)
-            b = np.array([br.b for br in branches], dtype=int)
-            return Sparse(sparse_incidence(n_bus, a, b) @ rows)
+            a, b, wa = _ends_of(branches)
+            return Sparse(sparse_incidence(n_bus, a, b, wa) @ rows)
         out = np.zeros((n_bus, rows.shape[1]), np.result_type(rows, float))
         for j, br in enumerate(branches):
-            out[br.a] += rows[j]
+            t = getattr(br, "ratio", 1.0)
+            out[br.a] += rows[j] if t == 1.0 else rows[j] / t
             if br.b != GROUND:
                 out[br.b] -= rows[j]
         return out
 
     def laplacian(self, branches: Sequence[_Ends], g: np.ndarray, n_bus: int) -> Any:
         """Inc·diag(g)·Incᵀ (n_bus × n_bus): the weighted Laplacian of `branches` (weights g;
-        a branch to GROUND adds to its bus's diagonal only). Dense: accumulated branch by
-        branch in branch order."""
+        a branch to GROUND adds to its bus's diagonal only; `ends` for the ratio). Dense:
+        accumulated branch by branch in branch order."""
         if self.sparse:
-            a = np.array([br.a for br in branches], dtype=int)
-            b = np.array([br.b for br in branches], dtype=int)
-            inc = sparse_incidence(n_bus, a, b)
+            a, b, wa = _ends_of(branches)
+            inc = sparse_incidence(n_bus, a, b, wa)
             return Sparse(inc @ scipy.sparse.diags(g) @ inc.T)
         out = np.zeros((n_bus, n_bus))
         for br, gb in zip(branches, np.asarray(g, float).tolist(), strict=True):
-            for p, q in ((br.a, br.b), (br.b, br.a)):
-                if p != GROUND:
-                    out[p, p] += gb
-                    if q != GROUND:
-                        out[p, q] -= gb
+            wa = 1.0 / getattr(br, "ratio", 1.0)
+            out[br.a, br.a] += gb * wa * wa
+            if br.b != GROUND:
+                out[br.b, br.b] += gb
+                out[br.a, br.b] -= gb * wa
+                out[br.b, br.a] -= gb * wa
         return out
 
     def realify(self, mat: Any) -> Any:

@@ -63,7 +63,7 @@ from droopdesign.model.operating_point import OperatingPoint, operating_point
 from droopdesign.model.state_matrix import AffineStateMatrix, combine_parts
 from droopdesign.model.system import DroopSystem, Gains
 from droopdesign.network import Network, expand_coupling, reduce_network
-from droopdesign.network.ybus import measure_buses
+from droopdesign.network.ybus import load_admittances, measure_buses
 
 #: The shunt capacitance (F) the dynamic levels added at every bus without an inverter before
 #: the exact elimination of those buses (the capacitance variant, ``node_capacitance_f``).
@@ -72,13 +72,16 @@ NODE_CAPACITANCE_F = 1e-6
 
 @dataclass(frozen=True)
 class Branch:
-    """A series R-L (or R, when l_h = 0) element from bus `a` to bus `b` (GROUND = −1)."""
+    """A series R-L (or R, when l_h = 0) element from bus `a` to bus `b` (GROUND = −1), behind
+    an ideal transformer of turns ratio `ratio` at its a end: L·di/dt = v_a/ratio − v_b − R·i,
+    with i the current at the b end and i/ratio the current leaving bus a."""
 
     name: str
     a: int
     b: int
     r_ohm: float
     l_h: float
+    ratio: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -150,11 +153,11 @@ class DynamicNetwork:
         y = np.zeros((nb, nb), complex)
         for br in self.branches:
             g = 1.0 / complex(br.r_ohm, omega * br.l_h)
-            for p, q in ((br.a, br.b), (br.b, br.a)):
-                if p != GROUND:
-                    y[p, p] += g
-                    if q != GROUND:
-                        y[p, q] -= g
+            y[br.a, br.a] += g / br.ratio**2
+            if br.b != GROUND:
+                y[br.b, br.b] += g
+                y[br.a, br.b] -= g / br.ratio
+                y[br.b, br.a] -= g / br.ratio
         y[self.node_bus, self.node_bus] += 1j * omega * self.node_c_f
         return y
 
@@ -192,11 +195,17 @@ def dynamic_network(
                 "(set it to 0, give the inverter a coupling impedance, or use fidelity = "
                 "'quasi_static')",
             )
-        cap[[a, b]] += 0.5 * ln.b_siemens / w_nom
-        branches.append(Branch(ln.name, a, b, ln.r_ohm, ln.x_ohm / w_nom))
-    v2 = config.system.voltage_v**2
+        if ln.ratio != 1.0 and ln.x_ohm == 0:
+            raise ConfigError(
+                f"lines[{k}].ratio",
+                "dynamic_network models an ideal transformer only in a line with x_ohm > 0",
+            )
+        cap[a] += 0.5 * ln.b_siemens / w_nom / ln.ratio**2  # behind the transformer
+        cap[b] += 0.5 * ln.b_siemens / w_nom
+        branches.append(Branch(ln.name, a, b, ln.r_ohm, ln.x_ohm / w_nom, ln.ratio))
+    y_load = load_admittances(config)
     for k, bus in enumerate(config.buses):
-        if bus.load is None or (bus.load.p_w == 0 and bus.load.q_var == 0):
+        if y_load[k] == 0:
             continue
         if bus.load.q_var < 0:
             raise ConfigError(
@@ -204,7 +213,7 @@ def dynamic_network(
                 "dynamic_network models loads as R-L branches: q_var must be ≥ 0 "
                 "(capacitive loads are not modelled yet)",
             )
-        z = v2 / complex(bus.load.p_w, -bus.load.q_var)  # 1/y with y = conj(S)/V²
+        z = 1.0 / y_load[k]
         branches.append(Branch(f"load@{bus.name}", k, GROUND, z.real, z.imag / w_nom))
     if node_capacitance_f is not None:
         cap[~is_inv] += node_capacitance_f
@@ -503,6 +512,19 @@ def build_dynamic_model(
     return assemble_dynamic_model(net, sys_w, op, lin, dense_parts)
 
 
+def branch_phasors(branches: tuple[Branch, ...], v_bus: np.ndarray, omega: float) -> np.ndarray:
+    """The steady-state currents (A, at the b end) of R-L `branches` at the bus voltages
+    `v_bus` (V) and angular frequency `omega` (rad/s): (v_a/ratio − v_b)/(R + jωL)."""
+    return np.array(
+        [
+            (v_bus[b.a] / b.ratio - (v_bus[b.b] if b.b != GROUND else 0))
+            / complex(b.r_ohm, omega * b.l_h)
+            for b in branches
+        ],
+        complex,
+    )
+
+
 def dynamic_state_count(net: DynamicNetwork) -> int:
     """m, the number of states of the dynamic-network level of `net`."""
     return 3 * net.inverter_bus.size + 2 * (net.current_basis.shape[1] + net.node_bus.size)
@@ -553,13 +575,7 @@ def assemble_dynamic_model(
     m = dynamic_state_count(net)
     # equilibrium: e from the power flow, node voltages by Kron recovery, branch currents by Ohm
     v_bus = sys_w.network.bus_voltages(op.e)
-    i_rl = np.array(
-        [
-            (v_bus[b.a] - (v_bus[b.b] if b.b != GROUND else 0)) / complex(b.r_ohm, w * b.l_h)
-            for b in net.current_states
-        ],
-        complex,
-    )
+    i_rl = branch_phasors(net.current_states, v_bus, w)
     z0 = np.concatenate([op.e, i_rl, v_bus[net.node_bus]])
     x0 = np.zeros(m)
     x0[1 : 3 * n : 3], x0[2 : 3 * n : 3] = op.e.real, op.e.imag

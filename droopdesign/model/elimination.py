@@ -56,7 +56,8 @@ class Elimination:
     cluster : ndarray, shape (n_bus, c)
         Indicator (0/1) of each cluster (module docstring) over the buses.
     constraint : ndarray, shape (c, n_rl)
-        C with C·i_RL = 0: the R-L currents entering each cluster (+1 in, −1 out).
+        C with C·i_RL = 0: the R-L currents entering each cluster (+1 in, −1 out; −1/ratio
+        at the a end of a branch with an ideal transformer there).
     independent : ndarray of int, shape (n_x,)
         Indices (into the network's R-L branches) of the currents that stay states.
     basis : ndarray, shape (n_rl, n_x)
@@ -146,7 +147,7 @@ def eliminate(n_bus: int, algebraic_bus: np.ndarray, branches: Sequence[_Branch]
     for j, br in enumerate(rl):
         if br.b != GROUND:
             constraint[:, j] += cluster[br.b]
-        constraint[:, j] -= cluster[br.a]
+        constraint[:, j] -= cluster[br.a] / getattr(br, "ratio", 1.0)  # i/ratio leaves a
     independent, basis = independent_currents(constraint)
     return Elimination(
         algebraic_bus=frozen(np.asarray(algebraic_bus, dtype=int)),

@@ -40,10 +40,10 @@ from droopdesign.model.components.inverter import (
     inner_state_names,
 )
 from droopdesign.model.dynamic import (
-    GROUND,
     DynamicModel,
     DynamicNetwork,
     LinearNetwork,
+    branch_phasors,
     dynamic_network,
     linear_network,
     realify,
@@ -252,13 +252,7 @@ def _equilibrium_state(
     n, w = lin.n, op.omega_rad_s
     src = np.array(op.e, dtype=complex)
     src[loops.index] = v_bus[np.asarray(net.inverter_bus)[loops.index]]
-    i_rl = np.array(
-        [
-            (v_bus[b.a] - (v_bus[b.b] if b.b != GROUND else 0)) / complex(b.r_ohm, w * b.l_h)
-            for b in net.current_states
-        ],
-        complex,
-    )
+    i_rl = branch_phasors(net.current_states, v_bus, w)
     z0 = np.concatenate([src, i_rl, v_bus[net.node_bus]])
     io = lin.h @ z0
     inner = loops.equilibrium(src[loops.index], io[loops.index], w)

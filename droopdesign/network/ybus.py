@@ -87,7 +87,8 @@ def build_ybus(
     load_scale: Mapping[str, float] | None = None,
     tripped: Collection[str] = (),
 ) -> np.ndarray:
-    """Bus admittance matrix (S) of `config`: pi-section lines and constant-impedance loads.
+    """Bus admittance matrix (S) of `config`: pi-section lines (behind their ideal
+    transformer's ratio at the from end) and constant-impedance loads.
 
     Parameters
     ----------
@@ -105,10 +106,11 @@ def build_ybus(
         a, b = index[ln.from_bus], index[ln.to_bus]
         ys = 1.0 / complex(ln.r_ohm, ln.x_ohm)
         ysh = 0.5j * ln.b_siemens
-        y[a, a] += ys + ysh
+        t = ln.ratio  # the ideal transformer at the from end: v_a = t·v, i_a = i/t
+        y[a, a] += (ys + ysh) / t**2
         y[b, b] += ys + ysh
-        y[a, b] -= ys
-        y[b, a] -= ys
+        y[a, b] -= ys / t
+        y[b, a] -= ys / t
     y[np.diag_indices(len(index))] += load_admittances(config, load_scale)
     return y
 
@@ -236,29 +238,39 @@ def _eliminate(ybb: np.ndarray, yba: np.ndarray) -> np.ndarray:
 
 
 def load_admittances(config: Config, load_scale: Mapping[str, float] | None = None) -> np.ndarray:
-    """y = s·conj(S_load)/V_nom² of every bus (S), s the bus's load scale (default 1).
+    """y = s·conj(S_load)/V_load² of every bus (S): the one admittance of a load at every
+    level, S_load its P + jQ at its voltage basis V_load (``load.v_v``; default the nominal
+    voltage), s the bus's load scale (default 1).
 
     The buses are those of the expanded config (`expand_coupling`: internal buses last, no load).
     """
     config = expand_coupling(config)
     scale = load_scale or {}
-    v2 = config.system.voltage_v**2
+    v_nom = config.system.voltage_v
     return np.array(
         [
-            scale.get(b.name, 1.0) * complex(b.load.p_w, -b.load.q_var) / v2 if b.load else 0j
+            scale.get(b.name, 1.0)
+            * complex(b.load.p_w, -b.load.q_var)
+            / (b.load.v_v if b.load.v_v is not None else v_nom) ** 2
+            if b.load
+            else 0j
             for b in config.buses
         ]
     )
 
 
-def sparse_incidence(n_bus: int, a: np.ndarray, b: np.ndarray) -> sparse.csr_matrix:
+def sparse_incidence(
+    n_bus: int, a: np.ndarray, b: np.ndarray, wa: np.ndarray | None = None
+) -> sparse.csr_matrix:
     """The (n_bus × branches) incidence of branches from bus a[j] to bus b[j] (b[j] = −1: to
-    ground), sparse: +1 at (a[j], j), −1 at (b[j], j). Inc·i is the net current leaving every
-    bus; Incᵀ·v the voltage across every branch (v_a − v_b, ground at 0)."""
+    ground), sparse: wa[j] at (a[j], j) (default 1; 1/ratio of an ideal transformer at the a
+    end), −1 at (b[j], j). Inc·i is the net current leaving every bus (i: the current at the
+    b end); Incᵀ·v the voltage across every branch (wa·v_a − v_b, ground at 0)."""
     a, b = np.asarray(a, dtype=int), np.asarray(b, dtype=int)
     cols = np.arange(a.size)
     to = b >= 0
     rows = np.concatenate([a, b[to]])
-    vals = np.concatenate([np.ones(a.size), -np.ones(int(to.sum()))])
+    head = np.ones(a.size) if wa is None else np.asarray(wa, dtype=float)
+    vals = np.concatenate([head, -np.ones(int(to.sum()))])
     shape = (n_bus, a.size)
     return sparse.csr_matrix((vals, (rows, np.concatenate([cols, cols[to]]))), shape=shape)

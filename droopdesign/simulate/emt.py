@@ -10,6 +10,8 @@ Circuit (SPEC §2 conventions: the network data is per phase in ohm, on a line-t
   i_a(t) = √2·Re(I_eq/√3·e^{jω*t}) with I_eq = Y·V_LL, phases b and c lagging by 2π/3.
 - Lines: series R-L per phase (L = X/ω_nom, ω_nom = 2π·system.frequency_hz); with b_siemens > 0
   a pi section, C = B/ω_nom in total, half at each end. A line with x_ohm = 0 is a resistor.
+  A line's ideal transformer (``ratio`` τ at its from end) weights its from-end incidence by
+  1/τ (v_from/τ − v_to across, i/τ leaving the from bus) and its from-end C by 1/τ².
 - Loads: constant impedances sized at the nominal voltage, y = conj(S)/V_nom² (as the phasor
   model); Z = 1/y = R + jX is an R-L branch to the neutral when q_var > 0 (L = X/ω_nom), a
   resistor when q_var = 0, a series R-C branch when q_var < 0 (C = 1/(ω_nom·|X|)) and a shunt
@@ -329,9 +331,9 @@ def _node_capacitance(
     index = {b.name: k for k, b in enumerate(config.buses)}
     cap = np.zeros(topo.n_bus)
     for ln in config.lines:
-        if ln.name not in tripped:
-            for bus in (ln.from_bus, ln.to_bus):
-                cap[index[bus]] += 0.5 * ln.b_siemens / omega_nom
+        if ln.name not in tripped:  # the from end's B/2 sits behind the line's transformer
+            cap[index[ln.from_bus]] += 0.5 * ln.b_siemens / omega_nom / ln.ratio**2
+            cap[index[ln.to_bus]] += 0.5 * ln.b_siemens / omega_nom
     for k in topo.shunt_load_bus:
         cap[k] += load_y[k].imag / omega_nom
     for k in topo.cap_bus:
@@ -378,16 +380,17 @@ def _branch_rows(
         inc[br.a] = 1.0
         if br.b >= 0:
             inc[br.b] = -1.0
-        incs.append(inc)
         if br.kind == "line":
             ln = config.lines[br.index]
             on = ln.name not in tripped
             r, x = ln.r_ohm, ln.x_ohm
+            inc[br.a] = 1.0 / ln.ratio  # v_a/ratio − v_b across; i/ratio leaves bus a
         else:
             y = load_y[br.index]
             on = y != 0
             zl = 1.0 / y if on else 0j
             r, x = zl.real, zl.imag
+        incs.append(inc)
         if br.state >= 0:
             current[br.state] = True
             inductance[br.state] = x / omega_nom if on else 0.0

@@ -44,7 +44,6 @@ import numpy as np
 
 from droopdesign._arrays import frozen
 from droopdesign.config import Config, SimulationSpec
-from droopdesign.config.types import LoadSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
 from droopdesign.model.dynamic import (
@@ -154,7 +153,7 @@ def event_config(
     `tripped` removed."""
     scale = dict(load_scale or {})
     buses = tuple(
-        replace(b, load=LoadSpec(scale[b.name] * b.load.p_w, scale[b.name] * b.load.q_var))
+        replace(b, load=b.load.scaled(scale[b.name]))
         if b.name in scale and b.load is not None
         else b
         for b in config.buses

@@ -12,7 +12,7 @@ import numpy as np
 
 from droopdesign.analysis import BatchEvaluator
 from droopdesign.analysis.levels import level_evaluator
-from droopdesign.config import Config, LoadSpec
+from droopdesign.config import Config
 from droopdesign.config.sweep import GAIN_PARAMS, AxisSpec
 from droopdesign.model import system_from_config
 
@@ -30,7 +30,7 @@ def config_at(config: Config, axes: Sequence[AxisSpec], values: Sequence[float])
         if axis.param == "load_scale":
             for k, b in enumerate(buses):
                 if b.load is not None and axis.target in (None, b.name):
-                    buses[k] = replace(b, load=LoadSpec(p_w=b.load.p_w * v, q_var=b.load.q_var * v))
+                    buses[k] = replace(b, load=b.load.scaled(v))
         elif axis.param == "impedance_scale":
             for k, ln in enumerate(lines):
                 if axis.target in (None, ln.name):
