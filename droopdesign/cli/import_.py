@@ -77,6 +77,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="coupling resistance of every inverter (its transformer's or filter's losses), pu of its rating (default 0: none)",
     )
     i.add_argument("--name", help="the config's system name (default: the net's name)")
+    i.add_argument(
+        "--frequency-hz",
+        type=float,
+        metavar="HZ",
+        help="nominal frequency of a MATPOWER case (MATPOWER files carry none; default 50 Hz)",
+    )
+    i.add_argument(
+        "--island",
+        type=int,
+        metavar="K",
+        help="import island K (1 to N, by lowest bus index) of a net with several",
+    )
 
 
 def _add_inverter_options(i: argparse.ArgumentParser) -> None:
@@ -109,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
     from droopdesign.errors import ConfigError, InputError
     from droopdesign.io import toml
     from droopdesign.io.netimport import ImportOptions, import_network, render
+    from droopdesign.pipeline.import_check import MATCH_TOL, match_power_flow
 
     out = Path(args.out)
     if args.out != "-":
@@ -127,16 +140,27 @@ def run(args: argparse.Namespace) -> int:
         name=args.name,
         coupling_x_pu=args.coupling_x_pu,
         coupling_r_pu=args.coupling_r_pu,
+        frequency_hz=args.frequency_hz,
+        island=args.island,
     )
     try:
         result = import_network(args.source, opts, args.format)
     except ConfigError as exc:
         raise exc.with_file(args.source) from None
     text = render(result, _command(args))
-    build_config(toml.loads(text), args.out)  # the tool's own reader must accept it
-    for w in result.warnings:
+    config = build_config(toml.loads(text), args.out)  # the tool's own reader must accept it
+    match = match_power_flow(config, result.reference)
+    warnings = list(result.warnings)
+    if match is not None and not match.ok:
+        warnings.append(
+            f"the config's operating point differs from pandapower's power flow by more than "
+            f"{MATCH_TOL:g} (below)"
+        )
+    for w in warnings:
         print(f"droopdesign: warning: {w}", file=sys.stderr)
     if args.out == "-":
+        if match is not None:
+            print(f"droopdesign: {match.summary()}", file=sys.stderr)
         sys.stdout.write(text)
         return 0
     write_atomic(out, text)
@@ -145,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
         f"wrote {out}: {len(doc['buses'])} buses, {len(doc['lines'])} branches, "
         f"{len(doc['inverters'])} inverters; try droopdesign analyze {out}\n"
     )
+    if match is not None:
+        sys.stdout.write(match.summary() + "\n")
     return 0
 
 
@@ -162,6 +188,8 @@ def _command(args: argparse.Namespace) -> str:
         ("--coupling-x-pu", args.coupling_x_pu or None),
         ("--coupling-r-pu", args.coupling_r_pu or None),
         ("--name", args.name),
+        ("--frequency-hz", args.frequency_hz),
+        ("--island", args.island),
     ):
         if v is not None:
             parts += [flag, f"{v:g}" if isinstance(v, float) else str(v)]

@@ -17,7 +17,6 @@ EXT_GRID_MODES = ("error", "inverter", "drop")
 #: Element tables the converter cannot represent; each may be left out with ``drop``.
 UNSUPPORTED_TABLES = (
     "trafo3w",
-    "impedance",
     "ward",
     "xward",
     "dcline",
@@ -66,6 +65,13 @@ class ImportOptions:
     coupling_r_pu : float
         Coupling resistance of every inverter (its transformer's or filter's losses), per unit
         of its rating: R = r·V²/rating (ohm). 0: none.
+    frequency_hz : float or None
+        The nominal frequency of a MATPOWER case (Hz; MATPOWER files do not carry one). None:
+        50 Hz there; a pandapower net's own ``f_hz`` otherwise (giving it for a pandapower net
+        is refused).
+    island : int or None
+        Which island of a net with several (1 to N, numbered by their lowest bus index) to
+        import. None: a net with several islands is refused, naming N.
     """
 
     frequency_droop_hz: float | None = None
@@ -78,6 +84,8 @@ class ImportOptions:
     name: str | None = None
     coupling_x_pu: float = 0.0
     coupling_r_pu: float = 0.0
+    frequency_hz: float | None = None
+    island: int | None = None
 
     def __post_init__(self) -> None:
         if self.ext_grid not in EXT_GRID_MODES:
@@ -92,9 +100,12 @@ class ImportOptions:
             ("--voltage-kv", self.voltage_kv),
             ("--coupling-x-pu", self.coupling_x_pu or None),
             ("--coupling-r-pu", self.coupling_r_pu or None),
+            ("--frequency-hz", self.frequency_hz),
         ):
             if v is not None and not (0 < v < 1e12):
                 raise ConfigError(key, f"must be a number > 0, got {v}")
+        if self.island is not None and not (isinstance(self.island, int) and self.island >= 1):
+            raise ConfigError("--island", f"must be an island number ≥ 1, got {self.island}")
 
 
 @dataclass(frozen=True)
@@ -114,6 +125,11 @@ class ImportResult:
     angle_offset_deg : dict
         Config bus name -> the transformer phase shift between it and the reference bus
         (deg): the net's voltage angle is the config's plus this.
+    reference : dict
+        pandapower's power flow the config's operating point should reproduce (empty where
+        none was run: an island without a slack): ``vm_pu`` and ``va_deg`` (config bus name ->
+        |V| in pu of the bus's nominal voltage and the angle less the bus's shift, deg) and
+        ``flow_va`` (config line name -> (P, Q) into its from end, W and var).
     """
 
     document: dict[str, Any]
@@ -121,3 +137,4 @@ class ImportResult:
     notes: tuple[str, ...] = ()
     bus_index: dict[str, int] = field(default_factory=dict)
     angle_offset_deg: dict[str, float] = field(default_factory=dict)
+    reference: dict[str, Any] = field(default_factory=dict)

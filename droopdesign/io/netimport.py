@@ -38,6 +38,7 @@ class ImportFormat:
     suffixes: tuple[str, ...]
     loader: str
     description: str
+    carries_frequency: bool = True  # False: the source has no nominal frequency (MATPOWER)
 
     def load(self, source: str) -> Any:
         """The pandapower net of `source`.
@@ -74,6 +75,7 @@ IMPORT_FORMATS = MappingProxyType(
             (".m", ".mat"),
             "droopdesign.io.pandapower_net:load_matpower",
             "a MATPOWER case file, read by pandapower.converter.from_mpc",
+            carries_frequency=False,
         ),
         "builtin": ImportFormat(
             "builtin",
@@ -124,10 +126,19 @@ def import_network(
     if form.name != "builtin" and not Path(source).is_file():
         raise ConfigError("", "no such file")
     net = form.load(source)
-    from droopdesign.io.pandapower_net import net_to_document
+    from droopdesign.io.pandapower_net import net_to_document, set_frequency
 
+    options = options or ImportOptions()
+    if options.frequency_hz is not None:
+        if form.carries_frequency:
+            raise ConfigError(
+                "--frequency-hz",
+                f"a {form.name} source carries its own frequency (f_hz = "
+                f"{getattr(net, 'f_hz', '?')} Hz); --frequency-hz is for MATPOWER cases",
+            )
+        set_frequency(net, options.frequency_hz)
     default_name = Path(source).stem if form.name != "builtin" else source
-    return net_to_document(net, options or ImportOptions(), default_name)
+    return net_to_document(net, options, default_name)
 
 
 def render(result: ImportResult, command: str) -> str:

@@ -10,13 +10,18 @@ import copy
 import math
 import warnings
 from collections import Counter, deque
+from functools import partial
 from typing import Any
 
 from droopdesign.errors import ConfigError
 from droopdesign.io.import_types import UNSUPPORTED_TABLES, ImportOptions, ImportResult
+from droopdesign.io.pandapower_branches import (
+    BranchRow,
+    impedance_rows,
+    line_rows,
+    trafo_rows,
+)
 
-#: Largest |ratio − 1| of a transformer taken as nominal.
-RATIO_TOL = 1e-9
 #: Longest name the config accepts.
 MAX_NAME = 200
 
@@ -48,6 +53,21 @@ def load_matpower(source: str) -> Any:
         raise
     except Exception as exc:  # noqa: BLE001 - the converter raises anything on a bad file
         raise ConfigError("", f"not a MATPOWER case: {type(exc).__name__}: {exc}") from None
+
+
+#: The frequency pandapower's MATPOWER converter assumes (Hz): it turns a branch's charging
+#: susceptance into a capacitance at it.
+MATPOWER_F_HZ = 50.0
+
+
+def set_frequency(net: Any, f_hz: float) -> None:
+    """Give a net read from a MATPOWER case (``from_mpc`` at `MATPOWER_F_HZ`) the nominal
+    frequency `f_hz` (Hz), keeping every line's charging susceptance B = 2π·f·C: C scales by
+    MATPOWER_F_HZ / f_hz (reactances are given at the nominal frequency, as MATPOWER's)."""
+    scale = MATPOWER_F_HZ / f_hz
+    if "line" in net and len(net.line):
+        net.line["c_nf_per_km"] = net.line["c_nf_per_km"] * scale
+    net.f_hz = float(f_hz)
 
 
 def _num(v: Any, default: float = math.nan) -> float:
@@ -141,45 +161,84 @@ def _switches(net: Any, warnings: list[str]) -> None:
                 )
 
 
-def _power_flow(net: Any) -> None:
-    """pandapower's power flow of the net as imported: every load constant-impedance at
-    nominal voltage, the transformers' magnetizing admittance split between their ends
-    ("pi"), angles with the transformer phase shifts.
+def _islands(net: Any, opts: ImportOptions, warnings: list[str]) -> None:
+    """Keep one island of the net: its connected parts over in-service lines, transformers,
+    impedances and closed switches (fused before) that hold a source. A net with several is
+    refused (one line: how many, and ``--island K``) unless `opts.island` picks one; the other
+    buses are taken out of service (and every element at them with them)."""
+    buses = [int(b) for b in _table(net, "bus").index]
+    parent = {b: b for b in buses}
 
-    The loads are solved as pandapower shunts (constant admittance) of the same power at the
-    bus's nominal voltage: pandapower applies a load's ``const_z_*_percent`` to its bus's net
-    injection (static generators on the bus included), which is not a constant impedance.
-    """
+    def root(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for table, ends in (("line", ("from_bus", "to_bus")), ("trafo", ("hv_bus", "lv_bus")),
+                        ("impedance", ("from_bus", "to_bus"))):
+        rows = _table(net, table)
+        for i in rows.index if len(rows) else []:
+            a, b = (int(rows.at[i, c]) for c in ends)
+            if a in parent and b in parent:
+                parent[root(a)] = root(b)
+    sourced = {root(int(r.bus)) for t, _ in SOURCE_TABLES for _, r in
+               (_table(net, t).iterrows() if len(_table(net, t)) else []) if int(r.bus) in parent}
+    comps: dict[int, list[int]] = {}
+    for b in buses:
+        comps.setdefault(root(b), []).append(b)
+    islands = sorted((m for r, m in comps.items() if r in sourced), key=min)
+    if len(islands) <= 1 and opts.island in (None, 1):
+        return
+    n = len(islands)
+    sizes = ", ".join(f"{k + 1}: {len(m)} buses from {_label(net, 'bus', min(m))}" for k, m in enumerate(islands))
+    if opts.island is None or opts.island > n:
+        raise ConfigError(
+            "--island" if opts.island else "",
+            f"the net has {n} island{'s' if n > 1 else ''} with sources ({sizes}); pass "
+            f"--island K (1 to {n}) to import one of them",
+        )
+    keep = set(islands[opts.island - 1])
+    out = [b for b in buses if b not in keep and root(b) in sourced]
+    net.bus.loc[out, "in_service"] = False
+    warnings.append(f"imported island {opts.island} of {n} (--island; {sizes})")
+
+
+def _has_slack(net: Any) -> bool:
+    """Whether pandapower's power flow has a slack: an in-service ext_grid or slack gen."""
+    gens = _table(net, "gen")
+    slack_gen = len(gens) > 0 and "slack" in gens and bool(gens["slack"].astype(bool).any())
+    return len(_table(net, "ext_grid")) > 0 or slack_gen
+
+
+def _power_flow(net: Any) -> None:
+    """pandapower's power flow of the net as the user runs it (``runpp`` with its defaults:
+    the transformers' T model, loads with their ZIP fractions; angles with the transformer
+    phase shifts), solved to 1e-10 MVA."""
     import pandapower as pp
 
-    rows = _table(net, "load")
-    for i in rows.index if len(rows) else []:
-        sc = _num(rows.at[i, "scaling"], 1.0)
-        b = int(rows.at[i, "bus"])
-        pp.create_shunt(
-            net,
-            b,
-            q_mvar=_num(rows.at[i, "q_mvar"]) * sc,
-            p_mw=_num(rows.at[i, "p_mw"]) * sc,
-            vn_kv=float(net.bus.at[b, "vn_kv"]),
-            name=f"load {i} as impedance",
-        )
-        net.load.at[i, "in_service"] = False
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            pp.runpp(net, trafo_model="pi", calculate_voltage_angles=True, numba=False)
+            pp.runpp(
+                net, calculate_voltage_angles=True, numba=False, tolerance_mva=1e-10,
+                max_iteration=50,
+            )
     except Exception as exc:  # noqa: BLE001 - pandapower raises several types
         raise ConfigError(
             "", f"pandapower's power flow of the net failed ({type(exc).__name__}: {exc})"
         ) from None
 
 
-def _buses(net: Any, opts: ImportOptions, warnings: list[str]) -> dict[int, str]:
-    """The in-service, supplied buses: net index -> unique config name."""
+def _buses(net: Any, opts: ImportOptions, warnings: list[str], solved: bool) -> dict[int, str]:
+    """The in-service, supplied buses: net index -> unique config name. Unsupplied: no
+    power-flow voltage (`solved`), else no source on their connected part."""
     rows = _table(net, "bus")
-    vm = net.res_bus.vm_pu
-    dead = [i for i in rows.index if not math.isfinite(_num(vm.get(i)))]
+    if solved:
+        vm = net.res_bus.vm_pu
+        dead = [i for i in rows.index if not math.isfinite(_num(vm.get(i)))]
+    else:
+        dead = _unsourced(net, [int(i) for i in rows.index])
     if dead:
         labels = [_label(net, "bus", i) for i in dead]
         if "isolated_buses" not in opts.drop:
@@ -202,23 +261,36 @@ def _buses(net: Any, opts: ImportOptions, warnings: list[str]) -> dict[int, str]
     return names
 
 
-def _angle_offsets(net: Any, buses: dict[int, str]) -> dict[int, float]:
-    """Each bus's sum of transformer phase shifts from the first bus of its area (deg):
+def _unsourced(net: Any, buses: list[int]) -> list[int]:
+    """The buses without a path to a source (over in-service branches)."""
+    adj: dict[int, set[int]] = {b: set() for b in buses}
+    for table, ends in (("line", ("from_bus", "to_bus")), ("trafo", ("hv_bus", "lv_bus")),
+                        ("impedance", ("from_bus", "to_bus"))):
+        rows = _table(net, table)
+        for i in rows.index if len(rows) else []:
+            a, b = (int(rows.at[i, c]) for c in ends)
+            if a in adj and b in adj:
+                adj[a].add(b), adj[b].add(a)
+    todo = deque(int(r.bus) for t, _ in SOURCE_TABLES for _, r in
+                 (_table(net, t).iterrows() if len(_table(net, t)) else []) if int(r.bus) in adj)
+    seen = set(todo)
+    while todo:
+        for nb in adj[todo.popleft()] - seen:
+            seen.add(nb)
+            todo.append(nb)
+    return [b for b in buses if b not in seen]
+
+
+def _angle_offsets(rows: list[BranchRow], nodes: list[int]) -> dict[int, float]:
+    """Each node's sum of transformer phase shifts from the first node of its area (deg):
     pandapower's angle is the config's plus it. A loop whose shifts do not cancel cannot be
     represented without a phase-shifting transformer."""
-    adj: dict[int, list[tuple[int, float, str]]] = {b: [] for b in buses}
-    for i in _table(net, "line").index if len(_table(net, "line")) else []:
-        f, t = int(net.line.at[i, "from_bus"]), int(net.line.at[i, "to_bus"])
-        if f in adj and t in adj:
-            adj[f].append((t, 0.0, "")), adj[t].append((f, 0.0, ""))
-    for i in _table(net, "trafo").index if len(_table(net, "trafo")) else []:
-        h, lv = int(net.trafo.at[i, "hv_bus"]), int(net.trafo.at[i, "lv_bus"])
-        sh = _num(net.trafo.at[i, "shift_degree"], 0.0)
-        if h in adj and lv in adj:
-            lab = _label(net, "trafo", i)
-            adj[h].append((lv, -sh, lab)), adj[lv].append((h, sh, lab))
+    adj: dict[int, list[tuple[int, float, str]]] = {b: [] for b in nodes}
+    for br in rows:
+        adj[br.a].append((br.b, -br.shift_deg, br.label))
+        adj[br.b].append((br.a, br.shift_deg, br.label))
     off: dict[int, float] = {}
-    for start in buses:
+    for start in nodes:
         if start in off:
             continue
         off[start] = 0.0
@@ -238,159 +310,45 @@ def _angle_offsets(net: Any, buses: dict[int, str]) -> dict[int, float]:
     return off
 
 
-def _refer(net: Any, bus: int, v_sys_kv: float) -> float:
-    """(V_sys / V_bus)²: multiplies an impedance at `bus`'s level to refer it to V_sys."""
-    return (v_sys_kv / float(net.bus.at[bus, "vn_kv"])) ** 2
-
-
-def _shunt_load(loads: dict[int, complex], bus: int, s_va: complex) -> None:
-    loads[bus] = loads.get(bus, 0j) + s_va
-
-
-def _lines(
-    net: Any, buses: dict[int, str], v_kv: float, f_hz: float, loads: dict[int, complex]
-) -> list[dict[str, Any]]:
-    """Lines as pi sections referred to V_sys; their shunt conductance as loads at both ends."""
-    out = []
-    rows = _table(net, "line")
-    for i in rows.index if len(rows) else []:
-        f, t = int(rows.at[i, "from_bus"]), int(rows.at[i, "to_bus"])
-        if f not in buses or t not in buses:
-            continue
-        if net.bus.at[f, "vn_kv"] != net.bus.at[t, "vn_kv"]:
-            raise ConfigError(_label(net, "line", i), "joins buses of different nominal voltages")
-        k = _refer(net, f, v_kv)
-        n_par = max(_num(rows.at[i, "parallel"], 1.0), 1.0)
-        length = _num(rows.at[i, "length_km"])
-        r = _num(rows.at[i, "r_ohm_per_km"]) * length / n_par
-        x = _num(rows.at[i, "x_ohm_per_km"]) * length / n_par
-        b = 2 * math.pi * f_hz * _num(rows.at[i, "c_nf_per_km"], 0.0) * 1e-9 * length * n_par
-        g = (
-            _num(rows.at[i, "g_us_per_km"], 0.0) * 1e-6 * length * n_par
-            if "g_us_per_km" in rows
-            else 0.0
-        )
-        if not math.isfinite(r + x) or math.hypot(r, x) * k < 1e-6 or r < 0 or x < 0:
-            raise ConfigError(
-                _label(net, "line", i),
-                f"series impedance r = {r} ohm, x = {x} ohm cannot be represented (needs r, x ≥ 0 and |z| ≥ 1e-6 ohm)",
-            )
-        if b < 0:
-            raise ConfigError(_label(net, "line", i), "negative shunt capacitance")
-        for end in (f, t):  # G/2 at each end, at nominal voltage: P = G/2 · V²
-            _shunt_load(loads, end, g / 2 * (float(net.bus.at[end, "vn_kv"]) * 1e3) ** 2)
-        name = _clean(rows.at[i, "name"], f"line {i}")
-        out.append(
-            {
-                "name": name,
-                "from": buses[f],
-                "to": buses[t],
-                "r_ohm": r * k,
-                "x_ohm": x * k,
-                "b_siemens": b / k,
-            }
-        )
-    return out
-
-
-def _trafo_ratio(net: Any, i: Any) -> float:
-    """The transformer's off-nominal ratio (1 where its rated voltages, with the tap, equal
-    its buses'); a phase-shifting tap is refused."""
-    tr = net.trafo
-    hv, lv = _num(tr.at[i, "vn_hv_kv"]), _num(tr.at[i, "vn_lv_kv"])
-    step, pos, neu = (_num(tr.at[i, c]) for c in ("tap_step_percent", "tap_pos", "tap_neutral"))
-    if _num(tr.at[i, "tap_step_degree"], 0.0) != 0.0 and pos != neu and math.isfinite(pos):
-        raise ConfigError(_label(net, "trafo", i), "a phase-shifting tap cannot be represented")
-    if all(math.isfinite(v) for v in (step, pos, neu)) and pos != neu:
-        tap = 1 + (pos - neu) * step / 100
-        side = str(tr.at[i, "tap_side"])
-        hv, lv = (hv * tap, lv) if side == "hv" else (hv, lv * tap)
-    hb = float(net.bus.at[int(tr.at[i, "hv_bus"]), "vn_kv"])
-    lb = float(net.bus.at[int(tr.at[i, "lv_bus"]), "vn_kv"])
-    return (hv / hb) / (lv / lb)
-
-
-def _trafos(
-    net: Any,
-    buses: dict[int, str],
-    v_kv: float,
-    opts: ImportOptions,
-    loads: dict[int, complex],
-    warnings: list[str],
-) -> list[dict[str, Any]]:
-    """Two-winding transformers as their series impedance referred to V_sys (no shunt
-    susceptance); the magnetizing admittance as loads, half at each end."""
-    out = []
+def _nominal_taps(net: Any, opts: ImportOptions, warnings: list[str]) -> None:
+    """With `opts.nominal_taps`, set every tap to neutral before the power flow (so the
+    dispatch and the network agree), warned by name."""
     rows = _table(net, "trafo")
-    for i in rows.index if len(rows) else []:
-        h, lv = int(rows.at[i, "hv_bus"]), int(rows.at[i, "lv_bus"])
-        if h not in buses or lv not in buses:
-            continue
-        lab = _label(net, "trafo", i)
-        ratio = _trafo_ratio(net, i)
-        if abs(ratio - 1) > RATIO_TOL:
-            if not opts.nominal_taps:
-                raise ConfigError(
-                    lab,
-                    f"off-nominal ratio {ratio:.6g} (tap off neutral, or rated voltages other than its buses'); "
-                    "pass --nominal-taps to import it at its nominal ratio",
-                )
-            warnings.append(
-                f"{lab} imported at its nominal ratio (--nominal-taps; its ratio is {ratio:.6g})"
-            )
-        sn = _num(rows.at[i, "sn_mva"])
-        n_par = max(_num(rows.at[i, "parallel"], 1.0), 1.0)
-        vk, vkr = _num(rows.at[i, "vk_percent"]) / 100, _num(rows.at[i, "vkr_percent"], 0.0) / 100
-        if not (sn > 0 and vk > 0 and 0 <= vkr <= vk):
-            raise ConfigError(lab, "needs sn_mva > 0 and 0 ≤ vkr_percent ≤ vk_percent > 0")
-        z_base = v_kv**2 / sn  # ohm at V_sys (kV²/MVA)
-        r, x = vkr * z_base / n_par, math.sqrt(vk**2 - vkr**2) * z_base / n_par
-        pfe = _num(rows.at[i, "pfe_kw"], 0.0) * 1e3 * n_par
-        s_m = _num(rows.at[i, "i0_percent"], 0.0) / 100 * sn * 1e6 * n_par
-        q_m = math.sqrt(max(s_m**2 - pfe**2, 0.0))
-        for end in (h, lv):
-            _shunt_load(loads, end, complex(pfe, q_m) / 2)
-        name = _clean(rows.at[i, "name"], f"trafo {i}")
-        out.append(
-            {
-                "name": name,
-                "from": buses[h],
-                "to": buses[lv],
-                "r_ohm": r,
-                "x_ohm": x,
-                "b_siemens": 0.0,
-            }
+    if not opts.nominal_taps or len(rows) == 0:
+        return
+    moved = []
+    for i in rows.index:
+        pos, neu = _num(rows.at[i, "tap_pos"]), _num(rows.at[i, "tap_neutral"])
+        if math.isfinite(pos) and math.isfinite(neu) and pos != neu:
+            net.trafo.at[i, "tap_pos"] = neu
+            moved.append(_label(net, "trafo", i))
+    if moved:
+        warnings.append(
+            f"taps set to neutral before the power flow (--nominal-taps): {', '.join(moved)}"
         )
+
+
+def _bus_loads(net: Any, buses: dict[int, str], solved: bool) -> dict[int, complex]:
+    """Each bus's loads and shunts (VA): with a power flow (`solved`), what they draw at the
+    bus's solved voltage (pandapower's ``res_load``, its ZIP fractions applied, and
+    ``res_shunt``); without, at the nominal voltage."""
+    out: dict[int, complex] = {}
+    for table in ("load", "shunt"):
+        rows = _table(net, table)
+        for i in rows.index if len(rows) else []:
+            b = int(rows.at[i, "bus"])
+            if b not in buses:
+                continue
+            if solved:
+                s = complex(_num(net[f"res_{table}"].at[i, "p_mw"], 0.0), _num(net[f"res_{table}"].at[i, "q_mvar"], 0.0))
+            elif table == "load":
+                s = complex(_num(rows.at[i, "p_mw"]), _num(rows.at[i, "q_mvar"])) * _num(rows.at[i, "scaling"], 1.0)
+            else:
+                vb = float(net.bus.at[b, "vn_kv"])
+                k = (vb / _num(rows.at[i, "vn_kv"], vb)) ** 2
+                s = complex(_num(rows.at[i, "p_mw"]), _num(rows.at[i, "q_mvar"])) * _num(rows.at[i, "step"], 1.0) * k
+            out[b] = out.get(b, 0j) + s * 1e6
     return out
-
-
-def _loads(net: Any, buses: dict[int, str], loads: dict[int, complex]) -> None:
-    """Loads (constant impedance at nominal voltage) and shunts (constant admittance at the
-    shunt's rated voltage, resized to the bus's nominal one) added per bus (VA)."""
-    rows = _table(net, "load")
-    for i in rows.index if len(rows) else []:
-        b = int(rows.at[i, "bus"])
-        sc = _num(rows.at[i, "scaling"], 1.0)
-        _shunt_load(
-            loads, b, complex(_num(rows.at[i, "p_mw"]), _num(rows.at[i, "q_mvar"])) * sc * 1e6
-        )
-    rows = _table(net, "shunt")
-    for i in rows.index if len(rows) else []:
-        b = int(rows.at[i, "bus"])
-        step = _num(rows.at[i, "step"], 1.0)
-        k = (
-            float(net.bus.at[b, "vn_kv"]) / _num(rows.at[i, "vn_kv"], float(net.bus.at[b, "vn_kv"]))
-        ) ** 2
-        _shunt_load(
-            loads, b, complex(_num(rows.at[i, "p_mw"]), _num(rows.at[i, "q_mvar"])) * step * k * 1e6
-        )
-    for b in list(loads):
-        if b in buses and loads[b].real < -1e-9 * max(1.0, abs(loads[b])):
-            raise ConfigError(
-                f"load at {_label(net, 'bus', b)}",
-                f"negative real power {loads[b].real:.6g} W (a source modelled as a load) cannot be a "
-                "constant impedance; model it as an sgen",
-            )
 
 
 #: Source tables that become droop inverters, with the sign of their result P (pandapower's
@@ -398,20 +356,24 @@ def _loads(net: Any, buses: dict[int, str], loads: dict[int, complex]) -> None:
 SOURCE_TABLES = (("gen", 1.0), ("sgen", 1.0), ("storage", -1.0), ("ext_grid", 1.0))
 
 
-def _sources(net: Any, buses: dict[int, str], warnings: list[str]) -> dict[int, list[dict]]:
+def _sources(
+    net: Any, buses: dict[int, str], warnings: list[str], solved: bool
+) -> dict[int, list[dict]]:
     """Every in-service source (ext_grids that are still in service included), grouped by bus:
-    its label, dispatch P, Q (W, var, from pandapower's power flow) and rating (VA)."""
+    its label, P, Q (W, var: pandapower's power flow where it was `solved`, else the element's
+    own p_mw, q_mvar, a gen's Q 0, the droop set-points) and rating (VA)."""
     by_bus: dict[int, list[dict]] = {}
     unrated = []
     for table, sign in SOURCE_TABLES:
         rows = _table(net, table)
-        res = net[f"res_{table}"] if len(rows) else None
+        res = (net[f"res_{table}"] if solved else rows) if len(rows) else None
         for i in rows.index if len(rows) else []:
             b = int(rows.at[i, "bus"])
             if b not in buses:
                 continue
             p = sign * _num(res.at[i, "p_mw"], 0.0) * 1e6
-            q = _num(res.at[i, "q_mvar"], 0.0) * 1e6 * (sign if table == "storage" else 1.0)
+            q_mvar = _num(res.at[i, "q_mvar"], 0.0) if "q_mvar" in res else 0.0
+            q = q_mvar * 1e6 * (sign if table == "storage" else 1.0)
             lab = _label(net, table, i)
             rating = _num(rows.at[i, "sn_mva"]) * 1e6 if "sn_mva" in rows else math.nan
             if not rating > 0:
@@ -489,39 +451,45 @@ def net_to_document(net: Any, opts: ImportOptions, default_name: str) -> ImportR
     Raises
     ------
     ConfigError
-        An element cannot be represented (named), the net has no source, or pandapower's
-        power flow of it fails.
+        An element cannot be represented (named), the net has no source or several islands
+        (without `opts.island`), or pandapower's power flow of it fails.
     """
     net = copy.deepcopy(net)
     warnings: list[str] = []
     _refuse_or_drop(net, opts, warnings)
     _ext_grids(net, opts, warnings)
     _switches(net, warnings)
-    _power_flow(net)
-    buses = _buses(net, opts, warnings)
-    by_bus = _sources(net, buses, warnings)
+    _islands(net, opts, warnings)
+    _nominal_taps(net, opts, warnings)
+    solved = _has_slack(net)
+    if solved:
+        _power_flow(net)
+    else:
+        warnings.append(
+            "no slack (ext_grid or slack gen): the inverters' set-points are the elements' "
+            "p_mw, q_mvar at nominal voltage and frequency, the operating point the droop "
+            "power flow (operating_point.mode = \"droop\"); loads at nominal voltage"
+        )
+    buses = _buses(net, opts, warnings, solved)
+    by_bus = _sources(net, buses, warnings, solved)
     if not by_bus:
         raise ConfigError(
             "", "the net has no in-service gen, sgen, storage or ext_grid to become an inverter"
         )
     f_hz = _num(getattr(net, "f_hz", 50.0), 50.0)
     v_kv = opts.voltage_kv or _voltage_level(net, buses, by_bus)
-    off = _angle_offsets(net, buses)
-    loads: dict[int, complex] = {}
-    lines = _lines(net, buses, v_kv, f_hz, loads) + _trafos(net, buses, v_kv, opts, loads, warnings)
-    _unique_branch_names(lines, buses)
-    _loads(net, buses, loads)
-    bus_rows = []
-    for b, nm in buses.items():
-        row: dict[str, Any] = {"name": nm}
-        s = loads.get(b, 0j)  # powers at nominal voltage are invariant under referral
-        if abs(s) > 0:
-            row["load"] = {"p_w": max(s.real, 0.0), "q_var": s.imag}
-        bus_rows.append(row)
+    rows, stars = _branch_rows(net, buses, v_kv, f_hz)
+    nodes = {**buses, **stars}
+    off = _angle_offsets(rows, list(nodes))
+    lines = [_line_entry(br, nodes) for br in rows]
+    _unique_branch_names(lines, nodes)
+    bus_rows = _bus_entries(net, buses, stars, rows, v_kv, solved)
     name = opts.name or _clean(getattr(net, "name", ""), default_name)
     doc = {
         "system": {"name": name, "frequency_hz": f_hz, "voltage_v": v_kv * 1e3},
-        "operating_point": {"mode": "dispatch"},
+        "operating_point": {"mode": "dispatch", "max_residual_rel": 1e-6}
+        if solved
+        else {"mode": "droop"},
         "buses": bus_rows,
         "lines": lines,
         "inverters": _inverters(by_bus, buses, opts, f_hz, v_kv * 1e3),
@@ -532,8 +500,115 @@ def net_to_document(net: Any, opts: ImportOptions, default_name: str) -> ImportR
         warnings=tuple(warnings),
         notes=_notes(net, v_kv, opts, f_hz),
         bus_index={nm: b for b, nm in buses.items()},
-        angle_offset_deg={nm: off[b] - ref for b, nm in buses.items()},
+        angle_offset_deg={nm: off[b] - ref for b, nm in nodes.items()},
+        reference=_reference(net, buses, rows, lines, off, ref) if solved else {},
     )
+
+
+def _branch_rows(
+    net: Any, buses: dict[int, str], v_kv: float, f_hz: float
+) -> tuple[list[BranchRow], dict[int, str]]:
+    """The branches with both ends imported, and the transformers' star nodes (key -> name,
+    keys above every bus index)."""
+    base = (max(int(i) for i in net.bus.index) + 1) if len(net.bus) else 0
+    label = partial(_label, net)
+    rows = line_rows(net, label, v_kv, f_hz) + impedance_rows(net, label, v_kv)
+    rows += trafo_rows(net, label, v_kv, lambda i: base + int(i))
+    for br in rows:  # the element's name, else "<table> <index>"; a star's lv half ":lv"
+        table, idx = br.label.split("[", 1)[0], int(br.name.split(":")[0])
+        nm = _clean(net[table].at[idx, "name"], f"{table} {idx}")
+        br.name = nm + (":lv" if br.name.endswith(":lv") else "")
+    stars: dict[int, str] = {}
+    for br in rows:
+        for end in (br.a, br.b):
+            if end >= base and end not in stars:
+                i = end - base
+                stars[end] = f"{_clean(net.trafo.at[i, 'name'], f'trafo {i}')}:star"
+    kept = [br for br in rows if all(e in buses or e in stars for e in (br.a, br.b))]
+    inside = {br.b for br in kept if br.a in buses and br.b in stars}
+    inside &= {br.a for br in kept if br.b in buses and br.a in stars}  # both halves kept
+    kept = [br for br in kept if all(e in buses or e in inside for e in (br.a, br.b))]
+    stars = {k: nm for k, nm in stars.items() if k in inside}
+    taken = set(buses.values())
+    for k, nm in stars.items():
+        while nm in taken:
+            nm += "#"
+        stars[k] = nm
+        taken.add(nm)
+    return kept, stars
+
+
+def _line_entry(br: BranchRow, nodes: dict[int, str]) -> dict[str, Any]:
+    entry = {
+        "name": br.name[:MAX_NAME],
+        "from": nodes[br.a],
+        "to": nodes[br.b],
+        "r_ohm": br.r_ohm,
+        "x_ohm": br.x_ohm,
+        "b_siemens": br.b_siemens,
+    }
+    if br.ratio != 1.0:
+        entry["ratio"] = br.ratio
+    return entry
+
+
+def _bus_entries(
+    net: Any,
+    buses: dict[int, str],
+    stars: dict[int, str],
+    rows: list[BranchRow],
+    v_kv: float,
+    solved: bool,
+) -> list[dict[str, Any]]:
+    """The ``[[buses]]``: per bus one constant-impedance load drawing, at its power-flow
+    voltage (``v_v``), what its loads and shunts draw there, plus the constant admittances
+    (line conductance, magnetizing, impedance shunts) at that voltage; at the nominal voltage
+    without a power flow or where only constant admittances sit."""
+    drawn = _bus_loads(net, buses, solved)
+    fixed: dict[int, complex] = {}
+    for br in rows:
+        for end, s in br.ends_load_s.items():
+            fixed[end] = fixed.get(end, 0j) + s
+    out = []
+    for b, nm in {**buses, **stars}.items():
+        row: dict[str, Any] = {"name": nm}
+        at_flow = solved and b in drawn  # else: the power at the nominal voltage
+        vm = _num(net.res_bus.at[b, "vm_pu"]) if at_flow else 1.0
+        s = drawn.get(b, 0j) + fixed.get(b, 0j) * vm**2  # VA at that voltage
+        if s.real < -1e-9 * max(1.0, abs(s)):
+            raise ConfigError(
+                f"load at {_label(net, 'bus', b) if b in buses else nm}",
+                f"negative real power {s.real:.6g} W (a source modelled as a load) cannot be a "
+                "constant impedance; model it as an sgen",
+            )
+        if abs(s) > 0:
+            row["load"] = {"p_w": max(s.real, 0.0), "q_var": s.imag}
+            if at_flow:
+                row["load"]["v_v"] = vm * v_kv * 1e3
+        out.append(row)
+    return out
+
+
+def _reference(
+    net: Any,
+    buses: dict[int, str],
+    rows: list[BranchRow],
+    lines: list[dict[str, Any]],
+    off: dict[int, float],
+    ref: float,
+) -> dict[str, Any]:
+    """pandapower's solution the config should reproduce (`ImportResult.reference`)."""
+    return {
+        "vm_pu": {nm: float(net.res_bus.at[b, "vm_pu"]) for b, nm in buses.items()},
+        "va_deg": {
+            nm: float(net.res_bus.at[b, "va_degree"]) - (off[b] - ref) for b, nm in buses.items()
+        },
+        "flow_va": {
+            ln["name"]: (br.flow_va.real, br.flow_va.imag)
+            for br, ln in zip(rows, lines, strict=True)
+            if br.flow_va is not None
+        },
+    }
 
 
 def _notes(net: Any, v_kv: float, opts: ImportOptions, f_hz: float) -> tuple[str, ...]:
@@ -542,10 +617,12 @@ def _notes(net: Any, v_kv: float, opts: ImportOptions, f_hz: float) -> tuple[str
     levels = sorted({float(v) for v in net.bus.vn_kv})
     return (
         f"Impedances referred to {v_kv * 1e3:g} V (the net's levels: {', '.join(f'{v:g}' for v in levels)} kV);",
-        "transformers: series impedance at nominal ratio, magnetizing as loads half at each end;",
-        "loads and shunts: constant impedance at nominal voltage; bus angles: pandapower's less the",
-        "transformer phase shifts; inverters: every gen, sgen, storage (and ext_grid with",
-        f"--ext-grid inverter), one per bus, dispatched by pandapower's power flow, kp = 2π·{df:g} Hz/rating,",
+        "transformers: pandapower's T model (an ideal transformer at the tap ratio, the leakage",
+        "impedance split at a star bus with the magnetizing load); loads and shunts: one constant",
+        "impedance per bus drawing their power-flow P, Q at the bus's power-flow voltage (v_v);",
+        "bus angles: pandapower's less the transformer phase shifts; inverters: every gen, sgen,",
+        "storage (and ext_grid with --ext-grid inverter), one per bus, dispatched by pandapower's",
+        f"power flow (runpp), kp = 2π·{df:g} Hz/rating,",
         f"kv = {dv:g} V/rating, wf = {opts.wf_rad_s:g} rad/s, coupling reactance {opts.coupling_x_pu:g} pu of the rating"
         + (f", resistance {opts.coupling_r_pu:g} pu." if opts.coupling_r_pu else "."),
     )

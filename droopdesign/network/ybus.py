@@ -21,6 +21,7 @@ from scipy.sparse import linalg as splinalg
 
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
+from droopdesign.config.types import LineSpec
 from droopdesign.errors import ConfigError
 from droopdesign.network.coupling import expand_coupling
 
@@ -104,15 +105,19 @@ def build_ybus(
         if ln.name in tripped:
             continue
         a, b = index[ln.from_bus], index[ln.to_bus]
-        ys = 1.0 / complex(ln.r_ohm, ln.x_ohm)
-        ysh = 0.5j * ln.b_siemens
-        t = ln.ratio  # the ideal transformer at the from end: v_a = t·v, i_a = i/t
-        y[a, a] += (ys + ysh) / t**2
-        y[b, b] += ys + ysh
-        y[a, b] -= ys / t
-        y[b, a] -= ys / t
+        y[np.ix_([a, b], [a, b])] += line_admittance(ln)
     y[np.diag_indices(len(index))] += load_admittances(config, load_scale)
     return y
+
+
+def line_admittance(line: LineSpec) -> np.ndarray:
+    """The 2 × 2 admittance (S) of a line from its from to its to bus: [i_from, i_to] =
+    Y·[v_from, v_to], the currents into the line; the pi section behind the ideal
+    transformer of `line.ratio` t at the from end (v_from = t·v, i_from = i/t)."""
+    ys = 1.0 / complex(line.r_ohm, line.x_ohm)
+    ysh = 0.5j * line.b_siemens
+    t = line.ratio
+    return np.array([[(ys + ysh) / t**2, -ys / t], [-ys / t, ys + ysh]])
 
 
 def build_network(
