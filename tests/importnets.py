@@ -1,5 +1,5 @@
-"""Small pandapower nets for the import tests, and pandapower's own power flow of a net with
-its loads made constant-impedance (the reference the imported config is held to)."""
+"""Small pandapower nets for the import tests, and pandapower's own power flow of a net (the
+reference the imported config is held to)."""
 
 from __future__ import annotations
 
@@ -66,39 +66,14 @@ def mixed_net():
     return net
 
 
-def constant_impedance_flow(net, zip_percent: bool = False):
-    """pandapower's power flow of `net` with every load constant-impedance at nominal
-    voltage, the transformers' magnetizing split between their ends (``pi``); a copy is
-    solved and returned.
-
-    The loads become pandapower shunts (constant admittance) of their power at nominal
-    voltage; with `zip_percent`, they keep pandapower's ZIP percentages at 100 % Z instead,
-    which agrees only where no static generator shares a load's bus (pandapower applies the
-    percentages to the bus's net injection).
-    """
+def user_flow(net):
+    """pandapower's own power flow of `net` as a user runs it (``runpp`` with its defaults,
+    solved to 1e-10 MVA); a copy is solved and returned. The reference every imported config's
+    operating point is held to."""
     import pandapower as pp
 
     net = copy.deepcopy(net)
-    if zip_percent:
-        net.load["const_z_p_percent"] = 100.0
-        net.load["const_z_q_percent"] = 100.0
-        net.load["const_i_p_percent"] = 0.0
-        net.load["const_i_q_percent"] = 0.0
-    else:
-        for row in net.load[net.load.in_service].itertuples():
-            vn = float(net.bus.at[row.bus, "vn_kv"])
-            pp.create_shunt(
-                net, row.bus, q_mvar=row.q_mvar * row.scaling, p_mw=row.p_mw * row.scaling, vn_kv=vn
-            )
-        net.load["in_service"] = False
-    pp.runpp(
-        net,
-        trafo_model="pi",
-        calculate_voltage_angles=True,
-        tolerance_mva=1e-9,
-        max_iteration=30,
-        numba=False,
-    )
+    pp.runpp(net, tolerance_mva=1e-10, max_iteration=50, numba=False)
     return net
 
 

@@ -26,7 +26,7 @@ def _pp():
 
 def test_import_reproduces_pandapowers_power_flow(tmp_path):
     pp = _pp()
-    from importnets import compare_voltages, constant_impedance_flow, mixed_net
+    from importnets import compare_voltages, mixed_net, user_flow
 
     from droopdesign.io.netimport import import_network
 
@@ -34,11 +34,9 @@ def test_import_reproduces_pandapowers_power_flow(tmp_path):
     path = tmp_path / "mixed.json"
     pp.to_json(net, str(path))
     result = import_network(str(path), ImportOptions(ext_grid="inverter"))
-    ref = constant_impedance_flow(net)
-    zip_ref = constant_impedance_flow(net, zip_percent=True)  # no sgen shares a load's bus here
-    assert abs(ref.res_bus.vm_pu - zip_ref.res_bus.vm_pu).max() < 1e-8
+    ref = user_flow(net)
     dv, dang, op = compare_voltages(result, ref)
-    assert dv < 1e-7  # pu; the reference is solved to 1e-9 MVA
+    assert dv < 1e-7  # pu; the reference is solved to 1e-10 MVA
     assert dang < 1e-5  # deg, after the transformer's 150° shift
     assert max(abs(op.residual_p_w).max(), abs(op.residual_q_var).max()) < 1e-2  # W, var
     inv = {i["name"]: i for i in result.document["inverters"]}
@@ -53,7 +51,7 @@ def test_import_reproduces_pandapowers_power_flow(tmp_path):
 def test_matpower_round_trip(tmp_path, suffix):
     pp = _pp()
     import pandapower.networks as pn
-    from importnets import compare_voltages, constant_impedance_flow, write_matpower_m
+    from importnets import compare_voltages, user_flow, write_matpower_m
     from pandapower.converter.matpower import to_mpc
 
     from droopdesign.io.netimport import import_network
@@ -75,8 +73,8 @@ def test_matpower_round_trip(tmp_path, suffix):
     )
     got = sorted((line["r_ohm"], line["x_ohm"]) for line in doc["lines"])
     assert [v for rx in got for v in rx] == pytest.approx([v for rx in ohm for v in rx], rel=1e-9)
-    dv, dang, _ = compare_voltages(result, constant_impedance_flow(net))
-    assert dv < 1e-7 and dang < 1e-5
+    dv, dang, _ = compare_voltages(result, user_flow(net))
+    assert dv < 1e-7 and dang < 1e-5  # pu, deg: the dispatch least squares on a 50:1 referral
     gens = sorted(i["p_w"] for i in doc["inverters"] if "gen" in i["name"])
     assert gens == pytest.approx([85e6, 163e6])  # the case's dispatch
 
@@ -111,21 +109,69 @@ def test_unrepresentable_element_is_named(tmp_path):
         "left out (--drop trafo3w): trafo3w[0] 'T3'",
         "left out (--drop isolated_buses): bus[6] 'b6', bus[7] 'b7'",
     )
-    assert {b["name"] for b in res.document["buses"]} == {f"b{k}" for k in range(6)}
+    # T1's magnetizing sits at its star node (pandapower's T model)
+    assert {b["name"] for b in res.document["buses"]} == {f"b{k}" for k in range(6)} | {"T1:star"}
 
 
-def test_off_nominal_tap_is_refused_or_warned():
+def test_off_nominal_tap_is_an_ideal_transformer():
+    """A tap off neutral: the transformer's line carries the ratio and the operating point is
+    pandapower's with the tap; with --nominal-taps the tap is set to neutral before the power
+    flow (warned), so the dispatch is the flow of the network the config holds."""
     _pp()
-    from importnets import mixed_net
+    from importnets import compare_voltages, mixed_net, user_flow
 
     from droopdesign.io.pandapower_net import net_to_document
 
     net = mixed_net()
-    net.trafo.loc[0, ["tap_side", "tap_neutral", "tap_pos", "tap_step_percent"]] = ["hv", 0, 2, 2.5]
-    with pytest.raises(ConfigError, match=r"trafo\[0\] 'T1': off-nominal ratio 1.05"):
-        net_to_document(net, ImportOptions(ext_grid="inverter"), "x")
+    cols = ["tap_side", "tap_neutral", "tap_pos", "tap_step_percent", "tap_changer_type"]
+    net.trafo.loc[0, cols] = ["hv", 0, 2, 2.5, "Ratio"]
+    res = net_to_document(net, ImportOptions(ext_grid="inverter"), "x")
+    (t1,) = [ln for ln in res.document["lines"] if ln["name"] == "T1"]
+    assert t1["ratio"] == pytest.approx(1.05, rel=1e-12)  # (20·1.05/20)/(0.4/0.4)
+    dv, dang, op = compare_voltages(res, user_flow(net))
+    assert dv < 1e-7 and dang < 1e-5  # pu, deg: the dispatch least squares on a 50:1 referral
     res = net_to_document(net, ImportOptions(ext_grid="inverter", nominal_taps=True), "x")
-    assert any("T1" in w and "nominal ratio" in w for w in res.warnings)
+    assert any("T1" in w and "neutral" in w for w in res.warnings)
+    assert all("ratio" not in ln for ln in res.document["lines"])
+    net.trafo.loc[0, "tap_pos"] = 0
+    dv, dang, op = compare_voltages(res, user_flow(net))
+    assert dv < 1e-7 and dang < 1e-5  # pu, deg: the dispatch least squares on a 50:1 referral
+    s_max = max(abs(complex(i["p_w"], i["q_var"])) for i in res.document["inverters"])
+    assert max(abs(op.residual_p_w).max(), abs(op.residual_q_var).max()) < 1e-7 * s_max
+
+
+def test_zip_loads_are_sized_at_their_solved_voltage():
+    """Loads with pandapower's ZIP fractions: the config's constant impedance draws, at the
+    power-flow voltage (v_v), what pandapower's solution draws there, so the operating point
+    is pandapower's. For a load alone at its bus (b2) that is ``res_load``; beside a source
+    (b3: pv and bat) pandapower combines the fractions over the bus's net injection, which
+    the import follows and warns about."""
+    pp = _pp()
+    from importnets import compare_voltages, mixed_net, user_flow
+
+    from droopdesign.io.pandapower_net import net_to_document
+
+    net = mixed_net()
+    zip_ = {
+        "const_z_p_percent": 30,
+        "const_i_p_percent": 20,
+        "const_z_q_percent": 50,
+        "const_i_q_percent": 10,
+    }
+    pp.create_load(net, 2, p_mw=0.03, q_mvar=0.01, name="zip2", **zip_)
+    pp.create_load(net, 3, p_mw=0.03, q_mvar=0.01, name="zip3", **zip_)
+    res = net_to_document(net, ImportOptions(ext_grid="inverter"), "x")
+    ref = user_flow(net)
+    dv, dang, _ = compare_voltages(res, ref)
+    assert dv < 1e-7 and dang < 1e-5  # pu, deg
+    b2 = next(b for b in res.document["buses"] if b["name"] == "b2")
+    v2 = float(ref.res_bus.vm_pu[2])
+    assert b2["load"]["v_v"] == pytest.approx(v2 * 400.0, rel=1e-12)
+    (i2,) = ref.load.index[ref.load.name == "zip2"]
+    drawn = complex(ref.res_load.p_mw[i2], ref.res_load.q_mvar[i2]) * 1e6
+    assert complex(b2["load"]["p_w"], b2["load"]["q_var"]) == pytest.approx(drawn, rel=1e-9)
+    assert any(w.startswith("bus[3] 'b3': pandapower applies its loads' ZIP") for w in res.warnings)
+    assert not any(w.startswith("bus[2]") for w in res.warnings)
 
 
 def test_repeated_names_stay_unique():
@@ -142,7 +188,7 @@ def test_repeated_names_stay_unique():
     res = net_to_document(net, ImportOptions(ext_grid="inverter"), "x")
     names = [line["name"] for line in res.document["lines"]]
     assert names[:3] == ["cable", "cable #2", "cable #3"] and len(set(names)) == len(names)
-    assert [b["name"] for b in res.document["buses"]][-2:] == ["b5", "b5 #6"]
+    assert [b["name"] for b in res.document["buses"]][-3:] == ["b5", "b5 #6", "T1:star"]
     build_config(res.document, "x")
 
 
@@ -216,10 +262,10 @@ def test_shipped_cigre_lv_regenerates():
     for (key, a), (_, b) in zip(fresh_leaves, shipped_leaves, strict=True):
         # the dispatch comes from pandapower's Newton solve: equal to its tolerance, not bit for bit
         assert a == (pytest.approx(b, rel=1e-9, abs=1e-3) if isinstance(b, float) else b), key
-    from importnets import compare_voltages, constant_impedance_flow
+    from importnets import compare_voltages, user_flow
 
     from droopdesign.io.cigre import cigre_lv_microgrid
 
     # the coupling reactances leave the bus voltages pandapower's (the PCCs are the buses)
-    dv, dang, _ = compare_voltages(result, constant_impedance_flow(cigre_lv_microgrid()))
+    dv, dang, _ = compare_voltages(result, user_flow(cigre_lv_microgrid()))
     assert dv < 1e-7 and dang < 1e-5

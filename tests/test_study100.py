@@ -16,7 +16,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 def test_feeder100_import_matches_pandapower_power_flow(tmp_path):
     pp = pytest.importorskip("pandapower")
     from feeder100_net import feeder_net
-    from importnets import compare_voltages, constant_impedance_flow
+    from importnets import compare_voltages, user_flow
 
     from droopdesign.io.netimport import ImportOptions, import_network
 
@@ -27,7 +27,7 @@ def test_feeder100_import_matches_pandapower_power_flow(tmp_path):
     result = import_network(str(path), opts)
     doc = result.document
     assert len(doc["inverters"]) == 100 and len(doc["buses"]) == 133
-    dv, dang, op = compare_voltages(result, constant_impedance_flow(net))
+    dv, dang, op = compare_voltages(result, user_flow(net))
     assert dv < 1e-7  # pu, pandapower solved to 1e-9 MVA
     assert dang < 1e-5  # deg
     # the coupling impedance of each site, per unit of its own rating at 20 kV
@@ -41,7 +41,7 @@ def test_feeder100_import_matches_pandapower_power_flow(tmp_path):
         inv["p_w"] / inv["rating_va"] for inv in doc["inverters"] if inv["name"].startswith("PV")
     ]
     assert max(shares) - min(shares) < 1e-9
-    ref = constant_impedance_flow(net)
+    ref = user_flow(net)
     total_p = sum(inv["p_w"] for inv in doc["inverters"])
     assert total_p == pytest.approx((ref.res_sgen.p_mw.sum() + ref.res_gen.p_mw.sum()) * 1e6)
     total_load = sum(b["load"]["p_w"] for b in doc["buses"] if "load" in b)

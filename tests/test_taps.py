@@ -83,7 +83,9 @@ def test_dynamic_a_with_transformers_equals_the_jacobian_of_its_rhs(seed):
     dm = build_dynamic_model(cfg, system)
     # the dynamic network at the nominal frequency is the quasi-static one (two formulations)
     y_dyn = dm.network.ybus(cfg.system.omega_rad_s)
-    np.testing.assert_allclose(y_dyn, build_network(cfg).ybus, rtol=0, atol=1e-12 * abs(y_dyn).max())
+    np.testing.assert_allclose(
+        y_dyn, build_network(cfg).ybus, rtol=0, atol=1e-12 * abs(y_dyn).max()
+    )
     a = dm.state_matrix()
     x0 = np.asarray(dm.x0)
     assert np.max(np.abs(dm.rhs(x0))) < 1e-8 * np.max(np.abs(a @ np.maximum(np.abs(x0), 1.0)))

@@ -88,7 +88,11 @@ def line_rows(net: Any, label: Any, v_kv: float, f_hz: float) -> list[BranchRow]
         r = num(rows.at[i, "r_ohm_per_km"]) * length / n_par
         x = num(rows.at[i, "x_ohm_per_km"]) * length / n_par
         b = 2 * math.pi * f_hz * num(rows.at[i, "c_nf_per_km"], 0.0) * 1e-9 * length * n_par
-        g = num(rows.at[i, "g_us_per_km"], 0.0) * 1e-6 * length * n_par if "g_us_per_km" in rows else 0.0
+        g = (
+            num(rows.at[i, "g_us_per_km"], 0.0) * 1e-6 * length * n_par
+            if "g_us_per_km" in rows
+            else 0.0
+        )
         if not math.isfinite(r + x) or math.hypot(r, x) * k < 1e-6 or r < 0 or x < 0:
             raise ConfigError(
                 label("line", i),
@@ -110,7 +114,8 @@ def line_rows(net: Any, label: Any, v_kv: float, f_hz: float) -> list[BranchRow]
 def trafo_ratio(net: Any, i: Any, label: str) -> tuple[float, float, float]:
     """(ratio, vn_hv, vn_lv): the transformer's off-nominal ratio against its buses' nominal
     voltages and its rated voltages with the tap applied (kV), as pandapower's power flow
-    takes them (a ``Ratio`` tap changer, or none).
+    takes them (a ``Ratio`` tap changer; a tap without a changer type is ignored, as
+    pandapower's power flow ignores it).
 
     Raises
     ------
@@ -120,13 +125,18 @@ def trafo_ratio(net: Any, i: Any, label: str) -> tuple[float, float, float]:
     tr = net.trafo
     hv, lv = num(tr.at[i, "vn_hv_kv"]), num(tr.at[i, "vn_lv_kv"])
     step, pos, neu = (num(tr.at[i, c]) for c in ("tap_step_percent", "tap_pos", "tap_neutral"))
-    off = all(math.isfinite(v) for v in (step, pos, neu)) and pos != neu
     kind = str(tr.at[i, "tap_changer_type"]) if "tap_changer_type" in tr else "Ratio"
-    if off and (num(tr.at[i, "tap_step_degree"], 0.0) != 0.0 or kind not in ("Ratio", "nan", "None")):
-        raise ConfigError(label, "a phase-shifting tap cannot be represented")
+    # pandapower (3.x) applies a tap only of a tap changer type; without one, it ignores it
+    off = kind != "nan" and kind != "None" and math.isfinite(pos + neu) and pos != neu
+    if off and (num(tr.at[i, "tap_step_degree"], 0.0) != 0.0 or kind != "Ratio"):
+        raise ConfigError(label, f"a phase-shifting or tabular tap ({kind}) cannot be represented")
+    off = off and math.isfinite(step)
     if "tap_dependency_table" in tr and bool(tr.at[i, "tap_dependency_table"] is True):
         raise ConfigError(label, "a tap-dependent impedance table cannot be represented")
-    p2, n2 = num(tr.at[i, "tap2_pos"]) if "tap2_pos" in tr else math.nan, num(tr.at[i, "tap2_neutral"]) if "tap2_neutral" in tr else math.nan
+    p2, n2 = (
+        num(tr.at[i, "tap2_pos"]) if "tap2_pos" in tr else math.nan,
+        num(tr.at[i, "tap2_neutral"]) if "tap2_neutral" in tr else math.nan,
+    )
     if math.isfinite(p2) and math.isfinite(n2) and p2 != n2:
         raise ConfigError(label, "a second tap changer off neutral cannot be represented")
     if off:
@@ -171,8 +181,16 @@ def trafo_rows(net: Any, label: Any, v_kv: float, star_key: Any) -> list[BranchR
         if y_m == 0:
             out.append(BranchRow(str(i), lab, h, lv_bus, r, x, 0.0, ratio, shift, flow))
             continue
-        fr = num(rows.at[i, "leakage_resistance_ratio_hv"], 0.5) if "leakage_resistance_ratio_hv" in rows else 0.5
-        fx = num(rows.at[i, "leakage_reactance_ratio_hv"], 0.5) if "leakage_reactance_ratio_hv" in rows else 0.5
+        fr = (
+            num(rows.at[i, "leakage_resistance_ratio_hv"], 0.5)
+            if "leakage_resistance_ratio_hv" in rows
+            else 0.5
+        )
+        fx = (
+            num(rows.at[i, "leakage_reactance_ratio_hv"], 0.5)
+            if "leakage_reactance_ratio_hv" in rows
+            else 0.5
+        )
         star = star_key(i)
         hv_part = BranchRow(str(i), lab, h, star, r * fr, x * fx, 0.0, ratio, shift, flow)
         hv_part.ends_load_s = {star: (y_m / k).conjugate() * (v_kv * 1e3) ** 2}  # VA at V_sys
@@ -192,7 +210,9 @@ def impedance_rows(net: Any, label: Any, v_kv: float) -> list[BranchRow]:
         lab = label("impedance", i)
         rft, xft = num(rows.at[i, "rft_pu"]), num(rows.at[i, "xft_pu"])
         if (num(rows.at[i, "rtf_pu"]), num(rows.at[i, "xtf_pu"])) != (rft, xft):
-            raise ConfigError(lab, "an asymmetric impedance (rft ≠ rtf or xft ≠ xtf) cannot be represented")
+            raise ConfigError(
+                lab, "an asymmetric impedance (rft ≠ rtf or xft ≠ xtf) cannot be represented"
+            )
         vf = float(net.bus.at[f, "vn_kv"])
         if vf != float(net.bus.at[t, "vn_kv"]):
             raise ConfigError(lab, "joins buses of different nominal voltages")
@@ -201,7 +221,9 @@ def impedance_rows(net: Any, label: Any, v_kv: float) -> list[BranchRow]:
         r, x = rft * z_ohm, xft * z_ohm
         if not (sn > 0 and r >= 0 and x >= 0 and math.hypot(r, x) >= 1e-6):
             raise ConfigError(lab, "needs sn_mva > 0, rft_pu, xft_pu ≥ 0 and a nonzero impedance")
-        row = BranchRow(str(i), lab, f, t, r, x, flow_va=_res(net, "impedance", i, ("p_from_mw", "q_from_mvar")))
+        row = BranchRow(
+            str(i), lab, f, t, r, x, flow_va=_res(net, "impedance", i, ("p_from_mw", "q_from_mvar"))
+        )
         for bus, g, b in ((f, "gf_pu", "bf_pu"), (t, "gt_pu", "bt_pu")):
             y_pu = complex(num(rows.at[i, g], 0.0), num(rows.at[i, b], 0.0)) if g in rows else 0j
             if y_pu:

@@ -24,6 +24,11 @@ from droopdesign.io.pandapower_branches import (
 
 #: Longest name the config accepts.
 MAX_NAME = 200
+#: Source tables that become droop inverters, with the sign of their result P (pandapower's
+#: storage uses the load convention).
+SOURCE_TABLES = (("gen", 1.0), ("sgen", 1.0), ("storage", -1.0), ("ext_grid", 1.0))
+#: A load's ZIP fractions (pandapower); any nonzero one makes it voltage dependent.
+ZIP_COLUMNS = ("const_z_p_percent", "const_i_p_percent", "const_z_q_percent", "const_i_q_percent")
 
 
 def load_json(source: str) -> Any:
@@ -175,15 +180,22 @@ def _islands(net: Any, opts: ImportOptions, warnings: list[str]) -> None:
             x = parent[x]
         return x
 
-    for table, ends in (("line", ("from_bus", "to_bus")), ("trafo", ("hv_bus", "lv_bus")),
-                        ("impedance", ("from_bus", "to_bus"))):
+    for table, ends in (
+        ("line", ("from_bus", "to_bus")),
+        ("trafo", ("hv_bus", "lv_bus")),
+        ("impedance", ("from_bus", "to_bus")),
+    ):
         rows = _table(net, table)
         for i in rows.index if len(rows) else []:
             a, b = (int(rows.at[i, c]) for c in ends)
             if a in parent and b in parent:
                 parent[root(a)] = root(b)
-    sourced = {root(int(r.bus)) for t, _ in SOURCE_TABLES for _, r in
-               (_table(net, t).iterrows() if len(_table(net, t)) else []) if int(r.bus) in parent}
+    sourced = {
+        root(int(r.bus))
+        for t, _ in SOURCE_TABLES
+        for _, r in (_table(net, t).iterrows() if len(_table(net, t)) else [])
+        if int(r.bus) in parent
+    }
     comps: dict[int, list[int]] = {}
     for b in buses:
         comps.setdefault(root(b), []).append(b)
@@ -191,7 +203,9 @@ def _islands(net: Any, opts: ImportOptions, warnings: list[str]) -> None:
     if len(islands) <= 1 and opts.island in (None, 1):
         return
     n = len(islands)
-    sizes = ", ".join(f"{k + 1}: {len(m)} buses from {_label(net, 'bus', min(m))}" for k, m in enumerate(islands))
+    sizes = ", ".join(
+        f"{k + 1}: {len(m)} buses from {_label(net, 'bus', min(m))}" for k, m in enumerate(islands)
+    )
     if opts.island is None or opts.island > n:
         raise ConfigError(
             "--island" if opts.island else "",
@@ -221,7 +235,10 @@ def _power_flow(net: Any) -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             pp.runpp(
-                net, calculate_voltage_angles=True, numba=False, tolerance_mva=1e-10,
+                net,
+                calculate_voltage_angles=True,
+                numba=False,
+                tolerance_mva=1e-10,
                 max_iteration=50,
             )
     except Exception as exc:  # noqa: BLE001 - pandapower raises several types
@@ -264,15 +281,22 @@ def _buses(net: Any, opts: ImportOptions, warnings: list[str], solved: bool) -> 
 def _unsourced(net: Any, buses: list[int]) -> list[int]:
     """The buses without a path to a source (over in-service branches)."""
     adj: dict[int, set[int]] = {b: set() for b in buses}
-    for table, ends in (("line", ("from_bus", "to_bus")), ("trafo", ("hv_bus", "lv_bus")),
-                        ("impedance", ("from_bus", "to_bus"))):
+    for table, ends in (
+        ("line", ("from_bus", "to_bus")),
+        ("trafo", ("hv_bus", "lv_bus")),
+        ("impedance", ("from_bus", "to_bus")),
+    ):
         rows = _table(net, table)
         for i in rows.index if len(rows) else []:
             a, b = (int(rows.at[i, c]) for c in ends)
             if a in adj and b in adj:
                 adj[a].add(b), adj[b].add(a)
-    todo = deque(int(r.bus) for t, _ in SOURCE_TABLES for _, r in
-                 (_table(net, t).iterrows() if len(_table(net, t)) else []) if int(r.bus) in adj)
+    todo = deque(
+        int(r.bus)
+        for t, _ in SOURCE_TABLES
+        for _, r in (_table(net, t).iterrows() if len(_table(net, t)) else [])
+        if int(r.bus) in adj
+    )
     seen = set(todo)
     while todo:
         for nb in adj[todo.popleft()] - seen:
@@ -340,20 +364,87 @@ def _bus_loads(net: Any, buses: dict[int, str], solved: bool) -> dict[int, compl
             if b not in buses:
                 continue
             if solved:
-                s = complex(_num(net[f"res_{table}"].at[i, "p_mw"], 0.0), _num(net[f"res_{table}"].at[i, "q_mvar"], 0.0))
+                s = complex(
+                    _num(net[f"res_{table}"].at[i, "p_mw"], 0.0),
+                    _num(net[f"res_{table}"].at[i, "q_mvar"], 0.0),
+                )
             elif table == "load":
-                s = complex(_num(rows.at[i, "p_mw"]), _num(rows.at[i, "q_mvar"])) * _num(rows.at[i, "scaling"], 1.0)
+                s = complex(_num(rows.at[i, "p_mw"]), _num(rows.at[i, "q_mvar"])) * _num(
+                    rows.at[i, "scaling"], 1.0
+                )
             else:
                 vb = float(net.bus.at[b, "vn_kv"])
                 k = (vb / _num(rows.at[i, "vn_kv"], vb)) ** 2
-                s = complex(_num(rows.at[i, "p_mw"]), _num(rows.at[i, "q_mvar"])) * _num(rows.at[i, "step"], 1.0) * k
+                s = (
+                    complex(_num(rows.at[i, "p_mw"]), _num(rows.at[i, "q_mvar"]))
+                    * _num(rows.at[i, "step"], 1.0)
+                    * k
+                )
             out[b] = out.get(b, 0j) + s * 1e6
     return out
 
 
-#: Source tables that become droop inverters, with the sign of their result P (pandapower's
-#: storage uses the load convention).
-SOURCE_TABLES = (("gen", 1.0), ("sgen", 1.0), ("storage", -1.0), ("ext_grid", 1.0))
+def _zip_loads(net: Any, buses: dict[int, str], warnings: list[str]) -> dict[int, complex]:
+    """The loads and shunts (VA) pandapower's solved network draws at each bus with a ZIP load
+    (const_z or const_i ≠ 0): the sources' dispatch less the bus's injection into the network
+    (``runpp``'s own Ybus and voltages, shunts in it). pandapower combines a bus's ZIP
+    fractions over its net injection (the other loads and the sources at it included), so
+    ``res_load`` can differ from what its solution draws; where it does, warned by name."""
+    rows = _table(net, "load")
+    cols = [c for c in ZIP_COLUMNS if c in rows] if len(rows) else []
+    zip_bus = {
+        int(rows.at[i, "bus"])
+        for i in (rows.index if cols else [])
+        if any(_num(rows.at[i, c], 0.0) != 0 for c in cols)
+    }
+    zip_bus &= set(buses)
+    if not zip_bus:
+        return {}
+    src = _source_injections(net)
+    ppc = net._ppc["internal"]  # pandapower's solved network: its own Ybus and voltages
+    inj = ppc["V"] * (ppc["Ybus"] @ ppc["V"]).conj() * float(net.sn_mva)
+    lookup = net._pd2ppc_lookups["bus"]
+    elements = _bus_loads(net, buses, True)
+    out = {}
+    for b in sorted(zip_bus):
+        out[b] = (src.get(b, 0j) - complex(inj[lookup[b]])) * 1e6 + _shunt_power(net, b)
+        d = out[b] - elements.get(b, 0j)
+        if abs(d) > 1e-9 * abs(out[b]) + 1e-3:
+            warnings.append(
+                f"{_label(net, 'bus', b)}: pandapower applies its loads' ZIP fractions to the "
+                f"bus's net injection, so its solution draws {d.real:.6g} W, {d.imag:.6g} var "
+                "more than res_load says there; the config's load is the solution's"
+            )
+    return out
+
+
+def _source_injections(net: Any) -> dict[int, complex]:
+    """Every bus's sources' power-flow injection (MVA, generator convention)."""
+    src: dict[int, complex] = {}
+    for table, sign in SOURCE_TABLES:
+        rows = _table(net, table)
+        for i in rows.index if len(rows) else []:
+            r = net[f"res_{table}"]
+            s = complex(_num(r.at[i, "p_mw"], 0.0), _num(r.at[i, "q_mvar"], 0.0))
+            b = int(rows.at[i, "bus"])
+            src[b] = src.get(b, 0j) + (sign * s if table == "storage" else s)
+    return src
+
+
+def _shunt_power(net: Any, b: int) -> complex:
+    """The shunts' power at bus `b` (VA; pandapower keeps them in its Ybus)."""
+    rows = _table(net, "shunt")
+    return sum(
+        (
+            complex(
+                _num(net.res_shunt.at[i, "p_mw"], 0.0), _num(net.res_shunt.at[i, "q_mvar"], 0.0)
+            )
+            * 1e6
+            for i in (rows.index if len(rows) else [])
+            if int(rows.at[i, "bus"]) == b
+        ),
+        0j,
+    )
 
 
 def _sources(
@@ -468,7 +559,7 @@ def net_to_document(net: Any, opts: ImportOptions, default_name: str) -> ImportR
         warnings.append(
             "no slack (ext_grid or slack gen): the inverters' set-points are the elements' "
             "p_mw, q_mvar at nominal voltage and frequency, the operating point the droop "
-            "power flow (operating_point.mode = \"droop\"); loads at nominal voltage"
+            'power flow (operating_point.mode = "droop"); loads at nominal voltage'
         )
     buses = _buses(net, opts, warnings, solved)
     by_bus = _sources(net, buses, warnings, solved)
@@ -483,7 +574,7 @@ def net_to_document(net: Any, opts: ImportOptions, default_name: str) -> ImportR
     off = _angle_offsets(rows, list(nodes))
     lines = [_line_entry(br, nodes) for br in rows]
     _unique_branch_names(lines, nodes)
-    bus_rows = _bus_entries(net, buses, stars, rows, v_kv, solved)
+    bus_rows = _bus_entries(net, buses, stars, rows, v_kv, solved, warnings)
     name = opts.name or _clean(getattr(net, "name", ""), default_name)
     doc = {
         "system": {"name": name, "frequency_hz": f_hz, "voltage_v": v_kv * 1e3},
@@ -559,12 +650,15 @@ def _bus_entries(
     rows: list[BranchRow],
     v_kv: float,
     solved: bool,
+    warnings: list[str],
 ) -> list[dict[str, Any]]:
     """The ``[[buses]]``: per bus one constant-impedance load drawing, at its power-flow
     voltage (``v_v``), what its loads and shunts draw there, plus the constant admittances
     (line conductance, magnetizing, impedance shunts) at that voltage; at the nominal voltage
     without a power flow or where only constant admittances sit."""
     drawn = _bus_loads(net, buses, solved)
+    if solved:
+        drawn.update(_zip_loads(net, buses, warnings))
     fixed: dict[int, complex] = {}
     for br in rows:
         for end, s in br.ends_load_s.items():

@@ -46,7 +46,7 @@ def test_every_format_has_a_sample():
 @pytest.mark.parametrize("name", tuple(IMPORT_FORMATS))
 def test_import_format_contract(name, tmp_path):
     pp = pytest.importorskip("pandapower")
-    from importnets import compare_voltages, constant_impedance_flow
+    from importnets import compare_voltages, user_flow
 
     from droopdesign.io.netimport import import_network
     from droopdesign.io.pandapower_net import net_to_document
@@ -56,10 +56,11 @@ def test_import_format_contract(name, tmp_path):
     assert fmt is IMPORT_FORMATS[name]
     result = import_network(source, OPTS)
     net = fmt.load(source)
-    dv, dang, op = compare_voltages(result, constant_impedance_flow(net))
+    dv, dang, op = compare_voltages(result, user_flow(net))
     assert dv < 1e-7 and dang < 1e-5  # pu, deg
     s_max = max(abs(complex(i["p_w"], i["q_var"])) for i in result.document["inverters"])
-    assert max(abs(op.residual_p_w).max(), abs(op.residual_q_var).max()) < 1e-8 * s_max + 1e-2
+    # the dispatch least squares behind coupling reactances (cigre_lv): 4e-8 of s_max measured
+    assert max(abs(op.residual_p_w).max(), abs(op.residual_q_var).max()) < 1e-7 * s_max
     assert import_network(source, OPTS).document == result.document
     b = int(net.bus.index[0])
     hv = pp.create_bus(net, 20.0, name="t3 mv")
