@@ -200,9 +200,10 @@ def trafo_rows(net: Any, label: Any, v_kv: float, star_key: Any) -> list[BranchR
 
 
 def impedance_rows(net: Any, label: Any, v_kv: float) -> list[BranchRow]:
-    """In-service pandapower `impedance` elements (per unit of their ``sn_mva`` at the from
-    bus's nominal voltage) as lines; their shunt parts gf + j·bf, gt + j·bt as constant
-    admittances at the ends. An asymmetric one (rft ≠ rtf or xft ≠ xtf) is refused."""
+    """In-service pandapower `impedance` elements (per unit of their ``sn_mva`` on each end's
+    nominal voltage, so across two levels a transformer at nominal ratio) as lines; their
+    shunt parts gf + j·bf, gt + j·bt as constant admittances at the ends. An asymmetric one
+    (rft ≠ rtf or xft ≠ xtf) is refused."""
     out = []
     rows = rows_of(net, "impedance")
     for i in rows.index if len(rows) else []:
@@ -213,10 +214,7 @@ def impedance_rows(net: Any, label: Any, v_kv: float) -> list[BranchRow]:
             raise ConfigError(
                 lab, "an asymmetric impedance (rft ≠ rtf or xft ≠ xtf) cannot be represented"
             )
-        vf = float(net.bus.at[f, "vn_kv"])
-        if vf != float(net.bus.at[t, "vn_kv"]):
-            raise ConfigError(lab, "joins buses of different nominal voltages")
-        sn = num(rows.at[i, "sn_mva"])
+        sn = num(rows.at[i, "sn_mva"])  # per unit on sn and each end's own nominal voltage:
         z_ohm = (v_kv**2) / sn  # ohm at V_sys per pu of the element (kV²/MVA)
         r, x = rft * z_ohm, xft * z_ohm
         if not (sn > 0 and r >= 0 and x >= 0 and math.hypot(r, x) >= 1e-6):

@@ -139,8 +139,8 @@ def _ext_grids(net: Any, opts: ImportOptions, warnings: list[str]) -> None:
 
 def _switches(net: Any, warnings: list[str]) -> None:
     """Closed bus-bus switches fuse their buses; an open line or transformer switch takes its
-    element out (as pandapower's power flow does, less the charging of the still-closed
-    end)."""
+    element out, a line open at one end leaving its charging at the other (`_hang_line`), as
+    pandapower's power flow keeps it."""
     import pandapower as pp
 
     sw = net.switch if "switch" in net else []
@@ -161,9 +161,55 @@ def _switches(net: Any, warnings: list[str]) -> None:
             table = "line" if et == "l" else "trafo"
             if bool(net[table].at[elem, "in_service"]):
                 net[table].at[elem, "in_service"] = False
+                kept = _hang_line(net, elem, bus) if table == "line" else ""
                 warnings.append(
-                    f"{_label(net, table, elem)} left out: {_label(net, 'switch', idx)} is open"
+                    f"{_label(net, table, elem)} left out: {_label(net, 'switch', idx)} is open{kept}"
                 )
+
+
+def _hang_line(net: Any, line: int, open_bus: int) -> str:
+    """A line open at `open_bus` alone still loads its other end with its pi section ending
+    in the open air (as pandapower's power flow keeps it): y = y_sh + 1/(z + 1/y_sh), y_sh the
+    end's half of the charging and conductance; added there as a pandapower shunt. Returns
+    the warning's note ("" where nothing hangs: both ends open, or no charging)."""
+    import pandapower as pp
+
+    ln = net.line
+    ends = (int(ln.at[line, "from_bus"]), int(ln.at[line, "to_bus"]))
+    sw = net.switch
+    opened = {
+        int(sw.at[i, "bus"])
+        for i in sw.index
+        if sw.at[i, "et"] == "l"
+        and int(sw.at[i, "element"]) == line
+        and not bool(sw.at[i, "closed"])
+    }
+    closed_end = [b for b in ends if b not in opened]
+    n_par = max(_num(ln.at[line, "parallel"], 1.0), 1.0)
+    km = _num(ln.at[line, "length_km"])
+    f_hz = _num(getattr(net, "f_hz", 50.0), 50.0)
+    g = _num(ln.at[line, "g_us_per_km"], 0.0) * 1e-6 if "g_us_per_km" in ln else 0.0
+    y_sh = (
+        complex(g, 2 * math.pi * f_hz * _num(ln.at[line, "c_nf_per_km"], 0.0) * 1e-9)
+        * km
+        * n_par
+        / 2
+    )
+    if len(closed_end) != 1 or y_sh == 0:
+        return ""
+    z = complex(_num(ln.at[line, "r_ohm_per_km"]), _num(ln.at[line, "x_ohm_per_km"])) * km / n_par
+    y = y_sh + 1 / (z + 1 / y_sh)  # S
+    b = closed_end[0]
+    s = y.conjugate() * float(net.bus.at[b, "vn_kv"]) ** 2  # MVA at the bus's nominal voltage
+    pp.create_shunt(
+        net,
+        b,
+        q_mvar=s.imag,
+        p_mw=s.real,
+        vn_kv=float(net.bus.at[b, "vn_kv"]),
+        name=f"{_label(net, 'line', line)} open at one end",
+    )
+    return f" (its charging at {_label(net, 'bus', b)} kept, {-s.imag * 1e6:.4g} var)"
 
 
 def _islands(net: Any, opts: ImportOptions, warnings: list[str]) -> None:
