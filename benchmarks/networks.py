@@ -122,7 +122,12 @@ CORPUS = (
         lambda: _pn().create_cigre_network_mv(with_der="pv_wind"),
         _EXT,
     ),
-    NetCase("Kerber Dorfnetz + PV", "create_kerber_dorfnetz, 30 kVA PV at every 4th load", _kerber_dorf, _EXT),
+    NetCase(
+        "Kerber Dorfnetz + PV",
+        "create_kerber_dorfnetz, 30 kVA PV at every 4th load",
+        _kerber_dorf,
+        _EXT,
+    ),
     NetCase(
         "Kerber Vorstadtnetz Kabel 1 + PV",
         "create_kerber_vorstadtnetz_kabel_1, 30 kVA PV at every 8th load",
@@ -130,10 +135,33 @@ CORPUS = (
         _EXT,
         slow=True,
     ),
-    NetCase("mv_oberrhein, island 1", "mv_oberrhein", lambda: _pn().mv_oberrhein(), {**_EXT, "island": 1}, slow=True),
-    NetCase("mv_oberrhein, island 2", "mv_oberrhein", lambda: _pn().mv_oberrhein(), {**_EXT, "island": 2}, slow=True),
-    NetCase("SimBench 1-LV-rural1--0-sw", "simbench.get_simbench_net", _simbench("1-LV-rural1--0-sw"), _EXT),
-    NetCase("SimBench 1-MV-rural--0-sw", "simbench.get_simbench_net", _simbench("1-MV-rural--0-sw"), _EXT, slow=True),
+    NetCase(
+        "mv_oberrhein, island 1",
+        "mv_oberrhein",
+        lambda: _pn().mv_oberrhein(),
+        {**_EXT, "island": 1},
+        slow=True,
+    ),
+    NetCase(
+        "mv_oberrhein, island 2",
+        "mv_oberrhein",
+        lambda: _pn().mv_oberrhein(),
+        {**_EXT, "island": 2},
+        slow=True,
+    ),
+    NetCase(
+        "SimBench 1-LV-rural1--0-sw",
+        "simbench.get_simbench_net",
+        _simbench("1-LV-rural1--0-sw"),
+        _EXT,
+    ),
+    NetCase(
+        "SimBench 1-MV-rural--0-sw",
+        "simbench.get_simbench_net",
+        _simbench("1-MV-rural--0-sw"),
+        _EXT,
+        slow=True,
+    ),
 )
 
 
@@ -214,7 +242,16 @@ def compare(result: Any, ref: Any) -> dict[str, float]:
 def analyze(config_path: Path, out: Path) -> dict[str, Any]:
     """``droopdesign analyze`` of the config at the default level as a process (at most
     `ANALYZE_S`): its decay rate and ζ, or why not."""
-    cmd = [sys.executable, "-m", "droopdesign", "analyze", str(config_path), "--json", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "droopdesign",
+        "analyze",
+        str(config_path),
+        "--json",
+        "--out",
+        str(out),
+    ]
     try:
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=ANALYZE_S, cwd=ROOT)
     except subprocess.TimeoutExpired:
@@ -237,7 +274,11 @@ def run_case(case: NetCase, folder: Path, columns: bool = True) -> dict[str, Any
     from droopdesign.errors import ConfigError
     from droopdesign.io.netimport import ImportOptions, import_network, render
 
-    row: dict[str, Any] = {"name": case.name, "source": case.source, "options": _flags(case.options)}
+    row: dict[str, Any] = {
+        "name": case.name,
+        "source": case.source,
+        "options": _flags(case.options),
+    }
     source = write_source(case, folder)
     try:
         result = import_network(source, ImportOptions(**case.options))
@@ -246,7 +287,12 @@ def run_case(case: NetCase, folder: Path, columns: bool = True) -> dict[str, Any
         return row
     doc = result.document
     row.update(
-        {"import": "ok", "buses": len(doc["buses"]), "lines": len(doc["lines"]), "inverters": len(doc["inverters"])}
+        {
+            "import": "ok",
+            "buses": len(doc["buses"]),
+            "lines": len(doc["lines"]),
+            "inverters": len(doc["inverters"]),
+        }
     )
     row.update(compare(result, reference_net(case, source)))
     if columns:
@@ -259,7 +305,9 @@ def run_case(case: NetCase, folder: Path, columns: bool = True) -> dict[str, Any
 
 def _flags(options: dict[str, Any]) -> str:
     flag = {"ext_grid": "--ext-grid", "island": "--island", "frequency_hz": "--frequency-hz"}
-    return " ".join(f"{flag[k]} {v:g}" if isinstance(v, float) else f"{flag[k]} {v}" for k, v in options.items())
+    return " ".join(
+        f"{flag[k]} {v:g}" if isinstance(v, float) else f"{flag[k]} {v}" for k, v in options.items()
+    )
 
 
 def table(rows: list[dict[str, Any]]) -> str:
@@ -270,9 +318,7 @@ def table(rows: list[dict[str, Any]]) -> str:
         if r["import"] != "ok":
             lines.append(f"| {r['name']} | `{r['options']}` | {r['import']} | | | | | |")
             continue
-        an = (
-            f"{r['decay_1_s']:.4g}, {r['zeta']:.4g}" if "decay_1_s" in r else r.get("analyze", "")
-        )
+        an = f"{r['decay_1_s']:.4g}, {r['zeta']:.4g}" if "decay_1_s" in r else r.get("analyze", "")
         lines.append(
             f"| {r['name']} | `{r['options']}` | ok | {r['buses']} / {r['lines']} / {r['inverters']} | "
             f"{r['dv_pu']:.1e} | {r['dangle_deg']:.1e} | {r['dflow_rel']:.1e} | {an} |"

@@ -173,13 +173,6 @@ BAD = [
         "model.epll: only used with fidelity = 'dynamic_network_epll'",
     ),
     (
-        "dynamic-capacitive-load",
-        lambda t: _sub('mode = "dispatch"', 'mode = "droop"')(
-            _sub("q_var = 6128.0", "q_var = -500.0")(t)
-        ),
-        "buses[0].load.q_var: dynamic_network models loads as R-L branches",
-    ),
-    (
         "event-unknown-inverter",
         _sub('inverter = "DG2"', 'inverter = "DG9"'),
         "simulation.events[0].inverter: unknown inverter 'DG9'",

@@ -24,8 +24,22 @@ currents: S_i = e_i·conj(i_inv,i). An inverter behind a coupling impedance
 branch like a line; its bus (the PCC) is then a load-only bus, and the powers are measured
 there: S_i = v_pcc,i·conj(i_inv,i).
 
-Not modelled yet (a clear `ConfigError` says so): capacitive loads (q_var < 0) and pi-section
-shunt capacitance at an inverter bus.
+A capacitive load (q_var < 0, y = G + jB) is a shunt capacitor C = B/ω_nom at its bus beside
+a resistor 1/G (none for p_w = 0), as the EMT backend models it. A line's ideal transformer
+(``ratio`` t at its from end) weights its from end: L·di/dt = v_from/t − v_to − (R + jω*L)·i,
+the current i/t leaving the from bus, its from-end B/2 seen as B/(2t²) there.
+
+A shunt capacitance at an inverter bus (pi sections' B/2, a capacitive load) sits directly
+across the ideal source: its voltage is the source's, so it has no state, and its current
+C·(de/dt + jω*·e) is algebraic in the source's derivative. This level draws j·ω*·C·e, the
+capacitor's current at the frame frequency, from the source (into its measured power and the
+network's operating point, exactly as the quasi-static level and the EMT's steady state), and
+leaves out C·de/dt: in the measured power its parts are C·|e|·d|e|/dt (the rate of the
+capacitor's stored energy) in P and −C·|e|²·Δω in Q. Kept, the first makes A non-affine in the
+gains (the P rows would carry kp·wf·kv·wf); relative to the network's ΔP both are of order
+B·X·|λ|/ω0 for a mode λ (X: the reactance the capacitor sits behind), 2e-4 for case14's
+droop modes. `tests/test_transmission.py` holds A to its rhs's Jacobian and its modes to an
+EMT run, where the capacitor's full current C·dv/dt is in the inverter's.
 
 The equilibrium of this level is the droop power flow on the network *at ω** (reactances ω*·L,
 node shunts j·ω*·C), so it is exact for the dynamic model; in ``droop`` mode ω* is found by a
@@ -107,6 +121,10 @@ class DynamicNetwork:
         currents (`droopdesign.model.elimination`); None: no such bus.
     node_capacitance_f : float or None
         The fictitious capacitance (F) added at every bus without an inverter; None: none.
+    source_c_f : ndarray, shape (n,), or None
+        The shunt capacitance (F) at each inverter's bus (pi sections' B/2, capacitive loads),
+        across the ideal source: it draws j·ω*·C·e, its current at the frame frequency (the
+        module docstring says what is left out); None or 0: none.
     """
 
     bus_names: tuple[str, ...]
@@ -121,6 +139,7 @@ class DynamicNetwork:
     measure_bus: np.ndarray | None = None
     elimination: Elimination | None = None
     node_capacitance_f: float | None = None
+    source_c_f: np.ndarray | None = None
 
     @property
     def rl(self) -> tuple[Branch, ...]:
@@ -159,6 +178,8 @@ class DynamicNetwork:
                 y[br.a, br.b] -= g / br.ratio
                 y[br.b, br.a] -= g / br.ratio
         y[self.node_bus, self.node_bus] += 1j * omega * self.node_c_f
+        if self.source_c_f is not None:
+            y[self.inverter_bus, self.inverter_bus] += 1j * omega * self.source_c_f
         return y
 
 
@@ -174,9 +195,8 @@ def dynamic_network(
     Raises
     ------
     ConfigError
-        For an element this level does not model yet (capacitive load, shunt B at an inverter bus).
+        For an ideal transformer in a line without reactance.
     """
-    user_lines = len(config.lines)
     config = expand_coupling(config)
     index = {b.name: k for k, b in enumerate(config.buses)}
     inv_bus = np.array([index[i.bus] for i in config.inverters], dtype=int)
@@ -188,13 +208,6 @@ def dynamic_network(
     branches = []
     for k, ln in enumerate(config.lines):
         a, b = index[ln.from_bus], index[ln.to_bus]
-        if ln.b_siemens > 0 and (is_inv[a] or is_inv[b]) and k < user_lines:
-            raise ConfigError(
-                f"lines[{k}].b_siemens",
-                "dynamic_network does not model shunt capacitance at an inverter bus yet "
-                "(set it to 0, give the inverter a coupling impedance, or use fidelity = "
-                "'quasi_static')",
-            )
         if ln.ratio != 1.0 and ln.x_ohm == 0:
             raise ConfigError(
                 f"lines[{k}].ratio",
@@ -205,21 +218,22 @@ def dynamic_network(
         branches.append(Branch(ln.name, a, b, ln.r_ohm, ln.x_ohm / w_nom, ln.ratio))
     y_load = load_admittances(config)
     for k, bus in enumerate(config.buses):
-        if y_load[k] == 0:
+        y = y_load[k]
+        if y == 0:
             continue
-        if bus.load.q_var < 0:
-            raise ConfigError(
-                f"buses[{k}].load.q_var",
-                "dynamic_network models loads as R-L branches: q_var must be ≥ 0 "
-                "(capacitive loads are not modelled yet)",
-            )
-        z = 1.0 / y_load[k]
+        if y.imag > 0:  # q < 0: a shunt capacitor, beside a resistor where p > 0
+            cap[k] += y.imag / w_nom
+            if y.real > 0:
+                branches.append(Branch(f"load@{bus.name}", k, GROUND, 1.0 / y.real, 0.0))
+            continue
+        z = 1.0 / y
         branches.append(Branch(f"load@{bus.name}", k, GROUND, z.real, z.imag / w_nom))
     if node_capacitance_f is not None:
         cap[~is_inv] += node_capacitance_f
     node_bus = np.flatnonzero(~is_inv & (cap > 0))
     algebraic = np.flatnonzero(~is_inv & (cap <= 0))
     return DynamicNetwork(
+        source_c_f=frozen(cap[inv_bus]),
         bus_names=tuple(b.name for b in config.buses),
         inverter_names=tuple(i.name for i in config.inverters),
         inverter_bus=frozen(inv_bus),
@@ -305,9 +319,12 @@ def linear_network(net: DynamicNetwork, omega: float, ops: ArrayOps = DENSE) -> 
     f = ops.place_rows([(f_x, slice(0, n_x)), (f_v, slice(n_x, n_x + k))], n_x + k)
     f = ops.minus_entries(f, rot, n + rot, 1j * omega / eps)  # a fresh f: in place
     mbus = net.inverter_bus if net.measure_bus is None else net.measure_bus
+    h = leaving[np.asarray(net.inverter_bus)]
+    if net.source_c_f is not None and np.any(net.source_c_f):  # the capacitor at the source
+        h = h + ops.entries((n, size), np.arange(n), np.arange(n), 1j * omega * net.source_c_f)
     return LinearNetwork(
         f=f,
-        h=leaving[np.asarray(net.inverter_bus)],
+        h=h,
         n=n,
         n_rl=n_x,
         n_node=k,

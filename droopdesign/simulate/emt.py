@@ -14,9 +14,9 @@ Circuit (SPEC §2 conventions: the network data is per phase in ohm, on a line-t
   1/τ (v_from/τ − v_to across, i/τ leaving the from bus) and its from-end C by 1/τ².
 - Loads: constant impedances sized at the nominal voltage, y = conj(S)/V_nom² (as the phasor
   model); Z = 1/y = R + jX is an R-L branch to the neutral when q_var > 0 (L = X/ω_nom), a
-  resistor when q_var = 0, a series R-C branch when q_var < 0 (C = 1/(ω_nom·|X|)) and a shunt
-  capacitor when p_w = 0 and q_var < 0. Load-scale events scale y; a line trip opens the line
-  and its shunt capacitors.
+  resistor when q_var = 0, and y = G + jB with q_var < 0 a shunt capacitor C = B/ω_nom in
+  parallel with a resistor 1/G (none when p_w = 0), as the dynamic levels model it.
+  Load-scale events scale y; a line trip opens the line and its shunt capacitors.
 - Buses with shunt capacitance and no inverter carry their node voltage as a state. At an
   inverter bus the capacitance sits across the ideal source: its current C·dv/dt is computed
   exactly from the source's analytic derivative (with dE/dt from the droop law) and is part of
@@ -254,12 +254,11 @@ def _topology(config: Config, system: DroopSystem) -> _Topology:
             n_ind += 1
         elif y.imag == 0:  # resistor
             branches.append(_Branch("load", k, k, -1, -1, -1))
-        elif y.real > 0:  # q < 0 with p > 0: series R-C
-            rc_loads.append(len(branches))
-            branches.append(_Branch("load", k, k, -1, -1, 0))
-        else:  # pure capacitor
+        else:  # q < 0: a shunt capacitor, in parallel with a resistor where p > 0
             shunt.append(k)
             cap[k] += y.imag
+            if y.real > 0:
+                branches.append(_Branch("load", k, k, -1, -1, -1))
     cap_bus = np.array([k for k in range(n_bus) if cap[k] > 0 and k not in set(src.tolist())])
     cap_bus = cap_bus.astype(int)
     n_cap = cap_bus.size
@@ -390,6 +389,8 @@ def _branch_rows(
             on = y != 0
             zl = 1.0 / y if on else 0j
             r, x = zl.real, zl.imag
+            if y.imag > 0:  # the resistor beside a capacitive load's shunt capacitor
+                r, x = 1.0 / y.real, 0.0
         incs.append(inc)
         if br.state >= 0:
             current[br.state] = True
@@ -535,16 +536,15 @@ def _load_rows(
     hl = np.zeros((nl, nz + n))
     hd = np.zeros((nl, n))
     for j, k in enumerate(topo.load_bus):
-        if k in topo.shunt_load_bus:
+        if k in topo.shunt_load_bus:  # the capacitor (a resistor beside it follows)
             c_load = load_y[k].imag / omega_nom
             if k in nodes.src_of:
                 hd[j, nodes.src_of[k]] = c_load
             else:
                 hl[j] = c_load * full[topo.n_ind + nodes.cap_of[k]]
-        else:
-            for br, row in zip(topo.branches, rows.cur_rows, strict=True):
-                if br.kind == "load" and br.index == k and row is not None:
-                    hl[j] = sub(row)
+        for br, row in zip(topo.branches, rows.cur_rows, strict=True):
+            if br.kind == "load" and br.index == k and row is not None:
+                hl[j] += sub(row)
     return hl, hd
 
 
