@@ -56,6 +56,21 @@ def test_capacitance_at_inverter_buses_a_equals_jacobian(seed):
     np.testing.assert_allclose(a, jac, rtol=0, atol=1e-7 * np.max(np.abs(a)))
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_capacitance_at_inverter_buses_epll_level_equals_jacobian(seed):
+    """The E-PLL level reads the same source current (the capacitor's included)."""
+    from droopdesign.model.dynamic_epll import build_epll_model
+
+    doc = _charged_doc(seed)
+    doc["model"] = {"fidelity": "dynamic_network_epll"}
+    cfg = parse_config(to_toml(doc))
+    em = build_epll_model(cfg, system_from_config(cfg), harmonics=0)
+    a, x0 = em.state_matrix(), np.asarray(em.x0)
+    assert np.max(np.abs(em.rhs(x0))) < 1e-8 * np.max(np.abs(a @ np.maximum(np.abs(x0), 1.0)))
+    jac = central_jacobian(em.rhs, x0, 1e-4 * np.maximum(np.abs(x0), 1.0))
+    np.testing.assert_allclose(a, jac, rtol=0, atol=1e-6 * np.max(np.abs(a)))
+
+
 @pytest.fixture(scope="module")
 def case14():
     pn = pytest.importorskip("pandapower.networks")
