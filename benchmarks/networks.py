@@ -109,7 +109,13 @@ CORPUS = (
         lambda: _pn().create_cigre_network_lv(),
         _EXT,
     ),
-    NetCase("CIGRE LV microgrid", "the shipped builtin cigre_lv", None, {}, fmt="builtin"),  # type: ignore[arg-type]
+    NetCase(
+        "CIGRE LV microgrid",
+        "the builtin cigre_lv (configs/cigre_lv.toml)",
+        None,  # type: ignore[arg-type]
+        {"coupling_x_pu": 0.1},
+        fmt="builtin",
+    ),
     NetCase(
         "CIGRE MV, all DER",
         "create_cigre_network_mv(with_der='all')",
@@ -304,7 +310,12 @@ def run_case(case: NetCase, folder: Path, columns: bool = True) -> dict[str, Any
 
 
 def _flags(options: dict[str, Any]) -> str:
-    flag = {"ext_grid": "--ext-grid", "island": "--island", "frequency_hz": "--frequency-hz"}
+    flag = {
+        "ext_grid": "--ext-grid",
+        "island": "--island",
+        "frequency_hz": "--frequency-hz",
+        "coupling_x_pu": "--coupling-x-pu",
+    }
     return " ".join(
         f"{flag[k]} {v:g}" if isinstance(v, float) else f"{flag[k]} {v}" for k, v in options.items()
     )

@@ -265,10 +265,18 @@ def _islands(net: Any, opts: ImportOptions, warnings: list[str]) -> None:
 
 
 def _has_slack(net: Any) -> bool:
-    """Whether pandapower's power flow has a slack: an in-service ext_grid or slack gen."""
+    """Whether pandapower's power flow has a slack: an in-service ext_grid or slack gen at an
+    in-service bus."""
+    live = {int(i) for i in _table(net, "bus").index}
+    grids = _table(net, "ext_grid")
+    if len(grids) and any(int(b) in live for b in grids["bus"]):
+        return True
     gens = _table(net, "gen")
-    slack_gen = len(gens) > 0 and "slack" in gens and bool(gens["slack"].astype(bool).any())
-    return len(_table(net, "ext_grid")) > 0 or slack_gen
+    return bool(
+        len(gens)
+        and "slack" in gens
+        and any(int(b) in live for b in gens["bus"][gens["slack"].astype(bool)])
+    )
 
 
 def _power_flow(net: Any) -> None:
