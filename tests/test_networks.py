@@ -80,8 +80,16 @@ def test_two_islands_are_refused_in_one_line(tmp_path):
     assert r.returncode == 2
     (line,) = r.stderr.strip().splitlines()
     assert "the net has 2 islands with sources" in line and "--island K (1 to 2)" in line
-    r = run_cli("import", str(path), "-o", str(tmp_path / "a.toml"), "--ext-grid", "inverter",
-                "--island", "1")
+    r = run_cli(
+        "import",
+        str(path),
+        "-o",
+        str(tmp_path / "a.toml"),
+        "--ext-grid",
+        "inverter",
+        "--island",
+        "1",
+    )
     assert r.returncode == 0, r.stderr
     assert "operating point against pandapower's power flow" in r.stdout
 

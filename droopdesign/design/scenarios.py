@@ -41,9 +41,7 @@ def scenario_config(config: Config, scenario: ScenarioSpec | None) -> Config:
         return config
     s = scenario
     buses = tuple(
-        b
-        if b.load is None or s.load_scale == 1.0
-        else replace(b, load=b.load.scaled(s.load_scale))
+        b if b.load is None or s.load_scale == 1.0 else replace(b, load=b.load.scaled(s.load_scale))
         for b in config.buses
     )
     lines = tuple(ln for ln in config.lines if ln.name != s.line_out)

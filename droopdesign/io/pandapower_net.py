@@ -455,9 +455,15 @@ def _zip_loads(net: Any, buses: dict[int, str], warnings: list[str]) -> dict[int
     if not zip_bus:
         return {}
     src = _source_injections(net)
-    ppc = net._ppc["internal"]  # pandapower's solved network: its own Ybus and voltages
-    inj = ppc["V"] * (ppc["Ybus"] @ ppc["V"]).conj() * float(net.sn_mva)
-    lookup = net._pd2ppc_lookups["bus"]
+    try:  # pandapower's solved network: its own Ybus and voltages
+        ppc = net._ppc["internal"]
+        inj = ppc["V"] * (ppc["Ybus"] @ ppc["V"]).conj() * float(net.sn_mva)
+        lookup = net._pd2ppc_lookups["bus"]
+    except (AttributeError, KeyError, TypeError):  # another pandapower's internals
+        warnings.append(
+            "ZIP loads sized by res_load: this pandapower's solved network could not be read"
+        )
+        return {}
     elements = _bus_loads(net, buses, True)
     out = {}
     for b in sorted(zip_bus):
