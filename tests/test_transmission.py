@@ -71,6 +71,33 @@ def test_capacitance_at_inverter_buses_epll_level_equals_jacobian(seed):
     np.testing.assert_allclose(a, jac, rtol=0, atol=1e-6 * np.max(np.abs(a)))
 
 
+def test_capacitance_at_inverter_buses_batched_droop_equals_rebuilt_models():
+    """``droop`` mode, where ω* moves with the gains: the batched dynamic level
+    (`droopdesign.model.dynamic_batch`) and a model rebuilt per design agree."""
+    import dataclasses
+
+    from droopdesign.analysis import BatchEvaluator
+    from droopdesign.model import Gains
+    from droopdesign.model.dynamic import dynamic_network
+
+    doc = random_network_doc(np.random.default_rng([93, 0]), "droop")
+    doc["model"] = {"fidelity": "dynamic_network"}
+    for ln in doc["lines"]:
+        ln.setdefault("b_siemens", 2e-4)
+    cfg = parse_config(to_toml(doc))
+    system = system_from_config(cfg)
+    ev = BatchEvaluator.prepare(system, dynamic=dynamic_network(cfg))
+    rng = np.random.default_rng(7)
+    kp, kv = 10 ** rng.uniform(-4.0, -3.3, (2, 2, system.n))
+    wf = rng.uniform(20.0, 200.0, (2, system.n))
+    res = ev.evaluate(kp, kv, wf)
+    assert res.ok.all()
+    for b in range(2):
+        g = Gains(kp=kp[b], kv=kv[b], wf=wf[b])
+        a_ref = build_dynamic_model(cfg, dataclasses.replace(system, gains=g)).state_matrix()
+        np.testing.assert_allclose(res.a[b], a_ref, rtol=0, atol=1e-9 * np.max(np.abs(a_ref)))
+
+
 @pytest.fixture(scope="module")
 def case14():
     pn = pytest.importorskip("pandapower.networks")

@@ -31,15 +31,18 @@ the current i/t leaving the from bus, its from-end B/2 seen as B/(2t²) there.
 
 A shunt capacitance at an inverter bus (pi sections' B/2, a capacitive load) sits directly
 across the ideal source: its voltage is the source's, so it has no state, and its current
-C·(de/dt + jω*·e) is algebraic in the source's derivative. This level draws j·ω*·C·e, the
-capacitor's current at the frame frequency, from the source (into its measured power and the
-network's operating point, exactly as the quasi-static level and the EMT's steady state), and
-leaves out C·de/dt: in the measured power its parts are C·|e|·d|e|/dt (the rate of the
-capacitor's stored energy) in P and −C·|e|²·Δω in Q. Kept, the first makes A non-affine in the
-gains (the P rows would carry kp·wf·kv·wf); relative to the network's ΔP both are of order
-B·X·|λ|/ω0 for a mode λ (X: the reactance the capacitor sits behind), 2e-4 for case14's
-droop modes. `tests/test_transmission.py` holds A to its rhs's Jacobian and its modes to an
-EMT run, where the capacitor's full current C·dv/dt is in the inverter's.
+C·(de/dt + jω*·e) is algebraic in the source's derivative. This level draws j·ω0·C·e from the
+source, the capacitor's current at the nominal frequency (into its measured power and the
+network's operating point, as the quasi-static level's B and, in ``dispatch`` mode where
+ω* = ω0, the EMT's steady state), and leaves out C·de/dt and, in ``droop`` mode, the
+(ω* − ω0)/ω0 part of the capacitor's reactive power (so that H stays independent of the frame
+frequency, which `droopdesign.model.dynamic_batch` needs). In the measured power C·de/dt is
+C·|e|·d|e|/dt (the rate of the capacitor's stored energy) in P and −C·|e|²·Δω in Q. Kept, the
+first makes A non-affine in the gains (the P rows would carry kp·wf·kv·wf); relative to the
+network's ΔP both are of order B·X·|λ|/ω0 for a mode λ (X: the reactance the capacitor sits
+behind), 2e-4 for case14's droop modes. `tests/test_transmission.py` holds A to its rhs's
+Jacobian and its modes to an EMT run, where the capacitor's full current C·dv/dt is in the
+inverter's.
 
 The equilibrium of this level is the droop power flow on the network *at ω** (reactances ω*·L,
 node shunts j·ω*·C), so it is exact for the dynamic model; in ``droop`` mode ω* is found by a
@@ -123,7 +126,7 @@ class DynamicNetwork:
         The fictitious capacitance (F) added at every bus without an inverter; None: none.
     source_c_f : ndarray, shape (n,), or None
         The shunt capacitance (F) at each inverter's bus (pi sections' B/2, capacitive loads),
-        across the ideal source: it draws j·ω*·C·e, its current at the frame frequency (the
+        across the ideal source: it draws j·ω0·C·e, its current at the nominal frequency (the
         module docstring says what is left out); None or 0: none.
     """
 
@@ -178,8 +181,8 @@ class DynamicNetwork:
                 y[br.a, br.b] -= g / br.ratio
                 y[br.b, br.a] -= g / br.ratio
         y[self.node_bus, self.node_bus] += 1j * omega * self.node_c_f
-        if self.source_c_f is not None:
-            y[self.inverter_bus, self.inverter_bus] += 1j * omega * self.source_c_f
+        if self.source_c_f is not None:  # at the nominal frequency (module docstring)
+            y[self.inverter_bus, self.inverter_bus] += 1j * self.omega_nom * self.source_c_f
         return y
 
 
@@ -321,7 +324,8 @@ def linear_network(net: DynamicNetwork, omega: float, ops: ArrayOps = DENSE) -> 
     mbus = net.inverter_bus if net.measure_bus is None else net.measure_bus
     h = leaving[np.asarray(net.inverter_bus)]
     if net.source_c_f is not None and np.any(net.source_c_f):  # the capacitor at the source
-        h = h + ops.entries((n, size), np.arange(n), np.arange(n), 1j * omega * net.source_c_f)
+        y_c = 1j * net.omega_nom * net.source_c_f  # at ω0, so H is independent of ω
+        h = h + ops.entries((n, size), np.arange(n), np.arange(n), y_c)
     return LinearNetwork(
         f=f,
         h=h,
