@@ -121,8 +121,8 @@ def _definition(
         "system": asdict(config.system),
         "voltage_basis": config.voltage_basis,
         "operating_point": asdict(config.operating_point),
-        "buses": [asdict(b) for b in config.buses],
-        "lines": [asdict(ln) for ln in config.lines],
+        "buses": [_bus_definition(b) for b in config.buses],
+        "lines": [_line_definition(ln) for ln in config.lines],
         "inverters": [_inverter_definition(i) for i in config.inverters],
         "node_capacitance_f": config.model.node_capacitance_f,
         "sweep": {
@@ -145,6 +145,24 @@ def _definition(
             "backend": spec.simulate_backend,
             "scenario": asdict(scenario),
         }
+    return out
+
+
+def _bus_definition(bus: Any) -> dict[str, Any]:
+    """A bus's part of the sweep definition: a load's ``v_v`` (added later) only when given,
+    so a sweep begun before it existed keeps its hash."""
+    out = asdict(bus)
+    if out["load"] is not None and out["load"]["v_v"] is None:
+        del out["load"]["v_v"]
+    return out
+
+
+def _line_definition(line: Any) -> dict[str, Any]:
+    """A line's part of the sweep definition: its transformer ``ratio`` (added later) only
+    when not 1, so a sweep begun before it existed keeps its hash."""
+    out = asdict(line)
+    if out["ratio"] == 1.0:
+        del out["ratio"]
     return out
 
 
