@@ -25,8 +25,25 @@ branch like a line; its bus (the PCC) is then a load-only bus, and the powers ar
 there: S_i = v_pcc,i·conj(i_inv,i), or at the source for an inverter with an LC filter (the
 coupling impedance its output inductor; `droopdesign.network.coupling`).
 
-Not modelled yet (a clear `ConfigError` says so): capacitive loads (q_var < 0) and pi-section
-shunt capacitance at an inverter bus.
+A capacitive load (q_var < 0, y = G + jB) is a shunt capacitor C = B/ω_nom at its bus beside
+a resistor 1/G (none for p_w = 0), as the EMT backend models it. A line's ideal transformer
+(``ratio`` t at its from end) weights its from end: L·di/dt = v_from/t − v_to − (R + jω*L)·i,
+the current i/t leaving the from bus, its from-end B/2 seen as B/(2t²) there.
+
+A shunt capacitance at an inverter bus (pi sections' B/2, a capacitive load) sits directly
+across the ideal source: its voltage is the source's, so it has no state, and its current
+C·(de/dt + jω*·e) is algebraic in the source's derivative. This level draws j·ω0·C·e from the
+source, the capacitor's current at the nominal frequency (into its measured power and the
+network's operating point, as the quasi-static level's B and, in ``dispatch`` mode where
+ω* = ω0, the EMT's steady state), and leaves out C·de/dt and, in ``droop`` mode, the
+(ω* − ω0)/ω0 part of the capacitor's reactive power (so that H stays independent of the frame
+frequency, which `droopdesign.model.dynamic_batch` needs). In the measured power C·de/dt is
+C·|e|·d|e|/dt (the rate of the capacitor's stored energy) in P and −C·|e|²·Δω in Q. Kept, the
+first makes A non-affine in the gains (the P rows would carry kp·wf·kv·wf); relative to the
+network's ΔP both are of order B·X·|λ|/ω0 for a mode λ (X: the reactance the capacitor sits
+behind), 2e-4 for case14's droop modes. `tests/test_transmission.py` holds A to its rhs's
+Jacobian and its modes to an EMT run, where the capacitor's full current C·dv/dt is in the
+inverter's.
 
 The equilibrium of this level is the droop power flow on the network *at ω** (reactances ω*·L,
 node shunts j·ω*·C), so it is exact for the dynamic model; in ``droop`` mode ω* is found by a
@@ -64,7 +81,7 @@ from droopdesign.model.operating_point import OperatingPoint, operating_point
 from droopdesign.model.state_matrix import AffineStateMatrix, combine_parts
 from droopdesign.model.system import DroopSystem, Gains
 from droopdesign.network import Network, expand_coupling, reduce_network
-from droopdesign.network.ybus import measure_buses
+from droopdesign.network.ybus import load_admittances, measure_buses
 
 #: The shunt capacitance (F) the dynamic levels added at every bus without an inverter before
 #: the exact elimination of those buses (the capacitance variant, ``node_capacitance_f``).
@@ -73,13 +90,16 @@ NODE_CAPACITANCE_F = 1e-6
 
 @dataclass(frozen=True)
 class Branch:
-    """A series R-L (or R, when l_h = 0) element from bus `a` to bus `b` (GROUND = −1)."""
+    """A series R-L (or R, when l_h = 0) element from bus `a` to bus `b` (GROUND = −1), behind
+    an ideal transformer of turns ratio `ratio` at its a end: L·di/dt = v_a/ratio − v_b − R·i,
+    with i the current at the b end and i/ratio the current leaving bus a."""
 
     name: str
     a: int
     b: int
     r_ohm: float
     l_h: float
+    ratio: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -105,6 +125,10 @@ class DynamicNetwork:
         currents (`droopdesign.model.elimination`); None: no such bus.
     node_capacitance_f : float or None
         The fictitious capacitance (F) added at every bus without an inverter; None: none.
+    source_c_f : ndarray, shape (n,), or None
+        The shunt capacitance (F) at each inverter's bus (pi sections' B/2, capacitive loads),
+        across the ideal source: it draws j·ω0·C·e, its current at the nominal frequency (the
+        module docstring says what is left out); None or 0: none.
     """
 
     bus_names: tuple[str, ...]
@@ -119,6 +143,7 @@ class DynamicNetwork:
     measure_bus: np.ndarray | None = None
     elimination: Elimination | None = None
     node_capacitance_f: float | None = None
+    source_c_f: np.ndarray | None = None
 
     @property
     def rl(self) -> tuple[Branch, ...]:
@@ -151,12 +176,14 @@ class DynamicNetwork:
         y = np.zeros((nb, nb), complex)
         for br in self.branches:
             g = 1.0 / complex(br.r_ohm, omega * br.l_h)
-            for p, q in ((br.a, br.b), (br.b, br.a)):
-                if p != GROUND:
-                    y[p, p] += g
-                    if q != GROUND:
-                        y[p, q] -= g
+            y[br.a, br.a] += g / br.ratio**2
+            if br.b != GROUND:
+                y[br.b, br.b] += g
+                y[br.a, br.b] -= g / br.ratio
+                y[br.b, br.a] -= g / br.ratio
         y[self.node_bus, self.node_bus] += 1j * omega * self.node_c_f
+        if self.source_c_f is not None:  # at the nominal frequency (module docstring)
+            y[self.inverter_bus, self.inverter_bus] += 1j * self.omega_nom * self.source_c_f
         return y
 
 
@@ -172,9 +199,8 @@ def dynamic_network(
     Raises
     ------
     ConfigError
-        For an element this level does not model yet (capacitive load, shunt B at an inverter bus).
+        For an ideal transformer in a line without reactance.
     """
-    user_lines = len(config.lines)
     config = expand_coupling(config)
     index = {b.name: k for k, b in enumerate(config.buses)}
     inv_bus = np.array([index[i.bus] for i in config.inverters], dtype=int)
@@ -186,32 +212,32 @@ def dynamic_network(
     branches = []
     for k, ln in enumerate(config.lines):
         a, b = index[ln.from_bus], index[ln.to_bus]
-        if ln.b_siemens > 0 and (is_inv[a] or is_inv[b]) and k < user_lines:
+        if ln.ratio != 1.0 and ln.x_ohm == 0:
             raise ConfigError(
-                f"lines[{k}].b_siemens",
-                "dynamic_network does not model shunt capacitance at an inverter bus yet "
-                "(set it to 0, give the inverter a coupling impedance, or use fidelity = "
-                "'quasi_static')",
+                f"lines[{k}].ratio",
+                "dynamic_network models an ideal transformer only in a line with x_ohm > 0",
             )
-        cap[[a, b]] += 0.5 * ln.b_siemens / w_nom
-        branches.append(Branch(ln.name, a, b, ln.r_ohm, ln.x_ohm / w_nom))
-    v2 = config.system.voltage_v**2
+        cap[a] += 0.5 * ln.b_siemens / w_nom / ln.ratio**2  # behind the transformer
+        cap[b] += 0.5 * ln.b_siemens / w_nom
+        branches.append(Branch(ln.name, a, b, ln.r_ohm, ln.x_ohm / w_nom, ln.ratio))
+    y_load = load_admittances(config)
     for k, bus in enumerate(config.buses):
-        if bus.load is None or (bus.load.p_w == 0 and bus.load.q_var == 0):
+        y = y_load[k]
+        if y == 0:
             continue
-        if bus.load.q_var < 0:
-            raise ConfigError(
-                f"buses[{k}].load.q_var",
-                "dynamic_network models loads as R-L branches: q_var must be ≥ 0 "
-                "(capacitive loads are not modelled yet)",
-            )
-        z = v2 / complex(bus.load.p_w, -bus.load.q_var)  # 1/y with y = conj(S)/V²
+        if y.imag > 0:  # q < 0: a shunt capacitor, beside a resistor where p > 0
+            cap[k] += y.imag / w_nom
+            if y.real > 0:
+                branches.append(Branch(f"load@{bus.name}", k, GROUND, 1.0 / y.real, 0.0))
+            continue
+        z = 1.0 / y
         branches.append(Branch(f"load@{bus.name}", k, GROUND, z.real, z.imag / w_nom))
     if node_capacitance_f is not None:
         cap[~is_inv] += node_capacitance_f
     node_bus = np.flatnonzero(~is_inv & (cap > 0))
     algebraic = np.flatnonzero(~is_inv & (cap <= 0))
     return DynamicNetwork(
+        source_c_f=frozen(cap[inv_bus]),
         bus_names=tuple(b.name for b in config.buses),
         inverter_names=tuple(i.name for i in config.inverters),
         inverter_bus=frozen(inv_bus),
@@ -297,9 +323,13 @@ def linear_network(net: DynamicNetwork, omega: float, ops: ArrayOps = DENSE) -> 
     f = ops.place_rows([(f_x, slice(0, n_x)), (f_v, slice(n_x, n_x + k))], n_x + k)
     f = ops.minus_entries(f, rot, n + rot, 1j * omega / eps)  # a fresh f: in place
     mbus = net.inverter_bus if net.measure_bus is None else net.measure_bus
+    h = leaving[np.asarray(net.inverter_bus)]
+    if net.source_c_f is not None and np.any(net.source_c_f):  # the capacitor at the source
+        y_c = 1j * net.omega_nom * net.source_c_f  # at ω0, so H is independent of ω
+        h = h + ops.entries((n, size), np.arange(n), np.arange(n), y_c)
     return LinearNetwork(
         f=f,
-        h=leaving[np.asarray(net.inverter_bus)],
+        h=h,
         n=n,
         n_rl=n_x,
         n_node=k,
@@ -504,6 +534,19 @@ def build_dynamic_model(
     return assemble_dynamic_model(net, sys_w, op, lin, dense_parts)
 
 
+def branch_phasors(branches: tuple[Branch, ...], v_bus: np.ndarray, omega: float) -> np.ndarray:
+    """The steady-state currents (A, at the b end) of R-L `branches` at the bus voltages
+    `v_bus` (V) and angular frequency `omega` (rad/s): (v_a/ratio − v_b)/(R + jωL)."""
+    return np.array(
+        [
+            (v_bus[b.a] / b.ratio - (v_bus[b.b] if b.b != GROUND else 0))
+            / complex(b.r_ohm, omega * b.l_h)
+            for b in branches
+        ],
+        complex,
+    )
+
+
 def dynamic_state_count(net: DynamicNetwork) -> int:
     """m, the number of states of the dynamic-network level of `net`."""
     return 3 * net.inverter_bus.size + 2 * (net.current_basis.shape[1] + net.node_bus.size)
@@ -554,13 +597,7 @@ def assemble_dynamic_model(
     m = dynamic_state_count(net)
     # equilibrium: e from the power flow, node voltages by Kron recovery, branch currents by Ohm
     v_bus = sys_w.network.bus_voltages(op.e)
-    i_rl = np.array(
-        [
-            (v_bus[b.a] - (v_bus[b.b] if b.b != GROUND else 0)) / complex(b.r_ohm, w * b.l_h)
-            for b in net.current_states
-        ],
-        complex,
-    )
+    i_rl = branch_phasors(net.current_states, v_bus, w)
     z0 = np.concatenate([op.e, i_rl, v_bus[net.node_bus]])
     x0 = np.zeros(m)
     x0[1 : 3 * n : 3], x0[2 : 3 * n : 3] = op.e.real, op.e.imag
