@@ -411,7 +411,7 @@ def test_figures_draw_decimated_series_that_keep_every_extreme():
 def test_dominant_states_with_commas_stay_whole_in_the_csv_rows():
     # a state name may itself hold ", " (a user's inverter name): the CSV cell separates the
     # states by "; " without splitting inside a name
-    from droopdesign.report.document import Run, _eigen_table
+    from droopdesign.report.blocks import Run, _eigen_table
 
     run = Run(kind="analyze", folder=Path("."), rel=".", file=None, data={})
     eig = {

@@ -27,7 +27,8 @@ from pathlib import Path
 
 from droopdesign import __version__
 from droopdesign.errors import DroopDesignError, InputError
-from droopdesign.report.document import RUN_FILES, Document, Run, build_document
+from droopdesign.report.blocks import RUN_FILES, Document, Run
+from droopdesign.report.document import build_document
 from droopdesign.report.files import dumps, write_atomic
 from droopdesign.report.pdf import ENGINES, find_chromium, render_pdf
 from droopdesign.report.render import to_csv, to_html, to_json_dict, to_markdown

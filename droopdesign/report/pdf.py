@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from droopdesign.report.document import (
+from droopdesign.report.blocks import (
     Bullets,
     Code,
     Document,

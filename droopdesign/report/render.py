@@ -17,7 +17,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from droopdesign.report.document import (
+from droopdesign.report.blocks import (
     Bullets,
     Code,
     Document,
