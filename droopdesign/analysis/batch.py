@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from droopdesign._arrays import frozen
+from droopdesign._arrays import frozen, sealed
 from droopdesign.analysis.modes import damping_ratio
 from droopdesign.errors import ConfigError
 from droopdesign.model import (
@@ -307,7 +307,7 @@ class BatchEvaluator:
         ConfigError
             A `DynamicNetwork` alone in ``dispatch`` mode (pass the `DynamicModel`).
         """
-        if dynamic is not None and system.mode != "dispatch":
+        if dynamic is not None and not system.fixed_equilibrium:
             if not isinstance(dynamic, DynamicModel | DynamicNetwork):
                 raise ConfigError(
                     "operating_point.mode",
@@ -341,7 +341,7 @@ class BatchEvaluator:
                 householder_u=frozen(u),
                 droop_mask=_droop_mask(dynamic),
             )
-        if system.mode != "dispatch":
+        if not system.fixed_equilibrium:
             return cls(system=system, op=None, affine=None, deflated_basis=None)
         op = op if op is not None else operating_point(system)
         aff = AffineStateMatrix.at(op.e, system.network.y_reduced, system.network.measure)
@@ -509,12 +509,12 @@ def _spectrum(asm: _Assembled, return_a: bool, count_min_share: float | None) ->
     with np.errstate(invalid="ignore"):
         min_damping = np.min(damping_ratio(rest), axis=1)
         decay = -np.max(rest.real, axis=1)
-    return BatchResult(
-        a=frozen(asm.a()) if return_a else None,
-        eigenvalues=frozen(lam),
+    return BatchResult(  # fresh arrays of this call: sealed, not copied (A is the largest)
+        a=sealed(asm.a()) if return_a else None,
+        eigenvalues=sealed(lam),
         ok=frozen(ok),
-        min_damping=frozen(min_damping),
-        decay_rate=frozen(decay),
+        min_damping=sealed(min_damping),
+        decay_rate=sealed(decay),
         **counted,
     )
 
