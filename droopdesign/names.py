@@ -22,6 +22,40 @@ GAIN_UNITS = MappingProxyType({"kp": "rad/s per W", "kv": "V per var", "wf": "ra
 LOWPASS = "lowpass"
 EPLL = "epll"
 MEASUREMENTS = (LOWPASS, EPLL)
+
+
+@dataclass(frozen=True)
+class MeasurementInfo:
+    """What a power measurement model is.
+
+    Attributes
+    ----------
+    name : str
+    epll : bool
+        It runs the E-PLL chains (``[model] epll``, a scenario's ``epll``): their gains and
+        states enter the model, its eigenvalues and its runs.
+    title : str
+    """
+
+    name: str
+    epll: bool
+    title: str
+
+
+#: Every measurement model's facts.
+MEASUREMENT_INFO = MappingProxyType(
+    {
+        LOWPASS: MeasurementInfo(LOWPASS, False, "the first-order low-pass"),
+        EPLL: MeasurementInfo(EPLL, True, "the E-PLLs"),
+    }
+)
+
+
+def measures_with_epll(measurement: str) -> bool:
+    """`MeasurementInfo.epll` of `measurement` (KeyError for an unknown one)."""
+    return MEASUREMENT_INFO[measurement].epll
+
+
 #: The E-PLL chains (``epll.chain``): two single-phase E-PLLs per inverter on the phase-a
 #: voltage and current (the paper's eqs. 25–28; their estimates ripple at 2ω), or two
 #: three-phase E-PLLs on the abc voltages and currents (the three phases' updates combined as
@@ -58,6 +92,82 @@ EPLL_COMBINATIONS = (EPLL_AVERAGE, EPLL_SUM)
 EPLL_OWN_PHASE_LOOP = "own"
 EPLL_WF_PHASE_LOOP = "wf"
 EPLL_PHASE_LOOPS = (EPLL_OWN_PHASE_LOOP, EPLL_WF_PHASE_LOOP)
+
+#: Operating-point modes (``[operating_point] mode``): the dispatched P, Q are the equilibrium
+#: whatever the gains (``dispatch``), or the droop power flow solves it, moving with kp, kv and
+#: the loads (``droop``).
+DISPATCH = "dispatch"
+DROOP = "droop"
+
+
+@dataclass(frozen=True)
+class ModeInfo:
+    """What an operating-point mode means for the analysis.
+
+    Attributes
+    ----------
+    name : str
+    fixed_equilibrium : bool
+        The equilibrium does not move with the gains: A is affine in them at one equilibrium,
+        batches share it; otherwise every design solves its own.
+    """
+
+    name: str
+    fixed_equilibrium: bool
+
+
+#: Every operating-point mode's facts.
+MODES = MappingProxyType({DISPATCH: ModeInfo(DISPATCH, True), DROOP: ModeInfo(DROOP, False)})
+OPERATING_POINT_MODES = tuple(MODES)
+
+
+def fixed_equilibrium(mode: str) -> bool:
+    """`ModeInfo.fixed_equilibrium` of `mode` (KeyError for an unknown one)."""
+    return MODES[mode].fixed_equilibrium
+
+
+@dataclass(frozen=True)
+class EventKind:
+    """What one kind of scenario event (``[[simulation.events]]``) does.
+
+    Attributes
+    ----------
+    name : str
+        Its key in the event table.
+    target : str
+        What it names: ``inverter``, ``bus`` or ``line``.
+    set_point : str or None
+        The set-point it steps (``p`` the inverter's P0, ``q`` its Q0), or None.
+    relative : bool
+        A set-point step given relative to the set-point's magnitude (else in W or var).
+    network : bool
+        It changes the network (a load scaled, a line tripped): a new network segment.
+    """
+
+    name: str
+    target: str
+    set_point: str | None = None
+    relative: bool = False
+    network: bool = False
+
+
+#: Every event kind's facts, in the order the event table lists them.
+EVENT_KINDS = MappingProxyType(
+    {
+        "p_step_rel": EventKind("p_step_rel", "inverter", "p", relative=True),
+        "q_step_rel": EventKind("q_step_rel", "inverter", "q", relative=True),
+        "p_step_w": EventKind("p_step_w", "inverter", "p"),
+        "q_step_var": EventKind("q_step_var", "inverter", "q"),
+        "load_scale": EventKind("load_scale", "bus", network=True),
+        "trip": EventKind("trip", "line", network=True),
+    }
+)
+
+
+def event_kind(name: str) -> EventKind:
+    """The `EventKind` of `name` (KeyError for an unknown one)."""
+    return EVENT_KINDS[name]
+
 
 #: Level names (the ``[model] fidelity`` values).
 QUASI_STATIC = "quasi_static"
@@ -103,6 +213,11 @@ class LevelInfo:
     lmi: bool = True
     droop_batch: bool = True
     inner_loops: bool = False
+
+    @property
+    def epll(self) -> bool:
+        """It measures with the E-PLLs (`MeasurementInfo.epll`)."""
+        return MEASUREMENT_INFO[self.measurement].epll
 
 
 #: Every level, from the lowest fidelity up (the order analyses and reports list them in).
@@ -194,8 +309,100 @@ DESIGN_OBJECTIVES = (
     "response",
     "max_region",
 )
+#: How an objective is posed for a method (`ObjectiveInfo.form`): the max-min of smooth slots
+#: (an epigraph), the nearest design under slot constraints, one smooth scalar, two figures
+#: (a Pareto front), a time-domain search after an eigenvalue surrogate.
+MAXMIN_FORM, CONSTRAINED_FORM, SCALAR_FORM, PARETO_FORM, TIME_DOMAIN_FORM = (
+    "maxmin",
+    "constrained",
+    "scalar",
+    "pareto",
+    "time_domain",
+)
+
+
+@dataclass(frozen=True)
+class ObjectiveInfo:
+    """What one design objective is and which ``[design]`` keys it reads (its behaviour:
+    `droopdesign.design.objectives`; code asks these facts instead of comparing names).
+
+    Attributes
+    ----------
+    name : str
+        The ``[design] objective`` value.
+    form : str
+        How it is posed (`MAXMIN_FORM`, …).
+    region_keys : bool
+        It reads ``sigma_min`` / ``zeta_min``.
+    needs_region : bool
+        It needs at least one of them.
+    targets : bool
+        It reads (and needs) ``targets``.
+    scenarios : bool
+        It takes the worst case over ``[[design.scenarios]]``.
+    surrogate : bool
+        A ``response`` design may start from it.
+    slp : bool
+        The SLP polish of a stalled IPOPT run applies (a max-min over damping or decay).
+    lmi : bool
+        The LMI method maximizes it.
+    nominal_only : bool
+        Over cases, only the nominal system enters.
+    """
+
+    name: str
+    form: str
+    region_keys: bool = False
+    needs_region: bool = False
+    targets: bool = False
+    scenarios: bool = False
+    surrogate: bool = False
+    slp: bool = False
+    lmi: bool = False
+    nominal_only: bool = False
+
+
+#: Every design objective's facts.
+OBJECTIVES = MappingProxyType(
+    {
+        "max_damping": ObjectiveInfo(
+            "max_damping", MAXMIN_FORM, scenarios=True, surrogate=True, slp=True
+        ),
+        "max_decay": ObjectiveInfo(
+            "max_decay", MAXMIN_FORM, scenarios=True, surrogate=True, slp=True, lmi=True
+        ),
+        "region": ObjectiveInfo(
+            "region", CONSTRAINED_FORM, region_keys=True, needs_region=True, scenarios=True
+        ),
+        "place": ObjectiveInfo("place", SCALAR_FORM, targets=True, nominal_only=True),
+        "pareto": ObjectiveInfo("pareto", PARETO_FORM),
+        "response": ObjectiveInfo("response", TIME_DOMAIN_FORM),
+        "max_region": ObjectiveInfo(
+            "max_region", MAXMIN_FORM, region_keys=True, scenarios=True, surrogate=True
+        ),
+    }
+)
+if tuple(OBJECTIVES) != DESIGN_OBJECTIVES:  # pragma: no cover - a registration mistake
+    raise ImportError(f"objective facts {tuple(OBJECTIVES)} differ from {DESIGN_OBJECTIVES}")
+
+
+def objective_info(name: str) -> ObjectiveInfo:
+    """The `ObjectiveInfo` of objective `name` (KeyError for an unknown one; the config layer
+    rejects such a name before it gets here)."""
+    return OBJECTIVES[name]
+
+
+def objectives_where(**facts: object) -> tuple[str, ...]:
+    """The objective names whose `ObjectiveInfo` has every given fact."""
+    return tuple(
+        name
+        for name, info in OBJECTIVES.items()
+        if all(getattr(info, k) == v for k, v in facts.items())
+    )
+
+
 #: The max-min objectives (an epigraph over the slots of `DesignProblem.slots`).
-MAXMIN_OBJECTIVES = ("max_damping", "max_decay", "max_region")
+MAXMIN_OBJECTIVES = objectives_where(form=MAXMIN_FORM)
 #: The eigenvalue objectives a ``response`` design may start from (its surrogate).
-RESPONSE_SURROGATES = ("max_decay", "max_damping", "max_region")
+RESPONSE_SURROGATES = objectives_where(surrogate=True)
 OPTUNA_SAMPLERS = ("tpe", "cmaes", "nsga2", "random")

@@ -164,6 +164,6 @@ def case_evaluator(
         A network or operating point the level cannot model.
     """
     info = names.level_info(level)
-    if info.inner_loops and (rebuild or (system.mode != "dispatch" and not info.droop_batch)):
+    if info.inner_loops and (rebuild or (not system.fixed_equilibrium and not info.droop_batch)):
         return RebuildEvaluator.prepare(config, system)
     return level_evaluator(config, system, level)

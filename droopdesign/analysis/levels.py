@@ -99,28 +99,28 @@ def level_sensitivities(model: LevelModel, system: DroopSystem, modes: Modes) ->
 
     A model with no equilibrium motion implemented (``droop`` mode) gives None.
     """
-    if system.mode == "dispatch":
+    if system.fixed_equilibrium:
         return affine_sensitivities(model, system, modes)
     return None
 
 
 @level_sensitivities.register
 def _(model: QuasiStaticModel, system: DroopSystem, modes: Modes) -> np.ndarray:
-    if system.mode == "dispatch" and scipy.sparse.issparse(model.parts[1]):
+    if system.fixed_equilibrium and scipy.sparse.issparse(model.parts[1]):
         return affine_sensitivities(model, system, modes)  # the same products, sparse parts
     return eigen_sensitivities(system, model.op, modes)
 
 
 @level_sensitivities.register
 def _(model: DynamicModel, system: DroopSystem, modes: Modes) -> np.ndarray:
-    if system.mode == "dispatch":
+    if system.fixed_equilibrium:
         return affine_sensitivities(model, system, modes)
     return dynamic_eigen_sensitivities(system, model, modes)
 
 
 @level_sensitivities.register
 def _(model: InverterModel, system: DroopSystem, modes: Modes) -> np.ndarray:
-    if system.mode == "dispatch":
+    if system.fixed_equilibrium:
         return affine_sensitivities(model, system, modes)
 
     def rebuild(other: DroopSystem) -> np.ndarray:
@@ -227,7 +227,7 @@ def level_evaluator(config: Config, system: DroopSystem, level: str) -> BatchEva
         A network or operating point the level cannot model.
     """
     lv = get_level(level)
-    if system.mode == "dispatch":
+    if system.fixed_equilibrium:
         model = lv.build(config, system)
         return BatchEvaluator.prepare(model.system, dynamic=model)  # type: ignore[arg-type]
     if not lv.info.droop_batch:

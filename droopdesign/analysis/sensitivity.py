@@ -66,7 +66,7 @@ def eigen_sensitivities(
     sens[:, :, 0] = (g.wf[:, None] * s_p).T
     sens[:, :, 1] = (g.wf[:, None] / c * s_v).T
     sens[:, :, 2] = (s_w + g.kp[:, None] * s_p + kv_ll[:, None] * s_v).T
-    if system.mode == "droop":
+    if not system.fixed_equilibrium:
         for lo in range(0, 2 * n, chunk):
             da = _operating_point_part(system, op, range(lo, min(lo + chunk, 2 * n)))
             for k, gi in enumerate(range(lo, min(lo + chunk, 2 * n))):
@@ -160,7 +160,7 @@ def dynamic_eigen_sensitivities(
     dg = np.zeros((3, dirs, n))
     for j, scale in enumerate((1.0, 1.0 / c, 1.0)):
         dg[j, j * n + np.arange(n), np.arange(n)] = scale
-    if system.mode == "droop":
+    if not system.fixed_equilibrium:
         dz[: 2 * n], dw[: 2 * n] = _equilibrium_motion(system, model, ops, zr, omega)
     left, right = np.asarray(modes.left), np.asarray(modes.right)
     _, r1 = ops.network_rows()

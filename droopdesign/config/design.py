@@ -445,19 +445,21 @@ def _impedance(
     return tuple(out)
 
 
+def _objectives_with(**facts: object) -> str:
+    """ "objective = 'a' or 'b'" for the objectives with `facts` (`names.objectives_where`)."""
+    return "objective = " + " or ".join(repr(o) for o in names.objectives_where(**facts))
+
+
 def _region(r: TableReader, objective: str) -> tuple[float, float]:
-    _only(
-        r,
-        objective in ("region", "max_region"),
-        ("sigma_min", "zeta_min"),
-        "objective = 'region' or 'max_region'",
-    )
-    _only(r, objective == "place", ("targets",), "objective = 'place'")
-    _only(r, objective == "pareto", ("pareto",), "objective = 'pareto'")
+    info = names.objective_info(objective)
+    _only(r, info.region_keys, ("sigma_min", "zeta_min"), _objectives_with(region_keys=True))
+    _only(r, info.targets, ("targets",), _objectives_with(targets=True))
+    pareto = info.form == names.PARETO_FORM
+    _only(r, pareto, ("pareto",), _objectives_with(form=names.PARETO_FORM))
     sigma_min = r.number("sigma_min", default=0.0, ge=0.0)
     zeta_min = r.number("zeta_min", default=0.0, ge=0.0, le=1.0)
-    if objective == "region" and not (r.contains("sigma_min") or r.contains("zeta_min")):
-        raise r.error("sigma_min", "objective 'region' needs sigma_min and/or zeta_min")
+    if info.needs_region and not (r.contains("sigma_min") or r.contains("zeta_min")):
+        raise r.error("sigma_min", f"objective {objective!r} needs sigma_min and/or zeta_min")
     return sigma_min, zeta_min
 
 
@@ -479,8 +481,10 @@ def _targets(r: TableReader, objective: str) -> tuple[complex, ...]:
         if t[1] < 0:
             raise ConfigError(key, "give the upper half-plane (im ≥ 0)")
         targets.append(complex(float(t[0]), float(t[1])))
-    if objective == "place" and not targets:
-        raise r.error("targets", "objective 'place' needs target eigenvalues [[re, im], ...]")
+    if names.objective_info(objective).targets and not targets:
+        raise r.error(
+            "targets", f"objective {objective!r} needs target eigenvalues [[re, im], ...]"
+        )
     return tuple(targets)
 
 
@@ -490,7 +494,8 @@ def _search(r: TableReader, objective: str, method: str) -> dict[str, Any]:
         "starts": _integer(r, "starts", 6, 1),
         "trials": _integer(r, "trials", 200, 1),
     }
-    default_sampler = "nsga2" if objective == "pareto" else "tpe"
+    pareto = names.objective_info(objective).form == names.PARETO_FORM
+    default_sampler = "nsga2" if pareto else "tpe"
     out["sampler"] = sampler = r.choice("sampler", OPTUNA_SAMPLERS, default=default_sampler)
     out["storage"] = r.string("storage", default=None, max_length=4096)
     raw_p = r.value("pareto", ["min_damping", "kp"])
@@ -503,11 +508,11 @@ def _search(r: TableReader, objective: str, method: str) -> dict[str, Any]:
         raise r.error(
             "pareto", f"must be two different names of {PARETO_OBJECTIVES}, got {raw_p!r}"
         )
-    if objective == "pareto":
+    if pareto:
         if method != "optuna":
-            raise r.error("method", "objective 'pareto' needs method = 'optuna'")
+            raise r.error("method", f"objective {objective!r} needs method = 'optuna'")
         if sampler not in ("nsga2", "random"):
-            raise r.error("sampler", "objective 'pareto' needs sampler 'nsga2' or 'random'")
+            raise r.error("sampler", f"objective {objective!r} needs sampler 'nsga2' or 'random'")
     out["pareto"] = tuple(raw_p)
     return out
 
@@ -539,7 +544,7 @@ def _robust(r: TableReader) -> dict[str, Any]:
 
 
 #: The objectives a scenario design can take the worst case of.
-SCENARIO_OBJECTIVES = ("max_damping", "max_decay", "region", "max_region")
+SCENARIO_OBJECTIVES = names.objectives_where(scenarios=True)
 
 
 def _scenarios(
@@ -547,7 +552,7 @@ def _scenarios(
 ) -> tuple[tuple[ScenarioSpec, ...], tuple[str, ...]]:
     out = parse_scenarios(r, network)
     key = "scenarios" if r.contains("scenarios") else "scenario_set"
-    if out[0] and objective not in SCENARIO_OBJECTIVES:
+    if out[0] and not names.objective_info(objective).scenarios:
         raise r.error(key, f"scenarios need objective {', '.join(SCENARIO_OBJECTIVES)}")
     if out[0] and method == "lmi":
         raise r.error(key, "scenarios are not available with method 'lmi'")

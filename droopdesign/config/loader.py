@@ -42,6 +42,7 @@ from droopdesign.config.types import (
 from droopdesign.errors import ConfigError, InputError
 from droopdesign.io import MAX_FILE_BYTES, read_document
 from droopdesign.io import toml as toml_format
+from droopdesign.names import EVENT_KINDS as EVENT_FACTS
 
 GAIN_KEYS = ("kp", "kv", "wf")
 #: Smallest accepted line impedance magnitude (ohm); below it the admittances lose meaning.
@@ -423,7 +424,7 @@ def _check_events(
         "line": {ln.name for ln in lines},
     }
     for k, ev in enumerate(sim.events):
-        what = "line" if ev.kind == "trip" else "bus" if ev.kind == "load_scale" else "inverter"
+        what = EVENT_FACTS[ev.kind].target
         if ev.target not in names[what]:
             known = ", ".join(repr(n) for n in sorted(names[what]))
             raise ConfigError(

@@ -87,7 +87,7 @@ def parse_response(r: TableReader, objective: str) -> dict[str, Any]:
     """``response_surrogate`` and ``response_evaluations`` of ``[design]`` (``objective =
     "response"`` only): the eigenvalue objective the method solves first, and the most
     simulations of the time-domain search that follows."""
-    if objective != "response":
+    if names.objective_info(objective).form != names.TIME_DOMAIN_FORM:
         for k in ("response_surrogate", "response_evaluations"):
             if r.contains(k):
                 raise r.error(k, "only used with objective = 'response'")

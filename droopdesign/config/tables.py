@@ -10,16 +10,14 @@ from __future__ import annotations
 from dataclasses import asdict
 from typing import Any
 
+from droopdesign import names
 from droopdesign.config.types import EpllSpec, EventSpec, SimulationSpec
-
-#: The key naming an event's target, by event kind (a set-point step names an inverter).
-EVENT_TARGET_KEYS = {"trip": "line", "load_scale": "bus"}
 
 
 def event_table(ev: EventSpec) -> dict[str, Any]:
     """The ``[[simulation.events]]`` table of `ev` (its kind as the key, as in a file)."""
     value: Any = True if ev.kind == "trip" else ev.value
-    return {"t_s": ev.t_s, ev.kind: value, EVENT_TARGET_KEYS.get(ev.kind, "inverter"): ev.target}
+    return {"t_s": ev.t_s, ev.kind: value, names.event_kind(ev.kind).target: ev.target}
 
 
 def epll_table(spec: EpllSpec) -> dict[str, Any]:

@@ -18,7 +18,7 @@ VOLTAGE_BASIS_SCALE: dict[str, float] = {
     "phase_peak": math.sqrt(2.0) / math.sqrt(3.0),
 }
 
-OPERATING_POINT_MODES = ("dispatch", "droop")
+OPERATING_POINT_MODES = names.OPERATING_POINT_MODES
 FIDELITY_LEVELS = names.LEVEL_NAMES
 
 
@@ -223,7 +223,7 @@ EPLL_INPUTS = names.EPLL_INPUTS
 EPLL_NORMALIZATIONS = names.EPLL_NORMALIZATIONS
 EPLL_COMBINATIONS = names.EPLL_COMBINATIONS
 EPLL_PHASE_LOOPS = names.EPLL_PHASE_LOOPS
-EVENT_KINDS = ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var", "load_scale", "trip")
+EVENT_KINDS = tuple(names.EVENT_KINDS)
 
 
 @dataclass(frozen=True)
@@ -309,6 +309,11 @@ class EpllSpec:
     filter: str = names.LOWPASS
     combine: str = names.EPLL_AVERAGE
     phase_loop: str = names.EPLL_OWN_PHASE_LOOP
+
+    @property
+    def is_filter(self) -> bool:
+        """The E-PLL is the power filter (``filter = "epll"``: no low-pass after it)."""
+        return self.filter == names.EPLL
 
     def wf_band(self) -> tuple[float, float]:
         """The ``[design] wf = "epll"`` band (rad/s): [√2·k1/10, √2·k1], up to the E-PLL's own

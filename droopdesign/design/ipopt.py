@@ -43,16 +43,13 @@ import scipy.optimize
 from droopdesign import names
 from droopdesign._interrupt import raise_if_interrupted
 from droopdesign.design.base import MethodResult, SlotCache, latin_hypercube
+from droopdesign.design.objectives import in_forms
 from droopdesign.design.optimality import stop_diagnosis
 from droopdesign.design.polish import slp_maximize
 from droopdesign.design.problem import DesignProblem
 from droopdesign.design.warm import warm_start
 
 CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
-
-
-#: The objectives whose slots are pieces of a max-min (polished by `slp_maximize`).
-SLP_OBJECTIVES = ("max_damping", "max_decay")
 
 
 def _polish(problem: DesignProblem, z0: np.ndarray) -> tuple[np.ndarray, int]:
@@ -88,10 +85,10 @@ class _Cached(SlotCache):
         return z if self._loss(z, vals) <= self.best[0] else np.array(self.best[1])
 
     def _loss(self, z: np.ndarray, vals: np.ndarray) -> float:
-        obj = self.problem.spec.objective
-        if obj in names.MAXMIN_OBJECTIVES:
+        form = self.problem.objective.info.form
+        if form == names.MAXMIN_FORM:
             return float(-vals.min())
-        if obj == "region":
+        if form == names.CONSTRAINED_FORM:
             feasible = vals.min() >= -1e-6
             return float(np.sum((z - self.problem.z_nominal) ** 2)) if feasible else np.inf
         return float(vals[0])
@@ -199,8 +196,8 @@ class IpoptMethod:
     """casadi/IPOPT, epigraph form, analytic gradients, multi-start (``design.starts``)."""
 
     name: str = "ipopt"
-    objectives: frozenset[str] = frozenset(
-        {"max_damping", "max_decay", "max_region", "region", "place"}
+    objectives: frozenset[str] = in_forms(
+        names.MAXMIN_FORM, names.CONSTRAINED_FORM, names.SCALAR_FORM
     )
     needs: frozenset[str] = frozenset({"gradients"})
     max_iter: int = 150
@@ -282,7 +279,8 @@ class IpoptMethod:
         ev = problem.evaluate(np.array(finals))
         viol = np.where(ev.violation <= 1e-6, 0.0, ev.violation)
         total += len(finals)
-        if spec.objective == "region" and np.all(viol > 0):
+        form = problem.objective.info.form
+        if form == names.CONSTRAINED_FORM and np.all(viol > 0):
             # no start reached the region: find the least largest violation instead (the best
             # margin there is), from the least-violating final point
             k0 = int(np.argmin(viol))
@@ -295,8 +293,8 @@ class IpoptMethod:
             ev = problem.evaluate(np.array(finals))
             viol = np.where(ev.violation <= 1e-6, 0.0, ev.violation)
         best = min(range(len(finals)), key=lambda b: (viol[b], ev.loss[b]))
-        nelder_mead = self.nelder_mead or spec.objective not in SLP_OBJECTIVES
-        if statuses[best] not in CONVERGED and spec.objective != "region" and nelder_mead:
+        nelder_mead = self.nelder_mead or not problem.objective.info.slp
+        if statuses[best] not in CONVERGED and form != names.CONSTRAINED_FORM and nelder_mead:
             # IPOPT stalls at a nonsmooth point (two eigenvalues coalescing): polish there
             polished, count = _polish(problem, np.asarray(ev.z[best]))
             total += count
@@ -313,7 +311,7 @@ class IpoptMethod:
             f"IPOPT from {len(starts)} starts: {ok} converged; best start {best} ({statuses[best]})"
         )
         info = {"statuses": statuses, "start_losses": [float(x) for x in ev.loss]}
-        if statuses[best] not in CONVERGED and spec.objective in names.MAXMIN_OBJECTIVES:
+        if statuses[best] not in CONVERGED and form == names.MAXMIN_FORM:
             diagnosis = stop_diagnosis(problem, np.asarray(ev.z[best]))  # why it stopped
             total += 1
             message += f"; at the result: {diagnosis.text()}"
@@ -339,7 +337,7 @@ class IpoptMethod:
         caches = [cache]
         if status not in CONVERGED and self.keep_best:
             z_opt = cache.best_of(z_opt)
-        if status not in CONVERGED and self.slp and problem.spec.objective in SLP_OBJECTIVES:
+        if status not in CONVERGED and self.slp and problem.objective.info.slp:
             count = max(self.polish_slots, problem.slot_count)
             caches.append(_Cached(replace(problem, slot_count=count)))
             polished = slp_maximize(caches[-1].at, z_opt)
@@ -357,7 +355,6 @@ class IpoptMethod:
     ) -> tuple[np.ndarray, str]:
         """One IPOPT run from z0; `least_violation`: ``region`` as max-min of its slots (the
         least largest violation, for a region no design reaches)."""
-        spec = problem.spec
         d = problem.d
         fn = _Slots(name, cache, d)
         z = ca.MX.sym("z", d)
@@ -373,7 +370,8 @@ class IpoptMethod:
             "ipopt.acceptable_iter": 5,
         }
         vals0 = cache.values
-        if spec.objective in names.MAXMIN_OBJECTIVES or least_violation:
+        form = problem.objective.info.form
+        if form == names.MAXMIN_FORM or least_violation:
             t = ca.MX.sym("t")
             x = ca.vertcat(z, t)
             nlp = {"x": x, "f": -t, "g": slots - t}
@@ -381,7 +379,7 @@ class IpoptMethod:
             lbx = np.concatenate([np.zeros(d), [-10.0]])
             ubx = np.concatenate([np.ones(d), [10.0]])
             lbg, ubg = np.zeros(cache.k), np.full(cache.k, np.inf)
-        elif spec.objective == "region":
+        elif form == names.CONSTRAINED_FORM:
             x = z
             nlp = {"x": x, "f": ca.sumsqr(z - problem.z_nominal), "g": slots}
             x0, lbx, ubx = z0, np.zeros(d), np.ones(d)
@@ -392,7 +390,7 @@ class IpoptMethod:
             x0, lbx, ubx = z0, np.zeros(d), np.ones(d)
             lbg = ubg = np.zeros(0)
         progress = None
-        maxmin = spec.objective in names.MAXMIN_OBJECTIVES or least_violation
+        maxmin = form == names.MAXMIN_FORM or least_violation
         if self.stall_window > 0 and maxmin and d >= self.warm_start_min_d:
             progress = _Progress(
                 f"progress_{name}", cache, x0.size, lbg.size, self.stall_window, self.stall_tol

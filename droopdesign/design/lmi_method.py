@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from droopdesign import names
 from droopdesign.design.base import MethodResult
 from droopdesign.design.problem import DesignProblem
 from droopdesign.errors import ConfigError
@@ -28,7 +29,7 @@ class LmiMethod:
     """Iterative LMI improvement of the certified decay rate (``design.lmi_iterations``)."""
 
     name: str = "lmi"
-    objectives: frozenset[str] = frozenset({"max_decay"})
+    objectives: frozenset[str] = frozenset(names.objectives_where(lmi=True))
     needs: frozenset[str] = frozenset({"sdp"})
 
     def solve(self, problem: DesignProblem, *, workdir: Path | None = None) -> MethodResult:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from droopdesign.design.polish import maxmin_stationarity
-from droopdesign.design.problem import DECAY_SCALE, MAX_REGION, DesignProblem
+from droopdesign.design.problem import DECAY_SCALE, DesignProblem
 
 #: Two eigenvalues closer than this (relative to |λ|) count as a near-double eigenvalue.
 NEAR_DOUBLE = 1e-2
@@ -92,11 +92,7 @@ def _separation(
         zeta = -lam.real / np.abs(lam) + guard
     decay = -lam.real / DECAY_SCALE + guard
     live = np.isfinite(guard) & (guard < 1.0)
-    objective = problem.spec.objective
-    if objective == MAX_REGION:  # the slots' own scaling (`DesignProblem.slot_rows`)
-        pieces = np.minimum(zeta / problem.zeta_ref, decay * DECAY_SCALE / problem.sigma_ref)
-    else:
-        pieces = decay if objective == "max_decay" else zeta
+    pieces = problem.objective.pieces(problem, zeta, decay)  # the slots' own scaling
     active = np.flatnonzero(live & (pieces <= low + active_tol) & (lam.imag >= 0))
     best = np.inf
     for k in active:

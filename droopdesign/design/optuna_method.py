@@ -36,7 +36,9 @@ from pathlib import Path
 import numpy as np
 import optuna
 
+from droopdesign import names
 from droopdesign.design.base import MethodResult, scalar_loss
+from droopdesign.design.objectives import in_forms
 from droopdesign.design.problem import DesignProblem
 from droopdesign.errors import ConfigError
 
@@ -102,26 +104,16 @@ def param_name(variable: str) -> str:
     return f"{head}@{rest[:-1]}" if sep and rest.endswith("]") else variable
 
 
-#: The objective value's name per objective (the loss minimized: −margin, a distance, …).
-METRIC_NAMES = {
-    "max_damping": "−min damping ζ (counted modes)",
-    "max_decay": "−decay rate/100 (1/s, counted modes)",
-    "max_region": "−D-region scale (counted modes)",
-    "region": "distance² from the config's gains (unit box), inside the region",
-    "place": "placement loss Σ|λ−τ|²/|τ|²",
-}
-
-
 def metric_names(problem: DesignProblem) -> list[str]:
-    """The names of the study's objective values (`METRIC_NAMES`; a Pareto study's figures
+    """The names of the study's objective values (`Objective.metric`; a Pareto study's figures
     as minimized, e.g. ``−min_damping``); an infeasible design's value is 1000·(1 + its
     constraint violation)."""
     from droopdesign.config.design import PARETO_SENSE
 
     spec = problem.spec
-    if spec.objective == "pareto":
+    if _pareto(problem):
         return [("−" if PARETO_SENSE[k] > 0 else "") + k for k in spec.pareto]
-    return [METRIC_NAMES.get(spec.objective, "loss")]
+    return [problem.objective.metric]
 
 
 #: A journal lock file held longer than this (s) is stale: a journal write holds the lock for
@@ -304,7 +296,7 @@ def _open_study(problem: DesignProblem, workdir: Path | None) -> tuple[optuna.St
     spec = problem.spec
     storage = open_storage(spec.storage, workdir)
     name = study_name(problem)
-    directions = ["minimize", "minimize"] if spec.objective == "pareto" else ["minimize"]
+    directions = ["minimize", "minimize"] if _pareto(problem) else ["minimize"]
     study = optuna.create_study(
         study_name=name, storage=storage, directions=directions, load_if_exists=True
     )
@@ -334,8 +326,8 @@ class OptunaMethod:
     """optuna study (``design.sampler``, ``design.trials``, ``design.storage``)."""
 
     name: str = "optuna"
-    objectives: frozenset[str] = frozenset(
-        {"max_damping", "max_decay", "max_region", "region", "place", "pareto"}
+    objectives: frozenset[str] = in_forms(
+        names.MAXMIN_FORM, names.CONSTRAINED_FORM, names.SCALAR_FORM, names.PARETO_FORM
     )
     needs: frozenset[str] = frozenset({"batch", "storage"})
     batch: int = 8
@@ -370,7 +362,7 @@ class OptunaMethod:
             "trials": len(complete),
             "sampler": spec.sampler,
         }
-        if spec.objective == "pareto":
+        if _pareto(problem):
             return _pareto_result(problem, study, params, hist, info, resumed_from)
         ev = problem.evaluate(zs)
         viol = np.where(ev.violation <= 1e-6, 0.0, ev.violation)
@@ -389,7 +381,7 @@ class OptunaMethod:
     @staticmethod
     def _batch(study: optuna.Study, problem: DesignProblem, params: Params, count: int) -> None:
         """Ask `count` trials, evaluate them in one vectorized call, tell their values."""
-        pareto = problem.spec.objective == "pareto"
+        pareto = _pareto(problem)
         trials = [study.ask() for _ in range(count)]
         for t in trials:
             t.set_user_attr(OWNER_ATTR, _owner())
@@ -440,3 +432,8 @@ def _pareto_result(
         pareto_values=pv,
         info=info,
     )
+
+
+def _pareto(problem: DesignProblem) -> bool:
+    """The objective is a Pareto front of two figures."""
+    return problem.objective.info.form == names.PARETO_FORM

@@ -40,6 +40,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
+from droopdesign import names
 from droopdesign._arrays import frozen
 from droopdesign.analysis import BatchEvaluator, damping_ratio
 from droopdesign.analysis.modes import polar_transform
@@ -49,17 +50,20 @@ from droopdesign.config.design import PARETO_SENSE, DesignSpec
 from droopdesign.design.coupled import coupled_eigen_gradients
 from droopdesign.design.guard import coefficient_jacobian, guard_gradient, guard_gradient_fd
 from droopdesign.design.nonaffine import impedance_variables
+from droopdesign.design.objectives import (
+    DECAY_SCALE,
+    MAX_SLOTS,
+    Objective,
+    Slots,
+    objective,
+    region_scale,
+)
 from droopdesign.design.scenarios import Case, build_cases
 from droopdesign.errors import ConfigError, InputError
 from droopdesign.model import DroopSystem, system_from_config
 from droopdesign.model.levels import build_level
 
-#: Scale (1/s) of decay rates in objectives and constraints, so they are O(1) like damping.
-DECAY_SCALE = 100.0
-#: The objective of the largest scaled D-region (decay and damping together).
-MAX_REGION = "max_region"
-#: At most this many of the least-damped counted modes enter the smooth (epigraph) forms.
-MAX_SLOTS = 6
+__all__ = ["DECAY_SCALE", "MAX_SLOTS", "DesignProblem", "Evaluation", "Variables", "region_scale"]
 
 
 @dataclass(frozen=True)
@@ -311,6 +315,11 @@ class DesignProblem:
         return self.spec.fidelity
 
     @property
+    def objective(self) -> Objective:
+        """The objective (`droopdesign.design.objectives`)."""
+        return objective(self.spec.objective)
+
+    @property
     def d(self) -> int:
         """Number of variables."""
         return self.variables.d
@@ -446,29 +455,12 @@ class DesignProblem:
         """The loss, the constraint violation and the Pareto figures of a batch from its guarded
         least damping `zeta_g` and decay rate `decay_g` (in units of `DECAY_SCALE`);
         `placement(b)` is design b's placement loss (``place`` only)."""
-        spec = self.spec
-        violation = np.zeros(z.shape[0])
-        if spec.objective == "max_damping":
-            loss = -zeta_g
-        elif spec.objective == "max_decay":
-            loss = -decay_g
-        elif spec.objective == MAX_REGION:
-            loss = -region_scale(zeta_g, decay_g * DECAY_SCALE, self.sigma_ref, self.zeta_ref)
-        elif spec.objective == "region":
-            loss = np.sum((z - self.z_nominal) ** 2, axis=1)
-            violation = np.maximum(
-                0.0,
-                np.maximum(spec.sigma_min / DECAY_SCALE - decay_g, spec.zeta_min - zeta_g),
-            )
-            violation[none] = np.inf
-        elif spec.objective == "place":
-            loss = np.array([placement(b) for b in range(z.shape[0])])
-        else:
-            loss = np.full(z.shape[0], np.nan)
         # the Pareto figures use the guarded margins too (continuous, not gamed by the threshold)
         pareto = self._pareto(gains, zeta_g, decay_g * DECAY_SCALE)
-        if spec.objective == "pareto":
-            loss = pareto[:, 0]
+        if self.objective.info.form == names.PARETO_FORM:
+            loss, violation = pareto[:, 0], np.zeros(z.shape[0])
+        else:
+            loss, violation = self.objective.loss(self, z, zeta_g, decay_g, none, placement)
         return np.where(np.isfinite(loss), loss, np.inf), violation, pareto
 
     def _pareto(self, gains: np.ndarray, zeta: np.ndarray, decay: np.ndarray) -> np.ndarray:
@@ -567,7 +559,7 @@ class DesignProblem:
         """Smooth pieces of the objective at one design, with their Jacobian (K, d).
 
         ``max_damping``: ζ_k + ρ_k of the K = `slot_count` lowest modes (upper half-plane, guard
-        band ρ, see the module docstring), ascending, always K rows (see `_fixed_rows`); ``max_decay``: −Re λ_k / DECAY_SCALE + ρ_k;
+        band ρ, see the module docstring), ascending, always K rows (see `fixed_rows`); ``max_decay``: −Re λ_k / DECAY_SCALE + ρ_k;
         ``region``: both sets (minus σ_min/DECAY_SCALE, ζ_min); ``place``: the placement loss
         (K = 1). A max-min of smooth pieces: an epigraph constraint per slot makes it smooth
         for a gradient method.
@@ -575,7 +567,7 @@ class DesignProblem:
         if self.cases:
             return self._case_slots(z)
         select = None
-        if self.spec.objective != "place":
+        if self.objective.info.form != names.SCALAR_FORM:  # the placement reads every mode
             select = partial(_slot_candidates, count=self.slot_count)
         return self.slot_rows(*self.eigen_gradients(z, select))
 
@@ -589,7 +581,7 @@ class DesignProblem:
     ) -> tuple[np.ndarray, np.ndarray]:
         """`slots` of one system's modes (the `eigen_gradients` tuple)."""
         spec = self.spec
-        if spec.objective == "place":
+        if self.objective.info.targets:
             loss, assigned = self._placement(lam, counted)
             if not np.isfinite(loss):
                 return np.array([1e3]), np.zeros((1, self.d))
@@ -609,21 +601,8 @@ class DesignProblem:
         )
         decay = -x / DECAY_SCALE + rho
         ddecay = -dlam[sel].real / DECAY_SCALE + drho
-        if spec.objective == "max_decay":
-            return _fixed_rows(decay, ddecay, self.d, self.slot_count)
-        if spec.objective == "max_damping":
-            return _fixed_rows(zeta, dzeta, self.d, self.slot_count)
-        if spec.objective == MAX_REGION:  # the scaled D-region: both sets, each by its reference
-            scale = DECAY_SCALE / self.sigma_ref
-            vd, jd = _fixed_rows(decay * scale, ddecay * scale, self.d, self.slot_count)
-            vz, jz = _fixed_rows(
-                zeta / self.zeta_ref, dzeta / self.zeta_ref, self.d, self.slot_count
-            )
-            return np.concatenate([vd, vz]), np.concatenate([jd, jz])
-        # region: decay − σ_min ≥ 0 and ζ − ζ_min ≥ 0 on every slot
-        vd, jd = _fixed_rows(decay - spec.sigma_min / DECAY_SCALE, ddecay, self.d, self.slot_count)
-        vz, jz = _fixed_rows(zeta - spec.zeta_min, dzeta, self.d, self.slot_count)
-        return np.concatenate([vd, vz]), np.concatenate([jd, jz])
+        pieces = Slots(zeta, dzeta, decay, ddecay, self.d, self.slot_count)
+        return self.objective.slots(self, pieces)
 
     # -- cases: droop mode and scenarios (the worst case over the nominal system and each) ----
     def _case_modes(self, case: Case, gains: np.ndarray) -> dict[str, np.ndarray]:
@@ -718,16 +697,12 @@ class DesignProblem:
     def _case_slots(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """`slots` over the cases: each case's rows, one after the other (the nominal case's
         alone for ``place``); a case without an equilibrium at z gives rows of −1."""
-        cases = self.cases[:1] if self.spec.objective == "place" else self.cases
+        cases = self.cases[:1] if self.objective.info.nominal_only else self.cases
         vals, jacs = [], []
         for case in cases:
             g = self.case_gradients(case, z)
             if g is None:
-                reps = 2 if self.spec.objective in ("region", MAX_REGION) else 1
-                v, j = _fixed_rows(np.array([-1.0]), np.zeros((1, self.d)), self.d, self.slot_count)
-                v, j = np.tile(v, reps), np.tile(j, (reps, 1))
-                if self.spec.objective == "place":
-                    v, j = np.array([1e3]), np.zeros((1, self.d))
+                v, j = self.objective.no_equilibrium_rows(self, self.d, self.slot_count)
             else:
                 v, j = self.slot_rows(*g)
             vals.append(v)
@@ -783,21 +758,6 @@ def _left_rows(right: np.ndarray, rows: np.ndarray) -> np.ndarray:
     return scipy.linalg.lu_solve(lu, unit, trans=1, check_finite=False).T
 
 
-def _fixed_rows(
-    values: np.ndarray, jac: np.ndarray, d: int, k: int = MAX_SLOTS
-) -> tuple[np.ndarray, np.ndarray]:
-    """The k (`DesignProblem.slot_count`) smallest `values` ascending with their Jacobian
-    rows, padded to exactly k rows by repeating the largest kept one (so every slot keeps its
-    meaning and the smooth forms see a fixed number of constraints); 10 with a zero row when
-    there is none."""
-    if values.size == 0:
-        return np.full(k, 10.0), np.zeros((k, d))
-    order = np.argsort(values)[:k]
-    pad = k - order.size
-    order = np.concatenate([order, np.repeat(order[-1:], pad)])
-    return values[order], jac[order]
-
-
 def design_problem(config: Config) -> DesignProblem:
     """The design problem of a config with a ``[design]`` table.
 
@@ -809,7 +769,7 @@ def design_problem(config: Config) -> DesignProblem:
     spec = config.design
     if spec is None:
         raise ConfigError("design", "required table [design] is missing", config.source)
-    if config.operating_point.mode != "dispatch" or spec.scenarios or spec.impedance:
+    if not names.fixed_equilibrium(config.operating_point.mode) or spec.scenarios or spec.impedance:
         return _cases_problem(config)
     try:
         system = system_from_config(config)
@@ -857,7 +817,7 @@ def _problem(
         z_nominal=frozen(z0),
         cases=cases,
     )
-    return _with_region_shape(problem) if spec.objective == MAX_REGION else problem
+    return _with_region_shape(problem) if objective(spec.objective).shaped else problem
 
 
 def _row_blocks(evaluator: BatchEvaluator, n: int) -> np.ndarray | None:
@@ -934,20 +894,11 @@ def _cases_problem(config: Config) -> DesignProblem:
     return _problem(config, system, model, cases[0].evaluator, cases)
 
 
-def region_scale(
-    zeta: np.ndarray, decay: np.ndarray, sigma_ref: float, zeta_ref: float
-) -> np.ndarray:
-    """The largest scale t of the D-region {Re λ ≤ −t·σ_ref, ζ ≥ t·ζ_ref} that holds every
-    counted mode, given their least damping `zeta` and decay rate `decay` (1/s):
-    min(decay/σ_ref, ζ/ζ_ref). t > 1: better than the reference on both at once."""
-    return np.minimum(np.asarray(decay) / sigma_ref, np.asarray(zeta) / zeta_ref)
-
-
 def with_objective(problem: DesignProblem, objective: str) -> DesignProblem:
     """`problem` posed with another eigenvalue objective (e.g. the surrogate of a time-domain
     design), the D-region's shape set for ``max_region``."""
     posed = replace(problem, spec=replace(problem.spec, objective=objective))
-    return _with_region_shape(posed) if objective == MAX_REGION else posed
+    return _with_region_shape(posed) if posed.objective.shaped else posed
 
 
 def _with_region_shape(problem: DesignProblem) -> DesignProblem:

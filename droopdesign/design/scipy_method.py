@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 import scipy.optimize
 
+from droopdesign import names
 from droopdesign.design.base import MethodResult, SlotCache, Tracker, scalar_loss
+from droopdesign.design.objectives import in_forms
 from droopdesign.design.problem import DesignProblem
 
 
@@ -23,8 +25,8 @@ class ScipyMethod:
     """Differential evolution (``design.trials`` generations at most) and a local polish."""
 
     name: str = "scipy"
-    objectives: frozenset[str] = frozenset(
-        {"max_damping", "max_decay", "max_region", "region", "place"}
+    objectives: frozenset[str] = in_forms(
+        names.MAXMIN_FORM, names.CONSTRAINED_FORM, names.SCALAR_FORM
     )
     needs: frozenset[str] = frozenset({"batch", "gradients"})
     popsize: int = 15
@@ -57,16 +59,15 @@ class ScipyMethod:
         tracker.evaluate(np.array([polish]))
         return tracker.result(
             f"differential evolution: {de.nit} generations ({de.message}); polished by "
-            f"{'Nelder-Mead' if spec.objective == 'place' else 'SLSQP'}",
+            f"{'Nelder-Mead' if _scalar(problem) else 'SLSQP'}",
             info={"de_loss": float(de.fun)},
         )
 
     @staticmethod
     def _polish(problem: DesignProblem, z0: np.ndarray) -> np.ndarray:
-        spec = problem.spec
         d = problem.d
         bounds = [(0.0, 1.0)] * d
-        if spec.objective == "place":
+        if _scalar(problem):  # no slots with gradients: the loss itself
             res = scipy.optimize.minimize(
                 lambda z: float(scalar_loss(problem.evaluate(z))[0]),
                 z0,
@@ -76,7 +77,7 @@ class ScipyMethod:
             )
             return np.clip(res.x, 0.0, 1.0)
         cache = SlotCache(problem)  # SLSQP asks for values and Jacobian at the same points
-        if spec.objective == "region":
+        if problem.objective.info.form == names.CONSTRAINED_FORM:
             z_ref = np.asarray(problem.z_nominal)
             res = scipy.optimize.minimize(
                 lambda z: float(np.sum((z - z_ref) ** 2)),
@@ -113,3 +114,8 @@ class ScipyMethod:
             options={"maxiter": 100, "ftol": 1e-12},
         )
         return np.clip(res.x[:d], 0.0, 1.0)
+
+
+def _scalar(problem: DesignProblem) -> bool:
+    """The objective is one scalar without slot gradients (the placement loss)."""
+    return problem.objective.info.form == names.SCALAR_FORM

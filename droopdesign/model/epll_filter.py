@@ -426,7 +426,7 @@ def build_epll_level(
     low-pass in series), or with ``epll.filter = "epll"`` the `EpllFilterModel` (`harmonics`
     does not apply); parameters as `build_epll_model`."""
     spec = epll_spec(config) if epll is None else epll
-    if spec.filter == names.EPLL:
+    if spec.is_filter:
         return build_epll_filter_model(
             config, system, node_capacitance_f, spec, EPLL_BLOCK, current_peak_a, voltage_peak_v
         )

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from droopdesign import names
 from droopdesign._arrays import frozen
 from droopdesign.errors import OperatingPointError
 from droopdesign.model.system import DroopSystem
@@ -118,7 +119,7 @@ def operating_point(system: DroopSystem) -> OperatingPoint:
     OperatingPointError
         If no operating point exists (no power-flow solution, or voltages outside 0.5–1.5 pu).
     """
-    if system.mode == "dispatch":
+    if system.fixed_equilibrium:
         return _dispatch(system)
     res = solve_droop_batch(system, system.gains.kp[None, :], system.gains.kv[None, :])
     if not res.converged[0]:
@@ -132,7 +133,7 @@ def operating_point(system: DroopSystem) -> OperatingPoint:
     s = injections(e, system.network.y_reduced, system.network.measure)
     c = system.basis_scale
     return OperatingPoint(
-        mode="droop",
+        mode=names.DROOP,
         e=frozen(e),
         bus_voltages=frozen(system.network.bus_voltages(e)),
         omega_rad_s=float(res.omega[0]),
@@ -331,7 +332,7 @@ def _dispatch(system: DroopSystem) -> OperatingPoint:
         )
     _check_band(system, e)
     return OperatingPoint(
-        mode="dispatch",
+        mode=names.DISPATCH,
         e=frozen(e),
         bus_voltages=frozen(system.network.bus_voltages(e)),
         omega_rad_s=system.omega_nom,

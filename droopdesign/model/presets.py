@@ -62,7 +62,7 @@ PRESETS: MappingProxyType[str, Callable[[Config, int], Composition]] = MappingPr
 
 
 def _epll_level(spec: EpllSpec) -> str:
-    if spec.filter == names.EPLL:
+    if spec.is_filter:
         return DYNAMIC_NETWORK_EPLL_FILTER
     return names.DYNAMIC_NETWORK_EPLL
 

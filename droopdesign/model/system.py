@@ -6,6 +6,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from droopdesign import names
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
 from droopdesign.network import Network, build_network
@@ -70,6 +71,12 @@ class DroopSystem:
     omega0: np.ndarray
     gains: Gains
     max_residual_rel: float
+
+    @property
+    def fixed_equilibrium(self) -> bool:
+        """The equilibrium does not move with the gains (``dispatch`` mode,
+        `droopdesign.names.ModeInfo`)."""
+        return names.fixed_equilibrium(self.mode)
 
     @property
     def n(self) -> int:

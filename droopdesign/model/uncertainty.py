@@ -15,6 +15,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import replace
 
+from droopdesign import names
 from droopdesign.config import Config
 from droopdesign.errors import ConfigError
 from droopdesign.model.operating_point import operating_point
@@ -53,7 +54,7 @@ def droop_equivalent(config: Config) -> Config:
     OperatingPointError
         If the dispatch has no operating point.
     """
-    if config.operating_point.mode == "droop":
+    if not names.fixed_equilibrium(config.operating_point.mode):
         return config
     system = system_from_config(config)
     op = operating_point(system)
@@ -72,7 +73,7 @@ def droop_equivalent(config: Config) -> Config:
     return replace(
         config,
         inverters=inverters,
-        operating_point=replace(config.operating_point, mode="droop"),
+        operating_point=replace(config.operating_point, mode=names.DROOP),
     )
 
 

@@ -42,13 +42,11 @@ from droopdesign.config import Config, EpllSpec, EventSpec
 from droopdesign.config.design import DesignSpec
 from droopdesign.design.base import MethodResult, get_method
 from droopdesign.design.nonaffine import with_design
+from droopdesign.design.objectives import claims_of
 from droopdesign.design.problem import (
-    DECAY_SCALE,
-    MAX_REGION,
     DesignProblem,
     Evaluation,
     design_problem,
-    region_scale,
     with_objective,
 )
 from droopdesign.errors import InputError
@@ -216,7 +214,7 @@ def epll_margins(an: Analysis, min_share: float) -> dict[str, Any]:
         label += f", normalized at the {spec.normalization.replace('_', ' ')}"
     if spec.combine != EpllSpec().combine:
         label += f", the phases' updates combined by their {spec.combine}"
-    if spec.filter == names.EPLL:  # k1 then only sets the band of wf = "epll"
+    if spec.is_filter:  # k1 then only sets the band of wf = "epll"
         k1 = "wf/√2" if spec.combine == EpllSpec().combine else "wf/(3·√2)"
         tied = ", ωn = wf" if spec.phase_loop == names.EPLL_WF_PHASE_LOOP else ""
         label += f"; the E-PLL is the filter (k1 = {k1}{tied}, no low-pass)"
@@ -329,7 +327,7 @@ def validation_scenarios(config: Config, spec: DesignSpec) -> list[tuple[str, Co
         if backend == names.PHASOR:  # measured as the design's level measures
             measurement = names.level_info(spec.fidelity).measurement
             sc = replace(
-                with_epll if measurement == names.EPLL else base,
+                with_epll if names.measures_with_epll(measurement) else base,
                 backend=names.PHASOR,
                 measurement=measurement,
                 fidelity=spec.fidelity,
@@ -365,56 +363,12 @@ def _checks(
         if not gs.per_inverter and len(set(np.round(u, 12))) > 1:
             checks.append(Check(f"{gs.key} shared", float(np.ptp(u)), "equal for all", False))
     zeta, decay = margins(after, spec.fidelity, spec.min_share)
-    obj = spec.objective
-    if obj == "max_damping":
-        claim = -result.loss
-        checks.append(
-            Check(
-                "min damping (counted modes)",
-                zeta,
-                f"≥ claimed {claim:.6g}",
-                bool(zeta >= claim - 1e-6),
-            )
-        )
-    elif obj == "max_decay":
-        claim = -result.loss * DECAY_SCALE
-        checks.append(
-            Check(
-                "decay rate 1/s (counted modes)",
-                decay,
-                f"≥ claimed {claim:.6g}",
-                bool(decay >= claim - 1e-4),
-            )
-        )
-    elif obj == MAX_REGION:
-        claim = -result.loss
-        scale = float(region_scale(zeta, decay, problem.sigma_ref, problem.zeta_ref))
-        checks.append(
-            Check(
-                f"D-region scale t (σ {problem.sigma_ref:.4g} 1/s, ζ {problem.zeta_ref:.4g})",
-                scale,
-                f"≥ claimed {claim:.6g}",
-                bool(scale >= claim - 1e-6),
-            )
-        )
-    elif obj == "region":
-        checks.append(
-            Check(
-                "decay rate 1/s (counted modes)",
-                decay,
-                f"≥ σ_min {spec.sigma_min:g}",
-                bool(decay >= spec.sigma_min - 1e-6),
-            )
-        )
-        checks.append(
-            Check(
-                "min damping (counted modes)",
-                zeta,
-                f"≥ ζ_min {spec.zeta_min:g}",
-                bool(zeta >= spec.zeta_min - 1e-6),
-            )
-        )
-    elif obj == "place":
+    shape = (problem.sigma_ref, problem.zeta_ref) if problem.objective.shaped else None
+    for name, value, rule, passed in claims_of(
+        spec, zeta, decay, result.loss, "counted modes", shape
+    ):
+        checks.append(Check(name, value, rule, bool(passed)))
+    if problem.objective.info.targets:
         loss = _placement_loss(after.level(spec.fidelity).modes, spec.targets, spec.min_share)
         checks.append(
             Check(
@@ -650,8 +604,9 @@ def _simulated(
     return validations, labels, before_runs, compared
 
 
-#: The time-domain objective (`droopdesign.pipeline.response`).
-RESPONSE = "response"
+def _time_domain(spec: DesignSpec) -> bool:
+    """A ``response`` design: a time-domain search after its eigenvalue surrogate."""
+    return names.objective_info(spec.objective).form == names.TIME_DOMAIN_FORM
 
 
 def _response_result(config: Config, problem: DesignProblem, eigen: MethodResult) -> MethodResult:
@@ -714,7 +669,7 @@ def _response_check(
     steps); None for another objective or without simulations."""
     label = result.info.get("response_scenario")
     rec = compared.get("runs", {}).get(label, {})
-    if spec.objective != RESPONSE or "after" not in rec:
+    if not _time_domain(spec) or "after" not in rec:
         return None
     loss = response_loss(rec["after"], rec["before"])
     return Check(
@@ -730,7 +685,7 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
     t0 = time.perf_counter()
     problem = design_problem(config)
     spec = problem.spec
-    time_domain = spec.objective == RESPONSE
+    time_domain = _time_domain(spec)
     eigen = with_objective(problem, spec.response_surrogate) if time_domain else problem
     method = get_method(spec.method, eigen.spec.objective if time_domain else spec.objective)
     timings["setup_s"] = time.perf_counter() - t0

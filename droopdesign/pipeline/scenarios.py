@@ -16,7 +16,7 @@ import numpy as np
 from droopdesign.analysis.levels import level_analysis
 from droopdesign.config import Config
 from droopdesign.config.design import DesignSpec
-from droopdesign.design.problem import DECAY_SCALE, MAX_REGION, region_scale
+from droopdesign.design.objectives import claims_of, objective
 from droopdesign.design.scenarios import NOMINAL, scenario_config
 from droopdesign.errors import InputError
 from droopdesign.model import system_from_config
@@ -55,11 +55,7 @@ def _figures(rows: list[dict], spec: DesignSpec, shape: tuple[float, float] | No
     t = min(decay/σ, ζ/ζ_ref) of `shape` (σ 1/s, ζ_ref) for ``max_region``, else the damping."""
     zeta = np.array([r["min_damping_counted"] for r in rows], float)
     decay = np.array([r["decay_rate_counted_1_s"] for r in rows], float)
-    if spec.objective == "max_decay":
-        return decay
-    if spec.objective == MAX_REGION and shape is not None:
-        return region_scale(zeta, decay, *shape)
-    return zeta
+    return objective(spec.objective).case_figure(zeta, decay, shape)
 
 
 def worst_case(
@@ -78,24 +74,7 @@ def scenario_checks(
     n = len(rows)
     zeta = float(np.min([r["min_damping_counted"] for r in rows]))
     decay = float(np.min([r["decay_rate_counted_1_s"] for r in rows]))
-    where = f"worst of {n} cases"
-    if spec.objective == "max_damping":
-        return [(f"min damping, {where}", zeta, f"≥ claimed {-loss:.6g}", zeta >= -loss - 1e-6)]
-    if spec.objective == MAX_REGION and shape is not None:
-        t = float(np.min(_figures(rows, spec, shape)))
-        rule = f"≥ claimed {-loss:.6g} (σ {shape[0]:.4g} 1/s, ζ {shape[1]:.4g})"
-        return [(f"D-region scale, {where}", t, rule, t >= -loss - 1e-6)]
-    if spec.objective == "max_decay":
-        claim = -loss * DECAY_SCALE
-        return [
-            (f"decay rate 1/s, {where}", decay, f"≥ claimed {claim:.6g}", decay >= claim - 1e-4)
-        ]
-    return [
-        (f"decay rate 1/s, {where}", decay, f"≥ σ_min {spec.sigma_min:g}",
-         decay >= spec.sigma_min - 1e-6),
-        (f"min damping, {where}", zeta, f"≥ ζ_min {spec.zeta_min:g}",
-         zeta >= spec.zeta_min - 1e-6),
-    ]  # fmt: skip
+    return claims_of(spec, zeta, decay, loss, f"worst of {n} cases", shape)
 
 
 def worst_config(designed: Config, spec: DesignSpec, name: str) -> Config | None:

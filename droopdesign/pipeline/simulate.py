@@ -59,11 +59,11 @@ def scenario_for(
                 "the phasor backend models the measurement as "
                 + (
                     f"the E-PLLs at fidelity {sc.fidelity}"
-                    if want == names.EPLL
+                    if names.measures_with_epll(want)
                     else f"the first-order low-pass (the E-PLLs only at {epll_levels})"
                 )
             )
-        if want == names.EPLL and epll_spec(config) != sc.epll:
+        if names.measures_with_epll(want) and epll_spec(config) != sc.epll:
             sc = replace(sc, epll=epll_spec(config))
             notes.append("the phasor backend integrates the E-PLLs of [model] epll (the level's)")
     if solver is not None and solver != sc.solver:

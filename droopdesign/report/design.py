@@ -10,7 +10,7 @@ import numpy as np
 from droopdesign import __version__, names
 from droopdesign.analysis import Modes
 from droopdesign.config.design import FORCED_VALIDATION
-from droopdesign.design.problem import MAX_REGION
+from droopdesign.design.objectives import objective
 from droopdesign.pipeline.design import EPLL_LEVEL, DesignRun, margins
 from droopdesign.report.figures import fixed_layout, new_figure, png_bytes
 from droopdesign.report.files import dumps, write_atomic
@@ -29,7 +29,7 @@ def _labels(run: DesignRun) -> tuple[str, ...]:
 
 def _not_counted(level: str) -> str:
     """The modes a design at `level` does not count."""
-    measured = names.level_info(level).measurement == names.EPLL
+    measured = names.level_info(level).epll
     return "network and E-PLL measurement modes" if measured else "network modes"
 
 
@@ -99,15 +99,9 @@ def design_dict(run: DesignRun) -> dict[str, Any]:
             "not_counted": _not_counted(spec.fidelity),
             "loss": res.loss,
             "violation": res.violation,
-            "sigma_min_1_s": spec.sigma_min if spec.objective == "region" else None,
-            "zeta_min": spec.zeta_min if spec.objective == "region" else None,
             "targets": [[t.real, t.imag] for t in spec.targets] or None,
-            "region_shape": (
-                {"sigma_1_s": run.problem.sigma_ref, "zeta": run.problem.zeta_ref}
-                if spec.objective == MAX_REGION
-                else None
-            ),
-        },
+        }
+        | objective(spec.objective).record(spec, run.problem),
         "inverters": inv_names,
         "gains": {"kp": g[0].tolist(), "kv": g[1].tolist(), "wf": g[2].tolist()}
         | ({"rv_ohm": g[3].tolist(), "lv_h": g[4].tolist()} if g.shape[0] > 3 else {}),
@@ -178,7 +172,7 @@ def _certificate(cert: Any) -> dict[str, Any]:
 
 def _fig_eigen(run: DesignRun, path: Path) -> Path:
     spec = run.spec
-    measured = names.level_info(spec.fidelity).measurement == names.EPLL
+    measured = names.level_info(spec.fidelity).epll
     other_kind = "network/measurement" if measured else "network"
     fig, ax = new_figure((7, 5))
     for an, label, style in ((run.before, "before", "o"), (run.after, "after", "x")):
@@ -210,16 +204,17 @@ def _fig_eigen(run: DesignRun, path: Path) -> Path:
     focus = lam_all[sel_all] if sel_all.any() else lam_all
     xmin = 1.3 * min(focus.real.min(), -1.0)
     ymax = 1.3 * max(np.abs(focus.imag).max(), 1.0)
-    zeta_line = spec.zeta_min if spec.objective == "region" else run.evaluation.min_damping[0]
+    lines = objective(spec.objective).figure_lines(spec, run.evaluation.min_damping[0])
+    zeta_line = lines["zeta"]
     if np.isfinite(zeta_line) and zeta_line > 0:
         x = np.array([0.0, xmin])
         slope = np.sqrt(1 - zeta_line**2) / zeta_line
         ax.plot(x, -slope * x, "k--", lw=0.8, label=f"ζ = {zeta_line:.3f}")
         ax.plot(x, slope * x, "k--", lw=0.8)
-    if spec.objective == "region" and spec.sigma_min > 0:
-        ax.axvline(-spec.sigma_min, color="k", ls=":", lw=0.8, label=f"σ = {spec.sigma_min:g}")
-    if spec.objective == "place":
-        t = np.asarray(spec.targets)
+    if lines["sigma"] is not None:
+        ax.axvline(-lines["sigma"], color="k", ls=":", lw=0.8, label=f"σ = {lines['sigma']:g}")
+    if lines["targets"] is not None:
+        t = lines["targets"]
         ax.plot(t.real, t.imag, "*", ms=12, color="C3", label="targets")
     ax.axvline(0.0, color="k", lw=0.5)
     ax.set_xlim(xmin, max(0.05 * -xmin, 1.0))

@@ -152,7 +152,7 @@ def predicted_equilibrium(
     last = segments(config, system, op, scenario)[-1]
     new = replace(
         system,
-        mode="droop",
+        mode=names.DROOP,
         network=last.network,
         p_set_w=last.p0_w,
         q_set_var=last.q0_var,
@@ -172,7 +172,11 @@ def final_config(config: Config, last: Segment) -> Config:
 
 def inverter_islands(config: Config, scenario: SimulationSpec) -> list[list[str]]:
     """The groups of inverters still connected to each other after every line trip."""
-    tripped = {ev.target for ev in scenario.events if ev.kind == "trip"}
+    tripped = {
+        ev.target
+        for ev in scenario.events
+        if names.event_kind(ev.kind).network and names.event_kind(ev.kind).target == "line"
+    }
     parent = {b.name: b.name for b in config.buses}
 
     def find(x: str) -> str:

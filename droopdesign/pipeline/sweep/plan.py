@@ -134,7 +134,7 @@ def _definition(
             "axes": [asdict(a) for a in spec.axes],
         },
     }
-    if names.level_info(spec.fidelity).measurement == names.EPLL:  # they set its eigenvalues
+    if names.level_info(spec.fidelity).epll:  # the E-PLL gains set its eigenvalues
         out["epll"] = _epll_definition(epll_spec(config))
         out["epll_harmonics"] = config.model.epll_harmonics
     if spec.margins == "counted":  # absent otherwise: "all" sweeps keep their earlier hash
@@ -217,7 +217,7 @@ def sweep_scenario(config: Config, spec: SweepSpec) -> SimulationSpec:
         )
     measurement = names.level_info(spec.fidelity).measurement
     base = replace(config.simulation, fidelity=spec.fidelity)
-    if measurement == names.EPLL:
+    if names.measures_with_epll(measurement):
         base = replace(base, epll=epll_spec(config))
     if spec.simulate_backend == names.EMT:
         base = replace(base, measurement=measurement)
@@ -246,8 +246,8 @@ def n_modes(config: Config, fidelity: str) -> int:
     if info.network_dynamics:
         net = dynamic_network(config, config.model.node_capacitance_f)
         m += net.n_states
-    if info.measurement == names.EPLL:
-        if epll_spec(config).filter == names.EPLL:  # the E-PLL is the filter
+    if info.epll:
+        if epll_spec(config).is_filter:  # the E-PLL is the filter
             return m - 2 * n + len(EPLL_STATES) * n
         m += len(EPLL_STATES) * n * (2 * config.model.epll_harmonics + 1)
     return m
