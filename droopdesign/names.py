@@ -47,6 +47,17 @@ EPLL_NORMALIZATIONS = (EPLL_A0_NORMALIZATION, EPLL_OP_NORMALIZATION)
 #: the droop law reads the E-PLLs' P and Q directly).
 EPLL_FILTERS = (LOWPASS, EPLL)
 
+#: Where the droop law's set-points P0, Q0 enter (``[droop] setpoint``): ``step``, after the
+#: measurement low-pass (the paper's law ω = ω0 − kp·(P_m − P0), |E| = E0 − kv·(Q_m − Q0): a
+#: set-point step moves ω and |E| at once, by kp·ΔP0 and kv·ΔQ0), or ``filtered``, before it
+#: (the low-pass filters P − P0 and Q − Q0: the set-point step reaches ω and |E| with the
+#: measurement's lag). The two share every A (between set-point changes the laws are the same).
+SETPOINT_STEP = "step"
+SETPOINT_FILTERED = "filtered"
+SETPOINT_FORMS = (SETPOINT_STEP, SETPOINT_FILTERED)
+#: Whether each form adds the set-points after the low-pass (code asks this, not the name).
+SETPOINT_AFTER_FILTER = MappingProxyType({SETPOINT_STEP: True, SETPOINT_FILTERED: False})
+
 #: Level names (the ``[model] fidelity`` values).
 QUASI_STATIC = "quasi_static"
 DYNAMIC_NETWORK = "dynamic_network"

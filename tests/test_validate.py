@@ -44,20 +44,24 @@ def _paper(case: str):
     return cfg, system, operating_point(system)
 
 
+@pytest.mark.parametrize("setpoint", ["step", "filtered"])
 @pytest.mark.parametrize("case", ["paper_case1", "paper_case2"])
-def test_paper_scenario_passes_and_modes_match_a(case):
+def test_paper_scenario_passes_and_modes_match_a(case, setpoint):
     cfg, system, op = _paper(case)
+    cfg = dataclasses.replace(cfg, setpoint=setpoint)
     scenario = SimulationSpec(t_end_s=1.0, dt_s=5e-4, events=PAPER_STEPS, rtol=1e-10, atol=1e-9)
     res = get_simulator("phasor", "cvodes").run(cfg, system, op, scenario)
     v = validate_run(cfg, system, op, scenario, res)
     assert v.passed, v.reasons
     assert max(v.equilibrium_error.values()) < 1e-4  # settles on the predicted equilibrium
     strong = [m for m in v.identified_modes if m["well_excited"]]
-    assert len(strong) >= 3
     for m in strong:  # the dominant identified modes are eigenvalues of A, to 5 %
         assert m["rel_error"] < 0.05, m
     # the well-excited oscillatory pair of case I/II: −36.8 ± 73.2j
     assert any(abs(complex(m["re"], abs(m["im"])) - complex(-36.9, 73.1)) < 1.5 for m in strong)
+    # a step that passes the low-pass ("filtered") excites its real modes too; under the paper's
+    # law the measured powers are continuous at the step and the oscillatory pair dominates
+    assert len(strong) >= (3 if setpoint == "filtered" else 2)
     assert all(0.0 <= ts < 0.5 for ts in v.settling_time_s.values())
     assert max(v.settling_time_s.values()) > 0.01  # the steps are resolved, not instantaneous
 

@@ -35,6 +35,8 @@ kv = 0.0005                    # V per var, voltage droop (> 0, V in voltage_bas
 wf = 75.4                      # rad/s, power-measurement low-pass corner (> 0)
 voltage_basis = "line_to_line_rms"   # line_to_line_rms | phase_rms | phase_peak (default
                                      # line_to_line_rms): the voltage E of the droop law
+setpoint = "step"              # step | filtered (default step): P0, Q0 added after the
+                               # measurement low-pass (the paper's law) or before it
 
 [operating_point]
 mode = "dispatch"              # dispatch | droop (required in this table; default dispatch

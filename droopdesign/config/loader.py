@@ -8,6 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from droopdesign import names
 from droopdesign.config.design import parse_design
 from droopdesign.config.inverter import read_inverter_tables
 from droopdesign.config.reader import TableReader
@@ -144,11 +145,13 @@ def _build(data: dict[str, Any], source: str) -> Config:
     droop = root.table("droop", required=False)
     defaults: dict[str, Any] = {}
     basis = "line_to_line_rms"
+    setpoint = names.SETPOINT_STEP
     if droop is not None:
         for k in GAIN_KEYS:
             if droop.has(k):
                 defaults[k] = droop.number(k, gt=0.0)
         basis = droop.choice("voltage_basis", tuple(VOLTAGE_BASIS_SCALE), default=basis)
+        setpoint = droop.choice("setpoint", names.SETPOINT_FORMS, default=setpoint)
         defaults["inner"] = read_inverter_tables(droop)
         droop.finish()
     op = _operating_point(root.table("operating_point", required=False))
@@ -195,6 +198,7 @@ def _build(data: dict[str, Any], source: str) -> Config:
         source=source,
         system=system,
         voltage_basis=basis,
+        setpoint=setpoint,
         operating_point=op,
         buses=buses,
         lines=lines,

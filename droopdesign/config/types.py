@@ -351,6 +351,9 @@ class Config:
         Where it was read from (used in messages).
     voltage_basis : str
         Quantity E in the voltage droop law (see `VOLTAGE_BASIS_SCALE`).
+    setpoint : {"step", "filtered"}
+        ``[droop] setpoint``: where P0, Q0 enter the droop law, after the measurement low-pass
+        (``step``, the paper's law) or before it (``filtered``); `droopdesign.names.SETPOINT_FORMS`.
     source_text : str or None
         The text the config was parsed from when it came from a string or standard input
         (no file to re-read for the record's hash); None for a file. Not compared.
@@ -367,6 +370,7 @@ class Config:
     model: ModelSpec = ModelSpec()
     design: DesignSpec | None = None
     sweep: SweepSpec | None = None
+    setpoint: str = names.SETPOINT_STEP
     source_text: str | None = field(default=None, compare=False, repr=False)
 
     def with_gains(self, kp: Sequence[float], kv: Sequence[float], wf: Sequence[float]) -> Config:

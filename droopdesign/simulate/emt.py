@@ -37,8 +37,13 @@ Per inverter Δω = ω − ω* (rad/s), E (V, line-to-line rms) and δ (rad)::
     dE/dt  = −wf·(E − E0)       − (kv/c)·wf·(Q − Q0)
 
 This is ω = ω0 − kp·(P_m − P0), E = E0 − (kv/c)·(Q_m − Q0) with P_m, Q_m the first-order
-low-pass (corner wf) of P, Q, so the low-pass needs no extra states. P and Q are, per
-``scenario.measurement``:
+low-pass (corner wf) of P, Q, so the low-pass needs no extra states
+(`droopdesign.model.components.droop`). At a set-point step, under ``[droop] setpoint =
+"step"`` (the paper's law: P0, Q0 added after the low-pass) Δω and E jump by kp·ΔP0 and
+(kv/c)·ΔQ0 at the switching (P_m, Q_m are continuous); under ``"filtered"`` they are continuous
+(the step passes the low-pass). With ``epll.filter = "epll"`` the law is algebraic in the
+E-PLLs' P, Q (the set-points act at once by construction; ``"filtered"`` is refused there).
+P and Q are, per ``scenario.measurement``:
 
 - ``lowpass``: the instantaneous three-phase powers p = Σ v_ph·i_ph and
   q = (1/√3)·[(v_b − v_c)·i_a + (v_c − v_a)·i_b + (v_a − v_b)·i_c]; for a balanced set with the
@@ -88,7 +93,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from types import ModuleType
 from typing import Any
@@ -100,7 +105,7 @@ from droopdesign import names
 from droopdesign.config import Config, EpllSpec, SimulationSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
-from droopdesign.model.components.droop import DroopLaw
+from droopdesign.model.components.droop import DroopLaw, droop_law
 from droopdesign.model.components.epll import (
     EpllGains,
     algebraic_droop,
@@ -127,7 +132,12 @@ from droopdesign.simulate.integrate import (
     integrate,
 )
 from droopdesign.simulate.result import SimulationResult
-from droopdesign.simulate.schedule import Segment, segments
+from droopdesign.simulate.schedule import (
+    Segment,
+    check_algebraic_setpoints,
+    segment_entries,
+    segments,
+)
 
 SQ23 = math.sqrt(2.0 / 3.0)
 SQ3 = math.sqrt(3.0)
@@ -791,8 +801,14 @@ def emt_problem(
             "'epll' with capacitance at an inverter's bus is not simulated (the source "
             "capacitor's current needs d|E|/dt, which the algebraic droop law does not give)",
         )
+    if mdl.epll_filter:
+        check_algebraic_setpoints(config, scenario)
     model_key = content_digest(mdl)
     models = [_segment_model(mdl, net, seg, model_key) for seg, net in zip(segs, nets, strict=True)]
+    if not mdl.epll_filter:  # with the E-PLL filter Δω, E are algebraic: nothing to jump
+        law = droop_law(system, op, config.setpoint)
+        entries = segment_entries(law, segs, [m.enter for m in models], polar=True)
+        models = [replace(m, enter=e) for m, e in zip(models, entries, strict=True)]
     return Problem(
         name=names.EMT,
         segments=segs,

@@ -15,7 +15,9 @@ inductor Lc):
 dq values of an abc set are X = √(2/3)·Σ_ph x_ph·e^{−j(θ − ph·2π/3)} (the tool's line-to-line
 rms phasor scale, as the EMT backend's sources: x_ph = √(2/3)·Re(X·e^{j(θ − ph·2π/3)})). P and Q
 are the instantaneous three-phase powers at the filter output (v_o, i_o), through the droop
-law's low-pass. The run starts at the level's equilibrium (`InverterModel.x0`), the network in
+law's low-pass (`droopdesign.model.components.droop`: at a set-point step Δω and E jump by
+kp·ΔP0, kv'·ΔQ0 under ``[droop] setpoint = "step"``, the paper's law; the loops' states are
+continuous). The run starts at the level's equilibrium (`InverterModel.x0`), the network in
 its periodic steady state at ω*; every inverter must have inner loops.
 
 State vector: [Δω, E, δ] per inverter, the network z for phase a, b, c (as EMT), then per
@@ -61,7 +63,7 @@ from droopdesign.simulate.integrate import (
     integrate,
 )
 from droopdesign.simulate.result import SimulationResult
-from droopdesign.simulate.schedule import Segment, segments
+from droopdesign.simulate.schedule import Segment, segment_entries, segments
 
 #: States per inverter after the network: φ (2), γ (2), i_l (3 phases), v_o (3 phases).
 N_EMT_INNER = 10
@@ -253,6 +255,9 @@ def emt_inverter_problem(
         )
     key = content_digest("emt_inv", mdl)
     models = [_segment_model(mdl, net, seg, key) for seg, net in zip(segs, nets, strict=True)]
+    law = replace(mdl.law, setpoint=config.setpoint)
+    entries = segment_entries(law, segs, [m.enter for m in models], polar=True)
+    models = [replace(m, enter=e) for m, e in zip(models, entries, strict=True)]
     return Problem(
         name="emt_inv",
         segments=segs,

@@ -8,9 +8,12 @@ model follows the three-phase EMT run (low-pass measurement) through transients 
 changes. It starts at its own equilibrium (`DynamicModel.x0`); the frame stays at that ω*
 for the whole run (after an event the states rotate at the new frequency's offset).
 
-Events: set-point steps change P0, Q0 between segments; load steps and line trips switch the
+The droop law is `droopdesign.model.components.droop.DroopLaw`'s, ω = ω0 − kp·(P_m − P0) with
+P_m the low-pass of P. Events: set-point steps change P0, Q0 between segments (under
+``[droop] setpoint = "step"``, the paper's law, Δω and |E| jump by kp·ΔP0 and kv'·ΔQ0 at the
+switching; under ``"filtered"`` they are continuous); load steps and line trips switch the
 network with the EMT backend's treatment of the state (`droopdesign.simulate.schedule`:
-`segment_network`, `event_jump`). Two independent right-hand sides: ``cvodes`` integrates the
+`segment_network`, `event_jump`, `segment_entries`). Two independent right-hand sides: ``cvodes`` integrates the
 casadi SX expression (`casadi_dynamic_rhs`), ``scipy`` the numpy `DynamicModel.rhs` (DOP853,
 Radau when the network is stiff, `STIFF_RAD_S`).
 """
@@ -27,7 +30,7 @@ import numpy as np
 
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.model import DroopSystem, OperatingPoint
-from droopdesign.model.components.droop import DroopLaw
+from droopdesign.model.components.droop import DroopLaw, droop_law
 from droopdesign.model.dynamic import (
     GROUND,
     DynamicModel,
@@ -48,6 +51,7 @@ from droopdesign.simulate.schedule import (
     SegmentNetwork,
     event_jump,
     network_schedule,
+    segment_entries,
     segments,
 )
 
@@ -81,6 +85,7 @@ def level_problem(
     casadi_rhs: Callable[[Any], tuple[ca.SX, ca.SX, ca.SX]],
     outputs: Callable[[Any, list[SegmentNetwork], Trajectory], dict[str, np.ndarray]],
     name: str,
+    droop_states: bool = True,
 ) -> Problem:
     """The run of a level with network dynamics through the scenario's events.
 
@@ -102,6 +107,10 @@ def level_problem(
         (model, networks of the segments, trajectory) → named outputs.
     name : str
         Name of the casadi integrators.
+    droop_states : bool
+        The state starts with the droop states [Δω, e_d, e_q] per inverter, which a set-point
+        step moves (`segment_entries`); False for a model whose droop law is algebraic (the
+        E-PLL-filter chain: its set-points enter after the E-PLL by construction).
 
     Raises
     ------
@@ -115,10 +124,15 @@ def level_problem(
     x0 = np.asarray(model.x0 if initial_state is None else initial_state, float)
     if x0.shape != model.x0.shape:
         raise ValueError(f"initial_state must have shape {model.x0.shape}, got {x0.shape}")
+    models = _segment_models(model, segs, initial, nets, casadi_rhs, name)
+    if droop_states:
+        law = droop_law(model.system, model.op, config.setpoint)
+        entries = segment_entries(law, segs, [m.enter for m in models])
+        models = [replace(m, enter=e) for m, e in zip(models, entries, strict=True)]
     return Problem(
         name=name,
         segments=segs,
-        models=_segment_models(model, segs, initial, nets, casadi_rhs, name),
+        models=models,
         x0=x0,
         n=system.n,
         polar=False,

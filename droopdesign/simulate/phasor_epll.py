@@ -11,10 +11,13 @@ normalized by the initial equilibrium's current peak for the whole run, also as 
 ``[model] epll_harmonics`` ripple harmonics (none for the ``three_phase`` chain, whose
 three-phase E-PLLs the level's first-order average models exactly).
 
-Events as at ``dynamic_network`` (`droopdesign.simulate.schedule`: set-point steps,
-load steps and line trips with the EMT backend's treatment of the state at the switching);
-the E-PLL states are continuous through every event (the current E-PLL sees the jump of its
-input). Two independent right-hand sides: ``cvodes`` integrates the casadi SX expression of
+Events as at ``dynamic_network`` (`droopdesign.simulate.schedule`: set-point steps, with the
+droop law's jump of Δω and |E| under ``[droop] setpoint = "step"``, load steps and line trips
+with the EMT backend's treatment of the state at the switching); the E-PLL states are
+continuous through every event (the current E-PLL sees the jump of its input). With
+``epll.filter = "epll"`` (`filter_problem`) the droop law is algebraic in the E-PLLs' P, Q
+(ω = ω0 − kp·(P_E-PLL − P0)): a set-point step moves ω and |E| at once by construction, the
+paper's law; ``setpoint = "filtered"`` has no meaning there and is refused. Two independent right-hand sides: ``cvodes`` integrates the casadi SX expression of
 `casadi_epll_rhs`, ``scipy`` the numpy `EpllModel.rhs`.
 
 Outputs: those of the ``dynamic_network`` level (`dynamic_outputs`: the inverters' actual P
@@ -54,7 +57,12 @@ from droopdesign.model.dynamic_epll import SQRT2, SQRT3, EpllModel, build_epll_m
 from droopdesign.model.epll_filter import EpllFilterModel, base_states, build_epll_level
 from droopdesign.simulate.integrate import Problem, Trajectory
 from droopdesign.simulate.phasor_dynamic import casadi_droop_rhs, dynamic_outputs, level_problem
-from droopdesign.simulate.schedule import Segment, SegmentNetwork, segments
+from droopdesign.simulate.schedule import (
+    Segment,
+    SegmentNetwork,
+    check_algebraic_setpoints,
+    segments,
+)
 
 
 def casadi_epll_rhs(em: EpllModel) -> tuple[ca.SX, ca.SX, ca.SX]:
@@ -211,6 +219,7 @@ def filter_problem(
             f"a {switching[0]!r} event is not simulated by the phasor backend with "
             "epll.filter = 'epll' (use backend = 'emt')",
         )
+    check_algebraic_setpoints(config, scenario)
     fm = build_epll_level(
         config, system, node_capacitance_f=config.model.node_capacitance_f, epll=scenario.epll
     )
@@ -225,6 +234,7 @@ def filter_problem(
         casadi_filter_rhs,
         partial(_filter_outputs, segs),
         "phasor_epll_filter",
+        droop_states=False,  # algebraic: Δω, |E| follow P0, Q0 at once (the paper's law)
     )
 
 

@@ -4,7 +4,9 @@ inner voltage and current loops and LC filter (`droopdesign.model.components.inv
 
 The run starts at the level's own equilibrium (`InverterModel.x0`, the loops settled on the
 droop reference) in the frame rotating at its ω*. Events as at ``dynamic_network``
-(`droopdesign.simulate.schedule`): set-point steps change P0, Q0; load steps and line trips
+(`droopdesign.simulate.schedule`): set-point steps change P0, Q0 (the droop states jump by
+kp·ΔP0, kv'·ΔQ0 under ``[droop] setpoint = "step"``, the paper's law; the loops' states are
+continuous and follow the jumped reference); load steps and line trips
 switch the network, each inverter with inner loops still measured at its filter capacitor, the
 branch currents jumping as the EMT backend's (`event_jump`, on the network seen from the
 capacitor voltages); the loop and filter states are continuous. Two independent right-hand
@@ -27,6 +29,7 @@ import numpy as np
 
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.model import DroopSystem, OperatingPoint
+from droopdesign.model.components.droop import droop_law
 from droopdesign.model.components.inverter import N_INNER
 from droopdesign.model.dynamic import DynamicModel, realify
 from droopdesign.model.inverter_level import (
@@ -46,6 +49,7 @@ from droopdesign.simulate.schedule import (
     SegmentNetwork,
     event_jump,
     network_schedule,
+    segment_entries,
     segments,
 )
 
@@ -145,8 +149,12 @@ def inverter_problem(
         raise ValueError(f"initial_state must have shape {model.x0.shape}, got {x0.shape}")
     stiff = float(np.max(np.abs(np.linalg.eigvals(model.state_matrix())))) >= STIFF_RAD_S
     key = content_digest("phasor_inv", model)
-    models, prev = [], initial
-    for seg, net in zip(segs, nets, strict=True):
+    law = droop_law(model.system, model.op, config.setpoint)
+    jumps = [None if net is prev else partial(_jump, model, prev, net)
+             for prev, net in zip([initial, *nets[:-1]], nets, strict=True)]  # fmt: skip
+    entries = segment_entries(law, segs, jumps)
+    models = []
+    for seg, net, enter in zip(segs, nets, entries, strict=True):
         seg_model = with_segment(model, net, seg.p0_w, seg.q0_var)
         models.append(
             SegmentModel(
@@ -154,11 +162,10 @@ def inverter_problem(
                 casadi=partial(_as_casadi, seg_model),
                 numpy=partial(_numpy_rhs, seg_model),
                 params=np.concatenate([seg.p0_w, seg.q0_var]),
-                enter=None if net is prev else partial(_jump, model, prev, net),
+                enter=enter,
                 stiff=stiff,
             )
         )
-        prev = net
     return Problem(
         name="phasor_inv",
         segments=segs,

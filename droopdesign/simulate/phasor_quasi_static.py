@@ -4,6 +4,9 @@ linearization is A, for `droopdesign.simulate.phasor.PhasorSimulator`.
 States per inverter [Δω = ω − ω* (rad/s), e_d (V), e_q (V)] in the frame rotating at the
 initial equilibrium frequency ω*; the network is algebraic (quasi-static), re-reduced whenever
 an event changes it (`Segment.network`). The run starts at t = 0 from the computed equilibrium.
+The droop law is `droopdesign.model.components.droop.DroopLaw`'s, ω = ω0 − kp·(P_m − P0) with
+P_m the low-pass of P (``[droop] setpoint = "step"``: a set-point step moves Δω and |E| at
+once, `segment_entries`; ``"filtered"``: the set-points enter ahead of the low-pass).
 Two independent right-hand sides: a casadi SX expression (``cvodes``) with only the network
 built in (the set-points, gains and operating point are its parameters, so one integrator
 serves every run on the same network and grid), and `droopdesign.model.phasor_rhs` in numpy
@@ -22,7 +25,7 @@ import numpy as np
 from droopdesign import names
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.model import DroopSystem, OperatingPoint, equilibrium_state, injections, phasor_rhs
-from droopdesign.model.components.droop import DroopLaw
+from droopdesign.model.components.droop import DroopLaw, droop_law
 from droopdesign.network import Network
 from droopdesign.simulate.integrate import (
     MX_MIN_INVERTERS,
@@ -32,7 +35,7 @@ from droopdesign.simulate.integrate import (
     Trajectory,
     content_digest,
 )
-from droopdesign.simulate.schedule import Segment, segments
+from droopdesign.simulate.schedule import Segment, segment_entries, segments
 
 
 def quasi_static_problem(
@@ -46,7 +49,9 @@ def quasi_static_problem(
     segs = segments(config, system, op, scenario)
     digests: dict[int, bytes] = {}  # this run's networks by id (segments share them)
     models = []
-    for seg in segs:
+    law = droop_law(system, op, config.setpoint)
+    entries = segment_entries(law, segs, [None] * len(segs))
+    for seg, enter in zip(segs, entries, strict=True):
         if id(seg.network) not in digests:
             digests[id(seg.network)] = content_digest(names.QUASI_STATIC, system.n, seg.network)
         models.append(
@@ -59,6 +64,7 @@ def quasi_static_problem(
                     replace(op, p0_w=seg.p0_w, q0_var=seg.q0_var),
                 ),
                 params=_rhs_params(system, op, seg),
+                enter=enter,
             )
         )
     x0 = equilibrium_state(op) if initial_state is None else np.asarray(initial_state, float)

@@ -5,7 +5,10 @@ A scenario is cut at its event times into segments of constant set-points and ne
 (`output_grid`). The network events (load steps, line trips) change the network: the
 quasi-static network of a segment is `Segment.network`; the dynamic network, for the levels
 with network dynamics, is `segment_network`, and `event_jump` is the state's jump at the
-switching.
+switching. A set-point event moves the droop states as the droop law says
+(`droopdesign.model.components.droop.DroopLaw.setpoint_jump`: at once under the paper's law,
+``[droop] setpoint = "step"``, not at all under ``"filtered"``); `segment_entries` composes
+that jump with a backend's network map into the switching map of every segment.
 
 Dynamic-network events
 ----------------------
@@ -37,8 +40,9 @@ branch keep their node voltage; the node capacitance relaxes in R·C (microsecon
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 
@@ -47,6 +51,7 @@ from droopdesign.config import Config, SimulationSpec
 from droopdesign.config.types import LoadSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
+from droopdesign.model.components.droop import DroopLaw
 from droopdesign.model.dynamic import (
     GROUND,
     DynamicModel,
@@ -56,7 +61,31 @@ from droopdesign.model.dynamic import (
     linear_network,
     network_phasors,
 )
+from droopdesign.names import SETPOINT_AFTER_FILTER
 from droopdesign.network import Network, build_network
+
+#: The event kinds that change a set-point P0 or Q0.
+SETPOINT_EVENTS = ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var")
+
+
+def check_algebraic_setpoints(config: Config, scenario: SimulationSpec) -> None:
+    """Refuse a run whose droop law has no low-pass (``epll.filter = "epll"``: the E-PLL is the
+    filter, the set-points enter after it) under ``[droop] setpoint = "filtered"`` with a
+    set-point event: there is no filter ahead of the set-points to pass the step through.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``droop.setpoint``.
+    """
+    if not SETPOINT_AFTER_FILTER[config.setpoint] and any(
+        ev.kind in SETPOINT_EVENTS for ev in scenario.events
+    ):
+        raise ConfigError(
+            "droop.setpoint",
+            "'filtered' has no meaning with epll.filter = 'epll' (no low-pass: the E-PLL is the "
+            "filter and the set-points enter after it); use setpoint = 'step'",
+        )
 
 
 @dataclass(frozen=True)
@@ -97,7 +126,7 @@ def segments(
         for ev in [e for e in pending if e.t_s <= t]:
             last = scenario.events.index(ev)
             pending.remove(ev)
-            if ev.kind in ("p_step_rel", "q_step_rel", "p_step_w", "q_step_var"):
+            if ev.kind in SETPOINT_EVENTS:
                 i = names.index(ev.target)
                 arr = p0 if ev.kind.startswith("p_") else q0
                 base = (op.p0_w if ev.kind.startswith("p_") else op.q0_var)[i]
@@ -131,6 +160,53 @@ def segments(
         )
         t = t_next
     return out
+
+
+#: A switching map: the state just before a segment's start → the state just after.
+Entry = Callable[[np.ndarray], np.ndarray]
+
+
+def segment_entries(
+    law: DroopLaw,
+    segs: Sequence[Segment],
+    network: Sequence[Entry | None],
+    polar: bool = False,
+) -> list[Entry | None]:
+    """The switching map into every segment of `segs`: the droop law's set-point jump
+    (`DroopLaw.enter_setpoints`, where the segment's P0, Q0 differ from the previous
+    segment's), then the backend's own map `network` of that segment (None: continuous).
+
+    Parameters
+    ----------
+    law : DroopLaw
+        The run's droop law (numpy) with the set-points its initial state holds (the
+        operating point `segments` started from) and its ``setpoint`` form.
+    segs : sequence of Segment
+    network : sequence of callable or None
+        The backend's map of the state at each segment's start (network switching).
+    polar : bool
+        The droop states are [Δω, |E|, δ] per inverter (EMT) instead of [Δω, e_d, e_q].
+    """
+    out: list[Entry | None] = []
+    p0, q0 = np.asarray(law.p0, float), np.asarray(law.q0, float)
+    for seg, net in zip(segs, network, strict=True):
+        jump = None
+        if not (np.array_equal(seg.p0_w, p0) and np.array_equal(seg.q0_var, q0)):
+            moved = replace(law, p0=p0, q0=q0)
+            jump = partial(_enter_setpoints, moved, seg.p0_w, seg.q0_var, polar)
+        out.append(net if jump is None else (jump if net is None else partial(_then, jump, net)))
+        p0, q0 = seg.p0_w, seg.q0_var
+    return out
+
+
+def _enter_setpoints(
+    law: DroopLaw, p0: np.ndarray, q0: np.ndarray, polar: bool, x: np.ndarray
+) -> np.ndarray:
+    return law.enter_setpoints(x, p0, q0, polar)
+
+
+def _then(first: Entry, second: Entry, x: np.ndarray) -> np.ndarray:
+    return second(first(x))
 
 
 def segment_times(grid: np.ndarray, t0: float, t1: float) -> np.ndarray:

@@ -10,6 +10,17 @@ paper's laws ω = ω0 − kp·(P_m − P0), |E| = E0 − kv·(Q_m − Q0) become
 (kv' = kv / basis scale, in V LL rms per var). In Cartesian voltage states e = e_d + j·e_q of
 the rotating frame, de/dt = (e/|e|)·d|E|/dt + j·Δω·e.
 
+Where the set-points enter (``[droop] setpoint``, `droopdesign.names.SETPOINT_FORMS`): between
+set-point changes both forms are the ODE above (so they share every A); they differ at a change
+of P0, Q0 (`DroopLaw.setpoint_jump`):
+
+- ``step`` (the paper's law, the default): P0, Q0 are added *after* the low-pass, so P_m, Q_m are
+  continuous and a step ΔP0, ΔQ0 moves Δω by kp·ΔP0 and |E| by kv'·ΔQ0 at once, whatever wf
+  (a controller that filters the measured P, Q and adds the dispatch to the filtered value);
+- ``filtered``: P0, Q0 are added *before* it (the low-pass filters P − P0 and Q − Q0: Δω and |E|
+  are continuous and the step reaches them with the measurement's lag; a controller that
+  filters the power error).
+
 The functions use arithmetic only, so their arguments may all be numpy arrays (float) or all
 casadi SX; the signs and units are those of `droopdesign.model.state_matrix`.
 """
@@ -21,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from droopdesign import names
 from droopdesign.model.operating_point import OperatingPoint
 from droopdesign.model.system import DroopSystem
 
@@ -37,6 +49,7 @@ class DroopLaw:
     omega_offset : ω* − ω0 (rad/s), the frame's offset from each inverter's nominal frequency
     p0, q0 : set-points (W, var)
     e0 : no-load voltage E0 (V, LL rms)
+    setpoint : where P0, Q0 enter (module docstring; `droopdesign.names.SETPOINT_FORMS`)
     """
 
     kp: Any
@@ -46,6 +59,7 @@ class DroopLaw:
     p0: Any
     q0: Any
     e0: Any
+    setpoint: str = names.SETPOINT_STEP
 
     def frequency_rate(self, dw: Any, p: Any) -> Any:
         """dΔω/dt (rad/s²) at frequency deviation `dw` (rad/s) and power `p` (W)."""
@@ -55,6 +69,40 @@ class DroopLaw:
         """d|E|/dt (V/s) at magnitude `mag` (V, LL rms) and reactive power `q` (var)."""
         return -self.wf * (mag - self.e0) - self.kv_ll * self.wf * (q - self.q0)
 
+    def setpoint_jump(self, p0: Any, q0: Any) -> tuple[Any, Any]:
+        """(jump of Δω (rad/s), jump of |E| (V, LL rms)) when the set-points switch from
+        (``self.p0``, ``self.q0``) to (`p0`, `q0`) (W, var): kp·ΔP0 and kv'·ΔQ0 under ``step``,
+        none under ``filtered`` (module docstring)."""
+        if not names.SETPOINT_AFTER_FILTER[self.setpoint]:
+            return 0.0 * (p0 - self.p0), 0.0 * (q0 - self.q0)
+        return self.kp * (p0 - self.p0), self.kv_ll * (q0 - self.q0)
+
+    def enter_setpoints(self, x: np.ndarray, p0: Any, q0: Any, polar: bool = False) -> np.ndarray:
+        """The state `x` just after the set-points switch to (`p0`, `q0`) (`setpoint_jump`).
+
+        Parameters
+        ----------
+        x : ndarray, shape (m,)
+            Its first 3n entries are the droop states per inverter: [Δω (rad/s), e_d, e_q (V)]
+            in the rotating frame (e scaled along itself to the jumped |E|), or with `polar`
+            [Δω, |E| (V), δ (rad)]; the other entries are continuous.
+        p0, q0 : ndarray, shape (n,)
+            The new set-points (W, var).
+        """
+        dw, dmag = (np.broadcast_to(np.asarray(v, float), np.shape(self.kp)) for v in
+                    self.setpoint_jump(np.asarray(p0, float), np.asarray(q0, float)))  # fmt: skip
+        out = np.array(x, float)
+        n = dw.size
+        out[0 : 3 * n : 3] += dw
+        if polar:
+            out[1 : 3 * n : 3] += dmag
+            return out
+        mag = np.hypot(out[1 : 3 * n : 3], out[2 : 3 * n : 3])
+        scale = (mag + dmag) / mag
+        out[1 : 3 * n : 3] *= scale
+        out[2 : 3 * n : 3] *= scale
+        return out
+
     def cartesian_rates(self, dw: Any, ed: Any, eq: Any, p: Any, q: Any) -> tuple[Any, Any, Any]:
         """(dΔω/dt, de_d/dt, de_q/dt) in the rotating frame's Cartesian voltage states."""
         mag = (ed * ed + eq * eq) ** 0.5
@@ -62,8 +110,11 @@ class DroopLaw:
         return self.frequency_rate(dw, p), ed / mag * dmag - eq * dw, eq / mag * dmag + ed * dw
 
 
-def droop_law(system: DroopSystem, op: OperatingPoint) -> DroopLaw:
-    """The numpy `DroopLaw` of `system`'s gains with `op`'s set-points and frame frequency."""
+def droop_law(
+    system: DroopSystem, op: OperatingPoint, setpoint: str = names.SETPOINT_STEP
+) -> DroopLaw:
+    """The numpy `DroopLaw` of `system`'s gains with `op`'s set-points and frame frequency, its
+    set-points entering as `setpoint` says (``[droop] setpoint``)."""
     g = system.gains
     return DroopLaw(
         kp=g.kp,
@@ -73,6 +124,7 @@ def droop_law(system: DroopSystem, op: OperatingPoint) -> DroopLaw:
         p0=op.p0_w,
         q0=op.q0_var,
         e0=op.e0_ll_v,
+        setpoint=setpoint,
     )
 
 

@@ -25,6 +25,7 @@ from droopdesign.model.dynamic import dynamic_network
 from droopdesign.model.dynamic_epll import EPLL_STATES, epll_spec
 from droopdesign.pipeline.simulate import scenario_for
 from droopdesign.pipeline.sweep.columns import COUNTED_COLUMNS, SIM_COLUMNS
+from droopdesign.validate.metrics import METRICS_VERSION
 
 #: Default chunk size bounds (points).
 DEFAULT_CHUNK_MIN, DEFAULT_CHUNK_MAX = 1000, 10_000
@@ -144,6 +145,10 @@ def _definition(
         out["sweep"]["simulate"] = {
             "backend": spec.simulate_backend,
             "scenario": asdict(scenario),
+            # the droop law the runs integrate and the metrics' definitions (docs/metrics.md):
+            # a sweep simulated before either existed has other columns and does not resume
+            "setpoint": config.setpoint,
+            "metrics": METRICS_VERSION,
         }
     return out
 
