@@ -1,8 +1,9 @@
 """Designs judged by their response: before/after, performance limits, the time-domain objective.
 
-References: the verdict's own settling time and overshoot (a second implementation, in
-`validate.verdict._responses`) for the metrics of real runs; the paper's gains' run of the same
-scenario for the before/after claims; the analytic minimum of a quadratic for the search.
+References: an independent settling time and overshoot of every P and Q output computed here
+from the runs and the event's commanded steps (docs/metrics.md); the paper's gains' run of the
+same scenario for the before/after claims; the analytic constrained minimum of a quadratic for
+the search.
 """
 
 from __future__ import annotations
@@ -15,7 +16,12 @@ import pytest
 from droopdesign.config import load_config, parse_config
 from droopdesign.errors import ConfigError
 from droopdesign.pipeline.design import run_design
-from droopdesign.pipeline.response import response_loss, response_search
+from droopdesign.pipeline.response import (
+    GUARDED_FIGURES,
+    RATIO_FLOORS,
+    response_loss,
+    response_search,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 MAIN = ROOT / "configs" / "paper_case1.toml"
@@ -32,15 +38,19 @@ def main_job():
 
 
 def test_main_job_beats_the_paper_gains_in_emt(main_job):
-    """The README's main job: a validated design better than the paper's gains (the config's)
-    on worst settling, summed ISE and largest overshoot in the EMT validation."""
+    """The README's main job (issue 21's done-when): under the paper's law, in the EMT
+    validation, the worst P and the worst Q settling at least 20 % shorter than with the
+    paper's gains (the config's), and no worse worst P/Q overshoot, summed P/Q ISE and
+    frequency peak deviation."""
     run = main_job
     assert run.passed, run.reasons
+    assert run.config.setpoint == "step"
     emt = run.before_after["runs"]["emt"]
     assert emt["before_verdict"] == "pass" and emt["after_verdict"] == "pass"
-    for key in ("worst_settling_time_s", "ise_sum_s", "max_overshoot_pct"):
-        assert emt["after"][key] < emt["before"][key], key
-        assert emt["trade"][key]["better"]
+    for key in ("p_settling_s", "q_settling_s"):
+        assert emt["after"][key] <= 0.8 * emt["before"][key], key
+    for key in GUARDED_FIGURES:
+        assert emt["after"][key] <= emt["before"][key], key
     # the before runs use the config's gains: wf = 75.4 rad/s everywhere
     for r in run.validations_before:
         assert [i.wf for i in r.config.inverters] == [75.4] * 3
@@ -49,14 +59,41 @@ def test_main_job_beats_the_paper_gains_in_emt(main_job):
     )
 
 
-def test_metrics_agree_with_the_verdict_s_own_settling_and_overshoot(main_job):
-    """Two implementations of the 2 % settling time and the overshoot on the same runs."""
+def _independent_figures(run) -> dict[str, tuple[float, float]]:
+    """(settling time, overshoot) of every P and Q output of a run of the paper's step
+    (+10 % P0 of DG2, +10 % Q0 of DG3 at 0.5 s), against those commanded steps, written here
+    from the definitions: the band ±2 % of the step, the overshoot past the end value."""
+    cfg, t = run.config, run.result.t_s
+    order = [i.name for i in cfg.inverters]
+    dp0 = 0.1 * abs(run.op.p0_w[order.index("DG2")])
+    dq0 = 0.1 * abs(run.op.q0_var[order.index("DG3")])
+    i_e = int(np.flatnonzero(t <= 0.5 + 1e-12)[-1])
+    out = {}
+    for inv in cfg.inverters:
+        for quantity, step in (("p_w", dp0), ("q_var", dq0)):
+            y = run.result.outputs[f"{inv.name}.{quantity}"]
+            end, start = float(y[-1]), float(y[i_e])
+            far = np.abs(y[i_e:] - end) > 0.02 * step
+            last = int(np.flatnonzero(far)[-1]) if far.any() else -1
+            settle = float(t[i_e + last + 1] - t[i_e]) if last >= 0 else 0.0
+            if abs(end - start) <= 0.02 * step:  # no net move: the excursion either way
+                peak = float(np.max(np.abs(y[i_e:] - end)))
+            else:
+                peak = max(0.0, float(np.max((y[i_e:] - end) * np.sign(end - start))))
+            out[f"{inv.name}.{quantity}"] = (settle, 100 * peak / step)
+    return out
+
+
+def test_metrics_agree_with_an_independent_reading_of_the_runs(main_job):
+    """The verdicts' P and Q settling and overshoot, against the commanded steps (10 % of the
+    operating point's set-points P0, Q0: the events are relative to them), equal those
+    computed here from the definitions."""
     for r in (*main_job.validations, *main_job.validations_before):
-        v = r.verdict
+        m = r.verdict.metrics
         dt = float(r.result.t_s[1] - r.result.t_s[0])
-        for k, ts in v.settling_time_s.items():
-            assert v.metrics.settling_time_s[k] == pytest.approx(ts, abs=1.01 * dt), k
-            assert v.metrics.overshoot_pct[k] == pytest.approx(v.overshoot_pct[k], rel=1e-9)
+        for k, (settle, overshoot) in _independent_figures(r).items():
+            assert m.settling_time_s[k] == pytest.approx(settle, abs=1.01 * dt), k
+            assert m.overshoot_pct[k] == pytest.approx(overshoot, rel=1e-9, abs=1e-9), k
 
 
 def test_the_response_claim_is_rechecked(main_job):
@@ -65,25 +102,27 @@ def test_the_response_claim_is_rechecked(main_job):
     assert check.passed
     rec = run.before_after["runs"][run.result.info["response_scenario"]]
     assert check.value == pytest.approx(response_loss(rec["after"], rec["before"]))
-    # below 1 + 0.05: better than the config's gains on all three figures
-    assert check.value < 1.05
+    # below 1: settles faster than the config's gains with every guarded figure held
+    assert check.value < 1.0
 
 
 def _fast(design: str = FAST):
     return parse_config(CASE1 + "[design]\n" + design, "case1-fast")
 
 
-def test_a_broken_performance_limit_fails_validation_naming_metric_and_limit():
+def test_a_broken_performance_limit_fails_validation_naming_metric_output_and_limit():
     cfg = _fast(FAST + "performance = { overshoot_pct = 10.0, settling_time_s = 10.0 }\n")
     run = run_design(cfg)
     assert run.status == "validation_failed"
     assert run.validations[0].verdict.passed  # agreement with A is a separate check
-    ov = run.validations[0].verdict.metrics.summary()["max_overshoot_pct"]
-    assert ov > 10.0
-    (reason,) = run.reasons
-    assert reason.startswith("phasor response: max_overshoot_pct = ")
-    assert "breaks design.performance.overshoot_pct ≤ 10 %" in reason
-    assert f"{ov:.6g} %" in reason
+    s = run.validations[0].verdict.metrics.summary()
+    broken = [k for k in ("p_overshoot_pct", "q_overshoot_pct") if s[k] > 10.0]
+    assert broken
+    assert len(run.reasons) == len(broken)
+    for key, reason in zip(broken, run.reasons, strict=True):
+        at = s[key.replace("_pct", "_output")]
+        assert reason.startswith(f"phasor response: {key} = {s[key]:.6g} % ({at}) ")
+        assert reason.endswith("breaks design.performance.overshoot_pct ≤ 10 %")
 
 
 def test_limits_the_response_meets_pass():
@@ -109,30 +148,73 @@ def test_bad_response_keys_are_refused(extra, key, rule):
     assert rule in exc.value.rule
 
 
-def test_response_search_finds_the_minimum_of_a_quadratic():
-    """The search on an analytic loss: minimum at z* (inside the box), from the better start."""
-    target = np.array([0.3, 0.7, 0.55])
+#: A yardstick whose figures are all above their ratio floors.
+_REF = {
+    "p_settling_s": 0.1,
+    "q_settling_s": 0.1,
+    "p_overshoot_pct": 10.0,
+    "q_overshoot_pct": 10.0,
+    "p_ise_sum_s": 0.01,
+    "q_ise_sum_s": 0.01,
+    "f_peak_mhz": 100.0,
+}
 
-    def loss(z):
-        return float(np.sum((z - target) ** 2))
 
-    starts = {"surrogate": np.array([0.9, 0.1, 0.5]), "config": np.array([0.4, 0.6, 0.5])}
-    s = response_search(loss, starts, {}, 200)
+def test_response_search_finds_the_constrained_minimum_of_a_quadratic():
+    """The search on analytic figures: the settling ratios 0.5 + |z − z*|² (z* = (0.6, 0.3,
+    0.5)), the frequency peak's ratio 1 + (z₀ − 0.45), the other guards 0.9: the minimum with
+    every guard held is at (0.45, 0.3, 0.5), from the better start."""
+    target = np.array([0.6, 0.3, 0.5])
+
+    def trial(z):
+        settle = 0.5 + float(np.sum((z - target) ** 2))
+        s = {k: 0.9 * v for k, v in _REF.items()}
+        s["p_settling_s"] = s["q_settling_s"] = 0.1 * settle
+        s["f_peak_mhz"] = 100.0 * (1.0 + (z[0] - 0.45))
+        return s, 0.0
+
+    starts = {"surrogate": np.array([0.9, 0.1, 0.5]), "config": np.array([0.4, 0.4, 0.45])}
+    s = response_search(trial, starts, _REF, 60)
     assert s.start == "config"
-    assert s.evaluations <= 200
-    np.testing.assert_allclose(s.z, target, atol=2e-3)
-    assert s.loss == pytest.approx(loss(np.asarray(s.z)))
+    assert s.evaluations <= 60
+    np.testing.assert_allclose(s.z, [0.45, 0.3, 0.5], atol=5e-3)
+    assert s.ratios["f_peak_mhz"] <= 1.0
+    assert s.loss == pytest.approx(response_loss(trial(np.asarray(s.z))[0], _REF))
     assert np.all(np.diff(s.history[:, 1]) <= 0)  # the best so far never gets worse
+    assert s.binding_guards() == {}  # it settles faster with the guards held
 
 
-def test_response_loss_is_below_one_only_when_better_on_all_three():
-    ref = {"worst_settling_time_s": 0.1, "max_overshoot_pct": 80.0, "ise_sum_s": 0.2}
-    better = {"worst_settling_time_s": 0.09, "max_overshoot_pct": 70.0, "ise_sum_s": 0.19}
-    worse_one = {**better, "max_overshoot_pct": 81.0}
-    assert response_loss(better, ref) < 1.0
-    assert response_loss(worse_one, ref) > 1.0
-    assert response_loss(ref, ref) == pytest.approx(1.05)
-    assert response_loss(None, ref) >= 1e3
+def test_response_search_names_the_guard_that_blocks_it():
+    """Where faster settling always costs frequency peak (its ratio 1 + 0.1·(settling gain)),
+    the config's gains stay best and the blocking guard is named."""
+
+    def trial(z):
+        gain = float(np.sum(z))
+        s = dict(_REF)
+        s["p_settling_s"] = s["q_settling_s"] = 0.1 * (1.0 - 0.2 * gain)
+        s["f_peak_mhz"] = 100.0 * (1.0 + 0.1 * gain)
+        return s, 0.0
+
+    s = response_search(trial, {"config": np.zeros(2)}, _REF, 20)
+    assert s.loss == pytest.approx(1.05)
+    assert np.allclose(s.z, 0.0, atol=1e-9)
+    assert set(s.binding_guards()) == {"f_peak_mhz"}
+
+
+def test_response_loss_is_below_one_only_when_faster_and_no_worse():
+    faster = {**_REF, "p_settling_s": 0.08, "q_settling_s": 0.09}
+    assert response_loss(faster, _REF) == pytest.approx(0.9 + 0.05 * 0.85)
+    for key in GUARDED_FIGURES:  # 0.1 % worse on one guarded figure: not better
+        worse = {**faster, key: _REF[key] * 1.001}
+        assert response_loss(worse, _REF) > 1.05, key
+    assert response_loss(_REF, _REF) == pytest.approx(1.05)
+    assert response_loss(None, _REF) >= 1e3
+    # a yardstick below a ratio floor divides by the floor (no overshoot is not a zero)
+    flat = {**_REF, "q_overshoot_pct": 0.0}
+    assert response_loss({**faster, "q_overshoot_pct": 0.5}, flat) == pytest.approx(
+        response_loss(faster, _REF)
+    )
+    assert RATIO_FLOORS["q_overshoot_pct"] > 0.5
 
 
 MAX_REGION = FAST.replace('"max_damping"', '"max_region"').replace("starts = 1", "starts = 2")
@@ -191,23 +273,33 @@ def test_summaries_and_report_show_the_response(main_job, tmp_path):
     from droopdesign.report.design import design_text, write_design
     from droopdesign.report.simulation import simulation_text
 
-    emt = main_job.before_after["runs"]["emt"]["trade"]["worst_settling_time_s"]
+    tr = main_job.before_after["runs"]["emt"]["trade"]
     text = design_text(main_job)
+    p = tr["p_settling_s"]
     assert (
-        f"response emt (before -> after): settling {emt['before'] * 1e3:.1f} -> "
-        f"{emt['after'] * 1e3:.1f} ms" in text
+        f"response emt (before -> after, worst output): P settling {p['before'] * 1e3:.1f} -> "
+        f"{p['after'] * 1e3:.1f} ms (DG2 -> {p['after_output'].split('.')[0]})" in text
     )
+    assert "  after DG1: P " in text and "  before DG3: P " in text  # every output's figures
     s = main_job.validations[1].verdict.metrics.summary()
-    assert f"response: worst settling {s['worst_settling_time_s'] * 1e3:.1f} ms" in (
-        simulation_text(main_job.validations[1])
-    )
+    sim = simulation_text(main_job.validations[1])
+    assert f"settling P {s['p_settling_s'] * 1e3:.1f} ms ({s['p_settling_output']})" in sim
+    assert "  DG2: P " in sim
     out = tmp_path / "design"
     paths = write_design(main_job, out)
     assert {p.name for p in paths} >= {f"before_after_emt_{q}.png" for q in "pqvf"}
     rec = json.loads((out / "design.json").read_text())
-    assert rec["before_after"]["runs"]["emt"]["after"]["ise_sum_s"] == pytest.approx(s["ise_sum_s"])
+    emt = rec["before_after"]["runs"]["emt"]
+    assert emt["after"]["q_ise_sum_s"] == pytest.approx(s["q_ise_sum_s"])
+    assert set(emt["after_outputs"]) == set(
+        main_job.validations[1].verdict.metrics.to_dict()["outputs"]
+    )
     verdict = json.loads((out / "validate_emt" / "verdict.json").read_text())
-    assert verdict["response_metrics"]["worst_settling_time_s"] == s["worst_settling_time_s"]
+    assert verdict["response_metrics"]["p_settling_s"] == s["p_settling_s"]
+    dq0 = 0.1 * main_job.validations[1].op.q0_var[2]
+    assert verdict["response_metrics"]["outputs"]["DG3.q_var"]["reference_step"] == pytest.approx(
+        dq0
+    )
     r = run_cli("report", str(out), "--format", "md", "--out", str(tmp_path / "rep"))
     assert r.returncode == 0, r.stderr
     md = (tmp_path / "rep" / "report.md").read_text()

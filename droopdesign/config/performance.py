@@ -1,13 +1,14 @@
 """The ``[design.performance]`` table: limits on the simulated response of a validation run.
 
 Each limit is optional; a validation run whose response metrics
-(`droopdesign.validate.metrics`) break one fails, naming the metric and the limit. These
-limits are checked separately from the verdict's agreement with A.
+(`droopdesign.validate.metrics`, docs/metrics.md) break one fails, naming the metric, the
+output it is worst at and the limit. These limits are checked separately from the verdict's
+agreement with A.
 
 Example::
 
     [design]
-    performance = { settling_time_s = 0.15, overshoot_pct = 100.0, f_nadir_hz = 59.9 }
+    performance = { settling_time_s = 0.15, overshoot_pct = 50.0, f_peak_mhz = 150.0 }
 """
 
 from __future__ import annotations
@@ -26,33 +27,46 @@ class PerformanceSpec:
     Attributes
     ----------
     settling_time_s : float or None
-        Largest 2 % settling time of any moving output after the last event (s).
+        Largest settling time of any P or Q output into its strict 2 % band after the last
+        event (s).
     overshoot_pct : float or None
-        Largest overshoot of any moving output (% of its step).
+        Largest overshoot of any P or Q output (% of the event's commanded step).
     ise_s : float or None
-        Largest summed normalized ISE over the moving outputs (s).
+        Largest ISE summed over the P outputs, and over the Q outputs (s).
+    f_peak_mhz : float or None
+        Largest peak frequency deviation of any inverter after the last event (mHz).
+    f_settling_s : float or None
+        Largest settling time of any inverter frequency into ±10 mHz (s).
     f_nadir_hz, f_zenith_hz : float or None
         Lowest / highest inverter frequency allowed after the first event (Hz).
     rocof_hz_s : float or None
-        Largest |df/dt| allowed (Hz/s).
+        Largest RoCoF over a 100 ms window (Hz/s).
+    v_deviation_pct : float or None
+        Largest peak voltage deviation of any inverter (% of nominal).
     """
 
     settling_time_s: float | None = None
     overshoot_pct: float | None = None
     ise_s: float | None = None
+    f_peak_mhz: float | None = None
+    f_settling_s: float | None = None
     f_nadir_hz: float | None = None
     f_zenith_hz: float | None = None
     rocof_hz_s: float | None = None
+    v_deviation_pct: float | None = None
 
 
-#: (metric summary key, limit field, "max" or "min", unit) of every limit.
+#: (limit field, the metric summary keys it limits, "max" or "min", unit) of every limit.
 LIMITS = (
-    ("worst_settling_time_s", "settling_time_s", "max", "s"),
-    ("max_overshoot_pct", "overshoot_pct", "max", "%"),
-    ("ise_sum_s", "ise_s", "max", "s"),
-    ("f_nadir_hz", "f_nadir_hz", "min", "Hz"),
-    ("f_zenith_hz", "f_zenith_hz", "max", "Hz"),
-    ("rocof_max_hz_s", "rocof_hz_s", "max", "Hz/s"),
+    ("settling_time_s", ("p_settling_s", "q_settling_s"), "max", "s"),
+    ("overshoot_pct", ("p_overshoot_pct", "q_overshoot_pct"), "max", "%"),
+    ("ise_s", ("p_ise_sum_s", "q_ise_sum_s"), "max", "s"),
+    ("f_peak_mhz", ("f_peak_mhz",), "max", "mHz"),
+    ("f_settling_s", ("f_settling_s",), "max", "s"),
+    ("f_nadir_hz", ("f_nadir_hz",), "min", "Hz"),
+    ("f_zenith_hz", ("f_zenith_hz",), "max", "Hz"),
+    ("rocof_hz_s", ("rocof_hz_s",), "max", "Hz/s"),
+    ("v_deviation_pct", ("v_deviation_pct",), "max", "%"),
 )
 
 
@@ -65,9 +79,12 @@ def parse_performance(parent: TableReader) -> PerformanceSpec | None:
         settling_time_s=r.number("settling_time_s", default=None, gt=0.0),
         overshoot_pct=r.number("overshoot_pct", default=None, ge=0.0),
         ise_s=r.number("ise_s", default=None, gt=0.0),
+        f_peak_mhz=r.number("f_peak_mhz", default=None, gt=0.0),
+        f_settling_s=r.number("f_settling_s", default=None, gt=0.0),
         f_nadir_hz=r.number("f_nadir_hz", default=None, gt=0.0),
         f_zenith_hz=r.number("f_zenith_hz", default=None, gt=0.0),
         rocof_hz_s=r.number("rocof_hz_s", default=None, gt=0.0),
+        v_deviation_pct=r.number("v_deviation_pct", default=None, gt=0.0),
     )
     r.finish()
     if (

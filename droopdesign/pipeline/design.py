@@ -58,7 +58,6 @@ from droopdesign.model.system import DroopSystem
 from droopdesign.model.uncertainty import droop_equivalent, perturbed
 from droopdesign.pipeline.analyze import Analysis, analysis_levels, run_analysis
 from droopdesign.pipeline.response import (
-    FAILED_LOSS,
     before_after,
     performance_reasons,
     response_loss,
@@ -480,6 +479,33 @@ def _solution_findings(
             found.fail("check_failed", f"check failed: {c.name} = {c.value:.6g}, rule {c.rule}")
 
 
+#: What a guarded response figure is set by, for the note of a search it blocks.
+_GUARD_LEVERS = {
+    "f_peak_mhz": "the frequency's peak is mostly the droop law's set-point jump kp·ΔP0",
+    "p_overshoot_pct": "the P overshoot",
+    "q_overshoot_pct": "the Q overshoot (the network's fast transient after the jump)",
+    "p_ise_sum_s": "the summed P ISE",
+    "q_ise_sum_s": "the summed Q ISE",
+}
+
+
+def _response_findings(found: _Findings, problem: DesignProblem, result: MethodResult) -> None:
+    """A note when the time-domain search found no design that settles faster with the
+    guarded figures held: which figures block it and the gains the design does not vary."""
+    binding = result.info.get("response_binding") or {}
+    if not binding:
+        return
+    varied = {n.partition("[")[0] for n in problem.variables.names}
+    fixed = [g for g in names.GAIN_NAMES if g not in varied]
+    figs = ", ".join(f"{k} ×{v:.4f} ({_GUARD_LEVERS.get(k, k)})" for k, v in binding.items())
+    lever = f"{', '.join(fixed)} (fixed here)" if fixed else "a gain beyond kp, kv, wf"
+    found.notes.append(
+        "the response search found no gains that settle faster with the overshoot, ISE and "
+        f"frequency peak held: the fastest-settling design tried made {figs} worse; the lever "
+        f"it lacks: {lever}"
+    )
+
+
 def _dynamic_findings(found: _Findings, spec: DesignSpec, after: Analysis) -> None:
     """The re-check on the default dynamic level (every design's network dynamics)."""
     level = names.DEFAULT_DYNAMIC_LEVEL
@@ -667,17 +693,17 @@ def _response_result(config: Config, problem: DesignProblem, eigen: MethodResult
     # the E-PLL level's forced validation (emt_epll) asked for: the design must pass it too
     with_epll = names.level_info(EPLL_LEVEL).forced_validation in spec.validate
 
-    def loss(z: np.ndarray) -> float:
+    def trial(z: np.ndarray) -> tuple[dict[str, Any] | None, float]:
         g = variables.gains(z[None])[:, 0]
         trial = with_design(cfg, g)
         if with_epll:  # unstable with the E-PLLs: the emt_epll validation cannot pass
             decay = level_analysis(trial, system_from_config(trial), EPLL_LEVEL).modes.decay_rate
             if not decay >= EPLL_MIN_DECAY:
-                return FAILED_LOSS + EPLL_MIN_DECAY - decay
-        return response_loss(scenario_summary(trial, reference), ref)
+                return None, float(decay - EPLL_MIN_DECAY) if np.isfinite(decay) else -1e3
+        return scenario_summary(trial, reference), 0.0
 
     starts = {"surrogate": np.asarray(eigen.z), "config": np.asarray(problem.z_nominal)}
-    search = response_search(loss, starts, ref, spec.response_evaluations)
+    search = response_search(trial, starts, ref, spec.response_evaluations)
     info = dict(eigen.info) | {
         "surrogate": spec.response_surrogate,
         "surrogate_loss": eigen.loss,
@@ -687,6 +713,8 @@ def _response_result(config: Config, problem: DesignProblem, eigen: MethodResult
         "response_reference": search.reference,
         "response_scenario": label,
         "response_simulations": search.evaluations,
+        "response_ratios": search.ratios,
+        "response_binding": search.binding_guards(),
     }
     return replace(
         eigen,
@@ -696,7 +724,7 @@ def _response_result(config: Config, problem: DesignProblem, eigen: MethodResult
         history=search.history,
         evaluations=eigen.evaluations + search.evaluations,
         message=f"{eigen.message}; then {search.evaluations} {label} simulations "
-        f"(Nelder–Mead from the {search.start}'s gains): response loss {search.loss:.4f}",
+        f"(COBYLA from the {search.start}'s gains): response loss {search.loss:.4f}",
         info=info,
     )
 
@@ -754,6 +782,7 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
 
     found = _Findings()
     _solution_findings(found, spec, result, checks)
+    _response_findings(found, problem, result)
     _dynamic_findings(found, spec, after)
     epll = epll_margins(after, spec.min_share)
     _epll_findings(found, spec, epll)

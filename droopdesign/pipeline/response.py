@@ -2,11 +2,16 @@
 
 A design run simulates every validation scenario twice, with the config's gains (*before*) and
 with the designed ones (*after*), on the same scenario and backend; `trade` lists what the
-design gains and gives up: worst settling time, largest overshoot, summed ISE, the largest
-frequency deviation of the run (its nadir or zenith), the largest voltage excursion, RoCoF, and the steady-state frequency
-and voltage deviation and sharing errors of the load step (`sharing_figures`). The
-``[design.performance]`` limits (`droopdesign.config.performance`) are judged on the *after*
-runs' metrics, apart from the verdict (agreement with A).
+design gains and gives up, every figure of the metrics (`droopdesign.validate.metrics`,
+docs/metrics.md) with the output it is worst at: the worst P and Q settling, overshoot and ISE
+(against the event's commanded step), the summed P and Q ISE, the frequency's peak deviation,
+RoCoF and settling, the voltage's deviation; and the steady-state frequency and voltage
+deviation and sharing errors of the load step (`sharing_figures`). The ``[design.performance]``
+limits (`droopdesign.config.performance`) are judged on the *after* runs' metrics, apart from
+the verdict (agreement with A).
+
+The ``response`` objective (`response_loss`) improves the worst P and Q settling time and holds
+the overshoot, the ISE and the frequency's peak deviation no worse than the config's gains'.
 """
 
 from __future__ import annotations
@@ -25,16 +30,14 @@ from droopdesign.model import operating_point, system_from_config
 from droopdesign.pipeline.simulate import SimulationRun
 from droopdesign.simulate import get_simulator
 from droopdesign.validate import Verdict
-from droopdesign.validate.metrics import response_metrics
+from droopdesign.validate.metrics import WORST, response_metrics
 
-#: The response figures a design trades (metric summary keys), smaller is better for each.
+#: The response figures a design trades (metric summary keys; smaller is better for each),
+#: with the summary key of the output each is worst at (None: a sum or an extreme).
 TRADED = (
-    "worst_settling_time_s",
-    "max_overshoot_pct",
-    "ise_sum_s",
-    "f_max_deviation_hz",
-    "v_max_deviation_v",
-    "rocof_max_hz_s",
+    *((key, at) for key, at, _, _ in WORST),
+    ("p_ise_sum_s", None),
+    ("q_ise_sum_s", None),
 )
 #: The steady-state figures of the load step (`sharing_figures` keys, compared in magnitude).
 STEADY = (
@@ -44,11 +47,8 @@ STEADY = (
     "q_sharing_error",
 )
 
-#: The output a worst-case figure names.
-_AT = {
-    "worst_settling_time_s": "worst_settling_output",
-    "max_overshoot_pct": "max_overshoot_output",
-}
+#: The output a figure names.
+_AT = {key: at for key, at in TRADED if at is not None}
 
 
 def performance_reasons(perf: PerformanceSpec | None, label: str, verdict: Verdict) -> list[str]:
@@ -58,30 +58,32 @@ def performance_reasons(perf: PerformanceSpec | None, label: str, verdict: Verdi
         return []
     s = verdict.metrics.summary()
     out = []
-    for key, field, sense, unit in LIMITS:
+    for field, keys, sense, unit in LIMITS:
         limit = getattr(perf, field)
         if limit is None:
             continue
-        value = s[key]
-        broken = value > limit if sense == "max" else value < limit
-        if broken:
-            where = s.get(_AT.get(key, ""))
-            at = f" ({where})" if where else ""
-            rule = "≤" if sense == "max" else "≥"
-            out.append(
-                f"{label} response: {key} = {value:.6g} {unit}{at} breaks "
-                f"design.performance.{field} {rule} {limit:g} {unit}"
-            )
+        for key in keys:
+            value = s[key]
+            if value > limit if sense == "max" else value < limit:
+                where = s.get(_AT.get(key, ""))
+                at = f" ({where})" if where else ""
+                rule = "≤" if sense == "max" else "≥"
+                out.append(
+                    f"{label} response: {key} = {value:.6g} {unit}{at} breaks "
+                    f"design.performance.{field} {rule} {limit:g} {unit}"
+                )
     return out
 
 
 def trade(before: dict[str, Any], after: dict[str, Any]) -> dict[str, Any]:
-    """{figure: {before, after, change, better}} for the metric summaries `before`, `after`
-    (`TRADED`, smaller is better)."""
+    """{figure: {before, after, change, better[, before_output, after_output]}} for the metric
+    summaries `before`, `after` (`TRADED`, smaller is better; the outputs each is worst at)."""
     out = {}
-    for key in TRADED:
+    for key, at in TRADED:
         b, a = float(before[key]), float(after[key])
         out[key] = {"before": b, "after": a, "change": a - b, "better": a < b}
+        if at is not None:
+            out[key] |= {"before_output": before.get(at), "after_output": after.get(at)}
     return out
 
 
@@ -104,8 +106,9 @@ def before_after(
     sharing_before: dict[str, Any],
     sharing_after: dict[str, Any],
 ) -> dict[str, Any]:
-    """The record's ``before_after``: per validation label the two metric summaries and the
-    trade, then the steady-state trade of the load step."""
+    """The record's ``before_after``: per validation label the two metric summaries (the worst
+    output of each metric), every output's figures of both runs and the trade, then the
+    steady-state trade of the load step."""
     runs = {}
     for label, vb, va in zip(labels, before, after, strict=True):
         if vb.metrics is None or va.metrics is None:
@@ -119,6 +122,8 @@ def before_after(
         runs[label] = {
             "before": sb,
             "after": sa,
+            "before_outputs": vb.metrics.to_dict()["outputs"],
+            "after_outputs": va.metrics.to_dict()["outputs"],
             "before_verdict": "pass" if vb.passed else "fail",
             "after_verdict": "pass" if va.passed else "fail",
             "trade": trade(sb, sa),
@@ -126,27 +131,61 @@ def before_after(
     return {"runs": runs, "steady_state": steady_trade(sharing_before, sharing_after)}
 
 
-#: The figures the time-domain objective weighs, each relative to the config's gains' run.
-OBJECTIVE_FIGURES = ("worst_settling_time_s", "max_overshoot_pct", "ise_sum_s")
-#: Weight of the mean ratio added to the largest one (breaks ties of the max, keeps it moving).
+#: The figures the time-domain objective improves: the worst P and Q settling time, each
+#: relative to the config's gains' run.
+OBJECTIVE_FIGURES = ("p_settling_s", "q_settling_s")
+#: The figures it holds no worse than the config's gains' (a penalty of `GUARD_WEIGHT` per
+#: unit of excess ratio): the worst P and Q overshoot, the summed P and Q ISE, the frequency's
+#: peak deviation.
+GUARDED_FIGURES = ("p_overshoot_pct", "q_overshoot_pct", "p_ise_sum_s", "q_ise_sum_s", "f_peak_mhz")
+#: The smallest reference of each figure a ratio divides by (a response that does not settle
+#: out of its band or overshoot at all is not a zero to divide by): one output step's worth of
+#: settling, 1 % overshoot, 1e-4 s ISE, 1 mHz.
+RATIO_FLOORS = {
+    "p_settling_s": 1e-3,
+    "q_settling_s": 1e-3,
+    "p_overshoot_pct": 1.0,
+    "q_overshoot_pct": 1.0,
+    "p_ise_sum_s": 1e-4,
+    "q_ise_sum_s": 1e-4,
+    "f_peak_mhz": 1.0,
+}
+#: Weight of the mean settling ratio added to the largest one (breaks ties of the max).
 MEAN_WEIGHT = 0.05
+#: Penalty per unit of excess ratio of a guarded figure: a design 0.001 % worse on one costs
+#: 0.1 (a 10 % shorter settling does not pay for it): "no worse" is held to the figures'
+#: numerical resolution (the backends agree to ~1e-5 of a figure), not traded.
+GUARD_WEIGHT = 1e4
 #: Loss of a design whose run fails (diverges, or the solver stops).
 FAILED_LOSS = 1e3
 
 
+def figure_ratios(summary: dict[str, Any], reference: dict[str, Any]) -> dict[str, float]:
+    """Every objective and guarded figure of `summary` relative to `reference` (the config's
+    gains' run), each reference at least its `RATIO_FLOORS`."""
+    return {
+        k: float(summary[k]) / max(float(reference[k]), RATIO_FLOORS[k])
+        for k in (*OBJECTIVE_FIGURES, *GUARDED_FIGURES)
+    }
+
+
 def response_loss(summary: dict[str, Any] | None, reference: dict[str, Any]) -> float:
-    """The time-domain objective: the largest of settling, overshoot and summed ISE, each
-    relative to `reference` (the config's gains' run), plus `MEAN_WEIGHT` times their mean;
-    below 1 + `MEAN_WEIGHT` only for a run better than the reference on all three."""
+    """The time-domain objective: the larger of the worst P and Q settling times relative to
+    `reference` (the config's gains' run), plus `MEAN_WEIGHT` times their mean, plus
+    `GUARD_WEIGHT` times the summed excess over 1 of the `GUARDED_FIGURES`' ratios; below
+    1 + `MEAN_WEIGHT` only for a run that settles faster and is no worse on any guarded
+    figure."""
     if summary is None:
         return FAILED_LOSS
-    ratios = [float(summary[k]) / max(float(reference[k]), 1e-12) for k in OBJECTIVE_FIGURES]
-    return float(max(ratios) + MEAN_WEIGHT * np.mean(ratios))
+    r = figure_ratios(summary, reference)
+    settle = [r[k] for k in OBJECTIVE_FIGURES]
+    excess = sum(max(0.0, r[k] - 1.0) for k in GUARDED_FIGURES)
+    return float(max(settle) + MEAN_WEIGHT * np.mean(settle) + GUARD_WEIGHT * excess)
 
 
 def scenario_summary(config: Config, reference: SimulationRun) -> dict[str, Any] | None:
     """The metric summary of `config`'s run of `reference`'s scenario, judged with the
-    reference run's steps, floors and moving outputs (one yardstick for every design); None
+    reference run's reference steps (one yardstick for every design); None
     when the run fails. Only the simulator and the metrics: no verdict."""
     ref = reference.verdict.metrics
     if ref is None:
@@ -162,19 +201,18 @@ def scenario_summary(config: Config, reference: SimulationRun) -> dict[str, Any]
     t_last = max([ev.t_s for ev in sc.events], default=0.0)
     i_first = max(int(np.searchsorted(t, t_first, side="right")) - 1, 0)
     i_event = max(int(np.searchsorted(t, t_last, side="right")) - 1, 0)
-    outs = {k: res.outputs[k] for k in ref.steps}
+    judged = (*ref.settling_time_s, *ref.f_peak_mhz, *ref.v_deviation_pct)
+    outs = {k: res.outputs[k] for k in dict.fromkeys(judged)}
     if not all(np.all(np.isfinite(y)) for y in outs.values()):
         return None
     m = response_metrics(
         t,
         outs,
         steps=ref.steps,
-        floors=ref.floors,
-        scales=ref.steps,
         i_event=i_event,
         i_first=i_first,
         f_nominal_hz=ref.f_nominal_hz,
-        moving=ref.moving,
+        v_nominal_v=ref.v_nominal_v,
     )
     return m.summary()
 
@@ -199,6 +237,11 @@ class ResponseSearch:
         Simulations run by the search.
     history : ndarray, shape (k, 2)
         [evaluations so far, best loss so far].
+    ratios : dict
+        The best design's `figure_ratios` (empty when its run failed).
+    fastest : dict
+        The `figure_ratios` of the design tried that settled fastest, whatever its guarded
+        figures (what faster settling costs: `binding_guards`).
     """
 
     z: np.ndarray
@@ -208,55 +251,109 @@ class ResponseSearch:
     reference: dict[str, Any]
     evaluations: int
     history: np.ndarray
+    ratios: dict[str, float]
+    fastest: dict[str, float]
+
+    def binding_guards(self) -> dict[str, float]:
+        """The guarded figures the fastest-settling design tried made worse (ratio > 1), when
+        the search found no design that settles faster with all of them held: what blocks
+        it; empty otherwise."""
+        if self.loss < 1.0 or not self.fastest:
+            return {}
+        return {k: v for k, v in self.fastest.items() if k in GUARDED_FIGURES and v > 1.0}
+
+
+#: Initial step of the search (unit-box units; COBYLA's rhobeg).
+SEARCH_STEP = 0.1
 
 
 def response_search(
-    loss_of_z: Callable[[np.ndarray], float],
+    trial_of_z: Callable[[np.ndarray], tuple[dict[str, Any] | None, float]],
     starts: dict[str, np.ndarray],
     reference: dict[str, Any],
     max_evaluations: int,
 ) -> ResponseSearch:
-    """Bounded Nelder–Mead on `loss_of_z` (the simulated `response_loss` of a design in the
-    unit box) from the best of `starts`, at most `max_evaluations` simulations in all."""
-    seen: list[tuple[float, np.ndarray]] = []
+    """COBYLA on the worst P and Q settling ratio (`response_loss` without its penalty) with
+    every `GUARDED_FIGURES` ratio ≤ 1 and the trial's margin ≥ 0 as constraints, from the best
+    of `starts`, at most `max_evaluations` simulations in all (a design seen twice is not run
+    again). COBYLA's linear models of the constraints follow the thin region where the guarded
+    figures hold, where a penalized Nelder–Mead stalls at the config's gains (the paper's
+    case I: 1.005 against 0.70 in 40 simulations).
 
-    def f(z: np.ndarray) -> float:
+    Parameters
+    ----------
+    trial_of_z : callable
+        z (unit box) → (the run's metric summary or None when it fails, the margin of any
+        further requirement: ≥ 0 when met, e.g. the E-PLL level's decay beyond its minimum).
+    starts : dict
+        Named designs (unit box) to start from.
+    reference : dict
+        The config's gains' metric summary.
+    max_evaluations : int
+    """
+    seen: dict[bytes, tuple[float, np.ndarray, dict[str, float], float]] = {}
+    order: list[float] = []
+
+    def trial(z: np.ndarray) -> tuple[float, dict[str, float], float]:
         z = np.clip(np.asarray(z, float), 0.0, 1.0)
-        val = loss_of_z(z)
-        seen.append((val, z))
-        return val
+        key = z.tobytes()
+        if key not in seen:
+            if len(seen) >= max_evaluations:
+                return FAILED_LOSS, {}, -1.0
+            summary, margin = trial_of_z(z)
+            loss = response_loss(summary, reference) if margin >= 0 else FAILED_LOSS - margin
+            ratios = {} if summary is None else figure_ratios(summary, reference)
+            seen[key] = (loss, z, ratios, margin)
+            order.append(loss)
+        loss, _, ratios, margin = seen[key]
+        return loss, ratios, margin
 
-    start_losses = {k: f(z) for k, z in starts.items()}
+    start_losses = {k: trial(z)[0] for k, z in starts.items()}
     name = min(start_losses, key=start_losses.get)
     z0 = np.clip(np.asarray(starts[name], float), 0.0, 1.0)
-    budget = max_evaluations - len(seen)
-    if budget > z0.size:
-        simplex = np.vstack([z0] + [_vertex(z0, j) for j in range(z0.size)])
-        scipy.optimize.minimize(
-            f,
-            z0,
-            method="Nelder-Mead",
-            bounds=[(0.0, 1.0)] * z0.size,
-            options={"maxfev": budget, "initial_simplex": simplex, "xatol": 1e-3, "fatol": 1e-4},
-        )
-    best = np.minimum.accumulate([v for v, _ in seen])
-    k = int(np.argmin([v for v, _ in seen]))
+    if max_evaluations > len(seen) + z0.size:
+        _cobyla(trial, z0, max_evaluations - len(seen))
+    best = min(seen.values(), key=lambda v: v[0])
+    tried = [v for v in seen.values() if v[2]]
+    fastest = min(tried, key=lambda v: max(v[2][k] for k in OBJECTIVE_FIGURES))[2] if tried else {}
     return ResponseSearch(
-        z=frozen(seen[k][1]),
-        loss=float(seen[k][0]),
+        z=frozen(best[1]),
+        loss=float(best[0]),
         start=name,
         start_losses=start_losses,
         reference=reference,
         evaluations=len(seen),
-        history=frozen(np.column_stack([np.arange(1, len(seen) + 1), best])),
+        history=frozen(
+            np.column_stack([np.arange(1, len(order) + 1), np.minimum.accumulate(order)])
+        ),
+        ratios=dict(best[2]),
+        fastest=dict(fastest),
     )
 
 
-#: Initial simplex edge of the search (unit-box units).
-SIMPLEX_STEP = 0.1
+def _cobyla(trial: Callable, z0: np.ndarray, budget: int) -> None:
+    """COBYLA from `z0`: objective the settling part of `response_loss`, constraints the
+    guarded figures, the trial's margin and the unit box (every value from one simulation)."""
 
+    def objective(z: np.ndarray) -> float:
+        loss, r, _ = trial(z)
+        if not r:
+            return loss
+        settle = [r[k] for k in OBJECTIVE_FIGURES]
+        return float(max(settle) + MEAN_WEIGHT * np.mean(settle))
 
-def _vertex(z0: np.ndarray, j: int) -> np.ndarray:
-    v = z0.copy()
-    v[j] = v[j] + SIMPLEX_STEP if v[j] + SIMPLEX_STEP <= 1.0 else v[j] - SIMPLEX_STEP
-    return v
+    def guard(k: str) -> Callable[[np.ndarray], float]:
+        return lambda z: 1.0 - trial(z)[1].get(k, 2.0)
+
+    cons = [{"type": "ineq", "fun": guard(k)} for k in GUARDED_FIGURES]
+    cons.append({"type": "ineq", "fun": lambda z: trial(z)[2]})
+    for j in range(z0.size):
+        cons.append({"type": "ineq", "fun": lambda z, j=j: z[j]})
+        cons.append({"type": "ineq", "fun": lambda z, j=j: 1.0 - z[j]})
+    scipy.optimize.minimize(
+        objective,
+        z0,
+        method="COBYLA",
+        constraints=cons,
+        options={"rhobeg": SEARCH_STEP, "maxiter": budget, "tol": 1e-4},
+    )

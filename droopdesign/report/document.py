@@ -873,39 +873,62 @@ _SIM_KNOWN = (
     "response_metrics",
 )
 
-#: (summary key, label, format, scale) of the response metrics' summary rows.
+#: (summary key, output key, label, format, scale) of the response metrics' summary rows
+#: (`droopdesign.validate.metrics`, docs/metrics.md).
 _RESPONSE_ROWS = (
-    ("worst_settling_time_s", "worst 2 % settling time (ms)", ".1f", 1e3),
-    ("max_overshoot_pct", "largest overshoot (%)", ".3g", 1.0),
-    ("ise_sum_s", "summed normalized ISE (s)", ".4g", 1.0),
-    ("f_nadir_hz", "frequency nadir (Hz)", ".6g", 1.0),
-    ("f_zenith_hz", "frequency zenith (Hz)", ".6g", 1.0),
-    ("f_max_deviation_hz", "largest frequency deviation (Hz)", ".4g", 1.0),
-    ("rocof_max_hz_s", "largest RoCoF (Hz/s)", ".4g", 1.0),
-    ("v_max_deviation_v", "largest voltage excursion (V)", ".4g", 1.0),
+    ("p_settling_s", "p_settling_output", "worst P settling, 2 % band (ms)", ".1f", 1e3),
+    ("q_settling_s", "q_settling_output", "worst Q settling, 2 % band (ms)", ".1f", 1e3),
+    ("p_overshoot_pct", "p_overshoot_output", "worst P overshoot (% of step)", ".3g", 1.0),
+    ("q_overshoot_pct", "q_overshoot_output", "worst Q overshoot (% of step)", ".3g", 1.0),
+    ("p_ise_s", "p_ise_output", "worst P ISE (s)", ".4g", 1.0),
+    ("q_ise_s", "q_ise_output", "worst Q ISE (s)", ".4g", 1.0),
+    ("p_ise_sum_s", None, "summed P ISE (s)", ".4g", 1.0),
+    ("q_ise_sum_s", None, "summed Q ISE (s)", ".4g", 1.0),
+    ("f_peak_mhz", "f_peak_output", "frequency peak deviation (mHz)", ".4g", 1.0),
+    ("rocof_hz_s", "rocof_output", "RoCoF over 100 ms (Hz/s)", ".4g", 1.0),
+    ("f_settling_s", "f_settling_output", "frequency settling, ±10 mHz (ms)", ".1f", 1e3),
+    ("f_nadir_hz", None, "frequency nadir (Hz)", ".6g", 1.0),
+    ("f_zenith_hz", None, "frequency zenith (Hz)", ".6g", 1.0),
+    ("v_deviation_pct", "v_deviation_output", "voltage peak deviation (% of nominal)", ".3g", 1.0),
+)
+#: (per-output key, column label, format, scale) of the per-output table.
+_RESPONSE_COLUMNS = (
+    ("reference_step", "reference step", ".5g", 1.0),
+    ("settling_time_s", "settling (ms)", ".1f", 1e3),
+    ("overshoot_pct", "overshoot (%)", ".3g", 1.0),
+    ("ise_s", "ISE (s)", ".4g", 1.0),
+    ("f_peak_mhz", "peak Δf (mHz)", ".4g", 1.0),
+    ("rocof_hz_s", "RoCoF (Hz/s)", ".4g", 1.0),
+    ("v_deviation_pct", "peak ΔV (%)", ".3g", 1.0),
 )
 
 
 def _response(m: Any) -> list[Block]:
-    """The response metrics of a run: the summary, then settling, overshoot, ISE per output."""
+    """The response metrics of a run: the worst output of every metric, then every output's
+    figures."""
     if not isinstance(m, dict):
         return [Text("no response metrics (the run failed)", "note")]
-    rows = [
-        (label, fnum(m.get(k) * sc, f) if _is_num(m.get(k)) else fvalue(m.get(k)))
-        for k, label, f, sc in _RESPONSE_ROWS
-    ]
-    rows[0] = (rows[0][0], f"{rows[0][1]} ({fvalue(m.get('worst_settling_output'))})")
-    rows[1] = (rows[1][0], f"{rows[1][1]} ({fvalue(m.get('max_overshoot_output'))})")
-    blocks: list[Block] = [KeyValues(rows, "response (over the moving outputs)")]
-    per = [m.get(k) for k in ("settling_time_s", "overshoot_pct", "ise_s")]
-    if all(isinstance(x, dict) for x in per):
+    rows = []
+    for k, at, label, f, sc in _RESPONSE_ROWS:
+        v = m.get(k)
+        text = fnum(v * sc, f) if _is_num(v) else fvalue(v)
+        rows.append((label, f"{text} ({fvalue(m.get(at))})" if at and m.get(at) else text))
+    blocks: list[Block] = [KeyValues(rows, "response (the worst output of each metric)")]
+    per = m.get("outputs")
+    if isinstance(per, dict) and per:
         table = [
-            [k, fnum(per[0][k] * 1e3, ".1f"), fnum(per[1][k], ".3g"), fnum(per[2].get(k), ".4g")]
-            for k in per[0]
+            [
+                k,
+                *(
+                    fnum(v[c] * sc, f) if isinstance(v, dict) and _is_num(v.get(c)) else ""
+                    for c, _, f, sc in _RESPONSE_COLUMNS
+                ),
+            ]
+            for k, v in per.items()
         ]
         blocks.append(
             Table(
-                ["output", "settling (ms)", "overshoot (%)", "ISE (s)"],
+                ["output", *(label for _, label, _, _ in _RESPONSE_COLUMNS)],
                 table,
                 "response per output",
                 collapsed=True,
@@ -928,16 +951,19 @@ def _before_after(ba: Any) -> list[Block]:
         rows = [
             [
                 k,
-                fnum(v.get("before")),
-                fnum(v.get("after")),
+                _at(fnum(v.get("before")), v.get("before_output")),
+                _at(fnum(v.get("after")), v.get("after_output")),
                 "better" if v.get("better") else "worse or equal",
             ]
             for k, v in trade.items()
+            if isinstance(v, dict)
         ]
-        tones = ["pass" if v.get("better") else "fail" for v in trade.values()]
+        tones = [
+            "pass" if v.get("better") else "fail" for v in trade.values() if isinstance(v, dict)
+        ]
         blocks.append(
             Table(
-                ["figure", "config's gains", "design", ""],
+                ["figure", "config's gains (worst at)", "design (worst at)", ""],
                 rows,
                 f"{label}: response before and after",
                 row_tones=tones,
@@ -954,6 +980,11 @@ def _before_after(ba: Any) -> list[Block]:
             )
         )
     return blocks
+
+
+def _at(value: str, output: Any) -> str:
+    """`value` with the output it is worst at, when named."""
+    return f"{value} ({fvalue(output)})" if output else value
 
 
 def _verdict_text(verdict: Any, what: str = "verdict") -> Text:

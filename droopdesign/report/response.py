@@ -3,7 +3,7 @@
 For the EMT validation (else the phasor one), the run with the config's gains (*before*, dashed) and
 the one with the designed gains (*after*, solid) are overlaid, one figure per quantity (P, Q,
 |V|, f of every inverter), each inverter in its own colour; the title gives both runs' worst
-settling time, largest overshoot and summed ISE.
+P and Q settling time and overshoot and the frequency's peak deviation (docs/metrics.md).
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from droopdesign import names
 from droopdesign.pipeline.design import DesignRun
 from droopdesign.report.figures import decimated, fixed_layout, new_figure, png_bytes
 from droopdesign.report.files import write_atomic
+from droopdesign.report.simulation import output_lines
 
 #: (output quantity, axis label, scale, file stem) of each before/after figure.
 QUANTITIES = (
@@ -28,8 +29,9 @@ QUANTITIES = (
 
 def _summary_text(s: dict[str, Any]) -> str:
     return (
-        f"settling {s['worst_settling_time_s'] * 1e3:.1f} ms, overshoot "
-        f"{s['max_overshoot_pct']:.0f} %, ISE {s['ise_sum_s']:.4f} s"
+        f"settling P/Q {s['p_settling_s'] * 1e3:.1f}/{s['q_settling_s'] * 1e3:.1f} ms, "
+        f"overshoot {s['p_overshoot_pct']:.0f}/{s['q_overshoot_pct']:.0f} %, "
+        f"f peak {s['f_peak_mhz']:.1f} mHz"
     )
 
 
@@ -82,24 +84,48 @@ def before_after_figures(run: DesignRun, out: Path) -> list[Path]:
     return paths
 
 
+#: (figure, label, scale, format, unit) of the before/after summary lines.
+_LINE_FIGURES = (
+    ("p_settling_s", "P settling", 1e3, ".1f", "ms"),
+    ("q_settling_s", "Q settling", 1e3, ".1f", "ms"),
+    ("p_overshoot_pct", "P overshoot", 1.0, ".1f", "%"),
+    ("q_overshoot_pct", "Q overshoot", 1.0, ".1f", "%"),
+    ("p_ise_sum_s", "P ISE", 1.0, ".4f", "s"),
+    ("q_ise_sum_s", "Q ISE", 1.0, ".4f", "s"),
+    ("f_peak_mhz", "f peak", 1.0, ".2f", "mHz"),
+    ("rocof_hz_s", "RoCoF", 1.0, ".3g", "Hz/s"),
+    ("v_deviation_pct", "|ΔV|", 1.0, ".3f", "%"),
+)
+
+
+def _figure_text(tr: dict[str, Any], key: str, label: str, scale: float, f: str, unit: str) -> str:
+    v = tr[key]
+    b, a = format(v["before"] * scale, f), format(v["after"] * scale, f)
+    at = v.get("after_output")
+    where = f" ({_short(v.get('before_output'))} -> {_short(at)})" if at else ""
+    return f"{label} {b} -> {a} {unit}{where}"
+
+
+def _short(output: Any) -> str:
+    """The inverter of an output key (``DG2.q_var`` → ``DG2``)."""
+    return str(output).rpartition(".")[0] or str(output)
+
+
 def before_after_lines(run: DesignRun) -> list[str]:
-    """Summary lines: per validation, before → after of the traded figures."""
+    """Summary lines: per validation, before → after of the traded figures, each with the
+    inverter it is worst at (before -> after)."""
     lines = []
     for label, rec in run.before_after.get("runs", {}).items():
         if "trade" not in rec:
             lines.append(f"response {label}: {rec.get('note', '')}")
             continue
         tr = rec["trade"]
-        lines.append(
-            f"response {label} (before -> after): settling "
-            f"{tr['worst_settling_time_s']['before'] * 1e3:.1f} -> "
-            f"{tr['worst_settling_time_s']['after'] * 1e3:.1f} ms, overshoot "
-            f"{tr['max_overshoot_pct']['before']:.1f} -> {tr['max_overshoot_pct']['after']:.1f} %,"
-            f" ISE {tr['ise_sum_s']['before']:.4f} -> {tr['ise_sum_s']['after']:.4f} s, "
-            f"|Δf| {tr['f_max_deviation_hz']['before']:.4f} -> "
-            f"{tr['f_max_deviation_hz']['after']:.4f} Hz, |ΔV| "
-            f"{tr['v_max_deviation_v']['before']:.3f} -> {tr['v_max_deviation_v']['after']:.3f} V"
-        )
+        parts = [_figure_text(tr, *fig) for fig in _LINE_FIGURES if fig[0] in tr]
+        lines.append(f"response {label} (before -> after, worst output): " + ", ".join(parts))
+        for tag in ("before", "after"):
+            per = rec.get(f"{tag}_outputs")
+            if isinstance(per, dict):
+                lines += [f"  {tag} {ln.strip()}" for ln in output_lines(per)]
     return lines
 
 

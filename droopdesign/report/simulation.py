@@ -153,13 +153,47 @@ def write_simulation(run: SimulationRun, out: str | Path) -> list[Path]:
 
 
 def metrics_line(s: dict[str, Any]) -> str:
-    """One line of a run's response metrics (`droopdesign.validate.metrics` summary)."""
+    """One line of a run's response metrics (`droopdesign.validate.metrics` summary: the worst
+    output of each metric)."""
     return (
-        f"response: worst settling {s['worst_settling_time_s'] * 1e3:.1f} ms "
-        f"({s['worst_settling_output']}), largest overshoot {s['max_overshoot_pct']:.1f} % "
-        f"({s['max_overshoot_output']}), summed ISE {s['ise_sum_s']:.4f} s, f "
-        f"{s['f_nadir_hz']:.4f} to {s['f_zenith_hz']:.4f} Hz, RoCoF {s['rocof_max_hz_s']:.3g} Hz/s"
+        f"response (worst output; docs/metrics.md): settling P {s['p_settling_s'] * 1e3:.1f} ms "
+        f"({s['p_settling_output']}), Q {s['q_settling_s'] * 1e3:.1f} ms "
+        f"({s['q_settling_output']}); overshoot P {s['p_overshoot_pct']:.1f} % "
+        f"({s['p_overshoot_output']}), Q {s['q_overshoot_pct']:.1f} % ({s['q_overshoot_output']})"
+        f"; ISE P {s['p_ise_sum_s']:.4g} s, Q {s['q_ise_sum_s']:.4g} s (summed); f peak "
+        f"{s['f_peak_mhz']:.1f} mHz ({s['f_peak_output']}), RoCoF {s['rocof_hz_s']:.3g} Hz/s, "
+        f"settling {s['f_settling_s'] * 1e3:.1f} ms (±10 mHz); V {s['v_deviation_pct']:.3g} % "
+        f"({s['v_deviation_output']})"
     )
+
+
+def output_lines(outputs: dict[str, dict[str, float]], indent: str = "  ") -> list[str]:
+    """One line per inverter of every output's figures (`ResponseMetrics.to_dict` outputs):
+    P and Q settling, overshoot, ISE; f peak deviation and settling; V deviation."""
+    by: dict[str, dict[str, dict[str, float]]] = {}
+    for key, figs in outputs.items():
+        name, _, quantity = key.rpartition(".")
+        by.setdefault(name, {})[quantity] = figs
+    lines = []
+    for name, q in by.items():
+        parts = []
+        for quantity, label in (("p_w", "P"), ("q_var", "Q")):
+            if quantity in q:
+                f = q[quantity]
+                parts.append(
+                    f"{label} {f['settling_time_s'] * 1e3:.1f} ms, {f['overshoot_pct']:.1f} %, "
+                    f"ISE {f['ise_s']:.3g} s"
+                )
+        if "f_hz" in q:
+            f = q["f_hz"]
+            parts.append(
+                f"f {f['f_peak_mhz']:.1f} mHz, {f['settling_time_s'] * 1e3:.1f} ms, RoCoF "
+                f"{f['rocof_hz_s']:.3g} Hz/s"
+            )
+        if "v_ll_v" in q:
+            parts.append(f"V {q['v_ll_v']['v_deviation_pct']:.3g} %")
+        lines.append(f"{indent}{name}: " + "; ".join(parts))
+    return lines
 
 
 def simulation_text(run: SimulationRun) -> str:
@@ -182,10 +216,9 @@ def simulation_text(run: SimulationRun) -> str:
         lines.append(
             f"largest deviation from the predicted equilibrium: {worst} {v.equilibrium_error[worst] * 100:.3g} % of its step"
         )
-        slow = max(v.settling_time_s, key=v.settling_time_s.get)
-        lines.append(f"slowest settling (2 % band): {slow} {v.settling_time_s[slow] * 1e3:.1f} ms")
     if v.metrics is not None:
         lines.append(metrics_line(v.metrics.summary()))
+        lines += output_lines(v.metrics.to_dict()["outputs"])
     strong = [m for m in v.identified_modes if m["well_excited"]]
     for m in strong:
         lines.append(

@@ -4,7 +4,9 @@ From one simulated scenario:
 (a) the run finished and settled (every output flat over the final window);
 (b) the settled outputs equal the equilibrium the model predicts for the final set-points and
     network (a droop power flow from the same E0, ω0 with the new P0, Q0);
-(c) settling time (2 % band) and overshoot of every inverter output after the last event;
+(c) the response metrics after the last event (`droopdesign.validate.metrics`, docs/metrics.md:
+    P and Q settling in a strict 2 % band, overshoot and ISE against the event's commanded
+    step; the frequency's peak deviation, RoCoF and settling; the voltage's deviation);
 (d) the modes identified from the response after the last event (matrix pencil) agree with the
     eigenvalues of A at the new equilibrium, for the well-excited modes;
 (e) pass or fail, with every number behind it. A failed or diverging run is a ``fail``.
@@ -47,7 +49,7 @@ from droopdesign.names import EPLL, PHASOR, level_info
 from droopdesign.simulate import SimulationResult
 from droopdesign.simulate.schedule import Segment, event_config, segments
 from droopdesign.validate.growth import Growth, envelope_growth
-from droopdesign.validate.metrics import ResponseMetrics, response_metrics
+from droopdesign.validate.metrics import ResponseMetrics, reference_steps, response_metrics
 from droopdesign.validate.pencil import explained_shares, matrix_pencil_orders
 
 #: An identified pole is "order consistent" when the identification at a higher model order has
@@ -335,8 +337,6 @@ class _Response:
     settled: bool = True
     final: dict[str, float] = field(default_factory=dict)
     eq_err: dict[str, float] = field(default_factory=dict)
-    t_settle: dict[str, float] = field(default_factory=dict)
-    overshoot: dict[str, float] = field(default_factory=dict)
     refs: dict[str, float] = field(default_factory=dict)
     floors: dict[str, float] = field(default_factory=dict)
 
@@ -347,10 +347,11 @@ def _responses(
     predicted: dict[str, float],
     scales: dict[str, float],
     i_event: int,
-    t_event: float,
     tol: Tolerances,
 ) -> _Response:
-    """Settled, on the predicted equilibrium, settling time (2 % band) and overshoot."""
+    """Settled and on the predicted equilibrium, each output against its predicted step
+    (floored at `Tolerances.floor_rel` of its scale): the verdict's tolerances (the response
+    metrics, `metrics_of`, are judged against the event's commanded steps)."""
     t = result.t_s
     out = _Response()
     window = t >= t[-1] - tol.final_window_s
@@ -376,11 +377,6 @@ def _responses(
                 f"{name} settles at {y_end:.6g}, the model predicts {predicted[name]:.6g} "
                 f"({out.eq_err[name] * 100:.2f} % of the step)"
             )
-        post = y[i_event:]
-        outside = np.flatnonzero(np.abs(post - y_end) > tol.settle_band * ref + floor)
-        out.t_settle[name] = float(t[i_event + outside[-1] + 1] - t_event) if outside.size else 0.0
-        direction = np.sign(y_end - float(y[i_event])) or 1.0
-        out.overshoot[name] = float(max(0.0, np.max((post - y_end) * direction)) / ref * 100)
     return out
 
 
@@ -455,7 +451,7 @@ def validate_run(
     except InputError as exc:
         return _fail(result.status, [f"no equilibrium for the final set-points: {exc.rule}"], tol)
     predicted = _predicted(system, judged.op, outputs)
-    resp = _responses(result, outputs, predicted, scales, i_event, t_event, tol)
+    resp = _responses(result, outputs, predicted, scales, i_event, tol)
     growth = _run_growth(system, result, outputs, t_event, _visible(outputs, resp, tol))
     modes = model_modes(judged.model)
     lam_a = np.asarray(modes.eigenvalues)[~np.asarray(modes.structural)]
@@ -465,15 +461,16 @@ def validate_run(
     )
     grows, mismatch, notes = _mode_findings(identified, window_s, tol)
     reasons = ([growth.reason()] if growth is not None else []) + grows + resp.reasons + mismatch
-    metrics = _metrics(result, outputs, resp, scenario, i_event, system)
+    steps = metric_steps(config, system, op, scenario, outputs, predicted, result, i_event)
+    metrics = metrics_of(result, outputs, steps, scenario, i_event, system)
     return Verdict(
         passed=not reasons,
         reasons=tuple(reasons),
         simulation_status=result.status,
         settled=resp.settled,
         equilibrium_error=resp.eq_err,
-        settling_time_s=resp.t_settle,
-        overshoot_pct=resp.overshoot,
+        settling_time_s=dict(metrics.settling_time_s),
+        overshoot_pct=dict(metrics.overshoot_pct),
         predicted=predicted,
         final=resp.final,
         identified_modes=identified,
@@ -486,27 +483,75 @@ def validate_run(
     )
 
 
-def _metrics(
+def commanded_steps(
+    config: Config, system: DroopSystem, op: OperatingPoint, scenario: SimulationSpec
+) -> dict[str, float]:
+    """The set-point steps the scenario's last event time commands: ``p_w`` → the largest
+    |change of P0| (W) of any inverter there, ``q_var`` → of Q0 (var); 0 where it commands
+    none (load steps, trips)."""
+    segs = segments(config, system, op, scenario)
+    t_last = max([ev.t_s for ev in scenario.events], default=0.0)
+    k = max((j for j, sg in enumerate(segs) if sg.t0 <= t_last), default=0)
+    p_prev, q_prev = (segs[k - 1].p0_w, segs[k - 1].q0_var) if k else (op.p0_w, op.q0_var)
+    return {
+        "p_w": float(np.max(np.abs(segs[k].p0_w - np.asarray(p_prev)))),
+        "q_var": float(np.max(np.abs(segs[k].q0_var - np.asarray(q_prev)))),
+    }
+
+
+def inverter_ratings(config: Config, op: OperatingPoint) -> dict[str, float]:
+    """Each inverter's rating (VA): ``rating_va``, else its |S| at the operating point, else
+    the largest |S| of any inverter there (an inverter at zero power)."""
+    s_op = np.abs(np.asarray(op.p_w) + 1j * np.asarray(op.q_var))
+    top = float(max(np.max(s_op), 1.0))
+    return {
+        inv.name: float(inv.rating_va)
+        if inv.rating_va is not None
+        else (float(s_op[i]) if s_op[i] > 0 else top)
+        for i, inv in enumerate(config.inverters)
+    }
+
+
+def metric_steps(
+    config: Config,
+    system: DroopSystem,
+    op: OperatingPoint,
+    scenario: SimulationSpec,
+    outputs: list[str],
+    predicted: dict[str, float],
+    result: SimulationResult,
+    i_event: int,
+) -> dict[str, float]:
+    """The reference step of every P and Q output (`droopdesign.validate.metrics`): the
+    commanded step of the last event, else the predicted change floored at the rating's
+    fraction."""
+    change = {k: predicted[k] - float(result.outputs[k][max(i_event, 0)]) for k in outputs}
+    return reference_steps(
+        outputs, commanded_steps(config, system, op, scenario), change, inverter_ratings(config, op)
+    )
+
+
+def metrics_of(
     result: SimulationResult,
     outputs: list[str],
-    resp: _Response,
+    steps: dict[str, float],
     scenario: SimulationSpec,
     i_event: int,
     system: DroopSystem,
 ) -> ResponseMetrics:
-    """The response metrics (`droopdesign.validate.metrics`) of the judged outputs."""
+    """The response metrics of `outputs` of `result` with the reference `steps`, judged after
+    the sample `i_event` (the last event's)."""
     t = result.t_s
     t_first = min([ev.t_s for ev in scenario.events], default=0.0)
     i_first = max(int(np.searchsorted(t, t_first, side="right")) - 1, 0)
     return response_metrics(
         t,
         {k: result.outputs[k] for k in outputs},
-        steps=resp.refs,
-        floors=resp.floors,
-        scales=_scales(system, outputs),
+        steps=steps,
         i_event=max(i_event, 0),
         i_first=i_first,
         f_nominal_hz=float(system.omega_nom / (2 * np.pi)),
+        v_nominal_v=float(system.network.voltage_v),
     )
 
 

@@ -47,9 +47,10 @@ task: the runs parallelize as the chunks do, and a chunk file is written only on
 are done. Columns, after ``least_im``: ``sim_status`` (``pass``, ``fail``, ``error``: an input
 error such as no operating point, with its message in ``sim_reasons``), ``sim_reasons`` (the
 verdict's reasons joined by ``"; "``, at most `SIM_REASONS_MAX` characters), ``sim_settling_s``
-and ``sim_overshoot_pct`` (the largest over the inverter outputs; NaN without them), the
-response metrics ``sim_ise_s``, ``sim_f_nadir_hz``, ``sim_f_zenith_hz``, ``sim_rocof_hz_s``
-(`droopdesign.validate.metrics`), ``sim_growing`` (a well-excited identified mode with Re λ > 0, or a diverged run) and
+and ``sim_overshoot_pct`` (the worst over the inverters' P and Q outputs, against the event's
+commanded step; NaN without them), the response metrics ``sim_ise_s`` (the summed P and Q
+ISE), ``sim_f_nadir_hz``, ``sim_f_zenith_hz``, ``sim_rocof_hz_s`` (over 100 ms;
+`droopdesign.validate.metrics`, docs/metrics.md), ``sim_growing`` (a well-excited identified mode with Re λ > 0, or a diverged run) and
 ``sim_wall_s`` (wall time of the point's run and verdict, s). Every column but ``sim_wall_s``
 depends only on the point.
 """

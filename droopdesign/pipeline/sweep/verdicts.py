@@ -24,27 +24,32 @@ def _clip(text: str, limit: int = SIM_REASONS_MAX) -> str:
     return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
-#: The response-metric columns and their `droopdesign.validate.metrics` summary keys.
+#: The response-metric columns and the `droopdesign.validate.metrics` summary keys each is
+#: the largest (``sim_ise_s``: the sum) of (docs/metrics.md).
 _METRIC_COLUMNS = (
-    ("sim_ise_s", "ise_sum_s"),
-    ("sim_f_nadir_hz", "f_nadir_hz"),
-    ("sim_f_zenith_hz", "f_zenith_hz"),
-    ("sim_rocof_hz_s", "rocof_max_hz_s"),
+    ("sim_settling_s", ("p_settling_s", "q_settling_s")),
+    ("sim_overshoot_pct", ("p_overshoot_pct", "q_overshoot_pct")),
+    ("sim_ise_s", ("p_ise_sum_s", "q_ise_sum_s")),
+    ("sim_f_nadir_hz", ("f_nadir_hz",)),
+    ("sim_f_zenith_hz", ("f_zenith_hz",)),
+    ("sim_rocof_hz_s", ("rocof_hz_s",)),
 )
 
 
 def _metric_row(verdict: Any) -> dict[str, float]:
     """The response metrics of a verdict (NaN where the run gave none)."""
-    summary = {} if verdict.metrics is None else verdict.metrics.summary()
-    return {c: float(summary.get(k, float("nan"))) for c, k in _METRIC_COLUMNS}
+    if verdict.metrics is None:
+        return {c: float("nan") for c, _ in _METRIC_COLUMNS}
+    s = verdict.metrics.summary()
+    row = {c: float(max(s[k] for k in keys)) for c, keys in _METRIC_COLUMNS}
+    row["sim_ise_s"] = float(s["p_ise_sum_s"] + s["q_ise_sum_s"])
+    return row
 
 
 def _error_row(reason: str, wall: float) -> dict[str, Any]:
     return {
         "sim_status": "error",
         "sim_reasons": _clip(reason),
-        "sim_settling_s": float("nan"),
-        "sim_overshoot_pct": float("nan"),
         **{c: float("nan") for c, _ in _METRIC_COLUMNS},
         "sim_growing": False,
         "sim_wall_s": wall,
@@ -64,10 +69,11 @@ def simulate_point(config: Config, scenario: SimulationSpec) -> dict[str, Any]:
     Returns
     -------
     dict
-        The point's value of every column of `SIM_COLUMNS` (``sim_settling_s``,
-        ``sim_ise_s`` (summed normalized ISE) and ``sim_wall_s`` in s, ``sim_overshoot_pct`` in
-        %, the frequency extremes in Hz, the largest RoCoF in Hz/s: the response metrics of
-        `droopdesign.validate.metrics`). An input error (no operating point,
+        The point's value of every column of `SIM_COLUMNS` (``sim_settling_s``, the worst P
+        or Q settling time, ``sim_ise_s``, the summed P and Q ISE, and ``sim_wall_s`` in s,
+        ``sim_overshoot_pct``, the worst P or Q overshoot, in % of the commanded step, the
+        frequency extremes in Hz, the largest RoCoF over 100 ms in Hz/s: the response metrics
+        of `droopdesign.validate.metrics`, docs/metrics.md). An input error (no operating point,
         a network the backend cannot model) or a non-finite matrix is ``sim_status = "error"``
         with its message, never an exception.
     """
@@ -83,8 +89,6 @@ def simulate_point(config: Config, scenario: SimulationSpec) -> dict[str, Any]:
     wall = time.perf_counter() - t0
     if verdict is None:
         return _error_row(reason, wall)
-    settling = list(verdict.settling_time_s.values())
-    overshoot = list(verdict.overshoot_pct.values())
     growing = (
         verdict.simulation_status == "diverged"
         or verdict.growth is not None
@@ -96,8 +100,6 @@ def simulate_point(config: Config, scenario: SimulationSpec) -> dict[str, Any]:
     return {
         "sim_status": "pass" if verdict.passed else "fail",
         "sim_reasons": _clip("; ".join(verdict.reasons)),
-        "sim_settling_s": float(max(settling)) if settling else float("nan"),
-        "sim_overshoot_pct": float(max(overshoot)) if overshoot else float("nan"),
         **_metric_row(verdict),
         "sim_growing": bool(growing),
         "sim_wall_s": wall,
