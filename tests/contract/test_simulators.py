@@ -34,6 +34,12 @@ TOL = {names.PHASOR: 1e-3, names.EMT: 1e-3}
 #: |Δλ| = 1.63 1/s (+8.15 + 151.48j against +9.27 + 150.30j, docs/epll_model.md: the ripple
 #: the level does not model), so within a window T they agree to |Δλ|·T; over T = 50 ms, 8 %
 #: (test_phasor_epll.py::test_follows_the_emt_epll_run_of_the_paper_step).
+#: That bound holds for a step that passes the low-pass ([droop] setpoint = "filtered"), which
+#: this case uses: under the paper's law the set-point's jump of Δω also excites the E-PLLs'
+#: lock transient (~10 ms at ωn = 200 rad/s), where the EMT's single-phase E-PLLs and the
+#: averaged level differ by up to 14 % of DG3's small |E| motion (not bounded by the modes;
+#: the level's phasor run follows A to 1e-3 under both forms, and the jump itself is checked
+#: in EMT with E-PLLs by tests/test_setpoint_law.py).
 EMT_EPLL_WINDOW_S = 0.05
 EMT_EPLL_TOL = abs((8.15 + 151.48j) - (9.27 + 150.30j)) * EMT_EPLL_WINDOW_S
 #: Solver tolerances: the phasor runs' atol below the levels' own expm tests' 1e-11, as the
@@ -76,17 +82,20 @@ def _level_model(level, cfg, system, op):
     return dm.state_matrix(), np.asarray(dm.x0)
 
 
-def _step_response(a: np.ndarray, b: np.ndarray, t_s: np.ndarray) -> np.ndarray:
-    """∫₀ᵗ expm(A·s)·b ds at every t (rows): the linear response to a unit input step."""
+def _step_response(a: np.ndarray, b: np.ndarray, x0: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """expm(A·t)·x0 + ∫₀ᵗ expm(A·s)·b ds at every t (rows): the linear response to an input
+    step b from the initial deviation x0."""
     m = a.shape[0]
     aug = np.zeros((m + 1, m + 1))
     aug[:m, :m], aug[:m, m] = a, b
-    return np.stack([expm(aug * t)[:m, m] for t in t_s])
+    return np.stack([expm(aug * t)[:m] @ np.append(x0, 1.0) for t in t_s])
 
 
 @pytest.mark.parametrize(("backend", "level", "solver"), list(_cases()))
 def test_a_small_setpoint_step_follows_the_levels_linear_response(paper, backend, level, solver):
     cfg, system, op = paper
+    if backend == names.EMT and names.level_info(level).measurement == names.EPLL:
+        cfg = dataclasses.replace(cfg, setpoint=names.SETPOINT_FILTERED)  # EMT_EPLL_TOL
     a, x_eq = _level_model(level, cfg, system, op)
     base_p0 = abs(op.p0_w[INVERTER]) if level == names.QUASI_STATIC else None
     if base_p0 is None:  # a dynamic level's own equilibrium set-points are the steps' base
@@ -106,14 +115,19 @@ def test_a_small_setpoint_step_follows_the_levels_linear_response(paper, backend
     res = get_simulator(backend, solver).run(cfg, system, op, sc)
     assert res.status == "ok", res.message
     assert res.level == level
-    # the droop law's input: dΔω_i/dt = … + kp_i·wf_i·P0_i
+    # the droop law's input: dΔω_i/dt = … + kp_i·wf_i·P0_i, and under the paper's law
+    # ([droop] setpoint = "step", the config's) the jump Δω_i += kp_i·ΔP0_i at the step
     g, n = system.gains, system.n
+    kp = np.broadcast_to(g.kp, (n,))[INVERTER]
     b = np.zeros(a.shape[0])
-    b[3 * INVERTER] = np.broadcast_to(g.kp, (n,))[INVERTER] * np.broadcast_to(g.wf, (n,))[INVERTER]
+    b[3 * INVERTER] = kp * np.broadcast_to(g.wf, (n,))[INVERTER]
+    x0 = np.zeros(a.shape[0])
+    x0[3 * INVERTER] = kp * dp if names.SETPOINT_AFTER_FILTER[cfg.setpoint] else 0.0
     rows, tol = slice(None, None, 10), TOL[backend]
     if backend == names.EMT and names.level_info(level).measurement == names.EPLL:
         rows, tol = slice(0, int(round(EMT_EPLL_WINDOW_S / sc.dt_s)) + 1), EMT_EPLL_TOL
-    lin = _step_response(a, b * dp, res.t_s[rows])
+    lin = _step_response(a, b * dp, x0, res.t_s[rows])
+    lin[res.t_s[rows] <= 0.0] = 0.0  # the sample at t = 0 holds the state before the step
     if backend == names.EMT:
         # EMT's droop states [Δω, |E|, δ]: compare Δω and |E| (|e| linearized at x_eq)
         ed, eq = x_eq[1 : 3 * n : 3], x_eq[2 : 3 * n : 3]
