@@ -479,16 +479,6 @@ def _solution_findings(
             found.fail("check_failed", f"check failed: {c.name} = {c.value:.6g}, rule {c.rule}")
 
 
-#: What a guarded response figure is set by, for the note of a search it blocks.
-_GUARD_LEVERS = {
-    "f_peak_mhz": "the frequency's peak is mostly the droop law's set-point jump kp·ΔP0",
-    "p_overshoot_pct": "the P overshoot",
-    "q_overshoot_pct": "the Q overshoot (the network's fast transient after the jump)",
-    "p_ise_sum_s": "the summed P ISE",
-    "q_ise_sum_s": "the summed Q ISE",
-}
-
-
 def _response_findings(found: _Findings, problem: DesignProblem, result: MethodResult) -> None:
     """A note when the time-domain search found no design that settles faster with the
     guarded figures held: which figures block it and the gains the design does not vary."""
@@ -497,7 +487,7 @@ def _response_findings(found: _Findings, problem: DesignProblem, result: MethodR
         return
     varied = {n.partition("[")[0] for n in problem.variables.names}
     fixed = [g for g in names.GAIN_NAMES if g not in varied]
-    figs = ", ".join(f"{k} ×{v:.4f} ({_GUARD_LEVERS.get(k, k)})" for k, v in binding.items())
+    figs = ", ".join(f"{k} (×{v:.4f})" for k, v in binding.items())
     lever = f"{', '.join(fixed)} (fixed here)" if fixed else "a gain beyond kp, kv, wf"
     found.notes.append(
         "the response search found no gains that settle faster with the overshoot, ISE and "

@@ -258,7 +258,9 @@ class ResponseSearch:
         """The guarded figures the fastest-settling design tried made worse (ratio > 1), when
         the search found no design that settles faster with all of them held: what blocks
         it; empty otherwise."""
-        if self.loss < 1.0 or not self.fastest:
+        r = self.ratios
+        improved = bool(r) and max(r[k] for k in OBJECTIVE_FIGURES) < 1.0
+        if (improved and all(r[k] <= 1.0 for k in GUARDED_FIGURES)) or not self.fastest:
             return {}
         return {k: v for k, v in self.fastest.items() if k in GUARDED_FIGURES and v > 1.0}
 

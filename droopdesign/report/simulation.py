@@ -60,7 +60,6 @@ def simulation_dict(run: SimulationRun) -> dict[str, Any]:
         "status": run.result.status,
         "message": run.result.message,
         "wall_time_s": run.wall_s,
-        "notes": list(run.notes),
         "scenario": {
             "t_end_s": sc.t_end_s,
             "dt_s": sc.dt_s,
@@ -70,6 +69,8 @@ def simulation_dict(run: SimulationRun) -> dict[str, Any]:
             "initialization": "from the computed equilibrium (t = 0), set-point steps at the event times",
         },
         **run.verdict.to_dict(),
+        # the run's notes (command-line overrides) and the verdict's, neither hiding the other
+        "notes": [*run.notes, *run.verdict.notes],
     }
 
 
