@@ -335,12 +335,16 @@ def _reference_sim_columns(config, row: dict, axes: list[str]) -> dict:
     return {
         "sim_status": "pass" if verdict.passed else "fail",
         "sim_reasons": reasons if len(reasons) <= 400 else reasons[:399] + "…",
-        "sim_settling_s": max(verdict.settling_time_s.values()),
+        # the worst P or Q output (docs/metrics.md), from every output's figures
+        "sim_settling_s": max(
+            v for k, v in verdict.settling_time_s.items() if not k.endswith(".f_hz")
+        ),
         "sim_overshoot_pct": max(verdict.overshoot_pct.values()),
-        "sim_ise_s": verdict.metrics.summary()["ise_sum_s"],
+        "sim_ise_s": sum(v for k, v in verdict.metrics.ise_s.items() if k.endswith(".p_w"))
+        + sum(v for k, v in verdict.metrics.ise_s.items() if k.endswith(".q_var")),
         "sim_f_nadir_hz": verdict.metrics.f_nadir_hz,
         "sim_f_zenith_hz": verdict.metrics.f_zenith_hz,
-        "sim_rocof_hz_s": verdict.metrics.rocof_max_hz_s,
+        "sim_rocof_hz_s": max(verdict.metrics.rocof_hz_s.values()),
         "sim_growing": verdict.simulation_status == "diverged"
         or any(m["well_excited"] and m["re"] > 0 for m in verdict.identified_modes),
     }
