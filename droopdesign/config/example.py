@@ -183,5 +183,5 @@ trials = 200                   # optuna trials / scipy generations (default 200)
 # robust = { load_pct = 10.0, impedance_pct = 10.0, max_vertices = 64 }  # LMI certificate (%)
 # scenario_set = { load_scale = [0.5, 1.5], load_points = 5, line_outages = true }  # worst case
 # scenarios = [{ name = "peak", load_scale = 1.3, set_points = [{ inverter = "DG1", p_w = 1.2e4 }] }]
-# performance = { settling_time_s = 0.2, overshoot_pct = 150.0, f_nadir_hz = 59.5 }  # response limits
+# performance = { settling_time_s = 0.2, overshoot_pct = 60.0, f_peak_mhz = 150.0 }  # limits (docs/metrics.md)
 """
