@@ -148,7 +148,11 @@ def test_gains_and_locked_state_are_the_emt_backends():
 
 def _emt_identified(cfg, system, spec: EpllSpec, t_end: float = 0.4):
     """EMT run (epll measurement) after a 0.2 % power step of DG2; matrix pencil on the
-    derivatives of every inverter's P and Q (which removes the step's offset)."""
+    derivatives of every inverter's P and Q (which removes the step's offset). The step passes
+    the low-pass ([droop] setpoint = "filtered"): under the paper's law its jump of Δω also
+    excites the fast network and E-PLL modes (~330 rad/s), which the identification then fits
+    among the dominant ones, where the EMT's and the averaged level's differ by more than 5 %."""
+    cfg = dataclasses.replace(cfg, setpoint="filtered")
     sc = SimulationSpec(
         backend="emt",
         measurement="epll",
