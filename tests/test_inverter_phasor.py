@@ -39,7 +39,10 @@ def _run(doc_name: str, solver: str, step_rel: float, t_end_s: float = 0.3):
     g = system.gains
     b = np.zeros(model.x0.size)
     b[3 * INVERTER] = g.kp[INVERTER] * g.wf[INVERTER] * dp
-    lin = _step_response(model.state_matrix(), b, res.t_s[::10])
+    x0 = np.zeros(model.x0.size)  # the paper's law (the config's): Δω jumps by kp·ΔP0
+    x0[3 * INVERTER] = g.kp[INVERTER] * dp if names.SETPOINT_AFTER_FILTER[cfg.setpoint] else 0.0
+    lin = _step_response(model.state_matrix(), b, x0, res.t_s[::10])
+    lin[res.t_s[::10] <= 0.0] = 0.0  # the sample at t = 0 holds the state before the step
     return model, res, lin, res.states[::10] - np.asarray(model.x0)
 
 
