@@ -6,6 +6,7 @@ the design's own eigenvalues; scenarios built in Python against the rules of a f
 from __future__ import annotations
 
 import json
+import tomllib
 import warnings
 
 import numpy as np
@@ -30,16 +31,21 @@ def _quick(tmp_path):
     return path
 
 
+@pytest.mark.parametrize("setpoint", ["step", "filtered"])
 @pytest.mark.parametrize("level", ["quasi_static", "dynamic_network"])
-def test_statespace_matches_a_small_step_simulation(level):
+def test_statespace_matches_a_small_step_simulation(level, setpoint):
     """y(t) of the StateSpace for a step of P0 and of Q0 against the nonlinear phasor model of
     the same level: the difference is the model's second-order remainder, of the order of the
-    step's share of the inverter's power (10 W of 14 kW: 7e-4), not of the response."""
+    step's share of the inverter's power (10 W of 14 kW: 7e-4), not of the response. Under the
+    paper's law (``setpoint = "step"``, the default) the outputs jump with the set-point (D),
+    under ``filtered`` they do not (D = 0): both forms are checked."""
     import control
 
-    case = dd.load(CASE1).with_tables(model={"fidelity": level})
+    droop = {**tomllib.loads(CASE1.read_text())["droop"], "setpoint": setpoint}
+    case = dd.load(CASE1).with_tables(model={"fidelity": level}, droop=droop)
     an = dd.analyze(case)
     ss = an.to_statespace()
+    assert (np.max(np.abs(ss.D)) > 0) == (setpoint == "step")
     lam = np.sort_complex(np.asarray(an.raw.level(level).modes.eigenvalues))
     assert np.allclose(np.sort_complex(ss.poles()), lam, rtol=1e-9, atol=1e-9 * np.abs(lam).max())
     for kind, signal, step in (("p_step_w", "p0_w@DG2", 10.0), ("q_step_var", "q0_var@DG2", 5.0)):
@@ -53,8 +59,10 @@ def test_statespace_matches_a_small_step_simulation(level):
         for quantity, key, scale in (("p_w", "p_w", 1.0), ("q_var", "q_var", 1.0),
                                      ("omega_rad_s", "f_hz", 2 * np.pi), ("e_v", "v_ll_v", 1.0)):  # fmt: skip
             for name in ("DG1", "DG2", "DG3"):
-                sim = (out[f"{name}.{key}"] - out[f"{name}.{key}"][0]) * scale
-                lin = y[ss.output_labels.index(f"{quantity}@{name}")]
+                # the run's t = 0 row is the state before the event at t = 0 (the paper's law
+                # then jumps: D·u), so the rows after it are compared
+                sim = (out[f"{name}.{key}"][1:] - out[f"{name}.{key}"][0]) * scale
+                lin = y[ss.output_labels.index(f"{quantity}@{name}")][1:]
                 err = np.max(np.abs(sim - lin)) / np.max(np.abs(lin))
                 assert err < 3e-3, (level, signal, quantity, name, err)
 

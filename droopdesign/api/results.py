@@ -99,7 +99,10 @@ class Analysis:
 
         name = level or self.level
         inverters = tuple(i.name for i in self.case.config.inverters)
-        return to_statespace(self.raw.level(name), inverters, f"{self.case.stem}_{name}")
+        config = self.case.config
+        return to_statespace(
+            self.raw.level(name), inverters, f"{self.case.stem}_{name}", config.setpoint
+        )
 
     def plot(self) -> list[Any]:
         """[the eigenvalues of every computed level in the complex plane] (Figures)."""

@@ -1,4 +1,4 @@
-"""A level's linear model as a python-control `StateSpace`: dx/dt = A·x + B·u, y = C·x.
+"""A level's linear model as a python-control `StateSpace`: dx̃/dt = A·x̃ + B·u, y = C·x̃ + D·u.
 
 Inputs u: each inverter's set-points ΔP0 (W) and ΔQ0 (var). Outputs y: each inverter's
 measured ΔP (W), ΔQ (var) — the powers its droop law reads —, Δω (rad/s) and Δ|E| (V, line to
@@ -10,7 +10,13 @@ difference is exact to rounding); the rows of ΔP and ΔQ are the level's own li
 the measured powers (the droop law's parts of A, `droopdesign.model.components.droop.
 droop_linear_parts`: the ``p`` part's Δω row is −∂P/∂x, the ``v`` part's e rows are
 −(c, s)·∂Q/∂x); Δω is a state, and Δ|E| = c·Δe_d + s·Δe_q at the equilibrium e = |E|·(c + js).
-D = 0 (a set-point moves the states' rates, no output at once).
+
+The droop law's set-point form (``[droop] setpoint``) decides B and D. Under ``filtered`` a
+set-point moves only the states' rates: x̃ = x, B = B_f (the right-hand side's derivative in
+the set-points), D = 0. Under ``step`` (the paper's law, the default) a set-point step also
+moves the droop states at once, x → x + J·Δu (`DroopLaw.enter_setpoints`, J its derivative):
+the StateSpace's states are then the continuous x̃ = x − J·u, with B = A·J + B_f and
+D = C·J (Δω and |E| jump with the set-point, and the powers with them).
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ import scipy.sparse
 
 from droopdesign.analysis.levels import LevelAnalysis
 from droopdesign.errors import InputError
+from droopdesign.model.components.droop import droop_law
 
 #: The input and output quantities per inverter, in the order of the StateSpace's signals.
 INPUTS = ("p0_w", "q0_var")
@@ -77,6 +84,24 @@ def input_matrix(la: LevelAnalysis) -> np.ndarray:
     return b[:, np.ravel(np.column_stack([np.arange(n), n + np.arange(n)]))]
 
 
+def jump_matrix(la: LevelAnalysis, setpoint: str) -> np.ndarray:
+    """J (m, 2n): the droop states' jump per unit set-point step (columns P0_1, Q0_1, P0_2, …)
+    under the set-point form `setpoint` (`DroopLaw.enter_setpoints`, linear in the step)."""
+    model = la.model
+    op = model.op
+    x0 = np.asarray(model.x0, float)
+    n = len(op.p0_w)
+    law = droop_law(model.system, op, setpoint)
+    p0, q0 = np.asarray(op.p0_w, float), np.asarray(op.q0_var, float)
+    cols = []
+    for i in range(n):
+        unit = np.zeros(n)
+        unit[i] = 1.0
+        cols.append(law.enter_setpoints(x0, p0 + unit, q0) - x0)
+        cols.append(law.enter_setpoints(x0, p0, q0 + unit) - x0)
+    return np.column_stack(cols)
+
+
 def output_matrix(la: LevelAnalysis) -> np.ndarray:
     """C (4n, m): ΔP, ΔQ, Δω, Δ|E| of every inverter in the level's states."""
     model = la.model
@@ -97,8 +122,9 @@ def output_matrix(la: LevelAnalysis) -> np.ndarray:
     return c
 
 
-def to_statespace(la: LevelAnalysis, inverters: tuple[str, ...], name: str) -> Any:
-    """The python-control `StateSpace` of level `la` (module docstring), its signals named
+def to_statespace(la: LevelAnalysis, inverters: tuple[str, ...], name: str, setpoint: str) -> Any:
+    """The python-control `StateSpace` of level `la` under the set-point form `setpoint`
+    (``[droop] setpoint``; module docstring), its signals named
     ``p0_w@DG1``, ``q0_var@DG1`` (inputs) and ``p_w@DG1``, ``q_var@DG1``, ``omega_rad_s@DG1``,
     ``e_v@DG1`` (outputs), its states ``omega@DG1``, ``e_d@DG1`` … (`state_signal`).
 
@@ -123,7 +149,8 @@ def to_statespace(la: LevelAnalysis, inverters: tuple[str, ...], name: str) -> A
         )
     a = _dense(la.a)
     b, c = input_matrix(la), output_matrix(la)
-    d = np.zeros((c.shape[0], b.shape[1]))
+    jump = jump_matrix(la, setpoint)
+    b, d = b + a @ jump, c @ jump
     return control.ss(
         a,
         b,
