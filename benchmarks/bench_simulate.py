@@ -82,9 +82,8 @@ def rel_error(res, ref) -> float:
 def phasor_probe(cvodes_stats: bool = False):
     """Time the integration loop's solver calls (CVODES pieces, scipy segment steppers) and
     count the scipy RHS
-    calls of the quasi-static model; with `cvodes_stats`, also count the CVODES steps (by a
-    second, plain evaluation of every integrator call, which then also lands in the
-    integration time)."""
+    calls of the quasi-static model; with `cvodes_stats`, also count the CVODES steps (each
+    call's own statistics)."""
     stats = {"t_integrate": 0.0, "rhs_calls": 0, "cv_steps": 0, "cv_rhs": 0, "cv_lsetups": 0}
     orig_piece, orig_advance = integrate_mod._cvodes_piece, integrate_mod._ScipySegment.advance
     orig_rhs, orig_call = qs_mod._numpy_rhs, integrate_mod.call_integrator
@@ -103,15 +102,13 @@ def phasor_probe(cvodes_stats: bool = False):
         stats["rhs_calls"] += 1
         return orig_rhs(*args, **kwargs)
 
-    def call(f, x0, p, n_out):
-        out = orig_call(f, x0, p, n_out)
-        if not cvodes_stats:
-            return out
-        f(x0=x0, p=p)  # a second, plain evaluation only for its statistics
-        st = f.stats()
-        stats["cv_steps"] += st["nsteps"]
-        stats["cv_rhs"] += st["nfevals"]
-        stats["cv_lsetups"] += st["nlinsetups"]
+    def call(f, x0, p, n_out, counts=None):
+        st = {} if counts is None else counts
+        out = orig_call(f, x0, p, n_out, st)  # the call's own statistics
+        if cvodes_stats:
+            stats["cv_steps"] += st["nsteps"]
+            stats["cv_rhs"] += st["nfevals"]
+            stats["cv_lsetups"] += st["nlinsetups"]
         return out
 
     integrate_mod._cvodes_piece = timing(orig_piece)

@@ -41,30 +41,47 @@ def _optuna_case(tmp_path: Path, trials: int, extra: str = "") -> Path:
     return path
 
 
-def _runaway_case(tmp_path: Path) -> Path:
-    """A quasi-static phasor run with a set-point step of 1e6 × rated: it never settles."""
-    text = CASE1.replace('backend = "emt"', 'backend = "phasor"\nfidelity = "quasi_static"')
-    text = text.replace('measurement = "epll"', 'measurement = "lowpass"')
-    text = text.replace("t_end_s = 1.0", "t_end_s = 0.6").replace("t_s = 0.5", "t_s = 0.1")
-    text = text.replace("p_step_rel = 0.10", "p_step_rel = 1e6")
-    path = tmp_path / "runaway.toml"
+def _long_case(tmp_path: Path) -> Path:
+    """Case I's EMT run (low-pass) over 300 s: within every bound of a run (about 1.4e6
+    solver steps of the 2e6, 30,001 rows), so it runs for many seconds."""
+    text = CASE1.replace('measurement = "epll"', 'measurement = "lowpass"')
+    text = text.replace("t_end_s = 1.0", "t_end_s = 300.0").replace("dt_s = 0.0001", "dt_s = 0.01")
+    path = tmp_path / "long.toml"
     path.write_text(text)
     return path
 
 
+def _cpu_s(pid: int) -> tuple[str, float]:
+    """The state letter and CPU seconds (user + system, all threads) of process `pid`, read
+    from /proc (a zombie keeps both until it is reaped)."""
+    data = Path(f"/proc/{pid}/stat").read_text()
+    fields = data.rsplit(")", 1)[1].split()
+    return fields[0], (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _interrupt(proc: subprocess.Popen, sig: int, wait_for: Path | None, delay: float) -> float:
-    """Send `sig` `delay` s after `wait_for` exists (or after start); the seconds it took the
-    process to end."""
-    t_end = time.monotonic() + 60
+    """Send `sig` `delay` s after `wait_for` exists (or after start); the CPU seconds the
+    process spent from the signal to its end.
+
+    CPU time, not wall time: on a loaded machine the process waits for a core, but what it
+    does after the signal (stop the solver, write run.json) costs the same; a process that
+    sleeps instead of ending is caught by the generous wall-time guard of the wait.
+    """
+    t_end = time.monotonic() + 300
     while wait_for is not None and not wait_for.exists() and time.monotonic() < t_end:
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.05)
     time.sleep(delay)
-    assert proc.poll() is None, "the command ended before the signal"
-    t0 = time.monotonic()
+    state, before = _cpu_s(proc.pid)
+    assert state != "Z", "the command ended before the signal"
     proc.send_signal(sig)
+    t_guard, after = time.monotonic() + 60, before
+    while state != "Z":  # not reaped yet: /proc still holds its times
+        assert time.monotonic() < t_guard, "the command did not end within 60 s of the signal"
+        time.sleep(0.01)
+        state, after = _cpu_s(proc.pid)
     proc.wait(timeout=30)
-    return time.monotonic() - t0
+    return after - before
 
 
 # --- exit codes ----------------------------------------------------------------------------
@@ -99,11 +116,11 @@ def test_interrupted_design_exits_130_with_one_line(tmp_path, sig):
     proc = start_cli(
         "design", str(ROOT / "configs/paper_case1.toml"), "--out", str(out), cwd=tmp_path
     )
-    took = _interrupt(proc, sig, out / "PARTIAL", 1.0)
+    cpu = _interrupt(proc, sig, out / "PARTIAL", 1.0)
     stdout, stderr = proc.communicate()
     assert proc.returncode == 130, stderr
     assert stderr.splitlines() == ["droopdesign: interrupted"]
-    assert took < 3.0
+    assert cpu < 2.0
     assert not (out / "design.json").exists()
     assert (out / "PARTIAL").exists()
     assert json.loads((out / "run.json").read_text())["status"] == "interrupted"
@@ -114,12 +131,12 @@ def test_interrupted_design_exits_130_with_one_line(tmp_path, sig):
 @pytest.mark.slow
 def test_interrupted_simulate_is_not_a_failed_run(tmp_path):
     out = tmp_path / "out"
-    proc = start_cli("simulate", str(_runaway_case(tmp_path)), "--out", str(out), cwd=tmp_path)
-    took = _interrupt(proc, signal.SIGINT, None, 3.0)
+    proc = start_cli("simulate", str(_long_case(tmp_path)), "--out", str(out), cwd=tmp_path)
+    cpu = _interrupt(proc, signal.SIGINT, None, 3.0)
     stdout, stderr = proc.communicate()
     assert proc.returncode == 130, stderr
     assert stderr.splitlines() == ["droopdesign: interrupted"]
-    assert took < 3.0
+    assert cpu < 2.0
     assert not (out / "verdict.json").exists()
 
 
@@ -128,28 +145,12 @@ def test_sigterm_stops_a_sweep_and_keeps_its_chunks(tmp_path):
     out = tmp_path / "sweep"
     cfg = str(ROOT / "configs/paper_case1_sweep.toml")
     proc = start_cli("sweep", cfg, "--workers", "2", "--out", str(out), cwd=tmp_path)
-    took = _interrupt(proc, signal.SIGTERM, out / "chunks" / "chunk-000000.parquet", 0.5)
+    cpu = _interrupt(proc, signal.SIGTERM, out / "chunks" / "chunk-000000.parquet", 0.5)
     stdout, stderr = proc.communicate()
     assert proc.returncode == 130, stderr
     assert len(stderr.splitlines()) == 1 and "finished chunks are kept" in stderr
-    assert took < 5.0
+    assert cpu < 3.0
     assert list((out / "chunks").glob("chunk-*.parquet"))
-
-
-# --- time limits ---------------------------------------------------------------------------
-
-
-@pytest.mark.slow
-def test_runaway_simulation_ends_as_failed_within_its_wall_time_bound(tmp_path):
-    t0 = time.monotonic()
-    r = run_cli("simulate", str(_runaway_case(tmp_path)), "--json", "--out", "o", cwd=tmp_path)
-    took = time.monotonic() - t0
-    assert r.returncode == 3, r.stderr
-    assert r.stderr == ""
-    data = json.loads(r.stdout)
-    assert data["verdict"] == "fail"
-    assert any("wall-time limit of 20 s exceeded" in str(x) for x in data["reasons"]), data
-    assert took < 60
 
 
 @pytest.mark.slow
@@ -179,10 +180,11 @@ def test_optuna_run_killed_by_sigkill_resumes(tmp_path):
     old = time.time() - 20
     os.utime(lock, (old, old), follow_symlinks=False)
     cfg.write_text(cfg.read_text().replace("trials = 4000", "trials = 120"))
-    t0 = time.monotonic()
-    r = run_cli("design", str(cfg), "--out", str(out), cwd=tmp_path, timeout=120)
+    log = tmp_path / "resume.log"
+    r = run_cli("design", str(cfg), "--out", str(out), "--log-file", str(log), cwd=tmp_path)
     assert r.returncode in (0, 3), r.stderr
-    assert time.monotonic() - t0 < 60
+    # the stale lock was removed at once (not waited out: optuna's own grace period is 30 s)
+    assert "removed the stale journal lock" in log.read_text()
     assert not lock.exists()
     assert json.loads((out / "run.json").read_text())["status"] == "complete"
     trials = study().trials

@@ -65,6 +65,13 @@ STDIN_SOURCE = "<stdin>"
 
 #: The fewest output steps a simulation may have (the verdict identifies modes from them).
 MIN_OUTPUT_STEPS = 20
+#: The most output points a simulation may have (the simulator also bounds rows × states,
+#: `droopdesign.simulate.integrate.MAX_OUTPUT_VALUES`).
+MAX_OUTPUT_POINTS = 2_000_000
+#: The longest simulation (s): a run is integrated and checked for divergence in pieces of at
+#: most 50 ms (`droopdesign.simulate.integrate.CHECK_S`; the dynamic phasor levels restart
+#: CVODES at each), so this bounds a run to 20,000 pieces, whatever its solver steps.
+MAX_T_END_S = 1000.0
 
 
 def config_stem(path: str | Path) -> str:
@@ -308,14 +315,26 @@ def _simulation(r: TableReader, model: ModelSpec) -> SimulationSpec:
         rtol=r.number("rtol", default=d.rtol, gt=0.0, le=1e-2),
         atol=r.number("atol", default=d.atol, gt=0.0),
     )
+    if spec.t_end_s > MAX_T_END_S:
+        raise r.error(
+            "t_end_s",
+            f"must be ≤ {MAX_T_END_S:g} s, got {spec.t_end_s:g} (a run is integrated and "
+            f"checked in pieces of at most 50 ms: {spec.t_end_s / 0.05:.3g} pieces, at most "
+            f"{MAX_T_END_S / 0.05:.0f})",
+        )
     if spec.t_end_s / spec.dt_s < MIN_OUTPUT_STEPS:
         raise r.error(
             "dt_s",
             f"must be ≤ t_end_s / {MIN_OUTPUT_STEPS} = {spec.t_end_s / MIN_OUTPUT_STEPS:g} s "
             f"(the verdict needs the response sampled), got {spec.dt_s:g}",
         )
-    if spec.t_end_s / spec.dt_s > 2e6:
-        raise r.error("dt_s", f"gives {spec.t_end_s / spec.dt_s:.3g} output points (at most 2e6)")
+    if spec.t_end_s / spec.dt_s > MAX_OUTPUT_POINTS:
+        raise r.error(
+            "dt_s",
+            f"gives {spec.t_end_s / spec.dt_s:.3g} output points (at most "
+            f"{MAX_OUTPUT_POINTS:.0e}: dt_s ≥ t_end_s / {MAX_OUTPUT_POINTS:.0e} = "
+            f"{spec.t_end_s / MAX_OUTPUT_POINTS:.3g} s)",
+        )
     events = []
     for er in r.tables("events", required=False):
         t_s = er.number("t_s", ge=0.0)

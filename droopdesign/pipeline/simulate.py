@@ -91,7 +91,12 @@ def run_simulation(
         )
         result = sim.run(config, system, op, scenario)
         wall = time.perf_counter() - t0
-        _progress.info("simulate: %s in %.2f s; judging", result.status, wall)
+        _progress.info(
+            "simulate: %s in %.2f s (%d solver steps); judging",
+            result.status,
+            wall,
+            result.solver_steps,
+        )
     except InputError as exc:
         raise exc.with_file(config.source) from None
     verdict = validate_run(config, system, op, scenario, result)

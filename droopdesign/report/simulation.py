@@ -60,6 +60,7 @@ def simulation_dict(run: SimulationRun) -> dict[str, Any]:
         "status": run.result.status,
         "message": run.result.message,
         "wall_time_s": run.wall_s,
+        "solver_steps": run.result.solver_steps,
         "notes": list(run.notes),
         "scenario": {
             "t_end_s": sc.t_end_s,
@@ -167,7 +168,8 @@ def simulation_text(run: SimulationRun) -> str:
     v = run.verdict
     lines = [
         f"{run.config.system.name} ({run.config.source}): {run.result.backend}, "
-        f"measurement {run.scenario.measurement}, {run.result.t_s.size} samples in {run.wall_s:.2f} s",
+        f"measurement {run.scenario.measurement}, {run.result.t_s.size} samples in {run.wall_s:.2f} s "
+        f"({run.result.solver_steps} solver steps)",
         *(f"note: {n}" for n in run.notes),
         f"simulation status: {run.result.status} {run.result.message}".rstrip(),
         f"verdict: {'PASS' if v.passed else 'FAIL'}",

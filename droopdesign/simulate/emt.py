@@ -750,6 +750,7 @@ class EmtSimulator:
             outputs=problem.outputs(run),
             states=run.states,
             message=run.message,
+            solver_steps=run.steps,
         )
 
 

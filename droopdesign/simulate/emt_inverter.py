@@ -362,4 +362,5 @@ class EmtInverterSimulator(EmtSimulator):
             outputs=problem.outputs(run),
             states=run.states,
             message=run.message,
+            solver_steps=run.steps,
         )

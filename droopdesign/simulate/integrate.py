@@ -10,32 +10,36 @@ switching into the segment), plus the initial state and the outputs of a traject
 - each segment cut into pieces of at most `CHECK_S` (s), with one divergence check between
   pieces (`DIVERGENCE_PU`, `DIVERGENCE_FREQ_REL`): a diverging run stops early instead of
   driving the integrator through an exponential blow-up to the segment's end (a backend may
-  give CVODES longer pieces, `Problem.cvodes_piece_s`: a CVODES piece is a restart);
-- ``cvodes``: SUNDIALS CVODES (BDF, Newton; `CVODES_OPTIONS`, at most `MAX_STEPS` steps per
-  `CHECK_S` of a piece, so a piece needing more is a failed run, not a long wait; each piece
-  a restart, which costs the quasi-static level about 2x its one-call-per-segment time on the
-  paper's scenario, benchmarks/bench_simulate.py) on the output times
-  relative to the piece start (a non-autonomous right-hand side gets the piece start as an
-  extra parameter), so one integrator serves every piece, segment and run with the same
-  expression and relative grid; integrators are kept in the `IntegratorCache` handed in (an
-  object owned by the caller, never module state), keyed by the content of everything they
-  are built from, so a cache changes the cost of a run, never its result;
+  give CVODES longer pieces, `Problem.cvodes_piece_s`, up to `CVODES_MAX_PIECE_S`: a CVODES
+  piece is a restart);
+- ``cvodes``: SUNDIALS CVODES (BDF, Newton; `CVODES_OPTIONS`) on the output times relative
+  to the piece start (a non-autonomous right-hand side gets the piece start as an extra
+  parameter), so one integrator serves every piece, segment and run with the same expression
+  and relative grid; a backend's pieces are at most `CVODES_MAX_PIECE_S` long (each a restart,
+  which costs the quasi-static level about 2x its one-call-per-segment time on the paper's
+  scenario at 50 ms pieces, benchmarks/bench_simulate.py; every shipped scenario's segments
+  are shorter, so they run in one call); integrators are kept in the `IntegratorCache` handed
+  in (an object owned by the caller, never module state), keyed by the content of everything
+  they are built from, so a cache changes the cost of a run, never its result;
 - ``scipy``: DOP853, or Radau for a segment its backend marks stiff, stepped through the
   pieces of a segment without a restart (`solve_ivp`'s stepping and dense output: the pieces
   change nothing but where the check runs), with a guard far beyond the divergence band;
-- a wall-time bound per run (`wall_limit_s`: `WALL_S_PER_SIM_S` per simulated second, at
-  least `WALL_FLOOR_S`): a run that needs longer (a step of 1e6 × rated power) ends as a
-  ``failed`` run with the reason, never a hang. The bound is a SIGALRM timer, so it applies
-  where the run is on the main thread (the CLI, process-pool sweep workers); CVODES checks
-  Python's signals at its steps, so the timer stops it mid-call;
+- bounds on the work of a run, in counts, never in time, so a verdict does not depend on the
+  machine or its load (`check_run_size`, `StepBudget`): before it starts, at most
+  `MAX_OUTPUT_VALUES` output values (rows × states; a larger run is refused, `InputError`);
+  while it runs, at most `MAX_RUN_STEPS` CVODES steps in all (its own count after each piece)
+  or `MAX_RUN_STEPS_SCIPY` scipy steps (counted one by one), and inside a CVODES piece at
+  most `piece_step_limit` steps to each output time (CVODES' ``max_num_steps``). A run that
+  reaches a bound ends as ``failed`` with the bound and its numbers in the message, never a
+  hang; the CLI's interrupt handler still stops any run within a second or two;
 - the trajectory (t, states, segment of every row) on the scenario's output grid (the extra
-  points that only land on event times dropped), with its status and message.
+  points that only land on event times dropped), with its status, message and step count.
 """
 
 from __future__ import annotations
 
 import hashlib
-import signal
+import math
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
@@ -48,8 +52,9 @@ from scipy.integrate import DOP853, Radau
 
 from droopdesign import names
 from droopdesign._arrays import frozen
-from droopdesign._interrupt import raise_if_interrupted, restore_stderr, silence_stderr
+from droopdesign._interrupt import raise_if_interrupted
 from droopdesign.config import SimulationSpec
+from droopdesign.errors import InputError
 from droopdesign.simulate.schedule import Segment, output_grid, segment_times
 
 #: A run whose inverter voltage leaves this band (× nominal) is stopped and marked ``diverged``.
@@ -58,8 +63,35 @@ DIVERGENCE_PU = 3.0
 DIVERGENCE_FREQ_REL = 0.5
 #: Longest piece of a segment integrated before the divergence check (s).
 CHECK_S = 0.05
-#: CVODES step limit per piece of `CHECK_S` (a longer piece gets as many per `CHECK_S`).
-MAX_STEPS = 100_000
+#: Longest CVODES piece (s): a longer segment is integrated in pieces of this length, each a
+#: restart, so the run's step budget is checked at least this often (every shipped scenario's
+#: segments are shorter: one CVODES call each).
+CVODES_MAX_PIECE_S = 2.0
+#: CVODES' step limit to each output time (its ``max_num_steps`` counts the steps taken to reach
+#: the next output time, not a call's): this many ...
+STEPS_PER_OUTPUT = 5_000
+#: ... plus this many per second of the output interval. Measured: the paper's EMT run takes
+#: about 5,000 steps per simulated second, its phasor runs 150-1,200; the hardest legitimate
+#: interval of the test suite (a restart after a load step on a network with pi sections, at
+#: rtol 1e-11) 1,000-1,500 steps in 1 ms. A runaway (a set-point step of 1e6 × rating) takes
+#: ever shorter steps: at this limit it stops after 2.2e5 steps, 8.6 ms after the step (at
+#: 2,000 steps to an output time of 0.1 ms, 2.8e4: the steps before it grow with the limit's
+#: square), a few seconds.
+STEPS_PER_S = 1_000_000
+#: The CVODES steps a run may take in all, every segment and piece (CVODES' own count after
+#: each piece): a run that needs more ends as ``failed``. A piece is checked when it returns, so
+#: a run stops within the limit of the piece that crosses the budget (`piece_step_limit` per
+#: output time). The test suite's longest run takes 1.4e5 (1.2 s of EMT on a network with a pi
+#: section, whose L-C resonance takes 1.2e5 steps a second at rtol 1e-8); a step of a small
+#: network costs about 10 µs.
+MAX_RUN_STEPS = 2_000_000
+#: The same for ``scipy``, counted step by step: its steps cost 10-100 times CVODES' (the
+#: numpy right-hand side called from Python, Radau's finite-difference Jacobian) and are fewer
+#: (the suite's longest scipy run takes about 1,000).
+MAX_RUN_STEPS_SCIPY = 100_000
+#: The output values (rows × states) a run may hold: a larger run is refused before it starts
+#: (20 million float64 values, 160 MB, held a few times over by the trajectory and outputs).
+MAX_OUTPUT_VALUES = 20_000_000
 #: The scipy path's terminal guard: this many times the divergence band.
 GUARD_FACTOR = 1e3
 #: CVODES settings: BDF with Newton iteration (CVODES' defaults). Measured on the paper's 1 s
@@ -67,7 +99,9 @@ GUARD_FACTOR = 1e3
 #: Adams, BDF or functional iteration (most of it is CVODES' per-output-point interpolation, the
 #: rest ~150-300 steps), and BDF is the more accurate at equal tolerance (Adams' error is up to
 #: 80x larger on the outputs with a small range); Adams is faster only at rtol <= 1e-12.
-CVODES_OPTIONS: Mapping[str, object] = {"max_num_steps": MAX_STEPS}
+#: CVODES' own warnings stay off stderr: a failure is the run's message (``max_num_steps`` is
+#: set per integrator, `piece_step_limit`).
+CVODES_OPTIONS: Mapping[str, object] = {"disable_internal_warnings": True}
 #: From this many inverters on, a phasor model's casadi right-hand side is MX (the dense network products
 #: kept as matrix products) instead of SX (expanded to scalars): CVODES' Jacobian of the SX form
 #: of a dense 100-inverter network took 11.5 s to build per integrator, the MX form 0.2 s, for
@@ -81,64 +115,73 @@ MX_MIN_INVERTERS = 30
 #: wall-time limit exceeded with csparse (scipy's BDF on the numpy rhs: 0.9 s).
 MX_LINEAR_SOLVER = "lapacklu"
 
-#: Wall-time bound of a run (s): this many seconds per simulated second (`t_end_s`) ...
-WALL_S_PER_SIM_S = 20.0
-#: ... and at least this many (s).
-WALL_FLOOR_S = 20.0
+
+def piece_step_limit(rel: np.ndarray) -> int:
+    """CVODES' ``max_num_steps`` for a piece with outputs at `rel` (s from the piece start):
+    `STEPS_PER_OUTPUT` + `STEPS_PER_S` × its longest output interval."""
+    longest = float(np.max(np.diff(rel, prepend=0.0))) if rel.size else 0.0
+    # (rounded first: an interval of dt_s carries the grid's rounding, 1e-4 + 1e-17)
+    return int(STEPS_PER_OUTPUT + math.ceil(round(STEPS_PER_S * longest, 6)))
 
 
-def wall_limit_s(scenario: SimulationSpec) -> float:
-    """The wall-time bound (s) of a run of `scenario`: `WALL_S_PER_SIM_S` × t_end_s, at
-    least `WALL_FLOOR_S`."""
-    return max(WALL_FLOOR_S, WALL_S_PER_SIM_S * float(scenario.t_end_s))
+def check_run_size(problem_states: int, scenario: SimulationSpec) -> None:
+    """Refuse a run whose outputs would exceed `MAX_OUTPUT_VALUES`, before it starts.
+
+    Parameters
+    ----------
+    problem_states : int
+        The run's state count.
+    scenario : SimulationSpec
+
+    Raises
+    ------
+    InputError
+        On ``simulation.dt_s``, with the rows, states and the bound.
+    """
+    rows = int(output_grid(scenario).size)
+    values = rows * int(problem_states)
+    if values > MAX_OUTPUT_VALUES:
+        # the rows that fit are t_end_s / dt_s + 1; the step rounded up to 3 digits
+        dt = scenario.t_end_s / max(MAX_OUTPUT_VALUES // int(problem_states) - 1, 1)
+        digits = 10.0 ** (math.floor(math.log10(dt)) - 2)
+        raise InputError(
+            "simulation.dt_s",
+            f"the run would hold {rows} output rows × {problem_states} states = {values:.3g} "
+            f"values, above the bound of {MAX_OUTPUT_VALUES:.3g}: raise dt_s to at least "
+            f"{math.ceil(dt / digits) * digits:.3g} s or shorten t_end_s",
+        )
 
 
-class WallTimeExceeded(Exception):
-    """Raised by `WallClock`'s timer in the running code when a run's bound has passed."""
+class StepBudget:
+    """The solver steps of one run against its budget (owned by one `integrate` call).
 
-
-class WallClock:
-    """A SIGALRM timer of `limit_s` seconds (on the main thread; elsewhere it never fires).
-
-    Use as a context manager; `expired` tells whether it fired. Its handler raises
-    `WallTimeExceeded` once (inside CVODES that fails the step: `_segment` then reads
-    `expired`).
+    Parameters
+    ----------
+    solver : {"cvodes", "scipy"}
+        Whose budget: `MAX_RUN_STEPS` or `MAX_RUN_STEPS_SCIPY`.
     """
 
-    def __init__(self, limit_s: float) -> None:
-        self.limit_s = float(limit_s)
-        self.expired = False
-        self._old: object = None
-        self._armed = False
-        self._saved_fd: int | None = None
+    def __init__(self, solver: str) -> None:
+        cvodes = solver == names.CVODES
+        self.solver = solver
+        self.name = "MAX_RUN_STEPS" if cvodes else "MAX_RUN_STEPS_SCIPY"
+        self.limit = int(MAX_RUN_STEPS if cvodes else MAX_RUN_STEPS_SCIPY)
+        self.used = 0
 
-    def _fire(self, signum: int, frame: object) -> None:
-        if not self.expired:
-            self.expired = True
-            # CVODES prints its own failure on stderr: the verdict says it
-            self._saved_fd = silence_stderr()
-            raise WallTimeExceeded(f"wall-time limit of {self.limit_s:g} s exceeded")
+    def add(self, steps: int) -> None:
+        """Count `steps` more."""
+        self.used += int(steps)
 
-    def __enter__(self) -> WallClock:
-        if threading.current_thread() is threading.main_thread() and hasattr(signal, "SIGALRM"):
-            self._old = signal.signal(signal.SIGALRM, self._fire)
-            signal.setitimer(signal.ITIMER_REAL, self.limit_s)
-            self._armed = True
-        return self
+    @property
+    def spent(self) -> bool:
+        """Whether the run has taken more steps than its budget."""
+        return self.used > self.limit
 
-    def __exit__(self, *exc: object) -> None:
-        restore_stderr(self._saved_fd)
-        self._saved_fd = None
-        if self._armed:
-            signal.setitimer(signal.ITIMER_REAL, 0.0)
-            signal.signal(signal.SIGALRM, self._old)  # type: ignore[arg-type]
-            self._armed = False
-
-    def reason(self) -> str:
-        """The failed run's reason."""
+    def reason(self, t_s: float) -> str:
+        """The failed run's reason, stopped at `t_s` (s)."""
         return (
-            f"wall-time limit of {self.limit_s:g} s exceeded ({WALL_S_PER_SIM_S:g} s per "
-            f"simulated second, at least {WALL_FLOOR_S:g} s): stopped"
+            f"step bound reached: {self.used} {self.solver} steps by t = {t_s:.4g} s, above the "
+            f"{self.limit} a run may take (integrate.{self.name}): stopped"
         )
 
 
@@ -211,8 +254,11 @@ def content_digest(*objects: object) -> bytes:
     return h.digest()
 
 
-def call_integrator(f: ca.Function, x0: np.ndarray, p: np.ndarray, n_out: int) -> np.ndarray:
-    """Evaluate a casadi integrator into numpy memory (no DM conversion): shape (n_out, n_x).
+def call_integrator(
+    f: ca.Function, x0: np.ndarray, p: np.ndarray, n_out: int, stats: dict | None = None
+) -> np.ndarray:
+    """Evaluate a casadi integrator into numpy memory (no DM conversion): shape (n_out, n_x);
+    `stats` (optional) is updated with the call's solver statistics (``nsteps``, ...).
 
     Raises
     ------
@@ -227,6 +273,8 @@ def call_integrator(f: ca.Function, x0: np.ndarray, p: np.ndarray, n_out: int) -
     buf.set_arg(f.name_in().index("p"), memoryview(p))
     buf.set_res(f.name_out().index("xf"), memoryview(out))
     evaluate()  # raises RuntimeError when CVODES fails
+    if stats is not None:
+        stats.update(buf.stats())
     return out
 
 
@@ -294,6 +342,8 @@ class Trajectory:
         The segment of each row (an event time belongs to the segment it ends).
     status : {"ok", "failed", "diverged"}
     message : str
+    steps : int
+        The solver steps the run took (`StepBudget`; a failed CVODES piece's are not counted).
     """
 
     t_s: np.ndarray
@@ -301,6 +351,7 @@ class Trajectory:
     segment: np.ndarray
     status: str
     message: str
+    steps: int = 0
 
     def __post_init__(self) -> None:
         for name in ("t_s", "states", "segment"):
@@ -373,28 +424,25 @@ def integrate(
         CVODES integrators kept across runs; default: this run's own.
     """
     cache = IntegratorCache() if cache is None else cache
+    check_run_size(problem.x0.size, scenario)
     grid = output_grid(scenario)
+    budget = StepBudget(solver)
     x = np.array(problem.x0, float)
     ts, xs, idx = [np.array([0.0])], [x[None, :]], [np.zeros(1, int)]
     status, message = "ok", ""
-    with WallClock(wall_limit_s(scenario)) as clock:
-        for k, (seg, model) in enumerate(zip(problem.segments, problem.models, strict=True)):
-            try:
-                if model.enter is not None:
-                    x = model.enter(x)
-                t_k, x_k, status, message = _segment(
-                    problem, model, seg, x, grid, scenario, solver, cache, clock
-                )
-            except WallTimeExceeded:  # fired in Python code, between solver calls
-                t_k, x_k, status, message = np.empty(0), np.empty((0, x.size)), "failed", ""
-            if clock.expired and status != "ok":
-                message = clock.reason()
-            ts.append(t_k)
-            xs.append(x_k)
-            idx.append(np.full(t_k.size, k))
-            if status != "ok":
-                break
-            x = x_k[-1] if t_k.size else x
+    for k, (seg, model) in enumerate(zip(problem.segments, problem.models, strict=True)):
+        if model.enter is not None:
+            x = model.enter(x)
+        t_k, x_k, status, message = _segment(
+            problem, model, seg, x, grid, scenario, solver, cache, budget
+        )
+        ts.append(t_k)
+        xs.append(x_k)
+        idx.append(np.full(t_k.size, k))
+        if status != "ok":
+            break
+        x = x_k[-1] if t_k.size else x
+
     t = np.concatenate(ts)
     keep = np.isin(t, grid)  # drop the extra points that only landed on event times
     return Trajectory(
@@ -403,7 +451,12 @@ def integrate(
         segment=np.concatenate(idx)[keep],
         status=status,
         message=message,
+        steps=budget.used,
     )
+
+
+class _StepBoundReached(Exception):
+    """Raised by the scipy stepper when the run's `StepBudget` is spent."""
 
 
 def _segment(
@@ -415,25 +468,27 @@ def _segment(
     scenario: SimulationSpec,
     solver: str,
     cache: IntegratorCache,
-    clock: WallClock,
+    budget: StepBudget,
 ) -> tuple[np.ndarray, np.ndarray, str, str]:
-    """One segment from `x`, piece by piece: (times, states, status, message); a piece
-    stopped by `clock` ends it as failed (raised as `WallTimeExceeded` in Python code)."""
+    """One segment from `x`, piece by piece: (times, states, status, message); the run's
+    steps are counted in `budget`, and a run that has spent it ends as failed."""
     if solver == names.CVODES:
-        step = partial(_cvodes_piece, problem.name, model, scenario, cache)
+        step = partial(_cvodes_piece, problem.name, model, scenario, cache, budget)
+        piece_s = min(problem.cvodes_piece_s, CVODES_MAX_PIECE_S)
     else:
         t_bound = max(seg.t1, float(segment_times(grid, seg.t0, seg.t1)[-1]))
-        step = _ScipySegment(problem, model, x, seg.t0, t_bound, scenario).advance
+        step = _ScipySegment(problem, model, x, seg.t0, t_bound, scenario, budget).advance
+        piece_s = CHECK_S
     ts, xs = [np.empty(0)], [np.empty((0, x.size))]
-    piece_s = problem.cvodes_piece_s if solver == names.CVODES else CHECK_S
     for t0, t1 in _pieces(seg, piece_s):
         tout = segment_times(grid, t0, t1)
         try:
             xk = step(x, t0, tout)
-        except (RuntimeError, WallTimeExceeded) as exc:
+        except _StepBoundReached:
+            t_last = float(ts[-1][-1]) if ts[-1].size else t0
+            return np.concatenate(ts), np.concatenate(xs), "failed", budget.reason(t_last)
+        except RuntimeError as exc:
             raise_if_interrupted()  # CVODES fails its step on a SIGINT: not a failed run
-            if clock.expired:
-                return np.concatenate(ts), np.concatenate(xs), "failed", clock.reason()
             reason = f"{solver} failed in [{t0:g}, {t1:g}] s: {_reason(exc)}"
             return np.concatenate(ts), np.concatenate(xs), "failed", reason
         j = _first_bad_row(problem, xk, tout.size)
@@ -448,6 +503,8 @@ def _segment(
         ts.append(tout)
         xs.append(xk)
         x = xk[-1]
+        if budget.spent:  # a CVODES piece's rows are kept, then the run stops
+            return np.concatenate(ts), np.concatenate(xs), "failed", budget.reason(t1)
     return np.concatenate(ts), np.concatenate(xs), "ok", ""
 
 
@@ -497,21 +554,35 @@ def _cvodes_piece(
     model: SegmentModel,
     scenario: SimulationSpec,
     cache: IntegratorCache,
+    budget: StepBudget,
     x0: np.ndarray,
     t0: float,
     tout: np.ndarray,
 ) -> np.ndarray:
-    """The states at `tout` (rows) of one piece from `x0` at `t0` (s), by CVODES.
+    """The states at `tout` (rows) of one piece from `x0` at `t0` (s), by CVODES; its steps
+    counted in `budget`.
 
     Raises
     ------
     RuntimeError
-        When CVODES fails.
+        When CVODES fails (its step limit to an output time translated, `piece_step_limit`).
     """
     rel = np.round(tout - t0, 12)
     f, timed = _cvodes(name, model, rel, scenario, cache)
     p = np.append(model.params, t0) if timed else model.params
-    return call_integrator(f, x0, p, rel.size)
+    stats: dict = {}
+    try:
+        out = call_integrator(f, x0, p, rel.size, stats)
+    except RuntimeError as exc:
+        if "CV_TOO_MUCH_WORK" not in str(exc):
+            raise
+        raise RuntimeError(
+            f"more than {piece_step_limit(rel)} steps to one output time (step bound: "
+            f"integrate.STEPS_PER_OUTPUT = {STEPS_PER_OUTPUT} + STEPS_PER_S = {STEPS_PER_S} "
+            "per second of the output interval)"
+        ) from None
+    budget.add(stats.get("nsteps", 0))
+    return out
 
 
 class _ScipySegment:
@@ -528,6 +599,7 @@ class _ScipySegment:
         t0: float,
         t_bound: float,
         scenario: SimulationSpec,
+        budget: StepBudget,
     ) -> None:
         method = Radau if model.stiff else DOP853
         self._solver = method(
@@ -537,6 +609,7 @@ class _ScipySegment:
         self._problem = problem
         self._v_guard = GUARD_FACTOR * DIVERGENCE_PU * problem.v_nom_v
         self._stopped = False
+        self._budget = budget
 
     def advance(self, _x0: np.ndarray, _t0: float, tout: np.ndarray) -> np.ndarray:
         """The states at `tout` (rows; the piece's output times, after the previous piece's).
@@ -545,6 +618,8 @@ class _ScipySegment:
         ------
         RuntimeError
             When the solver fails.
+        _StepBoundReached
+            When the run's step budget is spent.
         """
         s, rows, i = self._solver, [np.empty((0, self._solver.n))], 0
         while i < tout.size:
@@ -556,6 +631,9 @@ class _ScipySegment:
                     continue
             if self._stopped or s.status != "running":
                 break
+            self._budget.add(1)
+            if self._budget.spent:
+                raise _StepBoundReached
             message = s.step()
             if s.status == "failed":
                 raise RuntimeError(message)
@@ -578,7 +656,7 @@ def _cvodes(
     short run's integration.
     """
     opts = {**CVODES_OPTIONS, "abstol": float(scenario.atol), "reltol": float(scenario.rtol)}
-    opts["max_num_steps"] = int(MAX_STEPS * max(1.0, np.ceil(float(rel[-1]) / CHECK_S - 1e-9)))
+    opts["max_num_steps"] = piece_step_limit(rel)
     key = (name, model.key, repr(sorted(opts.items())), rel.tobytes())
     hit = cache.get(key)
     if hit is not None:

@@ -82,4 +82,5 @@ class PhasorSimulator:
             outputs=problem.outputs(run),
             states=run.states,
             message=run.message,
+            solver_steps=run.steps,
         )

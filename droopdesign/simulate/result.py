@@ -40,6 +40,8 @@ class SimulationResult:
         states, see `DynamicModel.state_names` / `EpllModel.state_names`); ``emt`` see
         `droopdesign.simulate.emt.EmtSimulator.state_names`.
     message : str
+    solver_steps : int
+        The solver steps the run took (`droopdesign.simulate.integrate.StepBudget`).
     """
 
     backend: str
@@ -49,6 +51,7 @@ class SimulationResult:
     outputs: Mapping[str, np.ndarray]
     states: np.ndarray
     message: str = ""
+    solver_steps: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "t_s", frozen(self.t_s))
