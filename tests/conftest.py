@@ -21,6 +21,19 @@ os.environ.setdefault(
 )
 
 
+def _one_blas_thread() -> None:
+    """BLAS on one thread in the test process and the commands it starts, as the CLI runs it:
+    OpenBLAS's spinning threads make a loaded small machine several times slower, and the
+    suite's results then do not depend on the machine's core count. (Tests of the thread
+    options start their own processes with the environment they need.)"""
+    from droopdesign._threads import limit_blas_threads
+
+    limit_blas_threads(1)  # for the whole session (the returned limit is never restored)
+
+
+_one_blas_thread()
+
+
 @pytest.fixture(scope="session")
 def paper_text():
     """The text of a shipped config by name (``paper_text("paper_case1")``)."""

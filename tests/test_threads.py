@@ -46,3 +46,25 @@ def test_a_bad_thread_count_is_an_input_error(tmp_path, bad):
     assert out.stderr.strip().splitlines() == [
         f"droopdesign: error: --threads: must be a whole number ≥ 1, got {bad}"
     ]
+
+
+def test_the_limit_of_a_command_run_in_process_ends_with_it():
+    """The CLI's thread limit is scoped: a command run in-process (a test, a notebook) leaves
+    the caller's BLAS thread counts and environment as it found them."""
+    import scipy.linalg  # noqa: F401 - both BLAS libraries loaded
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from droopdesign._threads import limit_blas_threads
+
+    def counts() -> list[int]:
+        return sorted(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+
+    env = {k: os.environ.get(k) for k in THREAD_VARIABLES}
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = counts()
+        assert before and set(before) == {2}
+        with limit_blas_threads(1) as lim:
+            assert lim.count == 1 and set(counts()) == {1}
+            assert all(os.environ[k] == "1" for k in THREAD_VARIABLES)
+        assert counts() == before
+        assert {k: os.environ.get(k) for k in THREAD_VARIABLES} == env

@@ -57,8 +57,8 @@ def _run(args: argparse.Namespace) -> int:
         setup_logging(args)
         if args.threads is not None and args.threads < 1:
             raise InputError("--threads", f"must be a whole number ≥ 1, got {args.threads}")
-        limit_blas_threads(args.threads)
-        return _module(args.command).run(args)
+        with limit_blas_threads(args.threads):  # restored when the command ends
+            return _module(args.command).run(args)
     except InputError as exc:
         print(f"droopdesign: error: {exc}", file=sys.stderr)
         return exc.exit_code

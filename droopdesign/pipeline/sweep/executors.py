@@ -65,7 +65,8 @@ def _run_bounded(ex: Any, jobs: Iterable[ChunkJob], finish: Finish) -> None:
 
 
 def limit_blas_threads(n: int = 1) -> None:
-    """Limit every BLAS loaded in this process to `n` threads (a pool worker's initializer).
+    """Limit every BLAS loaded in this process to `n` threads (a pool worker's initializer:
+    the worker owns its process, so the limit is kept for its life).
 
     Each pool worker is one of several processes sharing the cores: BLAS's own threads (which
     spin while waiting) then only compete with the other workers. Dask's workers get the same
