@@ -356,16 +356,27 @@ def test_cvodes_and_scipy_agree_on_random_network():
     doc = _random_doc()
     cfg, system, op = _prepare(doc)
     sc = _scenario(t_end_s=0.15, dt_s=5e-4, events=(EventSpec(0.02, "p_step_rel", "G1", 0.2),))
-    a = get_simulator("emt", "cvodes").run(cfg, system, op, sc)
-    b = get_simulator("emt", "scipy").run(cfg, system, op, sc)
-    assert a.status == b.status == "ok"
+    loose = dataclasses.replace(sc, rtol=10 * sc.rtol, atol=10 * sc.atol)
+    runs = {
+        (solver, tol): get_simulator("emt", solver).run(cfg, system, op, spec)
+        for solver in ("cvodes", "scipy")
+        for tol, spec in (("tested", sc), ("loose", loose))
+    }
+    assert all(r.status == "ok" for r in runs.values())
+    a, b = runs["cvodes", "tested"], runs["scipy", "tested"]
     assert b.backend == "emt/scipy"
+
+    def gap(x, y, name: str) -> float:
+        return float(np.max(np.abs(x.outputs[name] - y.outputs[name])))
+
     for name in a.outputs:
-        # 1e-4 of the signal's swing, plus what two runs at rtol = 1e-8 may differ by (10·rtol of
-        # its size): a load whose power barely moves is held to the solvers' accuracy, no tighter
-        size = np.max(np.abs(b.outputs[name]))
-        tol = 1e-4 * max(np.ptp(b.outputs[name]), 1e-6 * size) + 10 * sc.rtol * size
-        assert np.max(np.abs(a.outputs[name] - b.outputs[name])) < tol, name
+        # Each solver's global error at the tested tolerances, estimated by the solver itself:
+        # with an error growing as tol^p (p > 0.3), e(tol) ≤ |x(tol) − x(10·tol)|; the two
+        # runs may then differ by both solvers' errors, and no more (measured: 3-30x under)
+        err = {s: gap(runs[s, "tested"], runs[s, "loose"], name) for s in ("cvodes", "scipy")}
+        assert gap(a, b, name) <= err["cvodes"] + err["scipy"], (name, err)
+        # and the estimate is far below what the run shows (every output moves ≥ 100x it)
+        assert np.ptp(b.outputs[name]) > 100 * (err["cvodes"] + err["scipy"]), (name, err)
 
 
 def test_unstable_design_reports_divergence_not_exception():
