@@ -23,6 +23,7 @@ import pytest
 from netgen import random_network_doc, to_toml
 from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
+from twosolvers import assert_solvers_agree
 
 from droopdesign.config import EpllSpec, EventSpec, SimulationSpec, parse_config
 from droopdesign.errors import ConfigError
@@ -356,27 +357,12 @@ def test_cvodes_and_scipy_agree_on_random_network():
     doc = _random_doc()
     cfg, system, op = _prepare(doc)
     sc = _scenario(t_end_s=0.15, dt_s=5e-4, events=(EventSpec(0.02, "p_step_rel", "G1", 0.2),))
-    loose = dataclasses.replace(sc, rtol=10 * sc.rtol, atol=10 * sc.atol)
-    runs = {
-        (solver, tol): get_simulator("emt", solver).run(cfg, system, op, spec)
-        for solver in ("cvodes", "scipy")
-        for tol, spec in (("tested", sc), ("loose", loose))
-    }
-    assert all(r.status == "ok" for r in runs.values())
-    a, b = runs["cvodes", "tested"], runs["scipy", "tested"]
+    # within each solver's own error estimate (tests/twosolvers.py; measured 3-30x under it,
+    # every output moving ≥ 100x it): CVODES' error here is 40 × rtol of a load's Q
+    _, b = assert_solvers_agree(
+        lambda solver, spec: get_simulator("emt", solver).run(cfg, system, op, spec), sc
+    )
     assert b.backend == "emt/scipy"
-
-    def gap(x, y, name: str) -> float:
-        return float(np.max(np.abs(x.outputs[name] - y.outputs[name])))
-
-    for name in a.outputs:
-        # Each solver's global error at the tested tolerances, estimated by the solver itself:
-        # with an error growing as tol^p (p > 0.3), e(tol) ≤ |x(tol) − x(10·tol)|; the two
-        # runs may then differ by both solvers' errors, and no more (measured: 3-30x under)
-        err = {s: gap(runs[s, "tested"], runs[s, "loose"], name) for s in ("cvodes", "scipy")}
-        assert gap(a, b, name) <= err["cvodes"] + err["scipy"], (name, err)
-        # and the estimate is far below what the run shows (every output moves ≥ 100x it)
-        assert np.ptp(b.outputs[name]) > 100 * (err["cvodes"] + err["scipy"]), (name, err)
 
 
 def test_unstable_design_reports_divergence_not_exception():

@@ -19,6 +19,8 @@ from droopdesign.simulate import get_simulator
 from droopdesign.validate import matrix_pencil
 
 T_STEP = 0.02
+#: The runs' tolerances (voltages V and currents A, Δω rad/s for atol).
+RTOL, ATOL = 1e-9, 1e-7
 
 
 def _case(name: str):
@@ -37,8 +39,8 @@ def _run(config, t_end: float, step_w: float, solver: str = names.CVODES):
         fidelity=LEVEL,
         t_end_s=t_end,
         dt_s=2e-4,
-        rtol=1e-9,
-        atol=1e-7,
+        rtol=RTOL,
+        atol=ATOL,
         events=(EventSpec(T_STEP, "p_step_w", inv, step_w),),
     )
     res = get_simulator(names.EMT, solver).run(config, system, operating_point(system), sc)
@@ -70,12 +72,15 @@ def test_emt_rests_at_the_levels_equilibrium_before_the_step():
         for key, want in (("p_w", model.op.p_w[i]), ("q_var", model.op.q_var[i])):
             got = res.outputs[f"{name}.{key}"][before]
             assert np.max(np.abs(got - want)) < 1e-6 * np.max(np.abs(model.op.p_w)), (name, key)
-        np.testing.assert_allclose(
-            res.outputs[f"{name}.f_hz"][before], model.op.omega_rad_s / (2 * np.pi), rtol=1e-10
-        )
-        np.testing.assert_allclose(
-            res.outputs[f"{name}.v_ll_v"][before], abs(model.op.e[i]), rtol=1e-9
-        )
+        # at rest the solver only adds its local error, rtol·|x| + atol a step (ten steps'
+        # worth allowed: measured 0.05 of it for |V|, 0.01 for f); a level's equilibrium that
+        # is not the EMT model's would drift far more within the 20 ms
+        f0 = model.op.omega_rad_s / (2 * np.pi)
+        f_tol = 10 * ATOL / (2 * np.pi)  # Δω ≈ 0 at rest: its error is atol's
+        assert np.max(np.abs(res.outputs[f"{name}.f_hz"][before] - f0)) < f_tol, name
+        v0 = abs(model.op.e[i])
+        v_tol = 10 * (RTOL * v0 + ATOL)
+        assert np.max(np.abs(res.outputs[f"{name}.v_ll_v"][before] - v0)) < v_tol, name
 
 
 def test_emt_cvodes_and_scipy_agree():

@@ -19,6 +19,7 @@ from droopdesign.simulate import get_simulator
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from netgen import to_toml  # noqa: E402
+from twosolvers import assert_solvers_agree  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = (EventSpec(0.5, "p_step_rel", "DG2", 0.10), EventSpec(0.5, "q_step_rel", "DG3", 0.10))
@@ -48,13 +49,16 @@ def _run(paper, backend, solver, **kw):
 
 
 def test_cvodes_and_scipy_agree(paper):
-    # tight tolerances: a load's Q moves by under 1 var out of 6 kvar
-    a = _run(paper, "phasor", "cvodes", rtol=1e-13, atol=1e-11)
-    b = _run(paper, "phasor", "scipy", rtol=1e-13, atol=1e-11)
+    # within each solver's own error estimate (tests/twosolvers.py), at tolerances where a
+    # load's Q, which moves by under 1 var out of 6 kvar, still moves 100x that estimate
+    cfg, system, op = paper
+    sc = SimulationSpec(
+        fidelity="dynamic_network", t_end_s=1.0, dt_s=2e-4, events=STEPS, rtol=1e-10, atol=1e-8
+    )
+    a, _ = assert_solvers_agree(
+        lambda solver, spec: get_simulator("phasor", solver).run(cfg, system, op, spec), sc
+    )
     assert a.backend.endswith("(dynamic_network)")
-    for name in a.outputs:
-        dev = np.max(np.abs(a.outputs[name] - b.outputs[name])) / np.ptp(b.outputs[name])
-        assert dev <= 1e-6, (name, dev)
 
 
 def test_follows_the_emt_run_through_the_transient(paper):
