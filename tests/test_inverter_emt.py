@@ -5,11 +5,14 @@ level's A (2 %), on the Pogaku case and on paper case I with Pogaku's filter and
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import CONFIGS
 from contract import test_levels as contract
 from test_inverter_level import DOCS, LEVEL
+from twosolvers import assert_solvers_agree
 
 from droopdesign import names
 from droopdesign.config import EventSpec, SimulationSpec, load_config
@@ -29,11 +32,10 @@ def _case(name: str):
     return contract._config(DOCS[name], LEVEL)
 
 
-def _run(config, t_end: float, step_w: float, solver: str = names.CVODES):
-    system = system_from_config(config)
-    model = build_level(LEVEL, config, system)
+def _spec(system, t_end: float, step_w: float, solver: str = names.CVODES) -> SimulationSpec:
+    """EMT at this level, a step of `step_w` (W) in the first inverter's P0 at `T_STEP`."""
     inv = system.network.inverter_names[0]
-    sc = SimulationSpec(
+    return SimulationSpec(
         backend=names.EMT,
         solver=solver,
         fidelity=LEVEL,
@@ -43,6 +45,12 @@ def _run(config, t_end: float, step_w: float, solver: str = names.CVODES):
         atol=ATOL,
         events=(EventSpec(T_STEP, "p_step_w", inv, step_w),),
     )
+
+
+def _run(config, t_end: float, step_w: float, solver: str = names.CVODES):
+    system = system_from_config(config)
+    model = build_level(LEVEL, config, system)
+    sc = _spec(system, t_end, step_w, solver)
     res = get_simulator(names.EMT, solver).run(config, system, operating_point(system), sc)
     assert res.status == "ok", res.message
     assert res.level == LEVEL
@@ -84,13 +92,20 @@ def test_emt_rests_at_the_levels_equilibrium_before_the_step():
 
 
 def test_emt_cvodes_and_scipy_agree():
-    """Two right-hand sides (casadi SX and numpy) of the same averaged model."""
+    """Two right-hand sides (casadi SX and numpy) of the same averaged model, within the two
+    solvers' own error estimates (tests/twosolvers.py)."""
     config = _case("pogaku")
-    _, a = _run(config, 0.04, 500.0, names.CVODES)
-    _, b = _run(config, 0.04, 500.0, names.SCIPY)
-    for key in ("DG1.p_w", "DG3.q_var"):
-        scale = np.ptp(a.outputs[key]) + 1.0
-        assert np.max(np.abs(a.outputs[key] - b.outputs[key])) < 1e-4 * scale
+    system = system_from_config(config)
+    op = operating_point(system)
+
+    def run(solver: str, spec: SimulationSpec):
+        spec = dataclasses.replace(spec, solver=solver)
+        return get_simulator(names.EMT, solver).run(config, system, op, spec)
+
+    def powers(name: str) -> bool:  # within 20 ms of the step only these move far (|V|: 1 mV)
+        return name.endswith((".p_w", ".q_var")) and not name.startswith("load")
+
+    assert_solvers_agree(run, _spec(system, 0.04, 500.0), moving=powers)
 
 
 @pytest.mark.parametrize("backend", [names.PHASOR, names.EMT])

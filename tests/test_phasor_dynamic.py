@@ -159,13 +159,10 @@ def test_cvodes_and_scipy_agree_through_a_load_step_and_a_trip(paper):
     sc = SimulationSpec(
         fidelity="dynamic_network", t_end_s=0.4, dt_s=5e-4, rtol=1e-12, atol=1e-10, events=events
     )
-    a = get_simulator("phasor", "cvodes").run(*paper, sc)
-    b = get_simulator("phasor", "scipy").run(*paper, sc)
-    assert a.status == b.status == "ok"
+    a, b = assert_solvers_agree(
+        lambda solver, spec: get_simulator("phasor", solver).run(*paper, spec), sc
+    )
     assert set(a.outputs) == set(b.outputs)
-    for name in a.outputs:
-        dev = np.max(np.abs(a.outputs[name] - b.outputs[name])) / np.ptp(b.outputs[name])
-        assert dev <= 1e-6, (name, dev)
     # the tripped line carries no current after the trip, and did before
     dm = build_dynamic_model(paper[0], paper[1])
     k = dm.state_names.index("1-2.i_d")

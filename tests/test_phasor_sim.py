@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from netgen import random_network_doc, to_toml
 from scipy.linalg import expm
+from twosolvers import assert_solvers_agree
 
 from droopdesign.config import SimulationSpec, parse_config
 from droopdesign.config.types import EventSpec
@@ -31,15 +32,11 @@ def _paper_doc(case: str) -> dict:
 
 
 def _agree(cfg, system, op, scenario):
-    runs = [get_simulator("phasor", s).run(cfg, system, op, scenario) for s in ("cvodes", "scipy")]
-    for r in runs:
-        assert r.status == "ok", r.message
-    a, b = runs
+    """The two solvers' runs agree within their own error estimates (tests/twosolvers.py)."""
+    a, b = assert_solvers_agree(
+        lambda solver, spec: get_simulator("phasor", solver).run(cfg, system, op, spec), scenario
+    )
     np.testing.assert_array_equal(a.t_s, b.t_s)
-    for name in a.outputs:
-        span = max(np.ptp(b.outputs[name]), 1e-9 * np.max(np.abs(b.outputs[name])))
-        dev = np.max(np.abs(a.outputs[name] - b.outputs[name])) / span
-        assert dev <= 1e-6, (name, dev)
     return a
 
 

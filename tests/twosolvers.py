@@ -29,11 +29,12 @@ def assert_solvers_agree(
     sc: SimulationSpec,
     solvers: tuple[str, str] = ("cvodes", "scipy"),
     swing: float = 100.0,
+    moving: Callable[[str], bool] = lambda name: True,
 ) -> tuple[SimulationResult, SimulationResult]:
     """Run `sc` by both `solvers` (``run(solver, scenario)``) at its tolerances and at 10 ×
     them; assert that the tested runs differ by at most the sum of their error estimates and
-    that every output moves (peak to peak) at least `swing` times that sum. Returns the two
-    tested runs."""
+    that every output `moving` selects (default: all) moves, peak to peak, at least `swing`
+    times that sum. Returns the two tested runs."""
     runs = {
         (s, k): run(s, spec) for s in solvers for k, spec in (("at", sc), ("x10", loosened(sc)))
     }
@@ -47,5 +48,6 @@ def assert_solvers_agree(
         )
         gap = float(np.max(np.abs(a.outputs[name] - b.outputs[name])))
         assert gap <= err, (name, gap, err)
-        assert np.ptp(b.outputs[name]) > swing * err, (name, np.ptp(b.outputs[name]), err)
+        if moving(name):
+            assert np.ptp(b.outputs[name]) > swing * err, (name, np.ptp(b.outputs[name]), err)
     return a, b
