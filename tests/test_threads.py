@@ -62,7 +62,7 @@ def test_the_limit_of_a_command_run_in_process_ends_with_it():
     env = {k: os.environ.get(k) for k in THREAD_VARIABLES}
     with threadpool_limits(limits=2, user_api="blas"):
         before = counts()
-        assert before and set(before) == {2}
+        assert 2 in before  # (a library built single-threaded stays at 1)
         with limit_blas_threads(1) as lim:
             assert lim.count == 1 and set(counts()) == {1}
             assert all(os.environ[k] == "1" for k in THREAD_VARIABLES)
