@@ -45,5 +45,9 @@ def paper_text():
 
 
 def pytest_configure(config):
-    """The ``slow`` marker: tests of a minute or so (real-time interrupts and limits)."""
-    config.addinivalue_line("markers", "slow: a test that takes tens of seconds (kept in CI)")
+    """The ``slow`` marker: a test of 5 s CPU or more (a design, a sweep, the real CLI several
+    times), or one that waits on a command (interrupts). They run in CI and in the README's
+    command, which runs everything; ``-m "not slow"`` is a quicker loop."""
+    config.addinivalue_line(
+        "markers", "slow: 5 s CPU or more, or waits on a command (kept in CI: run by default)"
+    )

@@ -204,6 +204,7 @@ def test_storage_that_is_a_folder_names_design_storage(tmp_path):
 # --- one run per folder --------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_rerun_clears_what_the_previous_run_owned(tmp_path):
     cfg = _optuna_case(tmp_path, 16)
     out = tmp_path / "out"
@@ -239,6 +240,7 @@ def _simulated(tmp_path: Path) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_report_refuses_files_of_two_runs_in_one_folder(tmp_path):
     out = _simulated(tmp_path)
     r = run_cli("analyze", str(ROOT / "configs/paper_case1.toml"), "-q", "--out", "a", cwd=tmp_path)

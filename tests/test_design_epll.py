@@ -70,6 +70,7 @@ def designed():
     return config, run, de
 
 
+@pytest.mark.slow
 def test_two_methods_agree_on_the_epll_optimum(designed):
     config, run, de = designed
     problem = run.problem

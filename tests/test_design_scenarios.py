@@ -138,6 +138,7 @@ def test_inverter_out_and_set_point_scenarios_equal_fresh_configs():
     assert len(set(np.round(cm[:, 0], 6))) == 3  # the three systems differ
 
 
+@pytest.mark.slow
 def test_scenario_design_worst_case_recomputed_from_scratch(tmp_path):
     """The shipped scenario config designs, passes, validates its worst scenario; the margin of
     every case, recomputed from a fresh config per scenario, is what the record claims."""

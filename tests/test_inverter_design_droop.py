@@ -101,6 +101,7 @@ def test_gradients_equal_central_differences_with_the_equilibrium_resolved(objec
         np.testing.assert_allclose(jac[0, j], fd[0], rtol=2e-4, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_the_shipped_pogaku_design_passes_phasor_and_emt_with_the_inner_loops(tmp_path):
     r = run_cli("design", str(SHIPPED), "--out", str(tmp_path), "-q")
     assert r.returncode == 0, r.stderr

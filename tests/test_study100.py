@@ -13,6 +13,7 @@ from clirun import ROOT
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
+@pytest.mark.slow
 def test_feeder100_import_matches_pandapower_power_flow(tmp_path):
     pp = pytest.importorskip("pandapower")
     from feeder100_net import feeder_net

@@ -185,6 +185,7 @@ def _same(a, b) -> None:
         np.testing.assert_array_equal(x, y, err_msg=name)
 
 
+@pytest.mark.slow
 def test_process_pool_and_dask_local_cluster_identical(tmp_path):
     config = _config(
         "",
@@ -221,6 +222,7 @@ def _cli(*args: str, **kw):
     return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env, timeout=120, **kw)
 
 
+@pytest.mark.slow
 def test_killed_sweep_resumes_losing_and_redoing_nothing(tmp_path, capsys):
     cfg = tmp_path / "kill.toml"
     cfg.write_text(

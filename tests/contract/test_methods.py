@@ -37,7 +37,10 @@ def _problem(objective: str):
     return design_problem(parse_config(base + "[design]\n" + design, "paper_case2+design"))
 
 
-@pytest.mark.parametrize("name", method_names())
+@pytest.mark.parametrize(
+    "name",  # the lmi method's two solves take ~14 s CPU
+    [pytest.param(n, marks=pytest.mark.slow) if n == "lmi" else n for n in method_names()],
+)
 def test_method_contract(name):
     objective = _objective(name)
     problem = _problem(objective)
