@@ -23,6 +23,7 @@ import pytest
 from netgen import random_network_doc, to_toml
 from scipy.integrate import solve_ivp
 from scipy.optimize import fsolve
+from twosolvers import assert_solvers_agree
 
 from droopdesign.config import EpllSpec, EventSpec, SimulationSpec, parse_config
 from droopdesign.errors import ConfigError
@@ -362,16 +363,12 @@ def test_cvodes_and_scipy_agree_on_random_network():
     doc = _random_doc()
     cfg, system, op = _prepare(doc)
     sc = _scenario(t_end_s=0.15, dt_s=5e-4, events=(EventSpec(0.02, "p_step_rel", "G1", 0.2),))
-    a = get_simulator("emt", "cvodes").run(cfg, system, op, sc)
-    b = get_simulator("emt", "scipy").run(cfg, system, op, sc)
-    assert a.status == b.status == "ok"
+    # within each solver's own error estimate (tests/twosolvers.py; measured 3-30x under it,
+    # every output moving ≥ 100x it): CVODES' error here is 40 × rtol of a load's Q
+    _, b = assert_solvers_agree(
+        lambda solver, spec: get_simulator("emt", solver).run(cfg, system, op, spec), sc
+    )
     assert b.backend == "emt/scipy"
-    for name in a.outputs:
-        # 1e-4 of the signal's swing, plus what two runs at rtol = 1e-8 may differ by (10·rtol of
-        # its size): a load whose power barely moves is held to the solvers' accuracy, no tighter
-        size = np.max(np.abs(b.outputs[name]))
-        tol = 1e-4 * max(np.ptp(b.outputs[name]), 1e-6 * size) + 10 * sc.rtol * size
-        assert np.max(np.abs(a.outputs[name] - b.outputs[name])) < tol, name
 
 
 def test_unstable_design_reports_divergence_not_exception():
