@@ -21,6 +21,19 @@ os.environ.setdefault(
 )
 
 
+def _one_blas_thread() -> None:
+    """BLAS on one thread in the test process and the commands it starts, as the CLI runs it:
+    OpenBLAS's spinning threads make a loaded small machine several times slower, and the
+    suite's results then do not depend on the machine's core count. (Tests of the thread
+    options start their own processes with the environment they need.)"""
+    from droopdesign._threads import limit_blas_threads
+
+    limit_blas_threads(1)  # for the whole session (the returned limit is never restored)
+
+
+_one_blas_thread()
+
+
 @pytest.fixture(scope="session")
 def paper_text():
     """The text of a shipped config by name (``paper_text("paper_case1")``)."""
@@ -32,8 +45,12 @@ def paper_text():
 
 
 def pytest_configure(config):
-    """The ``slow`` marker: tests of a minute or so (real-time interrupts and limits)."""
-    config.addinivalue_line("markers", "slow: a test that takes tens of seconds (kept in CI)")
+    """The ``slow`` marker: a test of 5 s CPU or more (a design, a sweep, the real CLI several
+    times), or one that waits on a command (interrupts). They run in CI and in the README's
+    command, which runs everything; ``-m "not slow"`` is a quicker loop."""
+    config.addinivalue_line(
+        "markers", "slow: 5 s CPU or more, or waits on a command (kept in CI: run by default)"
+    )
 
 
 @pytest.fixture(autouse=True)

@@ -5,11 +5,14 @@ level's A (2 %), on the Pogaku case and on paper case I with Pogaku's filter and
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from conftest import CONFIGS
 from contract import test_levels as contract
 from test_inverter_level import DOCS, LEVEL
+from twosolvers import assert_solvers_agree
 
 from droopdesign import names
 from droopdesign.config import EventSpec, SimulationSpec, load_config
@@ -19,6 +22,8 @@ from droopdesign.simulate import get_simulator
 from droopdesign.validate import matrix_pencil
 
 T_STEP = 0.02
+#: The runs' tolerances (voltages V and currents A, Δω rad/s for atol).
+RTOL, ATOL = 1e-9, 1e-7
 
 
 def _case(name: str):
@@ -27,20 +32,25 @@ def _case(name: str):
     return contract._config(DOCS[name], LEVEL)
 
 
-def _run(config, t_end: float, step_w: float, solver: str = names.CVODES):
-    system = system_from_config(config)
-    model = build_level(LEVEL, config, system)
+def _spec(system, t_end: float, step_w: float, solver: str = names.CVODES) -> SimulationSpec:
+    """EMT at this level, a step of `step_w` (W) in the first inverter's P0 at `T_STEP`."""
     inv = system.network.inverter_names[0]
-    sc = SimulationSpec(
+    return SimulationSpec(
         backend=names.EMT,
         solver=solver,
         fidelity=LEVEL,
         t_end_s=t_end,
         dt_s=2e-4,
-        rtol=1e-9,
-        atol=1e-7,
+        rtol=RTOL,
+        atol=ATOL,
         events=(EventSpec(T_STEP, "p_step_w", inv, step_w),),
     )
+
+
+def _run(config, t_end: float, step_w: float, solver: str = names.CVODES):
+    system = system_from_config(config)
+    model = build_level(LEVEL, config, system)
+    sc = _spec(system, t_end, step_w, solver)
     res = get_simulator(names.EMT, solver).run(config, system, operating_point(system), sc)
     assert res.status == "ok", res.message
     assert res.level == LEVEL
@@ -70,22 +80,32 @@ def test_emt_rests_at_the_levels_equilibrium_before_the_step():
         for key, want in (("p_w", model.op.p_w[i]), ("q_var", model.op.q_var[i])):
             got = res.outputs[f"{name}.{key}"][before]
             assert np.max(np.abs(got - want)) < 1e-6 * np.max(np.abs(model.op.p_w)), (name, key)
-        np.testing.assert_allclose(
-            res.outputs[f"{name}.f_hz"][before], model.op.omega_rad_s / (2 * np.pi), rtol=1e-10
-        )
-        np.testing.assert_allclose(
-            res.outputs[f"{name}.v_ll_v"][before], abs(model.op.e[i]), rtol=1e-9
-        )
+        # at rest the solver only adds its local error, rtol·|x| + atol a step (ten steps'
+        # worth allowed: measured 0.05 of it for |V|, 0.01 for f); a level's equilibrium that
+        # is not the EMT model's would drift far more within the 20 ms
+        f0 = model.op.omega_rad_s / (2 * np.pi)
+        f_tol = 10 * ATOL / (2 * np.pi)  # Δω ≈ 0 at rest: its error is atol's
+        assert np.max(np.abs(res.outputs[f"{name}.f_hz"][before] - f0)) < f_tol, name
+        v0 = abs(model.op.e[i])
+        v_tol = 10 * (RTOL * v0 + ATOL)
+        assert np.max(np.abs(res.outputs[f"{name}.v_ll_v"][before] - v0)) < v_tol, name
 
 
 def test_emt_cvodes_and_scipy_agree():
-    """Two right-hand sides (casadi SX and numpy) of the same averaged model."""
+    """Two right-hand sides (casadi SX and numpy) of the same averaged model, within the two
+    solvers' own error estimates (tests/twosolvers.py)."""
     config = _case("pogaku")
-    _, a = _run(config, 0.04, 500.0, names.CVODES)
-    _, b = _run(config, 0.04, 500.0, names.SCIPY)
-    for key in ("DG1.p_w", "DG3.q_var"):
-        scale = np.ptp(a.outputs[key]) + 1.0
-        assert np.max(np.abs(a.outputs[key] - b.outputs[key])) < 1e-4 * scale
+    system = system_from_config(config)
+    op = operating_point(system)
+
+    def run(solver: str, spec: SimulationSpec):
+        spec = dataclasses.replace(spec, solver=solver)
+        return get_simulator(names.EMT, solver).run(config, system, op, spec)
+
+    def powers(name: str) -> bool:  # within 20 ms of the step only these move far (|V|: 1 mV)
+        return name.endswith((".p_w", ".q_var")) and not name.startswith("load")
+
+    assert_solvers_agree(run, _spec(system, 0.04, 500.0), moving=powers)
 
 
 @pytest.mark.parametrize("backend", [names.PHASOR, names.EMT])

@@ -35,6 +35,8 @@ kv = 0.0005                    # V per var, voltage droop (> 0, V in voltage_bas
 wf = 75.4                      # rad/s, power-measurement low-pass corner (> 0)
 voltage_basis = "line_to_line_rms"   # line_to_line_rms | phase_rms | phase_peak (default
                                      # line_to_line_rms): the voltage E of the droop law
+setpoint = "step"              # step | filtered (default step): P0, Q0 added after the
+                               # measurement low-pass (the paper's law) or before it
 
 [operating_point]
 mode = "dispatch"              # dispatch | droop (required in this table; default dispatch
@@ -181,5 +183,5 @@ trials = 200                   # optuna trials / scipy generations (default 200)
 # robust = { load_pct = 10.0, impedance_pct = 10.0, max_vertices = 64 }  # LMI certificate (%)
 # scenario_set = { load_scale = [0.5, 1.5], load_points = 5, line_outages = true }  # worst case
 # scenarios = [{ name = "peak", load_scale = 1.3, set_points = [{ inverter = "DG1", p_w = 1.2e4 }] }]
-# performance = { settling_time_s = 0.2, overshoot_pct = 150.0, f_nadir_hz = 59.5 }  # response limits
+# performance = { settling_time_s = 0.2, overshoot_pct = 60.0, f_peak_mhz = 150.0 }  # limits (docs/metrics.md)
 """
