@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import replace
 
 import casadi as ca
@@ -181,34 +182,24 @@ def test_the_epll_filter_composition_follows_emt_through_a_load_step():
         assert np.max(np.abs(ph - emt)) < 1e-3 * np.max(np.abs(emt - emt[0])), key
 
 
-def test_a_components_jump_at_a_set_point_step_is_applied():
+@pytest.mark.parametrize("setpoint", [names.SETPOINT_STEP, names.SETPOINT_FILTERED])
+def test_a_components_jump_at_a_set_point_step_is_applied(setpoint):
     """The hook a component's state jump at a change of its parameters goes through
-    (`Component.jump`, applied by the simulator at the switching into a segment): none of
-    today's components jumps; a droop law whose set-point enters after the low-pass (Δω +=
-    kp·ΔP0) is the example."""
-    from dataclasses import dataclass
-
-    from droopdesign.model.components.outer.droop import Droop
+    (`Component.jump`, applied by the simulator at the switching into a segment): the droop
+    law under ``[droop] setpoint = "step"`` (the paper's law, P0 after the low-pass) moves Δω by
+    kp·ΔP0 at once and leaves e (no ΔQ0); under ``"filtered"`` nothing jumps."""
     from droopdesign.model.compose import compose
 
-    @dataclass(frozen=True)
-    class SteppedDroop(Droop):
-        def jump(self, block, before, after):
-            out = np.array(block, float)
-            out[0::3] += before["kp"] * (after["p0"] - before["p0"])
-            return out
-
-    config = load_config(CONFIGS / "paper_case1.toml")
+    config = dataclasses.replace(load_config(CONFIGS / "paper_case1.toml"), setpoint=setpoint)
     system = system_from_config(config)
     model = compose(Composition.uniform("dynamic", system.n, Slots()), config, system)
     step = np.array([0.0, 500.0, 0.0])
     after = model.with_params(p0=np.asarray(model.params["p0"]) + step)
-    assert not model.jumps and after.parameter_jump(model.x0, model) is None
-    g = model.groups[0]
-    stepped = replace(model, groups=(replace(g, component=SteppedDroop()), *model.groups[1:]))
-    after = stepped.with_params(p0=np.asarray(model.params["p0"]) + step)
-    x = after.parameter_jump(model.x0, stepped)
+    x = after.parameter_jump(model.x0, model)
+    assert model.jumps and model.parameter_jump(model.x0, model) is None
+    if setpoint == names.SETPOINT_FILTERED:
+        assert x is None
+        return
     expected = np.array(model.x0)
     expected[0 : 3 * system.n : 3] += np.asarray(system.gains.kp) * step
-    assert stepped.jumps
-    np.testing.assert_array_equal(x, expected)
+    np.testing.assert_allclose(x, expected, rtol=0, atol=1e-12 * np.abs(expected).max())

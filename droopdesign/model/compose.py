@@ -341,8 +341,23 @@ class ComposedModel:
         return np.concatenate([np.asarray(self.params[k], float) for k in self.param_names])
 
     def rhs(self, x: np.ndarray) -> np.ndarray:
-        """dx/dt (numpy) of the nonlinear model whose Jacobian at `x0` is A."""
+        """dx/dt (numpy) of the nonlinear model whose Jacobian at `x0` is A (the
+        precomputed `_Plan` where every group spans every inverter)."""
+        plan = self._plan
+        if plan is not None:
+            return plan.rhs(np.asarray(x))
         return _Evaluation(self, NUMPY, np.asarray(x), self.params).rates()
+
+    @cached_property
+    def _plan(self) -> _Plan | None:
+        """The numpy evaluation order of a composition whose every group spans all inverters
+        in order (None otherwise: the general `_Evaluation`)."""
+        if any(g.sel is not None for g in self.groups):
+            return None
+        ev = _Evaluation(self, NUMPY, np.asarray(self.x0), self.params)
+        ev.order = []
+        ev.rates()
+        return _Plan(self, tuple(ev.order))
 
     def casadi_rhs(self, sym: Any, params: Mapping[str, Any] | None = None) -> tuple:
         """(x, p, dx/dt) as casadi `sym` (``casadi.SX`` or ``casadi.MX``); p the vector of
@@ -477,6 +492,10 @@ class _Evaluation:
         self.cache: dict[str, Any] = {}
         self.outputs: dict[int, dict[str, Any]] = {}
         self.busy: set[int] = set()
+        self.contexts: dict[int, Context] = {}
+        #: where given, the groups' outputs (their index; −1 the network's) in the order
+        #: they were computed (`ComposedModel._plan`).
+        self.order: list[int] | None = None
         own = xp is NUMPY and params is model.params
         self.group_params = model.numpy_group_params if own else None
 
@@ -484,7 +503,13 @@ class _Evaluation:
         return self.xp.take(self.x, slice(offset, offset + size))
 
     def context(self, j: int) -> Context:
-        """The equations' view of group `j` at this state."""
+        """The equations' view of group `j` at this state (made once per evaluation)."""
+        ctx = self.contexts.get(j)
+        if ctx is None:
+            ctx = self.contexts[j] = self._context(j)
+        return ctx
+
+    def _context(self, j: int) -> Context:
         g, xp, n = self.model.groups[j], self.xp, self.model.n
         states = g.component.unpack(xp, self._block(g.offset, g.size), g.idx.size)
         if self.group_params is not None:
@@ -494,7 +519,7 @@ class _Evaluation:
                 p.name: xp.param(xp.gather(self.params[p.name], g.sel, n))
                 for p in g.component.params
             }
-        return Context(xp, states, params, self.model.omega, lambda s: self.signal(s, j))
+        return Context(xp, states, params, self.model.omega, lambda s: self.signal(s, j), {})
 
     def signal(self, name: str, consumer: int | None = None) -> Any:
         """The signal `name` at the inverters of group `consumer` (None: all n), from only the
@@ -508,6 +533,8 @@ class _Evaluation:
                 vs = (self.signal(base.VS_D), self.signal(base.VS_Q))
                 block = self._block(model.net_offset, net.n_states)
                 self.cache.update(net.outputs(xp, vs, block))
+                if self.order is not None:
+                    self.order.append(-1)
             return xp.gather(self.cache[name], sel, model.n)
         providers, exact = model.wiring(name, consumer)
         if exact:
@@ -529,6 +556,8 @@ class _Evaluation:
             self.busy.add(j)
             self.outputs[j] = g.component.outputs(self.context(j))
             self.busy.discard(j)
+            if self.order is not None:
+                self.order.append(j)
         return self.outputs[j]
 
     def rates(self) -> Any:
@@ -551,3 +580,65 @@ class _Evaluation:
             return None
         vs = (self.signal(base.VS_D), self.signal(base.VS_Q))
         return net.rates(self.xp, vs, self._block(self.model.net_offset, net.n_states))
+
+
+class _Plan:
+    """The numpy right-hand side of a composition whose every group spans all inverters in
+    order: the groups' outputs in a fixed order (recorded once from `_Evaluation`, whose
+    completion order is a topological order of the signals) into one flat signal table, then
+    every group's rates; no per-signal lookups of providers."""
+
+    def __init__(self, model: ComposedModel, order: tuple[int, ...]) -> None:
+        self.model, self.order = model, order
+        self.params = model.numpy_group_params
+        net = model.network
+        self.net_slice = slice(model.net_offset, model.net_offset + net.n_states)
+        self.slices = [slice(g.offset, g.offset + g.size) for g in model.groups]
+        outer = [j for j, g in enumerate(model.groups) if g.slot == "outer"]
+        self.rest = [j for j, g in enumerate(model.groups) if g.slot != "outer" and g.size]
+        self.outer = [j for j in outer if model.groups[j].size]
+        self.aliased = {
+            j: tuple(g.component.aliases.items())
+            for j, g in enumerate(model.groups)
+            if g.component.aliases and not g.size
+        }
+
+    def rhs(self, x: np.ndarray) -> np.ndarray:
+        model, xp = self.model, NUMPY
+        groups, net = model.groups, model.network
+        sig: dict[str, Any] = {}
+        get = sig.__getitem__
+        ctxs = [
+            None
+            if j in self.aliased
+            else Context(
+                xp,
+                g.component.unpack(xp, x[sl], g.idx.size) if g.size else [],
+                self.params[j],
+                model.omega,
+                get,
+                {},
+            )
+            for j, (g, sl) in enumerate(zip(groups, self.slices, strict=True))
+        ]
+        block, net_rates = x[self.net_slice], None
+        for j in self.order:
+            if j < 0:
+                out, net_rates = net.joint((sig[base.VS_D], sig[base.VS_Q]), block)
+                sig.update(out)
+            elif j in self.aliased:
+                for name, source in self.aliased[j]:
+                    sig[name] = sig[source]
+            else:
+                sig.update(groups[j].component.outputs(ctxs[j]))
+        parts = [self._rates(j, ctxs[j]) for j in self.outer]
+        if net.n_states:
+            if net_rates is None:  # the network's outputs were never asked for
+                net_rates = net.rates(xp, (sig[base.VS_D], sig[base.VS_Q]), block)
+            parts.append(net_rates)
+        parts += [self._rates(j, ctxs[j]) for j in self.rest]
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def _rates(self, j: int, ctx: Context) -> np.ndarray:
+        comp = self.model.groups[j].component
+        return comp.pack(NUMPY, comp.rates(ctx), self.model.groups[j].idx.size)

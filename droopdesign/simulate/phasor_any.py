@@ -49,6 +49,7 @@ from droopdesign.simulate.phasor_dynamic import STIFF_RAD_S
 from droopdesign.simulate.result import SimulationResult
 from droopdesign.simulate.schedule import (
     SegmentNetwork,
+    check_algebraic_setpoints,
     event_jump,
     network_schedule,
     segments,
@@ -89,6 +90,8 @@ def composed_problem(
     comp = scenario_composition(config, scenario) if comp is None else comp
     dynamic = base.NETWORK_DYNAMICS in NETWORK_FACTS[comp.network]
     model = compose(comp, config, system, None if dynamic else op)
+    if not all(getattr(g.component, "filtered", True) for g in model.groups):
+        check_algebraic_setpoints(config, scenario)  # an algebraic droop law has no low-pass
     segs = segments(config, system, model.op, scenario)
     x0 = np.asarray(model.x0 if initial_state is None else initial_state, float)
     if x0.shape != model.x0.shape:
@@ -180,7 +183,7 @@ def _jump(
 def _enter(network: Any, before: ComposedModel, after: ComposedModel, x: np.ndarray) -> np.ndarray:
     """The state just after a switching into a segment: the network states' jump (`_jump`,
     None: the same network), then the components' at a change of their parameters
-    (`ComposedModel.parameter_jump`; today every component's states are continuous)."""
+    (`ComposedModel.parameter_jump`: the droop law's at a set-point step, `Droop.jump`)."""
     y = np.asarray(x, float) if network is None else network(x)
     jumped = after.parameter_jump(y, before)
     return y if jumped is None else jumped

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
@@ -166,11 +166,20 @@ class ArrayModule:
 
     def mm(self, a: Any, b: Any) -> Any:
         """The matrix product a·b (either side a numeric matrix or an array of this module)."""
-        return np.asarray(a) @ b
+        return a @ b if isinstance(a, np.ndarray) else np.asarray(a) @ b
 
     def outer(self, a: Any, b: Any) -> Any:
         """(r,) × (k,) → (r, k): a column times a numeric row."""
         return np.multiply.outer(a, np.asarray(b))
+
+    def mm_each(self, parts: Sequence[Any], mat: np.ndarray) -> list:
+        """[p·mat for p in parts] (numpy: one product of the stacked parts)."""
+        return list(np.asarray(parts) @ mat)
+
+    def spread(self, a: Any, k: int) -> Any:
+        """A per-inverter array (r, …) acting on (r, …, k) arrays elementwise: numpy
+        broadcasts it (a trailing axis of 1), casadi repeats it k times (`outer` with ones)."""
+        return np.asarray(a)[..., None]
 
     def cat(self, parts: Sequence[Any]) -> Any:
         """Concatenation along the first axis."""
@@ -179,12 +188,20 @@ class ArrayModule:
 
     def hcat(self, parts: Sequence[Any]) -> Any:
         """(r,) arrays side by side: (r, k)."""
-        return np.stack(parts, axis=-1)
+        first = np.asarray(parts[0])
+        out = np.empty(first.shape + (len(parts),), np.result_type(*parts))
+        for j, p in enumerate(parts):
+            out[..., j] = p
+        return out
 
     def interleave(self, parts: Sequence[Any]) -> Any:
         """k arrays (r, …) → (r·k, …): [p_0[0], p_1[0], …, p_0[1], …] (inverter-major)."""
-        out = np.stack(parts, axis=1)
-        return out.reshape((-1,) + out.shape[2:])
+        try:  # the parts share one shape: one copy
+            out = np.array(parts)
+        except ValueError:  # ragged (a part broadcast from a scalar)
+            shape = np.broadcast_shapes(*(np.shape(p) for p in parts))
+            out = np.array([np.broadcast_to(p, shape) for p in parts])
+        return np.swapaxes(out, 0, 1).reshape((-1,) + out.shape[2:])
 
     def take(self, x: Any, sl: slice) -> Any:
         """x[sl] along the first axis."""
@@ -234,6 +251,12 @@ class CasadiModule(ArrayModule):
     def outer(self, a: Any, b: Any) -> Any:
         row = self.ca.DM(np.atleast_2d(np.asarray(b, float)))
         return self.ca.mtimes(a, row)
+
+    def spread(self, a: Any, k: int) -> Any:
+        return self.outer(a, np.ones(k))
+
+    def mm_each(self, parts: Sequence[Any], mat: np.ndarray) -> list:
+        return [self.mm(p, mat) for p in parts]
 
     def cat(self, parts: Sequence[Any]) -> Any:
         return self.ca.vertcat(*parts)
@@ -287,9 +310,9 @@ def casadi_module(sym: Any) -> CasadiModule:
     return CasadiModule(casadi, sym)
 
 
-@dataclass(frozen=True)
-class Context:
-    """What a component group's equations see.
+class Context(NamedTuple):
+    """What a component group's equations see (a named tuple: made at every evaluation of a
+    group, so it costs no more than a tuple).
 
     Attributes
     ----------
@@ -302,6 +325,9 @@ class Context:
         ω* (rad/s).
     signal : callable
         name → the signal at its inverters (evaluated on first use).
+    memo : dict
+        This evaluation's scratch space for the group (a component's intermediate results
+        shared by its `outputs` and `rates`, e.g. the PI loops' references).
     """
 
     xp: ArrayModule
@@ -309,6 +335,7 @@ class Context:
     params: Mapping[str, Any]
     omega: float
     signal: Callable[[str], Any]
+    memo: dict = {}  # noqa: RUF012 - always given a fresh dict by the evaluations
 
 
 class Component:
@@ -333,6 +360,10 @@ class Component:
         A measurement the outer control's first-order low-pass of corner wf follows.
     reads_options : tuple of str
         The composition options (`Composition.options`) it reads.
+    aliases : mapping
+        Outputs that are another signal unchanged (output → signal; the ideal source's
+        v_i = e): its `outputs` return exactly these, and a precomputed evaluation copies them
+        without calling it.
     """
 
     slot: ClassVar[str] = ""
@@ -346,6 +377,7 @@ class Component:
     measured_at_source: ClassVar[bool] = False
     lowpass: ClassVar[bool] = False
     reads_options: ClassVar[tuple[str, ...]] = ()
+    aliases: ClassVar[Mapping[str, str]] = {}
 
     @classmethod
     def from_config(
@@ -415,6 +447,8 @@ class Component:
     def unpack(self, xp: ArrayModule, block: Any, r: int) -> list:
         """The states of the group's block, in local order."""
         k = len(self.states)
+        if isinstance(block, np.ndarray) and block.ndim == 1:
+            return list(block.reshape(r, k).T)  # k strided views
         return [xp.take(block, slice(j, r * k, k)) for j in range(k)]
 
     def pack(self, xp: ArrayModule, rates: Sequence[Any], r: int) -> Any:

@@ -46,9 +46,23 @@ def loops_of(config: Any, idx: np.ndarray) -> InnerLoops:
     return replace(loops, index=np.asarray(idx), **{f: getattr(loops, f)[sel] for f in fields})
 
 
+#: The last few `with_params` results by (loops, params) identity: the numpy right-hand side
+#: passes the same parameter mapping at every evaluation (a `dataclasses.replace` costs more
+#: than the loops' equations).
+_WITH: dict[tuple[int, int], tuple[InnerLoops, Mapping[str, Any], InnerLoops]] = {}
+
+
 def with_params(loops: InnerLoops, params: Mapping[str, Any]) -> InnerLoops:
     """`loops` with the fields given in `params` (arrays or casadi symbols)."""
-    return replace(loops, **{f: params[f] for f in (*LOOP_FIELDS, *FILTER_FIELDS) if f in params})
+    key = (id(loops), id(params))
+    hit = _WITH.get(key)
+    if hit is not None and hit[0] is loops and hit[1] is params:
+        return hit[2]
+    out = replace(loops, **{f: params[f] for f in (*LOOP_FIELDS, *FILTER_FIELDS) if f in params})
+    if len(_WITH) >= 32:
+        _WITH.pop(next(iter(_WITH)))
+    _WITH[key] = (loops, params, out)
+    return out
 
 
 @dataclass(frozen=True)
@@ -97,6 +111,11 @@ class PiLoops(Component):
         return self.loops.equilibrium(eq.vs[idx], eq.io[idx], eq.omega)[:, :4]
 
     def _rates(self, ctx: Context) -> tuple:
+        if "rates" not in ctx.memo:  # shared by `outputs` and `rates`
+            ctx.memo["rates"] = self._controller(ctx)
+        return ctx.memo["rates"]
+
+    def _controller(self, ctx: Context) -> tuple:
         s = ctx.signal
         lp = with_params(self.loops, ctx.params)
         io = (s(base.IO_D), s(base.IO_Q))

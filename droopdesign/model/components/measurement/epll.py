@@ -26,6 +26,7 @@ from droopdesign.errors import ConfigError
 from droopdesign.model.components import base
 from droopdesign.model.components.base import (
     ArrayModule,
+    CasadiModule,
     Component,
     Context,
     Equilibrium,
@@ -160,6 +161,11 @@ class EpllSeries(Component):
 
     def unpack(self, xp: ArrayModule, block: Any, r: int) -> list:
         k = self.n_components
+        if isinstance(block, np.ndarray):  # views of the component-major block: (r, …, k)
+            cube = block.reshape((k, r, 6) + block.shape[1:])
+            if block.ndim == 1:
+                return list(cube.T)  # 6 × (r, k)
+            return [np.moveaxis(cube[:, :, s], 0, -1) for s in range(6)]
         return [
             xp.hcat([xp.take(block, slice(q * 6 * r + s, (q + 1) * 6 * r, 6)) for q in range(k)])
             for s in range(6)
@@ -167,6 +173,8 @@ class EpllSeries(Component):
 
     def pack(self, xp: ArrayModule, rates: Sequence[Any], r: int) -> Any:
         k = self.n_components
+        if not isinstance(xp, CasadiModule) and np.ndim(rates[0]) == 2:  # one transpose
+            return np.asarray(rates).transpose(2, 1, 0).reshape(-1)
         return xp.cat([xp.interleave([f[:, q] for f in rates]) for q in range(k)])
 
     def pack_values(self, values: np.ndarray) -> np.ndarray:
@@ -184,7 +192,9 @@ class EpllSeries(Component):
         return out
 
     def _samples(self, xp: ArrayModule, ctx: Context) -> list:
-        return [xp.mm(c, self.quadrature.basis) for c in ctx.states]
+        if "samples" not in ctx.memo:  # shared by `outputs` and `rates`
+            ctx.memo["samples"] = xp.mm_each(ctx.states, self.quadrature.basis)
+        return ctx.memo["samples"]
 
     def outputs(self, ctx: Context) -> dict[str, Any]:
         xp, qd = ctx.xp, self.quadrature
@@ -201,20 +211,18 @@ class EpllSeries(Component):
         av, wv, pv, ai, wi, pi_ = self._samples(xp, ctx)
         vr, vi, ir, ii = epll_inputs(ctx, input_gain(self.spec))
         n_pts = qd.theta.size
-        ones = np.ones(n_pts)
         theta = xp.outer(xp.param(np.ones(_rows(ctx))), qd.theta)
 
         def instant(xr: Any, xi: Any, amp: Any, dw: Any, psi: Any, k2: str, k3: str) -> tuple:
             sig = SQRT2 * (xp.outer(xr, np.cos(qd.theta)) - xp.outer(xi, np.sin(qd.theta)))
-            gains = EpllGains(*(xp.outer(p[k], ones) for k in ("epll_k1", k2, k3)))
+            gains = EpllGains(*(xp.spread(p[k], n_pts) for k in ("epll_k1", k2, k3)))
             return epll_rhs(sig, amp, dw, psi, theta, gains, xp)
 
         fv = instant(vr, vi, av, wv, pv, "epll_k2_v", "epll_k3_v")
         fi = instant(ir, ii, ai, wi, pi_, "epll_k2_i", "epll_k3_i")
-        return [
-            xp.mm(f, qd.weight.T) + xp.mm(c, qd.shift.T)
-            for f, c in zip((*fv, *fi), ctx.states, strict=True)
-        ]
+        proj = xp.mm_each((*fv, *fi), qd.weight.T)
+        shift = xp.mm_each(ctx.states, qd.shift.T)
+        return [f + c for f, c in zip(proj, shift, strict=True)]
 
     def report(
         self, rows: np.ndarray, t_s: np.ndarray, params: Mapping[str, Any], omega: float

@@ -7,6 +7,7 @@ at the sources. No states. Its equilibrium is the droop power flow
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -68,7 +69,7 @@ class AlgebraicNetwork:
             base.IO_D: xp.mm(g, vd) - xp.mm(b, vq),
             base.IO_Q: xp.mm(b, vd) + xp.mm(g, vq),
         }
-        m = self._measure()
+        m = self._measure_once
         if m is None:
             return out | {base.VM_D: vd, base.VM_Q: vq}
         mr, mi = m.real, m.imag
@@ -79,6 +80,23 @@ class AlgebraicNetwork:
 
     def rates(self, xp: ArrayModule, vs: tuple[Any, Any], block: Any) -> Any:
         return xp.cat([])
+
+    def joint(self, vs: tuple[Any, Any], block: np.ndarray) -> tuple[dict[str, Any], Any]:
+        """(`outputs`, `rates`) in numpy, in complex arithmetic (no states: no rates)."""
+        v = vs[0] + 1j * vs[1]
+        cur = self.network.y_reduced @ v
+        m = self._measure_once
+        vm = v if m is None else m @ v
+        return {
+            base.IO_D: cur.real,
+            base.IO_Q: cur.imag,
+            base.VM_D: vm.real,
+            base.VM_Q: vm.imag,
+        }, None
+
+    @cached_property
+    def _measure_once(self) -> np.ndarray | None:
+        return self._measure()
 
     def report(self, vs: np.ndarray, block: np.ndarray) -> dict[str, np.ndarray]:
         """The loads' P, Q (W, var) of rows of source voltages `vs` (N, n), complex."""

@@ -10,6 +10,7 @@ seen from the outer controls' voltages behind the inner controls' series impedan
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -17,7 +18,7 @@ import numpy as np
 from droopdesign._arrays import frozen
 from droopdesign.model.array_ops import realify
 from droopdesign.model.components import base
-from droopdesign.model.components.base import ArrayModule, Equilibrium, State
+from droopdesign.model.components.base import NUMPY, ArrayModule, Equilibrium, State
 from droopdesign.model.components.inverter import InnerLoops
 from droopdesign.model.components.network.algebraic import frozen_mask
 from droopdesign.model.dynamic import (
@@ -110,6 +111,24 @@ class DynamicRLNetwork:
 
     def rates(self, xp: ArrayModule, vs: tuple[Any, Any], block: Any) -> Any:
         return xp.mm(self.f, self._z(xp, vs, block))
+
+    def joint(self, vs: tuple[Any, Any], block: np.ndarray) -> tuple[dict[str, Any], Any]:
+        """(`outputs`, `rates`) in numpy from one product with [H; M; F] (the numpy
+        right-hand side's one network step, `droopdesign.model.compose`)."""
+        z = np.concatenate([NUMPY.interleave(list(vs)), block])
+        out = self._hmf @ z
+        k = self.h.shape[0]
+        cur, vm = out[:k], out[k : 2 * k]
+        return {
+            base.IO_D: cur[0::2],
+            base.IO_Q: cur[1::2],
+            base.VM_D: vm[0::2],
+            base.VM_Q: vm[1::2],
+        }, out[2 * k :]
+
+    @cached_property
+    def _hmf(self) -> np.ndarray:
+        return np.vstack([self.h, self.m, self.f])
 
     def report(self, vs: np.ndarray, block: np.ndarray) -> dict[str, np.ndarray]:
         """The loads' P, Q (W, var) of rows of source voltages `vs` (N, n, complex) and network

@@ -5,7 +5,8 @@ After a measurement with the low-pass of corner wf (`Component.lowpass`: the low
 E-PLL chains in series with it) the low-pass's states are held as the droop law's outputs,
 [Δω (rad/s), e_d, e_q (V)] per inverter (`DroopLaw.cartesian_rates`); after a measurement that
 is its own filter (the E-PLL as the filter) Δω and |E| are algebraic in P_m, Q_m
-(`algebraic_droop`) and the inverter keeps its angle δ (rad), e = |E|·e^{jδ}.
+(`algebraic_droop`) and the inverter keeps its angle δ (rad), e = |E|·e^{jδ}. At a set-point
+step (``[droop] setpoint``) the low-pass form's states jump as the law says (`Droop.jump`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from droopdesign import names
 from droopdesign.model.components import base
 from droopdesign.model.components.base import Component, Context, Equilibrium, Param, State
 from droopdesign.model.components.droop import DroopLaw
@@ -48,6 +50,7 @@ class Droop(Component):
     provides = (base.DW, base.E_D, base.E_Q)
     requires = (base.P_M, base.Q_M)
     filtered: bool = True
+    setpoint: str = names.SETPOINT_STEP
 
     @classmethod
     def variant(cls, classes: Mapping[str, Any]) -> bool:
@@ -58,7 +61,7 @@ class Droop(Component):
     def from_config(
         cls, config: Any, idx: np.ndarray, inverters: Sequence[Any], options: Mapping[str, Any]
     ) -> Droop:
-        return cls(filtered=cls.variant(inverters[0]))
+        return cls(filtered=cls.variant(inverters[0]), setpoint=config.setpoint)
 
     @property
     def states(self) -> tuple[State, ...]:
@@ -84,8 +87,19 @@ class Droop(Component):
 
     def law(self, ctx: Context) -> DroopLaw:
         """The `DroopLaw` of the group's parameters."""
-        p = ctx.params
-        return DroopLaw(p["kp"], p["kv_ll"], p["wf"], p["omega_offset"], p["p0"], p["q0"], p["e0"])
+        return law_of(ctx.params, self.setpoint)
+
+    def jump(
+        self, block: np.ndarray, before: Mapping[str, Any], after: Mapping[str, Any]
+    ) -> np.ndarray | None:
+        """At a set-point change under ``[droop] setpoint = "step"`` (the paper's law: P0, Q0
+        after the low-pass) Δω jumps by kp·ΔP0 and |E| by kv'·ΔQ0, e along itself
+        (`DroopLaw.enter_setpoints`); the algebraic law (no low-pass) has nothing to jump."""
+        moved = any(not np.array_equal(before[k], after[k]) for k in ("p0", "q0"))
+        if not (self.filtered and moved and names.SETPOINT_AFTER_FILTER[self.setpoint]):
+            return None
+        law = law_of(before, self.setpoint)
+        return law.enter_setpoints(block, after["p0"], after["q0"])
 
     def outputs(self, ctx: Context) -> dict[str, Any]:
         if self.filtered:
@@ -101,3 +115,11 @@ class Droop(Component):
         dw, ed, eq = ctx.states
         law = self.law(ctx)
         return list(law.cartesian_rates(dw, ed, eq, ctx.signal(base.P_M), ctx.signal(base.Q_M)))
+
+
+def law_of(params: Mapping[str, Any], setpoint: str = names.SETPOINT_STEP) -> DroopLaw:
+    """The `DroopLaw` of a group's parameters (kp, kv_ll, wf, omega_offset, p0, q0, e0)."""
+    p = params
+    return DroopLaw(
+        p["kp"], p["kv_ll"], p["wf"], p["omega_offset"], p["p0"], p["q0"], p["e0"], setpoint
+    )
