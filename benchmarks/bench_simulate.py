@@ -35,7 +35,7 @@ import scipy
 
 import droopdesign.simulate.integrate as integrate_mod
 import droopdesign.simulate.phasor as phasor_mod
-import droopdesign.simulate.phasor_quasi_static as qs_mod
+import droopdesign.simulate.phasor_any as qs_mod
 from droopdesign.config import load_config
 from droopdesign.model import operating_point, system_from_config
 from droopdesign.simulate import get_simulator
@@ -125,7 +125,7 @@ def cvodes_output_cost(system, op, cfg, sc) -> float:
     """Seconds CVODES spends on the output grid: the integrators of the run's pieces on their
     grid minus the same integration with only the piece's end point as output."""
     grid = integrate_mod.output_grid(sc)
-    problem = qs_mod.quasi_static_problem(cfg, system, op, sc)
+    problem = qs_mod.composed_problem(cfg, system, op, sc)
     total, x = 0.0, np.asarray(problem.x0)
     for seg, model in zip(problem.segments, problem.models, strict=True):
         for t0, t1 in integrate_mod._pieces(seg, problem.cvodes_piece_s):

@@ -187,25 +187,17 @@ def test_each_keys_a_predicts_the_emt_modes_of_its_chain(key, default, t_end):
 
 @pytest.mark.parametrize("key", ["filter, tied", "filter, tied, sum"])
 def test_phasor_backends_casadi_rhs_is_the_models_rhs(key):
-    """The phasor backend's casadi E-PLLs (the component's chain on balanced samples, combined
-    as the key says, gains from `filter_gains`) against the model's closed-form average."""
-    import casadi as ca
-
-    from droopdesign.simulate.phasor_epll import casadi_filter_rhs
+    """The phasor backend's casadi E-PLLs (the E-PLL-filter component's chain on balanced
+    samples, combined as the key says, gains from `filter_gains`) against the model's
+    closed-form average."""
+    from composedref import phasor_rhs_against_level
 
     config = _config("paper_case1", **CHAINS[key])
-    model = build_level(LEVEL, config, system_from_config(config))
-    x, p, f = casadi_filter_rhs(model)
-    fun = ca.Function("f", [x, p], [f])
-    par = np.concatenate([model.op.p0_w, model.op.q0_var])
-    rng = np.random.default_rng(2)
-    x0 = np.asarray(model.x0)
-    for _ in range(2):
-        xx = x0 * (1 + 0.01 * rng.standard_normal(x0.size)) + 0.01 * rng.standard_normal(x0.size)
-        ref = model.rhs(xx)
-        np.testing.assert_allclose(
-            np.asarray(fun(xx, par)).ravel(), ref, atol=1e-12 * np.abs(ref).max()
-        )
+    system = system_from_config(config)
+    model = build_level(LEVEL, config, system)
+    for seed in (2, 3):
+        got, ref = phasor_rhs_against_level(model, config, system, LEVEL, seed=seed)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
 
 
 @pytest.mark.parametrize(

@@ -43,7 +43,7 @@ def _run(doc_name: str, solver: str, step_rel: float, t_end_s: float = 0.3):
     x0[3 * INVERTER] = g.kp[INVERTER] * dp if names.SETPOINT_AFTER_FILTER[cfg.setpoint] else 0.0
     lin = _step_response(model.state_matrix(), b, x0, res.t_s[::10])
     lin[res.t_s[::10] <= 0.0] = 0.0  # the sample at t = 0 holds the state before the step
-    return model, res, lin, res.states[::10] - np.asarray(model.x0)
+    return model, res, lin, res.states_of(model.state_names)[::10] - np.asarray(model.x0)
 
 
 @pytest.mark.parametrize("solver", names.SIMULATION_SOLVERS)

@@ -302,24 +302,15 @@ def test_line_to_line_chains_level_predicts_the_emt_mode(chain, kw):
 
 @pytest.mark.parametrize("key", list(CONTRACT))
 def test_phasor_backends_casadi_rhs_is_the_levels_rhs(key):
-    # the phasor backend (CVODES) integrates its own casadi assembly of the level: equal to
-    # the level's numpy right-hand side away from the equilibrium too
-    import casadi as ca
-
-    from droopdesign.simulate.phasor_epll import casadi_epll_rhs
+    # the phasor backend (CVODES) integrates the composition of the level's components: equal
+    # to the level's own numpy right-hand side away from the equilibrium too
+    from composedref import phasor_rhs_against_level
 
     chain, kw = CONTRACT[key]
     config = _config("paper_case1", chain, A0_LL, **kw)
     system = system_from_config(config)
     em = build_level(LEVEL, config, system)
-    x, par, dx = casadi_epll_rhs(em)
-    f = ca.Function("f", [x, par], [dx])
-    rng = np.random.default_rng(5)
-    x0 = np.asarray(em.x0)
-    xt = x0 * (1 + 1e-3 * rng.standard_normal(x0.size)) + 1e-3 * rng.standard_normal(x0.size)
-    p0 = np.concatenate([em.op.p0_w, em.op.q0_var])
-    got = np.asarray(f(xt, p0)).ravel()
-    want = em.rhs(xt)
+    got, want = phasor_rhs_against_level(em, config, system, LEVEL)
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.max(np.abs(want)))
 
 

@@ -186,23 +186,18 @@ def test_eigenvalue_sensitivities_are_the_derivatives_of_the_eigenvalues():
 
 @pytest.mark.parametrize("case", ["paper_case1", "paper_case1_coupling"])
 def test_phasor_backends_casadi_rhs_is_the_models_rhs(case):
-    import casadi as ca
-
-    from droopdesign.simulate.phasor_epll import casadi_filter_rhs
+    # the phasor backend integrates the E-PLL-filter component's chain: off the equilibrium,
+    # both formulations of the E-PLLs away from lock agree
+    from composedref import phasor_rhs_against_level
 
     config = _config(case)
-    model = build_epll_filter_model(config, system_from_config(config), epll=SPEC)
-    x, p, f = casadi_filter_rhs(model)
-    fun = ca.Function("f", [x, p], [f])
-    par = np.concatenate([model.op.p0_w, model.op.q0_var])
-    rng = np.random.default_rng(1)
-    x0 = np.asarray(model.x0)
-    for _ in range(3):  # off the equilibrium: both formulations of the E-PLLs away from lock
-        xx = x0 * (1 + 0.01 * rng.standard_normal(x0.size)) + 0.01 * rng.standard_normal(x0.size)
-        ref = model.rhs(xx)
-        np.testing.assert_allclose(
-            np.asarray(fun(xx, par)).ravel(), ref, atol=1e-12 * np.abs(ref).max()
+    system = system_from_config(config)
+    model = build_epll_filter_model(config, system, epll=SPEC)
+    for seed in (1, 2, 3):
+        got, ref = phasor_rhs_against_level(
+            model, config, system, names.DYNAMIC_NETWORK_EPLL, epll=SPEC, seed=seed
         )
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-12 * np.abs(ref).max())
 
 
 def test_phasor_run_follows_the_emt_run_with_the_same_chain():
@@ -232,15 +227,8 @@ def test_phasor_run_follows_the_emt_run_with_the_same_chain():
         ph, emt = runs[names.PHASOR].outputs[key], runs[names.EMT].outputs[key]
         excursion = np.max(np.abs(emt - emt[0]))
         assert np.max(np.abs(ph - emt)) < 0.01 * excursion, key  # measured: 7e-4 of it
-    bad = SimulationSpec(
-        backend=names.PHASOR,
-        fidelity=names.DYNAMIC_NETWORK_EPLL,
-        measurement=names.EPLL,
-        epll=SPEC,
-        events=(EventSpec(0.02, "trip", "1-2", 0.0),),
-    )
-    with pytest.raises(ConfigError, match="simulation.events"):
-        get_simulator(names.PHASOR, "cvodes").run(config, system, op, bad)
+    # network events too (the composition's jump acts on the network states alone):
+    # tests/test_phasor_any.py::test_the_epll_filter_composition_follows_emt_through_a_load_step
 
 
 def test_a_design_or_sweep_on_the_filter_chains_level_is_accepted():

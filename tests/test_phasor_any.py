@@ -4,12 +4,9 @@
   segment of a run with a set-point step and a load step, the casadi right-hand side the
   integrator gets equals the composed model's numpy right-hand side on that segment's
   network and set-points.
-- Its runs equal today's per-level phasor runs (`simulate.phasor.PHASOR_MODELS`, written
-  separately) on the shipped scenarios, with both solvers: the same output names, and every
-  output within 1000·rtol of its largest magnitude (the two runs integrate right-hand sides
-  equal to rounding under the same error control: CVODES at the scenario's tolerances, whose
-  step sequences then coincide, measured ≤ 3e-11; scipy at rtol = 1e-10, whose steps differ,
-  measured ≤ 2e-8; 1000 steps' worth of local error as the bound).
+- Its runs equal the level's own model (`build_level`, its numpy right-hand side written
+  separately in `droopdesign.model`) integrated by scipy, from a state off the equilibrium,
+  with both of the backend's solvers.
 """
 
 from __future__ import annotations
@@ -29,7 +26,6 @@ from droopdesign.config.types import EventSpec
 from droopdesign.model import operating_point, system_from_config
 from droopdesign.model.compose import Composition, Slots
 from droopdesign.simulate.integrate import integrate
-from droopdesign.simulate.phasor import PHASOR_MODELS
 from droopdesign.simulate.phasor_any import composed_problem
 
 EVENTS = {
@@ -128,22 +124,48 @@ RUNS = [
 
 @pytest.mark.parametrize("solver", [names.CVODES, names.SCIPY])
 @pytest.mark.parametrize(("stem", "level", "kw"), RUNS, ids=str)
-def test_its_runs_are_todays_phasor_runs(stem, level, kw, solver):
+def test_its_runs_are_the_levels_own_model_integrated(stem, level, kw, solver):
+    """From a state off the equilibrium, the phasor backend's run (the composition, either
+    solver) equals the level's own numpy right-hand side (`build_level`, written separately)
+    integrated by scipy's Radau at rtol 1e-11: every state within 1000 steps' worth of the
+    run's local error tolerance rtol·max|x| + atol (the right-hand sides are equal to rounding,
+    tests/test_presets.py; the kick of 1 % moves the states by far more)."""
+    import scipy.integrate
+
+    from droopdesign.model.compose import compose
+    from droopdesign.model.levels import build_level
+    from droopdesign.simulate.phasor_any import scenario_composition
+
     config, sc = _shipped(stem, level, **kw)
-    if solver == names.SCIPY:
-        sc = replace(sc, rtol=1e-10, atol=1e-9)
+    sc = replace(sc, events=(), t_end_s=0.02, rtol=1e-10, atol=1e-9)
     system = system_from_config(config)
     op = operating_point(system)
-    old = PHASOR_MODELS[level](config, system, op, sc)
-    new = composed_problem(config, system, op, sc)
-    run_old, run_new = integrate(old, sc, solver), integrate(new, sc, solver)
-    assert run_old.status == run_new.status == "ok", (run_old.message, run_new.message)
-    np.testing.assert_array_equal(run_new.t_s, run_old.t_s)
-    out_old, out_new = old.outputs(run_old), new.outputs(run_new)
-    assert set(out_new) == set(out_old)
-    for key, ref in out_old.items():
-        tol = 1000 * sc.rtol * max(np.max(np.abs(ref)), 1e-9)
-        np.testing.assert_allclose(out_new[key], ref, rtol=0, atol=tol, err_msg=key)
+    epll = kw.get("epll")
+    hand = build_level(level, config if epll is None else _with_epll(config, epll), system)
+    model_names = compose(scenario_composition(config, sc), config, system).state_names
+    perm = np.array([model_names.index(nm) for nm in hand.state_names])
+    rng = np.random.default_rng(4)
+    x0 = np.asarray(hand.x0)
+    kick = x0 + 1e-2 * np.maximum(np.abs(x0), 1.0) * rng.standard_normal(x0.size)
+    xc = np.empty_like(kick)
+    xc[perm] = kick
+    run = integrate(composed_problem(config, system, op, sc, initial_state=xc), sc, solver)
+    assert run.status == "ok", run.message
+    t = np.asarray(run.t_s)
+    ref = scipy.integrate.solve_ivp(
+        lambda _t, x: hand.rhs(x), (0.0, t[-1]), kick, "Radau", t_eval=t, rtol=1e-11, atol=1e-9
+    )
+    got = np.asarray(run.states)[:, perm]
+    err = np.max(np.abs(got - ref.y.T), axis=0)
+    tol = 1000 * (sc.rtol * np.max(np.abs(ref.y), axis=1) + sc.atol)  # 1000 steps' worth
+    excursion = np.max(np.abs(ref.y.T - x0), axis=0)
+    assert np.all(err <= tol), np.max(err / tol)
+    assert np.max(excursion / tol) > 1e3  # the run moved far more than the tolerance
+
+
+def _with_epll(config, epll):
+    """`config` measuring with `epll` at the E-PLL level ([model] epll)."""
+    return dataclasses.replace(config, model=dataclasses.replace(config.model, epll=epll))
 
 
 def test_the_epll_filter_composition_follows_emt_through_a_load_step():

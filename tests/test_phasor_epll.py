@@ -18,9 +18,6 @@ from droopdesign.errors import ConfigError
 from droopdesign.model import operating_point, system_from_config
 from droopdesign.model.dynamic_epll import build_epll_model
 from droopdesign.simulate import get_simulator
-from droopdesign.simulate.phasor_dynamic import with_network
-from droopdesign.simulate.phasor_epll import casadi_epll_rhs
-from droopdesign.simulate.schedule import Segment, segment_network
 from droopdesign.validate import validate_run
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -43,28 +40,25 @@ def paper():
 
 
 def test_casadi_rhs_equals_the_numpy_rhs(paper):
-    """The SX right-hand side (cvodes path) and `EpllModel.rhs` (scipy path) are written
-    independently; they agree at random states, on the initial and on a post-event network."""
+    """The phasor backend's SX right-hand side (the composition of the E-PLL components,
+    cvodes path) and `EpllModel.rhs` (written separately in the level's model) agree at random
+    states; at the locked equilibrium both vanish. (On every post-event segment the backend's
+    casadi form equals the composition's numpy one: tests/test_phasor_any.py.)"""
+    from composedref import phasor_rhs_against_level
+
     cfg, system, _ = paper
     em = build_epll_model(cfg, system, epll=cfg.simulation.epll)
-    rng = np.random.default_rng(5)
+    for seed in (5, 6, 7):
+        got, want = phasor_rhs_against_level(em, cfg, system, LEVEL, cfg.simulation.epll, seed)
+        assert np.max(np.abs(got - want)) <= 1e-9 * np.max(np.abs(want))
+    from droopdesign.model.compose import compose
+    from droopdesign.model.presets import composition, level_preset
+
+    comp = composition(level_preset(LEVEL, cfg, cfg.simulation.epll), cfg, epll=cfg.simulation.epll)
+    model = compose(comp, cfg, system)
+    x, par, rhs = model.casadi_rhs(ca.SX)
+    f0 = np.asarray(ca.Function("f", [x, par], [rhs])(model.x0, model.param_vector()))
     x0 = np.asarray(em.x0)
-    net = segment_network(cfg, em.base, {"2": 1.3}, ["1-2"])
-    p0 = np.asarray(em.op.p0_w) * 1.05
-    q0 = np.asarray(em.op.q0_var) * 0.9
-    seg = Segment(0.0, 1.0, p0, q0, system.network)
-    for model in (em, with_network(em, net, seg)):
-        x, par, rhs = casadi_epll_rhs(model)
-        f = ca.Function("f", [x, par], [rhs])
-        pv = np.concatenate([model.op.p0_w, model.op.q0_var])
-        for _ in range(3):
-            xs = x0 + 0.05 * rng.standard_normal(x0.size) * np.maximum(np.abs(x0), 1.0)
-            got = np.asarray(f(xs, pv)).ravel()
-            want = model.rhs(xs)
-            assert np.max(np.abs(got - want)) <= 1e-9 * np.max(np.abs(want))
-    # at the locked equilibrium both vanish
-    x, par, rhs = casadi_epll_rhs(em)
-    f0 = np.asarray(ca.Function("f", [x, par], [rhs])(x0, np.r_[em.op.p0_w, em.op.q0_var]))
     assert np.max(np.abs(f0)) < 1e-8 * np.max(np.abs(em.state_matrix() @ np.maximum(x0, 1.0)))
 
 

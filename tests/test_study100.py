@@ -51,28 +51,29 @@ def test_feeder100_import_matches_pandapower_power_flow(tmp_path):
 
 def test_quasi_static_mx_rhs_equals_numpy_rhs_and_sx_run():
     """From `MX_MIN_INVERTERS` inverters on, the quasi-static phasor model's casadi form is MX:
-    its dx/dt equals the numpy model's (`phasor_rhs`) at random states, and a short CVODES run
-    of it equals the SX form's run (the form below the threshold)."""
+    its dx/dt equals the level's numpy model's (`phasor_rhs`, written separately) at random
+    states, and a short CVODES run of it equals the SX form's run (the form below the
+    threshold)."""
     import casadi as ca
     import numpy as np
     from scalegen import radial_feeder
 
+    from droopdesign import names
     from droopdesign.config import SimulationSpec
     from droopdesign.config.loader import parse_config
     from droopdesign.model import operating_point, phasor_rhs, system_from_config
-    from droopdesign.simulate import phasor_quasi_static as qs
     from droopdesign.simulate.integrate import MX_MIN_INVERTERS
-    from droopdesign.simulate.schedule import segments
+    from droopdesign.simulate.phasor_any import composed_problem
 
     n = MX_MIN_INVERTERS
     cfg = parse_config(radial_feeder(n, seed=3))
     system = system_from_config(cfg)
     op = operating_point(system)
-    scenario = cfg.simulation or SimulationSpec()
-    seg = segments(cfg, system, op, scenario)[0]
-    rhs = qs._casadi_rhs(n, system.network)
+    scenario = cfg.simulation or SimulationSpec(fidelity=names.QUASI_STATIC)
+    seg_model = composed_problem(cfg, system, op, scenario).models[0]
+    rhs = seg_model.casadi()
     assert isinstance(rhs.ode, ca.MX)
-    p = qs._rhs_params(system, op, seg)
+    p = seg_model.params
     f = ca.Function("f", [rhs.x, rhs.p], [rhs.ode])
     rng = np.random.default_rng(0)
     x0 = np.zeros(3 * n)
@@ -83,7 +84,7 @@ def test_quasi_static_mx_rhs_equals_numpy_rhs_and_sx_run():
         got = np.asarray(f(x, p)).ravel()
         assert np.max(np.abs(got - ref)) <= 1e-9 * np.max(np.abs(ref))
     # the SX form of the same expression (what fewer inverters get), integrated alike
-    xs, ps = ca.SX.sym("x", 3 * n), ca.SX.sym("p", 7 * n)
+    xs, ps = ca.SX.sym("x", rhs.x.shape[0]), ca.SX.sym("p", rhs.p.shape[0])
     sx_ode = ca.Function("g", [rhs.x, rhs.p], [rhs.ode]).expand()(xs, ps)
     kick = x0.copy()
     kick[0::3] += 0.5  # rad/s off the equilibrium
@@ -101,28 +102,25 @@ def test_quasi_static_mx_rhs_equals_numpy_rhs_and_sx_run():
 
 def test_dynamic_mx_rhs_equals_numpy_rhs():
     """The dynamic phasor model's casadi form from `MX_MIN_INVERTERS` inverters on (MX) equals
-    the level's own numpy right-hand side at random states."""
+    the level's own numpy right-hand side (written separately) at random states."""
     import casadi as ca
     import numpy as np
+    from composedref import phasor_rhs_against_level
     from scalegen import radial_feeder
 
+    from droopdesign import names
     from droopdesign.config.loader import parse_config
     from droopdesign.model import system_from_config
     from droopdesign.model.dynamic import build_dynamic_model
     from droopdesign.simulate.integrate import MX_MIN_INVERTERS
-    from droopdesign.simulate.phasor_dynamic import casadi_dynamic_rhs
 
     cfg = parse_config(radial_feeder(MX_MIN_INVERTERS, seed=3))
-    dm = build_dynamic_model(cfg, system_from_config(cfg))
-    x, p, ode = casadi_dynamic_rhs(dm)
-    assert isinstance(ode, ca.MX)
-    f = ca.Function("f", [x, p], [ode])
-    par = np.concatenate([dm.op.p0_w, dm.op.q0_var])
-    rng = np.random.default_rng(1)
-    for _ in range(3):
-        xs = np.asarray(dm.x0) * (1 + 0.01 * rng.standard_normal(dm.x0.size))
-        ref = dm.rhs(xs)
-        got = np.asarray(f(xs, par)).ravel()
+    system = system_from_config(cfg)
+    dm = build_dynamic_model(cfg, system)
+    for seed in (1, 2):
+        got, ref = phasor_rhs_against_level(
+            dm, cfg, system, names.DYNAMIC_NETWORK, seed=seed, sym=ca.MX
+        )
         assert np.max(np.abs(got - ref)) <= 1e-9 * np.max(np.abs(ref))
 
 

@@ -125,6 +125,7 @@ from droopdesign.model.dynamic_epll import (
 from droopdesign.network import expand_coupling
 from droopdesign.simulate.integrate import (
     MX_MIN_INVERTERS,
+    STIFF_RAD_S,
     CasadiRhs,
     IntegratorCache,
     Problem,
@@ -152,9 +153,6 @@ PHASE_SHIFT = np.array([0.0, 2.0 * math.pi / 3.0, 4.0 * math.pi / 3.0])
 #: to 2e-5 of the step, 5.2e-3 var), so a CVODES divergence is seen at the segment's end
 #: (scipy checks every 50 ms: it does not restart).
 CVODES_PIECE_S = math.inf
-#: ``scipy`` solver: a network with an eigenvalue beyond this (rad/s; e.g. the L-C resonance of
-#: a pi section) is integrated with the implicit Radau method instead of DOP853.
-STIFF_RAD_S = 2e4
 
 
 @dataclass(frozen=True)

@@ -109,6 +109,10 @@ CVODES_OPTIONS: Mapping[str, object] = {"disable_internal_warnings": True}
 #: SX form (every shipped config, bit for bit as before). The quasi-static and dynamic phasor
 #: models use it.
 MX_MIN_INVERTERS = 30
+#: ``scipy`` solver: a model with an eigenvalue beyond this (rad/s; a network's fast R-L or
+#: L-C modes, e.g. the resonance of a pi section) is integrated with the implicit Radau method
+#: instead of DOP853 (every backend's threshold).
+STIFF_RAD_S = 2e4
 #: CVODES' linear solver for the MX form: its Jacobian is dense (the network's products are
 #: dense matrix products), where the default sparse LU (csparse) is slow. The 100-inverter
 #: feeder's dynamic phasor run (762 states, 0.6 s): 8.3 s with LAPACK's LU against the 20 s
@@ -387,6 +391,13 @@ class Problem:
         Longest CVODES piece (s): CVODES restarts at every piece start (default `CHECK_S`;
         ``inf``: a segment in one piece, checked at its end). scipy, which steps through the
         pieces without a restart, always checks every `CHECK_S`.
+    watch : callable or None
+        State rows (N, m) → (voltage magnitudes (V), frequency deviations (rad/s)), each (N, n),
+        what the divergence check reads, for a state vector whose first 3n states are not the
+        droop states above (a composition, `droopdesign.simulate.phasor_any`); None: those.
+    state_names : tuple of str
+        The states' names (`SimulationResult.state_names`; empty where the backend gives
+        none).
     """
 
     name: str
@@ -399,6 +410,8 @@ class Problem:
     omega_nom: float
     outputs: Callable[[Trajectory], dict[str, np.ndarray]]
     cvodes_piece_s: float = CHECK_S
+    watch: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None
+    state_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "x0", frozen(self.x0, float))
@@ -533,15 +546,29 @@ def _magnitudes(problem: Problem, x: np.ndarray) -> np.ndarray:
     return np.hypot(x[:, 1 : 3 * n : 3], x[:, 2 : 3 * n : 3])
 
 
+def _watched(problem: Problem, x: np.ndarray) -> np.ndarray:
+    """The inverter voltage magnitudes (V), shape (N, n), of finite state rows `x` (N, m), by
+    the problem's `watch` where it has one."""
+    if problem.watch is None:
+        return _magnitudes(problem, x)
+    if not np.all(np.isfinite(x)):
+        return np.full((x.shape[0], problem.n), np.inf)
+    return problem.watch(x)[0]
+
+
 def _first_bad_row(problem: Problem, xk: np.ndarray, n_out: int) -> int | None:
     """The first row of `xk` that is not finite, has an inverter voltage above `DIVERGENCE_PU`
     × nominal or a frequency deviation above `DIVERGENCE_FREQ_REL` × nominal; the row count
     of `xk` when it has fewer than the `n_out` requested (the scipy guard stopped it); None
     when every row is fine."""
-    dw = xk[:, 0 : 3 * problem.n : 3]
+    finite = np.isfinite(xk).all(axis=1)
+    if problem.watch is None:
+        mag, dw = _magnitudes(problem, xk), xk[:, 0 : 3 * problem.n : 3]
+    else:
+        mag, dw = problem.watch(np.where(finite[:, None], xk, 0.0))
     bad = (
-        ~np.isfinite(xk).all(axis=1)
-        | ~(_magnitudes(problem, xk) <= DIVERGENCE_PU * problem.v_nom_v).all(axis=1)
+        ~finite
+        | ~(mag <= DIVERGENCE_PU * problem.v_nom_v).all(axis=1)
         | ~(np.abs(dw) <= DIVERGENCE_FREQ_REL * problem.omega_nom).all(axis=1)
     )
     if bad.any():
@@ -638,7 +665,7 @@ class _ScipySegment:
             if s.status == "failed":
                 raise RuntimeError(message)
             self._dense = s.dense_output()
-            self._stopped = bool(np.max(_magnitudes(self._problem, s.y[None, :])) > self._v_guard)
+            self._stopped = bool(np.max(_watched(self._problem, s.y[None, :])) > self._v_guard)
         return np.concatenate(rows)
 
 

@@ -1,15 +1,18 @@
 """The ``phasor`` backend: the nonlinear phasor model of a fidelity level, in time.
 
-`PhasorSimulator` integrates the model of ``scenario.fidelity``, looked up in `PHASOR_MODELS`
-(one module per level: `phasor_quasi_static`, `phasor_dynamic`, `phasor_epll`), on the one
-integration loop (`droopdesign.simulate.integrate`). The quasi-static run starts at t = 0 from
-the computed equilibrium, the dynamic levels' from their own equilibrium; events are applied
-between integration segments. Two independent implementations of every right-hand side and
-integrator: ``cvodes`` (a casadi SX expression integrated by SUNDIALS CVODES, BDF) and
-``scipy`` (numpy, integrated by `scipy.integrate.solve_ivp`). An `IntegratorCache` handed to
-`PhasorSimulator` keeps the CVODES integrators across runs (a caller running many gains on one
-network, e.g. a benchmark or a sweep task, then builds one integrator per network and output
-grid at the quasi-static level, whose gains are parameters); without one a run builds its own.
+`PhasorSimulator` integrates the composition of ``scenario.fidelity`` (its preset,
+`droopdesign.model.presets`; the one phasor simulator over any composition,
+`droopdesign.simulate.phasor_any`) on the one integration loop
+(`droopdesign.simulate.integrate`): every level's model is the composed right-hand side of
+its components, whose Jacobian at the equilibrium is the level's A. The quasi-static run
+starts from the computed equilibrium, the dynamic levels' from their own; events are applied
+between integration segments (a set-point step moves the droop law as ``[droop] setpoint``
+says, a network event switches the network with the network states' jump). Two independent
+integrators of every right-hand side: ``cvodes`` (the casadi SX or MX expression integrated by
+SUNDIALS CVODES, BDF) and ``scipy`` (the numpy right-hand side, `scipy.integrate.solve_ivp`).
+An `IntegratorCache` handed to `PhasorSimulator` keeps the CVODES integrators across runs
+(every component parameter is a casadi parameter, so one integrator serves every run on the
+same network and composition).
 """
 
 from __future__ import annotations
@@ -23,21 +26,13 @@ from droopdesign import names
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.model import DroopSystem, OperatingPoint
 from droopdesign.simulate.integrate import IntegratorCache, Problem, integrate
-from droopdesign.simulate.phasor_dynamic import dynamic_problem
-from droopdesign.simulate.phasor_epll import epll_problem
-from droopdesign.simulate.phasor_inverter import inverter_problem
-from droopdesign.simulate.phasor_quasi_static import quasi_static_problem
+from droopdesign.simulate.phasor_any import composed_problem
 from droopdesign.simulate.result import SimulationResult
 
 #: The phasor model of every level: level name → (config, system, op, scenario,
-#: initial_state) → the `Problem` of its run.
+#: initial_state) → the `Problem` of its run (the composition of the level's preset).
 PHASOR_MODELS: Mapping[str, Callable[..., Problem]] = MappingProxyType(
-    {
-        names.QUASI_STATIC: quasi_static_problem,
-        names.DYNAMIC_NETWORK: dynamic_problem,
-        names.DYNAMIC_NETWORK_EPLL: epll_problem,
-        names.INVERTER_DYNAMICS: inverter_problem,
-    }
+    {level: composed_problem for level in names.LEVEL_NAMES}
 )
 
 
@@ -81,6 +76,7 @@ class PhasorSimulator:
             t_s=run.t_s,
             outputs=problem.outputs(run),
             states=run.states,
+            state_names=problem.state_names,
             message=run.message,
             solver_steps=run.steps,
         )

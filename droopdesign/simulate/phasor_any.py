@@ -11,9 +11,8 @@ line trip) switches the segment's network: the algebraic network is re-reduced
 and its states jump as EMT's (`schedule.network_schedule`, `schedule.event_jump`, on the
 source voltages the composition gives), every component's states continuous.
 
-`composed_problem` is the `PHASOR_MODELS` signature; `ComposedPhasorSimulator` is
-`droopdesign.simulate.phasor.PhasorSimulator` on it (not registered: the per-level modules
-still serve the ``phasor`` backend).
+`composed_problem` is the `PHASOR_MODELS` signature of every level (the ``phasor`` backend,
+`droopdesign.simulate.phasor`); `ComposedPhasorSimulator` takes any composition.
 """
 
 from __future__ import annotations
@@ -33,10 +32,11 @@ from droopdesign.model.components import base
 from droopdesign.model.components.registry import NETWORK_FACTS
 from droopdesign.model.compose import ComposedModel, Composition, compose
 from droopdesign.model.linear import state_matrix
-from droopdesign.model.presets import composition, level_preset
+from droopdesign.model.presets import composition, level_preset, standard_states
 from droopdesign.simulate.integrate import (
     CHECK_S,
     MX_MIN_INVERTERS,
+    STIFF_RAD_S,
     CasadiRhs,
     IntegratorCache,
     Problem,
@@ -45,7 +45,6 @@ from droopdesign.simulate.integrate import (
     content_digest,
     integrate,
 )
-from droopdesign.simulate.phasor_dynamic import STIFF_RAD_S
 from droopdesign.simulate.result import SimulationResult
 from droopdesign.simulate.schedule import (
     SegmentNetwork,
@@ -109,7 +108,7 @@ def composed_problem(
         for t, seg in zip(treats, segs, strict=True)
     ]
     stiff = dynamic and _spectral_radius(model, nets) >= STIFF_RAD_S
-    models, prev, prev_model = [], initial, seg_models[0]
+    models, prev, prev_model = [], initial, model  # the initial state holds op's set-points
     for seg_model, net in zip(seg_models, nets, strict=True):
         network = None if net is prev else partial(_jump, model, prev, net)
         enter = partial(_enter, network, prev_model, seg_model) if model.jumps else network
@@ -126,7 +125,16 @@ def composed_problem(
         omega_nom=config.system.omega_rad_s,
         outputs=partial(_outputs, seg_models),
         cvodes_piece_s=CHECK_S if dynamic else math.inf,
+        watch=None if standard_states(model) else partial(_watch, model),
+        state_names=model.state_names,
     )
+
+
+def _watch(model: ComposedModel, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(|e| (V), Δω (rad/s)) of state rows (N, m), each (N, n): the divergence check's view of
+    a composition whose first states are not [Δω, e_d, e_q] per inverter."""
+    sig = model.signals(rows, (base.DW, base.E_D, base.E_Q))
+    return np.hypot(sig[base.E_D], sig[base.E_Q]).T, np.asarray(sig[base.DW]).T
 
 
 @dataclass(frozen=True)
@@ -251,6 +259,7 @@ class ComposedPhasorSimulator:
             t_s=run.t_s,
             outputs=problem.outputs(run),
             states=run.states,
+            state_names=problem.state_names,
             message=run.message,
         )
 

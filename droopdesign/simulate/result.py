@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -35,10 +35,14 @@ class SimulationResult:
         ``<inverter>.epll_f_hz`` (Hz) and ``<inverter>.epll_v_amp_v`` (the voltage E-PLL's
         amplitude, phase-to-neutral peak, V).
     states : ndarray, shape (N, n_states)
-        The backend's states: ``phasor`` the state vector of its level's model ([Δω, e_d, e_q]
-        per inverter, Δω = ω − ω*; then the branch currents and node voltages, then the E-PLL
-        states, see `DynamicModel.state_names` / `EpllModel.state_names`); ``emt`` see
+        The backend's states: ``phasor`` the state vector of its composition
+        (`droopdesign.model.compose.ComposedModel.state_names`: for the standard layout
+        [Δω, e_d, e_q] per inverter, Δω = ω − ω*; then the branch currents and node voltages,
+        then the measurements', inner controls' and filters' states); ``emt`` see
         `droopdesign.simulate.emt.EmtSimulator.state_names`.
+    state_names : tuple of str
+        The name of every state column (empty where the backend gives none); `states_of`
+        picks columns by name.
     message : str
     solver_steps : int
         The solver steps the run took (`droopdesign.simulate.integrate.StepBudget`).
@@ -51,6 +55,7 @@ class SimulationResult:
     outputs: Mapping[str, np.ndarray]
     states: np.ndarray
     message: str = ""
+    state_names: tuple[str, ...] = ()
     solver_steps: int = 0
 
     def __post_init__(self) -> None:
@@ -59,3 +64,14 @@ class SimulationResult:
         object.__setattr__(
             self, "outputs", MappingProxyType({k: frozen(v) for k, v in self.outputs.items()})
         )
+
+    def states_of(self, names: Sequence[str]) -> np.ndarray:
+        """The state columns named `names` (N, len(names)), in that order.
+
+        Raises
+        ------
+        KeyError
+            A name the run has no state of.
+        """
+        pos = {nm: j for j, nm in enumerate(self.state_names)}
+        return self.states[:, [pos[nm] for nm in names]]

@@ -68,18 +68,19 @@ def paper():
 
 
 def _level_model(level, cfg, system, op):
-    """(A, equilibrium state) of `level`'s model, in the phasor backend's state layout."""
+    """(A, equilibrium state, state names) of `level`'s model (the phasor backend's states are
+    picked by these names, `SimulationResult.states_of`)."""
     if not names.level_info(level).network_dynamics:
         g = system.gains
         a = state_matrix(op.e, system.network.y_reduced, g.kp, g.kv / system.basis_scale, g.wf)
-        return a, equilibrium_state(op)
-    if names.level_info(level).measurement == names.EPLL:
+        return a, equilibrium_state(op), system.state_names()
+    if names.level_info(level).epll:
         em = build_epll_model(
             cfg, system, epll=cfg.simulation.epll, harmonics=cfg.model.epll_harmonics
         )
-        return em.state_matrix(), np.asarray(em.x0)
+        return em.state_matrix(), np.asarray(em.x0), em.state_names
     dm = build_dynamic_model(cfg, system)
-    return dm.state_matrix(), np.asarray(dm.x0)
+    return dm.state_matrix(), np.asarray(dm.x0), dm.state_names
 
 
 def _step_response(a: np.ndarray, b: np.ndarray, x0: np.ndarray, t_s: np.ndarray) -> np.ndarray:
@@ -96,7 +97,7 @@ def test_a_small_setpoint_step_follows_the_levels_linear_response(paper, backend
     cfg, system, op = paper
     if backend == names.EMT and names.level_info(level).measurement == names.EPLL:
         cfg = dataclasses.replace(cfg, setpoint=names.SETPOINT_FILTERED)  # EMT_EPLL_TOL
-    a, x_eq = _level_model(level, cfg, system, op)
+    a, x_eq, state_names = _level_model(level, cfg, system, op)
     base_p0 = abs(op.p0_w[INVERTER]) if level == names.QUASI_STATIC else None
     if base_p0 is None:  # a dynamic level's own equilibrium set-points are the steps' base
         base_p0 = abs(build_dynamic_model(cfg, system).op.p0_w[INVERTER])
@@ -140,7 +141,7 @@ def test_a_small_setpoint_step_follows_the_levels_linear_response(paper, backend
             [res.states[0, 0 : 3 * n : 3], res.states[0, 1 : 3 * n : 3]]
         )
     else:
-        dev = res.states[rows] - x_eq
+        dev = res.states_of(state_names)[rows] - x_eq
     scale = np.max(np.abs(lin), axis=0)
     moving = scale > 1e-6 * np.max(scale)
     worst = np.max(np.abs(dev - lin)[:, moving] / scale[moving])

@@ -379,6 +379,11 @@ class Component:
     reads_options: ClassVar[tuple[str, ...]] = ()
     aliases: ClassVar[Mapping[str, str]] = {}
 
+    def __repr__(self) -> str:
+        """Its class (a component without fields; a dataclass component has its fields'):
+        stable, so that it enters an integrator's cache key by content."""
+        return f"{type(self).__name__}()"
+
     @classmethod
     def from_config(
         cls, config: Any, idx: np.ndarray, inverters: Sequence[Any], options: Mapping[str, Any]
