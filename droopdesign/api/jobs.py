@@ -24,12 +24,8 @@ from droopdesign.api.results import Analysis, Design, Run, Sweep
 def blas_threads(threads: int | None) -> Iterator[None]:
     """BLAS limited to `threads` (None: 1, unless the environment sets a count) inside the
     block, the previous limits restored after it."""
-    limits = limit_blas_threads(threads)
-    try:
+    with limit_blas_threads(threads):
         yield
-    finally:
-        if limits is not None:
-            limits.restore_original_limits()
 
 
 def _merged(case: Case, table: str, keys: Mapping[str, Any]) -> Case:
