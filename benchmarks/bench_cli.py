@@ -184,13 +184,14 @@ def table(results: dict[str, dict[str, list[float]]], codes: dict[str, set[int]]
     return rows
 
 
-def phases(checkouts: dict[str, Path], rounds: int, work: Path) -> list[str]:
+def phases(checkouts: dict[str, Path], rounds: int, work: Path, only: set[str]) -> list[str]:
     """CPU seconds of each command's phases (median over `rounds`), per checkout."""
     import json
 
     script = work / "phases.py"
     script.write_text(PHASES)
-    kinds = ("analyze", "phasor", "emt", "design")
+    names = {"analyze": "analyze", "phasor": "simulate phasor", "emt": "simulate emt"}
+    kinds = [k for k in ("analyze", "phasor", "emt", "design") if not only or names.get(k, k) in only]
     got: dict[tuple[str, str], list[dict[str, float]]] = {}
     for _ in range(rounds):
         for tag, co in checkouts.items():
@@ -234,7 +235,7 @@ def main() -> None:
     try:
         print(f"start: {_uptime()}")
         if args.phases:
-            print("\n".join(phases(checkouts, args.rounds, work)))
+            print("\n".join(phases(checkouts, args.rounds, work, only)))
             print(f"end: {_uptime()}")
             return
         case = None if args.no_andes else andes_case(work)
@@ -243,7 +244,7 @@ def main() -> None:
         plan = jobs(checkouts, case, work, only)
         results: dict[str, dict[str, list[float]]] = {}
         codes: dict[str, set[int]] = {}
-        for label, argv, cwd, env in plan:  # warm-up: file caches, ANDES's generated code
+        for _label, argv, cwd, env in plan:  # warm-up: file caches, ANDES's generated code
             timed(argv, cwd, env)
         for _ in range(args.rounds):
             for label, argv, cwd, env in plan:
@@ -252,7 +253,9 @@ def main() -> None:
                 r["wall"].append(wall)
                 r["cpu"].append(cpu)
                 codes.setdefault(label, set()).add(rc)
-        print(f"{args.rounds} paired rounds, {os.cpu_count()} CPUs, Python {sys.version.split()[0]}")
+        print(
+            f"{args.rounds} paired rounds, {os.cpu_count()} CPUs, Python {sys.version.split()[0]}"
+        )
         print("\n".join(table(results, codes)))
         print(f"end: {_uptime()}")
     finally:

@@ -187,3 +187,9 @@ MAXMIN_OBJECTIVES = ("max_damping", "max_decay", "max_region")
 #: The eigenvalue objectives a ``response`` design may start from (its surrogate).
 RESPONSE_SURROGATES = ("max_decay", "max_damping", "max_region")
 OPTUNA_SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
+
+#: The figures a command writes (``--figures``): the ones its user looks at first (``main``),
+#: every one (``all``), none; and their units (``--figure-units``): per unit on each unit's
+#: rating, or SI.
+FIGURE_SETS = ("main", "all", "none")
+FIGURE_UNITS = ("pu", "si")

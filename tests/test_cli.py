@@ -267,8 +267,9 @@ def test_simulate_phasor_writes_verdict_timeseries_and_figures(tmp_path):
     assert json.loads((tmp_path / "verdict.json").read_text())["verdict"] == "pass"
     header = (tmp_path / "timeseries.csv").read_text().splitlines()[0].split(",")
     assert header[0] == "t_s" and "DG2.f_hz" in header and "load@3.q_var" in header
-    for fig in ("power_inverters.png", "power_loads.png", "voltage.png", "frequency.png"):
-        assert (tmp_path / fig).read_bytes()[:4] == b"\x89PNG"
+    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert pngs == ["response.png"]  # the default: the one figure looked at first
+    assert (tmp_path / "response.png").read_bytes()[:4] == b"\x89PNG"
 
 
 def test_simulate_without_scenario_is_bad_input(tmp_path):

@@ -76,7 +76,7 @@ def test_simulate_fail_verdict_exits_3(tmp_path):
         "simulate", str(ROOT / "configs/paper_case1.toml"), "-q", "--out", "o", cwd=tmp_path
     )
     assert r.returncode == 3, r.stderr
-    assert r.stdout.splitlines() == ["simulate: FAIL; wrote 6 files to o/"]
+    assert r.stdout.splitlines() == ["simulate: FAIL; wrote 3 files to o/"]  # csv, json, png
     assert r.stderr == ""
     assert json.loads((tmp_path / "o" / "verdict.json").read_text())["verdict"] == "fail"
 
@@ -269,7 +269,7 @@ def test_report_never_follows_links_and_embeds_only_images(tmp_path):
         assert "TOP-SECRET" not in text and leaked not in text
     figures = {p.name for p in (out / "report" / "figures").iterdir()}
     assert "passwd.png" not in figures and "fake.png" not in figures
-    assert "voltage.png" in figures
+    assert "response.png" in figures and "loads.png" in figures  # the run's, the report's own
 
 
 # --- output options ------------------------------------------------------------------------

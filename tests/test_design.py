@@ -372,7 +372,6 @@ def test_cli_design_record_carries_a_validation_verdict(tmp_path):
     assert rec["validation"]["emt_epll"]["measurement"] == "epll"
     for f in (
         "eigenvalues_before_after.png",
-        "optimizer_trajectory.png",
         "validate_emt/verdict.json",
         "validate_phasor/verdict.json",
     ):

@@ -203,7 +203,7 @@ def test_summaries_and_report_show_the_response(main_job, tmp_path):
     )
     out = tmp_path / "design"
     paths = write_design(main_job, out)
-    assert {p.name for p in paths} >= {f"before_after_emt_{q}.png" for q in "pqvf"}
+    assert {p.name for p in paths} >= {"before_after_emt.png", "eigenvalues_before_after.png"}
     rec = json.loads((out / "design.json").read_text())
     assert rec["before_after"]["runs"]["emt"]["after"]["ise_sum_s"] == pytest.approx(s["ise_sum_s"])
     verdict = json.loads((out / "validate_emt" / "verdict.json").read_text())

@@ -51,7 +51,8 @@ def _read_csv(path: Path) -> list[list[str]]:
 def test_simulate_with_awkward_names_writes_a_consistent_csv(tmp_path):
     cfg = tmp_path / "names.toml"
     cfg.write_text(_renamed(), encoding="utf-8")
-    r = run_cli("simulate", str(cfg), "--out", str(tmp_path / "sim"), cwd=tmp_path)
+    out = str(tmp_path / "sim")
+    r = run_cli("simulate", str(cfg), "--out", out, "--figures", "all", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     rows = _read_csv(tmp_path / "sim" / "timeseries.csv")
     header = rows[0]
@@ -65,7 +66,7 @@ def test_simulate_with_awkward_names_writes_a_consistent_csv(tmp_path):
     verdict = json.loads((tmp_path / "sim" / "verdict.json").read_text(encoding="utf-8"))
     assert verdict["verdict"] == "pass"
     assert verdict["settling_time_s"] and set(verdict["settling_time_s"]) <= set(header)
-    for png in ("power_inverters.png", "power_loads.png", "voltage.png", "frequency.png"):
+    for png in ("response.png", "loads.png"):
         assert (tmp_path / "sim" / png).stat().st_size > 0
 
 

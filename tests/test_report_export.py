@@ -217,8 +217,9 @@ def test_html_report_in_headless_chromium(run_dir, report, chromium, tmp_path):
     assert html.escape(CSP, quote=True) in raw  # nothing may be loaded, nothing may run
     dom, console = open_in_chromium(page, chromium)
     assert not console, console  # no console errors or warnings (CSP violations included)
-    n_png = len(_pngs(run_dir))
-    assert n_png == 6  # 4 simulate + 1 design + 1 sweep
+    n_png = len(_pngs(run_dir)) + 1  # the simulate's loads.png, drawn by the report
+    assert n_png == 4  # 1 simulate (response.png) + 1 design + 1 sweep + the report's
+    assert (report / "figures" / "simulate_phasor" / "loads.png").is_file()
     assert f"harness:{n_png}/{n_png}/1" in dom  # every figure decoded; no script but ours
     p = _Tables()
     p.feed(dom)
@@ -297,7 +298,7 @@ def _pgm(path: Path) -> np.ndarray:
 def test_markdown_json_csv(run_dir, report):
     md = (report / "report.md").read_text()
     links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
-    assert len(links) == 6 and all((report / link).is_file() for link in links)
+    assert len(links) == 4 and all((report / link).is_file() for link in links)
     assert "| λ2 | -28.7187 + 145.8290j | 0.1932 |" in md
     data = json.loads((report / "report.json").read_text())
     kinds = [(r["kind"], r["folder"]) for r in data["runs"]]
@@ -378,7 +379,11 @@ def test_cli_report_command(run_dir, tmp_path):
     )
     assert r.returncode == 0, r.stderr
     assert "wrote report.html, eigenvalues.csv" in r.stdout
-    assert sorted(p.name for p in out.iterdir()) == ["eigenvalues.csv", "report.html"]
+    assert sorted(p.name for p in out.iterdir()) == ["eigenvalues.csv", "figures", "report.html"]
+    # figures/: only what the report drew itself (the simulate run's loads)
+    assert [p.relative_to(out).as_posix() for p in out.rglob("*.png")] == [
+        "figures/simulate_phasor/loads.png"
+    ]
 
 
 def test_readme_links_the_example_report():
@@ -395,7 +400,7 @@ def test_readme_links_the_example_report():
 def test_figures_draw_decimated_series_that_keep_every_extreme():
     """A long series is drawn from at most FIGURE_POINTS points, in time order, with each
     bucket's minimum and maximum: the peak of an overshoot and the global extremes survive."""
-    from droopdesign.report.simulation import FIGURE_POINTS, decimated
+    from droopdesign.report.figures import FIGURE_POINTS, decimated
 
     t = np.linspace(0.0, 1.0, 10_001)
     y = np.exp(-5.0 * t) * np.sin(150.0 * t)
@@ -427,3 +432,38 @@ def test_dominant_states_with_commas_stay_whole_in_the_csv_rows():
     sink: list[dict] = []
     _eigen_table([eig], "modes", run, "quasi_static", sink)
     assert sink[0]["dominant_states"] == "G1, west.angle 0.60; G2.p_filt 0.30"
+
+
+STICKY_HARNESS = (
+    "<script>window.addEventListener('load', function () {"
+    " [].slice.call(document.querySelectorAll('details')).forEach(function (d) { d.open = true; });"
+    " var t = document.querySelector('table.participation'), box = t.parentElement;"
+    " box.scrollLeft = box.scrollWidth;"
+    " var row = t.querySelector('tbody tr'), b = box.getBoundingClientRect();"
+    " var c1 = row.cells[0].getBoundingClientRect(), c2 = row.cells[1].getBoundingClientRect();"
+    " var last = row.cells[row.cells.length - 1].getBoundingClientRect();"
+    " document.title = 'sticky:' + [box.scrollLeft, c1.left - b.left, c2.left - c1.right,"
+    "   b.right - last.right, row.cells.length].map(Math.round).join(',');"
+    "});</script>"
+)
+
+
+def test_wide_tables_keep_their_row_labels_in_view(report, chromium, tmp_path):
+    """The participation table (a column per state) scrolled to its last column in a narrow
+    window: its mode and eigenvalue columns stay at the left edge, the last column is in view."""
+    text = (report / "report.html").read_text(encoding="utf-8")
+    csp = html.escape(CSP, quote=True)
+    text = text.replace(csp, html.escape(CSP + "; script-src 'unsafe-inline'", quote=True))
+    page = tmp_path / "sticky.html"
+    page.write_text(text.replace("</body>", STICKY_HARNESS + "</body>"), encoding="utf-8")
+    with tempfile.TemporaryDirectory() as profile:
+        cmd = [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={profile}", "--window-size=700,900"]
+        cmd += ["--virtual-time-budget=5000", "--dump-dom", page.as_uri()]
+        dom = subprocess.run(cmd, capture_output=True, text=True, timeout=90).stdout
+    m = re.search(r"<title>sticky:(-?\d+),(-?\d+),(-?\d+),(-?\d+),(\d+)</title>", dom)
+    assert m, dom[:300]
+    scrolled, label_left, gap, last_right, n_cells = map(int, m.groups())
+    assert n_cells > 20 and scrolled > 200  # wider than the window: it did scroll
+    assert abs(label_left) <= 1  # the mode column at the box's left edge
+    assert abs(gap) <= 2  # the eigenvalue column right beside it
+    assert last_right >= -1  # and the last column in view

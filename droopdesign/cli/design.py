@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from droopdesign.cli.figures import add_figure_arguments
+
 #: Exit code of a design run that finished but did not produce a validated design
 #: (infeasible specification, a failed check, unstable on the dynamic level, failed validation).
 EXIT_NOT_DESIGNED = 3
@@ -25,6 +27,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="folder for design.json, figures and validation runs "
         "(default results/<config name>/design/)",
     )
+    add_figure_arguments(d)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -39,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     with run_in(out, "design") as run:
         result = run_design(config, workdir=out)
-        paths = write_design(result, out)
+        paths = write_design(result, out, args.figures, args.figure_units)
         finish_run(run, paths)
     if args.json:
         sys.stdout.write(dumps(design_dict(result)))

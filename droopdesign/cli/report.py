@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from droopdesign.names import FIGURE_UNITS
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the ``report`` command."""
@@ -32,6 +34,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default="auto",
         help="PDF by headless Chromium printing the HTML, or by matplotlib "
         "(default auto: Chromium when found)",
+    )
+    r.add_argument(
+        "--figure-units",
+        choices=FIGURE_UNITS,
+        default="pu",
+        help="units of the figures the report draws from the records (those a run did not "
+        "draw): pu (default) or si",
     )
 
 
@@ -62,7 +71,13 @@ def run(args: argparse.Namespace) -> int:
     from droopdesign.report.export import parse_formats, write_report
 
     formats = parse_formats(args.format)
-    res = write_report(args.run_dir, formats, out=args.out, pdf_engine=args.pdf_engine)
+    res = write_report(
+        args.run_dir,
+        formats,
+        out=args.out,
+        pdf_engine=args.pdf_engine,
+        figure_units=args.figure_units,
+    )
     if args.json:
         from droopdesign.report.files import dumps
 

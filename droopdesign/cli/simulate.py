@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from droopdesign.cli.figures import add_figure_arguments
+
 #: Exit code of a run whose verdict is ``fail`` (as ``design`` without a validated design).
 EXIT_FAIL = 3
 
@@ -26,6 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="folder for timeseries.csv, verdict.json and figures "
         "(default results/<config name>/simulate_<backend>/)",
     )
+    add_figure_arguments(s)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         else Path("results") / config_stem(args.config) / f"simulate_{sim.scenario.backend}"
     )
     with run_in(out, "simulate") as run:
-        paths = write_simulation(sim, out)
+        paths = write_simulation(sim, out, args.figures, args.figure_units)
         finish_run(run, paths)
     verdict = "PASS" if sim.verdict.passed else "FAIL"
     if args.json:

@@ -12,7 +12,13 @@ from droopdesign.analysis import Modes
 from droopdesign.config.design import FORCED_VALIDATION
 from droopdesign.design.problem import MAX_REGION
 from droopdesign.pipeline.design import EPLL_LEVEL, DesignRun, margins
-from droopdesign.report.figures import fixed_layout, new_figure, png_bytes
+from droopdesign.report.figures import (
+    LEGEND_IN,
+    fixed_layout,
+    new_figure,
+    outside_legend,
+    png_bytes,
+)
 from droopdesign.report.files import dumps, write_atomic
 from droopdesign.report.provenance import config_record
 from droopdesign.report.response import (
@@ -20,6 +26,7 @@ from droopdesign.report.response import (
     before_after_lines,
     performance_record,
 )
+from droopdesign.report.run_figures import trajectory_png
 from droopdesign.report.simulation import simulation_dict, write_simulation
 
 
@@ -179,7 +186,7 @@ def _fig_eigen(run: DesignRun, path: Path) -> Path:
     spec = run.spec
     measured = names.level_info(spec.fidelity).measurement == names.EPLL
     other_kind = "network/measurement" if measured else "network"
-    fig, ax = new_figure((7, 5))
+    fig, ax = new_figure((8.5, 5))
     for an, label, style in ((run.before, "before", "o"), (run.after, "after", "x")):
         m = _modes(an, spec.fidelity)
         lam = np.asarray(m.eigenvalues)
@@ -227,23 +234,15 @@ def _fig_eigen(run: DesignRun, path: Path) -> Path:
     ax.set_ylabel("Im λ (rad/s)")
     ax.set_title(f"{run.config.system.name}: eigenvalues before / after ({spec.fidelity})")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left")
-    fixed_layout(fig, title_lines=1)
-    return write_atomic(path, png_bytes(fig, dpi=110))
-
-
-def _fig_trajectory(run: DesignRun, path: Path) -> Path:
-    h = np.asarray(run.result.history)
-    fig, ax = new_figure((6, 3.5))
-    y = h[:, 1]
-    ok = np.isfinite(y)
-    ax.plot(h[ok, 0], y[ok], "-", drawstyle="steps-post")
-    ax.set_xlabel("designs evaluated")
-    ax.set_ylabel("best loss so far")
-    ax.set_title(f"{run.spec.method}: {run.spec.objective} (loss = −margin)")
-    ax.grid(alpha=0.3)
-    fixed_layout(fig, title_lines=1)
-    return write_atomic(path, png_bytes(fig, dpi=110))
+    outside_legend(ax, fontsize=7)
+    fixed_layout(fig, title_lines=1, right=LEGEND_IN + 0.4)
+    caption = (
+        f"eigenvalues of the {spec.fidelity} model with the config's gains (o) and the "
+        f"designed gains (x): the modes the design counts large, the {other_kind} modes it "
+        "does not count grey; dashed: the damping ratio "
+        + ("ζ_min of the region" if spec.objective == "region" else "of the worst counted mode")
+    )
+    return write_atomic(path, png_bytes(fig, dpi=110, caption=caption))
 
 
 def _fig_pareto(run: DesignRun, path: Path) -> Path:
@@ -281,17 +280,37 @@ def _fig_pareto(run: DesignRun, path: Path) -> Path:
     return write_atomic(path, png_bytes(fig, dpi=110))
 
 
-def write_design(run: DesignRun, out: str | Path) -> list[Path]:
-    """Write ``design.json``, the figures and each validation run (``validate_<backend>/``)."""
+def write_design(
+    run: DesignRun, out: str | Path, figures: str = "main", units: str = "pu"
+) -> list[Path]:
+    """Write ``design.json``, the figures and each validation run (``validate_<backend>/``).
+
+    Parameters
+    ----------
+    run : DesignRun
+    out : str or Path
+    figures : {"main", "all", "none"}
+        ``main``: the eigenvalues before / after, the before / after response and the Pareto
+        front (when one was computed); ``all``: also the optimizer's trajectory and each
+        validation run's figures; ``none``: records only.
+    units : {"pu", "si"}
+        The time-domain figures' units.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [_fig_eigen(run, out / "eigenvalues_before_after.png")]
-    paths.append(_fig_trajectory(run, out / "optimizer_trajectory.png"))
-    if run.result.pareto_z is not None:
-        paths.append(_fig_pareto(run, out / "pareto_front.png"))
+    paths: list[Path] = []
+    if figures != "none":
+        paths.append(_fig_eigen(run, out / "eigenvalues_before_after.png"))
+        if run.result.pareto_z is not None:
+            paths.append(_fig_pareto(run, out / "pareto_front.png"))
+        paths += before_after_figures(run, out, units)
+    if figures == "all":
+        png = trajectory_png(run.result.history, run.spec.method, run.spec.objective)
+        if png is not None:
+            paths.append(write_atomic(out / "optimizer_trajectory.png", png))
+    sim_figures = "all" if figures == "all" else "none"
     for label, v in zip(_labels(run), run.validations, strict=True):
-        paths += write_simulation(v, out / f"validate_{label}")
-    paths += before_after_figures(run, out)
+        paths += write_simulation(v, out / f"validate_{label}", sim_figures, units)
     # the record last: a run stopped before it leaves no design.json
     paths.insert(0, write_atomic(out / "design.json", dumps(design_dict(run))))
     return paths

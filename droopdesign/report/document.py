@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from droopdesign import names
+from droopdesign.report.figures import png_description
 from droopdesign.report.paper import (
     LITERAL_FIT_RAD_S,
     PAPER_GAINS,
@@ -33,8 +34,12 @@ RUN_FILES = {
     "manifest.json": "sweep",
 }
 
-#: Captions of the figures droopdesign writes, by file name.
+#: Captions of the figures droopdesign writes, by file name, for a figure without its own
+#: (the ``Description`` its PNG holds, `droopdesign.report.figures.png_description`).
 FIGURE_CAPTIONS = {
+    "response.png": "P, Q, droop voltage |E| and frequency of every inverter against time",
+    "loads.png": "P and Q of every load against time",
+    "epll.png": "the E-PLL estimates of frequency and voltage beside the droop law's own",
     "power_inverters.png": "real and reactive power of each inverter",
     "power_loads.png": "real and reactive power of each load",
     "voltage.png": "voltage amplitude of each inverter",
@@ -425,7 +430,10 @@ def _figures(run: Run) -> list[Section]:
         return []
     blocks: list[Block] = []
     for p in run.figures:
-        cap = FIGURE_CAPTIONS.get(p.name, p.stem.replace("_", " "))
+        cap = png_description(p) or FIGURE_CAPTIONS.get(p.name)
+        if cap is None and p.name.startswith("before_after_"):
+            cap = "the response with the config's gains and the designed gains"
+        cap = cap or p.stem.replace("_", " ")
         rel = p.name if run.rel == "." else f"{run.rel}/{p.name}"
         blocks.append(Figure(p, rel, f"{rel}: {cap}"))
     return [Section("Figures", blocks)]

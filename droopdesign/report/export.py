@@ -5,7 +5,8 @@ The run kind is told by the files present: ``analysis.json`` (analyze), ``verdic
 sub-folders one level down (``results/paper_case1/`` holds ``analysis.json`` and
 ``simulate_emt/``, ``simulate_phasor/``, ``design/``, ``sweep/``), and in the sub-folders of those
 run folders (a design's ``validate_emt/``). Every PNG of those folders is a figure of the
-report. Formats:
+report, and so are the figures a run left to the report (`droopdesign.report.redraw`: drawn
+from its records into the report's ``figures/``). Formats:
 
 - ``html``: ``report.html``, one self-contained file (inline CSS, figures as data URIs, no
   script, nothing loaded from anywhere);
@@ -30,6 +31,7 @@ from droopdesign.errors import DroopDesignError, InputError
 from droopdesign.report.document import RUN_FILES, Document, Run, build_document
 from droopdesign.report.files import dumps, write_atomic
 from droopdesign.report.pdf import ENGINES, find_chromium, render_pdf
+from droopdesign.report.redraw import missing_figures
 from droopdesign.report.render import to_csv, to_html, to_json_dict, to_markdown
 from droopdesign.report.run_folder import check_run_files, is_image, owning_run, read_run
 
@@ -229,14 +231,28 @@ def _figure_copies(doc: Document, out: Path) -> tuple[dict[Path, str], list[Path
     for run in doc.runs:
         sub = Path("figures") if run.rel == "." else Path("figures") / run.rel
         for png in run.figures:
-            try:
-                data = png.read_bytes()
-            except OSError:
-                continue
             target = out / sub / png.name
-            paths.append(write_atomic(target, data))
+            if target != png:  # a figure the report drew is there already
+                try:
+                    data = png.read_bytes()
+                except OSError:
+                    continue
+                paths.append(write_atomic(target, data))
             links[png] = (sub / png.name).as_posix()
     return links, paths
+
+
+def _draw_missing(runs: list[Run], out_dir: Path, units: str) -> list[Path]:
+    """Draw the figures the runs left to the report (`droopdesign.report.redraw`) into
+    ``figures/`` of the report's folder, each run's in its own sub-folder, and add them to the
+    runs' figures; returns the files written."""
+    paths: list[Path] = []
+    for run in runs:
+        sub = out_dir / "figures" / ("" if run.rel == "." else run.rel)
+        drawn = missing_figures(run.kind, run.folder, run.data, sub, units)
+        run.figures = [*run.figures, *drawn]
+        paths += drawn
+    return paths
 
 
 def write_report(
@@ -244,6 +260,7 @@ def write_report(
     formats: tuple[str, ...] | list[str] = FORMATS,
     out: str | Path | None = None,
     pdf_engine: str = "auto",
+    figure_units: str = "pu",
 ) -> ReportResult:
     """Write the report of a results folder.
 
@@ -257,6 +274,9 @@ def write_report(
         Output folder (default ``RUN_DIR/report/``).
     pdf_engine : str
         ``auto`` (Chromium if found, else matplotlib), ``chromium`` or ``matplotlib``.
+    figure_units : {"pu", "si"}
+        Units of the figures the report draws itself for html, md and pdf: those a run did
+        not draw (`droopdesign.report.redraw`), written to ``figures/`` of the report's folder.
 
     Returns
     -------
@@ -287,8 +307,10 @@ def write_report(
     out_dir = Path(out) if out is not None else run_dir / "report"
     found: list[str] = []
     runs = find_runs(run_dir, exclude=(out_dir, out_dir / "figures"), notes=found)
-    doc = build_document(run_dir, runs, __version__)
     paths: list[Path] = []
+    if {"html", "md", "pdf"} & set(formats):  # the formats that show figures
+        paths += _draw_missing(runs, out_dir, figure_units)
+    doc = build_document(run_dir, runs, __version__)
     engine = None
     if "html" in formats:
         paths.append(write_atomic(out_dir / FILE_NAMES["html"], to_html(doc)))

@@ -56,6 +56,14 @@ tr.structural td { color: var(--muted); }
 caption { caption-side: top; text-align: left; color: var(--muted); padding: 0 0 .25rem;
           font-size: .85rem; }
 .scroll { overflow-x: auto; }
+/* a wide table keeps its row labels in view while it scrolls sideways */
+table.data tr > :first-child { position: sticky; left: 0; z-index: 1; background: #fff; }
+table.data thead tr > :first-child { background: var(--bg-alt); }
+table.data tr.fail > :first-child { background: var(--fail-bg); }
+table.participation tr > :first-child { width: 3.6rem; min-width: 3.6rem; max-width: 3.6rem; }
+table.participation tr > :nth-child(2) { position: sticky; left: 3.6rem; z-index: 1;
+  background: #fff; white-space: nowrap; box-shadow: 2px 0 0 var(--line); }
+table.participation thead tr > :nth-child(2) { background: var(--bg-alt); }
 p.tone { padding: .45rem .7rem; border-radius: 4px; border-left: 4px solid; }
 p.pass { color: var(--pass); background: var(--pass-bg); font-weight: 600; }
 p.fail { color: var(--fail); background: var(--fail-bg); font-weight: 600; }
@@ -75,6 +83,7 @@ footer { margin-top: 3rem; color: var(--muted); font-size: .8rem; }
   h2#runs { page-break-before: auto; break-before: auto; }
   table { font-size: 7.5px; }
   .scroll { overflow: visible; }
+  table.data tr > :first-child, table.participation tr > :nth-child(2) { position: static; }
   table.participation, table.sensitivities { font-size: 5.5px; }
   table.participation th, table.sensitivities th { word-break: break-all; }
   th, td { padding: 1px 3px; }

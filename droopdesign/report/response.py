@@ -1,9 +1,10 @@
-"""Before / after figures and summary lines of a design's response (one figure per quantity).
+"""Before / after figure and summary lines of a design's response.
 
 For the EMT validation (else the phasor one), the run with the config's gains (*before*, dashed) and
-the one with the designed gains (*after*, solid) are overlaid, one figure per quantity (P, Q,
-|V|, f of every inverter), each inverter in its own colour; the title gives both runs' worst
-settling time, largest overshoot and summed ISE.
+the one with the designed gains (*after*, solid) are overlaid in one figure of four panels (P, Q,
+the droop voltage |E| line-to-line rms and f of every inverter, per unit by default), each
+inverter in its own colour; the title gives both runs' worst settling time, largest overshoot
+and summed ISE.
 """
 
 from __future__ import annotations
@@ -14,16 +15,8 @@ from typing import Any
 
 from droopdesign import names
 from droopdesign.pipeline.design import DesignRun
-from droopdesign.report.figures import decimated, fixed_layout, new_figure, png_bytes
 from droopdesign.report.files import write_atomic
-
-#: (output quantity, axis label, scale, file stem) of each before/after figure.
-QUANTITIES = (
-    ("p_w", "P (kW)", 1e-3, "p"),
-    ("q_var", "Q (kvar)", 1e-3, "q"),
-    ("v_ll_v", "|V| line-to-line rms (V)", 1.0, "v"),
-    ("f_hz", "f (Hz)", 1.0, "f"),
-)
+from droopdesign.report.run_figures import before_after_png, per_unit_bases, traces
 
 
 def _summary_text(s: dict[str, Any]) -> str:
@@ -46,11 +39,13 @@ def figure_label(run: DesignRun) -> str | None:
     return names.EMT if names.EMT in labels else labels[0]
 
 
-def before_after_figures(run: DesignRun, out: Path) -> list[Path]:
-    """``before_after_<label>_<quantity>.png`` for the validation `figure_label` picks."""
+def before_after_figures(run: DesignRun, out: Path, units: str = "pu") -> list[Path]:
+    """``before_after_<label>.png`` for the validation `figure_label` picks: P, Q, |E| and f
+    of every inverter (`droopdesign.report.run_figures.before_after_png`), per unit or SI."""
     paths: list[Path] = []
     runs = run.before_after.get("runs", {})
     drawn = figure_label(run)
+    bases = per_unit_bases(run.config)
     for label, before, after in zip(
         run.validation_labels, run.validations_before, run.validations, strict=False
     ):
@@ -62,23 +57,12 @@ def before_after_figures(run: DesignRun, out: Path) -> list[Path]:
             f"{run.config.system.name}, {label}: before (dashed) {_summary_text(rec['before'])}"
             f"\nafter (solid) {_summary_text(rec['after'])}"
         )
-        for quantity, ylabel, scale, stem in QUANTITIES:
-            fig, ax = new_figure((8, 4))
-            for k, name in enumerate(i.name for i in run.config.inverters):
-                key = f"{name}.{quantity}"
-                for r, style in ((before, "--"), (after, "-")):
-                    if key in r.result.outputs:
-                        t, y = decimated(r.result.t_s, r.result.outputs[key] * scale)
-                        lab = f"{name} {'before' if style == '--' else 'after'}"
-                        ax.plot(t, y, style, color=f"C{k}", lw=1.0, label=lab)
-            ax.set_xlim(max(0.0, t_first - 0.05), float(after.result.t_s[-1]))
-            ax.set_xlabel("t (s)")
-            ax.set_ylabel(ylabel)
-            ax.legend(loc="best", fontsize=7, ncol=2)
-            fig.suptitle(title, fontsize=9, y=1.0 - 0.08 / 4, va="top")
-            fixed_layout(fig, title_lines=2, top=0.2)
-            png = png_bytes(fig, dpi=100)
-            paths.append(write_atomic(out / f"before_after_{label}_{stem}.png", png))
+        invs = tuple(i.name for i in run.config.inverters)
+        tb, ta = (
+            traces(r.result.t_s, r.result.outputs, invs, bases, units) for r in (before, after)
+        )
+        png = before_after_png(tb, ta, title, max(0.0, t_first - 0.05))
+        paths.append(write_atomic(out / f"before_after_{label}.png", png))
     return paths
 
 

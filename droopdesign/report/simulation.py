@@ -1,4 +1,5 @@
-"""Export a `SimulationRun`: time series (CSV), verdict (JSON) and paper-like figures (PNG)."""
+"""Export a `SimulationRun`: time series (CSV), verdict (JSON) and figures (PNG, drawn by
+`droopdesign.report.run_figures`)."""
 
 from __future__ import annotations
 
@@ -15,31 +16,43 @@ from droopdesign import __version__
 from droopdesign.pipeline import SimulationRun
 from droopdesign.report.figures import (  # FIGURE_POINTS, decimated: re-exported
     FIGURE_POINTS,  # noqa: F401
-    decimated,
-    fixed_layout,
-    new_figure,
-    png_bytes,
+    decimated,  # noqa: F401
 )
 from droopdesign.report.files import dumps, write_atomic
 from droopdesign.report.provenance import config_record
+from droopdesign.report.run_figures import (
+    Traces,
+    figure_names,
+    per_unit_bases,
+    traces,
+    write_run_figures,
+)
 
 
 def timeseries_csv(run: SimulationRun) -> str:
     """All outputs as CSV (RFC 4180, fields quoted where needed), first column ``t_s``.
 
     Column names are the output keys ``<element>.<quantity>`` (the quantity after the last dot),
-    so any printable element name survives a round trip through `csv.reader`.
+    so any printable element name survives a round trip through `csv.reader`. The numbers are
+    written by pyarrow's CSV writer in one call, each as the shortest text that reads back as
+    the same float64 (``nan``, ``inf`` and ``-0`` included): the file holds the run's arrays
+    exactly.
     """
+    import pyarrow as pa
+    import pyarrow.csv as pa_csv
+
     res = run.result
     names = list(res.outputs)
-    data = np.column_stack([res.t_s] + [res.outputs[k] for k in names])
     buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(["t_s", *names])
-    # Numbers never need quoting: one %-format per row (as f"{x:.10g}" each, twice as fast).
-    row_fmt = ",".join(["%.10g"] * data.shape[1])
-    buf.write("".join(row_fmt % tuple(row) + "\n" for row in data.tolist()))
-    return buf.getvalue()
+    csv.writer(buf, lineterminator="\n").writerow(["t_s", *names])
+    cols = [np.ascontiguousarray(res.t_s, float)]
+    cols += [np.ascontiguousarray(res.outputs[k], float) for k in names]
+    # from the buffers: pa.array(ndarray) would import pandas (0.3 s) to look for its types
+    arrays = [pa.Array.from_buffers(pa.float64(), c.size, [None, pa.py_buffer(c)]) for c in cols]
+    table = pa.Table.from_arrays(arrays, names=[f"c{j}" for j in range(len(cols))])
+    body = pa.BufferOutputStream()
+    pa_csv.write_csv(table, body, pa_csv.WriteOptions(include_header=False))
+    return buf.getvalue() + body.getvalue().to_pybytes().decode("ascii")
 
 
 def output_element(key: str) -> str:
@@ -70,6 +83,7 @@ def simulation_dict(run: SimulationRun) -> dict[str, Any]:
             "initialization": "from the computed equilibrium (t = 0), set-point steps at the event times",
         },
         **run.verdict.to_dict(),
+        "per_unit": per_unit_bases(run.config),
     }
 
 
@@ -83,73 +97,44 @@ def _verdict_line(run: SimulationRun) -> str:
     return "FAIL\n" + "\n".join(textwrap.wrap(short, width=78))
 
 
-def _figures(run: SimulationRun, out: Path) -> list[Path]:
-    """The four PNGs of a run, each drawn once on the Agg canvas from decimated series."""
+def figure_title(run: SimulationRun) -> str:
+    """The title of a run's figures: system, backend and verdict."""
+    return f"{run.config.system.name}: {run.result.backend}, verdict {_verdict_line(run)}"
+
+
+def run_traces(run: SimulationRun, units: str = "pu") -> Traces:
+    """The run's signals as its figures draw them (`droopdesign.report.run_figures`)."""
     res = run.result
-    t = res.t_s
-    invs = run.system.network.inverter_names
-    loads = sorted({output_element(k) for k in res.outputs if k.startswith("load@")})
-    title = f"{run.config.system.name}: {res.backend}, verdict {_verdict_line(run)}"
-    n_title = title.count("\n") + 1
-    paths = []
-
-    def save(fig, name: str, axes_titles: int = 1) -> None:
-        fig.suptitle(title, y=1.0 - 0.08 / fig.get_figheight(), va="top")
-        fixed_layout(fig, title_lines=n_title + axes_titles)
-        paths.append(write_atomic(out / name, png_bytes(fig, dpi=110)))
-
-    for group, label, fname in (
-        (invs, "inverter", "power_inverters.png"),
-        (loads, "load", "power_loads.png"),
-    ):
-        if not group:
-            continue
-        fig, ax = new_figure((8, 6), 2, 1, sharex=True)
-        for name in group:
-            ax[0].plot(*decimated(t, res.outputs[f"{name}.p_w"] / 1e3), label=name)
-            ax[1].plot(*decimated(t, res.outputs[f"{name}.q_var"] / 1e3), label=name)
-        ax[0].set_ylabel("P (kW)")
-        ax[1].set_ylabel("Q (kvar)")
-        ax[1].set_xlabel("t (s)")
-        ax[0].legend(loc="best", fontsize=8)
-        ax[0].set_title(f"real and reactive power of each {label}")
-        save(fig, fname)
-
-    fig, ax = new_figure((8, 3.5))
-    peak = np.sqrt(2.0 / 3.0)
-    for name in invs:
-        ax.plot(*decimated(t, res.outputs[f"{name}.v_ll_v"] * peak), label=f"{name} commanded")
-        if f"{name}.epll_v_amp_v" in res.outputs:
-            amp = res.outputs[f"{name}.epll_v_amp_v"]
-            ax.plot(*decimated(t, amp), "--", label=f"{name} E-PLL")
-    ax.set_ylabel("phase-to-neutral peak (V)")
-    ax.set_xlabel("t (s)")
-    ax.legend(loc="best", fontsize=8)
-    ax.set_title("voltage amplitude of each inverter")
-    save(fig, "voltage.png")
-
-    fig, ax = new_figure((8, 3.5))
-    for name in invs:
-        ax.plot(*decimated(t, res.outputs[f"{name}.f_hz"]), label=f"{name} droop")
-        if f"{name}.epll_f_hz" in res.outputs:
-            ax.plot(*decimated(t, res.outputs[f"{name}.epll_f_hz"]), "--", label=f"{name} E-PLL")
-    ax.set_ylabel("frequency (Hz)")
-    ax.set_xlabel("t (s)")
-    ax.legend(loc="best", fontsize=8)
-    ax.set_title("frequency of each inverter")
-    save(fig, "frequency.png")
-    return paths
+    invs = tuple(run.system.network.inverter_names)
+    return traces(res.t_s, res.outputs, invs, per_unit_bases(run.config), units)
 
 
-def write_simulation(run: SimulationRun, out: str | Path) -> list[Path]:
-    """Write timeseries.csv, verdict.json and the figures to `out`; returns the paths."""
+def write_simulation(
+    run: SimulationRun, out: str | Path, figures: str = "main", units: str = "pu"
+) -> list[Path]:
+    """Write timeseries.csv, verdict.json and the figures to `out`; returns the paths.
+
+    Parameters
+    ----------
+    run : SimulationRun
+    out : str or Path
+        The folder (made if missing).
+    figures : {"main", "all", "none"}
+        ``main``: ``response.png`` (P, Q, |E|, f of every inverter); ``all``: also
+        ``loads.png`` and ``epll.png`` (`droopdesign.report.run_figures`); ``none``.
+    units : {"pu", "si"}
+        The figures' units: per unit on each unit's rating, or SI.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = [
         write_atomic(out / "timeseries.csv", timeseries_csv(run)),
         write_atomic(out / "verdict.json", dumps(simulation_dict(run))),
     ]
-    return paths + _figures(run, out)
+    names = figure_names(figures)
+    if names:
+        paths += write_run_figures(run_traces(run, units), figure_title(run), out, names)
+    return paths
 
 
 def metrics_line(s: dict[str, Any]) -> str:

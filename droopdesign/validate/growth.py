@@ -18,7 +18,6 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize_scalar, nnls
 
 #: Pieces the post-event record is cut into.
 CHUNKS = 8
@@ -85,6 +84,8 @@ def _envelope(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _fit_rate(t: np.ndarray, p2p: np.ndarray) -> float:
     """σ (1/s) of the best fit p2p ≈ c·exp(σ·t) + b with c, b ≥ 0 (an exponential on a
     constant background), in relative error: the σ on a grid, then refined."""
+    # imported here: only a growing run is fitted (scipy.optimize is 0.25 s of every import)
+    from scipy.optimize import minimize_scalar, nnls
 
     def misfit(sigma: float) -> float:
         basis = np.column_stack([np.exp(sigma * (t - t[-1])), np.ones_like(t)]) / p2p[:, None]
