@@ -191,7 +191,9 @@ def phases(checkouts: dict[str, Path], rounds: int, work: Path, only: set[str]) 
     script = work / "phases.py"
     script.write_text(PHASES)
     names = {"analyze": "analyze", "phasor": "simulate phasor", "emt": "simulate emt"}
-    kinds = [k for k in ("analyze", "phasor", "emt", "design") if not only or names.get(k, k) in only]
+    kinds = [
+        k for k in ("analyze", "phasor", "emt", "design") if not only or names.get(k, k) in only
+    ]
     got: dict[tuple[str, str], list[dict[str, float]]] = {}
     for _ in range(rounds):
         for tag, co in checkouts.items():
