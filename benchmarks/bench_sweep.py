@@ -12,6 +12,13 @@ and the ratio to the single process measured in the same run; ``compute`` leaves
 cluster start; ``cpu`` is the CPU time of the sweep's process and its workers, so points per
 CPU second measure the work independently of other load on a shared machine. Each measurement
 runs in a fresh Python process (so one executor's threads or workers do not affect the next).
+
+The floor, measured in the same run: LAPACK's eigenvalues (``numpy.linalg.eigvals``, one
+thread) of the full m×m state matrices of the sweep's own points (a sample of at most
+`FLOOR_SAMPLE`, scaled), in CPU seconds; ``cpu/floor`` is the sweep's CPU over it (the
+overhead of everything but the eigenvalues, independent of the machine's load), ``wall/floor``
+its wall time over the floor divided by the cores it used (1, or the workers): the ratio the
+issue's "≤ 1.1× its 2-core floor" means, meaningful only on an idle machine.
 """
 
 from __future__ import annotations
@@ -81,7 +88,43 @@ def measure(points: int, level: str, how: str, workers: int) -> tuple[float, flo
     return r["wall"], r["compute"], r["cpu"]
 
 
+#: The most points whose state matrices the floor is measured on (a sample of the sweep's).
+FLOOR_SAMPLE = 50_000
+
+
+def floor_cpu(points: int, level: str) -> tuple[float, int]:
+    """(CPU s, matrix size m) of LAPACK's eigenvalues (``numpy.linalg.eigvals``, one thread)
+    of the m×m state matrices of the sweep's points: the floor of the sweep's work. Measured on
+    every k-th point (at most `FLOOR_SAMPLE`), scaled to all of them."""
+    import numpy as np
+
+    from droopdesign._threads import limit_blas_threads
+    from droopdesign.pipeline.sweep.plan import plan_sweep
+    from droopdesign.pipeline.sweep.points import gains_at, prepare_evaluator
+    from droopdesign.pipeline.sweep.sampling import PointSampler
+
+    limit_blas_threads(1)
+    plan = plan_sweep(sweep_config(points, level))
+    step = max(1, points // FLOOR_SAMPLE)
+    vals = PointSampler(plan).values(0, points)[::step]
+    ev = prepare_evaluator(plan.config, level)
+    cols = list(range(len(plan.axes)))
+    stacks = []
+    for lo in range(0, vals.shape[0], 10_000):
+        kp, kv, wf = gains_at(plan.config, plan.axes, vals[lo : lo + 10_000], cols)
+        stacks.append(np.ascontiguousarray(ev.evaluate(kp, kv, wf, return_a=True).a))
+    c0 = time.process_time()
+    for a in stacks:
+        np.linalg.eigvals(a)
+    cpu = time.process_time() - c0
+    return cpu * points / vals.shape[0], stacks[0].shape[-1]
+
+
 def main() -> None:
+    if len(sys.argv) == 4 and sys.argv[1] == "--floor":
+        cpu, m = floor_cpu(int(sys.argv[2]), sys.argv[3])
+        print(json.dumps({"cpu": cpu, "m": m}))
+        return
     if len(sys.argv) == 6 and sys.argv[1] == "--one":
         points, level, how, workers = sys.argv[2:]
         wall, comp, cpu = run_once(sweep_config(int(points), level), how, int(workers))
@@ -90,6 +133,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true", help="also 1e6 points")
     ap.add_argument("--workers", type=int, default=2, help="pool / cluster processes")
+    ap.add_argument("--no-dask", action="store_true", help="leave out the Dask LocalCluster")
+    ap.add_argument("--sizes", help="comma-separated point counts (10000, 100000, 1000000)")
     ap.add_argument(
         "--fidelity",
         choices=(names.QUASI_STATIC, names.DYNAMIC_NETWORK, "both"),
@@ -97,6 +142,8 @@ def main() -> None:
     )
     args = ap.parse_args()
     sizes = [10_000, 100_000] + ([1_000_000] if args.full else [])
+    if args.sizes:
+        sizes = [int(x) for x in args.sizes.split(",")]
     both = [names.QUASI_STATIC, names.DYNAMIC_NETWORK]
     levels = both if args.fidelity == "both" else [args.fidelity]
     w = args.workers
@@ -107,21 +154,34 @@ def main() -> None:
     print(
         f"{'level':>16} {'points':>9} {'executor':>18} {'wall':>9} {'points/s':>10}"
         f" {'vs single':>10} {'compute':>9} {'points/s':>10} {'cpu':>9} {'points/cpu-s':>13}"
+        f" {'cpu/floor':>10} {'wall/floor':>11}"
     )
+    executors = [("single", "single process"), ("pool", f"process pool x{w}")]
+    executors += [] if args.no_dask else [("dask", f"dask local x{w}")]
     for level in levels:
         for n in sizes:
             base = None
-            for how, label in (
-                ("single", "single process"),
-                ("pool", f"process pool x{w}"),
-                ("dask", f"dask local x{w}"),
-            ):
+            out = subprocess.run(
+                [sys.executable, __file__, "--floor", str(n), level],
+                capture_output=True,
+                text=True,
+                check=True,
+            ).stdout
+            floor = json.loads(out.strip().splitlines()[-1])
+            print(
+                f"{level:>16} {n:>9} {'eigvals floor':>18}  {floor['m']}x{floor['m']} A,"
+                f" {floor['cpu']:.2f} CPU s; {w}-core floor {floor['cpu'] / w:.2f} s",
+                flush=True,
+            )
+            for how, label in executors:
                 wall, comp, cpu = measure(n, level, how, w)
                 base = base or wall
+                cores = 1 if how == "single" else w
                 print(
                     f"{level:>16} {n:>9} {label:>18} {wall:>7.2f} s {n / wall:>10.0f}"
                     f" {base / wall:>9.2f}x {comp:>7.2f} s {n / comp:>10.0f}"
-                    f" {cpu:>7.2f} s {n / cpu:>13.0f}",
+                    f" {cpu:>7.2f} s {n / cpu:>13.0f} {cpu / floor['cpu']:>9.2f}x"
+                    f" {wall / (floor['cpu'] / cores):>10.2f}x",
                     flush=True,
                 )
     print(f"load average {os.getloadavg()[0]:.1f} at the end")

@@ -67,6 +67,21 @@ def _polish(problem: DesignProblem, z0: np.ndarray) -> tuple[np.ndarray, int]:
     return np.clip(res.x, 0.0, 1.0), int(res.nfev)
 
 
+#: Designs of a screen evaluated per batch (the stack of 256 state matrices of a 100-inverter
+#: design is 184 MB; in slices of 32 the screen ran 11 % faster).
+SCREEN_BATCH = 32
+
+
+def _screened(problem: DesignProblem, pool: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(loss, violation) of the screened designs `pool` (`DesignProblem.evaluate` with
+    ``screen``: to rank the candidate starts), in slices of `SCREEN_BATCH`."""
+    parts = [
+        problem.evaluate(pool[k : k + SCREEN_BATCH], screen=True)
+        for k in range(0, len(pool), SCREEN_BATCH)
+    ]
+    return np.concatenate([e.loss for e in parts]), np.concatenate([e.violation for e in parts])
+
+
 class _Cached(SlotCache):
     """`SlotCache` that also records the trajectory (evaluations, loss) of the run."""
 
@@ -242,6 +257,11 @@ class IpoptMethod:
     #: ... and the best stalled one then by Nelder–Mead (one design per call, up to 100·d
     #: iterations; always for ``place``, which has no max-min slots).
     nelder_mead: bool = False
+    #: From `warm_start_min_d` variables on, only the stalled starts whose best design is
+    #: within this much (loss: ζ, decay/100) of the best start's are polished (a polish is
+    #: most of a start's evaluations, 17–64 at 100 inverters, and gained 0.005–0.031 on
+    #: the benchmark's designs: a start further behind stays behind); 0: every start.
+    polish_within: float = 0.02
 
     def solve(self, problem: DesignProblem, *, workdir: Path | None = None) -> MethodResult:
         """Run IPOPT from every start; the best final design (feasible first) wins."""
@@ -256,9 +276,9 @@ class IpoptMethod:
         if spec.starts > 1:  # screen a Latin hypercube in one batch, start from its best
             cap = self.max_screen_warm if warm else self.max_screen
             pool = latin_hypercube(min(self.screen * d * spec.starts, cap), d, rng)
-            ev = problem.evaluate(pool)
+            loss, violation = _screened(problem, pool)
             total += len(pool)
-            order = np.lexsort((ev.loss, np.where(ev.violation <= 1e-6, 0.0, ev.violation)))
+            order = np.lexsort((loss, np.where(violation <= 1e-6, 0.0, violation)))
             starts += list(pool[order[: spec.starts - 1]])
         if warm:  # the shared-gain design first
             small: list[MethodResult] = []
@@ -268,12 +288,14 @@ class IpoptMethod:
                 starts.append(z_warm)
                 total += small[0].evaluations
         trace: list[tuple[int, float]] = []
-        finals, statuses = [], []
+        runs = []
         for k, z0 in enumerate(starts):
             logging.getLogger("droopdesign.progress").info(
                 "ipopt: start %d of %d", k + 1, len(starts)
             )
-            z_opt, status, caches = self._start(problem, z0, f"slots{k}")
+            runs.append(self._start(problem, z0, f"slots{k}"))
+        finals, statuses = [], []
+        for z_opt, status, caches in self._polished(problem, runs):
             for cache in caches:  # counted and traced
                 trace += [(total + c, v) for c, v in cache.trace]
                 total += cache.count
@@ -331,21 +353,37 @@ class IpoptMethod:
     def _start(
         self, problem: DesignProblem, z0: np.ndarray, name: str
     ) -> tuple[np.ndarray, str, list[_Cached]]:
-        """One start: IPOPT, then (stalled) its best design and the SLP polish on
-        `polish_slots` slots; (design, status, the caches of the evaluations)."""
+        """One start's IPOPT run, ending (stalled) at its best design; (design, status, the
+        cache of its evaluations)."""
         cache = _Cached(problem)
         cache.at(z0)
         z_opt, status = self._one(problem, cache, z0, name)
-        caches = [cache]
         if status not in CONVERGED and self.keep_best:
             z_opt = cache.best_of(z_opt)
-        if status not in CONVERGED and self.slp and problem.spec.objective in SLP_OBJECTIVES:
-            count = max(self.polish_slots, problem.slot_count)
-            caches.append(_Cached(replace(problem, slot_count=count)))
-            polished = slp_maximize(caches[-1].at, z_opt)
-            z_opt = polished.z
-            status += f" + SLP polish ({polished.reason})"
-        return z_opt, status, caches
+        return z_opt, status, [cache]
+
+    def _polished(
+        self, problem: DesignProblem, runs: list[tuple[np.ndarray, str, list[_Cached]]]
+    ) -> list[tuple[np.ndarray, str, list[_Cached]]]:
+        """The starts' results with each stalled one polished by SLP on `polish_slots` slots
+        (``max_damping``, ``max_decay``); from `warm_start_min_d` variables on only those
+        within `polish_within` of the best start (the others are marked so)."""
+        if not (self.slp and problem.spec.objective in SLP_OBJECTIVES):
+            return runs
+        best = min(caches[0].best[0] for _, _, caches in runs)
+        large = problem.d >= self.warm_start_min_d and self.polish_within > 0
+        count = max(self.polish_slots, problem.slot_count)
+        out = []
+        for z_opt, status, caches in runs:
+            if status in CONVERGED:
+                out.append((z_opt, status, caches))
+            elif large and caches[0].best[0] > best + self.polish_within:
+                out.append((z_opt, f"{status} (not polished: behind the best start)", caches))
+            else:
+                polish = _Cached(replace(problem, slot_count=count))
+                res = slp_maximize(polish.at, z_opt)
+                out.append((res.z, f"{status} + SLP polish ({res.reason})", [*caches, polish]))
+        return out
 
     def _one(
         self,

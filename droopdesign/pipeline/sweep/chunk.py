@@ -255,18 +255,18 @@ def _evaluate_points(job: ChunkJob, vals: np.ndarray, cache: PreparedCache) -> _
 
 
 def _sorted_modes(lam: np.ndarray) -> np.ndarray:
-    """Column 0 kept (the structural mode), the rest by real part descending, +Im first."""
-    rest = lam[:, 1:]
-    order = np.lexsort((-rest.imag, -rest.real), axis=-1)
+    """Column 0 kept (the structural mode), the rest by real part descending, +Im first.
+
+    numpy orders complex numbers by real part, then imaginary part: the ascending stable sort
+    of −λ is λ by real part descending, then imaginary part descending (ties kept in order, as
+    a lexsort of the two keys keeps them, at half its time)."""
     out = lam.copy()
-    out[:, 1:] = np.take_along_axis(rest, order, axis=1)
+    out[:, 1:] = -np.sort(-lam[:, 1:], axis=1, kind="stable")
     return out
 
 
 def _margin_columns(job: ChunkJob, vals: np.ndarray, res: _Results, lam: np.ndarray) -> dict:
     """The columns up to ``least_im`` (and the counted margins): `lam` sorted."""
-    import pyarrow as pa
-
     ok, rest = res.ok, lam[:, 1:]
     with np.errstate(invalid="ignore"):
         min_damping = np.where(ok, np.min(damping_ratio(rest), axis=1), np.nan)
@@ -276,8 +276,8 @@ def _margin_columns(job: ChunkJob, vals: np.ndarray, res: _Results, lam: np.ndar
     for a in job.file_axes:
         cols[a.name] = vals[:, job.axes.index(a)]
     cols["ok"] = ok
-    cols["status"] = pa.array(res.status.tolist(), pa.string())
-    cols["message"] = pa.array(res.message.tolist(), pa.string())
+    cols["status"] = res.status
+    cols["message"] = res.message
     cols["stable"] = ok & (decay > 0)
     cols["min_damping"] = min_damping
     cols["decay_rate"] = decay
@@ -303,8 +303,6 @@ def evaluate_chunk(job: ChunkJob, cache: PreparedCache | None = None) -> Any:
         The evaluators prepared so far (and kept for the next chunk); default: a new one, for
         this chunk only. `job.prepared` is put in it.
     """
-    import pyarrow as pa
-
     vals = np.asarray(job.values, float)
     cache = PreparedCache() if cache is None else cache
     if job.prepared is not None:
@@ -319,7 +317,7 @@ def evaluate_chunk(job: ChunkJob, cache: PreparedCache | None = None) -> Any:
             cols[f"re_{k}"] = np.ascontiguousarray(lam[:, k].real)
         for k in range(job.n_modes):
             cols[f"im_{k}"] = np.ascontiguousarray(lam[:, k].imag)
-    table = pa.table(cols)
+    table = store.arrow_table(cols)
     if job.write_to is not None:
         return str(store.write_chunk(job.write_to, job.index, table))
     return table

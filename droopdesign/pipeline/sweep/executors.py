@@ -89,6 +89,8 @@ class ProcessPool:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
+        import pyarrow.parquet  # noqa: F401 - loaded once here: forked workers inherit it
+
         if "fork" in mp.get_all_start_methods() and threading.active_count() == 1:
             ctx = mp.get_context("fork")  # fast, and safe while this process has one thread
         else:

@@ -42,6 +42,65 @@ def chunk_path(out: str | Path, index: int) -> Path:
     return Path(out) / CHUNK_DIR / f"chunk-{index:06d}.parquet"
 
 
+def arrow_column(values: Any) -> Any:
+    """A chunk column as a `pyarrow.Array`, made from its numpy buffers.
+
+    ``pa.array`` of a numpy array or a list imports pandas to look for its types (0.3–0.5 s
+    of CPU, once in every pool worker); a float64, int64 or bool array is wrapped without a
+    copy of its values (bool packed to bits), an array of Python strings encoded as UTF-8 with
+    its offsets. Any other value (already a `pyarrow.Array`) is returned as it is.
+    """
+    import numpy as np
+    import pyarrow as pa
+
+    if not isinstance(values, np.ndarray):
+        return values
+    a = np.ascontiguousarray(values)
+    if a.dtype == object:
+        return _string_column(a.tolist())
+    if a.dtype == bool:
+        bits = np.packbits(a, bitorder="little")
+        return pa.Array.from_buffers(pa.bool_(), a.size, [None, pa.py_buffer(bits)])
+    kind = {np.dtype(np.float64): pa.float64(), np.dtype(np.int64): pa.int64()}.get(a.dtype)
+    if kind is None:
+        return pa.array(a)
+    return pa.Array.from_buffers(kind, a.size, [None, pa.py_buffer(a)])
+
+
+def _string_column(values: list[Any]) -> Any:
+    """A `pyarrow` string array of `values` (a column of a few distinct texts, as status and
+    message are): each distinct text encoded once, the bytes gathered by numpy."""
+    import numpy as np
+    import pyarrow as pa
+
+    index = {v: k for k, v in enumerate(dict.fromkeys(values))}
+    texts = [str(v).encode("utf-8") for v in index]
+    if len(texts) == 1:  # one text in every row (a chunk whose points are all "ok"): repeated
+        size = len(texts[0])
+        offsets = np.arange(len(values) + 1, dtype=np.int64) * size
+        bufs = [None, pa.py_buffer(offsets), pa.py_buffer(texts[0] * len(values))]
+        return pa.Array.from_buffers(pa.large_string(), len(values), bufs).cast(pa.string())
+    sizes = np.array([len(t) for t in texts], np.int64)
+    codes = np.fromiter(map(index.__getitem__, values), np.int64, len(values))
+    lengths = sizes[codes]
+    offsets = np.zeros(len(values) + 1, np.int64)
+    np.cumsum(lengths, out=offsets[1:])
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    gather = np.repeat(starts[codes] - offsets[:-1], lengths) + np.arange(offsets[-1])
+    data = np.frombuffer(b"".join(texts), np.uint8)[gather].tobytes()
+    bufs = [None, pa.py_buffer(offsets), pa.py_buffer(data)]
+    return pa.Array.from_buffers(pa.large_string(), len(values), bufs).cast(pa.string())
+
+
+def arrow_table(columns: dict[str, Any]) -> Any:
+    """A chunk's `pyarrow.Table` of named columns (numpy arrays or `pyarrow.Array`s), in
+    order, built by `arrow_column`."""
+    import pyarrow as pa
+
+    names = list(columns)
+    return pa.Table.from_arrays([arrow_column(columns[n]) for n in names], names=names)
+
+
 def write_chunk(out: str | Path, index: int, table: Any) -> Path:
     """Write a chunk's results (a `pyarrow.Table`) atomically as Parquet.
 
@@ -58,11 +117,15 @@ def write_chunk(out: str | Path, index: int, table: Any) -> Path:
     Path
         The chunk file.
     """
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
     path = chunk_path(out, index)
+    # dictionary encoding only for the text columns (status, message: a few distinct values);
+    # on the float columns it finds nothing to share and was half of the write's time
+    text = [f.name for f in table.schema if pa.types.is_string(f.type)]
     with atomic_path(path) as tmp:
-        pq.write_table(table, str(tmp), compression="snappy")
+        pq.write_table(table, str(tmp), compression="snappy", use_dictionary=text)
     return path
 
 
