@@ -97,7 +97,7 @@ class Traces:
             "p": "P (pu)" if pu else "P (kW)",
             "q": "Q (pu)" if pu else "Q (kvar)",
             "v": f"|E| line-to-line rms ({'pu' if pu else 'V'})",
-            "v_epll": f"PCC voltage, line-to-line rms ({'pu' if pu else 'V'})",
+            "v_epll": f"|E|, E-PLL, LL rms ({'pu' if pu else 'V'})",
             "f": "f (Hz)",
         }[quantity]
 
@@ -299,7 +299,7 @@ def epll_png(tr: Traces, title: str) -> bytes | None:
     amp = {n: tr.voltage(f"{n}.epll_v_amp_v", phase_peak=True) for n in with_epll}
     unit_lines(ax[1], tr.t_s, amp, "--", "E-PLL")
     ax[0].set_ylabel(tr.label("f"))
-    ax[1].set_ylabel(f"|E|, E-PLL: {tr.label('v_epll')}")
+    ax[1].set_ylabel(tr.label("v_epll"))
     for a in ax:
         a.grid(alpha=0.3)
     ax[-1].set_xlabel("t (s)")
