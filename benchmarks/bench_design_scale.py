@@ -83,9 +83,14 @@ PATHS = {
 
 def run(problem, path: str) -> tuple[float, object]:
     kw, fd = PATHS[path]
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = IpoptMethod(**kw).solve(replace(problem, finite_difference_guard=fd))
+    CPU[id(res)] = time.process_time() - c0
     return time.perf_counter() - t0, res
+
+
+#: CPU seconds of each result's solve (by the result's id), printed beside its wall time.
+CPU: dict[int, float] = {}
 
 
 def band_problem(n_inv: int, level: str):
@@ -159,11 +164,17 @@ def main() -> None:
     if "--gradients" in sys.argv:
         gradients()
         return
+    from droopdesign._threads import limit_blas_threads
+
+    limit_blas_threads(1)  # as the CLI: BLAS on one thread unless the environment sets more
     print(
         f"design scale: per-inverter kp and wf, quasi-static, IPOPT 2 starts; "
         f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}"
     )
-    print(f"  {'n':>4} {'d':>4} {'m':>4}  {'path':5} {'s':>8} {'evals':>6} {'ζ':>7} {'/new':>6}")
+    print(
+        f"  {'n':>4} {'d':>4} {'m':>4}  {'path':5} {'s':>8} {'cpu s':>8} {'evals':>6} {'ζ':>7}"
+        f" {'/new':>6}"
+    )
     for path in PATHS:  # warm-up: imports, casadi's first solver build
         run(problem_of(3), path)
     for n_inv in sizes:
@@ -179,7 +190,8 @@ def main() -> None:
         for path, (el, res) in rows.items():
             print(
                 f"  {n_inv:4d} {problem.d:4d} {problem.m:4d}  {path:5} {el:8.2f} "
-                f"{res.evaluations:6d} {-res.loss:7.4f} {el / t_new:6.2f}  {res.message}",
+                f"{CPU[id(res)]:8.2f} {res.evaluations:6d} {-res.loss:7.4f} {el / t_new:6.2f}"
+                f"  {res.message}",
                 flush=True,
             )
 

@@ -230,8 +230,11 @@ class IpoptMethod:
     #: With per-inverter gains, one more start: the optimum of the shared-gain design
     #: (`droopdesign.design.warm`).
     warm_start: bool = True
-    #: ... solved with at most this many screened points (it has a few variables) ...
+    #: ... solved with at most this many screened points (it has a few variables) and from
+    #: this many starts (its first, the config's shared gains, reached the optimum of the
+    #: second at 10, 30 and 100 inverters: a second start doubled its cost for nothing) ...
     warm_screen: int = 32
+    warm_starts: int = 1
     #: ... from this many variables on (below, IPOPT's own starts are cheap and enough).
     warm_start_min_d: int = 8
     #: From `warm_start_min_d` variables on, IPOPT's epigraph form holds this many slots of
@@ -283,7 +286,12 @@ class IpoptMethod:
         if warm:  # the shared-gain design first
             small: list[MethodResult] = []
             inner = replace(self, max_screen=self.warm_screen)
-            z_warm = warm_start(problem, lambda p: small.append(inner.solve(p)) or small[0].z)
+
+            def shared(p: DesignProblem) -> np.ndarray:
+                small.append(inner.solve(replace(p, spec=replace(p.spec, starts=self.warm_starts))))
+                return small[0].z
+
+            z_warm = warm_start(problem, shared)
             if z_warm is not None:
                 starts.append(z_warm)
                 total += small[0].evaluations
