@@ -93,6 +93,6 @@ def run(args: argparse.Namespace) -> int:
     main = [p for p in res.paths if p.parent == res.out_dir]
     names = ", ".join(p.name for p in main)
     extra = len(res.paths) - len(main)
-    more = f" and {extra} figure copies" if extra else ""
+    more = f" and {extra} figure{'s' * (extra != 1)} in figures/" if extra else ""
     sys.stdout.write(f"wrote {names}{more} to {res.out_dir}/\n")
     return 0

@@ -62,7 +62,8 @@ class ReportResult:
     ----------
     out_dir : Path
     paths : list of Path
-        The files written (figure copies for Markdown included).
+        The files written (the figures under figures/ included: copies for Markdown, and
+        those the report drew).
     runs : list of Run
     pdf_engine : str or None
         The engine that made the PDF, None without ``pdf``.

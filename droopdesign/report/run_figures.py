@@ -2,8 +2,8 @@
 design's trajectory, drawn from its record).
 
 A run's signals are drawn per unit by default: P and Q of each inverter on its own rating
-(``inverters[].rating_va``; an inverter without one on its dispatched apparent power
-|S0| = √(P0² + Q0²)), of each load on its nominal |S|, the voltage on the system's nominal
+(``inverters[].rating_va``; an inverter without one on the apparent power of its set-point
+or dispatch, |S0| = √(P0² + Q0²)), of each load on its nominal |S|, the voltage on the system's nominal
 ``voltage_v``; ``units="si"`` draws kW, kvar and V. The one voltage drawn is the droop law's
 |E| (the source voltage the droop sets; at an inverter without a coupling impedance or inner
 loops, the PCC voltage), line-to-line rms, in every figure; the E-PLLs' estimate of their
@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from droopdesign.config.loader import LOAD_PREFIX
 from droopdesign.report.figures import (
     LEGEND_IN,
     MAX_LINES,
@@ -39,9 +40,6 @@ from droopdesign.report.figures import (
     unit_lines,
 )
 from droopdesign.report.files import write_atomic
-
-#: Prefix of a load's output keys (``load@<bus>.p_w``; config.loader.LOAD_PREFIX).
-LOAD_PREFIX = "load@"
 
 #: Phase peak to line-to-line rms: √3 / √2.
 PEAK_TO_LL_RMS = math.sqrt(1.5)
@@ -109,7 +107,7 @@ def per_unit_bases(config: Any) -> dict[str, Any]:
     -------
     dict
         ``voltage_v`` (the nominal line-to-line rms voltage, V), ``power_va`` (element → VA:
-        each inverter's ``rating_va``, else its dispatched |S0|, each load's nominal |S|; an
+        each inverter's ``rating_va``, else its set-point |S0|, each load's nominal |S|; an
         element whose |S| is 0 gets the largest base of the others) and ``rated`` (the
         inverters whose base is their rating).
     """
@@ -134,9 +132,9 @@ def _basis_line(bases: Mapping[str, Any], inverters: tuple[str, ...]) -> str:
     own = (
         "each inverter's rating_va"
         if rated >= set(inverters)
-        else "each inverter's rating_va, or its dispatched |S0| where none is given"
+        else "each inverter's rating_va, or its set-point |S0| where none is given"
         if rated
-        else "each inverter's dispatched |S0| (no rating_va given)"
+        else "each inverter's set-point |S0| (no rating_va given)"
     )
     return (
         f"per unit: P, Q on {own}, loads on their nominal |S|; voltage on "
