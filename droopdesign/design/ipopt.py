@@ -272,29 +272,7 @@ class IpoptMethod:
         d = problem.d
         if d >= self.warm_start_min_d and problem.slot_count < self.large_slots:
             problem = replace(problem, slot_count=self.large_slots)
-        rng = np.random.default_rng(spec.seed)
-        starts = [np.asarray(problem.z_nominal)]
-        total = 0
-        warm = self.warm_start and d >= self.warm_start_min_d
-        if spec.starts > 1:  # screen a Latin hypercube in one batch, start from its best
-            cap = self.max_screen_warm if warm else self.max_screen
-            pool = latin_hypercube(min(self.screen * d * spec.starts, cap), d, rng)
-            loss, violation = _screened(problem, pool)
-            total += len(pool)
-            order = np.lexsort((loss, np.where(violation <= 1e-6, 0.0, violation)))
-            starts += list(pool[order[: spec.starts - 1]])
-        if warm:  # the shared-gain design first
-            small: list[MethodResult] = []
-            inner = replace(self, max_screen=self.warm_screen)
-
-            def shared(p: DesignProblem) -> np.ndarray:
-                small.append(inner.solve(replace(p, spec=replace(p.spec, starts=self.warm_starts))))
-                return small[0].z
-
-            z_warm = warm_start(problem, shared)
-            if z_warm is not None:
-                starts.append(z_warm)
-                total += small[0].evaluations
+        starts, total = self._starts(problem)
         trace: list[tuple[int, float]] = []
         runs = []
         for k, z0 in enumerate(starts):
@@ -302,13 +280,13 @@ class IpoptMethod:
                 "ipopt: start %d of %d", k + 1, len(starts)
             )
             runs.append(self._start(problem, z0, f"slots{k}"))
-        finals, statuses = [], []
-        for z_opt, status, caches in self._polished(problem, runs):
-            for cache in caches:  # counted and traced
-                trace += [(total + c, v) for c, v in cache.trace]
-                total += cache.count
-            finals.append(z_opt)
-            statuses.append(status)
+        polished = self._polished(problem, runs)
+        finals = [z_opt for z_opt, _, _ in polished]
+        statuses = [status for _, status, _ in polished]
+        # counted and traced in the order they ran: every start's IPOPT, then the polishes
+        for cache in [c[0] for _, _, c in polished] + [c[1] for _, _, c in polished if c[1:]]:
+            trace += [(total + c, v) for c, v in cache.trace]
+            total += cache.count
         ev = problem.evaluate(np.array(finals))
         viol = np.where(ev.violation <= 1e-6, 0.0, ev.violation)
         total += len(finals)
@@ -357,6 +335,35 @@ class IpoptMethod:
             message=message,
             info=info,
         )
+
+    def _starts(self, problem: DesignProblem) -> tuple[list[np.ndarray], int]:
+        """The starts (the config's gains, the best of a screened Latin hypercube, the
+        shared-gain warm start) and the evaluations spent finding them."""
+        spec, d = problem.spec, problem.d
+        rng = np.random.default_rng(spec.seed)
+        starts = [np.asarray(problem.z_nominal)]
+        total = 0
+        warm = self.warm_start and d >= self.warm_start_min_d
+        if spec.starts > 1:  # screen a Latin hypercube in one batch, start from its best
+            cap = self.max_screen_warm if warm else self.max_screen
+            pool = latin_hypercube(min(self.screen * d * spec.starts, cap), d, rng)
+            loss, violation = _screened(problem, pool)
+            total += len(pool)
+            order = np.lexsort((loss, np.where(violation <= 1e-6, 0.0, violation)))
+            starts += list(pool[order[: spec.starts - 1]])
+        if warm:  # the shared-gain design first
+            small: list[MethodResult] = []
+            inner = replace(self, max_screen=self.warm_screen)
+
+            def shared(p: DesignProblem) -> np.ndarray:
+                small.append(inner.solve(replace(p, spec=replace(p.spec, starts=self.warm_starts))))
+                return small[0].z
+
+            z_warm = warm_start(problem, shared)
+            if z_warm is not None:
+                starts.append(z_warm)
+                total += small[0].evaluations
+        return starts, total
 
     def _start(
         self, problem: DesignProblem, z0: np.ndarray, name: str
