@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from droopdesign.cli.figures import add_figure_arguments
+
 #: Exit code of a design run that finished but did not produce a validated design
 #: (infeasible specification, a failed check, unstable on the dynamic level, failed validation).
 EXIT_NOT_DESIGNED = 3
@@ -31,6 +33,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="write the config with the designed gains (its comments kept) to PATH, a new "
         "file, when the design is validated",
     )
+    add_figure_arguments(d)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -46,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     target = _config_target(args.write_config)
     with run_in(out, "design") as run:
         result = run_design(config, workdir=out)
-        paths = write_design(result, out)
+        paths = write_design(result, out, args.figures, args.figure_units)
         finish_run(run, paths)
     written = _write_config(result, target) if target is not None else ""
     if args.json:
