@@ -48,7 +48,6 @@ from functools import partial
 
 import casadi as ca
 import numpy as np
-from scipy.integrate import DOP853, Radau
 
 from droopdesign import names
 from droopdesign._arrays import frozen
@@ -601,6 +600,8 @@ class _ScipySegment:
         scenario: SimulationSpec,
         budget: StepBudget,
     ) -> None:
+        from scipy.integrate import DOP853, Radau  # the scipy solver only (0.3 s of imports)
+
         method = Radau if model.stiff else DOP853
         self._solver = method(
             model.numpy, t0, np.array(x0, float), t_bound, rtol=scenario.rtol, atol=scenario.atol
