@@ -417,3 +417,9 @@ MAXMIN_OBJECTIVES = objectives_where(form=MAXMIN_FORM)
 #: The eigenvalue objectives a ``response`` design may start from (its surrogate).
 RESPONSE_SURROGATES = objectives_where(surrogate=True)
 OPTUNA_SAMPLERS = ("tpe", "cmaes", "nsga2", "random")
+
+#: The figures a command writes (``--figures``): the ones its user looks at first (``main``),
+#: every one (``all``), none; and their units (``--figure-units``): per unit on each unit's
+#: rating, or SI.
+FIGURE_SETS = ("main", "all", "none")
+FIGURE_UNITS = ("pu", "si")

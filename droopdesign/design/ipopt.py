@@ -64,6 +64,21 @@ def _polish(problem: DesignProblem, z0: np.ndarray) -> tuple[np.ndarray, int]:
     return np.clip(res.x, 0.0, 1.0), int(res.nfev)
 
 
+#: Designs of a screen evaluated per batch (the stack of 256 state matrices of a 100-inverter
+#: design is 184 MB; in slices of 32 the screen ran 11 % faster).
+SCREEN_BATCH = 32
+
+
+def _screened(problem: DesignProblem, pool: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(loss, violation) of the screened designs `pool` (`DesignProblem.evaluate` with
+    ``screen``: to rank the candidate starts), in slices of `SCREEN_BATCH`."""
+    parts = [
+        problem.evaluate(pool[k : k + SCREEN_BATCH], screen=True)
+        for k in range(0, len(pool), SCREEN_BATCH)
+    ]
+    return np.concatenate([e.loss for e in parts]), np.concatenate([e.violation for e in parts])
+
+
 class _Cached(SlotCache):
     """`SlotCache` that also records the trajectory (evaluations, loss) of the run."""
 
@@ -212,8 +227,11 @@ class IpoptMethod:
     #: With per-inverter gains, one more start: the optimum of the shared-gain design
     #: (`droopdesign.design.warm`).
     warm_start: bool = True
-    #: ... solved with at most this many screened points (it has a few variables) ...
+    #: ... solved with at most this many screened points (it has a few variables) and from
+    #: this many starts (its first, the config's shared gains, reached the optimum of the
+    #: second at 10, 30 and 100 inverters: a second start doubled its cost for nothing) ...
     warm_screen: int = 32
+    warm_starts: int = 1
     #: ... from this many variables on (below, IPOPT's own starts are cheap and enough).
     warm_start_min_d: int = 8
     #: From `warm_start_min_d` variables on, IPOPT's epigraph form holds this many slots of
@@ -239,43 +257,32 @@ class IpoptMethod:
     #: ... and the best stalled one then by Nelder–Mead (one design per call, up to 100·d
     #: iterations; always for ``place``, which has no max-min slots).
     nelder_mead: bool = False
+    #: From `warm_start_min_d` variables on, only the stalled starts whose best design is
+    #: within this much (loss: ζ, decay/100) of the best start's are polished (a polish is
+    #: most of a start's evaluations, 17–64 at 100 inverters, and gained 0.005–0.031 on
+    #: the benchmark's designs: a start further behind stays behind); 0: every start.
+    polish_within: float = 0.02
 
     def solve(self, problem: DesignProblem, *, workdir: Path | None = None) -> MethodResult:
         """Run IPOPT from every start; the best final design (feasible first) wins."""
-        spec = problem.spec
         d = problem.d
         if d >= self.warm_start_min_d and problem.slot_count < self.large_slots:
             problem = replace(problem, slot_count=self.large_slots)
-        rng = np.random.default_rng(spec.seed)
-        starts = [np.asarray(problem.z_nominal)]
-        total = 0
-        warm = self.warm_start and d >= self.warm_start_min_d
-        if spec.starts > 1:  # screen a Latin hypercube in one batch, start from its best
-            cap = self.max_screen_warm if warm else self.max_screen
-            pool = latin_hypercube(min(self.screen * d * spec.starts, cap), d, rng)
-            ev = problem.evaluate(pool)
-            total += len(pool)
-            order = np.lexsort((ev.loss, np.where(ev.violation <= 1e-6, 0.0, ev.violation)))
-            starts += list(pool[order[: spec.starts - 1]])
-        if warm:  # the shared-gain design first
-            small: list[MethodResult] = []
-            inner = replace(self, max_screen=self.warm_screen)
-            z_warm = warm_start(problem, lambda p: small.append(inner.solve(p)) or small[0].z)
-            if z_warm is not None:
-                starts.append(z_warm)
-                total += small[0].evaluations
+        starts, total = self._starts(problem)
         trace: list[tuple[int, float]] = []
-        finals, statuses = [], []
+        runs = []
         for k, z0 in enumerate(starts):
             logging.getLogger("droopdesign.progress").info(
                 "ipopt: start %d of %d", k + 1, len(starts)
             )
-            z_opt, status, caches = self._start(problem, z0, f"slots{k}")
-            for cache in caches:  # counted and traced
-                trace += [(total + c, v) for c, v in cache.trace]
-                total += cache.count
-            finals.append(z_opt)
-            statuses.append(status)
+            runs.append(self._start(problem, z0, f"slots{k}"))
+        polished = self._polished(problem, runs)
+        finals = [z_opt for z_opt, _, _ in polished]
+        statuses = [status for _, status, _ in polished]
+        # counted and traced in the order they ran: every start's IPOPT, then the polishes
+        for cache in [c[0] for _, _, c in polished] + [c[1] for _, _, c in polished if c[1:]]:
+            trace += [(total + c, v) for c, v in cache.trace]
+            total += cache.count
         ev = problem.evaluate(np.array(finals))
         viol = np.where(ev.violation <= 1e-6, 0.0, ev.violation)
         total += len(finals)
@@ -326,24 +333,69 @@ class IpoptMethod:
             info=info,
         )
 
+    def _starts(self, problem: DesignProblem) -> tuple[list[np.ndarray], int]:
+        """The starts (the config's gains, the best of a screened Latin hypercube, the
+        shared-gain warm start) and the evaluations spent finding them."""
+        spec, d = problem.spec, problem.d
+        rng = np.random.default_rng(spec.seed)
+        starts = [np.asarray(problem.z_nominal)]
+        total = 0
+        warm = self.warm_start and d >= self.warm_start_min_d
+        if spec.starts > 1:  # screen a Latin hypercube in one batch, start from its best
+            cap = self.max_screen_warm if warm else self.max_screen
+            pool = latin_hypercube(min(self.screen * d * spec.starts, cap), d, rng)
+            loss, violation = _screened(problem, pool)
+            total += len(pool)
+            order = np.lexsort((loss, np.where(violation <= 1e-6, 0.0, violation)))
+            starts += list(pool[order[: spec.starts - 1]])
+        if warm:  # the shared-gain design first
+            small: list[MethodResult] = []
+            inner = replace(self, max_screen=self.warm_screen)
+
+            def shared(p: DesignProblem) -> np.ndarray:
+                small.append(inner.solve(replace(p, spec=replace(p.spec, starts=self.warm_starts))))
+                return small[0].z
+
+            z_warm = warm_start(problem, shared)
+            if z_warm is not None:
+                starts.append(z_warm)
+                total += small[0].evaluations
+        return starts, total
+
     def _start(
         self, problem: DesignProblem, z0: np.ndarray, name: str
     ) -> tuple[np.ndarray, str, list[_Cached]]:
-        """One start: IPOPT, then (stalled) its best design and the SLP polish on
-        `polish_slots` slots; (design, status, the caches of the evaluations)."""
+        """One start's IPOPT run, ending (stalled) at its best design; (design, status, the
+        cache of its evaluations)."""
         cache = _Cached(problem)
         cache.at(z0)
         z_opt, status = self._one(problem, cache, z0, name)
-        caches = [cache]
         if status not in CONVERGED and self.keep_best:
             z_opt = cache.best_of(z_opt)
-        if status not in CONVERGED and self.slp and problem.objective.info.slp:
-            count = max(self.polish_slots, problem.slot_count)
-            caches.append(_Cached(replace(problem, slot_count=count)))
-            polished = slp_maximize(caches[-1].at, z_opt)
-            z_opt = polished.z
-            status += f" + SLP polish ({polished.reason})"
-        return z_opt, status, caches
+        return z_opt, status, [cache]
+
+    def _polished(
+        self, problem: DesignProblem, runs: list[tuple[np.ndarray, str, list[_Cached]]]
+    ) -> list[tuple[np.ndarray, str, list[_Cached]]]:
+        """The starts' results with each stalled one polished by SLP on `polish_slots` slots
+        (``max_damping``, ``max_decay``); from `warm_start_min_d` variables on only those
+        within `polish_within` of the best start (the others are marked so)."""
+        if not (self.slp and problem.objective.info.slp):
+            return runs
+        best = min(caches[0].best[0] for _, _, caches in runs)
+        large = problem.d >= self.warm_start_min_d and self.polish_within > 0
+        count = max(self.polish_slots, problem.slot_count)
+        out = []
+        for z_opt, status, caches in runs:
+            if status in CONVERGED:
+                out.append((z_opt, status, caches))
+            elif large and caches[0].best[0] > best + self.polish_within:
+                out.append((z_opt, f"{status} (not polished: behind the best start)", caches))
+            else:
+                polish = _Cached(replace(problem, slot_count=count))
+                res = slp_maximize(polish.at, z_opt)
+                out.append((res.z, f"{status} + SLP polish ({res.reason})", [*caches, polish]))
+        return out
 
     def _one(
         self,
