@@ -165,8 +165,14 @@ class Objective:
         return {"sigma_min_1_s": None, "zeta_min": None, "region_shape": None}
 
     def figure_lines(self, spec: Any, min_damping: float) -> dict[str, Any]:
-        """What the eigenvalue figure draws for it: the ζ line, the σ line, the targets."""
-        return {"zeta": min_damping, "sigma": None, "targets": None}
+        """What the eigenvalue figure draws for it: the ζ line (and what it is), the σ line,
+        the targets."""
+        return {
+            "zeta": min_damping,
+            "zeta_is": "of the worst counted mode",
+            "sigma": None,
+            "targets": None,
+        }
 
 
 class MaxDamping(Objective):
@@ -279,7 +285,8 @@ class Region(Objective):
 
     def figure_lines(self, spec, min_damping):  # noqa: D102
         sigma = spec.sigma_min if spec.sigma_min > 0 else None
-        return {"zeta": spec.zeta_min, "sigma": sigma, "targets": None}
+        return {"zeta": spec.zeta_min, "zeta_is": "ζ_min of the region", "sigma": sigma,
+                "targets": None}  # fmt: skip
 
 
 class Place(Objective):

@@ -235,8 +235,7 @@ def _fig_eigen(run: DesignRun, path: Path) -> Path:
     caption = (
         f"eigenvalues of the {spec.fidelity} model with the config's gains (o) and the "
         f"designed gains (x): the modes the design counts large, the {other_kind} modes it "
-        "does not count grey; dashed: the damping ratio "
-        + ("ζ_min of the region" if spec.objective == "region" else "of the worst counted mode")
+        "does not count grey; dashed: the damping ratio " + lines["zeta_is"]
     )
     return write_atomic(path, png_bytes(fig, dpi=110, caption=caption))
 
