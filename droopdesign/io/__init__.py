@@ -64,11 +64,12 @@ def format_for(path: str | Path) -> Format:
 MAX_FILE_BYTES = 10 * 1024 * 1024
 
 
-def check_file(path: str | Path) -> None:
-    """Refuse, before reading, what is not a regular file of at most `MAX_FILE_BYTES`.
+def check_file(path: str | Path, *, what: str = "config file", limit: int = MAX_FILE_BYTES) -> None:
+    """Refuse, before reading, what is not a regular file of at most `limit` bytes.
 
     A FIFO, a device such as ``/dev/zero`` or a directory would hang a reader or exhaust its
-    memory; `os.stat` tells them apart without opening the file.
+    memory; `os.stat` tells them apart without opening the file. `what` names the file in
+    the message ("config file", "net file").
 
     Raises
     ------
@@ -79,14 +80,23 @@ def check_file(path: str | Path) -> None:
     try:
         st = os.stat(path)
     except OSError as exc:
-        raise ConfigError("", f"cannot read config file: {exc.strerror or exc}") from None
+        raise ConfigError("", f"cannot read {what}: {exc.strerror or exc}") from None
     if not stat.S_ISREG(st.st_mode):
-        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "a pipe, socket or device"
-        raise ConfigError("", f"config must be a regular file, this is {kind}")
-    if st.st_size > MAX_FILE_BYTES:
-        raise ConfigError(
-            "", f"config file is {st.st_size} bytes, larger than the limit of {MAX_FILE_BYTES}"
-        )
+        kind = "a directory" if stat.S_ISDIR(st.st_mode) else _kind(st.st_mode)
+        raise ConfigError("", f"{what} must be a regular file, this is {kind}")
+    if st.st_size > limit:
+        raise ConfigError("", f"{what} is {st.st_size} bytes, larger than the limit of {limit}")
+
+
+def _kind(mode: int) -> str:
+    """What a non-regular, non-directory file is, in words."""
+    if stat.S_ISFIFO(mode):
+        return "a pipe (FIFO)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    return "not a regular file"
 
 
 def read_document(path: str | Path) -> dict[str, Any]:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -66,14 +66,14 @@ IMPORT_FORMATS = MappingProxyType(
         "pandapower_json": ImportFormat(
             "pandapower_json",
             (".json",),
-            "droopdesign.io.pandapower_net:load_json",
-            "a pandapower net saved with pandapower.to_json",
+            "droopdesign.io.pandapower_json:load_json",
+            "a pandapower net saved with pandapower.to_json (read without pandapower.from_json)",
         ),
         "matpower": ImportFormat(
             "matpower",
             (".m", ".mat"),
-            "droopdesign.io.pandapower_net:load_matpower",
-            "a MATPOWER case file, read by pandapower.converter.from_mpc",
+            "droopdesign.io.matpower:load_matpower",
+            "a MATPOWER case file (.m text or MATLAB 5 .mat), converted by pandapower.converter.from_mpc",
         ),
         "builtin": ImportFormat(
             "builtin",
@@ -114,20 +114,28 @@ def import_network(
 ) -> ImportResult:
     """Convert the network `source` (a file, or a builtin name) into a config document.
 
+    The net is checked (`droopdesign.io.net_check.check_net`) before it is converted, and a
+    source dispatched beyond its rating is warned about; pandapower's log lines go to the
+    ``droopdesign.io`` logger, not to stderr.
+
     Raises
     ------
     ConfigError
         The source cannot be read, pandapower is missing, or an element cannot be
         represented (named, with the option that leaves it out where there is one).
     """
-    form = import_format_for(source, fmt)
-    if form.name != "builtin" and not Path(source).is_file():
-        raise ConfigError("", "no such file")
-    net = form.load(source)
-    from droopdesign.io.pandapower_net import net_to_document
+    from droopdesign.io.net_check import check_net, quiet_pandapower, rating_warnings
 
-    default_name = Path(source).stem if form.name != "builtin" else source
-    return net_to_document(net, options or ImportOptions(), default_name)
+    form = import_format_for(source, fmt)
+    with quiet_pandapower():
+        net = form.load(source)
+        check_net(net)
+        from droopdesign.io.pandapower_net import net_to_document
+
+        default_name = Path(source).stem if form.name != "builtin" else source
+        result = net_to_document(net, options or ImportOptions(), default_name)
+    extra = tuple(rating_warnings(result.document))
+    return replace(result, warnings=result.warnings + extra) if extra else result
 
 
 def render(result: ImportResult, command: str) -> str:

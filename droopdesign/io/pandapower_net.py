@@ -1,7 +1,9 @@
 """A pandapower net as a droopdesign config document (the rules: docs/import.md).
 
 pandapower is imported inside the functions, so this module loads without it; the format
-registry (`droopdesign.io.netimport`) turns its absence into a one-line error.
+registry (`droopdesign.io.netimport`) turns its absence into a one-line error. The nets come
+from the readers of `droopdesign.io.pandapower_json` and `droopdesign.io.matpower` (never
+from `pandapower.from_json`, which imports what a file names).
 """
 
 from __future__ import annotations
@@ -19,35 +21,6 @@ from droopdesign.io.import_types import UNSUPPORTED_TABLES, ImportOptions, Impor
 RATIO_TOL = 1e-9
 #: Longest name the config accepts.
 MAX_NAME = 200
-
-
-def load_json(source: str) -> Any:
-    """The pandapower net saved in the JSON file `source` (``pandapower.to_json``)."""
-    import pandapower as pp
-
-    try:
-        with warnings.catch_warnings():  # pandas' deprecation notes are not the user's
-            warnings.simplefilter("ignore")
-            net = pp.from_json(source)
-    except Exception as exc:  # noqa: BLE001 - pandapower raises anything on a bad file
-        raise ConfigError("", f"not a pandapower JSON net: {type(exc).__name__}: {exc}") from None
-    if not isinstance(net, pp.pandapowerNet):
-        raise ConfigError("", f"not a pandapower JSON net (it holds a {type(net).__name__})")
-    return net
-
-
-def load_matpower(source: str) -> Any:
-    """The pandapower net of the MATPOWER case file `source` (.m or .mat)."""
-    from pandapower.converter.matpower import from_mpc
-
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            return from_mpc(source)
-    except ImportError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - the converter raises anything on a bad file
-        raise ConfigError("", f"not a MATPOWER case: {type(exc).__name__}: {exc}") from None
 
 
 def _num(v: Any, default: float = math.nan) -> float:
