@@ -34,3 +34,12 @@ def limit_blas_threads(threads: int | None) -> Any:
     from threadpoolctl import threadpool_limits
 
     return threadpool_limits(limits=count, user_api="blas")
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask; the machine's count where the
+    platform has none)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except AttributeError:
+        return os.cpu_count() or 1

@@ -145,7 +145,9 @@ def test_analyze_reads_the_config_from_stdin(tmp_path):
         data["config"]["sha256"]
         == hashlib.sha256((ROOT / "configs" / "paper_case1.toml").read_bytes()).hexdigest()
     )
-    assert (tmp_path / "results" / "stdin" / "analysis.json").is_file()
+    # the default folder is named by the text's hash: another config piped in gets its own
+    folder = "stdin-" + data["config"]["sha256"][:12]
+    assert (tmp_path / "results" / folder / "analysis.json").is_file()
 
 
 def test_bad_config_on_stdin_is_named_stdin(tmp_path):
@@ -156,6 +158,7 @@ def test_bad_config_on_stdin_is_named_stdin(tmp_path):
 
 def test_config_stem():
     assert config_stem("-") == "stdin"
+    assert config_stem("-", "a") == "stdin-" + hashlib.sha256(b"a").hexdigest()[:12]
     assert config_stem("configs/paper_case1.toml") == "paper_case1"
 
 

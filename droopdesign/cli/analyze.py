@@ -40,6 +40,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``analyze``; returns the exit code."""
+    from droopdesign.cli.paths import out_folder
     from droopdesign.config import config_stem, load_config
     from droopdesign.errors import InputError
     from droopdesign.pipeline import run_analysis
@@ -56,8 +57,8 @@ def run(args: argparse.Namespace) -> int:
             raise InputError("--dense-max-states", rule)
         model = replace(config.model, dense_max_states=args.dense_max_states)
         config = replace(config, model=model)
+    out = out_folder(args.out, Path("results") / config_stem(args.config, config.source_text))
     an = run_analysis(config)
-    out = Path(args.out) if args.out else Path("results") / config_stem(args.config)
     with run_in(out, "analyze") as run:
         paths, data = write_analysis(an, out, full=args.full)
         paths.append(write_atomic(out / "analysis.md", analysis_markdown(an)))

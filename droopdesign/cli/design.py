@@ -29,14 +29,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``design``; exit 0 for a validated design, 3 when none was found (see the record)."""
+    from droopdesign.cli.paths import out_folder
     from droopdesign.config import config_stem, load_config
     from droopdesign.pipeline.design import run_design
     from droopdesign.report.design import design_dict, design_text, write_design
     from droopdesign.report.files import dumps
     from droopdesign.report.run_folder import finish_run, run_in
 
-    out = Path(args.out) if args.out else Path("results") / config_stem(args.config) / "design"
     config = load_config(args.config)
+    default = Path("results") / config_stem(args.config, config.source_text) / "design"
+    out = out_folder(args.out, default)
     with run_in(out, "design") as run:
         result = run_design(config, workdir=out)
         paths = write_design(result, out)

@@ -105,17 +105,16 @@ def _add_inverter_options(i: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``import``; returns the exit code."""
     from droopdesign._files import write_atomic
+    from droopdesign.cli.paths import check_target
     from droopdesign.config import build_config
-    from droopdesign.errors import ConfigError, InputError
+    from droopdesign.errors import ConfigError
     from droopdesign.io import toml
     from droopdesign.io.netimport import ImportOptions, import_network, render
 
     out = Path(args.out)
     if args.out != "-":
-        if out.is_dir():
-            raise InputError("-o", "is a directory; give the config file to write", str(out))
-        if (out.exists() or out.is_symlink()) and not args.force:
-            raise InputError("-o", "exists already (use --force to overwrite it)", str(out))
+        sources = (args.source,) if Path(args.source).exists() else ()
+        check_target(out, force=args.force, option="-o", sources=sources)
     opts = ImportOptions(
         frequency_droop_hz=args.frequency_droop_hz,
         voltage_droop_v=args.voltage_droop_v,
@@ -133,7 +132,8 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         raise exc.with_file(args.source) from None
     text = render(result, _command(args))
-    build_config(toml.loads(text), args.out)  # the tool's own reader must accept it
+    # the tool's own reader must accept it; a failure is named by the source (CONFIG is unwritten)
+    build_config(toml.loads(text), f"{args.source} (as imported)")
     for w in result.warnings:
         print(f"droopdesign: warning: {w}", file=sys.stderr)
     if args.out == "-":

@@ -32,17 +32,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``init``; returns the exit code."""
     from droopdesign._files import write_atomic
+    from droopdesign.cli.paths import check_target
     from droopdesign.config.example import EXAMPLE_TOML
-    from droopdesign.errors import InputError
 
     if args.path == "-":
         sys.stdout.write(EXAMPLE_TOML)
         return 0
     path = Path(args.path)
-    if path.is_dir():
-        raise InputError("", "is a directory; give the config file to write", str(path))
-    if (path.exists() or path.is_symlink()) and not args.force:
-        raise InputError("", "exists already (use --force to overwrite it)", str(path))
+    check_target(path, force=args.force, option="")
     write_atomic(path, EXAMPLE_TOML)
     sys.stdout.write(
         f"wrote {path}: the paper's case I, every table commented; try droopdesign analyze {path}\n"

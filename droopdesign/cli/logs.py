@@ -11,6 +11,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
+import re
+import stat
 import sys
 
 from droopdesign.errors import InputError
@@ -54,6 +57,56 @@ class _ProgressFilter(logging.Filter):
         return record.levelno >= self.level
 
 
+#: The start of every line a droopdesign log file holds (the file handler's format).
+LOG_LINE = re.compile(
+    r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} (DEBUG|INFO|WARNING|ERROR|CRITICAL) droopdesign[.:]"
+)
+#: The options whose values are a command's input or output files.
+_FILE_OPTIONS = {"config": "CONFIG", "source": "SOURCE", "path": "PATH", "out": "-o"}
+
+
+def check_log_file(path: str, args: argparse.Namespace) -> None:
+    """Refuse a ``--log-file`` that is a file the command reads or writes, that is not a
+    regular file, or that exists, is not empty, and does not start like a droopdesign log.
+
+    Raises
+    ------
+    InputError
+        Naming ``--log-file``, the path and the rule.
+    """
+    from droopdesign.cli.paths import same_file
+
+    if not path.strip():
+        raise InputError("--log-file", f"must name a file, got {path!r}")
+    for attr, what in _FILE_OPTIONS.items():
+        other = getattr(args, attr, None)
+        if isinstance(other, str) and other not in ("", "-") and same_file(path, other):
+            raise InputError("--log-file", f"is the command's {what} file; log elsewhere", path)
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise InputError("--log-file", f"cannot open {path!r}: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(
+            "--log-file", "is not a regular file (a link, folder, pipe or device)", path
+        )
+    if st.st_size == 0:
+        return
+    try:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            head = f.readline(4096)
+    except OSError as exc:
+        raise InputError("--log-file", f"cannot open {path!r}: {exc.strerror or exc}") from None
+    if LOG_LINE.match(head) is None:
+        raise InputError(
+            "--log-file",
+            "exists and is not a droopdesign log; it is only appended to when it is one",
+            path,
+        )
+
+
 def setup_logging(args: argparse.Namespace) -> None:
     """Configure the ``droopdesign`` logger from the command's options.
 
@@ -77,7 +130,8 @@ def setup_logging(args: argparse.Namespace) -> None:
     err.setFormatter(logging.Formatter("droopdesign: %(message)s"))
     logger.addHandler(err)
     path = getattr(args, "log_file", None)
-    if path:
+    if path is not None:
+        check_log_file(path, args)
         try:
             fh = logging.FileHandler(path, encoding="utf-8")
         except OSError as exc:

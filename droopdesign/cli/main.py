@@ -7,13 +7,17 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import re
 import sys
 import warnings
+from pathlib import Path
 
 from droopdesign import __version__
 from droopdesign._interrupt import InterruptHandler
 from droopdesign._threads import limit_blas_threads
 from droopdesign.cli.logs import add_log_arguments, setup_logging
+from droopdesign.cli.paths import cap_at_cpus
 from droopdesign.errors import DroopDesignError, InputError
 
 #: Commands, in help order: each is a module of this package with ``add_parser(sub)`` and
@@ -31,8 +35,17 @@ def _module(name: str):  # noqa: ANN202 - a command module
     return importlib.import_module(f"droopdesign.cli.{_MODULES.get(name, name)}")
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (the option and the rule, and where the
+    help is), exit code 2, instead of the usage block."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        text = " ".join(message.split())
+        self.exit(2, f"droopdesign: error: {text} (see {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="droopdesign",
         description="Design and stability analysis of droop-controlled grid-forming inverters.",
     )
@@ -57,17 +70,19 @@ def _run(args: argparse.Namespace) -> int:
         setup_logging(args)
         if args.threads is not None and args.threads < 1:
             raise InputError("--threads", f"must be a whole number ≥ 1, got {args.threads}")
-        limit_blas_threads(args.threads)
+        limit_blas_threads(cap_at_cpus(args.threads, "--threads"))
         return _module(args.command).run(args)
     except InputError as exc:
         print(f"droopdesign: error: {exc}", file=sys.stderr)
         return exc.exit_code
-    except OSError as exc:  # an output folder that cannot be written is bad input too
-        where = exc.filename or getattr(args, "out", None) or "output"
-        print(
-            f"droopdesign: error: --out {where}: cannot write results: {exc.strerror or exc}",
-            file=sys.stderr,
-        )
+    except BrokenPipeError:  # the reader of stdout went away (`| head`): its results are saved
+        _detach_stdout()
+        where = getattr(args, "out", None)
+        saved = f"; the results are in {where}" if where and where != "-" else ""
+        print(f"droopdesign: error: standard output was closed early{saved}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # an output that cannot be written is bad input too
+        print(f"droopdesign: error: {_write_error(args, exc)}", file=sys.stderr)
         return 2
     except (DroopDesignError, Exception) as exc:  # noqa: BLE001 - one line, never a traceback
         if args.debug:
@@ -78,6 +93,40 @@ def _run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 1
+
+
+#: The option that names a command's output, where it is not ``--out``.
+_OUT_OPTIONS = {"init": "PATH", "import": "-o"}
+
+
+def _write_error(args: argparse.Namespace, exc: OSError) -> str:
+    """One line for an output that cannot be written: the option, the path the user gave
+    (never an internal temporary) and the reason."""
+    option = _OUT_OPTIONS.get(args.command, "--out")
+    given = getattr(args, "path" if args.command == "init" else "out", None)
+    where = _user_path(exc.filename) or given or "the output folder"
+    return f"{option} {where}: cannot write results: {exc.strerror or exc}"
+
+
+def _user_path(name: object) -> str | None:
+    """`name` with an atomic write's temporary (``.<file>.<random>.tmp``) shown as the file
+    it stands for."""
+    if not name:
+        return None
+    p = Path(str(name))
+    m = re.fullmatch(r"\.(.+)\.[^.]+\.tmp", p.name)
+    return str(p.with_name(m.group(1))) if m else str(p)
+
+
+def _detach_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's final flush of a closed pipe
+    prints nothing."""
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, sys.stdout.fileno())
+        os.close(null)
+    except (OSError, ValueError):
+        pass
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -59,10 +59,12 @@ def report_dict(res: object) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``report``; returns the exit code."""
+    from droopdesign.cli.paths import out_folder
     from droopdesign.report.export import parse_formats, write_report
 
     formats = parse_formats(args.format)
-    res = write_report(args.run_dir, formats, out=args.out, pdf_engine=args.pdf_engine)
+    out = out_folder(args.out, None)
+    res = write_report(args.run_dir, formats, out=out, pdf_engine=args.pdf_engine)
     if args.json:
         from droopdesign.report.files import dumps
 

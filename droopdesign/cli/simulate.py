@@ -30,17 +30,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``simulate``; exit 0 on a ``pass`` verdict, 3 on a ``fail``."""
+    from droopdesign.cli.paths import out_folder
     from droopdesign.config import config_stem, load_config
     from droopdesign.pipeline import run_simulation
     from droopdesign.report import dumps, simulation_dict, simulation_text, write_simulation
     from droopdesign.report.run_folder import finish_run, run_in
 
-    sim = run_simulation(load_config(args.config), backend=args.backend, solver=args.solver)
-    out = (
-        Path(args.out)
-        if args.out
-        else Path("results") / config_stem(args.config) / f"simulate_{sim.scenario.backend}"
-    )
+    config = load_config(args.config)
+    given = out_folder(args.out, None)  # an empty --out is refused before the run
+    sim = run_simulation(config, backend=args.backend, solver=args.solver)
+    stem = config_stem(args.config, config.source_text)
+    out = given or Path("results") / stem / f"simulate_{sim.scenario.backend}"
     with run_in(out, "simulate") as run:
         paths = write_simulation(sim, out)
         finish_run(run, paths)

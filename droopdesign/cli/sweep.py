@@ -6,10 +6,13 @@ import argparse
 import sys
 import time
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from droopdesign._interrupt import plain_interrupts
 from droopdesign.errors import InputError
+
+if TYPE_CHECKING:
+    from droopdesign.config import Config
 
 
 def _positive(text: str) -> int:
@@ -139,30 +142,46 @@ def _rate(rate: float) -> str:
 def run(args: argparse.Namespace) -> int:
     """Run ``sweep``; returns the exit code."""
     plain_interrupts()  # the sweep handles an interrupt itself: its chunks are kept
+    from droopdesign.cli.paths import cap_at_cpus, out_folder
     from droopdesign.config import config_stem, load_config
-    from droopdesign.pipeline import run_sweep
-    from droopdesign.report.sweep import sweep_summary, sweep_text, write_sweep_report
+    from droopdesign.report.run_folder import folder_lock
 
     config = load_config(args.config)
     if config.sweep is None:
         raise InputError("sweep", "the config has no [sweep] table", args.config)
     if args.workers is not None and (args.scheduler or args.dask_local):
         raise InputError("--workers", "is the local process pool size; a Dask cluster has its own")
-    out = (
-        Path(args.out)
-        if args.out
-        else Path(config.sweep.out)
+    default = (
+        Path(config.sweep.out)
         if config.sweep.out
-        else Path("results") / config_stem(args.config) / "sweep"
+        else Path("results") / config_stem(args.config, config.source_text) / "sweep"
     )
+    out = out_folder(args.out, default)
+    workers = cap_at_cpus(args.workers, "--workers")
+    dask_local = cap_at_cpus(args.dask_local, "--dask-local")
+    with folder_lock(out, "sweep"):
+        return _run_locked(args, config, out, workers, dask_local)
+
+
+def _run_locked(
+    args: argparse.Namespace,
+    config: Config,
+    out: Path,
+    workers: int | None,
+    dask_local: int | None,
+) -> int:
+    """The sweep into `out` (whose lock the caller holds), with the capped pool sizes."""
+    from droopdesign.pipeline import run_sweep
+    from droopdesign.report.sweep import sweep_summary, sweep_text, write_sweep_report
+
     bar = Progress(_Null() if getattr(args, "quiet", False) else sys.stderr)
     try:
         result = run_sweep(
             config,
             out,
-            workers=args.workers,
+            workers=workers,
             scheduler=args.scheduler,
-            dask_local=args.dask_local,
+            dask_local=dask_local,
             chunk_size=args.chunk_size,
             restart=args.restart,
             progress=bar,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import sys
 from collections import deque
 from dataclasses import replace
@@ -10,7 +11,7 @@ from typing import Any, BinaryIO
 
 from droopdesign.config.design import parse_design
 from droopdesign.config.inverter import read_inverter_tables
-from droopdesign.config.reader import TableReader
+from droopdesign.config.reader import MissingKeyError, TableReader, resolve_missing
 from droopdesign.config.scenarios import NetworkNames
 from droopdesign.config.sweep import parse_sweep
 from droopdesign.config.types import (
@@ -67,9 +68,19 @@ STDIN_SOURCE = "<stdin>"
 MIN_OUTPUT_STEPS = 20
 
 
-def config_stem(path: str | Path) -> str:
-    """The name of a config's default results folder: the file's stem, ``stdin`` for ``-``."""
-    return "stdin" if str(path) == STDIN_PATH else Path(path).stem
+#: Hex digits of the SHA-256 of a config read from standard input in its results folder's name.
+STDIN_HASH_DIGITS = 12
+
+
+def config_stem(path: str | Path, text: str | None = None) -> str:
+    """The name of a config's default results folder: the file's stem; for ``-`` (standard
+    input) ``stdin-`` and the first `STDIN_HASH_DIGITS` hex digits of the SHA-256 of its UTF-8
+    `text` (``stdin`` without it), so that different configs piped in get different folders."""
+    if str(path) != STDIN_PATH:
+        return Path(path).stem
+    if text is None:
+        return "stdin"
+    return "stdin-" + hashlib.sha256(text.encode("utf-8")).hexdigest()[:STDIN_HASH_DIGITS]
 
 
 def read_stdin(stream: BinaryIO | None = None) -> str:
@@ -132,6 +143,8 @@ def build_config(data: dict[str, Any], source: str = "<document>") -> Config:
     """Validate a config document (from any `droopdesign.io` reader); `source` names it."""
     try:
         return _build(data, source)
+    except MissingKeyError as exc:  # a misspelling, or a valid key beside a missing one
+        raise resolve_missing(exc, data, lambda d: _build(d, source)).with_file(source) from None
     except InputError as exc:
         raise exc.with_file(source) from None
 

@@ -7,12 +7,14 @@ allowed key ("did you mean").
 
 from __future__ import annotations
 
+import copy
 import difflib
 import math
-import unicodedata
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextvars import ContextVar
 from typing import Any
 
+from droopdesign._text import bad_character
 from droopdesign.errors import ConfigError
 
 _MISSING = object()
@@ -36,19 +38,13 @@ def as_number(value: Any) -> float | None:
     return x if math.isfinite(x) and abs(x) <= MAX_MAGNITUDE else None
 
 
-#: Unicode categories refused in names: controls and the line and paragraph separators (each
-#: would break a message, a CSV row or a log line).
-_CONTROL_CATEGORIES = frozenset({"Cc", "Zl", "Zp"})
-
-
 def control_character(text: str) -> str | None:
-    """The first control character of `text` (Unicode category Cc, e.g. tab, newline, NUL,
-    DEL, or a line or paragraph separator, Zl and Zp), shown as an escape like ``'\\x00'``;
-    None when it has none."""
-    for ch in text:
-        if unicodedata.category(ch) in _CONTROL_CATEGORIES:
-            return repr(ch)
-    return None
+    """The first character of `text` refused in names (`droopdesign._text.bad_character`:
+    controls such as tab, newline, NUL, DEL, the line and paragraph separators, and invisible
+    format characters such as bidi overrides and zero-width spaces), shown as an escape like
+    ``'\\x00'``; None when it has none."""
+    bad = bad_character(text)
+    return None if bad is None else bad[0]
 
 
 _TYPE_NAMES = {
@@ -102,20 +98,28 @@ class TableReader:
 
     def has(self, name: str) -> bool:
         """Whether `name` is present (and marks it as allowed)."""
-        self._allowed.append(name)
+        self._allow(name)
         return name in self._data
 
+    def _allow(self, name: str) -> None:
+        self._allowed.append(name)
+        watch = _WATCH.get()
+        if watch is not None and self.key(name) == watch[0]:
+            watch[1].append(name)
+
     def _missing(self, name: str) -> ConfigError:
-        """Error for a missing required key; a near-miss key present is named instead."""
+        """Error for a missing required key. A close key present that no getter has asked for
+        yet is named as its misspelling (`MissingKeyError`; `resolve_missing` tells that from
+        a valid key read later)."""
         close = difflib.get_close_matches(
-            name, [k for k in self._data if k != name], n=1, cutoff=0.6
+            name, [k for k in self._data if k != name and k not in self._allowed], n=1, cutoff=0.6
         )
         if close:
-            return self.error(close[0], f"unknown key; did you mean {name!r}?")
+            return MissingKeyError(self, name, close[0])
         return self.error(name, "required key is missing")
 
     def _present(self, name: str, default: Any) -> bool:
-        self._allowed.append(name)
+        self._allow(name)
         if name in self._data:
             return True
         if default is _MISSING:
@@ -123,7 +127,7 @@ class TableReader:
         return False
 
     def _get(self, name: str, default: Any) -> Any:
-        self._allowed.append(name)
+        self._allow(name)
         if name in self._data:
             return self._data[name]
         if default is _MISSING:
@@ -136,7 +140,8 @@ class TableReader:
 
     def expect(self, names: Sequence[str]) -> None:
         """Declare the allowed keys up front and reject any other key now."""
-        self._allowed.extend(names)
+        for name in names:
+            self._allow(name)
         self.finish()
 
     # -- typed getters -----------------------------------------------------------------------
@@ -194,9 +199,9 @@ class TableReader:
         value = self._data[name]
         if not isinstance(value, str):
             raise self.error(name, f"must be a string, got {_describe(value)}")
-        bad = control_character(value)
+        bad = bad_character(value)
         if bad is not None:
-            raise self.error(name, f"must not contain control characters, got {bad}")
+            raise self.error(name, f"{bad[1]}, got {bad[0]}")
         if nonempty and not value.strip():
             raise self.error(name, "must be a non-empty string")
         if max_length is not None and len(value) > max_length:
@@ -218,7 +223,7 @@ class TableReader:
     def table(self, name: str, *, required: bool = True) -> TableReader | None:
         """A sub-table as a new reader (``None`` when optional and absent)."""
         if required and name not in self._data:
-            self._allowed.append(name)
+            self._allow(name)
             if self._missing(name).key != self.key(name):
                 raise self._missing(name)
             raise self.error(name, f"required table [{self.key(name)}] is missing")
@@ -232,7 +237,7 @@ class TableReader:
     def tables(self, name: str, *, required: bool = True) -> Iterator[TableReader]:
         """The entries of an array of tables (``[[name]]``) as readers, in file order."""
         if required and name not in self._data:
-            self._allowed.append(name)
+            self._allow(name)
             raise self.error(name, f"at least one [[{self.key(name)}]] entry is required")
         value = self._get(name, [])
         if not isinstance(value, list):
@@ -253,6 +258,61 @@ class TableReader:
                 hint = _did_you_mean(name, self._allowed)
                 allowed = _quote(sorted(set(self._allowed)))
                 raise self.error(name, f"unknown key{hint} (allowed here: {allowed})")
+
+
+#: While `resolve_missing` re-reads a document: (the dotted key it watches, the names asked).
+_WATCH: ContextVar[tuple[str, list[str]] | None] = ContextVar("_WATCH", default=None)
+
+
+class MissingKeyError(ConfigError):
+    """A required key is missing and a close key is present that no getter had asked for
+    when it was found missing: shown as that key's misspelling ("did you mean"), until
+    `resolve_missing` finds the close key is a valid one read later.
+
+    Attributes
+    ----------
+    table : dict
+        The table the key is missing from.
+    name, near : str
+        The missing key, and the close key present.
+    missing_key, near_key : str
+        Their dotted paths.
+    """
+
+    def __init__(self, reader: TableReader, name: str, near: str) -> None:
+        super().__init__(reader.key(near), f"unknown key; did you mean {name!r}?")
+        self.table = reader._data
+        self.name, self.near = name, near
+        self.missing_key, self.near_key = reader.key(name), reader.key(near)
+
+    def plain(self) -> ConfigError:
+        """The error of the missing key alone."""
+        return ConfigError(self.missing_key, "required key is missing")
+
+
+def resolve_missing(
+    exc: MissingKeyError, document: dict[str, Any], parse: Callable[[dict[str, Any]], Any]
+) -> ConfigError:
+    """Tell a misspelt key from a valid sibling of a missing one: `parse` a copy of
+    `document` with the missing key given the close key's value, watching whether a getter
+    asks for the close key. It is a misspelling (`exc` stands) when none does and the table
+    refuses it as unknown; otherwise the error is the missing key alone."""
+    memo: dict[int, Any] = {}
+    doc = copy.deepcopy(document, memo)
+    table = memo.get(id(exc.table))
+    if not isinstance(table, dict) or exc.near not in table:
+        return exc.plain()
+    table[exc.name] = copy.deepcopy(table[exc.near])
+    asked: list[str] = []
+    token = _WATCH.set((exc.near_key, asked))
+    try:
+        parse(doc)
+    except ConfigError as retry:
+        if not asked and retry.key == exc.near_key and retry.rule.startswith("unknown key"):
+            return exc
+    finally:
+        _WATCH.reset(token)
+    return exc.plain()
 
 
 def _short(value: Any, limit: int = 80) -> str:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from droopdesign._text import bad_character
 from droopdesign.errors import ConfigError
 
 #: The one-line hint of a missing optional dependency.
@@ -82,6 +83,12 @@ class ImportOptions:
     def __post_init__(self) -> None:
         if self.ext_grid not in EXT_GRID_MODES:
             raise ConfigError("--ext-grid", f"must be one of {', '.join(EXT_GRID_MODES)}")
+        if self.name is not None:
+            bad = bad_character(self.name)
+            if bad is not None:
+                raise ConfigError("--name", f"{bad[1]}, got {bad[0]}")
+            if not self.name.strip() or len(self.name) > 200:
+                raise ConfigError("--name", "must be a non-empty name of at most 200 characters")
         for d in self.drop:
             if d not in DROPPABLE:
                 raise ConfigError("--drop", f"{d!r} is not one of {', '.join(DROPPABLE)}")

@@ -146,4 +146,10 @@ def render(result: ImportResult, command: str) -> str:
     header = [f"Imported by: {command}", "Regenerate with the same command (docs/import.md)."]
     header += list(result.notes)
     header += [f"warning: {w}" for w in result.warnings]
-    return dumps(result.document, header)
+    return dumps(result.document, [_comment(h) for h in header])
+
+
+def _comment(text: str) -> str:
+    """`text` as one comment line: every character that is not printable (a newline of a
+    source path, a control character) written as its escape."""
+    return "".join(ch if ch.isprintable() else ascii(ch)[1:-1] for ch in text)

@@ -70,7 +70,7 @@ def nesting_error(text: str, limit: int = MAX_DEPTH) -> int | None:
 
 
 def loads(text: str) -> dict[str, Any]:
-    """The document of TOML `text`.
+    """The document of TOML `text` (a leading byte-order mark, as some editors write, dropped).
 
     Raises
     ------
@@ -78,6 +78,7 @@ def loads(text: str) -> dict[str, Any]:
         Malformed TOML, or arrays and inline tables nested deeper than `MAX_DEPTH` (key ``""``:
         the whole file).
     """
+    text = text.removeprefix("\ufeff")  # a byte-order mark is no TOML statement
     line = nesting_error(text)
     if line is not None:
         raise ConfigError(

@@ -215,7 +215,8 @@ def find_runs(
                     continue
                 runs += _folder_runs(deep, f"{sub.name}/{deep.name}", notes)
     if not any(r.kind != "figures" for r in runs):
-        raise InputError("RUN_DIR", f"no run results found; {_RULE}", str(run_dir))
+        why = next((f" ({n})" for n in notes if n.endswith("not reported")), "")
+        raise InputError("RUN_DIR", f"no run results found{why}; {_RULE}", str(run_dir))
     if all(r.data is None for r in runs if r.kind != "figures"):
         bad = next(r for r in runs if r.kind != "figures")
         where = bad.file.relative_to(path) if bad.file else bad.rel

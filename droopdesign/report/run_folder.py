@@ -1,38 +1,48 @@
-"""One run per results folder: ``run.json`` with a run id, and the ``PARTIAL`` marker.
+"""One run per results folder: a lock, ``run.json`` with a run id, and the ``PARTIAL`` marker.
 
-A command (analyze, simulate, design) that writes into a folder first clears what a previous
-run there owned (the files its ``run.json`` lists, and the folders of `OWNED_DIRS`), then
-writes ``PARTIAL`` and a ``run.json`` with a fresh run id and ``"status": "running"``. When it
-has written every result it records each file's SHA-256 in ``run.json`` (``"status":
-"complete"``) and removes ``PARTIAL``; an interrupted run leaves ``PARTIAL`` and ``"status":
-"interrupted"``. The report embeds a file of a folder with a ``run.json`` only when the run is
-complete and lists that file with that content, so files of two runs mixed in one folder, or a
-partial run, are never reported as one finished run. Other files the folder holds (an optuna
-journal, a sweep beside it, sub-folders of other runs) are left alone.
+A command (analyze, simulate, design, sweep) that writes into a folder first takes the
+folder's lock (`folder_lock`: ``.droopdesign.lock``, held with ``flock`` for the whole run, so
+a second run into the same folder exits 2 naming the holder; a lock whose process has ended
+is released by the kernel and taken over). analyze, simulate and design then clear what a
+previous run there owned (only the files its ``run.json`` lists, and the sub-folders that
+held nothing else), then write ``PARTIAL`` and a ``run.json`` with a fresh run id and
+``"status": "running"``. When it has written every result it records each file's SHA-256 in
+``run.json`` (``"status": "complete"``) and removes ``PARTIAL``; an interrupted run leaves
+``PARTIAL`` and ``"status": "interrupted"``. The report embeds a file of a folder with a
+``run.json`` only when the run is complete and lists that file with that content, so files of
+two runs mixed in one folder, or a partial run, are never reported as one finished run; a
+``run.json`` that cannot be read is said to be so (`run_record`). Other files the folder holds
+(an optuna journal, a sweep beside it, a user's files and folders, sub-folders of other runs)
+are left alone.
 """
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
-import shutil
+import logging
+import os
+import shlex
+import socket
+import sys
 import time
 import uuid
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from types import MappingProxyType
 
 from droopdesign import __version__
 from droopdesign._files import write_atomic
 from droopdesign._interrupt import raise_if_interrupted
+from droopdesign.errors import InputError
 
 #: The run record of a folder, and the marker of a run that has not finished.
 RUN_FILE = "run.json"
 PARTIAL = "PARTIAL"
-#: Sub-folders a command owns outright (cleared before it runs), by command.
-OWNED_DIRS: Mapping[str, tuple[str, ...]] = MappingProxyType({"design": ("validate_*",)})
+#: The lock file of a run folder.
+LOCK_FILE = ".droopdesign.lock"
 #: Run statuses.
 RUNNING, COMPLETE, INTERRUPTED = "running", "complete", "interrupted"
 
@@ -77,14 +87,36 @@ def _now() -> str:
 
 def read_run(folder: Path) -> dict | None:
     """The folder's ``run.json`` as a dict, or None when it has none or it is unreadable."""
+    return run_record(folder)[0]
+
+
+def run_record(folder: Path) -> tuple[dict | None, str]:
+    """The folder's ``run.json`` and what is wrong with it: (None, "") when there is none,
+    (None, why) when it cannot be read or is not a droopdesign run record, (record, "")
+    otherwise."""
     p = Path(folder) / RUN_FILE
+    if not (p.exists() or p.is_symlink()):
+        return None, ""
     if p.is_symlink() or not p.is_file():
-        return None
+        return None, "a link or not a regular file"
     try:
         data = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None
-    return data if isinstance(data, dict) else None
+    except OSError as exc:
+        return None, f"not readable ({exc.strerror or exc})"
+    except UnicodeDecodeError:
+        return None, "not UTF-8 text"
+    except json.JSONDecodeError as exc:
+        return None, f"not valid JSON ({exc.msg}, line {exc.lineno})"
+    if not isinstance(data, dict):
+        return None, f"not a JSON object (a {type(data).__name__})"
+    status, files = data.get("status"), data.get("files")
+    if status not in (RUNNING, COMPLETE, INTERRUPTED):
+        return None, f"status {status!r} is not one of {RUNNING}, {COMPLETE}, {INTERRUPTED}"
+    if not isinstance(files, dict) or not all(isinstance(v, str) for v in files.values()):
+        return None, "its files are not a table of file names and SHA-256 digests"
+    if not isinstance(data.get("run_id"), str) or not isinstance(data.get("command"), str):
+        return None, "it has no run_id or command"
+    return data, ""
 
 
 def _inside(folder: Path, rel: str) -> Path | None:
@@ -102,21 +134,21 @@ def _inside(folder: Path, rel: str) -> Path | None:
 
 
 def clear_previous(folder: Path, command: str) -> None:
-    """Remove what an earlier run in `folder` owned: the files its ``run.json`` lists, the
-    folders of `OWNED_DIRS` for `command`, ``run.json`` and ``PARTIAL``. Links are removed,
-    never followed."""
+    """Remove what an earlier run in `folder` owned: the files its ``run.json`` lists, then
+    each sub-folder that held them once it is empty, ``run.json`` and ``PARTIAL``. Nothing
+    else is touched (a folder that also holds other files stays); links are removed, never
+    followed. `command` is the new run's (every command clears the same way)."""
     old = read_run(folder) or {}
     files = old.get("files") if isinstance(old.get("files"), dict) else {}
+    emptied: set[Path] = set()
     for rel in files:
         p = _inside(folder, str(rel))
         if p is not None and (p.is_symlink() or p.is_file()):
             p.unlink(missing_ok=True)
-    for pattern in OWNED_DIRS.get(command, ()):
-        for d in folder.glob(pattern):
-            if d.is_symlink() or not d.is_dir():
-                d.unlink(missing_ok=True)
-            else:
-                shutil.rmtree(d)
+            emptied.update(q for q in p.parents if q != folder and folder in q.parents)
+    for d in sorted(emptied, key=lambda q: len(q.parts), reverse=True):
+        if d.is_dir() and not d.is_symlink() and not any(d.iterdir()):
+            d.rmdir()
     for name in (RUN_FILE, PARTIAL):
         (folder / name).unlink(missing_ok=True)
 
@@ -172,14 +204,91 @@ def mark_interrupted(run: RunFolder) -> None:
 
 @contextmanager
 def run_in(out: str | Path, command: str) -> Iterator[RunFolder]:
-    """`start_run`, yield the `RunFolder`; on an interrupt mark it interrupted and re-raise.
-    The caller ends it with `finish_run`."""
-    run = start_run(out, command)
+    """Hold `folder_lock`, `start_run`, yield the `RunFolder`; on an interrupt mark it
+    interrupted and re-raise. The caller ends it with `finish_run`.
+
+    Raises
+    ------
+    InputError
+        Another run holds the folder (`folder_lock`).
+    """
+    with folder_lock(out, command):
+        run = start_run(out, command)
+        try:
+            yield run
+        except KeyboardInterrupt:
+            mark_interrupted(run)
+            raise
+
+
+def _holder(path: Path) -> str:
+    """The holder a lock file records, in words."""
     try:
-        yield run
-    except KeyboardInterrupt:
-        mark_interrupted(run)
-        raise
+        info = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        info = None
+    if not isinstance(info, dict):
+        return "a droopdesign run (its lock file does not say which)"
+    cmd = "".join(ch if ch.isprintable() else "?" for ch in str(info.get("command", "?")))[:300]
+    return (
+        f"pid {info.get('pid', '?')} on {info.get('host', '?')}, {cmd!r}, "
+        f"started {info.get('started_utc', '?')}"
+    )
+
+
+@contextmanager
+def folder_lock(out: str | Path, command: str) -> Iterator[Path]:
+    """Hold the lock of the run folder `out` (created if missing) while the block runs.
+
+    The lock is ``out/.droopdesign.lock``, held with ``flock``: the kernel releases it when
+    its process ends, however it ends, so a lock file left by a killed run is taken over (a
+    warning names its old holder). The file records the holder (pid, host, command line,
+    start time) for the message of a second run.
+
+    Raises
+    ------
+    InputError
+        Another live process holds the lock (exit 2, naming it).
+    """
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / LOCK_FILE
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise InputError(
+                "--out",
+                f"another run is writing into this folder: {_holder(path)}; wait for it to "
+                "end or choose another --out",
+                str(folder),
+            ) from None
+        try:  # the file may have been removed by its holder between our open and flock
+            same = os.stat(path, follow_symlinks=False).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
+        if os.fstat(fd).st_size > 0:
+            logging.getLogger(__name__).warning(
+                "took over the lock of %s: %s (that process has ended)", folder, _holder(path)
+            )
+        info = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "command": shlex.join(["droopdesign", *sys.argv[1:]]) if sys.argv else command,
+            "started_utc": _now(),
+        }
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, (json.dumps(info) + "\n").encode("utf-8"), 0)
+        yield path
+    finally:
+        path.unlink(missing_ok=True)
+        os.close(fd)
 
 
 #: The first eight bytes of every PNG file.
@@ -237,12 +346,16 @@ def check_run_files(folder: Path, files: list[Path], rel: str) -> str:
         A file that the recorded run did not write, or that changed since: files of two
         runs in one folder.
     """
-    from droopdesign.errors import InputError
-
+    where = rel if rel != "." else "RUN_DIR"
+    own, problem = run_record(folder)
+    shown = f"{where}/{RUN_FILE}"
+    if own is None and not problem and rel != ".":  # a design's validate_* beside its run.json
+        problem, shown = run_record(folder.parent)[1], f"{RUN_FILE} above {where}"
+    if problem:
+        return f"{shown}: {problem}; the files it governs cannot be verified and are not reported"
     run, prefix = owning_run(folder)
     if run is None:
         return ""
-    where = rel if rel != "." else "RUN_DIR"
     if run.get("status") != COMPLETE or (folder / PARTIAL).exists():
         return (
             f"{where}: the {run.get('command', '?')} run {run.get('run_id', '?')} did not finish "
