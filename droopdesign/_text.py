@@ -29,3 +29,9 @@ def bad_character(text: str) -> tuple[str, str] | None:
                 "must not contain invisible or bidirectional formatting characters",
             )
     return None
+
+
+def one_line(text: str) -> str:
+    """`text` as one printable line: every character that is not printable (a newline of a
+    file name, a control or format character) written as its escape, e.g. ``\\n``."""
+    return "".join(ch if ch.isprintable() else ascii(ch)[1:-1] for ch in text)

@@ -205,23 +205,79 @@ def test_storage_that_is_a_folder_names_design_storage(tmp_path):
 def test_rerun_clears_what_the_previous_run_owned(tmp_path):
     cfg = _optuna_case(tmp_path, 16)
     out = tmp_path / "out"
-    stale = out / "validate_emt"
-    stale.mkdir(parents=True)
-    (stale / "verdict.json").write_text('{"verdict": "pass"}')
+    mine = out / "validate_measurements"  # a user's folder named like a design's: never touched
+    mine.mkdir(parents=True)
+    (mine / "notes.txt").write_text("mine")
     r = run_cli("design", str(cfg), "--out", str(out), cwd=tmp_path)
     assert r.returncode in (0, 3), r.stderr
-    assert not stale.exists()
+    assert (mine / "notes.txt").read_text() == "mine"
     first = json.loads((out / "run.json").read_text())
     assert first["status"] == "complete" and first["command"] == "design"
     assert "design.json" in first["files"] and "validate_phasor/verdict.json" in first["files"]
+    assert not any(k.startswith("validate_measurements/") for k in first["files"])
     assert not (out / "PARTIAL").exists()
     r = run_cli("design", str(cfg), "--out", str(out), cwd=tmp_path)
     assert r.returncode in (0, 3), r.stderr
+    assert (mine / "notes.txt").read_text() == "mine"
     assert json.loads((out / "run.json").read_text())["run_id"] != first["run_id"]
     r = run_cli("report", str(out), "--format", "json", "--json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     second = json.loads((out / "run.json").read_text())["run_id"]
     assert {run["run_id"] for run in json.loads(r.stdout)["runs"]} == {second}
+
+
+def _locked_by(proc: subprocess.Popen, lock: Path) -> dict:
+    """The holder recorded in `lock`, once `proc` has written it."""
+    t_end = time.monotonic() + 120
+    while time.monotonic() < t_end:
+        assert proc.poll() is None, proc.communicate()
+        try:
+            info = json.loads(lock.read_text())
+        except (OSError, json.JSONDecodeError):
+            info = None
+        if isinstance(info, dict) and info.get("pid") == proc.pid:
+            return info
+        time.sleep(0.05)
+    raise AssertionError("no lock")
+
+
+def test_a_second_run_into_a_busy_folder_exits_2_naming_the_first(tmp_path):
+    """The first run is held stopped (SIGSTOP) while it holds the folder: the second, through
+    the real CLI, is refused with the first's pid, command and start time."""
+    cfg = _optuna_case(tmp_path, 16)
+    out = tmp_path / "out"
+    proc = start_cli("design", str(cfg), "--out", str(out), cwd=tmp_path)
+    info = _locked_by(proc, out / ".droopdesign.lock")
+    proc.send_signal(signal.SIGSTOP)
+    try:
+        r = run_cli("analyze", str(ROOT / "configs/paper_case1.toml"), "--out", str(out))
+    finally:
+        proc.send_signal(signal.SIGCONT)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"--out {out}: another run is writing into this folder" in lines[0]
+    assert f"pid {proc.pid}" in lines[0] and f"started {info['started_utc']}" in lines[0]
+    assert f"'droopdesign design {cfg} --out {out}'" in lines[0]
+    proc.communicate(timeout=300)
+    assert proc.returncode in (0, 3)
+    assert not (out / "analysis.json").exists() and (out / "design.json").is_file()
+    assert not (out / ".droopdesign.lock").exists()
+
+
+def test_the_lock_of_a_killed_run_is_taken_over(tmp_path):
+    cfg = _optuna_case(tmp_path, 16)
+    out = tmp_path / "out"
+    proc = start_cli("design", str(cfg), "--out", str(out), cwd=tmp_path)
+    _locked_by(proc, out / ".droopdesign.lock")
+    proc.kill()
+    proc.communicate()
+    assert (out / ".droopdesign.lock").exists()  # left behind; its flock died with the process
+    r = run_cli("analyze", str(ROOT / "configs/paper_case1.toml"), "--json", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"took over the lock of {out}: pid {proc.pid}" in lines[0]
+    assert json.loads((out / "run.json").read_text())["command"] == "analyze"
+    assert not (out / ".droopdesign.lock").exists()
 
 
 def _simulated(tmp_path: Path) -> Path:

@@ -105,6 +105,7 @@ def _add_inverter_options(i: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``import``; returns the exit code."""
     from droopdesign._files import write_atomic
+    from droopdesign._text import one_line
     from droopdesign.cli.paths import check_target
     from droopdesign.config import build_config
     from droopdesign.errors import ConfigError
@@ -135,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
     # the tool's own reader must accept it; a failure is named by the source (CONFIG is unwritten)
     build_config(toml.loads(text), f"{args.source} (as imported)")
     for w in result.warnings:
-        print(f"droopdesign: warning: {w}", file=sys.stderr)
+        print(f"droopdesign: warning: {one_line(w)}", file=sys.stderr)
     if args.out == "-":
         sys.stdout.write(text)
         return 0

@@ -16,6 +16,7 @@ import re
 import stat
 import sys
 
+from droopdesign._text import one_line
 from droopdesign.errors import InputError
 
 #: The package's logger; `PROGRESS` is its child for progress lines.
@@ -41,6 +42,13 @@ def _stderr_level(args: argparse.Namespace) -> int:
         return logging.ERROR
     verbose = getattr(args, "verbose", 0) or 0
     return logging.DEBUG if verbose >= 2 else logging.INFO if verbose == 1 else logging.WARNING
+
+
+class _OneLine(logging.Formatter):
+    """A record as one printable line (`droopdesign._text.one_line`)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        return one_line(super().format(record))
 
 
 class _ProgressFilter(logging.Filter):
@@ -78,32 +86,29 @@ def check_log_file(path: str, args: argparse.Namespace) -> None:
 
     if not path.strip():
         raise InputError("--log-file", f"must name a file, got {path!r}")
+    key = f"--log-file {path}"
     for attr, what in _FILE_OPTIONS.items():
         other = getattr(args, attr, None)
         if isinstance(other, str) and other not in ("", "-") and same_file(path, other):
-            raise InputError("--log-file", f"is the command's {what} file; log elsewhere", path)
+            raise InputError(key, f"is the command's {what} file; log elsewhere")
     try:
         st = os.lstat(path)
     except FileNotFoundError:
         return
     except OSError as exc:
-        raise InputError("--log-file", f"cannot open {path!r}: {exc.strerror or exc}") from None
+        raise InputError(key, f"cannot be read: {exc.strerror or exc}") from None
     if not stat.S_ISREG(st.st_mode):
-        raise InputError(
-            "--log-file", "is not a regular file (a link, folder, pipe or device)", path
-        )
+        raise InputError(key, "is not a regular file (a link, folder, pipe or device)")
     if st.st_size == 0:
         return
     try:
         with open(path, encoding="utf-8", errors="replace") as f:
             head = f.readline(4096)
     except OSError as exc:
-        raise InputError("--log-file", f"cannot open {path!r}: {exc.strerror or exc}") from None
+        raise InputError(key, f"cannot be read: {exc.strerror or exc}") from None
     if LOG_LINE.match(head) is None:
         raise InputError(
-            "--log-file",
-            "exists and is not a droopdesign log; it is only appended to when it is one",
-            path,
+            key, "exists and is not a droopdesign log; it is only appended to when it is one"
         )
 
 
@@ -127,7 +132,7 @@ def setup_logging(args: argparse.Namespace) -> None:
     err = logging.StreamHandler(sys.stderr)
     err.setLevel(logging.DEBUG)
     err.addFilter(_ProgressFilter(level, show))
-    err.setFormatter(logging.Formatter("droopdesign: %(message)s"))
+    err.setFormatter(_OneLine("droopdesign: %(message)s"))
     logger.addHandler(err)
     path = getattr(args, "log_file", None)
     if path is not None:
@@ -135,7 +140,7 @@ def setup_logging(args: argparse.Namespace) -> None:
         try:
             fh = logging.FileHandler(path, encoding="utf-8")
         except OSError as exc:
-            raise InputError("--log-file", f"cannot open {path!r}: {exc.strerror or exc}") from None
+            raise InputError(f"--log-file {path}", f"cannot open: {exc.strerror or exc}") from None
         fh.setLevel(logging.DEBUG)
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
         logger.addHandler(fh)

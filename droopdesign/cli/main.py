@@ -9,12 +9,14 @@ import argparse
 import importlib
 import os
 import re
+import signal
 import sys
 import warnings
 from pathlib import Path
 
 from droopdesign import __version__
 from droopdesign._interrupt import InterruptHandler
+from droopdesign._text import one_line
 from droopdesign._threads import limit_blas_threads
 from droopdesign.cli.logs import add_log_arguments, setup_logging
 from droopdesign.cli.paths import cap_at_cpus
@@ -73,7 +75,7 @@ def _run(args: argparse.Namespace) -> int:
         limit_blas_threads(cap_at_cpus(args.threads, "--threads"))
         return _module(args.command).run(args)
     except InputError as exc:
-        print(f"droopdesign: error: {exc}", file=sys.stderr)
+        print(f"droopdesign: error: {one_line(str(exc))}", file=sys.stderr)
         return exc.exit_code
     except BrokenPipeError:  # the reader of stdout went away (`| head`): its results are saved
         _detach_stdout()
@@ -82,12 +84,12 @@ def _run(args: argparse.Namespace) -> int:
         print(f"droopdesign: error: standard output was closed early{saved}", file=sys.stderr)
         return 2
     except OSError as exc:  # an output that cannot be written is bad input too
-        print(f"droopdesign: error: {_write_error(args, exc)}", file=sys.stderr)
+        print(f"droopdesign: error: {one_line(_write_error(args, exc))}", file=sys.stderr)
         return 2
     except (DroopDesignError, Exception) as exc:  # noqa: BLE001 - one line, never a traceback
         if args.debug:
             raise
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        msg = one_line(str(exc).splitlines()[0]) if str(exc).strip() else type(exc).__name__
         print(
             f"droopdesign: internal error: {type(exc).__name__}: {msg} (rerun with --debug)",
             file=sys.stderr,
@@ -132,8 +134,21 @@ def _detach_stdout() -> None:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``droopdesign`` command; returns the exit code.
 
-    SIGINT and SIGTERM end any command with one line on stderr and exit code 130.
+    SIGINT and SIGTERM end any command with one line on stderr and exit code 130. As the
+    command's own process (`argv` None) it does not return: it runs the exit handlers
+    (`atexit`: log files flushed, worker pools joined) and ends the process (`_exit_now`),
+    without the interpreter's teardown of its modules, which took 1.5 s after a sweep and
+    during which a SIGTERM killed the process with no message (Python no longer handles
+    signals then); a signal during the exit handlers is one line and exit code 130.
     """
+    code = _main(argv)
+    if argv is None:
+        _exit_now(code)
+    return code
+
+
+def _main(argv: list[str] | None) -> int:
+    """The command's exit code, with the interrupt handler installed around it."""
     handler = InterruptHandler().install()
     try:
         args = _parser().parse_args(argv)
@@ -151,6 +166,40 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
     finally:
         handler.restore()
+        if argv is None:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, _interrupted_while_exiting)
+
+
+def _flush() -> None:
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+
+
+def _exit_now(code: int) -> None:
+    """End the process with `code` as the interpreter would (its threads joined, its `atexit`
+    handlers run, stdout and stderr flushed), less the teardown of its modules."""
+    import atexit
+    import threading
+
+    shutdown = getattr(threading, "_shutdown", None)  # what the interpreter's exit calls first
+    if shutdown is not None:
+        shutdown()
+    atexit._run_exitfuncs()
+    _flush()
+    os._exit(code)
+
+
+def _interrupted_while_exiting(signum: int, frame: object) -> None:
+    """A signal after the command ended: one line, exit code 130 at once."""
+    _flush()
+    try:
+        os.write(2, b"droopdesign: interrupted while exiting (the command had already ended)\n")
+    finally:
+        os._exit(EXIT_INTERRUPTED)
 
 
 if __name__ == "__main__":

@@ -71,23 +71,22 @@ def check_target(
     text = str(path)
     if not text.strip():
         raise InputError(option, f"must name a file, got {text!r}")
+    key = f"{option} {text}" if option else text
     for src in sources:
         if same_file(path, src):
-            raise InputError(option, "is the input file itself; write the config elsewhere", text)
+            raise InputError(key, "is the input file itself; write the config elsewhere")
     try:
         st = os.lstat(path)
     except FileNotFoundError:
         return
     except OSError as exc:
-        raise InputError(option, f"cannot be checked: {exc.strerror or exc}", text) from None
+        raise InputError(key, f"cannot be checked: {exc.strerror or exc}") from None
     if stat.S_ISDIR(st.st_mode):
-        raise InputError(option, "is a directory; give the config file to write", text)
+        raise InputError(key, "is a directory; give the config file to write")
     if not stat.S_ISREG(st.st_mode):
-        raise InputError(
-            option, f"is {_kind(st.st_mode)}, not a regular file; it is never replaced", text
-        )
+        raise InputError(key, f"is {_kind(st.st_mode)}, not a regular file; it is never replaced")
     if not force:
-        raise InputError(option, "exists already (use --force to overwrite it)", text)
+        raise InputError(key, "exists already (use --force to overwrite it)")
 
 
 def cap_at_cpus(value: int | None, option: str) -> int | None:

@@ -6,7 +6,8 @@ evaluated: an ``.m`` case is parsed by matpowercaseframes' regular expressions (
 MATLAB or Octave), a ``.mat`` file by `scipy.io.loadmat` (which builds arrays and never runs
 MATLAB code). Before that, an ``.m`` case is checked here for what those parsers assume (a
 ``function mpc = NAME`` line, each of ``mpc.baseMVA``, ``mpc.bus``, ``mpc.gen``,
-``mpc.branch`` assigned once, every value closed, at most `MAX_FIELDS` fields) and its blank
+``mpc.branch`` assigned once, every value closed before the next field, the bus, gen and
+branch matrices numbers in rows of one length, at most `MAX_FIELDS` fields) and its blank
 lines and each line's outer white space removed, so that a malformed case is one line naming
 what is missing and a hostile one cannot make the parser's searches quadratic. pandapower's
 `from_mpc` converts a private temporary copy named by the content's kind.
@@ -15,6 +16,7 @@ what is missing and a hostile one cannot make the parser's searches quadratic. p
 from __future__ import annotations
 
 import bisect
+import itertools
 import re
 import tempfile
 import warnings
@@ -29,6 +31,8 @@ MAX_CASE_BYTES = 64 * 1024 * 1024
 MAX_FIELDS = 100
 #: The fields every case needs.
 REQUIRED_FIELDS = ("baseMVA", "bus", "gen", "branch")
+#: The fewest columns of each matrix the conversion reads (MATPOWER's case format version 2).
+MIN_COLUMNS = {"bus": 13, "gen": 10, "branch": 11}
 
 _FUNCTION = re.compile(r"function\s*mpc\s*=\s*\S[^\n]*\n")
 _FIELD = re.compile(r"^mpc\.([^\s=]*)[ \t]*=[ \t]*(\[|\{)?", re.MULTILINE)
@@ -104,17 +108,53 @@ def m_text(text: str) -> str:
     closes = {
         tok: [m.start() for m in re.finditer(re.escape(tok), text)] for tok in _CLOSE.values()
     }
+    fields = list(itertools.islice(_FIELD.finditer(text), MAX_FIELDS + 1))
+    if len(fields) > MAX_FIELDS:
+        raise ConfigError("", f"not a MATPOWER case: more than {MAX_FIELDS} mpc fields")
     seen: set[str] = set()
-    for count, m in enumerate(_FIELD.finditer(text), start=1):
+    for k, m in enumerate(fields):
         name, tok = m.group(1), _CLOSE[m.group(2)]
-        if count > MAX_FIELDS:
-            raise ConfigError("", f"not a MATPOWER case: more than {MAX_FIELDS} mpc fields")
         if name in seen:
             raise ConfigError(f"mpc.{name}", "is assigned twice")
         seen.add(name)
-        if bisect.bisect_left(closes[tok], m.end()) == len(closes[tok]):
-            raise ConfigError(f"mpc.{name}", f"its value is not closed by {tok!r}")
+        limit = fields[k + 1].start() if k + 1 < len(fields) else len(text)
+        j = bisect.bisect_left(closes[tok], m.end())
+        if j == len(closes[tok]) or closes[tok][j] >= limit:
+            raise ConfigError(
+                f"mpc.{name}", f"its value is not closed by {tok!r} before the next field"
+            )
+        if name in MIN_COLUMNS:
+            _check_matrix(name, text[m.end() : closes[tok][j]])
     for name in REQUIRED_FIELDS:
         if name not in seen:
             raise ConfigError(f"mpc.{name}", "required field is missing")
     return text
+
+
+def _check_matrix(name: str, body: str) -> None:
+    """Refuse a matrix whose rows (split as matpowercaseframes splits them) are not numbers,
+    have different lengths, or fewer than `MIN_COLUMNS`."""
+    width = None
+    row = 0
+    for line in body.splitlines():
+        cells = line.split("%")[0].replace(";", "").split()
+        if not cells:
+            continue
+        row += 1
+        for c in cells:
+            try:
+                float(c.replace(",", "."))
+            except ValueError:
+                raise ConfigError(f"mpc.{name}", f"row {row}: {c[:40]!r} is not a number") from None
+        if width is None:
+            width = len(cells)
+            if width < MIN_COLUMNS[name]:
+                raise ConfigError(
+                    f"mpc.{name}", f"has {width} columns; a case needs at least {MIN_COLUMNS[name]}"
+                )
+        elif len(cells) != width:
+            raise ConfigError(
+                f"mpc.{name}", f"row {row} has {len(cells)} values, the rows before it {width}"
+            )
+    if width is None:
+        raise ConfigError(f"mpc.{name}", "is empty")

@@ -16,6 +16,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+import numpy as np
+
 from droopdesign.errors import ConfigError
 
 #: The rules: ``pos`` finite and > 0, ``nonneg`` finite and ≥ 0, ``finite``, ``rating``
@@ -63,16 +65,48 @@ RULES: dict[str, tuple[tuple[str, str], ...]] = {
     "ext_grid": (("bus", "bus"), ("vm_pu", "pos"), ("va_degree", "finite")),
     "shunt": (("bus", "bus"), ("p_mw", "finite"), ("q_mvar", "finite"), ("step", "nonneg")),
 }
-#: Columns an element must have (the others of `RULES` are optional).
+#: Columns a table must have: what the conversion and pandapower's power flow read of it
+#: (the others of `RULES` are optional).
 REQUIRED = {
-    "line": ("from_bus", "to_bus", "length_km", "r_ohm_per_km", "x_ohm_per_km"),
-    "trafo": ("hv_bus", "lv_bus", "sn_mva", "vn_hv_kv", "vn_lv_kv", "vk_percent"),
-    "load": ("bus", "p_mw"),
-    "sgen": ("bus", "p_mw"),
-    "gen": ("bus", "p_mw"),
-    "storage": ("bus", "p_mw"),
-    "ext_grid": ("bus",),
-    "shunt": ("bus", "q_mvar"),
+    "bus": ("name", "vn_kv", "in_service"),
+    "line": (
+        "name",
+        "from_bus",
+        "to_bus",
+        "length_km",
+        "r_ohm_per_km",
+        "x_ohm_per_km",
+        "c_nf_per_km",
+        "parallel",
+        "in_service",
+    ),
+    "trafo": (
+        "name",
+        "hv_bus",
+        "lv_bus",
+        "sn_mva",
+        "vn_hv_kv",
+        "vn_lv_kv",
+        "vk_percent",
+        "vkr_percent",
+        "pfe_kw",
+        "i0_percent",
+        "shift_degree",
+        "tap_side",
+        "tap_pos",
+        "tap_neutral",
+        "tap_step_percent",
+        "tap_step_degree",
+        "parallel",
+        "in_service",
+    ),
+    "load": ("bus", "p_mw", "q_mvar", "scaling", "in_service"),
+    "sgen": ("bus", "p_mw", "q_mvar", "in_service"),
+    "gen": ("bus", "p_mw", "vm_pu", "in_service"),
+    "storage": ("bus", "p_mw", "q_mvar", "in_service"),
+    "ext_grid": ("bus", "vm_pu", "in_service"),
+    "shunt": ("bus", "p_mw", "q_mvar", "step", "vn_kv", "in_service"),
+    "switch": ("bus", "element", "et", "closed", "z_ohm"),
 }
 _RULE_TEXT = {
     "pos": "a finite number > 0",
@@ -140,6 +174,23 @@ def check_net(net: Any) -> None:
     """
     if "bus" not in net or len(net.bus) == 0:
         raise ConfigError("", "the net has no buses")
+    f_hz = net.f_hz if "f_hz" in net else 50.0
+    if _broken("pos", f_hz, set()) or _number(f_hz) > 1e6:
+        raise ConfigError(
+            "f_hz", f"the net's frequency must be a number in (0, 1e6] Hz, got {_shown(f_hz)}"
+        )
+    for table, cols in REQUIRED.items():
+        df = net[table] if table in net else None
+        missing = [c for c in cols if df is not None and len(df) and c not in df]
+        if missing:
+            raise ConfigError(table, f"the table has no column {missing[0]!r}")
+        for flag in ("in_service", "closed"):
+            if df is not None and flag in df:
+                for i, v in df[flag].items():
+                    if not isinstance(v, (bool, np.bool_)):
+                        raise ConfigError(
+                            label(net, table, i), f"{flag} must be true or false, got {_shown(v)}"
+                        )
     buses = {int(i) for i in net.bus.index}
     for i in net.bus.index:
         v = net.bus.at[i, "vn_kv"] if "vn_kv" in net.bus else None
@@ -151,9 +202,6 @@ def check_net(net: Any) -> None:
         df = net[table] if table in net else None
         if df is None or len(df) == 0:
             continue
-        for col in REQUIRED[table]:
-            if col not in df:
-                raise ConfigError(table, f"the table has no column {col!r}")
         rows = _in_service(df)
         for col, rule in rules:
             if col not in rows:

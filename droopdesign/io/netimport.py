@@ -17,6 +17,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from droopdesign._text import one_line
 from droopdesign.errors import ConfigError
 from droopdesign.io.import_types import (  # noqa: F401 - re-exported
     DROPPABLE,
@@ -132,7 +133,7 @@ def import_network(
         check_net(net)
         from droopdesign.io.pandapower_net import net_to_document
 
-        default_name = Path(source).stem if form.name != "builtin" else source
+        default_name = one_line(Path(source).stem if form.name != "builtin" else source)
         result = net_to_document(net, options or ImportOptions(), default_name)
     extra = tuple(rating_warnings(result.document))
     return replace(result, warnings=result.warnings + extra) if extra else result
@@ -150,6 +151,5 @@ def render(result: ImportResult, command: str) -> str:
 
 
 def _comment(text: str) -> str:
-    """`text` as one comment line: every character that is not printable (a newline of a
-    source path, a control character) written as its escape."""
-    return "".join(ch if ch.isprintable() else ascii(ch)[1:-1] for ch in text)
+    """`text` as one comment line (`one_line`: a newline of a source path as ``\\n``)."""
+    return one_line(text)

@@ -15,6 +15,8 @@ put in, upgraded from the file's format version by pandapower's `convert_format`
 
 from __future__ import annotations
 
+import copy
+import functools
 import json
 import math
 import warnings
@@ -237,6 +239,17 @@ def _cell(key: str, idx: int, col: str, v: Any, kind: str) -> Any:
     return int(v)
 
 
+def _series(values: list[Any], index: list[int], kind: str, dtype: str) -> Any:
+    """One column as a pandas series of its type."""
+    import pandas as pd
+
+    if kind == "object":
+        return pd.Series(pd.array(values, dtype=object), index=index, dtype=object)
+    if kind == "float":
+        return pd.Series(values, index=index, dtype="float64").astype(dtype)
+    return pd.Series(values, index=index, dtype=dtype)
+
+
 def _frame(key: str, fields: dict[str, Any], template: Any) -> Any:
     """The pandas frame of one table; columns typed by the file's ``dtype`` (where it
     declares one) or else by `template` (pandapower's empty table)."""
@@ -250,17 +263,22 @@ def _frame(key: str, fields: dict[str, Any], template: Any) -> Any:
         dtype = fields["dtype"].get(col, own.get(col, "object"))
         kind = _kind(dtype)
         values = [_cell(key, idx, col, row[j], kind) for idx, row in zip(index, rows, strict=True)]
-        if kind == "object":
-            arr = pd.array(values, dtype=object) if values else pd.array([], dtype=object)
-            cols[col] = pd.Series(arr, index=index, dtype=object)
-        else:
-            cols[col] = pd.Series(
-                values, index=index, dtype=dtype if kind != "float" else "float64"
-            )
-            if kind == "float" and dtype != "float64":
-                cols[col] = cols[col].astype(dtype)
+        try:
+            cols[col] = _series(values, index, kind, dtype)
+        except (OverflowError, ValueError, TypeError):
+            raise ConfigError(
+                f"{key}.{col}", f"a value does not fit the column's type {dtype}"
+            ) from None
     frame = pd.DataFrame(cols, index=pd.Index(np.asarray(index, dtype=np.int64)), columns=columns)
     return frame.sort_index()
+
+
+@functools.lru_cache(maxsize=1)
+def _empty_net() -> Any:
+    """pandapower's empty net, made once (0.5 s; a copy of it takes 0.04 s)."""
+    import pandapower as pp
+
+    return pp.create_empty_network()
 
 
 def build_net(doc: dict[str, Any]) -> Any:
@@ -272,10 +290,9 @@ def build_net(doc: dict[str, Any]) -> Any:
     ConfigError
         A cell does not fit its column, or pandapower cannot upgrade the file's format.
     """
-    import pandapower as pp
     from pandapower.convert_format import convert_format
 
-    net = pp.create_empty_network()
+    net = copy.deepcopy(_empty_net())
     for key, fields in doc["tables"].items():
         net[key] = _frame(key, fields, net[key] if key in net else None)
     for key, v in doc["scalars"].items():

@@ -19,6 +19,7 @@ import numpy as np
 import scipy.optimize
 
 from droopdesign._arrays import frozen
+from droopdesign._interrupt import native_stderr
 from droopdesign.config import Config
 from droopdesign.config.performance import LIMITS, PerformanceSpec
 from droopdesign.model import operating_point, system_from_config
@@ -154,7 +155,8 @@ def scenario_summary(config: Config, reference: SimulationRun) -> dict[str, Any]
     sc = reference.scenario
     system = system_from_config(config)
     op = operating_point(system)
-    res = get_simulator(sc.backend, sc.solver).run(config, system, op, sc)
+    with native_stderr():  # CVODES' own lines: the result's message says it, once
+        res = get_simulator(sc.backend, sc.solver).run(config, system, op, sc)
     if res.status != "ok":
         return None
     t = res.t_s

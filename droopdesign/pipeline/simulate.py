@@ -7,6 +7,7 @@ import time
 from dataclasses import dataclass, replace
 
 from droopdesign import names
+from droopdesign._interrupt import native_stderr
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.errors import ConfigError, InputError
 from droopdesign.model import DroopSystem, OperatingPoint, operating_point, system_from_config
@@ -89,7 +90,8 @@ def run_simulation(
         _progress.info(
             "simulate: %s/%s to t = %g s", scenario.backend, scenario.solver, scenario.t_end_s
         )
-        result = sim.run(config, system, op, scenario)
+        with native_stderr():  # CVODES' own lines: the result's message says it, once
+            result = sim.run(config, system, op, scenario)
         wall = time.perf_counter() - t0
         _progress.info("simulate: %s in %.2f s; judging", result.status, wall)
     except InputError as exc:

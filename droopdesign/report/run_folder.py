@@ -260,10 +260,9 @@ def folder_lock(out: str | Path, command: str) -> Iterator[Path]:
         except BlockingIOError:
             os.close(fd)
             raise InputError(
-                "--out",
+                f"--out {folder}",
                 f"another run is writing into this folder: {_holder(path)}; wait for it to "
                 "end or choose another --out",
-                str(folder),
             ) from None
         try:  # the file may have been removed by its holder between our open and flock
             same = os.stat(path, follow_symlinks=False).st_ino == os.fstat(fd).st_ino
