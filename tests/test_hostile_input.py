@@ -584,3 +584,111 @@ def test_report_says_what_is_wrong_with_run_json(tmp_path, edit, needle):
     r = run_cli("report", "o", "--format", "md", cwd=tmp_path)
     line = _one_line(r, "o: RUN_DIR: no run results found (", needle, "not reported")
     assert not (tmp_path / "o" / "report").exists(), line
+
+
+def test_a_sweep_removes_only_its_own_temporaries(tmp_path):
+    from droopdesign.pipeline.sweep.store import remove_temporaries
+
+    out = tmp_path / "s"
+    (out / "chunks").mkdir(parents=True)
+    own = [out / ".manifest.json.k2j4h_x9.tmp", out / "chunks" / ".chunk-000003.parquet.ab12cd.tmp"]
+    mine = [out / ".notes.tmp", out / ".draft.txt.ab12cd.tmp", out / "chunks" / ".x.tmp"]
+    for p in own + mine:
+        p.write_text("x")
+    assert remove_temporaries(out) == 2
+    assert not any(p.exists() for p in own) and all(p.exists() for p in mine)
+
+
+# --- signals after the result, native solvers' own lines, --workers ----------------------
+
+
+def _small_sweep(tmp_path: Path) -> Path:
+    text = CASE1.read_text() + (
+        '\n[sweep]\nmethod = "grid"\n[[sweep.axes]]\nparam = "kp"\nmin = 1e-4\nmax = 1e-3\n'
+        "points = 3\n"
+    )
+    cfg = tmp_path / "sw.toml"
+    cfg.write_text(text)
+    return cfg
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("delay", [0.0, 0.5])
+def test_a_sigterm_after_the_sweeps_result_line_is_never_silent(tmp_path, delay):
+    """The process used to tear the interpreter down for 1.5 s after its result line, with
+    SIGTERM's default action back: exit 143, no message. Now it ends at once after its exit
+    handlers: 0 when done before the signal, else 130 with one line."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from clirun import ENV
+
+    args = ("sweep", str(_small_sweep(tmp_path)), "--workers", "2", "-q", "--out", "s")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "droopdesign", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+        env=ENV,
+    )
+    line = proc.stdout.readline()
+    assert line.startswith("wrote 1 chunk files"), proc.communicate()
+    time.sleep(delay)
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode in (0, 130), (proc.returncode, err)
+    assert len(err.splitlines()) == (proc.returncode == 130), err
+    assert (tmp_path / "s" / "summary.json").is_file()
+
+
+def test_workers_are_capped_at_the_cpus(tmp_path):
+    from droopdesign._threads import available_cpus
+
+    n = available_cpus()
+    cfg = _small_sweep(tmp_path)
+    r = run_cli("sweep", str(cfg), "--workers", "1000", "--json", "--out", "s", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.splitlines() == [
+        f"droopdesign: note: --workers 1000 is more than the {n} CPUs available; using {n}"
+    ]
+    assert sum(json.loads(r.stdout)["status_counts"].values()) == 3
+
+
+NATIVE = """
+import logging, sys
+import casadi as ca
+from droopdesign._interrupt import native_stderr
+logging.basicConfig(stream=sys.stderr, format="own: %(message)s")
+x = ca.SX.sym("x")
+ode = {"x": x, "ode": -1e6 * (x - ca.cos(1e3 * x))}
+f = ca.integrator("f", "cvodes", ode, 0, [1.0], {"max_num_steps": 10})
+with native_stderr() as lines:
+    logging.warning("a line of ours, at once")
+    try:
+        f(x0=1)
+    except RuntimeError:
+        pass
+import json
+print(json.dumps(lines))
+"""
+
+
+def test_cvodes_own_lines_are_captured_and_ours_pass():
+    """A real CVODES that runs out of steps prints "mxstep steps taken" on descriptor 2: inside
+    `native_stderr` it is caught (and logged at DEBUG), our own log line still reaches stderr."""
+    import subprocess
+    import sys
+
+    from clirun import ENV
+
+    r = subprocess.run(
+        [sys.executable, "-c", NATIVE], capture_output=True, text=True, env=ENV, timeout=120
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.splitlines() == ["own: a line of ours, at once"]
+    caught = json.loads(r.stdout)
+    assert any("mxstep steps taken before reaching tout" in ln for ln in caught)

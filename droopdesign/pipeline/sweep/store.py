@@ -79,13 +79,24 @@ def finished_chunks(out: str | Path) -> set[int]:
     return done
 
 
+def _is_own_temporary(name: str) -> bool:
+    """Whether `name` is the temporary of an atomic write of a sweep's own file
+    (``.<file>.<random>.tmp``, `droopdesign._files`): a chunk, the manifest or a report file;
+    any other file, a user's ``.notes.tmp`` too, is not the sweep's."""
+    m = re.fullmatch(r"\.(.+)\.[A-Za-z0-9_]+\.tmp", name)
+    return m is not None and (
+        m.group(1) in (MANIFEST, *REPORT_FILES) or _CHUNK_RE.match(m.group(1)) is not None
+    )
+
+
 def remove_temporaries(out: str | Path) -> int:
-    """Delete temporaries left by a killed run; returns how many."""
+    """Delete the temporaries of the sweep's own files left by a killed run; returns how
+    many."""
     count = 0
     for folder in (Path(out), Path(out) / CHUNK_DIR):
-        if folder.is_dir():
+        if folder.is_dir() and not folder.is_symlink():
             for p in folder.iterdir():
-                if p.name.startswith(".") and p.name.endswith(".tmp") and p.is_file():
+                if _is_own_temporary(p.name) and p.is_file() and not p.is_symlink():
                     p.unlink(missing_ok=True)
                     count += 1
     return count
