@@ -58,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
         model = replace(config.model, dense_max_states=args.dense_max_states)
         config = replace(config, model=model)
     out = out_folder(args.out, Path("results") / config_stem(args.config, config.source_text))
+    args.out_dir = out  # the folder a write error names
     an = run_analysis(config)
     with run_in(out, "analyze") as run:
         paths, data = write_analysis(an, out, full=args.full)

@@ -39,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args.config)
     default = Path("results") / config_stem(args.config, config.source_text) / "design"
     out = out_folder(args.out, default)
+    args.out_dir = out  # the folder a write error names
     with run_in(out, "design") as run:
         result = run_design(config, workdir=out)
         paths = write_design(result, out)

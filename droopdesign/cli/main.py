@@ -102,11 +102,15 @@ _OUT_OPTIONS = {"init": "PATH", "import": "-o"}
 
 
 def _write_error(args: argparse.Namespace, exc: OSError) -> str:
-    """One line for an output that cannot be written: the option, the path the user gave
-    (never an internal temporary) and the reason."""
+    """One line for an output that cannot be written: the option and the path the user gave
+    (the file of ``init``/``import -o``, the folder of ``--out``; never an internal temporary
+    or marker) and the reason."""
     option = _OUT_OPTIONS.get(args.command, "--out")
-    given = getattr(args, "path" if args.command == "init" else "out", None)
-    where = _user_path(exc.filename) or given or "the output folder"
+    if option == "--out":  # the run's folder, as given or by default (`out_dir`, if known yet)
+        given = getattr(args, "out_dir", None) or getattr(args, "out", None)
+    else:
+        given = getattr(args, "path" if args.command == "init" else "out", None)
+    where = given or _user_path(exc.filename) or "the output"
     return f"{option} {where}: cannot write results: {exc.strerror or exc}"
 
 

@@ -41,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
     sim = run_simulation(config, backend=args.backend, solver=args.solver)
     stem = config_stem(args.config, config.source_text)
     out = given or Path("results") / stem / f"simulate_{sim.scenario.backend}"
+    args.out_dir = out  # the folder a write error names
     with run_in(out, "simulate") as run:
         paths = write_simulation(sim, out)
         finish_run(run, paths)

@@ -157,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
         else Path("results") / config_stem(args.config, config.source_text) / "sweep"
     )
     out = out_folder(args.out, default)
+    args.out_dir = out  # the folder a write error names
     workers = cap_at_cpus(args.workers, "--workers")
     dask_local = cap_at_cpus(args.dask_local, "--dask-local")
     with folder_lock(out, "sweep"):
