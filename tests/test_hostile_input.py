@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -527,7 +528,6 @@ def test_a_missing_key_is_not_blamed_on_its_sibling(tmp_path, old, new, expected
 
 @pytest.mark.parametrize("key", ["kpv", "kiv", "kpc", "kic"])
 def test_a_missing_control_gain_is_named(key):
-    import re
 
     from droopdesign.config import parse_config
 
@@ -692,3 +692,92 @@ def test_cvodes_own_lines_are_captured_and_ours_pass():
     assert r.stderr.splitlines() == ["own: a line of ours, at once"]
     caught = json.loads(r.stdout)
     assert any("mxstep steps taken before reaching tout" in ln for ln in caught)
+
+
+# --- the MAT-file reader ---------------------------------------------------------------------
+
+
+def _cmp_mat(ours, ref, path: str = "mpc") -> None:
+    """`read_mat`'s value against scipy's `loadmat(squeeze_me=True, struct_as_record=False)`."""
+    import numpy as np
+    import scipy.io
+
+    if isinstance(ref, scipy.io.matlab.mat_struct):
+        assert isinstance(ours, dict) and list(ours) == list(ref._fieldnames), path
+        for f in ref._fieldnames:
+            _cmp_mat(ours[f], getattr(ref, f), f"{path}.{f}")
+    elif isinstance(ref, np.ndarray):
+        got = np.atleast_1d(np.squeeze(ours))
+        assert got.size == ref.size == 0 or np.array_equal(got, ref, equal_nan=True), path
+    else:
+        assert ours == ref, path
+
+
+@pytest.mark.parametrize("compressed", [False, True])
+def test_the_mat_reader_reads_what_scipy_reads(tmp_path, compressed):
+    """The reference: scipy's own reader of trusted files written by scipy's writer (MATLAB 5,
+    plain and zlib-compressed), field by field; and the import equals pandapower's own
+    `from_mpc` of the same file."""
+    pp = _pp()
+    import pandapower.networks as pn
+    import scipy.io
+    from pandapower.converter.matpower import from_mpc, to_mpc
+
+    from droopdesign.io.matfile import read_mat
+    from droopdesign.io.netimport import ImportOptions, import_network
+    from droopdesign.io.pandapower_net import net_to_document
+
+    opts = ImportOptions(ext_grid="inverter", name="x")
+    for make in (pn.case9, pn.case30, pn.case4gs):
+        net = make()
+        pp.runpp(net, numba=False)
+        path = tmp_path / "case.mat"
+        scipy.io.savemat(str(path), to_mpc(net), do_compression=compressed)
+        ref = scipy.io.loadmat(str(path), squeeze_me=True, struct_as_record=False)
+        _cmp_mat(read_mat(path.read_bytes())["mpc"], ref["mpc"])
+        ours = import_network(str(path), opts).document
+        assert ours == net_to_document(from_mpc(str(path)), opts, "x").document
+
+
+def test_a_mat_file_that_crashes_scipys_reader_is_one_line(tmp_path):
+    """A numeric element whose type code is 8 (no such MATLAB type): scipy's loadmat indexes
+    a table of types with it and crashes the process (scipy PR 25349); the import refuses it."""
+    import struct
+
+    import numpy as np
+    import scipy.io
+
+    bus = np.arange(26, dtype=float).reshape(2, 13) + 1
+    path = tmp_path / "crafted.mat"
+    scipy.io.savemat(str(path), {"mpc": {"baseMVA": 100.0, "bus": bus}})
+    raw = bytearray(path.read_bytes())
+    at = raw.find(struct.pack("<II", 9, bus.size * 8))  # the bus data's tag: miDOUBLE
+    assert at > 0
+    raw[at : at + 4] = struct.pack("<I", 8)
+    path.write_bytes(bytes(raw))
+    r = run_cli("import", str(path), "-o", "o.toml", cwd=tmp_path, timeout=120)
+    _one_line(r, "crafted.mat", "not a readable MATLAB 5 .mat file: a numeric element of type 8")
+
+
+@pytest.mark.parametrize(
+    ("edit", "needle"),
+    [
+        (lambda raw: raw[:200], "runs past the end"),
+        (lambda raw: raw[:128], "holds no struct 'mpc' (it holds nothing)"),
+        (lambda raw: raw[:126] + b"XX" + raw[128:], "no byte-order mark"),
+    ],
+)
+def test_a_broken_mat_file_is_one_line(tmp_path, edit, needle):
+    pp = _pp()
+    import pandapower.networks as pn
+    from pandapower.converter.matpower import to_mpc
+
+    from droopdesign.io.matpower import load_matpower
+
+    net = pn.case9()
+    pp.runpp(net, numba=False)
+    path = tmp_path / "case.mat"
+    to_mpc(net, str(path))
+    path.write_bytes(edit(path.read_bytes()))
+    with pytest.raises(ConfigError, match=re.escape(needle)):
+        load_matpower(str(path))

@@ -2,15 +2,16 @@
 
 The file is read once (a regular file of at most `MAX_CASE_BYTES`) and its kind told by its
 content, not by its suffix (``.MAT`` and a ``.mat`` holding text read alike). Nothing in it is
-evaluated: an ``.m`` case is parsed by matpowercaseframes' regular expressions (never by
-MATLAB or Octave), a ``.mat`` file by `scipy.io.loadmat` (which builds arrays and never runs
-MATLAB code). Before that, an ``.m`` case is checked here for what those parsers assume (a
-``function mpc = NAME`` line, each of ``mpc.baseMVA``, ``mpc.bus``, ``mpc.gen``,
-``mpc.branch`` assigned once, every value closed before the next field, the bus, gen and
-branch matrices numbers in rows of one length, at most `MAX_FIELDS` fields) and its blank
-lines and each line's outer white space removed, so that a malformed case is one line naming
-what is missing and a hostile one cannot make the parser's searches quadratic. pandapower's
-`from_mpc` converts a private temporary copy named by the content's kind.
+evaluated. An ``.m`` case is parsed by matpowercaseframes' regular expressions (never by
+MATLAB or Octave), after it is checked here for what that parser assumes (a ``function mpc =
+NAME`` line, each of ``mpc.baseMVA``, ``mpc.bus``, ``mpc.gen``, ``mpc.branch`` assigned once,
+every value closed before the next field, the bus, gen and branch matrices numbers in rows of
+one length, at most `MAX_FIELDS` fields) and its blank lines and each line's outer white
+space removed, so that a malformed case is one line naming what is missing and a hostile one
+cannot make the parser's searches quadratic; pandapower's `from_mpc` converts a private
+temporary copy. A ``.mat`` file is read by `droopdesign.io.matfile` (not by
+`scipy.io.loadmat`, which a corrupted file can crash) into pandapower's case layout, which its
+`from_ppc` converts, as its own ``.mat`` reader does.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from droopdesign.errors import ConfigError
 
@@ -38,6 +41,8 @@ _FUNCTION = re.compile(r"function\s*mpc\s*=\s*\S[^\n]*\n")
 _FIELD = re.compile(r"^mpc\.([^\s=]*)[ \t]*=[ \t]*(\[|\{)?", re.MULTILINE)
 #: What closes a field's value, by its opening bracket (none: a scalar or string).
 _CLOSE = {"[": "];", "{": "};", None: ";"}
+#: The frequency a MATPOWER case (which has none) is imported at (Hz): pandapower's default.
+F_HZ = 50.0
 #: The header of a MATLAB 5 MAT-file (v6, v7); version 7.3 files are HDF5.
 MAT5_HEADER = b"MATLAB 5.0 MAT-file"
 MAT73_HEADER = b"MATLAB 7.3 MAT-file"
@@ -52,7 +57,8 @@ def load_matpower(source: str) -> Any:
         Not a regular file, not a MATPOWER case (saying what is missing), or one pandapower
         cannot convert.
     """
-    from pandapower.converter.matpower import from_mpc  # missing: the install hint, first
+    from pandapower.converter.matpower import from_mpc
+    from pandapower.converter.pypower import from_ppc  # missing: the install hint, first
 
     from droopdesign.io import check_file
 
@@ -62,23 +68,63 @@ def load_matpower(source: str) -> Any:
         raise ConfigError(
             "", "a MATLAB 7.3 (HDF5) .mat file cannot be read; save the case with -v7"
         )
-    suffix = ".mat" if raw.startswith(MAT5_HEADER) else ".m"
-    if suffix == ".m":
-        raw = m_text(_text(raw)).encode("utf-8")
-
+    if raw.startswith(MAT5_HEADER):
+        return _convert(lambda: from_ppc(mat_case(raw), f_hz=F_HZ))
+    text = m_text(_text(raw))
     with tempfile.TemporaryDirectory(prefix="droopdesign-case-") as tmp:
-        copy = Path(tmp) / f"case{suffix}"
-        copy.write_bytes(raw)
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                return from_mpc(str(copy))
-        except ImportError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - the converter raises anything on a bad file
-            raise ConfigError(
-                "", f"not a MATPOWER case pandapower can convert: {type(exc).__name__}: {exc}"
-            ) from None
+        copy = Path(tmp) / "case.m"
+        copy.write_text(text, encoding="utf-8")
+        return _convert(lambda: from_mpc(str(copy), f_hz=F_HZ))
+
+
+def _convert(make: Any) -> Any:
+    """pandapower's net of the case `make` converts, its failure one line."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return make()
+    except ConfigError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the converter raises anything on a bad case
+        raise ConfigError(
+            "", f"not a MATPOWER case pandapower can convert: {type(exc).__name__}: {exc}"
+        ) from None
+
+
+def mat_case(raw: bytes) -> dict[str, Any]:
+    """The pypower case (``ppc``) of the MAT-file `raw`: its struct ``mpc`` read by
+    `droopdesign.io.matfile` (never by `scipy.io.loadmat`), with the index shift and tap
+    default of pandapower's own ``.mat`` reader (buses, branch ends and generator buses from
+    1-based to 0-based; a branch ratio of 0, a line, as 1).
+
+    Raises
+    ------
+    ConfigError
+        No struct ``mpc``, or a field missing or not a matrix of `MIN_COLUMNS` columns.
+    """
+    from droopdesign.io.matfile import read_mat
+
+    variables = read_mat(raw)
+    mpc = variables.get("mpc")
+    if not isinstance(mpc, dict):
+        held = ", ".join(sorted(variables)) or "nothing"
+        raise ConfigError("mpc", f"the .mat file holds no struct 'mpc' (it holds {held})")
+    base = mpc.get("baseMVA")
+    if not isinstance(base, float):
+        raise ConfigError("mpc.baseMVA", "required number is missing")
+    ppc: dict[str, Any] = {"version": str(mpc.get("version", "2")), "baseMVA": base}
+    for name, cols in MIN_COLUMNS.items():
+        v = mpc.get(name)
+        if not (isinstance(v, np.ndarray) and v.ndim == 2 and v.shape[1] >= cols and len(v)):
+            raise ConfigError(f"mpc.{name}", f"must be a matrix of at least {cols} columns")
+        ppc[name] = np.array(v, dtype=float)
+    if isinstance(mpc.get("gencost"), np.ndarray) and mpc["gencost"].ndim == 2:
+        ppc["gencost"] = np.array(mpc["gencost"], dtype=float)
+    ppc["bus"][:, 0] -= 1
+    ppc["branch"][:, :2] -= 1
+    ppc["gen"][:, 0] -= 1
+    ppc["branch"][ppc["branch"][:, 8] == 0, 8] = 1
+    return ppc
 
 
 def _text(raw: bytes) -> str:
