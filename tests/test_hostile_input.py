@@ -169,6 +169,7 @@ def _bad_net(tmp_path: Path, table: str, idx: int, col: str, value) -> Path:
         ("load", 0, "bus", 99, "bus must be an index of the bus table, got 99"),
         ("trafo", 0, "sn_mva", 0.0, "trafo[0] 'T1': sn_mva must be a finite number > 0"),
         ("ext_grid", 0, "vm_pu", float("nan"), "ext_grid[0] 'grid': vm_pu must be"),
+        ("sgen", 0, "sn_mva", 1e300, "sn_mva must be at most 1e+09 in magnitude, got 1e+300"),
     ],
 )
 def test_a_malformed_element_is_named(tmp_path, table, idx, col, value, needle):

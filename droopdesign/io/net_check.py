@@ -114,6 +114,10 @@ _RULE_TEXT = {
     "finite": "a finite number",
     "rating": "a finite number (≤ 0 or missing: unrated)",
 }
+#: Largest magnitude of a value of `RULES`, in the net's units (MW, kV, ohm/km, km, %): far
+#: beyond any network (a config's own bound, 1e12 in SI units, refuses what is too large
+#: with its key), and the conversion's products of such values stay finite.
+MAX_MAGNITUDE = 1e9
 #: The table a switch's element is in, by its ``et``.
 SWITCH_TABLES = {"b": "bus", "l": "line", "t": "trafo", "t3": "trafo3w"}
 #: Largest |S| / rating of a dispatched source that passes without a warning.
@@ -175,7 +179,7 @@ def check_net(net: Any) -> None:
     if "bus" not in net or len(net.bus) == 0:
         raise ConfigError("", "the net has no buses")
     f_hz = net.f_hz if "f_hz" in net else 50.0
-    if _broken("pos", f_hz, set()) or _number(f_hz) > 1e6:
+    if _broken("pos", f_hz, set()) or _number(f_hz) > MAX_MAGNITUDE:
         raise ConfigError(
             "f_hz", f"the net's frequency must be a number in (0, 1e6] Hz, got {_shown(f_hz)}"
         )
@@ -194,7 +198,7 @@ def check_net(net: Any) -> None:
     buses = {int(i) for i in net.bus.index}
     for i in net.bus.index:
         v = net.bus.at[i, "vn_kv"] if "vn_kv" in net.bus else None
-        if _broken("pos", v, buses):
+        if _broken("pos", v, buses) or _number(v) > MAX_MAGNITUDE:
             raise ConfigError(
                 label(net, "bus", i), f"vn_kv must be {_RULE_TEXT['pos']}, got {_shown(v)}"
             )
@@ -211,6 +215,11 @@ def check_net(net: Any) -> None:
                     what = "an index of the bus table" if rule == "bus" else _RULE_TEXT[rule]
                     raise ConfigError(
                         label(net, table, i), f"{col} must be {what}, got {_shown(v)}"
+                    )
+                if rule != "bus" and abs(_number(v)) > MAX_MAGNITUDE:
+                    raise ConfigError(
+                        label(net, table, i),
+                        f"{col} must be at most {MAX_MAGNITUDE:g} in magnitude, got {_shown(v)}",
                     )
     _check_switches(net, buses)
 

@@ -11,6 +11,7 @@ in `IMPORT_FORMATS`; `tests/contract/test_import_formats.py` holds each to the s
 from __future__ import annotations
 
 import importlib
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -135,8 +136,22 @@ def import_network(
 
         default_name = one_line(Path(source).stem if form.name != "builtin" else source)
         result = net_to_document(net, options or ImportOptions(), default_name)
+    _check_finite(result.document)
     extra = tuple(rating_warnings(result.document))
     return replace(result, warnings=result.warnings + extra) if extra else result
+
+
+def _check_finite(doc: Any, path: str = "") -> None:
+    """Refuse a converted document holding a number that is not finite (a value of the net
+    beyond what a config can hold), by its config key."""
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            _check_finite(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(doc, list):
+        for i, v in enumerate(doc):
+            _check_finite(v, f"{path}[{i}]")
+    elif isinstance(doc, float) and not math.isfinite(doc):
+        raise ConfigError(path, f"is {doc} after the conversion: a value of the net is too large")
 
 
 def render(result: ImportResult, command: str) -> str:
