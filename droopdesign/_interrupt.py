@@ -12,8 +12,9 @@ as a failed run. The state lives in the handler object the CLI installs, not in 
 
 Native solvers also print their own lines on a failure (CVODES' "At t = ..., mxstep steps
 taken before reaching tout."). `native_stderr` captures file descriptor 2 while a solver runs
-(droopdesign's log messages still reach the terminal) and logs what it caught at DEBUG (``-vv``, ``--log-file``): the run's own
-message (a failed run's reason) says what happened, once.
+(droopdesign's log messages still reach the terminal) and logs what it caught at DEBUG
+(``-vv``, ``--log-file``): the run's own message (a failed run's reason) says what happened,
+once.
 """
 
 from __future__ import annotations

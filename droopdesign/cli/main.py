@@ -79,8 +79,8 @@ def _run(args: argparse.Namespace) -> int:
         return exc.exit_code
     except BrokenPipeError:  # the reader of stdout went away (`| head`): its results are saved
         _detach_stdout()
-        where = getattr(args, "out", None)
-        saved = f"; the results are in {where}" if where and where != "-" else ""
+        where = getattr(args, "out_dir", None) or getattr(args, "out", None)
+        saved = f"; the results are in {where}" if where and str(where) != "-" else ""
         print(f"droopdesign: error: standard output was closed early{saved}", file=sys.stderr)
         return 2
     except OSError as exc:  # an output that cannot be written is bad input too

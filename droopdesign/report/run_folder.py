@@ -86,14 +86,12 @@ def _now() -> str:
 
 
 def read_run(folder: Path) -> dict | None:
-    """The folder's ``run.json`` as a dict, or None when it has none or it is unreadable."""
-    return run_record(folder)[0]
+    """The folder's ``run.json`` as a dict, or None when it has none or it is unreadable
+    (its fields unchecked: `run_record` checks them)."""
+    return _load_run(folder)[0]
 
 
-def run_record(folder: Path) -> tuple[dict | None, str]:
-    """The folder's ``run.json`` and what is wrong with it: (None, "") when there is none,
-    (None, why) when it cannot be read or is not a droopdesign run record, (record, "")
-    otherwise."""
+def _load_run(folder: Path) -> tuple[dict | None, str]:
     p = Path(folder) / RUN_FILE
     if not (p.exists() or p.is_symlink()):
         return None, ""
@@ -109,6 +107,16 @@ def run_record(folder: Path) -> tuple[dict | None, str]:
         return None, f"not valid JSON ({exc.msg}, line {exc.lineno})"
     if not isinstance(data, dict):
         return None, f"not a JSON object (a {type(data).__name__})"
+    return data, ""
+
+
+def run_record(folder: Path) -> tuple[dict | None, str]:
+    """The folder's ``run.json`` and what is wrong with it: (None, "") when there is none,
+    (None, why) when it cannot be read or is not a droopdesign run record (a known status,
+    a run id, a command, a table of files and digests), (record, "") otherwise."""
+    data, why = _load_run(folder)
+    if data is None:
+        return None, why
     status, files = data.get("status"), data.get("files")
     if status not in (RUNNING, COMPLETE, INTERRUPTED):
         return None, f"status {status!r} is not one of {RUNNING}, {COMPLETE}, {INTERRUPTED}"
