@@ -129,13 +129,16 @@ def import_network(
     from droopdesign.io.net_check import check_net, quiet_pandapower, rating_warnings
 
     form = import_format_for(source, fmt)
-    with quiet_pandapower():
-        net = form.load(source)
-        check_net(net)
-        from droopdesign.io.pandapower_net import net_to_document
+    try:
+        with quiet_pandapower():
+            net = form.load(source)
+            check_net(net)
+            from droopdesign.io.pandapower_net import net_to_document
 
-        default_name = one_line(Path(source).stem if form.name != "builtin" else source)
-        result = net_to_document(net, options or ImportOptions(), default_name)
+            default_name = one_line(Path(source).stem if form.name != "builtin" else source)
+            result = net_to_document(net, options or ImportOptions(), default_name)
+    except ConfigError as exc:  # pandapower's words may span lines: one line, always
+        raise ConfigError(exc.key, " ".join(exc.rule.split())) from None
     _check_finite(result.document)
     extra = tuple(rating_warnings(result.document))
     return replace(result, warnings=result.warnings + extra) if extra else result

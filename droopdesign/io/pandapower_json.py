@@ -251,8 +251,10 @@ def _series(values: list[Any], index: list[int], kind: str, dtype: str) -> Any:
 
 
 def _frame(key: str, fields: dict[str, Any], template: Any) -> Any:
-    """The pandas frame of one table; columns typed by the file's ``dtype`` (where it
-    declares one) or else by `template` (pandapower's empty table)."""
+    """The pandas frame of one table; a column typed as pandapower's own table types it
+    (`template`, its empty table: a file cannot make a float column an integer one, which
+    pandapower's power flow would then fail to write), any other column by the file's
+    ``dtype``."""
     import numpy as np
     import pandas as pd
 
@@ -260,7 +262,7 @@ def _frame(key: str, fields: dict[str, Any], template: Any) -> Any:
     own = {c: str(t) for c, t in getattr(template, "dtypes", {}).items()}
     cols = {}
     for j, col in enumerate(columns):
-        dtype = fields["dtype"].get(col, own.get(col, "object"))
+        dtype = own.get(col) or str(fields["dtype"].get(col, "object"))
         kind = _kind(dtype)
         values = [_cell(key, idx, col, row[j], kind) for idx, row in zip(index, rows, strict=True)]
         try:

@@ -251,7 +251,8 @@ def folder_lock(out: str | Path, command: str) -> Iterator[Path]:
     The lock is ``out/.droopdesign.lock``, held with ``flock``: the kernel releases it when
     its process ends, however it ends, so a lock file left by a killed run is taken over (a
     warning names its old holder). The file records the holder (pid, host, command line,
-    start time) for the message of a second run.
+    start time) for the message of a second run. Folders it had to create are removed again
+    when the run left them empty (a run refused before writing anything).
 
     Raises
     ------
@@ -259,6 +260,7 @@ def folder_lock(out: str | Path, command: str) -> Iterator[Path]:
         Another live process holds the lock (exit 2, naming it).
     """
     folder = Path(out)
+    made = [p for p in (folder, *folder.parents) if not p.exists()]  # removed again if empty
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOCK_FILE
     while True:
@@ -296,6 +298,11 @@ def folder_lock(out: str | Path, command: str) -> Iterator[Path]:
     finally:
         path.unlink(missing_ok=True)
         os.close(fd)
+        for d in made:  # a run refused before it wrote anything leaves no folder behind
+            try:
+                d.rmdir()
+            except OSError:
+                break
 
 
 #: The first eight bytes of every PNG file.
