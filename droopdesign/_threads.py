@@ -74,3 +74,12 @@ def limit_blas_threads(threads: int | None) -> BlasThreads:
     if threads is None and any(v in os.environ for v in THREAD_VARIABLES):
         return BlasThreads(None)
     return BlasThreads(1 if threads is None else int(threads))
+
+
+def available_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask; the machine's count where the
+    platform has none)."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except AttributeError:
+        return os.cpu_count() or 1

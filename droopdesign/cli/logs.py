@@ -11,8 +11,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
+import re
+import stat
 import sys
 
+from droopdesign._text import one_line
 from droopdesign.errors import InputError
 
 #: The package's logger; `PROGRESS` is its child for progress lines.
@@ -40,6 +44,13 @@ def _stderr_level(args: argparse.Namespace) -> int:
     return logging.DEBUG if verbose >= 2 else logging.INFO if verbose == 1 else logging.WARNING
 
 
+class _OneLine(logging.Formatter):
+    """A record as one printable line (`droopdesign._text.one_line`)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        return one_line(super().format(record))
+
+
 class _ProgressFilter(logging.Filter):
     """Lets progress records through on a terminal even below the handler's level."""
 
@@ -52,6 +63,53 @@ class _ProgressFilter(logging.Filter):
         if record.name.startswith(PROGRESS):
             return self.show_progress or record.levelno >= self.level
         return record.levelno >= self.level
+
+
+#: The start of every line a droopdesign log file holds (the file handler's format).
+LOG_LINE = re.compile(
+    r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} (DEBUG|INFO|WARNING|ERROR|CRITICAL) droopdesign[.:]"
+)
+#: The options whose values are a command's input or output files.
+_FILE_OPTIONS = {"config": "CONFIG", "source": "SOURCE", "path": "PATH", "out": "-o"}
+
+
+def check_log_file(path: str, args: argparse.Namespace) -> None:
+    """Refuse a ``--log-file`` that is a file the command reads or writes, that is not a
+    regular file, or that exists, is not empty, and does not start like a droopdesign log.
+
+    Raises
+    ------
+    InputError
+        Naming ``--log-file``, the path and the rule.
+    """
+    from droopdesign.cli.paths import same_file
+
+    if not path.strip():
+        raise InputError("--log-file", f"must name a file, got {path!r}")
+    key = f"--log-file {path}"
+    for attr, what in _FILE_OPTIONS.items():
+        other = getattr(args, attr, None)
+        if isinstance(other, str) and other not in ("", "-") and same_file(path, other):
+            raise InputError(key, f"is the command's {what} file; log elsewhere")
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise InputError(key, f"cannot be read: {exc.strerror or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(key, "is not a regular file (a link, folder, pipe or device)")
+    if st.st_size == 0:
+        return
+    try:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            head = f.readline(4096)
+    except OSError as exc:
+        raise InputError(key, f"cannot be read: {exc.strerror or exc}") from None
+    if LOG_LINE.match(head) is None:
+        raise InputError(
+            key, "exists and is not a droopdesign log; it is only appended to when it is one"
+        )
 
 
 def setup_logging(args: argparse.Namespace) -> None:
@@ -74,14 +132,15 @@ def setup_logging(args: argparse.Namespace) -> None:
     err = logging.StreamHandler(sys.stderr)
     err.setLevel(logging.DEBUG)
     err.addFilter(_ProgressFilter(level, show))
-    err.setFormatter(logging.Formatter("droopdesign: %(message)s"))
+    err.setFormatter(_OneLine("droopdesign: %(message)s"))
     logger.addHandler(err)
     path = getattr(args, "log_file", None)
-    if path:
+    if path is not None:
+        check_log_file(path, args)
         try:
             fh = logging.FileHandler(path, encoding="utf-8")
         except OSError as exc:
-            raise InputError("--log-file", f"cannot open {path!r}: {exc.strerror or exc}") from None
+            raise InputError(f"--log-file {path}", f"cannot open: {exc.strerror or exc}") from None
         fh.setLevel(logging.DEBUG)
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
         logger.addHandler(fh)

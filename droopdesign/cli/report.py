@@ -68,15 +68,13 @@ def report_dict(res: object) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``report``; returns the exit code."""
+    from droopdesign.cli.paths import out_folder
     from droopdesign.report.export import parse_formats, write_report
 
     formats = parse_formats(args.format)
+    out = out_folder(args.out, None)
     res = write_report(
-        args.run_dir,
-        formats,
-        out=args.out,
-        pdf_engine=args.pdf_engine,
-        figure_units=args.figure_units,
+        args.run_dir, formats, out=out, pdf_engine=args.pdf_engine, figure_units=args.figure_units
     )
     if args.json:
         from droopdesign.report.files import dumps

@@ -11,12 +11,14 @@ in `IMPORT_FORMATS`; `tests/contract/test_import_formats.py` holds each to the s
 from __future__ import annotations
 
 import importlib
+import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from droopdesign._text import one_line
 from droopdesign.errors import ConfigError
 from droopdesign.io.import_types import (  # noqa: F401 - re-exported
     DROPPABLE,
@@ -67,14 +69,14 @@ IMPORT_FORMATS = MappingProxyType(
         "pandapower_json": ImportFormat(
             "pandapower_json",
             (".json",),
-            "droopdesign.io.pandapower_net:load_json",
-            "a pandapower net saved with pandapower.to_json",
+            "droopdesign.io.pandapower_json:load_json",
+            "a pandapower net saved with pandapower.to_json (read without pandapower.from_json)",
         ),
         "matpower": ImportFormat(
             "matpower",
             (".m", ".mat"),
-            "droopdesign.io.pandapower_net:load_matpower",
-            "a MATPOWER case file, read by pandapower.converter.from_mpc",
+            "droopdesign.io.matpower:load_matpower",
+            "a MATPOWER case file (.m text or MATLAB 5 .mat), converted by pandapower's from_mpc",
             carries_frequency=False,
         ),
         "builtin": ImportFormat(
@@ -116,29 +118,62 @@ def import_network(
 ) -> ImportResult:
     """Convert the network `source` (a file, or a builtin name) into a config document.
 
+    The net is checked (`droopdesign.io.net_check.check_net`) before it is converted, and a
+    source dispatched beyond its rating is warned about; pandapower's log lines go to the
+    ``droopdesign.io`` logger, not to stderr.
+
     Raises
     ------
     ConfigError
         The source cannot be read, pandapower is missing, or an element cannot be
         represented (named, with the option that leaves it out where there is one).
     """
-    form = import_format_for(source, fmt)
-    if form.name != "builtin" and not Path(source).is_file():
-        raise ConfigError("", "no such file")
-    net = form.load(source)
-    from droopdesign.io.pandapower_net import net_to_document, set_frequency
+    from droopdesign.io.net_check import check_net, quiet_pandapower, rating_warnings
 
-    options = options or ImportOptions()
-    if options.frequency_hz is not None:
-        if form.carries_frequency:
-            raise ConfigError(
-                "--frequency-hz",
-                f"a {form.name} source carries its own frequency (f_hz = "
-                f"{getattr(net, 'f_hz', '?')} Hz); --frequency-hz is for MATPOWER cases",
-            )
-        set_frequency(net, options.frequency_hz)
-    default_name = Path(source).stem if form.name != "builtin" else source
-    return net_to_document(net, options, default_name)
+    form = import_format_for(source, fmt)
+    try:
+        with quiet_pandapower():
+            net = form.load(source)
+            check_net(net)
+            from droopdesign.io.pandapower_net import net_to_document
+
+            options = options or ImportOptions()
+            _set_frequency(form, net, options)
+            default_name = one_line(Path(source).stem if form.name != "builtin" else source)
+            result = net_to_document(net, options, default_name)
+    except ConfigError as exc:  # pandapower's words may span lines: one line, always
+        raise ConfigError(exc.key, " ".join(exc.rule.split())) from None
+    _check_finite(result.document)
+    extra = tuple(rating_warnings(result.document))
+    return replace(result, warnings=result.warnings + extra) if extra else result
+
+
+def _check_finite(doc: Any, path: str = "") -> None:
+    """Refuse a converted document holding a number that is not finite (a value of the net
+    beyond what a config can hold), by its config key."""
+    if isinstance(doc, dict):
+        for k, v in doc.items():
+            _check_finite(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(doc, list):
+        for i, v in enumerate(doc):
+            _check_finite(v, f"{path}[{i}]")
+    elif isinstance(doc, float) and not math.isfinite(doc):
+        raise ConfigError(path, f"is {doc} after the conversion: a value of the net is too large")
+
+
+def _set_frequency(form: ImportFormat, net: Any, options: ImportOptions) -> None:
+    """Give a net without a frequency of its own (MATPOWER) the option's ``--frequency-hz``."""
+    if options.frequency_hz is None:
+        return
+    from droopdesign.io.pandapower_net import set_frequency
+
+    if form.carries_frequency:
+        raise ConfigError(
+            "--frequency-hz",
+            f"a {form.name} source carries its own frequency (f_hz = "
+            f"{getattr(net, 'f_hz', '?')} Hz); --frequency-hz is for MATPOWER cases",
+        )
+    set_frequency(net, options.frequency_hz)
 
 
 def render(result: ImportResult, command: str) -> str:
@@ -149,4 +184,9 @@ def render(result: ImportResult, command: str) -> str:
     header = [f"Imported by: {command}", "Regenerate with the same command (docs/import.md)."]
     header += list(result.notes)
     header += [f"warning: {w}" for w in result.warnings]
-    return dumps(result.document, header)
+    return dumps(result.document, [_comment(h) for h in header])
+
+
+def _comment(text: str) -> str:
+    """`text` as one comment line (`one_line`: a newline of a source path as ``\\n``)."""
+    return one_line(text)

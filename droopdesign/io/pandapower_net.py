@@ -1,7 +1,9 @@
 """A pandapower net as a droopdesign config document (the rules: docs/import.md).
 
 pandapower is imported inside the functions, so this module loads without it; the format
-registry (`droopdesign.io.netimport`) turns its absence into a one-line error.
+registry (`droopdesign.io.netimport`) turns its absence into a one-line error. The nets come
+from the readers of `droopdesign.io.pandapower_json` and `droopdesign.io.matpower` (never
+from `pandapower.from_json`, which imports what a file names).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from typing import Any
 
 from droopdesign.errors import ConfigError
 from droopdesign.io.import_types import UNSUPPORTED_TABLES, ImportOptions, ImportResult
+from droopdesign.io.matpower import F_HZ
 from droopdesign.io.pandapower_branches import (
     BranchRow,
     impedance_rows,
@@ -31,38 +34,9 @@ SOURCE_TABLES = (("gen", 1.0), ("sgen", 1.0), ("storage", -1.0), ("ext_grid", 1.
 ZIP_COLUMNS = ("const_z_p_percent", "const_i_p_percent", "const_z_q_percent", "const_i_q_percent")
 
 
-def load_json(source: str) -> Any:
-    """The pandapower net saved in the JSON file `source` (``pandapower.to_json``)."""
-    import pandapower as pp
-
-    try:
-        with warnings.catch_warnings():  # pandas' deprecation notes are not the user's
-            warnings.simplefilter("ignore")
-            net = pp.from_json(source)
-    except Exception as exc:  # noqa: BLE001 - pandapower raises anything on a bad file
-        raise ConfigError("", f"not a pandapower JSON net: {type(exc).__name__}: {exc}") from None
-    if not isinstance(net, pp.pandapowerNet):
-        raise ConfigError("", f"not a pandapower JSON net (it holds a {type(net).__name__})")
-    return net
-
-
-def load_matpower(source: str) -> Any:
-    """The pandapower net of the MATPOWER case file `source` (.m or .mat)."""
-    from pandapower.converter.matpower import from_mpc
-
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            return from_mpc(source)
-    except ImportError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - the converter raises anything on a bad file
-        raise ConfigError("", f"not a MATPOWER case: {type(exc).__name__}: {exc}") from None
-
-
 #: The frequency pandapower's MATPOWER converter assumes (Hz): it turns a branch's charging
 #: susceptance into a capacitance at it.
-MATPOWER_F_HZ = 50.0
+MATPOWER_F_HZ = F_HZ
 
 
 def set_frequency(net: Any, f_hz: float) -> None:
