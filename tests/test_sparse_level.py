@@ -18,6 +18,7 @@ from droopdesign.analysis.levels import level_analysis, level_sensitivities
 from droopdesign.config.loader import load_config, parse_config
 from droopdesign.errors import InputError
 from droopdesign.model import operating_point, system_from_config
+from droopdesign.model.descriptor import Descriptor
 from droopdesign.model.levels import build_level
 
 CONFIGS = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.toml"))
@@ -42,21 +43,36 @@ def _both(config, level):
 
 
 def _rel(x, y) -> float:
-    dense = x.toarray() if scipy.sparse.issparse(x) else np.asarray(x)
+    dense = x.toarray() if hasattr(x, "toarray") else np.asarray(x)
     y = np.asarray(y)
     return float(np.max(np.abs(dense - y), initial=0.0)) / max(float(np.max(np.abs(y))), 1e-300)
 
 
+def _reduced(mat, constraint):
+    """mat over (z, y) (or the states and the algebraic unknowns) with y solved out of the
+    constraint G·(z, y) = 0: the operator of the exact elimination, dense."""
+    if constraint is None:
+        return mat
+    q = constraint.shape[0]
+    g = constraint.toarray()
+    y = -np.linalg.solve(g[:, -q:], g[:, :-q])
+    mat = mat.toarray() if scipy.sparse.issparse(mat) else np.asarray(mat)
+    return mat[:, :-q] + mat[:, -q:] @ y
+
+
 def _check_equal(sparse_model, dense_model) -> None:
+    """The sparse build's parts (its descriptor's with the algebraic unknowns solved out by a
+    dense solve, an independent second route) and A equal the dense build's."""
     assert all(scipy.sparse.issparse(p) for p in sparse_model.parts)
     for p in sparse_model.parts:  # read-only like the dense parts
         assert not any(x.flags.writeable for x in (p.data, p.indices, p.indptr))
     assert not any(p.flags.writeable for p in dense_model.parts)
+    cons = getattr(sparse_model, "constraint", None)
     for p_s, p_d in zip(sparse_model.parts, dense_model.parts, strict=True):
-        assert p_s.shape == p_d.shape
-        assert _rel(p_s, p_d) <= 1e-12
+        assert _reduced(p_s, cons).shape == p_d.shape
+        assert _rel(_reduced(p_s, cons), p_d) <= 1e-12
     a_s, a_d = sparse_model.state_matrix(), dense_model.state_matrix()
-    assert scipy.sparse.issparse(a_s)
+    assert scipy.sparse.issparse(a_s) or isinstance(a_s, Descriptor)
     assert _rel(a_s, a_d) <= 1e-12
     np.testing.assert_array_equal(sparse_model.x0, dense_model.x0)
     assert sparse_model.state_names == dense_model.state_names
@@ -85,21 +101,24 @@ def test_sparse_build_equals_the_dense_build_on_the_shipped_configs(path):
             continue
         _check_equal(sparse_model, dense_model)
         if level == names.DEFAULT_DYNAMIC_LEVEL:
-            for key in ("f", "h", "m", "bus", "branch"):
-                assert (
-                    _rel(getattr(sparse_model.linear, key), getattr(dense_model.linear, key))
-                    <= 1e-12
-                )
+            _check_linear(sparse_model.linear, dense_model.linear)
             x = np.asarray(dense_model.x0) * (1 + 1e-3 * np.cos(np.arange(dense_model.x0.size)))
             f_s, f_d = sparse_model.rhs(x), dense_model.rhs(x)
             np.testing.assert_allclose(f_s, f_d, rtol=0, atol=1e-9 * np.max(np.abs(f_d)))
+
+
+def _check_linear(sparse_lin, dense_lin) -> None:
+    """The network operators of the two builds agree (the descriptor's reduced)."""
+    for key in ("f", "h", "m", "bus", "branch"):
+        got = _reduced(getattr(sparse_lin, key), sparse_lin.constraint)
+        assert _rel(got, getattr(dense_lin, key)) <= 1e-12
 
 
 def test_sparse_a_annihilates_the_structural_vector():
     sparse_model, _ = _both(parse_config(radial_feeder(20, seed=4)), names.DEFAULT_DYNAMIC_LEVEL)
     a = sparse_model.state_matrix()
     v = sparse_model.structural_vector()
-    assert np.max(np.abs(a @ v)) <= 1e-9 * scipy.sparse.linalg.norm(a, 1) * np.max(np.abs(v))
+    assert np.max(np.abs(a @ v)) <= 1e-9 * np.abs(a.toarray()).sum(axis=0).max() * np.max(np.abs(v))
 
 
 def test_the_analysis_builds_dense_at_or_below_the_threshold_and_sparse_above():
@@ -110,8 +129,8 @@ def test_the_analysis_builds_dense_at_or_below_the_threshold_and_sparse_above():
     assert isinstance(dyn.a, np.ndarray) and isinstance(dyn.model.parts[0], np.ndarray)
     low = _low_threshold(config, 10)
     few = level_analysis(low, system, names.DEFAULT_DYNAMIC_LEVEL, op)
-    assert scipy.sparse.issparse(few.a) and not few.modes.complete
-    assert not few.a.data.flags.writeable
+    assert isinstance(few.a, Descriptor) and not few.modes.complete
+    assert not few.a.top.data.flags.writeable and not few.a.constraint.data.flags.writeable
     assert _rel(few.a, dyn.a) <= 1e-12
     # the affine sensitivities from the sparse parts are the dense parts' (same modes)
     lam_d = np.asarray(dyn.modes.eigenvalues)
@@ -147,8 +166,7 @@ def test_sparse_build_with_resistive_branches_and_capacitor_nodes(model):
     assert any(br.l_h <= 0 for br in net.branches)
     assert (net.node_bus.size > 0) == bool(model)
     _check_equal(sparse_model, dense_model)
-    for key in ("f", "h", "m", "bus", "branch"):
-        assert _rel(getattr(sparse_model.linear, key), getattr(dense_model.linear, key)) <= 1e-12
+    _check_linear(sparse_model.linear, dense_model.linear)
 
 
 def test_quasi_static_sensitivities_from_the_sparse_parts_equal_the_dense_ones():

@@ -7,26 +7,33 @@ vertical line Re λ = −α:
 
     C = (A − σ₁I)⁻¹(A − σ₂I) = I + 2h·(A − σ₁I)⁻¹,   σ₁ = −α + h,  σ₂ = −α − h  (h > 0),
 
-one sparse LU of the real matrix A − σ₁I (shift-invert). An eigenvalue λ of A is one of C,
-c = (λ − σ₂)/(λ − σ₁), and |c| > 1 exactly when Re λ > −α. ARPACK returns the k eigenvalues of
-C of largest modulus; with ρ the smallest modulus among them, *every* eigenvalue of A with
-|c| > ρ is among the k. When ρ ≤ 1 that region holds the half-plane Re λ > x_ρ with
-x_ρ = (σ₂ + ρσ₁)/(1 + ρ) ≤ −α (the rightmost point of the Apollonius circle |c| = ρ): no mode
-right of x_ρ is missed (`FewModes.certified_re`).
+one sparse LU of the real matrix A − σ₁I (shift-invert; for an A held as its descriptor
+pencil, `droopdesign.model.descriptor.Descriptor`, the LU of the bordered pencil, which keeps
+the network's sparsity). An eigenvalue λ of A is one of C, c = (λ − σ₂)/(λ − σ₁), and
+|c| > 1 exactly when Re λ > −α. ARPACK returns the k eigenvalues of C of largest modulus;
+with ρ the smallest modulus among them, *every* eigenvalue of A with |c| > ρ is among the k.
+When ρ ≤ 1 that region holds the half-plane Re λ > x_ρ with x_ρ = (σ₂ + ρσ₁)/(1 + ρ) ≤ −α
+(the rightmost point of the Apollonius circle |c| = ρ): no mode right of x_ρ is missed
+(`FewModes.certified_re`).
+
+A certificate is **accepted only when a mode other than the structural one lies right of
+it** (else the margins of the modes found would not be A's: a network whose fast modes crowd
+at |c| ≈ 1 fills the k with them, the droop modes left of the line; Kerber's Vorstadtnetz
+reported a decay rate of 479 665 1/s so, against 31.3 1/s): the line is then moved left and
+the search repeated, and a search that never holds one raises (the caller's dense fallback).
 
 The first line and its h come from a cheap **probe** (`_first_line`): the k eigenvalues
-nearest σ₀ = window/2 by plain shift-invert. Where the slow modes crowd at the axis (a large
-network at small gains: more than k modes right of −window), the line moves right to hold
-about `PROBE_SHARE` of them and h shrinks to `PROBE_SCALE`·α, which spreads the crowd in |c|
-(one search instead of two, each about three times faster at 1000 inverters). When ρ > 1
-(more than k modes right of −α) the line is moved right and the search repeated; when every
-mode found is unstable (the line stays at or left of the imaginary axis: every unstable mode
-is wanted), the spectrum is **sliced in |c|** (`_unstable_batches`): the modes found are
-locked (deflated: an orthonormal basis of their invariant subspace, real) and the next k
-sought outside them with the same factorization, batch after batch, until a batch reaches
-|c| ≤ 1; its smallest |c| certifies the line for all of them, each batch costing ARPACK
-m·k² instead of one search of every mode at m·(total)². After `MAX_TRIES`, or when the line
-cannot move, the number of modes is doubled.
+nearest σ₀ = window/2 by plain shift-invert. The line moves to hold about `PROBE_SHARE` of
+them (right, where the slow modes crowd at the axis, with h = `PROBE_SCALE`·α, which spreads
+the crowd in |c|; or left, where they all lie left of −window). When ρ > 1 (more than k
+modes right of −α) the line is moved right and the search repeated; when every mode found
+is unstable (the line stays at or left of the imaginary axis: every unstable mode is
+wanted), the spectrum is **sliced in |c|** (`_unstable_batches`): the modes found are locked
+(deflated: an orthonormal basis of their invariant subspace, real) and the next k sought
+outside them with the same factorization, batch after batch, until a batch reaches |c| ≤ 1;
+its smallest |c| certifies the line for all of them, each batch costing ARPACK m·k² instead
+of one search of every mode at m·(total)². After `MAX_TRIES`, or when the line cannot move,
+the number of modes is doubled.
 
 The left eigenvectors come, for a sparse A, from transposed shift-invert searches (the
 eigenvectors of Aᵀ nearest σ₀, the probe's factorization; then nearest complex shifts amid
@@ -34,7 +41,20 @@ the complex modes still unmatched, a dozen a shift) matched to the modes by eige
 from inverse iteration on (A − λI)ᴴ for the others (one sparse LU per complex-conjugate pair, A
 being real: the left vector of λ̄ is w̄); for a dense A from the same search on Cᵀ (the same
 factorization, transposed). Each eigenvalue is refined by the two-sided Rayleigh quotient
-wᴴAv / wᴴv; every pair's relative residual is checked.
+wᴴAv / wᴴv.
+
+**Residuals.** Every pair's normwise backward error ‖Av − λv‖/(‖A‖‖v‖) (and the left one's)
+is held to a bound derived from ARPACK's own tolerance τ through the transform it ran on
+(`_Search.bound`): a Ritz pair of (A − σI)⁻¹ with residual ≤ τ·|θ| is an eigenpair of A with
+‖Av − λv‖ ≤ τ·‖A − σI‖ (and of C: times |λ − σ₂|/(2h)), plus the rounding of the
+products, `RESIDUAL_SAFETY` times over. A pair above it (a Ritz vector ARPACK let pass at a
+near-double eigenvalue, at one BLAS thread and not at two) is refined by two steps of
+inverse iteration at its own eigenvalue; one still above it fails the search. The start
+vectors are fixed (seeded), so one machine and thread count give one answer.
+
+**Work.** The Arnoldi steps of one call are bounded up front (`_Work`): a search that has
+done the work of the dense decomposition it stands in for (`DENSE_FLOPS`·m³) stops, and the
+caller's dense fallback runs (or refuses, by its memory bound).
 
 The certificate holds as far as ARPACK's converged Ritz values are the k largest of C: a
 Krylov method started from one vector may miss a second copy of an eigenvalue of geometric
@@ -44,7 +64,7 @@ multiplicity above one (exactly symmetric networks); the dense path has no such 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
@@ -52,6 +72,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from droopdesign._arrays import frozen
+from droopdesign.model.descriptor import Descriptor
 
 #: Smallest accepted |wᴴv| / (‖w‖‖v‖) of a mode's left and right vectors (below it the left
 #: vector is recomputed by inverse iteration: a neighbour's, at a near-double eigenvalue).
@@ -68,14 +89,19 @@ DEFAULT_WINDOW = 1.0
 DEFAULT_SCALE = 400.0
 #: Fill (nnz / m²) above which the shift is factored densely by LAPACK rather than by SuperLU.
 DENSE_FILL = 0.1
-#: Largest relative residual ‖Av − λv‖ / (‖A‖₁‖v‖) of an accepted eigenpair.
-RESIDUAL_TOL = 1e-8
 #: ARPACK's relative accuracy of the Ritz values of C (0, machine precision, took 1.5–1.7×
 #: the time of one 60-mode search at 1000 inverters); each eigenvalue is then refined by the
-#: two-sided Rayleigh quotient, and every pair's residual checked against `RESIDUAL_TOL`.
+#: two-sided Rayleigh quotient, and every pair's residual checked (module docstring).
 ARPACK_TOL = 1e-12
+#: The residual bound is this many times the one derived from ARPACK's tolerance.
+RESIDUAL_SAFETY = 100.0
 #: Searches with the line moved right before the number of modes is doubled.
 MAX_TRIES = 4
+#: `_Work`: the dense decomposition a search stands in for costs about this many flops per
+#: m³ (LAPACK's Hessenberg QR with both eigenvector sets, about 25–30 m³).
+DENSE_FLOPS = 30.0
+#: `_Work`: at least this many solves, whatever m (a small search's own needs).
+MIN_SOLVES = 20_000
 #: `_unstable_batches`: a batch after one whose smallest |c| is below 1 + LAST_BATCH_GAP
 #: takes h = LAST_BATCH_SCALE (1000 inverters at the paper's gains, 180 modes in three
 #: batches of 60: 17.1 s with h = 150 in the last, 26.1 s with 400, 27.6 s with 60; with
@@ -92,11 +118,115 @@ PROBE_SHARE = 0.75
 #: inverters, kp = 1e-4, α = 0.3: h = 50 took 2237 Arnoldi steps, h = 100 2491, h = 25 3859,
 #: h = 400 about 7800).
 PROBE_SCALE = 150.0
+#: The structural mode: the mode whose right vector is this aligned with the structural one.
+STRUCTURAL_COS = 0.5
+
+Solver = Callable[..., np.ndarray]
+
+
+class FewModesError(ValueError):
+    """The few-modes search could not certify its modes (the caller falls back densely)."""
+
+
+@dataclass
+class _Work:
+    """The solves one `rightmost_modes` call may do (module docstring), and those done."""
+
+    limit: int
+    done: int = 0
+
+    def maxiter(self, ncv: int, k: int) -> int:
+        """ARPACK's restarts (about ncv − k solves each) left in the budget (at least 1)."""
+        return max(1, (self.limit - self.done) // max(1, ncv - k))
+
+    def exhausted(self) -> bool:
+        return self.done >= self.limit
+
+
+@dataclass
+class _Operator:
+    """What the search needs of A: products, shifted solves (counted in `work`), its 1-norm.
+
+    `a`: a CSC matrix or a `Descriptor` (whose solves factor the bordered pencil).
+    """
+
+    a: scipy.sparse.csc_matrix | Descriptor
+    work: _Work = field(default_factory=lambda: _Work(MIN_SOLVES))
+    _norm: list = field(default_factory=list)
+
+    @property
+    def m(self) -> int:
+        return int(self.a.shape[0])
+
+    @property
+    def dense_lu(self) -> bool:
+        """Factored densely (a matrix denser than `DENSE_FILL`: a Kron-reduced network)."""
+        return not isinstance(self.a, Descriptor) and self.a.nnz > DENSE_FILL * self.m**2
+
+    def solver(self, shift: complex, permc: str = "COLAMD") -> Solver:
+        """x ↦ (A − shift·I)⁻¹x (transposed: (A − shift·I)⁻ᵀx), each call counted."""
+        solve = self._raw_solver(shift, permc)
+        work = self.work
+
+        def counted(x: np.ndarray, transpose: bool = False) -> np.ndarray:
+            work.done += 1 if np.ndim(x) == 1 else int(np.shape(x)[1])
+            return solve(x, transpose)
+
+        return counted
+
+    def _raw_solver(self, shift: complex, permc: str) -> Solver:
+        m = self.m
+        if isinstance(self.a, Descriptor):
+            return self.a.shifted(shift)
+        if self.dense_lu:
+            factor = scipy.linalg.lu_factor(self.a.toarray() - shift * np.eye(m))
+            return lambda x, t=False: scipy.linalg.lu_solve(factor, x, trans=1 if t else 0)
+        shifted = (self.a - shift * scipy.sparse.identity(m, format="csc")).tocsc()
+        lu = scipy.sparse.linalg.splu(shifted, permc_spec=permc)
+        if np.iscomplexobj(shift) and shift.imag != 0:
+            return lambda x, t=False: lu.solve(np.asarray(x, complex), trans="T" if t else "N")
+        return lambda x, t=False: lu.solve(np.asarray(x), trans="T" if t else "N")
+
+    def dot(self, x: np.ndarray) -> np.ndarray:
+        """A·x."""
+        return self.a @ x
+
+    def tdot(self, x: np.ndarray) -> np.ndarray:
+        """Aᵀ·x."""
+        return self.a.rmatvec(x) if isinstance(self.a, Descriptor) else self.a.T @ x
+
+    @property
+    def norm1(self) -> float:
+        """‖A‖₁ (a matrix's exactly; a descriptor's by Hager's estimate, a lower bound within
+        a small factor, from a fixed start)."""
+        if not self._norm:
+            if isinstance(self.a, Descriptor):
+                self._norm.append(_hager_norm1(self.dot, self.tdot, self.m))
+            else:
+                self._norm.append(float(scipy.sparse.linalg.norm(self.a, 1)))
+        return max(self._norm[0], 1e-300)
+
+
+def _hager_norm1(dot: Callable, tdot: Callable, m: int, steps: int = 5) -> float:
+    """Hager's (LAPACK dlacon's) estimate of ‖A‖₁ from x = (1/m, …, 1/m)."""
+    x = np.full(m, 1.0 / m)
+    est = 0.0
+    for _ in range(steps):
+        y = dot(x)
+        est_new = float(np.abs(y).sum())
+        z = tdot(np.sign(y) + (y == 0))
+        j = int(np.argmax(np.abs(z)))
+        if est_new <= est or np.abs(z[j]) <= z @ x:
+            return max(est, est_new)
+        est = est_new
+        x = np.zeros(m)
+        x[j] = 1.0
+    return est
 
 
 #: The probe's shift σ₀, its solver x ↦ (A − σ₀I)⁻¹x (transposed: (A − σ₀I)⁻ᵀx) and the
 #: radius of its disk |λ − σ₀| ≤ r (the modes it found; 0 where it found none).
-Probe = tuple[float, Callable[[np.ndarray, bool], np.ndarray], float]
+Probe = tuple[float, Solver, float]
 
 
 @dataclass(frozen=True)
@@ -110,9 +240,16 @@ class FewModes:
     right, left : ndarray of complex, shape (m, k)
         Right and left eigenvectors (columns), not normalized.
     certified_re : float
-        Every eigenvalue of A with Re λ > certified_re (1/s) is among `eigenvalues`.
+        Every eigenvalue of A with Re λ > certified_re (1/s) is among `eigenvalues`; a mode
+        other than the structural one lies right of it.
     searches : int
         ARPACK runs it took.
+    solves : int
+        Shifted solves it did (each an application of (A − σI)⁻¹ or its transpose).
+    residual : float
+        The largest backward error of its pairs (left and right, relative to ‖A‖₁).
+    residual_bound : float
+        The bound it was held to (module docstring).
     """
 
     eigenvalues: np.ndarray
@@ -120,35 +257,56 @@ class FewModes:
     left: np.ndarray
     certified_re: float
     searches: int
+    solves: int = 0
+    residual: float = 0.0
+    residual_bound: float = 0.0
 
 
-def _shift_solver(
-    a: scipy.sparse.csc_matrix, shift: complex
-) -> Callable[[np.ndarray, bool], np.ndarray]:
-    """x ↦ (A − shift·I)⁻¹x (transposed: (A − shift·I)⁻ᵀx): a sparse LU (SuperLU), or
-    LAPACK's blocked dense LU when A is denser than `DENSE_FILL` (a Kron-reduced network)."""
-    m = a.shape[0]
-    if a.nnz > DENSE_FILL * m * m:
-        factor = scipy.linalg.lu_factor(a.toarray() - shift * np.eye(m))
-        return lambda x, t=False: scipy.linalg.lu_solve(factor, x, trans=1 if t else 0)
-    lu = scipy.sparse.linalg.splu((a - shift * scipy.sparse.identity(m, format="csc")).tocsc())
-    return lambda x, t=False: lu.solve(np.asarray(x), trans="T" if t else "N")
+@dataclass
+class _Search:
+    """The residual bound of the ARPACK runs made so far (module docstring)."""
+
+    norm: float
+    amplification: float = 1.0
+
+    def ran(self, shift: complex, h: float | None = None, lam: np.ndarray | None = None) -> None:
+        """Account one run at `shift` (on C with `h`, for the eigenvalues `lam`: the factor
+        |λ − σ₂|/(2h), σ₂ = shift − 2h)."""
+        amp = 1.0 + abs(shift) / self.norm
+        if h is not None and lam is not None and lam.size:
+            amp *= max(1.0, float(np.max(np.abs(lam - (shift - 2 * h)))) / (2 * h))
+        self.amplification = max(self.amplification, amp)
+
+    def bound(self, m: int) -> float:
+        eps = np.finfo(float).eps
+        return RESIDUAL_SAFETY * (ARPACK_TOL * self.amplification + np.sqrt(m) * eps)
+
+
+def _eigs(op: scipy.sparse.linalg.LinearOperator, k: int, work: _Work, **kw: object) -> tuple:
+    """`scipy.sparse.linalg.eigs` (largest modulus) within the work budget (ARPACK's maxiter
+    from what is left; ArpackNoConvergence past it)."""
+    m = op.shape[0]
+    ncv = int(kw.pop("ncv", min(m - 1, 2 * k + 20)))
+    if work.exhausted():
+        raise scipy.sparse.linalg.ArpackNoConvergence("work budget spent", [], [])
+    return scipy.sparse.linalg.eigs(
+        op, k=k, which="LM", ncv=ncv, maxiter=work.maxiter(ncv, k), **kw
+    )
 
 
 def _arnoldi(
-    solve: Callable[[np.ndarray, bool], np.ndarray], m: int, k: int, h: float, transpose: bool
+    solve: Solver, m: int, k: int, h: float, transpose: bool, work: _Work
 ) -> tuple[np.ndarray, np.ndarray]:
     """ARPACK's k largest-modulus eigenpairs of C = I + 2h·(A − σ₁I)⁻¹ (or of Cᵀ)."""
     op = scipy.sparse.linalg.LinearOperator(
         (m, m), matvec=lambda x: x + 2 * h * solve(np.asarray(x), transpose), dtype=float
     )
     v0 = np.random.default_rng(0).standard_normal(m)
-    ncv = min(m - 1, 2 * k + 20)
-    return scipy.sparse.linalg.eigs(op, k=k, which="LM", v0=v0, ncv=ncv, tol=ARPACK_TOL)
+    return _eigs(op, k, work, v0=v0, tol=ARPACK_TOL)
 
 
 def _locked_batch(
-    solve: Callable[[np.ndarray, bool], np.ndarray], q: np.ndarray, k: int, h: float, seed: int
+    solve: Solver, q: np.ndarray, k: int, h: float, seed: int, work: _Work
 ) -> tuple[np.ndarray, np.ndarray]:
     """The next k largest-modulus eigenpairs (c, v) of C = I + 2h·(A − σ₁I)⁻¹ outside the
     invariant subspace spanned by the orthonormal, real columns of q: ARPACK on
@@ -168,8 +326,7 @@ def _locked_batch(
 
     op = scipy.sparse.linalg.LinearOperator((m, m), matvec=deflated, dtype=float)
     v0 = np.random.default_rng(seed).standard_normal(m)
-    ncv = min(m - 1, 2 * k + 20)
-    c, u = scipy.sparse.linalg.eigs(op, k=k, which="LM", v0=v0, ncv=ncv, tol=ARPACK_TOL)
+    c, u = _eigs(op, k, work, v0=v0, tol=ARPACK_TOL)
     t11 = q.T @ np.column_stack([c_of(q[:, j]) for j in range(q.shape[1])])
     qcu = q.T @ np.column_stack([c_of(u[:, j]) for j in range(k)])
     v = np.empty_like(u)
@@ -201,12 +358,13 @@ def _lock(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def _unstable_batches(
-    a: scipy.sparse.csc_matrix,
+    op: _Operator,
     k: int,
     alpha: float,
     h: float,
-    first: tuple[np.ndarray, np.ndarray, Callable[[np.ndarray, bool], np.ndarray]],
-) -> tuple[np.ndarray, np.ndarray, float, Callable[[np.ndarray, bool], np.ndarray], float, int]:
+    first: tuple[np.ndarray, np.ndarray, Solver],
+    search: _Search,
+) -> tuple[np.ndarray, np.ndarray, float, Solver, float, int]:
     """Spectrum slicing in |c| where a search of k modes found only unstable ones: the modes
     found are locked (deflated) and the next k sought outside them, with the same Cayley
     transform and factorization, until a batch reaches |c| ≤ 1 (its smallest |c| certifies
@@ -219,7 +377,7 @@ def _unstable_batches(
     (`_with_conjugates`) before they are locked. (λ, right vectors, bound or inf, the last
     shift's solver, its h (1/s), the number of ARPACK runs; `first`: the first search's λ,
     right vectors and solver.)"""
-    m = a.shape[0]
+    m = op.m
     lam, vr, solve = first
     lam, vr = _with_conjugates(lam, vr)
     q = _lock(np.zeros((m, 0)), vr)
@@ -230,13 +388,14 @@ def _unstable_batches(
             break
         if rho < 1.0 + LAST_BATCH_GAP and h > max(2.0 * alpha, LAST_BATCH_SCALE):
             h = max(2.0 * alpha, LAST_BATCH_SCALE)  # near the line: the crowd at the axis
-            solve = _shift_solver(a, -alpha + h)
+            solve = op.solver(-alpha + h)
         s1, s2 = -alpha + h, -alpha - h
         try:
-            c, v = _locked_batch(solve, q, k, h, batch)
+            c, v = _locked_batch(solve, q, k, h, batch, op.work)
         except scipy.sparse.linalg.ArpackNoConvergence:  # not certified: the caller grows k
             break
         lam_b, v = _with_conjugates(s1 + 2 * h / (c - 1.0), v)
+        search.ran(s1, h, lam_b)
         lams.append(lam_b)
         vrs.append(v)
         rho = float(np.min(np.abs(c)))
@@ -249,27 +408,29 @@ def _unstable_batches(
 
 
 def _cayley_search(
-    a: scipy.sparse.csc_matrix, k: int, alpha: float, h: float
-) -> tuple[np.ndarray, np.ndarray, float, Callable[[np.ndarray, bool], np.ndarray]]:
+    op: _Operator, k: int, alpha: float, h: float, search: _Search
+) -> tuple[np.ndarray, np.ndarray, float, Solver]:
     """k largest-|c| eigenpairs of the Cayley transform about Re λ = −alpha (h > alpha puts
     σ₁ right of the structural λ = 0): (λ, right vectors, certified Re bound or inf, the
     shift's solver)."""
     s1, s2 = -alpha + h, -alpha - h
-    solve = _shift_solver(a, s1)
-    c, vr = _arnoldi(solve, a.shape[0], k, h, transpose=False)
+    solve = op.solver(s1)
+    c, vr = _arnoldi(solve, op.m, k, h, False, op.work)
     lam = s1 + 2 * h / (c - 1.0)  # c = 1 + 2h/(λ − σ₁)
+    search.ran(s1, h, lam)
     rho = float(np.min(np.abs(c)))
     bound = (s2 + rho * s1) / (1.0 + rho) if rho <= 1.0 else np.inf
     return lam, vr, float(bound), solve
 
 
 def _left_vectors(
-    a: scipy.sparse.csc_matrix,
+    op: _Operator,
     lam: np.ndarray,
     vr: np.ndarray,
-    solve: Callable[[np.ndarray, bool], np.ndarray],
+    solve: Solver,
     alpha: float,
     h: float,
+    search: _Search,
     probe: Probe | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Left eigenvectors: for a sparse A, the k eigenvectors of Aᵀ nearest the probe's shift
@@ -280,8 +441,8 @@ def _left_vectors(
     eigenvalue, inverse iteration for a mode left unmatched. λ refined by wᴴAv / wᴴv."""
     m, k = vr.shape
     vl = np.empty_like(vr)
-    if a.nnz <= DENSE_FILL * m * m:  # a sparse LU per mode is cheaper than a second search
-        lam_t, u = _probe_left(a, probe, lam)
+    if not op.dense_lu:  # a sparse LU per mode is cheaper than a second search
+        lam_t, u = _probe_left(op, probe, lam, search)
         for j, mate in enumerate(_conjugate_mates(lam)):
             # A real: the left vector of conj(λ) is conj of λ's (one LU per pair)
             if mate >= 0:
@@ -293,24 +454,23 @@ def _left_vectors(
             elif mirror >= 0:  # the left vector of λ̄ is ū: λ's is its conjugate, u
                 vl[:, j] = u[:, mirror]
             else:
-                vl[:, j] = _inverse_iteration(a, lam[j])
-        return _rayleigh(a, lam, vr, _paired(a, lam, vr, vl))
+                vl[:, j] = _inverse_iteration(op, lam[j])
+        return _rayleigh(op, lam, vr, _paired(op, lam, vr, vl))
     s1 = -alpha + h
-    c, u = _arnoldi(solve, m, k, h, transpose=True)
+    c, u = _arnoldi(solve, m, k, h, True, op.work)
     lam_t = s1 + 2 * h / (c - 1.0)
+    search.ran(s1, h, lam_t)
     for j, z in enumerate(lam):
         d = np.abs(lam_t - z)
         best = int(np.argmin(d))
         if d[best] <= 1e-6 * max(1.0, abs(z)) and np.sum(d <= 1e-6 * max(1.0, abs(z))) == 1:
             vl[:, j] = u[:, best].conj()
         else:  # a close pair, or missed by the transposed run
-            vl[:, j] = _inverse_iteration(a, z)
-    return _rayleigh(a, lam, vr, _paired(a, lam, vr, vl))
+            vl[:, j] = _inverse_iteration(op, z)
+    return _rayleigh(op, lam, vr, _paired(op, lam, vr, vl))
 
 
-def _paired(
-    a: scipy.sparse.csc_matrix, lam: np.ndarray, vr: np.ndarray, vl: np.ndarray
-) -> np.ndarray:
+def _paired(op: _Operator, lam: np.ndarray, vr: np.ndarray, vl: np.ndarray) -> np.ndarray:
     """`vl` with every left vector that is (nearly) orthogonal to its right vector replaced
     by inverse iteration: matched by eigenvalue at a near-double eigenvalue, a mode can get
     its neighbour's left vector (wᴴv = 0 for distinct eigenvalues), which passes the
@@ -319,20 +479,20 @@ def _paired(
     cos /= np.maximum(np.linalg.norm(vl, axis=0) * np.linalg.norm(vr, axis=0), 1e-300)
     out = vl.copy()
     for j in np.flatnonzero(cos < PAIRED_COS):
-        out[:, j] = _inverse_iteration(a, lam[j])
+        out[:, j] = _inverse_iteration(op, lam[j])
     return out
 
 
 def _rayleigh(
-    a: scipy.sparse.csc_matrix, lam: np.ndarray, vr: np.ndarray, vl: np.ndarray
+    op: _Operator, lam: np.ndarray, vr: np.ndarray, vl: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """(λ refined by the two-sided Rayleigh quotient wᴴAv / wᴴv, left vectors)."""
-    w_a_v = np.einsum("ik,ik->k", vl.conj(), a @ vr)
+    w_a_v = np.einsum("ik,ik->k", vl.conj(), op.dot(vr))
     return w_a_v / np.einsum("ik,ik->k", vl.conj(), vr), vl
 
 
 def _probe_left(
-    a: scipy.sparse.csc_matrix, probe: Probe | None, lam: np.ndarray
+    op: _Operator, probe: Probe | None, lam: np.ndarray, search: _Search
 ) -> tuple[np.ndarray, np.ndarray]:
     """(λ, u): eigenpairs of Aᵀ (Aᵀu = λu; the left vector of λ is ū) near the modes `lam`,
     by shift-invert ARPACK on Aᵀ (a few hundred steps each): nearest the probe's shift σ₀
@@ -342,13 +502,14 @@ def _probe_left(
     the conjugates). Whatever ARPACK does not give is left to inverse iteration. (1000
     inverters at the paper's gains, 65 unstable pairs: six shifts took 1.2 s and matched 54,
     against about 6 s for 65 inverse iterations; one shift amid all of them, k = 116, 4.5 s.)"""
-    m = a.shape[0]
+    m = op.m
     lams, us = [np.zeros(0, complex)], [np.zeros((m, 0), complex)]
     if probe is not None:
         sigma, solve, radius = probe
         inside = int(np.sum(np.abs(lam - sigma) <= 1.05 * radius))
         if inside:
-            got = _transposed_near(solve, sigma, m, inside + 10, float)
+            got = _transposed_near(solve, sigma, m, inside + 10, float, op.work)
+            search.ran(sigma)
             lams.append(got[0])
             us.append(got[1])
     found = np.concatenate(lams)
@@ -359,10 +520,11 @@ def _probe_left(
             group = rest[lo : lo + LEFT_GROUP]
             shift = complex(group.mean())
             try:
-                solve_c = _shift_solver(a, shift)
+                solve_c = op.solver(shift)
             except (RuntimeError, ValueError, scipy.linalg.LinAlgError):
                 continue
-            got = _transposed_near(solve_c, shift, m, group.size + 8, complex)
+            got = _transposed_near(solve_c, shift, m, group.size + 8, complex, op.work)
+            search.ran(shift)
             known = np.concatenate(lams)
             new = [j for j, z in enumerate(got[0]) if not _seen(known, z)]  # neighbours' too
             lams.append(got[0][new])
@@ -379,7 +541,7 @@ def _seen(candidates: np.ndarray, z: complex) -> bool:
 
 
 def _transposed_near(
-    solve: Callable[[np.ndarray, bool], np.ndarray], shift: complex, m: int, k: int, dtype: type
+    solve: Solver, shift: complex, m: int, k: int, dtype: type, work: _Work
 ) -> tuple[np.ndarray, np.ndarray]:
     """The k eigenpairs of Aᵀ nearest `shift` (ARPACK on (A − shift·I)⁻ᵀ), or none."""
     k = min(k, m - 2)
@@ -388,9 +550,7 @@ def _transposed_near(
     )
     v0 = np.random.default_rng(3).standard_normal(m).astype(dtype)
     try:
-        mu, u = scipy.sparse.linalg.eigs(
-            op, k=k, which="LM", v0=v0, ncv=min(m - 1, 2 * k + 20), tol=ARPACK_TOL
-        )
+        mu, u = _eigs(op, k, work, v0=v0, tol=ARPACK_TOL)
     except scipy.sparse.linalg.ArpackError:  # the modes are left to inverse iteration
         return np.zeros(0, complex), np.zeros((m, 0), complex)
     return shift + 1.0 / mu, u
@@ -421,83 +581,154 @@ def _conjugate_mates(lam: np.ndarray) -> np.ndarray:
     return mates
 
 
-def _inverse_iteration(a: scipy.sparse.csc_matrix, z: complex) -> np.ndarray:
-    """The left eigenvector of A for the eigenvalue z, by two steps on (A − zI)ᴴ."""
-    m = a.shape[0]
-    shift = np.conj(z) * (1.0 + 1e-13) + 1e-13  # off z itself
-    if a.nnz > DENSE_FILL * m * m:
-        solve = _shift_solver(a.T.tocsc(), shift)
+def _inverse_iteration(op: _Operator, z: complex, right: bool = False) -> np.ndarray:
+    """The left (`right`: the right) eigenvector of A for the eigenvalue z, by two steps on
+    (A − zI)ᴴ (on A − zI), from a fixed start."""
+    m = op.m
+    if right:
+        solve = op.solver(z * (1.0 + 1e-13) + 1e-13, "MMD_AT_PLUS_A")
+        transpose = False
     else:  # SuperLU, with less fill than COLAMD's ordering on the network matrices
-        lu = scipy.sparse.linalg.splu(
-            (a.T - shift * scipy.sparse.identity(m, format="csc")).tocsc(),
-            permc_spec="MMD_AT_PLUS_A",
-        )
-        solve = lambda x, t=False: lu.solve(x)  # noqa: E731
+        solve = op.solver(np.conj(z) * (1.0 + 1e-13) + 1e-13, "MMD_AT_PLUS_A")
+        transpose = True
     rng = np.random.default_rng(1)
-    w = solve(rng.standard_normal(m) + 1j * rng.standard_normal(m), False)
-    w = solve(w / np.linalg.norm(w), False)
+    w = solve(rng.standard_normal(m) + 1j * rng.standard_normal(m), transpose)
+    w = solve(w / np.linalg.norm(w), transpose)
     return w / np.linalg.norm(w)
 
 
-def _check_residuals(
-    a: scipy.sparse.csc_matrix, lam: np.ndarray, vr: np.ndarray, vl: np.ndarray
-) -> None:
-    """Raise ValueError unless every (λ, v, w) is an eigentriple to `RESIDUAL_TOL`."""
-    norm = max(float(scipy.sparse.linalg.norm(a, 1)), 1e-300)
-    right = np.linalg.norm(a @ vr - vr * lam, axis=0) / np.linalg.norm(vr, axis=0)
-    left = np.linalg.norm(a.T @ vl - vl * lam.conj(), axis=0) / np.linalg.norm(vl, axis=0)
-    worst = float(max(right.max(), left.max())) / norm
-    if not worst <= RESIDUAL_TOL:
-        raise ValueError(f"few-modes eigenpairs not converged (relative residual {worst:.2g})")
+def _backward_errors(
+    op: _Operator, lam: np.ndarray, vr: np.ndarray, vl: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(right, left) normwise backward errors ‖Av − λv‖/(‖A‖₁‖v‖), ‖Aᵀw − λ̄w‖/(‖A‖₁‖w‖)."""
+    norm = op.norm1
+    right = np.linalg.norm(op.dot(vr) - vr * lam, axis=0) / np.linalg.norm(vr, axis=0)
+    left = np.linalg.norm(op.tdot(vl) - vl * lam.conj(), axis=0) / np.linalg.norm(vl, axis=0)
+    return right / norm, left / norm
+
+
+def _checked(
+    op: _Operator, lam: np.ndarray, vr: np.ndarray, vl: np.ndarray, bound: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(λ, right, left, worst backward error): every pair held to `bound`; a pair above it
+    refined by inverse iteration at its eigenvalue (both vectors, its conjugate partner's
+    shared), λ by the Rayleigh quotient.
+
+    Raises
+    ------
+    FewModesError
+        A pair is still above the bound.
+    """
+    right, left = _backward_errors(op, lam, vr, vl)
+    bad = np.flatnonzero(np.maximum(right, left) > bound)
+    if bad.size:
+        vr, vl = vr.copy(), vl.copy()
+        mates = _conjugate_mates(lam)
+        for j in bad:
+            mate = int(mates[j]) if mates[j] >= 0 else -1
+            if mate >= 0 and mate in bad:
+                vr[:, j], vl[:, j] = vr[:, mate].conj(), vl[:, mate].conj()
+                continue
+            vr[:, j] = _inverse_iteration(op, lam[j], right=True)
+            vl[:, j] = _inverse_iteration(op, lam[j])
+        lam, vl = _rayleigh(op, lam, vr, vl)
+        right, left = _backward_errors(op, lam, vr, vl)
+    worst = float(max(right.max(), left.max()))
+    if not worst <= bound:
+        raise FewModesError(
+            f"few-modes eigenpairs not converged (backward error {worst:.2g}, bound {bound:.2g})"
+        )
+    return lam, vr, vl, worst
 
 
 def _first_line(
-    a: scipy.sparse.csc_matrix, k: int, window: float, scale: float
+    a: scipy.sparse.spmatrix | Descriptor | _Operator,
+    k: int,
+    window: float,
+    scale: float,
 ) -> tuple[float, float, Probe | None]:
     """(α, h, probe) of the first Cayley search from a cheap probe: the k eigenvalues nearest
     σ₀ = window/2 (plain shift-invert, whose far spectrum maps to 0 and converges in a few
     hundred steps). α puts about `PROBE_SHARE` of them right of the line Re λ = −α; h is
-    `PROBE_SCALE`·α, at least 2α and at most `scale`. Where that line is not right of
-    Re λ = −window (the probe sees only the modes near σ₀: others, far from it, may be right
-    of the line too), where the probe fails or finds mostly unstable modes: the defaults
-    (window, scale). The probe only places the line: the certificate is the Cayley
-    search's own."""
+    `PROBE_SCALE`·α, at least 2α and at most `scale` (and at least 2α). Where the probe fails
+    or finds mostly unstable modes: the defaults (window, scale). The probe only places the
+    line: the certificate is the Cayley search's own (a line left of −window, where the
+    probe's modes all are: the slow modes of a stiff network whose fast modes, far from σ₀,
+    would otherwise fill a search at −window)."""
+    op = a if isinstance(a, _Operator) else _operator(a)
     sigma = 0.5 * window
     try:
-        solve = _shift_solver(a, sigma)
+        solve = op.solver(sigma)
     except (RuntimeError, ValueError, scipy.linalg.LinAlgError):  # σ₀ an eigenvalue: no probe
         return window, max(2.0 * window, scale), None
-    op = scipy.sparse.linalg.LinearOperator(
-        a.shape, matvec=lambda x: solve(np.asarray(x), False), dtype=float
+    lin = scipy.sparse.linalg.LinearOperator(
+        (op.m, op.m), matvec=lambda x: solve(np.asarray(x), False), dtype=float
     )
-    v0 = np.random.default_rng(2).standard_normal(a.shape[0])
+    v0 = np.random.default_rng(2).standard_normal(op.m)
     try:
-        mu = scipy.sparse.linalg.eigs(
-            op, k=k, which="LM", v0=v0, ncv=min(a.shape[0] - 1, 2 * k + 20), tol=1e-6,
-            return_eigenvectors=False,
-        )  # fmt: skip
+        mu = _eigs(lin, k, op.work, v0=v0, tol=1e-6, return_eigenvectors=False)
     except scipy.sparse.linalg.ArpackError:  # no convergence: the defaults, an empty disk
         return window, max(2.0 * window, scale), (sigma, solve, 0.0)
     radius = float(np.max(np.abs(1.0 / mu)))
     re = np.sort((sigma + 1.0 / mu).real)[::-1]
     alpha = -float(re[min(k - 1, int(PROBE_SHARE * k))])
-    if not 0.0 < alpha < window:  # modes far from σ₀ may be right of the line too: at most
-        return window, max(2.0 * window, scale), (sigma, solve, radius)  # the default line
+    if not 0.0 < alpha:  # mostly unstable modes near σ₀: the default line
+        return window, max(2.0 * window, scale), (sigma, solve, radius)
     h = float(min(max(PROBE_SCALE * alpha, 2.0 * alpha), max(scale, 2.0 * alpha)))
     return alpha, h, (sigma, solve, radius)
 
 
+def _operator(a: object, work: _Work | None = None) -> _Operator:
+    """`a` (an array, a scipy.sparse matrix or a `Descriptor`) as an `_Operator`."""
+    if isinstance(a, Descriptor):
+        return _Operator(a, work or _Work(MIN_SOLVES))
+    return _Operator(scipy.sparse.csc_matrix(a), work or _Work(MIN_SOLVES))
+
+
+def work_limit(m: int, solve_flops: float, ncv: int) -> int:
+    """The solves a search of an m-state A may do: the dense decomposition's `DENSE_FLOPS`·m³
+    over the flops of one Arnoldi step (a solve of `solve_flops` and the orthogonalization
+    against ncv vectors, 4·m·ncv), at least `MIN_SOLVES`."""
+    step = solve_flops + 4.0 * m * ncv
+    return int(max(MIN_SOLVES, DENSE_FLOPS * float(m) ** 3 / max(step, 1.0)))
+
+
+def _solve_flops(op: _Operator) -> float:
+    """The flops of one shifted solve: 2m² densely; sparsely 2 per entry of the LU, taken as
+    10 per entry of A or of the pencil (an LU of a network matrix holds a few times its
+    entries: 88 384 against 45 000 at 1000 inverters)."""
+    return 2.0 * op.m**2 if op.dense_lu else 10.0 * (op.a.nnz + op.m)
+
+
+def _holds_a_mode(
+    lam: np.ndarray, vr: np.ndarray, bound: float, structural: np.ndarray | None, norm: float
+) -> bool:
+    """Whether a mode other than the structural one lies right of `bound` (module docstring):
+    the structural one is the mode most aligned with `structural` (at least `STRUCTURAL_COS`),
+    else, without a structural vector, λ = 0 to 1e-10·‖A‖."""
+    right = lam.real > bound
+    if structural is not None and np.linalg.norm(structural) > 0:
+        s = np.asarray(structural) / np.linalg.norm(structural)
+        cos = np.abs(s @ vr) / np.maximum(np.linalg.norm(vr, axis=0), 1e-300)
+        if cos.size and cos.max() >= STRUCTURAL_COS:
+            right[int(np.argmax(cos))] = False
+    else:
+        right &= np.abs(lam) > 1e-10 * norm
+    return bool(right.any())
+
+
 def rightmost_modes(
-    a: np.ndarray | scipy.sparse.spmatrix,
+    a: np.ndarray | scipy.sparse.spmatrix | Descriptor,
     count: int = DEFAULT_COUNT,
     window: float = DEFAULT_WINDOW,
     scale: float = DEFAULT_SCALE,
+    structural: np.ndarray | None = None,
 ) -> FewModes:
     """The rightmost eigenpairs of A (at least `count` of them), certified (module docstring).
 
     Parameters
     ----------
-    a : ndarray or scipy.sparse matrix, shape (m, m)
+    a : ndarray, scipy.sparse matrix or Descriptor, shape (m, m)
         Real state matrix (1/s).
     count : int
         Modes wanted (k ≥ 1; at most m − 2, ARPACK's limit).
@@ -506,42 +737,93 @@ def rightmost_modes(
     scale : float
         h (1/s), at least 2·α: about the spread of the wanted eigenvalues' imaginary parts
         (the network modes of a rotating frame sit near ±ω₀), for ARPACK's convergence.
+    structural : ndarray, shape (m,), optional
+        A's structural right null vector: its mode does not count as the mode a certificate
+        must hold right of it.
 
     Raises
     ------
-    ValueError
-        When A is too small for ARPACK (m − 2 < count) or no search is certified.
+    FewModesError
+        When A is too small for ARPACK (m − 2 < count), no search is certified within the
+        work budget, or a pair's residual stays above its bound.
     """
-    a = scipy.sparse.csc_matrix(a)
-    m = a.shape[0]
+    op = _operator(a)
+    m = op.m
     k = int(count)
     if k < 1 or k > m - 2:
-        raise ValueError(f"{k} modes of a {m}-state matrix: use the dense decomposition")
-    alpha, h_first, probe = _first_line(a, k, float(window), float(scale))
+        raise FewModesError(f"{k} modes of a {m}-state matrix: use the dense decomposition")
+    op.work.limit = work_limit(m, _solve_flops(op), 2 * k + 20)
+    search = _Search(op.norm1)
+    try:
+        return _rightmost(op, k, float(window), float(scale), structural, search)
+    except scipy.sparse.linalg.ArpackError as exc:  # no convergence within the budget
+        raise FewModesError(
+            f"few-modes search not converged after {op.work.done} solves ({exc})"
+        ) from None
+
+
+def _rightmost(
+    op: _Operator,
+    k: int,
+    window: float,
+    scale: float,
+    structural: np.ndarray | None,
+    search: _Search,
+) -> FewModes:
+    """`rightmost_modes` on an `_Operator` (ARPACK's errors left to the caller)."""
+    m = op.m
+    alpha, h_first, probe = _first_line(op, k, window, scale)
+    if probe is not None:
+        search.ran(probe[0])
     searches = 0
     while True:
         for _ in range(MAX_TRIES):
             h = h_first if searches == 0 else max(2.0 * alpha, scale)
-            lam, vr, bound, solve = _cayley_search(a, k, alpha, h)
+            lam, vr, bound, solve = _cayley_search(op, k, alpha, h, search)
             searches += 1
-            if np.isfinite(bound):
-                lam, vl = _left_vectors(a, lam, vr, solve, alpha, h, probe)
-                _check_residuals(a, lam, vr, vl)
-                return FewModes(frozen(lam), frozen(vr), frozen(vl), bound, searches)
-            if np.min(lam.real) > 0.0:  # every mode found unstable: slice on
+            h_last = h
+            if not np.isfinite(bound) and np.min(lam.real) > 0.0:  # all unstable: slice on
                 lam, vr, bound, solve, h_last, runs = _unstable_batches(
-                    a, k, alpha, h, (lam, vr, solve)
+                    op, k, alpha, h, (lam, vr, solve), search
                 )
                 searches += runs - 1
-                if np.isfinite(bound):
-                    lam, vl = _left_vectors(a, lam, vr, solve, alpha, h_last, probe)
-                    _check_residuals(a, lam, vr, vl)
-                    return FewModes(frozen(lam), frozen(vr), frozen(vl), bound, searches)
+            if np.isfinite(bound):
+                if _holds_a_mode(lam, vr, bound, structural, op.norm1):
+                    found = (lam, vr, bound, solve)
+                    return _finished(op, found, alpha, h_last, probe, search, searches)
+                alpha = 4.0 * max(alpha, -bound)  # only the structural mode: the line left
+                continue
             closer = -float(np.sort(lam.real)[::-1][k // 2])  # half of them right of it
             if not 0.0 < closer < alpha:
                 break
             alpha = closer
         grow = 4 if np.min(lam.real) > 0.0 and 4 * k <= m - 2 else 2
         if grow * k > m - 2:
-            raise ValueError(f"no certified search of {k} modes of a {m}-state matrix")
+            raise FewModesError(f"no certified search of {k} modes of a {m}-state matrix")
         k *= grow  # every mode found unstable: likely many more (a large unstable network)
+
+
+def _finished(
+    op: _Operator,
+    found: tuple[np.ndarray, np.ndarray, float, Solver],
+    alpha: float,
+    h: float,
+    probe: Probe | None,
+    search: _Search,
+    searches: int,
+) -> FewModes:
+    """The `FewModes` of a certified search (`found`: λ, right vectors, bound, the last
+    shift's solver): left vectors, refined eigenvalues, residuals."""
+    lam, vr, bound, solve = found
+    lam, vl = _left_vectors(op, lam, vr, solve, alpha, h, search, probe)
+    lam, vr, vl, worst = _checked(op, lam, vr, vl, search.bound(op.m))
+    return FewModes(
+        eigenvalues=frozen(lam),
+        right=frozen(vr),
+        left=frozen(vl),
+        certified_re=float(bound),
+        searches=searches,
+        solves=op.work.done,
+        residual=worst,
+        residual_bound=search.bound(op.m),
+    )

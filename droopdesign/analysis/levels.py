@@ -6,19 +6,22 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from functools import singledispatch
+from typing import Any
 
 import numpy as np
 import scipy.sparse
+import scipy.sparse.linalg
 
 from droopdesign import names
 from droopdesign._arrays import frozen
 from droopdesign.analysis.batch import BatchEvaluator
-from droopdesign.analysis.fewmodes import rightmost_modes
+from droopdesign.analysis.fewmodes import FewModesError, rightmost_modes
 from droopdesign.analysis.modes import Modes, modal_analysis, modes_from_vectors
 from droopdesign.analysis.moving_sensitivity import rebuilt_sensitivities
 from droopdesign.analysis.sensitivity import dynamic_eigen_sensitivities, eigen_sensitivities
 from droopdesign.config import Config
 from droopdesign.errors import ConfigError
+from droopdesign.model.descriptor import Descriptor
 from droopdesign.model.dynamic import DynamicModel
 from droopdesign.model.epll_filter import EpllFilterModel
 from droopdesign.model.inverter_level import InverterModel, assemble_inverter_model
@@ -39,7 +42,8 @@ class LevelAnalysis:
         Its equilibrium, state names and affine A.
     a : ndarray, shape (m, m)
         A; a read-only CSR matrix where the level was built sparse (more than ``[model]
-        dense_max_states`` states, `droopdesign.model.dynamic_sparse`).
+        dense_max_states`` states, `droopdesign.model.dynamic_sparse`), a `Descriptor` (its
+        sparse pencil, A never formed) where that build keeps eliminated buses' unknowns.
     modes : Modes
         Labelled ``droop``, ``voltage``, ``network`` or ``measurement``.
     sensitivities : ndarray of complex, shape (m, n, 3) or None
@@ -74,6 +78,9 @@ def affine_sensitivities(model: LevelModel, system: DroopSystem, modes: Modes) -
     """
     g, n = system.gains, system.n
     left, right = np.asarray(modes.left), np.asarray(modes.right)
+    constraint = getattr(model, "constraint", None)
+    if constraint is not None:  # descriptor parts: the vectors' algebraic parts too
+        right = Descriptor(model.parts[0], constraint).augment(right)
     rows = 3 * n
 
     def per_inverter(x: np.ndarray) -> np.ndarray:
@@ -145,15 +152,54 @@ def _state_groups(model: LevelModel) -> tuple[tuple[str, ...], tuple[str, ...]] 
     return None if groups is None else (tuple(model.state_names), tuple(groups))
 
 
+#: Bytes per entry of A a dense eigen-decomposition holds at its peak: `scipy.linalg.eig` with
+#: both eigenvector sets and the participation of `modes_from_vectors` (126, by tracemalloc at
+#: 764 states), and A itself as an array (8).
+DENSE_BYTES_PER_ENTRY = 136
+
+
+@dataclass(frozen=True)
+class FewModesSpec:
+    """How a level's modes are computed (``[model]``): densely up to `dense_max_states`
+    states, else the `few_modes` rightmost (`droopdesign.analysis.fewmodes`), with a dense
+    fallback of at most `dense_memory_gib` GiB."""
+
+    dense_max_states: int
+    few_modes: int
+    dense_memory_gib: float = 4.0
+
+    @classmethod
+    def of(cls, config: Config) -> FewModesSpec:
+        mdl = config.model
+        return cls(mdl.dense_max_states, mdl.few_modes, mdl.dense_memory_gib)
+
+
+def dense_memory_gib(m: int) -> float:
+    """GiB the dense eigen-decomposition of an m-state A takes (`DENSE_BYTES_PER_ENTRY`)."""
+    return DENSE_BYTES_PER_ENTRY * float(m) ** 2 / 2.0**30
+
+
 def model_modes(
-    model: LevelModel, a: np.ndarray | None = None, few: tuple[int, int] | None = None
+    model: LevelModel,
+    a: Any = None,
+    few: FewModesSpec | tuple[int, int] | None = None,
+    level: str = "",
 ) -> Modes:
     """The labelled modes of `model`'s A (`a` when already computed): its states after the
     first 3n are network or measurement states.
 
-    `few` = (dense_max_states, few_modes): with more states than the first, only the rightmost
-    modes (at least the second number of them; `droopdesign.analysis.fewmodes`); None: every
-    mode (the dense decomposition).
+    `few` (`FewModesSpec`, or (dense_max_states, few_modes)): with more states than the
+    first, only the rightmost modes (at least `few_modes` of them;
+    `droopdesign.analysis.fewmodes`), kept only where a droop or voltage mode lies right of
+    their certified line (else their margins would not be A's); a search that cannot certify
+    them falls back to every mode, densely, within `dense_memory_gib`. None: every mode (the
+    dense decomposition). `level`: the level's name, for the messages.
+
+    Raises
+    ------
+    ConfigError
+        The dense fallback would need more than ``[model] dense_memory_gib`` (its states and
+        GiB named), checked before anything is allocated.
     """
     net = model.system.network
     a = model.state_matrix() if a is None else a
@@ -162,24 +208,65 @@ def model_modes(
         "extra_states": model.state_names[3 * model.system.n :],
         "state_groups": _state_groups(model),
     }
-    fm = None
-    if few is not None and a.shape[0] > few[0]:
+    spec = FewModesSpec(*few) if isinstance(few, tuple) else few
+    reason = ""
+    if spec is not None and a.shape[0] > spec.dense_max_states:
         try:
-            fm = rightmost_modes(a, min(few[1], a.shape[0] - 2))
-        except ValueError as exc:  # not certified or not converged: every mode, densely
-            logging.getLogger("droopdesign.progress").warning("few modes: %s; dense path", exc)
-    if fm is not None:
-        return modes_from_vectors(
-            np.asarray(fm.eigenvalues),
-            np.asarray(fm.left),
-            np.asarray(fm.right),
-            model.op.e,
-            net.inverter_names,
-            certified_re=fm.certified_re,
-            **kwargs,
+            modes = _few_modes(model, a, spec.few_modes, kwargs)
+            if modes is not None:
+                return modes
+            reason = "no droop or voltage mode right of its certified line"
+        except (FewModesError, scipy.sparse.linalg.ArpackError, RuntimeError) as exc:
+            reason = str(exc)  # not certified or not converged: every mode, densely
+        _check_dense_memory(a.shape[0], spec.dense_memory_gib, level, reason)
+        logging.getLogger("droopdesign.progress").warning(
+            "%sfew modes: %s; dense path", f"{level}: " if level else "", reason
         )
-    dense = a.toarray() if scipy.sparse.issparse(a) else a  # the fallback of a sparse build
+    dense = a.toarray() if not isinstance(a, np.ndarray) else a  # the fallback of a sparse build
     return modal_analysis(dense, model.op.e, net.inverter_names, **kwargs)
+
+
+def _few_modes(model: LevelModel, a: Any, count: int, kwargs: dict) -> Modes | None:
+    """The few-modes `Modes` of A, or None where no droop or voltage mode (`Modes.selected`)
+    lies right of the certified line (`model_modes`).
+
+    Raises
+    ------
+    FewModesError
+        The search could not certify its modes.
+    """
+    fm = rightmost_modes(a, min(count, a.shape[0] - 2), structural=kwargs["structural"])
+    modes = modes_from_vectors(
+        np.asarray(fm.eigenvalues),
+        np.asarray(fm.left),
+        np.asarray(fm.right),
+        model.op.e,
+        model.system.network.inverter_names,
+        certified_re=fm.certified_re,
+        **kwargs,
+    )
+    counted = modes.selected() & (np.asarray(modes.eigenvalues).real > fm.certified_re)
+    return modes if counted.any() else None
+
+
+def _check_dense_memory(m: int, limit_gib: float, level: str, reason: str) -> None:
+    """Refuse a dense decomposition of m states above `limit_gib` GiB, before allocating.
+
+    Raises
+    ------
+    ConfigError
+        Naming the level, its states, the GiB needed and the bound.
+    """
+    need = dense_memory_gib(m)
+    if need > limit_gib:
+        raise ConfigError(
+            "model.dense_memory_gib",
+            f"{level or 'the level'}: the few-modes search did not certify its modes "
+            f"({reason}), and the dense eigen-decomposition of its {m} states needs "
+            f"{need:.3g} GiB, above the bound of {limit_gib:.3g} GiB (raise "
+            "[model] dense_memory_gib if the machine has the memory, or analyse a smaller "
+            "network)",
+        )
 
 
 def level_analysis(
@@ -195,14 +282,22 @@ def level_analysis(
     """
     model = build_level(level, config, system, op, sparse=True)
     a = model.state_matrix()
-    if not np.all(np.isfinite(a.data if scipy.sparse.issparse(a) else a)):
+    if not _finite(a):
         raise ConfigError(
             "droop", "the state matrix is not finite: a gain or network value is out of range"
         )
-    modes = model_modes(model, a, (config.model.dense_max_states, config.model.few_modes))
+    modes = model_modes(model, a, FewModesSpec.of(config), level)
     sens = level_sensitivities(model, system, modes)
-    a = _sealed_sparse(a) if scipy.sparse.issparse(a) else frozen(a)
+    if not isinstance(a, Descriptor):  # a descriptor's blocks are sealed by its build
+        a = _sealed_sparse(a) if scipy.sparse.issparse(a) else frozen(a)
     return LevelAnalysis(level=level, model=model, a=a, modes=modes, sensitivities=sens)
+
+
+def _finite(a: Any) -> bool:
+    """Whether every entry of A (an array, CSR or a `Descriptor`'s blocks) is finite."""
+    if isinstance(a, Descriptor):
+        return bool(np.all(np.isfinite(a.top.data)) and np.all(np.isfinite(a.constraint.data)))
+    return bool(np.all(np.isfinite(a.data if scipy.sparse.issparse(a) else a)))
 
 
 def _sealed_sparse(a: scipy.sparse.spmatrix) -> scipy.sparse.csr_matrix:

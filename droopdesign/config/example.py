@@ -26,6 +26,7 @@ compare_levels = true          # default true; false (quasi_static only) skips t
 dense_max_states = 800         # default 800: a level with more states computes only its
                                # rightmost modes (few-modes path, certified)
 few_modes = 60                 # default 60: modes computed on the few-modes path
+# dense_memory_gib = 4.0       # GiB (default 4): a dense fallback above it is refused
 # epll_harmonics = 1           # 0-3 (default 1), dynamic_network_epll only
 # epll = { a0_v = 678.82, k1 = 200.0, xi = 0.85, wn_rad_s = 200.0 }  # dynamic_network_epll only
 

@@ -225,6 +225,9 @@ def _model(r: TableReader | None) -> ModelSpec:
         epll_harmonics=_small_integer(r, "epll_harmonics", d.epll_harmonics, 0, 3),
         dense_max_states=_small_integer(r, "dense_max_states", d.dense_max_states, 10, 10**6),
         few_modes=_small_integer(r, "few_modes", d.few_modes, 4, 10**4),
+        dense_memory_gib=r.number(
+            "dense_memory_gib", default=d.dense_memory_gib, gt=0.0, le=1024.0
+        ),
     )
     if spec.fidelity != "quasi_static" and not spec.compare_levels:
         raise r.error(

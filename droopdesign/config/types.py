@@ -58,6 +58,10 @@ class ModelSpec:
         eigen-decomposition of every mode (default 800).
     few_modes : int
         Modes computed on the few-modes path (default 60; more when the certificate needs it).
+    dense_memory_gib : float
+        GiB a dense eigen-decomposition may take (about 136 bytes per entry of A: 4 GiB is
+        5600 states); a level whose few-modes search cannot certify its modes falls back to
+        it within this bound and is refused, by name and size, above it (default 4).
     """
 
     fidelity: str = "dynamic_network"
@@ -68,6 +72,7 @@ class ModelSpec:
     epll_harmonics: int = 1
     dense_max_states: int = 800
     few_modes: int = 60
+    dense_memory_gib: float = 4.0
 
 
 @dataclass(frozen=True)

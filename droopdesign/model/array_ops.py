@@ -16,7 +16,7 @@ clusters' solves of the elimination hold one such block over the level's z.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
@@ -31,7 +31,7 @@ GROUND = -1
 
 Sparse = scipy.sparse.csr_matrix
 
-__all__ = ["DENSE", "GROUND", "SPARSE", "ArrayOps", "ops_of", "realify"]
+__all__ = ["DENSE", "GROUND", "SPARSE", "ArrayOps", "DescriptorOps", "ops_of", "realify"]
 
 
 class _Ends(Protocol):
@@ -48,7 +48,7 @@ def realify(m: np.ndarray) -> np.ndarray:
 
 
 def _csr(x: Any, dtype: Any = None) -> Sparse:
-    out = Sparse(x, dtype=dtype)
+    out = Sparse(x, dtype=dtype, copy=scipy.sparse.issparse(x))  # a sealed input stays so
     out.eliminate_zeros()
     return out
 
@@ -64,9 +64,22 @@ class ArrayOps:
 
     sparse: bool
 
+    def columns(self, size: int) -> int:
+        """The columns of the matrices over z (`size` entries): `size` itself; the descriptor
+        kind (`DescriptorOps`) adds its solves' unknowns."""
+        return size
+
+    def constraint(self) -> Any:
+        """The rows G·[z; y] = 0 of the solves kept as unknowns (`DescriptorOps`); None: every
+        solve was done."""
+        return None
+
     def mat(self, x: Any, dtype: Any = None) -> Any:
-        """`x` as this kind's matrix (CSR without explicit zeros, or an ndarray)."""
-        return _csr(x, dtype) if self.sparse else np.asarray(x, dtype=dtype)
+        """`x` as this kind's matrix (CSR without explicit zeros, or an ndarray; a sparse `x`
+        densified for the dense kind)."""
+        if self.sparse:
+            return _csr(x, dtype)
+        return np.asarray(x.toarray() if scipy.sparse.issparse(x) else x, dtype=dtype)
 
     def zeros(self, shape: tuple[int, int], dtype: Any = float) -> Any:
         """A zero matrix."""
@@ -323,6 +336,43 @@ def _place_rows_sparse(blocks: Sequence[tuple[Any, Any]], n_rows: int) -> Sparse
         place = Sparse((np.ones(rows.size), (rows, np.arange(rows.size))), shape=shape)
         out = place @ mat if out is None else out + place @ mat
     return Sparse(out)
+
+
+@dataclass(frozen=True)
+class DescriptorOps(ArrayOps):
+    """The sparse kind whose `solve` does not solve: lhs⁻¹·rhs becomes a block of new unknowns
+    y (columns after z's `size`, reserved in call order by `reserved`) with the constraint
+    rows lhs·y − rhs = 0, so that no dense inverse fills the operators in
+    (`droopdesign.model.descriptor`). One instance serves one build: call `columns` once,
+    then the solves in the order of `reserved`, then `constraint`.
+    """
+
+    sparse: bool = True
+    reserved: tuple[int, ...] = ()
+    _rows: list = field(default_factory=list, repr=False, compare=False)
+    _base: list = field(default_factory=list, repr=False, compare=False)
+
+    def columns(self, size: int) -> int:
+        self._base[:] = [int(size)]
+        return int(size) + sum(self.reserved)
+
+    def solve(self, lhs: Any, rhs: Any) -> Any:
+        k = len(self._rows)
+        if not self._base or k >= len(self.reserved) or lhs.shape[0] != self.reserved[k]:
+            raise ValueError("descriptor solves must follow `columns` in the reserved order")
+        rows, start = lhs.shape[0], self._base[0] + sum(self.reserved[:k])
+        total = self._base[0] + sum(self.reserved)
+        unknowns = Sparse(
+            (np.ones(rows, complex), (np.arange(rows), start + np.arange(rows))),
+            shape=(rows, total),
+        )
+        self._rows.append(_csr(Sparse(lhs, dtype=complex) @ unknowns - rhs))
+        return unknowns
+
+    def constraint(self) -> Any:
+        if len(self._rows) != len(self.reserved):
+            raise ValueError("a reserved descriptor solve was not made")
+        return _csr(scipy.sparse.vstack(self._rows)) if self._rows else None
 
 
 #: Dense numpy arrays.

@@ -50,9 +50,10 @@ import scipy.sparse
 from droopdesign._arrays import frozen
 from droopdesign.config import Config
 from droopdesign.errors import ConfigError, OperatingPointError
-from droopdesign.model.array_ops import DENSE, GROUND, ArrayOps
+from droopdesign.model.array_ops import DENSE, GROUND, SPARSE, ArrayOps
 from droopdesign.model.array_ops import realify as realify  # re-exported: its users import it here
 from droopdesign.model.components.droop import droop_law, power_linearization
+from droopdesign.model.descriptor import Descriptor, algebraic_part
 from droopdesign.model.elimination import (
     Elimination,
     algebraic_voltages,
@@ -126,10 +127,16 @@ class DynamicNetwork:
 
     @property
     def current_basis(self) -> np.ndarray:
-        """T (n_rl × n_x) with i_RL = T·ξ, ξ the R-L currents that are states."""
+        """T (n_rl × n_x) with i_RL = T·ξ, ξ the R-L currents that are states (dense; the
+        elimination holds it sparse, `current_basis_sparse`)."""
+        return DENSE.mat(self.current_basis_sparse)
+
+    @property
+    def current_basis_sparse(self) -> Any:
+        """`current_basis` as CSR."""
         if self.elimination is None:
-            return np.eye(len(self.rl))
-        return np.asarray(self.elimination.basis)
+            return scipy.sparse.identity(len(self.rl), format="csr")
+        return self.elimination.basis
 
     @property
     def current_states(self) -> tuple[Branch, ...]:
@@ -243,6 +250,10 @@ class LinearNetwork:
         Number of current states ξ (the R-L branches less those eliminated).
     n_node : int
         Number of capacitor nodes.
+    constraint : CSR or None
+        The descriptor build's (`droopdesign.model.dynamic_sparse`): every operator then acts
+        on (z, y), y the eliminated buses' unknowns kept, with G·(z, y) = 0 (complex CSR,
+        q × (size + q)); None: y solved out.
     """
 
     f: np.ndarray
@@ -253,6 +264,14 @@ class LinearNetwork:
     m: np.ndarray
     bus: np.ndarray
     branch: np.ndarray
+    constraint: Any = None
+
+    def augment(self, z: np.ndarray) -> np.ndarray:
+        """z with the descriptor build's algebraic unknowns y appended (z itself without a
+        constraint): the vector the operators act on."""
+        if self.constraint is None:
+            return z
+        return np.concatenate([z, algebraic_part(self.constraint, z)], axis=0)
 
 
 def linear_network(net: DynamicNetwork, omega: float, ops: ArrayOps = DENSE) -> LinearNetwork:
@@ -264,14 +283,14 @@ def linear_network(net: DynamicNetwork, omega: float, ops: ArrayOps = DENSE) -> 
     dense_max_states``, `droopdesign.model.dynamic_sparse`)."""
     n, k = net.inverter_bus.size, net.node_bus.size
     rl, nb = net.rl, len(net.bus_names)
-    t = ops.mat(net.current_basis)
+    t = ops.mat(net.current_basis_sparse)
     n_x = t.shape[1]
-    size = n + n_x + k
-    i_rl = ops.place_cols([(ops.mat(t, complex), slice(n, n + n_x))], size)  # A per unit of z
+    width = ops.columns(n + n_x + k)  # z, and the descriptor kind's algebraic unknowns
+    i_rl = ops.place_cols([(ops.mat(t, complex), slice(n, n + n_x))], width)  # A per unit of z
     # the rows (V per unit of z) of the buses whose voltage is e or a state
     src = np.concatenate([net.inverter_bus, net.node_bus]).astype(int)
     cols = np.concatenate([np.arange(n), n + n_x + np.arange(k)])
-    known = ops.entries((nb, size), src, cols, 1.0 + 0j)
+    known = ops.entries((nb, width), src, cols, 1.0 + 0j)
     v_bus = known
     elim = net.elimination
     if elim is not None:
@@ -305,6 +324,7 @@ def linear_network(net: DynamicNetwork, omega: float, ops: ArrayOps = DENSE) -> 
         m=v_bus[np.asarray(mbus)],
         bus=v_bus,
         branch=cur,
+        constraint=ops.constraint(),
     )
 
 
@@ -367,8 +387,12 @@ class DynamicModel:
     parts : tuple of 4 read-only ndarrays (CSR from the sparse build), shape (m, m)
         (a0, w, p, v) with A = a0 + rows(wf)·w + rows(kp·wf)·p + rows(kv'·wf)·v (1/s, and
         1/s per unit of gain), where rows(g) scales inverter i's three rows by g_i (w, p, v
-        are zero on the network rows; `gain_parts`).
+        are zero on the network rows; `gain_parts`). The descriptor build's are m × (m + q),
+        their last q columns on the algebraic unknowns of `constraint`.
     state_names : tuple of str
+    constraint : CSR or None
+        The descriptor build's constraint rows [G_x, G_y] (q × (m + q), real; the gains do not
+        enter them), `droopdesign.model.descriptor`; None: A itself is held.
     """
 
     network: DynamicNetwork
@@ -378,12 +402,14 @@ class DynamicModel:
     x0: np.ndarray
     parts: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     state_names: tuple[str, ...]
+    constraint: Any = None
 
     def state_matrix(self, gains: Gains | None = None) -> Any:
-        """A (1/s) at `gains` (default: the system's), shape (m, m); CSR from the sparse build
-        (`droopdesign.model.dynamic_sparse`)."""
+        """A (1/s) at `gains` (default: the system's), shape (m, m); CSR from the sparse build,
+        a `Descriptor` from the descriptor build (`droopdesign.model.dynamic_sparse`)."""
         g = gains or self.system.gains
-        return combine_parts(self.parts, g.kp, np.asarray(g.kv) / self.system.basis_scale, g.wf)
+        a = combine_parts(self.parts, g.kp, np.asarray(g.kv) / self.system.basis_scale, g.wf)
+        return a if self.constraint is None else Descriptor(SPARSE.seal(a), self.constraint)
 
     def affine(self) -> AffineStateMatrix:
         """The per-inverter affine basis (1 + 3n, m, m) for batched evaluation.
@@ -415,7 +441,7 @@ class DynamicModel:
     def rhs(self, x: np.ndarray) -> np.ndarray:
         """The nonlinear model dx/dt whose Jacobian at `x0` is A (numpy, complex arithmetic)."""
         n = self.system.n
-        z = network_phasors(x, n)
+        z = self.linear.augment(network_phasors(x, n))
         s = (self.linear.m @ z) * np.conj(self.linear.h @ z)
         dnet = self.linear.f @ z
         out = np.empty_like(x)
@@ -505,7 +531,7 @@ def build_dynamic_model(
 
 def dynamic_state_count(net: DynamicNetwork) -> int:
     """m, the number of states of the dynamic-network level of `net`."""
-    return 3 * net.inverter_bus.size + 2 * (net.current_basis.shape[1] + net.node_bus.size)
+    return 3 * net.inverter_bus.size + 2 * (net.current_basis_sparse.shape[1] + net.node_bus.size)
 
 
 def gain_parts(
@@ -515,9 +541,11 @@ def gain_parts(
     equilibrium phasors z0 (V and A; `e`: the inverters' voltages, V): dense, or CSR with
     ``ops=SPARSE`` from the sparse `lin` (`droopdesign.model.dynamic_sparse`)."""
     n = lin.n
-    f_real = z_columns(ops.realify(lin.f), n, m, ops)  # network rows
-    h_real = z_columns(ops.realify(lin.h), n, m, ops)  # inverter currents (2n × m)
-    m_real = z_columns(ops.realify(lin.m), n, m, ops)  # measured voltages (2n × m)
+    cols = _real_columns(lin, m)  # m, and the descriptor build's algebraic unknowns
+    f_real = z_columns(ops.realify(lin.f), n, cols, ops)  # network rows
+    h_real = z_columns(ops.realify(lin.h), n, cols, ops)  # inverter currents (2n × cols)
+    m_real = z_columns(ops.realify(lin.m), n, cols, ops)  # measured voltages (2n × cols)
+    z0 = lin.augment(z0)
     cur = lin.h @ z0
     vm = lin.m @ z0
     hd, hq, md, mq = h_real[0::2], h_real[1::2], m_real[0::2], m_real[1::2]
@@ -529,6 +557,22 @@ def gain_parts(
         ops.seal(ops.place_rows([(a0, inv), (f_real, net_rows)], m)),
         *(ops.seal(ops.place_rows([(x, inv)], m)) for x in (w_part, p_part, v_part)),
     )  # type: ignore[return-value]
+
+
+def _real_columns(lin: LinearNetwork, m: int) -> int:
+    """The real columns of the parts of `lin` for m states: m, plus 2 per algebraic unknown
+    of a descriptor build."""
+    return m + 2 * (lin.f.shape[1] - (lin.n + lin.n_rl + lin.n_node))
+
+
+def constraint_rows(lin: LinearNetwork, m: int) -> Any:
+    """The descriptor build's constraint rows, real (2q × (m + 2q)) read-only CSR in the
+    state columns of the parts (`gain_parts`); None without a constraint."""
+    if lin.constraint is None:
+        return None
+    return SPARSE.seal(
+        z_columns(SPARSE.realify(lin.constraint), lin.n, _real_columns(lin, m), SPARSE)
+    )
 
 
 def dense_parts(
@@ -575,4 +619,5 @@ def assemble_dynamic_model(
         x0=frozen(x0),
         parts=parts_of(lin, op.e, z0, m),
         state_names=tuple(names),
+        constraint=constraint_rows(lin, m),
     )

@@ -27,7 +27,7 @@ import numpy as np
 import scipy.sparse
 
 from droopdesign.config import Config
-from droopdesign.model.array_ops import SPARSE
+from droopdesign.model.array_ops import SPARSE, DescriptorOps
 from droopdesign.model.dynamic import (
     DynamicModel,
     DynamicNetwork,
@@ -40,6 +40,7 @@ from droopdesign.model.dynamic import (
     gain_parts,
     linear_network,
 )
+from droopdesign.model.elimination import solve_sizes
 from droopdesign.model.operating_point import OperatingPoint
 from droopdesign.model.state_matrix import state_matrix_parts
 from droopdesign.model.system import DroopSystem
@@ -48,6 +49,7 @@ Sparse = scipy.sparse.csr_matrix
 
 __all__ = [
     "build_dynamic_model_sparse",
+    "linear_network_descriptor",
     "linear_network_sparse",
     "quasi_static_parts_sparse",
     "sparse_parts",
@@ -85,7 +87,18 @@ def build_dynamic_model_sparse(
     w = op.omega_rad_s
     if dynamic_state_count(net) <= config.model.dense_max_states:
         return assemble_dynamic_model(net, sys_w, op, linear_network(net, w), dense_parts)
-    return assemble_dynamic_model(net, sys_w, op, linear_network_sparse(net, w), sparse_parts)
+    return assemble_dynamic_model(net, sys_w, op, linear_network_descriptor(net, w), sparse_parts)
+
+
+def linear_network_descriptor(net: DynamicNetwork, omega: float) -> LinearNetwork:
+    """`linear_network_sparse` with the elimination's solves kept as unknowns
+    (`droopdesign.model.array_ops.DescriptorOps`): its operators act on (z, y) with the
+    constraint G·(z, y) = 0 (`LinearNetwork.constraint`), none of them filled in by a dense
+    inverse; without algebraic buses it is `linear_network_sparse` itself."""
+    reserved = solve_sizes(net.elimination)
+    if not reserved:
+        return linear_network_sparse(net, omega)
+    return linear_network(net, omega, DescriptorOps(reserved=reserved))
 
 
 def quasi_static_parts_sparse(

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
+import scipy.sparse
 
 from droopdesign._arrays import frozen
 from droopdesign.errors import ConfigError
@@ -49,25 +50,29 @@ class _Branch(Protocol):
 class Elimination:
     """The algebraic buses of a dynamic network and the independent R-L branch currents.
 
+    The three matrices are read-only CSR (held sparse: at 3000 inverters of
+    `tests/scalegen.py`'s feeders they have 6000 × 9000 and 9000 × 3000 dense positions, a
+    few entries a row); `DENSE.mat` makes ndarrays of them for the dense build.
+
     Attributes
     ----------
     algebraic_bus : ndarray of int, shape (q,)
         Buses without a source and without capacitance, in bus order.
-    cluster : ndarray, shape (n_bus, c)
+    cluster : CSR, shape (n_bus, c)
         Indicator (0/1) of each cluster (module docstring) over the buses.
-    constraint : ndarray, shape (c, n_rl)
+    constraint : CSR, shape (c, n_rl)
         C with C·i_RL = 0: the R-L currents entering each cluster (+1 in, −1 out).
     independent : ndarray of int, shape (n_x,)
         Indices (into the network's R-L branches) of the currents that stay states.
-    basis : ndarray, shape (n_rl, n_x)
+    basis : CSR, shape (n_rl, n_x)
         T with i_RL = T·ξ.
     """
 
     algebraic_bus: np.ndarray
-    cluster: np.ndarray
-    constraint: np.ndarray
+    cluster: Any
+    constraint: Any
     independent: np.ndarray
-    basis: np.ndarray
+    basis: Any
 
 
 def _resistive_components(
@@ -97,36 +102,70 @@ def _resistive_components(
     comps: dict[int, list[int]] = {}
     for b in algebraic:
         comps.setdefault(root(int(b)), []).append(int(b))
-    has_exit = {r: any(root(x) == r for x in exits) for r in comps}
-    return [(members, has_exit[r]) for r, members in comps.items()]
+    exit_roots = {root(x) for x in exits}
+    return [(members, r in exit_roots) for r, members in comps.items()]
 
 
-def independent_currents(constraint: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _sealed(mat: Any) -> Any:
+    """A read-only CSR copy of `mat` without explicit zeros."""
+    out = scipy.sparse.csr_matrix(mat, dtype=float, copy=True)
+    out.eliminate_zeros()
+    for arr in (out.data, out.indices, out.indptr):
+        arr.flags.writeable = False
+    return out
+
+
+def independent_currents(constraint: Any) -> tuple[np.ndarray, Any]:
     """(independent, T): a maximal set of R-L currents free under C·i = 0 and the basis T
-    (n_rl × n_x) with i = T·ξ, ξ = i[independent].
+    (n_rl × n_x, CSR) with i = T·ξ, ξ = i[independent].
 
-    Gauss–Jordan elimination of C with, in each row, the last remaining column as pivot.
+    Gauss–Jordan elimination of C (dense or sparse, c × n_rl) with, in each row, the last
+    remaining column as pivot; rows held as {column: value} (the same arithmetic as on the
+    dense rows, entry by entry, without their zeros).
     """
-    c = np.array(constraint, float)
+    c = scipy.sparse.csr_matrix(constraint, dtype=float)
     n_rl = c.shape[1]
+    rows = [
+        dict(zip(c.indices[c.indptr[r] : c.indptr[r + 1]].tolist(),
+                 c.data[c.indptr[r] : c.indptr[r + 1]].tolist(), strict=True))
+        for r in range(c.shape[0])
+    ]  # fmt: skip
+    holders: dict[int, set[int]] = {}  # column → rows with an entry there
+    for r, row in enumerate(rows):
+        for j in row:
+            holders.setdefault(j, set()).add(r)
     pivots: list[int] = []
-    for r in range(c.shape[0]):
-        nz = np.flatnonzero(np.abs(c[r]) > 1e-12)
-        nz = nz[~np.isin(nz, pivots)]
-        if nz.size == 0:
+    taken: set[int] = set()
+    for r, row in enumerate(rows):
+        nz = sorted(j for j, x in row.items() if abs(x) > 1e-12 and j not in taken)
+        if not nz:
             raise ConfigError("lines", "the dynamic network has a bus with no branch to the rest")
-        p = int(nz[-1])
-        c[r] /= c[r, p]
-        for s in range(c.shape[0]):
-            if s != r and c[s, p] != 0:
-                c[s] -= c[s, p] * c[r]
+        p = nz[-1]
+        piv = row[p]
+        for j in row:
+            row[j] /= piv
+        for s in sorted(holders.get(p, set()) - {r}):
+            f = rows[s].get(p, 0.0)
+            if f == 0:
+                continue
+            for j, x in row.items():
+                rows[s][j] = rows[s].get(j, 0.0) - f * x
+                holders.setdefault(j, set()).add(s)
         pivots.append(p)
-    free = np.array([j for j in range(n_rl) if j not in pivots], dtype=int)
-    t = np.zeros((n_rl, free.size))
-    t[free, np.arange(free.size)] = 1.0
+        taken.add(p)
+    free = np.array([j for j in range(n_rl) if j not in taken], dtype=int)
+    col_of = {int(j): k for k, j in enumerate(free)}
+    ti = list(free.tolist())
+    tj = list(range(free.size))
+    tv = [1.0] * free.size
     for r, p in enumerate(pivots):
-        t[p] = -c[r, free]
-    return free, t
+        for j, x in rows[r].items():
+            if j in col_of and x != 0:
+                ti.append(p)
+                tj.append(col_of[j])
+                tv.append(-x)
+    t = scipy.sparse.csr_matrix((tv, (ti, tj)), shape=(n_rl, free.size))
+    return free, _sealed(t)
 
 
 def eliminate(n_bus: int, algebraic_bus: np.ndarray, branches: Sequence[_Branch]) -> Elimination:
@@ -139,22 +178,40 @@ def eliminate(n_bus: int, algebraic_bus: np.ndarray, branches: Sequence[_Branch]
     """
     rl = [br for br in branches if br.l_h > 0]
     comps = [m for m, out in _resistive_components(n_bus, algebraic_bus, branches) if not out]
-    cluster = np.zeros((n_bus, len(comps)))
+    of = np.full(n_bus, -1)
     for k, members in enumerate(comps):
-        cluster[members, k] = 1.0
-    constraint = np.zeros((len(comps), len(rl)))
+        of[members] = k
+    cluster = scipy.sparse.csr_matrix(
+        (np.ones(int(np.sum(of >= 0))), (np.flatnonzero(of >= 0), of[of >= 0])),
+        shape=(n_bus, len(comps)),
+    )
+    ci, cj, cv = [], [], []
     for j, br in enumerate(rl):
-        if br.b != GROUND:
-            constraint[:, j] += cluster[br.b]
-        constraint[:, j] -= cluster[br.a]
+        for bus, sign in ((br.b, 1.0), (br.a, -1.0)):
+            if bus != GROUND and of[bus] >= 0:
+                ci.append(int(of[bus]))
+                cj.append(j)
+                cv.append(sign)
+    constraint = scipy.sparse.coo_matrix((cv, (ci, cj)), shape=(len(comps), len(rl))).tocsr()
+    constraint.sum_duplicates()
     independent, basis = independent_currents(constraint)
     return Elimination(
         algebraic_bus=frozen(np.asarray(algebraic_bus, dtype=int)),
-        cluster=frozen(cluster),
-        constraint=frozen(constraint),
+        cluster=_sealed(cluster),
+        constraint=_sealed(constraint),
         independent=frozen(independent),
-        basis=frozen(basis),
+        basis=basis,
     )
+
+
+def solve_sizes(elim: Elimination | None) -> tuple[int, ...]:
+    """The sizes of the sparse systems `algebraic_voltages` and `cluster_offsets` solve for a
+    network, in that order (none for a solve they skip): the unknowns a descriptor build
+    keeps (`droopdesign.model.array_ops.DescriptorOps`)."""
+    if elim is None:
+        return ()
+    alg, c = int(np.asarray(elim.algebraic_bus).size), int(elim.cluster.shape[1])
+    return ((alg + c,) if alg else ()) + ((c,) if elim.constraint.shape[0] else ())
 
 
 def algebraic_voltages(

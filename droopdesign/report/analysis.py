@@ -13,6 +13,7 @@ import scipy.sparse
 
 from droopdesign import __version__, names
 from droopdesign.analysis import GAIN_NAMES, Modes
+from droopdesign.model.descriptor import Descriptor
 from droopdesign.pipeline import Analysis
 from droopdesign.pipeline.analyze import compared_level
 from droopdesign.report.files import dumps, write_atomic
@@ -307,19 +308,14 @@ def analysis_dict(an: Analysis, full: bool = False) -> dict[str, Any]:
 
 def analysis_arrays(an: Analysis) -> dict[str, np.ndarray]:
     """The side file's arrays (`SIDE_FILE`, numpy ``.npz``) of the primary level, every
-    computed mode: A (m, m) as CSR arrays ``a_data``, ``a_indices``, ``a_indptr``, ``a_shape``
-    (`side_file_matrix` rebuilds it), ``eigenvalues`` (k,), ``structural`` (k,),
-    ``participation`` (k, len(participation_states)), ``participation_states``,
+    computed mode: A (m, m) as CSR arrays ``a_data``, ``a_indices``, ``a_indptr``, ``a_shape``,
+    or as its descriptor pencil's blocks (`_matrix_arrays`; `side_file_matrix` rebuilds it),
+    ``eigenvalues`` (k,), ``structural`` (k,), ``participation`` (k, len(participation_states)), ``participation_states``,
     ``sensitivities`` (k, n, 3) complex ((1/s) per gain unit, gains ``kp, kv, wf``; absent
     where not computed), ``states`` (m,), ``certified_re`` (nan: every mode computed)."""
     lv = an.primary
     m = lv.modes
-    a = scipy.sparse.csr_matrix(_dense(lv.a) if not scipy.sparse.issparse(lv.a) else lv.a)
-    out = {
-        "a_data": a.data,
-        "a_indices": a.indices,
-        "a_indptr": a.indptr,
-        "a_shape": np.array(a.shape),
+    out = _matrix_arrays(lv.a) | {
         "eigenvalues": np.asarray(m.eigenvalues),
         "structural": np.asarray(m.structural),
         "participation": np.asarray(m.participation).T,
@@ -332,16 +328,47 @@ def analysis_arrays(an: Analysis) -> dict[str, np.ndarray]:
     return out
 
 
+def _matrix_arrays(a: Any) -> dict[str, np.ndarray]:
+    """The side file's arrays of A: CSR ``a_data``, ``a_indices``, ``a_indptr``, ``a_shape``;
+    for an A held as its descriptor pencil (`droopdesign.model.descriptor.Descriptor`, never
+    formed) ``a_shape`` and the CSR arrays of its two blocks, ``a_top_*`` (m × (m + q)) and
+    ``a_constraint_*`` (q × (m + q)) (`side_file_matrix` rebuilds A from either)."""
+    if isinstance(a, Descriptor):
+        out = {"a_shape": np.array(a.shape)}
+        for name, block in (("a_top", a.top), ("a_constraint", a.constraint)):
+            out |= {
+                f"{name}_data": block.data,
+                f"{name}_indices": block.indices,
+                f"{name}_indptr": block.indptr,
+                f"{name}_shape": np.array(block.shape),
+            }
+        return out
+    csr = scipy.sparse.csr_matrix(_dense(a) if not scipy.sparse.issparse(a) else a)
+    return {
+        "a_data": csr.data,
+        "a_indices": csr.indices,
+        "a_indptr": csr.indptr,
+        "a_shape": np.array(csr.shape),
+    }
+
+
 def _dense(a: Any) -> np.ndarray:
-    """A level's A as an ndarray (a sparse build's CSR matrix densified)."""
-    return a.toarray() if scipy.sparse.issparse(a) else np.asarray(a)
+    """A level's A as an ndarray (a sparse build's CSR matrix, or its descriptor pencil's
+    reduction, densified)."""
+    return a.toarray() if hasattr(a, "toarray") else np.asarray(a)
 
 
 def side_file_matrix(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
     """A (dense) from the arrays of a side file (`analysis_arrays`, ``np.load`` of it)."""
-    shape = tuple(int(v) for v in arrays["a_shape"])
-    csr = (arrays["a_data"], arrays["a_indices"], arrays["a_indptr"])
-    return scipy.sparse.csr_matrix(csr, shape=shape).toarray()
+
+    def csr(name: str) -> scipy.sparse.csr_matrix:
+        shape = tuple(int(v) for v in arrays[f"{name}_shape"])
+        parts = (arrays[f"{name}_data"], arrays[f"{name}_indices"], arrays[f"{name}_indptr"])
+        return scipy.sparse.csr_matrix(parts, shape=shape)
+
+    if "a_top_data" in arrays:
+        return Descriptor(csr("a_top"), csr("a_constraint")).toarray()
+    return csr("a").toarray()
 
 
 def write_analysis(an: Analysis, out: Path, full: bool = False) -> tuple[list[Path], str]:
