@@ -98,8 +98,11 @@ RESIDUAL_SAFETY = 100.0
 #: Searches with the line moved right before the number of modes is doubled.
 MAX_TRIES = 4
 #: `_Work`: the dense decomposition a search stands in for costs about this many flops per
-#: m³ (LAPACK's Hessenberg QR with both eigenvector sets, about 25–30 m³).
-DENSE_FLOPS = 30.0
+#: m³ (LAPACK's Hessenberg QR with both eigenvector sets, about 25 m³).
+DENSE_FLOPS = 25.0
+#: `_Work`: what one Arnoldi step costs besides its solve and orthogonalization, in flops
+#: (ARPACK's reverse communication and the Python around it, about 50 µs).
+STEP_FLOPS = 2e5
 #: `_Work`: at least this many solves, whatever m (a small search's own needs).
 MIN_SOLVES = 20_000
 #: `_unstable_batches`: a batch after one whose smallest |c| is below 1 + LAST_BATCH_GAP
@@ -118,6 +121,10 @@ PROBE_SHARE = 0.75
 #: inverters, kp = 1e-4, α = 0.3: h = 50 took 2237 Arnoldi steps, h = 100 2491, h = 25 3859,
 #: h = 400 about 7800).
 PROBE_SCALE = 150.0
+#: ... and at least this (1/s): at 3000 inverters (kp = 1e-4, α = 0.051) 150·α = 7.65 took
+#: 20 700 solves, h = 25 4710, h = 60 4809, h = 150 9534: a small h crowds the far modes at
+#: |c| ≈ 1 − 4h·d/|λ|², as a large one crowds the slow ones at 1 ± 2d/h.
+PROBE_MIN_SCALE = 40.0
 #: The structural mode: the mode whose right vector is this aligned with the structural one.
 STRUCTURAL_COS = 0.5
 
@@ -650,11 +657,12 @@ def _first_line(
     """(α, h, probe) of the first Cayley search from a cheap probe: the k eigenvalues nearest
     σ₀ = window/2 (plain shift-invert, whose far spectrum maps to 0 and converges in a few
     hundred steps). α puts about `PROBE_SHARE` of them right of the line Re λ = −α; h is
-    `PROBE_SCALE`·α, at least 2α and at most `scale` (and at least 2α). Where the probe fails
-    or finds mostly unstable modes: the defaults (window, scale). The probe only places the
-    line: the certificate is the Cayley search's own (a line left of −window, where the
-    probe's modes all are: the slow modes of a stiff network whose fast modes, far from σ₀,
-    would otherwise fill a search at −window)."""
+    `PROBE_SCALE`·α, at least `PROBE_MIN_SCALE` and 2α, and at most `scale` (or 2α). That line is taken
+    where it is right of Re λ = −window, or left of it where the probe finds no mode but
+    λ = 0 right of −window (a stiff network: its slow modes far left, its fast ones, far from
+    σ₀, would fill a search at −window with |c| ≈ 1); else, and where the probe fails or
+    finds mostly unstable modes, the defaults (window, scale). The probe only places the
+    line: the certificate is the Cayley search's own."""
     op = a if isinstance(a, _Operator) else _operator(a)
     sigma = 0.5 * window
     try:
@@ -672,10 +680,11 @@ def _first_line(
     radius = float(np.max(np.abs(1.0 / mu)))
     re = np.sort((sigma + 1.0 / mu).real)[::-1]
     alpha = -float(re[min(k - 1, int(PROBE_SHARE * k))])
-    if not 0.0 < alpha:  # mostly unstable modes near σ₀: the default line
-        return window, max(2.0 * window, scale), (sigma, solve, radius)
-    h = float(min(max(PROBE_SCALE * alpha, 2.0 * alpha), max(scale, 2.0 * alpha)))
-    return alpha, h, (sigma, solve, radius)
+    stiff = alpha >= window and int(np.sum(re > -window)) <= 1  # only λ = 0 right of −window
+    if not (0.0 < alpha < window or stiff):  # modes far from σ₀ may be right of the line
+        return window, max(2.0 * window, scale), (sigma, solve, radius)  # too: at most −window
+    h = max(PROBE_SCALE * alpha, PROBE_MIN_SCALE, 2.0 * alpha)
+    return alpha, float(min(h, max(scale, 2.0 * alpha))), (sigma, solve, radius)
 
 
 def _operator(a: object, work: _Work | None = None) -> _Operator:
@@ -687,9 +696,9 @@ def _operator(a: object, work: _Work | None = None) -> _Operator:
 
 def work_limit(m: int, solve_flops: float, ncv: int) -> int:
     """The solves a search of an m-state A may do: the dense decomposition's `DENSE_FLOPS`·m³
-    over the flops of one Arnoldi step (a solve of `solve_flops` and the orthogonalization
-    against ncv vectors, 4·m·ncv), at least `MIN_SOLVES`."""
-    step = solve_flops + 4.0 * m * ncv
+    over the flops of one Arnoldi step (a solve of `solve_flops`, the orthogonalization
+    against ncv vectors, 4·m·ncv, and `STEP_FLOPS`), at least `MIN_SOLVES`."""
+    step = solve_flops + 4.0 * m * ncv + STEP_FLOPS
     return int(max(MIN_SOLVES, DENSE_FLOPS * float(m) ** 3 / max(step, 1.0)))
 
 
