@@ -409,7 +409,8 @@ class DynamicModel:
         a `Descriptor` from the descriptor build (`droopdesign.model.dynamic_sparse`)."""
         g = gains or self.system.gains
         a = combine_parts(self.parts, g.kp, np.asarray(g.kv) / self.system.basis_scale, g.wf)
-        return a if self.constraint is None else Descriptor(SPARSE.seal(a), self.constraint)
+        constraint = getattr(self, "constraint", None)  # the E-PLL and inverter levels borrow
+        return a if constraint is None else Descriptor(SPARSE.seal(a), constraint)  # this
 
     def affine(self) -> AffineStateMatrix:
         """The per-inverter affine basis (1 + 3n, m, m) for batched evaluation.
@@ -463,6 +464,21 @@ def _same_network(a: Network, b: Network) -> bool:
     )
 
 
+def _same_ybus(y: np.ndarray, net: DynamicNetwork, network: Network) -> bool:
+    """Whether `network` (Kron-reduced) was reduced from the bus admittance `y` of `net`'s
+    buses and inverters (to rounding, relative 1e-12): its reduction would be `network` again
+    (a dense Kron reduction saved: 5 s at 3000 inverters)."""
+    mbus = net.inverter_bus if net.measure_bus is None else net.measure_bus
+    return (
+        tuple(network.bus_names) == tuple(net.bus_names)
+        and np.array_equal(network.inverter_bus, net.inverter_bus)
+        and np.array_equal(network.measure_bus, mbus)
+        and network.ybus.shape == y.shape
+        and np.max(np.abs(network.ybus - y), initial=0.0)
+        <= 1e-12 * max(float(np.max(np.abs(y), initial=0.0)), 1e-300)
+    )
+
+
 def dynamic_operating_point(
     system: DroopSystem, net: DynamicNetwork, max_iter: int = 20, op: OperatingPoint | None = None
 ) -> tuple[DroopSystem, OperatingPoint]:
@@ -474,8 +490,12 @@ def dynamic_operating_point(
     """
     omega = system.omega_nom
     for _ in range(max_iter):
+        y = net.ybus(omega)
+        if op is not None and abs(op.omega_rad_s - omega) <= 1e-12 * omega:
+            if _same_ybus(y, net, system.network):  # its reduction is the system's own
+                return system, op
         red = reduce_network(
-            net.ybus(omega),
+            y,
             bus_names=net.bus_names,
             inverter_names=net.inverter_names,
             inverter_bus=net.inverter_bus,
