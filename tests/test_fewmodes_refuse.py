@@ -249,3 +249,23 @@ def test_dense_memory_gib_is_read_and_bounded():
     for bad in ("0", "-1", "2000", '"big"'):
         with pytest.raises(ConfigError, match="dense_memory_gib"):
             parse_config(base + f"\n[model]\ndense_memory_gib = {bad}\n")
+
+
+def test_droop_mode_sensitivities_above_the_memory_bound_are_left_out(caplog):
+    """Their dense network operators (about 800 bytes per entry of A) are not allocated
+    above ``[model] dense_memory_gib``: the analysis keeps its modes, warns and records no
+    sensitivities; within the bound they are computed."""
+    from droopdesign.analysis.levels import SENSITIVITY_BYTES_PER_ENTRY, level_analysis
+
+    text = radial_feeder(8, seed=3).replace('mode = "dispatch"', 'mode = "droop"')
+    config = parse_config(text)
+    system = system_from_config(config)
+    m = build_level(names.DYNAMIC_NETWORK, config, system).x0.size
+    need = SENSITIVITY_BYTES_PER_ENTRY * m**2 / 2**30
+    within = level_analysis(config, system, names.DYNAMIC_NETWORK)
+    assert within.sensitivities is not None
+    low = replace(config, model=replace(config.model, dense_memory_gib=0.5 * need))
+    with caplog.at_level(logging.WARNING, logger="droopdesign.progress"):
+        out = level_analysis(low, system, names.DYNAMIC_NETWORK)
+    assert out.sensitivities is None and "not computed" in caplog.text
+    np.testing.assert_array_equal(out.modes.eigenvalues, within.modes.eigenvalues)

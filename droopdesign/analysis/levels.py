@@ -287,10 +287,38 @@ def level_analysis(
             "droop", "the state matrix is not finite: a gain or network value is out of range"
         )
     modes = model_modes(model, a, FewModesSpec.of(config), level)
-    sens = level_sensitivities(model, system, modes)
+    sens = _bounded_sensitivities(model, system, modes, config.model.dense_memory_gib, level)
     if not isinstance(a, Descriptor):  # a descriptor's blocks are sealed by its build
         a = _sealed_sparse(a) if scipy.sparse.issparse(a) else frozen(a)
     return LevelAnalysis(level=level, model=model, a=a, modes=modes, sensitivities=sens)
+
+
+#: Bytes per entry of A the ``droop``-mode sensitivities take at their peak (the equilibrium's
+#: motion through dense network operators: 766–780 by tracemalloc at 228–1530 states, for 60
+#: modes as for all of them).
+SENSITIVITY_BYTES_PER_ENTRY = 800
+
+
+def _bounded_sensitivities(
+    model: LevelModel, system: DroopSystem, modes: Modes, limit_gib: float, level: str
+) -> np.ndarray | None:
+    """`level_sensitivities`, or None (warned, the record then has none) where they take the
+    equilibrium's motion (``droop`` mode) through dense operators whose memory,
+    `SENSITIVITY_BYTES_PER_ENTRY` per entry of A, is above ``[model] dense_memory_gib``
+    (checked before anything is allocated)."""
+    m = int(modes.state_count or np.asarray(modes.eigenvalues).size)
+    need = SENSITIVITY_BYTES_PER_ENTRY * float(m) ** 2 / 2.0**30
+    if system.mode == "droop" and need > limit_gib:
+        logging.getLogger("droopdesign.progress").warning(
+            "%s: the droop-mode sensitivities of its %d states need %.3g GiB, above "
+            "[model] dense_memory_gib = %.3g GiB: not computed",
+            level,
+            m,
+            need,
+            limit_gib,
+        )
+        return None
+    return level_sensitivities(model, system, modes)
 
 
 def _finite(a: Any) -> bool:
