@@ -85,7 +85,9 @@ def _stiff_cable_net(tmp_path) -> None:
     model = build_level(names.DYNAMIC_NETWORK, config, system, sparse=True)
     a = model.state_matrix()
     assert a.shape[0] > 1000  # fast cable modes at |λ| ≈ 1.2e7 1/s beside droop modes at −31
-    fm = rightmost_modes(a, 60, structural=model.structural_vector())
+    # the search as it runs where the dense fallback would be refused (ten times the dense
+    # decomposition's time): its certificate holds the droop modes
+    fm = rightmost_modes(a, 60, structural=model.structural_vector(), work=10.0)
     dense = a.toarray()
     lam = _check_against_dense(fm, dense)
     # the margin the record reports is the dense one: the least-damped non-structural mode
@@ -93,8 +95,9 @@ def _stiff_cable_net(tmp_path) -> None:
     order = np.argsort(-lam.real)
     rightmost = lam[order[1]]  # order[0]: the structural λ = 0
     assert abs(lam[order[0]]) < 1e-6 and rightmost.real > fm.certified_re
+    # the level's modes: the search within the dense decomposition's time, or that
+    # decomposition (this crowded search takes longer): either way the dense margin
     modes = model_modes(model, a, FewModesSpec(10, 60), names.DYNAMIC_NETWORK)
-    assert not modes.complete
     assert modes.decay_rate == pytest.approx(-rightmost.real, rel=1e-9)
     _, decay = modes.margins()
     assert decay == pytest.approx(-rightmost.real, rel=1e-9)
@@ -139,10 +142,10 @@ def test_a_search_out_of_work_falls_back_to_the_dense_modes(monkeypatch, caplog)
     system = system_from_config(config)
     model = build_level(names.DYNAMIC_NETWORK, config, system)
     a = model.state_matrix()
-    monkeypatch.setattr(fewmodes, "MIN_SOLVES", 30)  # a budget of one restart or so
-    monkeypatch.setattr(fewmodes, "DENSE_FLOPS", 1e-9)
+    monkeypatch.setattr(fewmodes, "MIN_SEARCH_NS", 0.0)  # a budget of one restart or so
     with pytest.raises(FewModesError, match="not converged"):
-        rightmost_modes(a, 8, structural=model.structural_vector())
+        rightmost_modes(a, 8, structural=model.structural_vector(), work=1e-9)
+    monkeypatch.setattr(fewmodes, "DENSE_NS", 1e-9)  # the level's search: the same budget
     with caplog.at_level(logging.WARNING, logger="droopdesign.progress"):
         modes = model_modes(model, a, FewModesSpec(10, 8), names.DYNAMIC_NETWORK)
     assert modes.complete and "dense path" in caplog.text
@@ -156,8 +159,8 @@ def test_a_dense_fallback_above_the_memory_bound_is_refused(monkeypatch):
     system = system_from_config(config)
     model = build_level(names.DYNAMIC_NETWORK, config, system)
     a = model.state_matrix()
-    monkeypatch.setattr(fewmodes, "MIN_SOLVES", 30)
-    monkeypatch.setattr(fewmodes, "DENSE_FLOPS", 1e-9)
+    monkeypatch.setattr(fewmodes, "MIN_SEARCH_NS", 0.0)
+    monkeypatch.setattr(fewmodes, "DENSE_NS", 1e-9)
     limit = 0.5 * dense_memory_gib(a.shape[0])
     with pytest.raises(ConfigError) as err:
         model_modes(model, a, FewModesSpec(10, 8, limit), names.DYNAMIC_NETWORK)

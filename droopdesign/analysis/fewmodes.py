@@ -52,9 +52,11 @@ near-double eigenvalue, at one BLAS thread and not at two) is refined by two ste
 inverse iteration at its own eigenvalue; one still above it fails the search. The start
 vectors are fixed (seeded), so one machine and thread count give one answer.
 
-**Work.** The Arnoldi steps of one call are bounded up front (`_Work`): a search that has
-done the work of the dense decomposition it stands in for (`DENSE_FLOPS`·m³) stops, and the
-caller's dense fallback runs (or refuses, by its memory bound).
+**Work.** The Arnoldi steps of one call are bounded up front (`_Work`, `work_limit`): a
+search that has taken the time of the dense decomposition it stands in for (`DENSE_NS`·m³,
+counted in steps, never measured: the same on a loaded machine) stops, and the caller's dense
+fallback runs (a stiff network whose search crowds: Kerber's Vorstadtnetz, 18 105 solves in
+8.0 s against 1.25 s densely), or refuses, by its memory bound.
 
 The certificate holds as far as ARPACK's converged Ritz values are the k largest of C: a
 Krylov method started from one vector may miss a second copy of an eigenvalue of geometric
@@ -97,14 +99,21 @@ ARPACK_TOL = 1e-12
 RESIDUAL_SAFETY = 100.0
 #: Searches with the line moved right before the number of modes is doubled.
 MAX_TRIES = 4
-#: `_Work`: the dense decomposition a search stands in for costs about this many flops per
-#: m³ (LAPACK's Hessenberg QR with both eigenvector sets, about 25 m³).
-DENSE_FLOPS = 25.0
-#: `_Work`: what one Arnoldi step costs besides its solve and orthogonalization, in flops
-#: (ARPACK's reverse communication and the Python around it, about 50 µs).
-STEP_FLOPS = 2e5
-#: `_Work`: at least this many solves, whatever m (a small search's own needs).
-MIN_SOLVES = 20_000
+#: `_Work`, in nanoseconds of one core of the reference machine (the 2-core machine of
+#: results/benchmarks/scale.md, one BLAS thread): the dense decomposition of an m-state A
+#: takes about `DENSE_NS`·m³ (with both eigenvector sets and the participation: 0.21 s at
+#: 534 states, 0.90–1.03 s at 994, 2.84–3.00 s at 1530, 6.29 s at 1990), one Arnoldi step
+#: `STEP_NS` + `ORTHO_NS`·m·ncv + `SOLVE_NS`·(entries of A, or of its pencil, + m)
+#: (0.44 ms at 1035 states, 1.6 ms at 7664, ncv = 140).
+DENSE_NS = 1.0
+STEP_NS = 5e4
+ORTHO_NS = 1.0
+SOLVE_NS = 20.0
+#: `_Work`: a search may always take this long (ns of the reference machine, one second: a
+#: small matrix's search, whose dense decomposition is cheaper still, is left to finish).
+MIN_SEARCH_NS = 1e9
+#: `_Work`: and at least this many solves.
+MIN_SOLVES = 100
 #: `_unstable_batches`: a batch after one whose smallest |c| is below 1 + LAST_BATCH_GAP
 #: takes h = LAST_BATCH_SCALE (1000 inverters at the paper's gains, 180 modes in three
 #: batches of 60: 17.1 s with h = 150 in the last, 26.1 s with 400, 27.6 s with 60; with
@@ -190,7 +199,7 @@ class _Operator:
             return lambda x, t=False: scipy.linalg.lu_solve(factor, x, trans=1 if t else 0)
         shifted = (self.a - shift * scipy.sparse.identity(m, format="csc")).tocsc()
         lu = scipy.sparse.linalg.splu(shifted, permc_spec=permc)
-        if np.iscomplexobj(shift) and shift.imag != 0:
+        if np.iscomplexobj(shifted):  # a complex shift: a complex LU
             return lambda x, t=False: lu.solve(np.asarray(x, complex), trans="T" if t else "N")
         return lambda x, t=False: lu.solve(np.asarray(x), trans="T" if t else "N")
 
@@ -694,19 +703,16 @@ def _operator(a: object, work: _Work | None = None) -> _Operator:
     return _Operator(scipy.sparse.csc_matrix(a), work or _Work(MIN_SOLVES))
 
 
-def work_limit(m: int, solve_flops: float, ncv: int) -> int:
-    """The solves a search of an m-state A may do: the dense decomposition's `DENSE_FLOPS`·m³
-    over the flops of one Arnoldi step (a solve of `solve_flops`, the orthogonalization
-    against ncv vectors, 4·m·ncv, and `STEP_FLOPS`), at least `MIN_SOLVES`."""
-    step = solve_flops + 4.0 * m * ncv + STEP_FLOPS
-    return int(max(MIN_SOLVES, DENSE_FLOPS * float(m) ** 3 / max(step, 1.0)))
-
-
-def _solve_flops(op: _Operator) -> float:
-    """The flops of one shifted solve: 2m² densely; sparsely 2 per entry of the LU, taken as
-    10 per entry of A or of the pencil (an LU of a network matrix holds a few times its
-    entries: 88 384 against 45 000 at 1000 inverters)."""
-    return 2.0 * op.m**2 if op.dense_lu else 10.0 * (op.a.nnz + op.m)
+def work_limit(op: _Operator, ncv: int, factor: float = 1.0) -> int:
+    """The solves a search of `op`'s A may do: `factor` times the dense decomposition's time
+    (`DENSE_NS`·m³), at least `MIN_SEARCH_NS`, over one Arnoldi step's (`STEP_NS` +
+    `ORTHO_NS`·m·ncv + the solve's; a dense LU's solve is 2m² flops, about `ORTHO_NS`·2m²),
+    at least `MIN_SOLVES`."""
+    m = op.m
+    solve = 2.0 * ORTHO_NS * m**2 if op.dense_lu else SOLVE_NS * (op.a.nnz + m)
+    step = STEP_NS + ORTHO_NS * m * ncv + solve
+    allowed = max(MIN_SEARCH_NS, factor * DENSE_NS * float(m) ** 3)
+    return int(max(MIN_SOLVES, allowed / step))
 
 
 def _holds_a_mode(
@@ -732,6 +738,7 @@ def rightmost_modes(
     window: float = DEFAULT_WINDOW,
     scale: float = DEFAULT_SCALE,
     structural: np.ndarray | None = None,
+    work: float = 1.0,
 ) -> FewModes:
     """The rightmost eigenpairs of A (at least `count` of them), certified (module docstring).
 
@@ -749,6 +756,9 @@ def rightmost_modes(
     structural : ndarray, shape (m,), optional
         A's structural right null vector: its mode does not count as the mode a certificate
         must hold right of it.
+    work : float
+        The solves allowed, as a multiple of the dense decomposition's time (`work_limit`):
+        1 where the caller can fall back to it, more where that would be refused.
 
     Raises
     ------
@@ -761,7 +771,7 @@ def rightmost_modes(
     k = int(count)
     if k < 1 or k > m - 2:
         raise FewModesError(f"{k} modes of a {m}-state matrix: use the dense decomposition")
-    op.work.limit = work_limit(m, _solve_flops(op), 2 * k + 20)
+    op.work.limit = work_limit(op, 2 * k + 20, work)
     search = _Search(op.norm1)
     try:
         return _rightmost(op, k, float(window), float(scale), structural, search)

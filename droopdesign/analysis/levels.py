@@ -192,8 +192,10 @@ def model_modes(
     first, only the rightmost modes (at least `few_modes` of them;
     `droopdesign.analysis.fewmodes`), kept only where a droop or voltage mode lies right of
     their certified line (else their margins would not be A's); a search that cannot certify
-    them falls back to every mode, densely, within `dense_memory_gib`. None: every mode (the
-    dense decomposition). `level`: the level's name, for the messages.
+    them within the time of the dense decomposition falls back to every mode, densely,
+    within `dense_memory_gib` (above it the search may take ten times that time, then the
+    level is refused). None: every mode (the dense decomposition). `level`: the level's
+    name, for the messages.
 
     Raises
     ------
@@ -211,8 +213,9 @@ def model_modes(
     spec = FewModesSpec(*few) if isinstance(few, tuple) else few
     reason = ""
     if spec is not None and a.shape[0] > spec.dense_max_states:
-        try:
-            modes = _few_modes(model, a, spec.few_modes, kwargs)
+        fits = dense_memory_gib(a.shape[0]) <= spec.dense_memory_gib
+        try:  # as long as the dense decomposition takes, or ten times that if it is refused
+            modes = _few_modes(model, a, spec.few_modes, kwargs, 1.0 if fits else 10.0)
             if modes is not None:
                 return modes
             reason = "no droop or voltage mode right of its certified line"
@@ -226,16 +229,19 @@ def model_modes(
     return modal_analysis(dense, model.op.e, net.inverter_names, **kwargs)
 
 
-def _few_modes(model: LevelModel, a: Any, count: int, kwargs: dict) -> Modes | None:
+def _few_modes(
+    model: LevelModel, a: Any, count: int, kwargs: dict, work: float = 1.0
+) -> Modes | None:
     """The few-modes `Modes` of A, or None where no droop or voltage mode (`Modes.selected`)
-    lies right of the certified line (`model_modes`).
+    lies right of the certified line (`model_modes`; `work`: the search's budget, as
+    `rightmost_modes`).
 
     Raises
     ------
     FewModesError
         The search could not certify its modes.
     """
-    fm = rightmost_modes(a, min(count, a.shape[0] - 2), structural=kwargs["structural"])
+    fm = rightmost_modes(a, min(count, a.shape[0] - 2), structural=kwargs["structural"], work=work)
     modes = modes_from_vectors(
         np.asarray(fm.eigenvalues),
         np.asarray(fm.left),

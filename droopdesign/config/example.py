@@ -23,7 +23,7 @@ fidelity = "dynamic_network"   # quasi_static | dynamic_network | dynamic_networ
 trust_threshold = 0.2          # fraction (default 0.2): quasi-static vs dynamic decay-rate gap
 compare_levels = true          # default true; false (quasi_static only) skips the dynamic level
 # node_capacitance_f = 1e-6    # F (default: none, buses without a source are eliminated)
-dense_max_states = 800         # default 800: a level with more states computes only its
+dense_max_states = 700         # default 700: a level with more states computes only its
                                # rightmost modes (few-modes path, certified)
 few_modes = 60                 # default 60: modes computed on the few-modes path
 # dense_memory_gib = 4.0       # GiB (default 4): a dense fallback above it is refused

@@ -55,7 +55,9 @@ class ModelSpec:
         A level with more states than this is analysed on the few-modes path: only its
         rightmost `few_modes` modes, by shift-invert Arnoldi with a certificate that none right
         of them is missed (`droopdesign.analysis.fewmodes`); at most this many, the dense
-        eigen-decomposition of every mode (default 800).
+        eigen-decomposition of every mode (default 700: where the dense decomposition stops
+        being faster on one BLAS thread, 610–688 states of results/benchmarks/scale.md's
+        feeders).
     few_modes : int
         Modes computed on the few-modes path (default 60; more when the certificate needs it).
     dense_memory_gib : float
@@ -70,7 +72,7 @@ class ModelSpec:
     compare_levels: bool = True
     epll: EpllSpec | None = None
     epll_harmonics: int = 1
-    dense_max_states: int = 800
+    dense_max_states: int = 700
     few_modes: int = 60
     dense_memory_gib: float = 4.0
 

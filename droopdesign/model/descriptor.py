@@ -32,9 +32,22 @@ Sparse = scipy.sparse.csr_matrix
 __all__ = ["Descriptor", "algebraic_part"]
 
 
-def _lu(mat: Any) -> Any:
+@dataclass(frozen=True)
+class _Factor:
+    """A SuperLU factorization and whether it is complex (SuperLU does not say so cheaply:
+    its ``L`` builds a matrix)."""
+
+    lu: Any
+    complex_: bool
+
+    def solve(self, rhs: np.ndarray, trans: str = "N") -> np.ndarray:
+        return self.lu.solve(rhs, trans=trans)
+
+
+def _lu(mat: Any) -> _Factor:
     """SuperLU of a square sparse matrix (COLAMD ordering)."""
-    return scipy.sparse.linalg.splu(scipy.sparse.csc_matrix(mat))
+    csc = scipy.sparse.csc_matrix(mat)
+    return _Factor(scipy.sparse.linalg.splu(csc), bool(np.iscomplexobj(csc)))
 
 
 def algebraic_part(constraint: Any, x: np.ndarray) -> np.ndarray:
@@ -43,8 +56,7 @@ def algebraic_part(constraint: Any, x: np.ndarray) -> np.ndarray:
     q = constraint.shape[0]
     m = constraint.shape[1] - q
     g = scipy.sparse.csc_matrix(constraint)
-    rhs = -(g[:, :m] @ x)
-    return _lu(g[:, m:].astype(np.result_type(g.dtype, rhs.dtype))).solve(np.asarray(rhs))
+    return _solve(_lu(g[:, m:]), -(g[:, :m] @ x), False)
 
 
 @dataclass(frozen=True)
@@ -133,11 +145,13 @@ class Descriptor:
         return self.top[:, :m].toarray() + self.top[:, m:] @ y
 
 
-def _solve(lu: Any, rhs: Any, transpose: bool) -> np.ndarray:
+def _solve(lu: _Factor, rhs: Any, transpose: bool) -> np.ndarray:
     """lu⁻¹·rhs (or lu⁻ᵀ·rhs) for a real or complex right-hand side of a real LU."""
     rhs = np.asarray(rhs.toarray() if scipy.sparse.issparse(rhs) else rhs)
     trans = "T" if transpose else "N"
-    if np.iscomplexobj(rhs) and lu.L.dtype.kind != "c":
+    if lu.complex_:  # a complex shift's LU
+        return lu.solve(np.ascontiguousarray(rhs, dtype=complex), trans=trans)
+    if np.iscomplexobj(rhs):
         return lu.solve(np.ascontiguousarray(rhs.real), trans=trans) + 1j * lu.solve(
             np.ascontiguousarray(rhs.imag), trans=trans
         )
