@@ -85,9 +85,10 @@ def _stiff_cable_net(tmp_path) -> None:
     model = build_level(names.DYNAMIC_NETWORK, config, system, sparse=True)
     a = model.state_matrix()
     assert a.shape[0] > 1000  # fast cable modes at |λ| ≈ 1.2e7 1/s beside droop modes at −31
-    # the search as it runs where the dense fallback would be refused (ten times the dense
-    # decomposition's time): its certificate holds the droop modes
-    fm = rightmost_modes(a, 60, structural=model.structural_vector(), work=10.0)
+    # the search given the time to finish (its crowd at |c| ≈ 1 takes about 16 times the
+    # dense decomposition's: the level itself falls back to that, below): its certificate
+    # holds the droop modes
+    fm = rightmost_modes(a, 60, structural=model.structural_vector(), work=40.0)
     dense = a.toarray()
     lam = _check_against_dense(fm, dense)
     # the margin the record reports is the dense one: the least-damped non-structural mode
@@ -272,3 +273,40 @@ def test_droop_mode_sensitivities_above_the_memory_bound_are_left_out(caplog):
         out = level_analysis(low, system, names.DYNAMIC_NETWORK)
     assert out.sensitivities is None and "not computed" in caplog.text
     np.testing.assert_array_equal(out.modes.eigenvalues, within.modes.eigenvalues)
+
+
+def test_the_determinant_sign_counts_the_real_modes_right_of_the_line():
+    """The independent count of the certificate: sign det(A − xI) from one sparse LU (of A,
+    or of the descriptor pencil over G_y) against numpy's slogdet of the dense A, and the
+    check that fails a set of modes missing one real mode right of the line."""
+    config = parse_config(radial_feeder(12, seed=5))  # m odd and even: both parities
+    _determinant_sign_count(config)
+    _determinant_sign_count(parse_config(radial_feeder(11, seed=5)))
+
+
+def _determinant_sign_count(config) -> None:
+    from droopdesign.analysis.fewmodes import _operator, _parity_check
+
+    system = system_from_config(config)
+    low = replace(config, model=replace(config.model, dense_max_states=10))
+    a = build_level(names.DYNAMIC_NETWORK, low, system, sparse=True).state_matrix()
+    assert isinstance(a, Descriptor)
+    dense = a.toarray()
+    lam = np.linalg.eigvals(dense)
+    for x in (-0.37, -3.3, -41.0, 0.2):
+        ref = np.linalg.slogdet(dense - x * np.eye(dense.shape[0]))[0]
+        assert a.det_sign(x) == ref
+        _parity_check(_operator(a), lam, x)  # every mode: the parities agree
+        _parity_check(_operator(scipy.sparse.csr_matrix(dense)), lam, x)  # A's own LU
+    reals = np.sort(lam.real[np.abs(lam.imag) < 1e-9])[::-1]
+    x = 0.5 * (reals[2] + reals[3])  # three real modes right of it
+    real = np.flatnonzero((np.abs(lam.imag) < 1e-9) & (lam.real > x))
+    assert real.size == 3
+    with pytest.raises(FewModesError, match="real mode was missed"):
+        _parity_check(_operator(a), np.delete(lam, real[-1]), x)
+    # a complex pair missed cannot be seen by the parity (stated)
+    pair = np.flatnonzero((lam.imag > 1e-6) & (lam.real > x))
+    if pair.size:
+        k = int(pair[0])
+        mate = int(np.argmin(np.abs(lam - np.conj(lam[k]))))
+        _parity_check(_operator(a), np.delete(lam, [k, mate]), x)

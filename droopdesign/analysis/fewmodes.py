@@ -60,7 +60,12 @@ fallback runs (a stiff network whose search crowds: Kerber's Vorstadtnetz, 18 10
 
 The certificate holds as far as ARPACK's converged Ritz values are the k largest of C: a
 Krylov method started from one vector may miss a second copy of an eigenvalue of geometric
-multiplicity above one (exactly symmetric networks); the dense path has no such caveat.
+multiplicity above one (exactly symmetric networks); the dense path has no such caveat. It is
+checked against an **independent count** (`_parity_check`): A being real, the sign of
+det(A − xI) at the certified line x, from one sparse LU, is (−1) to the number of real
+eigenvalues left of x, so it gives the parity of those right of x; the real modes found there
+must have that parity (a missed real
+mode, or a missed copy of one, fails the search; a missed complex pair cannot be seen so).
 """
 
 from __future__ import annotations
@@ -74,7 +79,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 from droopdesign._arrays import frozen
-from droopdesign.model.descriptor import Descriptor
+from droopdesign.model.descriptor import Descriptor, lu_det_sign
 
 #: Smallest accepted |wᴴv| / (‖w‖‖v‖) of a mode's left and right vectors (below it the left
 #: vector is recomputed by inverse iteration: a neighbour's, at a near-double eigenvalue).
@@ -657,6 +662,51 @@ def _checked(
     return lam, vr, vl, worst
 
 
+def _det_sign(op: _Operator, x: float) -> float:
+    """The sign of det(A − x·I), x real, from one LU (0 where singular)."""
+    if isinstance(op.a, Descriptor):
+        return op.a.det_sign(x)
+    m = op.m
+    if op.dense_lu:
+        lu, piv = scipy.linalg.lu_factor(op.a.toarray() - x * np.eye(m), check_finite=False)
+        d = np.diag(lu)
+        flips = int(np.sum(piv != np.arange(m))) + int(np.sum(d < 0))
+        return 0.0 if np.any(d == 0) else (-1.0 if flips % 2 else 1.0)
+    shifted = (op.a - x * scipy.sparse.identity(m, format="csc")).tocsc()
+    return lu_det_sign(scipy.sparse.linalg.splu(shifted))
+
+
+def _parity_check(op: _Operator, lam: np.ndarray, x: float) -> None:
+    """The certificate against an independent count: A being real, det(A − x·I) =
+    Π(λ − x) has the sign (−1)^(real eigenvalues left of x) = (−1)^(m − real eigenvalues
+    right of x) (the complex ones come in pairs, so m has the parity of the real ones), from
+    an LU, not from Arnoldi; the real modes found right of the certified line x must have
+    that parity (a missed real mode, a second copy of one, changes it; a missed complex pair
+    or two real modes do not).
+    The line is moved left off any eigenvalue found within 1e-9·(1 + |x|) of it.
+
+    Raises
+    ------
+    FewModesError
+        The parities differ: a real mode right of the line was missed.
+    """
+    scale = 1e-9 * (1.0 + abs(x))
+    while np.any(np.abs(lam - x) <= scale):
+        x -= 10 * scale
+    try:
+        sign = _det_sign(op, x)
+    except (RuntimeError, ValueError, scipy.linalg.LinAlgError):  # singular: no count
+        return
+    real = np.abs(lam.imag) <= 1e-9 * np.maximum(1.0, np.abs(lam))
+    found = int(np.sum(real & (lam.real > x)))
+    if sign != 0.0 and sign != (-1.0 if (op.m - found) % 2 else 1.0):
+        raise FewModesError(
+            f"few-modes certificate fails its determinant-sign count at Re λ = {x:.6g} 1/s "
+            f"({found} real modes found right of it, an {'even' if found % 2 else 'odd'} "
+            "number by the LU): a real mode was missed"
+        )
+
+
 def _first_line(
     a: scipy.sparse.spmatrix | Descriptor | _Operator,
     k: int,
@@ -836,6 +886,7 @@ def _finished(
     lam, vr, bound, solve = found
     lam, vl = _left_vectors(op, lam, vr, solve, alpha, h, search, probe)
     lam, vr, vl, worst = _checked(op, lam, vr, vl, search.bound(op.m))
+    _parity_check(op, lam, float(bound))
     return FewModes(
         eigenvalues=frozen(lam),
         right=frozen(vr),

@@ -29,7 +29,7 @@ import scipy.sparse.linalg
 
 Sparse = scipy.sparse.csr_matrix
 
-__all__ = ["Descriptor", "algebraic_part"]
+__all__ = ["Descriptor", "algebraic_part", "lu_det_sign"]
 
 
 @dataclass(frozen=True)
@@ -137,12 +137,43 @@ class Descriptor:
 
         return solve
 
+    def det_sign(self, shift: float) -> float:
+        """The sign of det(A − shift·I) (real shift): the bordered pencil's LU determinant
+        sign over G_y's (det of the pencil = det(G_y)·det(A − shift·I), its Schur
+        complement); 0 where either is singular."""
+        return lu_det_sign(_lu(self.pencil(shift)).lu) * lu_det_sign(self._gy().lu)
+
     def toarray(self) -> np.ndarray:
         """The reduced A, dense (m × m; holds an m × q block besides)."""
         m = self.shape[0]
         gx = self.constraint[:, :m].toarray()
         y = -_solve(self._gy(), gx, False)
         return self.top[:, :m].toarray() + self.top[:, m:] @ y
+
+
+def _permutation_sign(perm: np.ndarray) -> float:
+    """(−1)^(n − cycles) of a permutation."""
+    seen = np.zeros(perm.size, bool)
+    cycles = 0
+    for start in range(perm.size):
+        if not seen[start]:
+            cycles += 1
+            j = start
+            while not seen[j]:
+                seen[j] = True
+                j = int(perm[j])
+    return -1.0 if (perm.size - cycles) % 2 else 1.0
+
+
+def lu_det_sign(lu: Any) -> float:
+    """The sign of the determinant of a real matrix from its SuperLU factorization
+    (Pr·A·Pc = L·U, L unit lower triangular): U's diagonal and the two permutations; 0 where
+    U has a zero pivot."""
+    d = lu.U.diagonal()
+    if np.any(d == 0):
+        return 0.0
+    sign = -1.0 if int(np.sum(d < 0)) % 2 else 1.0
+    return sign * _permutation_sign(lu.perm_r) * _permutation_sign(lu.perm_c)
 
 
 def _solve(lu: _Factor, rhs: Any, transpose: bool) -> np.ndarray:
