@@ -825,9 +825,10 @@ def rightmost_modes(
     search = _Search(op.norm1)
     try:
         return _rightmost(op, k, float(window), float(scale), structural, search)
-    except scipy.sparse.linalg.ArpackError as exc:  # no convergence within the budget
+    except scipy.sparse.linalg.ArpackError:  # no convergence within the budget
         raise FewModesError(
-            f"few-modes search not converged after {op.work.done} solves ({exc})"
+            f"the few-modes search was not converged within its work bound ({op.work.done} "
+            f"of {op.work.limit} shifted solves, {work:g} × the dense decomposition's time)"
         ) from None
 
 

@@ -218,12 +218,12 @@ def model_modes(
             modes = _few_modes(model, a, spec.few_modes, kwargs, 1.0 if fits else 10.0)
             if modes is not None:
                 return modes
-            reason = "no droop or voltage mode right of its certified line"
+            reason = "the few-modes search found no droop or voltage mode right of its line"
         except (FewModesError, scipy.sparse.linalg.ArpackError, RuntimeError) as exc:
             reason = str(exc)  # not certified or not converged: every mode, densely
         _check_dense_memory(a.shape[0], spec.dense_memory_gib, level, reason)
         logging.getLogger("droopdesign.progress").warning(
-            "%sfew modes: %s; dense path", f"{level}: " if level else "", reason
+            "%s%s; every mode computed densely (dense path)", f"{level}: " if level else "", reason
         )
     dense = a.toarray() if not isinstance(a, np.ndarray) else a  # the fallback of a sparse build
     return modal_analysis(dense, model.op.e, net.inverter_names, **kwargs)
@@ -267,8 +267,8 @@ def _check_dense_memory(m: int, limit_gib: float, level: str, reason: str) -> No
     if need > limit_gib:
         raise ConfigError(
             "model.dense_memory_gib",
-            f"{level or 'the level'}: the few-modes search did not certify its modes "
-            f"({reason}), and the dense eigen-decomposition of its {m} states needs "
+            f"{level or 'the level'}: {reason}, and the dense eigen-decomposition of its {m} "
+            f"states needs "
             f"{need:.3g} GiB, above the bound of {limit_gib:.3g} GiB (raise "
             "[model] dense_memory_gib if the machine has the memory, or analyse a smaller "
             "network)",
