@@ -15,9 +15,14 @@ from droopdesign.config.types import EpllSpec, EventSpec, SimulationSpec
 
 
 def event_table(ev: EventSpec) -> dict[str, Any]:
-    """The ``[[simulation.events]]`` table of `ev` (its kind as the key, as in a file)."""
-    value: Any = True if ev.kind == "trip" else ev.value
-    return {"t_s": ev.t_s, ev.kind: value, names.event_kind(ev.kind).target: ev.target}
+    """The ``[[simulation.events]]`` table of `ev` (its kind as the key, as in a file; an
+    unknown kind is written as given, with its target as an inverter's, for the reader to
+    refuse by name)."""
+    kind = names.EVENT_KINDS.get(ev.kind)
+    if kind is None:
+        return {"t_s": ev.t_s, ev.kind: ev.value, "inverter": ev.target}
+    value: Any = True if kind.target == "line" else ev.value  # a trip's key is a flag
+    return {"t_s": ev.t_s, ev.kind: value, kind.target: ev.target}
 
 
 def epll_table(spec: EpllSpec) -> dict[str, Any]:

@@ -42,7 +42,7 @@ RULES: dict[str, tuple[tuple[str, str], ...]] = {
         ("vk_percent", "pos"),
         ("vkr_percent", "nonneg"),
         ("pfe_kw", "nonneg"),
-        ("i0_percent", "nonneg"),
+        ("i0_percent", "finite"),  # negative: a capacitive shunt (MATPOWER)
         ("shift_degree", "finite"),
         ("parallel", "pos"),
     ),

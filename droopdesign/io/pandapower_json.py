@@ -251,10 +251,10 @@ def _series(values: list[Any], index: list[int], kind: str, dtype: str) -> Any:
 
 
 def _frame(key: str, fields: dict[str, Any], template: Any) -> Any:
-    """The pandas frame of one table; a column typed as pandapower's own table types it
-    (`template`, its empty table: a file cannot make a float column an integer one, which
-    pandapower's power flow would then fail to write), any other column by the file's
-    ``dtype``."""
+    """The pandas frame of one table; a column by the file's ``dtype`` (or else as `template`,
+    pandapower's empty table, types it), except that a float column of pandapower's table
+    stays float (a file cannot make it an integer one, which pandapower's power flow would
+    then fail to write)."""
     import numpy as np
     import pandas as pd
 
@@ -262,7 +262,9 @@ def _frame(key: str, fields: dict[str, Any], template: Any) -> Any:
     own = {c: str(t) for c, t in getattr(template, "dtypes", {}).items()}
     cols = {}
     for j, col in enumerate(columns):
-        dtype = own.get(col) or str(fields["dtype"].get(col, "object"))
+        dtype = str(fields["dtype"].get(col, own.get(col, "object")))
+        if _kind(own.get(col)) == "float":  # pandapower's float column stays one
+            dtype = own[col]
         kind = _kind(dtype)
         values = [_cell(key, idx, col, row[j], kind) for idx, row in zip(index, rows, strict=True)]
         try:

@@ -25,6 +25,7 @@ from droopdesign.model.dynamic import (
     GROUND,
     DynamicNetwork,
     LinearNetwork,
+    branch_phasors,
     dynamic_network,
     dynamic_operating_point,
     linear_network,
@@ -173,13 +174,7 @@ def build(
     omega = op.omega_rad_s
     lin = linear_network(net, omega)
     vs = v_bus[np.asarray(net.inverter_bus)]
-    i_rl = np.array(
-        [
-            (v_bus[b.a] - (v_bus[b.b] if b.b != GROUND else 0)) / complex(b.r_ohm, omega * b.l_h)
-            for b in net.current_states
-        ],
-        complex,
-    )
+    i_rl = branch_phasors(net.current_states, v_bus, omega)  # an a-end transformer's ratio too
     z0 = np.concatenate([vs, i_rl, v_bus[net.node_bus]])
     treat = DynamicRLNetwork.of(net, lin, at_source)
     eq = Equilibrium(
