@@ -26,7 +26,9 @@ from droopdesign.model.dynamic import DynamicModel
 from droopdesign.model.epll_filter import EpllFilterModel
 from droopdesign.model.inverter_level import InverterModel, assemble_inverter_model
 from droopdesign.model.levels import LevelModel, QuasiStaticModel, build_level, get_level
+from droopdesign.model.linear import composed_gain_derivatives
 from droopdesign.model.operating_point import OperatingPoint
+from droopdesign.model.presets import ComposedLevel
 from droopdesign.model.system import DroopSystem
 
 
@@ -141,6 +143,24 @@ def _(model: EpllFilterModel, system: DroopSystem, modes: Modes) -> np.ndarray:
     # the E-PLL-filter model: w_kᴴ·∂A/∂g·v_k from its own gain derivatives (all rows)
     left, right = np.asarray(modes.left), np.asarray(modes.right)
     d = model.gain_derivatives(system.gains)  # (n, 3, m, m)
+    sens = np.einsum("rk,igrc,ck->kig", left.conj(), d, right)
+    sens[np.asarray(modes.structural)] = 0.0
+    return frozen(sens)
+
+
+@level_sensitivities.register
+def _(model: ComposedLevel, system: DroopSystem, modes: Modes) -> np.ndarray | None:
+    # a composition: the affine path where its parts are the standard ones, else
+    # w_kᴴ·∂A/∂g·v_k from its basis's gain derivatives (a composition whose inverters are not
+    # all droop laws: the gains live on the droop inverters' rows only)
+    if not system.fixed_equilibrium:
+        return None
+    if model.parts is not None:
+        return affine_sensitivities(model, system, modes)
+    g = system.gains
+    c = system.basis_scale
+    d = composed_gain_derivatives(model.basis, g.kp, np.asarray(g.kv) / c, g.wf, c)
+    left, right = np.asarray(modes.left), np.asarray(modes.right)
     sens = np.einsum("rk,igrc,ck->kig", left.conj(), d, right)
     sens[np.asarray(modes.structural)] = 0.0
     return frozen(sens)

@@ -19,8 +19,9 @@ from droopdesign.model.state_matrix import structural_vector
 #: Mode labels, from the states that participate most (``measurement``: the E-PLL states of the
 #: ``dynamic_network_epll`` level, named with `MEASUREMENT_PREFIX`; ``inner_loop`` and
 #: ``filter``: the PI-loop integrators and the LC-filter states of the ``inverter_dynamics``
-#: level, named with `INNER_PREFIX` and `FILTER_PREFIX`).
-MODE_GROUPS = ("droop", "voltage", "inner_loop", "filter", "network", "measurement")
+#: level, named with `INNER_PREFIX` and `FILTER_PREFIX`; ``pll``: a grid-following unit's SRF-PLL,
+#: its voltage low-pass and its current-loop integrators, by their `State.group`).
+MODE_GROUPS = ("droop", "voltage", "inner_loop", "filter", "network", "pll", "measurement")
 #: The mode group of a state after the first 3n, by the prefix of its name (else ``network``).
 STATE_PREFIX_GROUPS = (
     (MEASUREMENT_PREFIX, "measurement"),

@@ -109,3 +109,10 @@ def read_inverter_tables(
     if fr is None or cr is None:
         return {"filter": None, "control": None}
     return {"filter": read_filter(fr), "control": read_control(cr)}
+
+
+def read_outer(r: TableReader, inner_loops: bool, coupled: bool) -> None:
+    """The spec of an outer control other than the droop law, from its table of one
+    ``[[inverters]]`` reader (`InverterSpec.outer`); None: the droop law. `inner_loops`: the
+    entry has its LC filter and PI loops; `coupled`: it has a coupling reactance."""
+    return None

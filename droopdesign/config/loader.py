@@ -11,7 +11,7 @@ from typing import Any, BinaryIO
 
 from droopdesign import names
 from droopdesign.config.design import parse_design
-from droopdesign.config.inverter import read_inverter_tables
+from droopdesign.config.inverter import read_inverter_tables, read_outer
 from droopdesign.config.reader import MissingKeyError, TableReader, resolve_missing
 from droopdesign.config.scenarios import NetworkNames
 from droopdesign.config.sweep import parse_sweep
@@ -214,6 +214,7 @@ def _build(data: dict[str, Any], source: str) -> Config:
     root.finish()
 
     _check_topology(buses, lines, inverters)
+    _check_grid_forming(inverters, op.mode)
     _check_distinct_keys(buses, lines, inverters)
     if simulation is not None:
         _check_events(simulation, buses, lines, inverters)
@@ -576,6 +577,7 @@ def _inverter(r: TableReader, defaults: dict[str, Any], mode: str) -> InverterSp
     inner = read_inverter_tables(r)
     if inner["filter"] is None and "inner" in defaults:
         inner = defaults["inner"]  # [droop] filter / control, if given
+    outer = read_outer(r, inner["filter"] is not None, coupling["coupling_x_ohm"] > 0)
     e0_v = f0_hz = None
     if mode == "droop":
         e0_v = r.number("e0_v", default=None, gt=0.0)
@@ -596,6 +598,7 @@ def _inverter(r: TableReader, defaults: dict[str, Any], mode: str) -> InverterSp
         **coupling,
         **gains,
         **inner,  # type: ignore[arg-type]
+        outer=outer,
     )
 
 
@@ -643,6 +646,29 @@ def _check_topology(
         cut = ", ".join(repr(b.name) for b in buses if b.name not in seen)
         raise ConfigError(
             "lines", f"network is not connected: bus(es) {cut} cannot be reached from bus {start!r}"
+        )
+
+
+def _check_grid_forming(inverters: tuple[InverterSpec, ...], mode: str) -> None:
+    """Refuse a network (one island: `_check_topology`) without a grid-forming inverter, and
+    a unit that forms no grid in ``droop`` mode (the droop power flow gives every inverter
+    the droop law's steady state)."""
+    following = [(i, inv) for i, inv in enumerate(inverters) if not inv.forms_grid]
+    if not following:
+        return
+    if len(following) == len(inverters):
+        names_ = ", ".join(repr(inv.name) for _, inv in following)
+        raise ConfigError(
+            "inverters",
+            f"no grid-forming inverter: {names_} form no grid (an island needs at least one "
+            "droop inverter, an entry without [inverters.grid_following])",
+        )
+    if mode == names.DROOP:
+        i, inv = following[0]
+        raise ConfigError(
+            f"inverters[{i}]",
+            f"{inv.name!r} forms no grid: operating_point.mode = 'droop' is not modelled with "
+            "grid-following units (use mode = 'dispatch')",
         )
 
 

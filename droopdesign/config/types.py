@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 from droopdesign import names
 from droopdesign.config.design import DesignSpec
@@ -176,6 +177,10 @@ class InverterSpec:
         The LC filter and the inner voltage and current loops (``[inverters.filter]``,
         ``[inverters.control]``, `droopdesign.config.inverter`), modelled by the
         ``inverter_dynamics`` level; None (both): the ideal source behind the droop law.
+    outer : object or None
+        The spec of an outer control other than the droop law (`droopdesign.config.inverter`;
+        its ``component`` names the registered component, its ``forms_grid`` whether it forms
+        the grid); None: the droop law, whose gains are kp, kv, wf.
     """
 
     name: str
@@ -193,6 +198,17 @@ class InverterSpec:
     measure_bus: str | None = None
     filter: InverterFilterSpec | None = None
     control: InverterControlSpec | None = None
+    outer: Any = None
+
+    @property
+    def outer_component(self) -> str:
+        """The registry name of its outer control (``droop`` without an `outer` spec)."""
+        return "droop" if self.outer is None else str(self.outer.component)
+
+    @property
+    def forms_grid(self) -> bool:
+        """It forms the grid (a voltage and frequency of its own): the droop law does."""
+        return self.outer is None or bool(self.outer.forms_grid)
 
     @property
     def has_inner_loops(self) -> bool:

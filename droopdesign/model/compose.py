@@ -48,8 +48,12 @@ from droopdesign.model.components.registry import (
 )
 from droopdesign.model.operating_point import OperatingPoint
 
-#: The signals the network treatment gives (from every inverter's source voltage).
-NETWORK_SIGNALS = (base.IO_D, base.IO_Q, base.VM_D, base.VM_Q)
+#: The signals the network treatment gives (from every inverter's source voltage, and the
+#: currents of the current-source units where it has no dynamics).
+NETWORK_SIGNALS = (base.IO_D, base.IO_Q, base.VM_D, base.VM_Q, base.VN_D, base.VN_Q)
+#: The network's signals that are its states alone at the inverters where an R-L branch carries
+#: the current (`ComposedModel.state_currents`): asked for there, they need no source voltage.
+STATE_CURRENTS = (base.IO_D, base.IO_Q)
 #: The order of the state vector: the outer controls, the network, then the other slots.
 LAYOUT = ("outer", "network", "measurement", "inner", "filter")
 
@@ -121,6 +125,13 @@ def check(composition: Composition, inverter_names: Sequence[str]) -> None:
         Naming the slot, the component, the inverter and what is missing.
     """
     net_facts = set(NETWORK_FACTS[_treatment_name(composition.network)])
+    outer = [component_class("outer", s.outer) for s in composition.inverters]
+    if not any(cls.forms_grid for cls in outer):
+        raise ConfigError(
+            "model.components.outer",
+            f"no inverter's outer control forms the grid ({', '.join(sorted({c.name for c in outer}))}"
+            "): an island needs at least one grid-forming unit",
+        )
     for inv, slots in zip(inverter_names, composition.inverters, strict=True):
         classes = _classes(slots)
         given = set(NETWORK_SIGNALS).union(*(c.provides for c in classes.values()))
@@ -190,16 +201,19 @@ def compose(
         for slot, name, idx in _slot_groups(composition)
     ]
     at_source = np.zeros(len(names), bool)
+    current = np.zeros(len(names), bool)
     zv = None
     for _slot, idx, comp in made:
         at_source[idx] |= comp.measured_at_source
+        current[idx] |= comp.current_source
         z = comp.series_impedance(config, idx)
         if z is not None:
             zv = np.zeros(len(names), complex) if zv is None else zv
             zv[idx] = z
     treat, sys_w, eq, net_x0 = network_treatment(composition.network).build(
-        config, system, at_source, zv, op
+        config, system, at_source, zv, op, current_rows=current
     )
+    eq = replace(eq, network_facts=tuple(treat.facts))
     made = [(slot, idx, comp.bind(eq)) for slot, idx, comp in made]
     params, units = _parameters(config, made, eq, len(names))
     return _assemble(composition, treat, sys_w, eq, net_x0, made, params, units, names)
@@ -352,11 +366,13 @@ class ComposedModel:
     def _plan(self) -> _Plan | None:
         """The numpy evaluation order of a composition whose every group spans all inverters
         in order (None otherwise: the general `_Evaluation`)."""
-        if any(g.sel is not None for g in self.groups):
+        if any(g.sel is not None for g in self.groups) or self.network.current_rows is not None:
             return None
         ev = _Evaluation(self, NUMPY, np.asarray(self.x0), self.params)
         ev.order = []
         ev.rates()
+        if -2 in ev.order:  # the network's currents from its states alone: the general path
+            return None
         return _Plan(self, tuple(ev.order))
 
     def casadi_rhs(self, sym: Any, params: Mapping[str, Any] | None = None) -> tuple:
@@ -412,6 +428,19 @@ class ComposedModel:
             self._wiring[key] = (found, exact)
         return self._wiring[key]
 
+    def state_currents(self, j: int) -> bool:
+        """Group `j` reads i_o from the network's states alone: the network has the current of
+        each of its inverters as a state (`state_current_rows`), so a component whose source
+        voltage depends on i_o (a current loop) forms no algebraic loop."""
+        if j not in self._state_currents:
+            rows = np.asarray(self.network.state_current_rows, bool)
+            self._state_currents[j] = bool(rows[self.groups[j].idx].all())
+        return self._state_currents[j]
+
+    @cached_property
+    def _state_currents(self) -> dict[int, bool]:
+        return {}
+
     @cached_property
     def numpy_group_params(self) -> tuple[dict[str, np.ndarray], ...]:
         """Every group's parameters at its inverters (numpy, `params`)."""
@@ -456,7 +485,7 @@ class ComposedModel:
         measurement point), ``.vo_ll_v`` (|v_s|, the source node's voltage) where a filter
         has its own or the option ``source_voltage_output`` asks, and the components' own;
         the loads' ``.p_w``, ``.q_var``."""
-        sig = self.signals(states, (base.DW, base.E_D, base.E_Q, base.VS_D, base.VS_Q))
+        sig = self.signals(states, (base.DW, base.E_D, base.E_Q))
         sig |= self.signals(states, NETWORK_SIGNALS)
         out: dict[str, np.ndarray] = {}
         p = sig[base.VM_D] * sig[base.IO_D] + sig[base.VM_Q] * sig[base.IO_Q]
@@ -473,7 +502,7 @@ class ComposedModel:
             for key, val in g.component.report(block, t_s, sub, self.omega).items():
                 for j, k in enumerate(g.idx):
                     out[f"{names[int(k)]}.{key}"] = val[:, j]
-        vs = (sig[base.VS_D] + 1j * sig[base.VS_Q]).T
+        vs = (sig[base.VN_D] + 1j * sig[base.VN_Q]).T  # the source nodes' voltages
         if self.composition.options.get("source_voltage_output") or any(
             g.component.measured_at_source for g in self.groups
         ):
@@ -527,12 +556,25 @@ class _Evaluation:
         inverters without a loop)."""
         xp, model = self.xp, self.model
         sel = None if consumer is None else model.groups[consumer].sel
+        if name in STATE_CURRENTS and consumer is not None and model.state_currents(consumer):
+            key = ("states", name)
+            if key not in self.cache:
+                net = model.network
+                block = self._block(model.net_offset, net.n_states)
+                cur = net.state_currents(xp, block)
+                self.cache.update({("states", k): v for k, v in cur.items()})
+                if self.order is not None:
+                    self.order.append(-2)
+            return xp.gather(self.cache[key], sel, model.n)
         if name in NETWORK_SIGNALS:
             if name not in self.cache:
                 net = model.network
                 vs = (self.signal(base.VS_D), self.signal(base.VS_Q))
                 block = self._block(model.net_offset, net.n_states)
-                self.cache.update(net.outputs(xp, vs, block))
+                if net.current_rows is not None:
+                    self.cache.update(net.outputs(xp, vs, block, self._injected()))
+                else:
+                    self.cache.update(net.outputs(xp, vs, block))
                 if self.order is not None:
                     self.order.append(-1)
             return xp.gather(self.cache[name], sel, model.n)
@@ -544,6 +586,21 @@ class _Evaluation:
             parts = [(model.groups[j].sel, self._group_outputs(j)[name]) for j in providers]
             self.cache[key] = xp.scatter(parts, model.n)
         return xp.gather(self.cache[key], sel, model.n)
+
+    def _injected(self) -> tuple[Any, Any]:
+        """The current-source units' currents (`Component.current_source`) over all n
+        inverters, zero at the others (d, q parts)."""
+        model = self.model
+        return tuple(
+            self.xp.scatter(
+                [
+                    (model.groups[j].idx, self._group_outputs(j)[name])
+                    for j in model.providers[name]
+                ],
+                model.n,
+            )
+            for name in (base.IS_D, base.IS_Q)
+        )
 
     def _group_outputs(self, j: int) -> dict[str, Any]:
         if j not in self.outputs:

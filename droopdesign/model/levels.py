@@ -255,5 +255,11 @@ def build_level(
         A network or operating point the level cannot model.
     """
     lv = get_level(name)
+    if any(i.outer is not None for i in config.inverters):
+        # an outer control with no hand linearization (grid-following): the level's preset,
+        # A the exact Jacobian of its composed right-hand side
+        from droopdesign.model.presets import build_preset, level_preset
+
+        return build_preset(level_preset(name, config), config, system, op)
     build = lv.build_sparse if sparse and lv.build_sparse is not None else lv.build
     return build(config, system, op)

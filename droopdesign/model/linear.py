@@ -259,3 +259,25 @@ def standard_parts(affine: AffineStateMatrix, n: int) -> tuple[np.ndarray, ...] 
                 return None
         out.append(part.sum(axis=0))
     return tuple(frozen(x) for x in out)
+
+
+def composed_gain_derivatives(
+    basis: AffineStateMatrix,
+    kp: np.ndarray,
+    kv_ll: np.ndarray,
+    wf: np.ndarray,
+    basis_scale: float = 1.0,
+) -> np.ndarray:
+    """∂A/∂(kp_i, kv_i, wf_i), shape (n, 3, m, m), of a composition's A basis (`affine_basis`:
+    the standard [1, wf, kp·wf, kv'·wf] one or a `MonomialAffine`), kv = basis_scale·kv'."""
+    kp, kv_ll, wf = (np.asarray(v, float) for v in (kp, kv_ll, wf))
+    n = kp.size
+    if hasattr(basis, "gain_derivatives"):
+        return np.asarray(basis.gain_derivatives(kp, kv_ll, wf, basis_scale))
+    b = np.asarray(basis.basis)
+    bw, bp, bv = b[1 : 1 + n], b[1 + n : 1 + 2 * n], b[1 + 2 * n : 1 + 3 * n]
+    out = np.empty((n, 3) + b.shape[1:])
+    out[:, 0] = wf[:, None, None] * bp
+    out[:, 1] = wf[:, None, None] * bv / basis_scale
+    out[:, 2] = bw + kp[:, None, None] * bp + kv_ll[:, None, None] * bv
+    return out

@@ -17,7 +17,7 @@ exact Jacobian of the one right-hand side with its gain structure recovered,
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
@@ -36,16 +36,28 @@ from droopdesign.model.system import DroopSystem, Gains
 DYNAMIC_NETWORK_EPLL_FILTER = "dynamic_network_epll_filter"
 
 
+def _own(config: Config, slots: Sequence[Slots]) -> tuple[Slots, ...]:
+    """Every inverter's `slots`, but an inverter with an outer control of its own
+    (`InverterSpec.outer`, e.g. grid-following) keeps it and the default other slots (it does
+    not read the droop law's measurement)."""
+    return tuple(
+        s if i.outer is None else Slots(outer=i.outer_component)
+        for i, s in zip(config.inverters, slots, strict=True)
+    )
+
+
 def _uniform(network: str, **slots: str) -> Callable[[Config, int], Composition]:
     def make(config: Config, n: int) -> Composition:
-        return Composition.uniform(network, n, Slots(**slots))
+        if all(i.outer is None for i in config.inverters):
+            return Composition.uniform(network, n, Slots(**slots))
+        return Composition(network, _own(config, [Slots(**slots)] * n))
 
     return make
 
 
 def _inverter(config: Config, n: int) -> Composition:
     real = Slots(inner="pi_loops", filter="lc")
-    slots = tuple(real if i.has_inner_loops else Slots() for i in config.inverters)
+    slots = _own(config, [real if i.has_inner_loops else Slots() for i in config.inverters])
     return Composition("dynamic", slots, MappingProxyType({"source_voltage_output": True}))
 
 

@@ -63,6 +63,9 @@ VS_D, VS_Q = "vs_d", "vs_q"
 IO_D, IO_Q, VM_D, VM_Q = "io_d", "io_q", "vm_d", "vm_q"
 #: The powers the outer control reads, from the measurement (W, var).
 P_M, Q_M = "p_m", "q_m"
+#: The current a current-source unit injects where the network has no dynamics
+#: (`Component.current_source`), and the source node's voltage as the network has it (A, V).
+IS_D, IS_Q, VN_D, VN_Q = "is_d", "is_q", "vn_d", "vn_q"
 
 #: Facts a component or network treatment may state (`Component.facts`) and require
 #: (`Component.needs`): the network has dynamics; the inner control closes a loop on the
@@ -132,6 +135,8 @@ class Equilibrium:
     gains : Gains
         The system's configured gains (kp rad/s/W, kv V/var in the voltage basis, wf rad/s).
     inverter_names : tuple of str
+    network_facts : tuple of str
+        The facts of the network treatment (`NETWORK_DYNAMICS`), for `Component.bind`.
     """
 
     omega: float
@@ -143,6 +148,7 @@ class Equilibrium:
     basis_scale: float
     gains: Any
     inverter_names: tuple[str, ...] = ()
+    network_facts: tuple[str, ...] = ()
 
 
 class ArrayModule:
@@ -360,6 +366,14 @@ class Component:
         A measurement the outer control's first-order low-pass of corner wf follows.
     reads_options : tuple of str
         The composition options (`Composition.options`) it reads.
+    forms_grid : bool
+        An outer control that forms the grid (a voltage and frequency of its own, the droop
+        law); a composition needs one (`droopdesign.model.compose.check`).
+    current_source : bool
+        On a network without dynamics the unit is a current source: it gives the current it
+        injects (`IS_D`, `IS_Q`) and the network the voltage of its node (`VN_D`, `VN_Q`);
+        its own `E_D`, `E_Q` there are not the network's input (the grid-following unit,
+        whose filter inductor's current is algebraic there).
     aliases : mapping
         Outputs that are another signal unchanged (output → signal; the ideal source's
         v_i = e): its `outputs` return exactly these, and a precomputed evaluation copies them
@@ -377,6 +391,8 @@ class Component:
     measured_at_source: ClassVar[bool] = False
     lowpass: ClassVar[bool] = False
     reads_options: ClassVar[tuple[str, ...]] = ()
+    forms_grid: ClassVar[bool] = True
+    current_source: ClassVar[bool] = False
     aliases: ClassVar[Mapping[str, str]] = {}
 
     def __repr__(self) -> str:

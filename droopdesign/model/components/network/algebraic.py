@@ -30,11 +30,15 @@ class AlgebraicNetwork:
         Inverters measured at their source node whatever `Network.measure` says.
     load_buses : tuple of (int, str)
         The config's buses with a load (index, name), for the reported load powers.
+    current_rows : ndarray of bool, shape (n,), or None
+        The current-source units (`Component.current_source`): their injected current is the
+        input, their node's voltage the output (`hybrid`); None: every inverter a voltage.
     """
 
     network: Network
     at_source: np.ndarray
     load_buses: tuple[tuple[int, str], ...] = ()
+    current_rows: np.ndarray | None = None
 
     name = "algebraic"
     facts: tuple[str, ...] = ()
@@ -60,12 +64,41 @@ class AlgebraicNetwork:
         m[k, k] = 1.0
         return m
 
-    def outputs(self, xp: ArrayModule, vs: tuple[Any, Any], block: Any) -> dict[str, Any]:
-        """i_o = Y·v_s and v_m = M·v_s (d, q parts)."""
+    @cached_property
+    def hybrid(self) -> tuple[np.ndarray, np.ndarray]:
+        """(K_v, K_i), complex (n, n): the source nodes' voltages v = K_v·v_s + K_i·i_s from the
+        voltage sources' v_s (the columns of the current rows G zero) and the current sources'
+        injections i_s (the rows F of the others zero): v_G = Y_GG⁻¹·(i_G − Y_GF·v_F)."""
+        y = np.asarray(self.network.y_reduced)
+        gr = np.asarray(self.current_rows, bool)
+        g, f = np.flatnonzero(gr), np.flatnonzero(~gr)
+        kv, ki = np.zeros(y.shape, complex), np.zeros(y.shape, complex)
+        kv[f, f] = 1.0
+        inv = np.linalg.inv(y[np.ix_(g, g)])
+        kv[np.ix_(g, f)] = -inv @ y[np.ix_(g, f)]
+        ki[np.ix_(g, g)] = inv
+        return kv, ki
+
+    def outputs(
+        self,
+        xp: ArrayModule,
+        vs: tuple[Any, Any],
+        block: Any,
+        injected: tuple[Any, Any] | None = None,
+    ) -> dict[str, Any]:
+        """i_o = Y·v and v_m = M·v (d, q parts), v = v_s, or with current-source units v from
+        v_s and their `injected` currents (`hybrid`)."""
         y = self.network.y_reduced
         g, b = y.real, y.imag
         vd, vq = vs
+        if self.current_rows is not None:
+            kv, ki = self.hybrid
+            vd, vq = _cmm(xp, kv, vs)
+            cd, cq = _cmm(xp, ki, injected)
+            vd, vq = vd + cd, vq + cq
         out = {
+            base.VN_D: vd,
+            base.VN_Q: vq,
             base.IO_D: xp.mm(g, vd) - xp.mm(b, vq),
             base.IO_Q: xp.mm(b, vd) + xp.mm(g, vq),
         }
@@ -81,6 +114,11 @@ class AlgebraicNetwork:
     def rates(self, xp: ArrayModule, vs: tuple[Any, Any], block: Any) -> Any:
         return xp.cat([])
 
+    @property
+    def state_current_rows(self) -> np.ndarray:
+        """No inverter's current is a state (i_o = Y·v_s)."""
+        return np.zeros(self.at_source.size, bool)
+
     def joint(self, vs: tuple[Any, Any], block: np.ndarray) -> tuple[dict[str, Any], Any]:
         """(`outputs`, `rates`) in numpy, in complex arithmetic (no states: no rates)."""
         v = vs[0] + 1j * vs[1]
@@ -92,6 +130,8 @@ class AlgebraicNetwork:
             base.IO_Q: cur.imag,
             base.VM_D: vm.real,
             base.VM_Q: vm.imag,
+            base.VN_D: vs[0],
+            base.VN_Q: vs[1],
         }, None
 
     @cached_property
@@ -117,8 +157,10 @@ def build(
     at_source: np.ndarray,
     series_z: np.ndarray | None,
     op: OperatingPoint | None,
+    current_rows: np.ndarray | None = None,
 ) -> tuple[AlgebraicNetwork, Any, Equilibrium, np.ndarray]:
-    """(treatment, system, equilibrium without the components' signals, network states).
+    """(treatment, system, equilibrium without the components' signals, network states);
+    `current_rows`: the current-source units (`Component.current_source`), if any.
 
     Raises
     ------
@@ -132,7 +174,8 @@ def build(
         )
     op = op if op is not None else operating_point(system)
     loads = tuple((k, b.name) for k, b in enumerate(config.buses) if b.load is not None)
-    net = AlgebraicNetwork(system.network, frozen_mask(at_source), loads)
+    rows = None if current_rows is None or not np.any(current_rows) else frozen_mask(current_rows)
+    net = AlgebraicNetwork(system.network, frozen_mask(at_source), loads, rows)
     vs = np.asarray(op.e, complex)
     io = net.network.y_reduced @ vs
     m = net._measure()
@@ -156,3 +199,12 @@ def frozen_mask(mask: np.ndarray) -> np.ndarray:
     out = np.array(mask, bool)
     out.flags.writeable = False
     return out
+
+
+def _cmm(xp: ArrayModule, mat: np.ndarray, parts: tuple[Any, Any]) -> tuple[Any, Any]:
+    """(d, q) parts of mat·(x_d + j·x_q), mat complex."""
+    xd, xq = parts
+    return (
+        xp.mm(mat.real, xd) - xp.mm(mat.imag, xq),
+        xp.mm(mat.imag, xd) + xp.mm(mat.real, xq),
+    )

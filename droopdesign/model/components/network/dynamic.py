@@ -62,6 +62,8 @@ class DynamicRLNetwork:
 
     name = "dynamic"
     facts: tuple[str, ...] = (base.NETWORK_DYNAMICS,)
+    #: No current-source units: the filter inductor's current is a state here.
+    current_rows = None
 
     @classmethod
     def of(cls, network: DynamicNetwork, lin: LinearNetwork, at_source: np.ndarray) -> Any:
@@ -107,10 +109,33 @@ class DynamicRLNetwork:
             base.IO_Q: xp.take(cur, slice(1, None, 2)),
             base.VM_D: xp.take(vm, slice(0, None, 2)),
             base.VM_Q: xp.take(vm, slice(1, None, 2)),
+            base.VN_D: vs[0],
+            base.VN_Q: vs[1],
         }
 
     def rates(self, xp: ArrayModule, vs: tuple[Any, Any], block: Any) -> Any:
         return xp.mm(self.f, self._z(xp, vs, block))
+
+    @cached_property
+    def state_current_rows(self) -> np.ndarray:
+        """The inverters whose current i_o is a function of the network's states alone (no
+        column of H on any source voltage: an R-L branch, e.g. a coupling inductor, carries
+        it), bool (n,)."""
+        hv = self.h[:, : 2 * self.linear.n].reshape(-1, 2, 2 * self.linear.n)
+        return frozen_mask(~np.any(hv != 0, axis=(1, 2)))
+
+    def state_currents(self, xp: ArrayModule, block: Any) -> dict[str, Any]:
+        """i_o = H_x·ξ of every inverter (d, q parts) from the network's states alone: the
+        current at the `state_current_rows` inverters, without asking for the sources."""
+        cur = xp.mm(self._h_states, block)
+        return {
+            base.IO_D: xp.take(cur, slice(0, None, 2)),
+            base.IO_Q: xp.take(cur, slice(1, None, 2)),
+        }
+
+    @cached_property
+    def _h_states(self) -> np.ndarray:
+        return np.ascontiguousarray(self.h[:, 2 * self.linear.n :])
 
     def joint(self, vs: tuple[Any, Any], block: np.ndarray) -> tuple[dict[str, Any], Any]:
         """(`outputs`, `rates`) in numpy from one product with [H; M; F] (the numpy
@@ -124,6 +149,8 @@ class DynamicRLNetwork:
             base.IO_Q: cur[1::2],
             base.VM_D: vm[0::2],
             base.VM_Q: vm[1::2],
+            base.VN_D: vs[0],
+            base.VN_Q: vs[1],
         }, out[2 * k :]
 
     @cached_property
@@ -153,8 +180,12 @@ def build(
     at_source: np.ndarray,
     series_z: np.ndarray | None,
     op: OperatingPoint | None,
+    current_rows: np.ndarray | None = None,
 ) -> tuple[DynamicRLNetwork, Any, Equilibrium, np.ndarray]:
     """(treatment, the system on the network at ω*, equilibrium, network states).
+
+    `current_rows`: the current-source units (`Component.current_source`), voltage-driven
+    here (the currents of their filter inductors are network states).
 
     `series_z` (ohm, complex (n,)): the inner controls' series impedances (None: ideal
     sources, the ``dynamic_network`` equilibrium); `op`: the quasi-static operating point when
