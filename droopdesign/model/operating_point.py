@@ -121,7 +121,16 @@ def operating_point(system: DroopSystem) -> OperatingPoint:
     """
     if system.fixed_equilibrium:
         return _dispatch(system)
-    res = solve_droop_batch(system, system.gains.kp[None, :], system.gains.kv[None, :])
+    g = system.gains if system.flow_gains is None else system.flow_gains
+    bad = np.flatnonzero(np.isnan(g.kp) | np.isnan(g.kv))
+    if bad.size:
+        raise OperatingPointError(
+            f"inverters[{int(bad[0])}]",
+            f"the droop power flow has no steady state for inverter "
+            f"{system.network.inverter_names[int(bad[0])]!r} (a grid-following unit's Q–V "
+            "support acts on its PCC voltage, which no droop law of the flow gives)",
+        )
+    res = solve_droop_batch(system, g.kp[None, :], g.kv[None, :])
     if not res.converged[0]:
         raise OperatingPointError(
             "operating_point",

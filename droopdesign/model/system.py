@@ -59,6 +59,11 @@ class DroopSystem:
         The configured gains.
     max_residual_rel : float
         ``dispatch``: accepted power-flow residual relative to the largest dispatched |S|.
+    flow_gains : Gains or None
+        The droop gains whose law each inverter's steady state follows in the ``droop`` power
+        flow where that is not its droop law (a grid-following unit: kp = 1/dp, kv = ∞,
+        `InverterSpec.outer`'s ``flow_gains``; NaN: a steady state no droop law gives);
+        None: the configured gains.
     """
 
     network: Network
@@ -71,6 +76,7 @@ class DroopSystem:
     omega0: np.ndarray
     gains: Gains
     max_residual_rel: float
+    flow_gains: Gains | None = None
 
     @property
     def fixed_equilibrium(self) -> bool:
@@ -113,4 +119,15 @@ def system_from_config(config: Config) -> DroopSystem:
         omega0=frozen(w0, float),
         gains=Gains(kp=[i.kp for i in invs], kv=[i.kv for i in invs], wf=[i.wf for i in invs]),
         max_residual_rel=config.operating_point.max_residual_rel,
+        flow_gains=_flow_gains(config),
     )
+
+
+def _flow_gains(config: Config) -> Gains | None:
+    """`DroopSystem.flow_gains` of a config (None: every inverter a droop law)."""
+    invs = config.inverters
+    if all(i.outer is None for i in invs):
+        return None
+    c = config.basis_scale
+    law = [(i.kp, i.kv / c) if i.outer is None else i.outer.flow_gains() for i in invs]
+    return Gains(kp=[k for k, _ in law], kv=[c * v for _, v in law], wf=[i.wf for i in invs])

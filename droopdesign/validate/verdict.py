@@ -251,6 +251,8 @@ def _judged_model(
     """The predicted end of `result` (raises InputError when there is none)."""
     level = judged_level(scenario, result)
     info = level_info(level)
+    if any(i.outer is not None for i in config.inverters):
+        return _judged_composed(config, system, op, scenario, result, level)
     if info.inner_loops:  # both backends start at the level's own equilibrium
         start = build_level(level, config, system)
         post = final_config(config, segments(config, system, start.op, scenario)[-1])
@@ -288,6 +290,29 @@ def _judged_model(
     else:
         model = build_dynamic_model(post, new_sys, node_capacitance_f=c_model)
     return _Judged(level, new_op, model)
+
+
+def _judged_composed(
+    config: Config,
+    system: DroopSystem,
+    op: OperatingPoint,
+    scenario: SimulationSpec,
+    result: SimulationResult,
+    level: str,
+) -> _Judged:
+    """The judged model of a config with an outer control other than the droop law (a
+    grid-following unit): the level's composition (`build_level`) at the predicted
+    equilibrium, whose droop power flow holds each such unit at its own steady state
+    (`DroopSystem.flow_gains`). A dynamic phasor run starts at the level's own equilibrium,
+    EMT and quasi-static runs at `op`."""
+    dynamic = level_info(level).network_dynamics
+    base = op
+    if scenario.backend == PHASOR and level_info(result.level).network_dynamics:
+        base = build_level(level, config, system).op
+    post = final_config(config, segments(config, system, base, scenario)[-1])
+    new_sys, new_op = predicted_equilibrium(config, system, base, scenario)
+    model = build_level(level, post, new_sys, None if dynamic else new_op)
+    return _Judged(level, model.op, model)
 
 
 def _judged_outputs(system: DroopSystem, result: SimulationResult) -> list[str]:
