@@ -10,6 +10,7 @@ is the entry's ``coupling_r_ohm`` / ``coupling_x_ohm``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from droopdesign.config.reader import TableReader
@@ -63,6 +64,51 @@ class InverterControlSpec:
     lv_h: float = 0.0
 
 
+@dataclass(frozen=True)
+class GridFollowingSpec:
+    """``[inverters.grid_following]``: a grid-following unit instead of the droop law
+    (`droopdesign.model.components.outer.grid_following`): a current loop through its filter
+    inductance (the entry's ``coupling_x_ohm``, ``coupling_r_ohm``) and an SRF-PLL.
+
+    Attributes
+    ----------
+    kp_pll : float
+        PLL proportional gain (rad/s per V of the filtered q voltage, V LL rms), > 0.
+    ki_pll : float
+        PLL integral gain (rad/s² per V), > 0.
+    wlp_rad_s : float
+        Corner of the PLL's voltage low-pass (rad/s), > 0.
+    kpc : float
+        Current-loop proportional gain (V/A), ≥ 0.
+    kic : float
+        Current-loop integral gain (V/(A·s)), > 0.
+    dp_w_per_rad_s : float
+        P–f support droop: P* = P0 − dp·(ω − ω0) (W per rad/s), ≥ 0 (0: constant P).
+    dq_var_per_v : float
+        Q–V support droop: Q* = Q0 − dq·(|v| − V0), |v| the filtered PCC voltage (var per V
+        LL rms), ≥ 0 (0: constant Q).
+    """
+
+    kp_pll: float
+    ki_pll: float
+    wlp_rad_s: float
+    kpc: float
+    kic: float
+    dp_w_per_rad_s: float = 0.0
+    dq_var_per_v: float = 0.0
+
+    #: The registered outer control it selects, and whether it forms the grid.
+    component = "grid_following"
+    forms_grid = False
+
+    def flow_gains(self) -> tuple[float, float]:
+        """(kp, kv') of the droop law its steady state follows in the droop power flow: P =
+        P0 − dp·(ω* − ω0) is kp = 1/dp (∞: constant P); Q = Q0 is kv' = ∞; its Q–V support
+        on the PCC voltage is no droop law of the flow: NaN."""
+        kp = math.inf if self.dp_w_per_rad_s == 0 else 1.0 / self.dp_w_per_rad_s
+        return kp, math.inf if self.dq_var_per_v == 0 else math.nan
+
+
 def read_filter(r: TableReader) -> InverterFilterSpec:
     """The ``filter`` table of one inverter."""
     spec = InverterFilterSpec(
@@ -111,8 +157,38 @@ def read_inverter_tables(
     return {"filter": read_filter(fr), "control": read_control(cr)}
 
 
-def read_outer(r: TableReader, inner_loops: bool, coupled: bool) -> None:
+def read_outer(r: TableReader, inner_loops: bool, coupled: bool) -> GridFollowingSpec | None:
     """The spec of an outer control other than the droop law, from its table of one
     ``[[inverters]]`` reader (`InverterSpec.outer`); None: the droop law. `inner_loops`: the
-    entry has its LC filter and PI loops; `coupled`: it has a coupling reactance."""
-    return None
+    entry has its LC filter and PI loops; `coupled`: it has a coupling reactance.
+
+    Raises
+    ------
+    ConfigError
+        ``[inverters.grid_following]`` beside the LC filter and PI loops, without a coupling
+        reactance (its filter inductance), or with a bad value.
+    """
+    t = r.table("grid_following", required=False)
+    if t is None:
+        return None
+    if inner_loops:
+        raise r.error(
+            "grid_following", "a grid-following unit has its own current loop: not with "
+            "[inverters.filter] and [inverters.control] (nor with [droop]'s)",
+        )  # fmt: skip
+    if not coupled:
+        raise r.error(
+            "grid_following", "needs coupling_x_ohm > 0: its filter inductance, which carries "
+            "the current it controls",
+        )  # fmt: skip
+    spec = GridFollowingSpec(
+        kp_pll=t.number("kp_pll", gt=0.0),
+        ki_pll=t.number("ki_pll", gt=0.0),
+        wlp_rad_s=t.number("wlp_rad_s", gt=0.0),
+        kpc=t.number("kpc", ge=0.0),
+        kic=t.number("kic", gt=0.0),
+        dp_w_per_rad_s=t.number("dp_w_per_rad_s", default=0.0, ge=0.0),
+        dq_var_per_v=t.number("dq_var_per_v", default=0.0, ge=0.0),
+    )
+    t.finish()
+    return spec
