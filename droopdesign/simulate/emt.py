@@ -26,6 +26,14 @@ Circuit (SPEC §2 conventions: the network data is per phase in ohm, on a line-t
   of the ODE; at a line trip the inductive currents are projected back onto it with the
   inductance-weighted least-squares correction (flux conservation through the switching).
 
+A grid-following unit (``[inverters.grid_following]``) is a source too, its converter voltage
+behind its filter (coupling) inductor given by its component's equations
+(`droopdesign.model.components.outer.grid_following`, the same function as the phasor
+models') on the instantaneous dq parts, frame at ω*, of its PCC voltage and its inductor's
+current, X = √(2/3)·Σ_ph x_ph·e^{−j(ω*t − ph·2π/3)} (`_park`); its source phase voltages
+u_ph = √(2/3)·Re(e·e^{j(ω*t − ph·2π/3)}); its Δω, E, δ slots are held. Its node must carry no
+capacitance or load (its current is its inductor's).
+
 The three phases share one per-phase linear network, assembled once per segment as
 dz/dt = A·z + B·u, i_inv = C·z + D·u + C_src·du/dt, with z the per-phase network state
 [inductive branch currents (A), capacitor-node voltages (V), series-load-capacitor voltages (V)]
@@ -95,10 +103,10 @@ measurement (``SimulationResult.level``).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from functools import partial
-from types import ModuleType
+from types import MappingProxyType, ModuleType
 from typing import Any
 
 import casadi as ca
@@ -108,6 +116,13 @@ from droopdesign import names
 from droopdesign.config import Config, EpllSpec, SimulationSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
+from droopdesign.model.components import base
+from droopdesign.model.components.base import (
+    Context,
+    Equilibrium,
+    casadi_module,
+    numpy_columns,
+)
 from droopdesign.model.components.droop import DroopLaw, droop_law
 from droopdesign.model.components.epll import (
     EpllGains,
@@ -117,6 +132,7 @@ from droopdesign.model.components.epll import (
     input_gain,
     power_scale,
 )
+from droopdesign.model.components.registry import component_class
 from droopdesign.model.dynamic_epll import (
     EpllLoopGains,
     operating_point_current_peaks,
@@ -574,10 +590,56 @@ class _Model:
     gains_i: EpllGains
     spec: EpllSpec = EpllSpec()  # the chain: which signals the E-PLLs read (chain_signals)
     epll_filter: bool = False  # epll.filter = "epll": no low-pass, the droop law is algebraic
+    following: _Following | None = None  # the grid-following units, if any
 
     @property
     def n_x(self) -> int:
+        g = 0 if self.following is None else self.following.size
+        return 3 * self.n + 3 * self.n_z + (6 * self.n if self.epll else 0) + g
+
+    @property
+    def gfl_offset(self) -> int:
+        """Where the grid-following units' states start (after the E-PLLs')."""
         return 3 * self.n + 3 * self.n_z + (6 * self.n if self.epll else 0)
+
+
+@dataclass(frozen=True)
+class _Following:
+    """The grid-following units of a run: their component's equations
+    (`droopdesign.model.components.outer.grid_following`) on the instantaneous dq parts
+    (Park, frame at ω*) of their PCC voltages and currents, their converter voltages the
+    sources' (their own Δω, E, δ slots are held). `params`: name → (g,) values (P0, Q0 from
+    each segment's set-points)."""
+
+    idx: np.ndarray
+    comp: Any
+    params: Mapping[str, np.ndarray]
+
+    @property
+    def size(self) -> int:
+        """The number of its states."""
+        return self.idx.size * len(self.comp.states)
+
+
+def _park(xph: Any, th: Any, xp: Any) -> tuple[Any, Any]:
+    """(d, q) of the frame-ω* phasor (LL rms scale) of phase quantities: X = √(2/3)·Σ_ph
+    x_ph·e^{−j(θ* − ph·2π/3)} (`xph`: a list of the three phases' arrays)."""
+    cs = [xp.cos(th - float(sh)) for sh in PHASE_SHIFT]
+    sn = [xp.sin(th - float(sh)) for sh in PHASE_SHIFT]
+    d = SQ23 * sum(x * c for x, c in zip(xph, cs, strict=True))
+    q = -SQ23 * sum(x * c for x, c in zip(xph, sn, strict=True))
+    return d, q
+
+
+def _following_outputs(
+    fol: _Following, xp: Any, block: Any, p0: Any, q0: Any, io: tuple, omega: float
+) -> tuple[dict[str, Any], Context]:
+    """The units' outputs (Δω, e) from their state block and their currents (d, q)."""
+    comp, r = fol.comp, fol.idx.size
+    params = {k: xp.param(v) for k, v in fol.params.items()} | {"p0": p0, "q0": q0}
+    sig: dict[str, Any] = {base.IO_D: io[0], base.IO_Q: io[1]}
+    ctx = Context(xp, comp.unpack(xp, block, r), params, omega, sig.__getitem__, {})
+    return comp.outputs(ctx), ctx
 
 
 def _np_eval(
@@ -595,6 +657,23 @@ def _np_eval(
     u = SQ23 * e[:, :, None] * cs  # (N, n, 3)
     ud0 = -SQ23 * (e * (mdl.omega_star + dw))[:, :, None] * sn
     z = x[:, 3 * n : 3 * n + 3 * nz].reshape(-1, 3, nz).transpose(0, 2, 1)  # (N, nz, 3)
+    fol = mdl.following
+    if fol is not None:  # their converter voltages from their currents (network states)
+        g, ts = fol.idx, mdl.omega_star * t[None, :]
+        ig = net.c[g] @ z  # (N, g, 3)
+        blk = x[:, mdl.gfl_offset :].T
+        xpc = numpy_columns()
+        fo, fctx = _following_outputs(
+            fol, xpc, blk, p0[:, g].T, q0[:, g].T,
+            _park([ig[:, :, k].T for k in range(3)], ts, np), mdl.omega_star,
+        )  # fmt: skip
+        ed, eq_ = fo[base.E_D], fo[base.E_Q]  # (g, N)
+        for k in range(3):
+            ph = ts - float(PHASE_SHIFT[k])
+            u[:, g, k] = (SQ23 * (ed * np.cos(ph) - eq_ * np.sin(ph))).T
+        ud0[:, g, :] = 0.0  # no source capacitance at their nodes (checked)
+        dw, e = dw.copy(), e.copy()
+        dw[:, g], e[:, g] = fo[base.DW].T, np.hypot(ed, eq_).T
     dz = net.a @ z + net.b @ u
     iq = net.c @ z + net.d @ u + net.c_src[:, None] * ud0
     vm = net.mz @ z + net.mu @ u if mdl.coupled else u  # voltages at the measurement points
@@ -606,6 +685,8 @@ def _np_eval(
     else:
         qm = q
     de = law.magnitude_rate(e, qm) if not mdl.epll_filter else 0.0 * e
+    if fol is not None:
+        de[:, g] = 0.0
     ud = ud0 + SQ23 * de[:, :, None] * cs
     cur = iq + net.c_src[:, None] * SQ23 * de[:, :, None] * cs
     p = np.sum(vm * cur, axis=2)
@@ -625,6 +706,15 @@ def _np_eval(
         di = epll_chain_rhs(xi, ai, wi, pi_, ref, mdl.gains_i, np, mdl.spec.combine)
         for j, d in enumerate((*dv, *di)):
             out[:, 3 * n + 3 * nz + j :: 6] = d
+    if fol is not None:
+        out[:, 0 : 3 * n : 3][:, g] = 0.0  # their droop slots are held
+        out[:, 1 : 3 * n : 3][:, g] = 0.0
+        out[:, 2 : 3 * n : 3][:, g] = 0.0
+        vmd, vmq = _park([vm[:, g, k].T for k in range(3)], ts, np)
+        sig = {base.VM_D: vmd, base.VM_Q: vmq, base.IO_D: fctx.signal(base.IO_D)}
+        sig[base.IO_Q] = fctx.signal(base.IO_Q)
+        rates = fol.comp.rates(fctx._replace(signal=sig.__getitem__))
+        out[:, mdl.gfl_offset :] = fol.comp.pack(xpc, rates, g.size).T
     vb = net.ez @ z + net.eu @ u  # (N, n_bus, 3)
     il = net.hz @ z + net.hu @ u + net.hd @ ud  # (N, n_load, 3)
     return {"dx": out, "p": p, "q": q, "v_bus": vb, "i_load": il, "dw": dw, "e": e}
@@ -663,9 +753,21 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
         dw, e = algebraic_droop(law, *_epll_power(mdl, x, ca))
     th = [ws * t + dl - float(s) for s in PHASE_SHIFT]
     cs = [ca.cos(a) for a in th]
-    u = ca.horzcat(*[SQ23 * e * c for c in cs])
-    ud0 = ca.horzcat(*[-SQ23 * e * (ws + dw) * ca.sin(a) for a in th])
     z = ca.reshape(x[3 * n : 3 * n + 3 * nz], nz, 3)
+    fol = mdl.following
+    if fol is not None:  # their converter voltages from their currents (network states)
+        fo, fctx, keep = _casadi_following(mdl, net, sym, x, z, p0, q0, t)
+        ed, eq_ = fo[base.E_D], fo[base.E_Q]
+        e_src = [
+            keep * (SQ23 * e * c) + _spread(fol, n, SQ23 * (ed * ca.cos(ws * t - float(sh))
+                                                           - eq_ * ca.sin(ws * t - float(sh))))
+            for c, sh in zip(cs, PHASE_SHIFT, strict=True)
+        ]  # fmt: skip
+        u = ca.horzcat(*e_src)
+        ud0 = ca.horzcat(*[keep * (-SQ23 * e * (ws + dw) * ca.sin(a)) for a in th])
+    else:
+        u = ca.horzcat(*[SQ23 * e * c for c in cs])
+        ud0 = ca.horzcat(*[-SQ23 * e * (ws + dw) * ca.sin(a) for a in th])
     dz = ca.mtimes(ca.DM(net.a), z) + ca.mtimes(ca.DM(net.b), u)
     csrc = ca.DM(np.diag(net.c_src))
     iq = ca.mtimes(ca.DM(net.c), z) + ca.mtimes(ca.DM(net.d), u) + ca.mtimes(csrc, ud0)
@@ -678,12 +780,18 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
     else:
         qm = q
     de = law.magnitude_rate(e, qm) if not mdl.epll_filter else 0 * e
+    if fol is not None:
+        de = keep * de
     cur = iq + ca.mtimes(csrc, ca.horzcat(*[SQ23 * de * c for c in cs]))
     p = sum(vm[:, k] * cur[:, k] for k in range(3))
     if not mdl.epll:
         pm = p
     ddw = law.frequency_rate(dw, pm) if not mdl.epll_filter else 0 * dw
-    parts = [ca.reshape(ca.horzcat(ddw, de, dw).T, 3 * n, 1), ca.reshape(dz, 3 * nz, 1)]
+    if fol is not None:  # their droop slots are held
+        ddw, dl_rate = keep * ddw, keep * dw
+    else:
+        dl_rate = dw
+    parts = [ca.reshape(ca.horzcat(ddw, de, dl_rate).T, 3 * n, 1), ca.reshape(dz, 3 * nz, 1)]
     if mdl.epll:
         gv = EpllGains(ca.DM(mdl.gains_v.k1), ca.DM(mdl.gains_v.k2), ca.DM(mdl.gains_v.k3))
         gi = EpllGains(ca.DM(mdl.gains_i.k1), ca.DM(mdl.gains_i.k2), ca.DM(mdl.gains_i.k3))
@@ -692,7 +800,37 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
         dv = epll_chain_rhs(xv, av, wv, pv, ws * t, gv, ca, mdl.spec.combine)
         di = epll_chain_rhs(xi, ai, wi, pi_, ws * t, gi, ca, mdl.spec.combine)
         parts.append(ca.reshape(ca.horzcat(*dv, *di).T, 6 * n, 1))
+    if fol is not None:
+        g = [int(k) for k in fol.idx]
+        vmd, vmq = _park([vm[g, k] for k in range(3)], ws * t, ca)
+        sig = {base.VM_D: vmd, base.VM_Q: vmq}
+        sig |= {k: fctx.signal(k) for k in (base.IO_D, base.IO_Q)}
+        rates = fol.comp.rates(fctx._replace(signal=sig.__getitem__))
+        parts.append(fol.comp.pack(casadi_module(sym), rates, len(g)))
     return CasadiRhs(x, par, ca.vertcat(*parts), t)
+
+
+def _spread(fol: _Following, n: int, vals: Any) -> Any:
+    """The (n × 1) column with the units' `vals` at their rows, zeros elsewhere."""
+    g = [int(k) for k in fol.idx]
+    sel = ca.DM.triplet(g, list(range(len(g))), [1.0] * len(g), n, len(g))
+    return ca.mtimes(sel, vals)
+
+
+def _casadi_following(
+    mdl: _Model, net: EmtNetwork, sym: Any, x: Any, z: Any, p0: Any, q0: Any, t: Any
+) -> tuple[dict[str, Any], Context, Any]:
+    """The units' outputs and context (casadi), and the (n × 1) mask of the other inverters."""
+    fol = mdl.following
+    g = [int(k) for k in fol.idx]
+    ig = ca.mtimes(ca.DM(net.c[g]), z)  # (g × 3)
+    io = _park([ig[:, k] for k in range(3)], mdl.omega_star * t, ca)
+    block = x[mdl.gfl_offset : mdl.gfl_offset + fol.size]
+    pg, qg = ca.vertcat(*[p0[k] for k in g]), ca.vertcat(*[q0[k] for k in g])
+    fo, ctx = _following_outputs(fol, casadi_module(sym), block, pg, qg, io, mdl.omega_star)
+    keep = np.ones(mdl.n)
+    keep[g] = 0.0
+    return fo, ctx, ca.DM(keep)
 
 
 class EmtSimulator:
@@ -781,11 +919,13 @@ def emt_problem(
     ValueError
         For an `initial_state` of the wrong shape.
     """
+    given = config
     config = expand_coupling(config)
     topo = _topology(config, system)
     w_nom = config.system.omega_rad_s
     mdl = _model(config, system, op, scenario, topo)
     base = _emt_network(config, topo, np.asarray(system.network.load_admittance), set(), w_nom)
+    mdl = replace(mdl, following=_following(given, system, op, scenario, base))
     x = _initial_state(mdl, base, op) if initial_state is None else np.array(initial_state)
     if x.shape != (mdl.n_x,):
         raise ValueError(f"initial_state must have shape ({mdl.n_x},), got {x.shape}")
@@ -805,6 +945,8 @@ def emt_problem(
         )
     if mdl.epll_filter:
         check_algebraic_setpoints(config, scenario)
+    if mdl.following is not None:
+        _check_following(mdl.following, nets)
     model_key = content_digest(mdl)
     models = [_segment_model(mdl, net, seg, model_key) for seg, net in zip(segs, nets, strict=True)]
     if not mdl.epll_filter:  # with the E-PLL filter Δω, E are algebraic: nothing to jump
@@ -891,6 +1033,68 @@ def _model(
     )
 
 
+def _following(
+    config: Config,
+    system: DroopSystem,
+    op: OperatingPoint,
+    scenario: SimulationSpec,
+    net: EmtNetwork,
+) -> _Following | None:
+    """The grid-following units of `config` (None: none), their parameters at `op` on the
+    circuit `net` (`_Following`).
+
+    Raises
+    ------
+    ConfigError
+        With E-PLL measurement (the units measure with their own PLL; not combined yet).
+    """
+    idx = np.array([k for k, i in enumerate(config.inverters) if i.outer is not None], int)
+    if not idx.size:
+        return None
+    if scenario.measurement == names.EPLL:
+        raise ConfigError(
+            "simulation.measurement",
+            "'epll' with grid-following units is not simulated (they measure with their own "
+            "PLL; use measurement = 'lowpass')",
+        )
+    comp = component_class("outer", config.inverters[int(idx[0])].outer_component)()
+    eq = _emt_equilibrium(op, net)
+    return _Following(idx, comp, MappingProxyType(comp.parameters(config, idx, eq)))
+
+
+def _emt_equilibrium(op: OperatingPoint, net: EmtNetwork) -> Equilibrium:
+    """The components' `Equilibrium` of the circuit in periodic steady state at `op` (LL rms
+    phasors of the sources, the PCCs and the inverter currents, frame at ω*; what a
+    grid-following unit reads of it)."""
+    e = np.asarray(op.e, complex)
+    zph, iph = net.steady_state(float(op.omega_rad_s), e / SQ3)
+    vm = SQ3 * (net.mz @ zph + net.mu @ (e / SQ3))
+    return Equilibrium(
+        omega=float(op.omega_rad_s),
+        op=op,
+        e=e,
+        vs=e,
+        io=SQ3 * iph,
+        vm=vm,
+        basis_scale=1.0,
+        gains=None,
+        network_facts=(base.NETWORK_DYNAMICS,),
+    )
+
+
+def _check_following(fol: _Following, nets: list[EmtNetwork]) -> None:
+    """Refuse a circuit where a grid-following unit's current is not an inductor's alone (its
+    current loop would be algebraic) or its node has capacitance or a load."""
+    g = fol.idx
+    for net in nets:
+        if np.any(net.d[g] != 0) or np.any(net.c_src[g] != 0) or np.any(net.hd[:, g] != 0):
+            raise ConfigError(
+                "inverters",
+                "a grid-following unit's node carries capacitance or a load in the EMT "
+                "circuit: its current is not its filter inductor's alone",
+            )
+
+
 def _initial_state(mdl: _Model, net: EmtNetwork, op: OperatingPoint) -> np.ndarray:
     """The equilibrium `op` with the circuit in periodic steady state and the E-PLLs locked."""
     n = mdl.n
@@ -910,7 +1114,11 @@ def _initial_state(mdl: _Model, net: EmtNetwork, op: OperatingPoint) -> np.ndarr
         xe = np.empty((n, 6))
         xe[:, 0], xe[:, 1], xe[:, 2] = np.abs(vm), 0.0, np.angle(vm)
         xe[:, 3], xe[:, 4], xe[:, 5] = np.abs(ic), 0.0, np.angle(ic)
-        x[3 * n + 3 * mdl.n_z :] = xe.reshape(-1)
+        x[3 * n + 3 * mdl.n_z : mdl.gfl_offset] = xe.reshape(-1)
+    fol = mdl.following
+    if fol is not None:
+        eq = _emt_equilibrium(op, net)
+        x[mdl.gfl_offset :] = fol.comp.pack_values(fol.comp.initial(fol.idx, eq, fol.params))
     return x
 
 
