@@ -90,6 +90,8 @@ coupling_x_ohm = 0.0           # ohm at f0 (default 0)
 # filter = { lf_h = 1.35e-3, rlf_ohm = 0.1, cf_f = 5e-5 }   # the real inverter's LC filter
 # control = { kpv = 0.05, kiv = 390.0, kpc = 10.5, kic = 16e3, feedforward = 0.75, rv_ohm = 0.0, lv_h = 0.0 }
 #                              # and its inner loops (fidelity inverter_dynamics; default none)
+# grid_following = { kp_pll = 0.37, ki_pll = 33.0, wlp_rad_s = 1000.0, kpc = 1.33, kic = 62.8 }
+#                              # a grid-following unit instead (needs coupling_x_ohm > 0)
 
 [[inverters]]
 name = "DG2"
