@@ -241,7 +241,7 @@ def _ideal_shares(config: Config, system: DroopSystem) -> tuple[np.ndarray, np.n
     """The ideal shares of a load change (P, Q, each summing to 1) and their basis: by
     ``rating_va`` where every inverter gives one, else by the dispatched |S| where every one is
     positive, else by the droop slopes (ΔP_i ∝ 1/kp_i, ΔQ_i ∝ 1/kv_i: what equal frequency
-    and voltage deviations share)."""
+    and voltage deviations share); 0 for a unit that forms no grid (grid-following)."""
     ratings = [i.rating_va for i in config.inverters]
     s = np.hypot([i.p_w for i in config.inverters], [i.q_var for i in config.inverters])
     if all(r is not None for r in ratings):
@@ -253,6 +253,8 @@ def _ideal_shares(config: Config, system: DroopSystem) -> tuple[np.ndarray, np.n
     else:
         p, q = 1.0 / np.asarray(system.gains.kp), 1.0 / np.asarray(system.gains.kv)
         basis = "droop slopes (1/kp, 1/kv)"
+    forms = np.array([i.forms_grid for i in config.inverters])
+    p, q = np.where(forms, p, 0.0), np.where(forms, q, 0.0)  # a grid-following unit holds P, Q
     return p / p.sum(), q / q.sum(), basis
 
 
@@ -285,8 +287,8 @@ def sharing_figures(config: Config, load_step_rel: float) -> dict[str, Any]:
     ideal_p, ideal_q, basis = _ideal_shares(config, sys1)
 
     def err(d: np.ndarray, ideal: np.ndarray) -> float:
-        total = d.sum()
-        return float(np.max(np.abs(d / total - ideal) / ideal)) if abs(total) > 0 else 0.0
+        total, k = d.sum(), ideal > 0  # over the units that share (the grid-forming ones)
+        return float(np.max(np.abs(d[k] / total - ideal[k]) / ideal[k])) if abs(total) > 0 else 0.0
 
     c = sys1.basis_scale
     return {
