@@ -212,8 +212,8 @@ def _import_options(options: Mapping[str, Any]) -> Any:
 
 def from_pandapower(net: Any, **options: Any) -> Case:
     """Import a pandapower net held in memory, as ``droopdesign import`` imports a file
-    (docs/import.md: every gen, sgen and storage a droop inverter dispatched by pandapower's
-    power flow).
+    (docs/import.md: every gen and storage a droop inverter, a bus of sgens a grid-following
+    unit, dispatched by pandapower's power flow).
 
     Parameters
     ----------
@@ -224,7 +224,8 @@ def from_pandapower(net: Any, **options: Any) -> Case:
         ``frequency_droop_hz`` (Hz at rated power), ``voltage_droop_v`` (V at rated reactive
         power), ``wf_rad_s`` (rad/s), ``voltage_kv`` (kV), ``ext_grid`` (error | inverter |
         drop), ``nominal_taps``, ``drop`` (names of `DROPPABLE`), ``name``, ``coupling_x_pu``,
-        ``coupling_r_pu`` (pu of each inverter's rating).
+        ``coupling_r_pu`` (pu of each inverter's rating), ``sgen_as`` (grid_following |
+        grid_forming: what a bus of sgens becomes).
 
     Raises
     ------

@@ -76,6 +76,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="PU",
         help="coupling resistance of every inverter (its transformer's or filter's losses), pu of its rating (default 0: none)",
     )
+    i.add_argument(
+        "--sgen-as",
+        choices=("grid_following", "grid_forming"),
+        default="grid_following",
+        help="what a bus of sgens becomes: a grid-following unit (default) or a grid-forming droop inverter as gen and storage",
+    )
     i.add_argument("--name", help="the config's system name (default: the net's name)")
     i.add_argument(
         "--frequency-hz",
@@ -142,6 +148,7 @@ def run(args: argparse.Namespace) -> int:
         coupling_r_pu=args.coupling_r_pu,
         frequency_hz=args.frequency_hz,
         island=args.island,
+        sgen_as=args.sgen_as,
     )
     try:
         result = import_network(args.source, opts, args.format)
@@ -191,6 +198,7 @@ def _command(args: argparse.Namespace) -> str:
         ("--name", args.name),
         ("--frequency-hz", args.frequency_hz),
         ("--island", args.island),
+        ("--sgen-as", None if args.sgen_as == "grid_following" else args.sgen_as),
     ):
         if v is not None:
             parts += [flag, f"{v:g}" if isinstance(v, float) else str(v)]

@@ -49,7 +49,8 @@ def cigre_lv_microgrid() -> Any:
     total_load = float((net.load.p_mw * net.load.scaling).sum())
     share = total_load / sum(ratings.values())
     for bus, sn in ratings.items():
-        name = f"GFM {bus.removeprefix('Bus ')}"
+        site = bus.removeprefix("Bus ")
+        name = f"GFM {site}" if CIGRE_LV_SITES[bus] is None else f"PV {site}"
         if CIGRE_LV_SITES[bus] is None:  # feeder heads: PV buses at 1.0 pu, R1 the slack
             pp.create_gen(
                 net,

@@ -14,6 +14,8 @@ INSTALL_HINT = "pip install droopdesign[pandapower]"
 
 #: What becomes of an in-service external grid (an islanded config has no grid).
 EXT_GRID_MODES = ("error", "inverter", "drop")
+#: What an sgen becomes (`ImportOptions.sgen_as`).
+SGEN_MODES = ("grid_following", "grid_forming")
 
 #: Element tables the converter cannot represent; each may be left out with ``drop``.
 UNSUPPORTED_TABLES = (
@@ -73,6 +75,9 @@ class ImportOptions:
     island : int or None
         Which island of a net with several (1 to N, numbered by their lowest bus index) to
         import. None: a net with several islands is refused, naming N.
+    sgen_as : str
+        `SGEN_MODES`: a bus whose sources are all sgens becomes a grid-following unit
+        (``[inverters.grid_following]``), or a grid-forming droop inverter as gen and storage.
     """
 
     frequency_droop_hz: float | None = None
@@ -87,10 +92,13 @@ class ImportOptions:
     coupling_r_pu: float = 0.0
     frequency_hz: float | None = None
     island: int | None = None
+    sgen_as: str = "grid_following"
 
     def __post_init__(self) -> None:
         if self.ext_grid not in EXT_GRID_MODES:
             raise ConfigError("--ext-grid", f"must be one of {', '.join(EXT_GRID_MODES)}")
+        if self.sgen_as not in SGEN_MODES:
+            raise ConfigError("--sgen-as", f"must be one of {', '.join(SGEN_MODES)}")
         if self.name is not None:
             bad = bad_character(self.name)
             if bad is not None:

@@ -12,6 +12,7 @@ import copy
 import math
 import warnings
 from collections import Counter, deque
+from dataclasses import replace
 from functools import partial
 from typing import Any
 
@@ -507,10 +508,43 @@ def _sources(
             if not rating > 0:
                 raise ConfigError(lab, "has no sn_mva and no dispatch: give it a rating (sn_mva)")
             name = _clean(rows.at[i, "name"], f"{table} {i}") if "name" in rows else f"{table} {i}"
-            by_bus.setdefault(b, []).append({"name": name, "p": p, "q": q, "rating": rating})
+            by_bus.setdefault(b, []).append(
+                {"name": name, "p": p, "q": q, "rating": rating, "table": table}
+            )
     if unrated:
         warnings.append(f"rated at their dispatched |S| (no sn_mva): {', '.join(unrated)}")
     return by_bus
+
+
+def _sgen_mapping(
+    by_bus: dict[int, list[dict]], opts: ImportOptions, solved: bool, warnings: list[str]
+) -> ImportOptions:
+    """`opts` with the sgens' mapping this net allows: grid-following units need the
+    dispatch (a slack) and a grid-forming source beside them.
+
+    Raises
+    ------
+    ConfigError
+        Every source is an sgen and they are to be grid-following (nothing forms the grid).
+    """
+    if opts.sgen_as != "grid_following":
+        return opts
+    tables = {s["table"] for src in by_bus.values() for s in src}
+    if "sgen" not in tables:
+        return opts
+    if tables == {"sgen"}:
+        raise ConfigError(
+            "--sgen-as",
+            "the net's only sources are sgens, which become grid-following units and form no "
+            "grid; pass --sgen-as grid_forming (or add a gen, storage or --ext-grid inverter)",
+        )
+    if not solved:
+        warnings.append(
+            "no slack: the sgens are imported as grid-forming droop inverters (grid-following "
+            'units need operating_point.mode = "dispatch"), as with --sgen-as grid_forming'
+        )
+        return replace(opts, sgen_as="grid_forming")
+    return opts
 
 
 def _inverters(
@@ -544,11 +578,42 @@ def _inverters(
                 "wf": opts.wf_rad_s,
             }
         )
-        if opts.coupling_x_pu > 0:
-            out[-1]["coupling_x_ohm"] = opts.coupling_x_pu * v_v**2 / rating
+        following = opts.sgen_as == "grid_following" and all(s["table"] == "sgen" for s in src)
+        x_pu = opts.coupling_x_pu if opts.coupling_x_pu > 0 or not following else GFL_FILTER_X_PU
+        if x_pu > 0:
+            out[-1]["coupling_x_ohm"] = x_pu * v_v**2 / rating
         if opts.coupling_r_pu > 0:
             out[-1]["coupling_r_ohm"] = opts.coupling_r_pu * v_v**2 / rating
+        if following:
+            out[-1]["grid_following"] = grid_following_gains(out[-1], f_hz, v_v)
     return out
+
+
+#: A grid-following unit's defaults (`grid_following_gains`): its filter reactance where
+#: ``--coupling-x-pu`` gives none (pu of its rating), its PLL's natural frequency (Hz) and
+#: damping on a stiff grid, its voltage low-pass (rad/s), its current loop's bandwidth (Hz).
+GFL_FILTER_X_PU = 0.1
+GFL_PLL_HZ, GFL_PLL_ZETA = 20.0, 0.7
+GFL_LOWPASS_RAD_S = 1000.0
+GFL_CURRENT_HZ = 200.0
+
+
+def grid_following_gains(entry: dict[str, Any], f_hz: float, v_v: float) -> dict[str, float]:
+    """``[inverters.grid_following]`` of an imported unit: the SRF-PLL of natural frequency
+    ωn = 2π·`GFL_PLL_HZ` and damping `GFL_PLL_ZETA` on a stiff grid of the config's voltage V
+    (s² + kp·V·s + ki·V: kp = 2ζωn/V, ki = ωn²/V), and the current loop of bandwidth
+    α = 2π·`GFL_CURRENT_HZ` through its filter L = X/ω0, R: kpc = α·L, kic = α·R, or α²·L/10
+    (its zero a decade below α) where R = 0."""
+    wn, alpha = 2 * math.pi * GFL_PLL_HZ, 2 * math.pi * GFL_CURRENT_HZ
+    ell = entry["coupling_x_ohm"] / (2 * math.pi * f_hz)
+    r = entry.get("coupling_r_ohm", 0.0)
+    return {
+        "kp_pll": 2 * GFL_PLL_ZETA * wn / v_v,
+        "ki_pll": wn**2 / v_v,
+        "wlp_rad_s": GFL_LOWPASS_RAD_S,
+        "kpc": alpha * ell,
+        "kic": alpha * r if r > 0 else alpha**2 * ell / 10,
+    }
 
 
 def _unique_branch_names(lines: list[dict[str, Any]], buses: dict[int, str]) -> None:
@@ -601,6 +666,7 @@ def net_to_document(net: Any, opts: ImportOptions, default_name: str) -> ImportR
         raise ConfigError(
             "", "the net has no in-service gen, sgen, storage or ext_grid to become an inverter"
         )
+    opts = _sgen_mapping(by_bus, opts, solved, warnings)
     f_hz = _num(getattr(net, "f_hz", 50.0), 50.0)
     v_kv = opts.voltage_kv or _voltage_level(net, buses, by_bus)
     rows, stars = _branch_rows(net, buses, v_kv, f_hz)
@@ -623,7 +689,9 @@ def net_to_document(net: Any, opts: ImportOptions, default_name: str) -> ImportR
     return ImportResult(
         document=doc,
         warnings=tuple(warnings),
-        notes=_notes(net, v_kv, opts, f_hz),
+        notes=_notes(
+            net, v_kv, opts, f_hz, any(s["table"] == "sgen" for v in by_bus.values() for s in v)
+        ),
         bus_index={nm: b for b, nm in buses.items()},
         angle_offset_deg={nm: off[b] - ref for b, nm in nodes.items()},
         reference=_reference(net, buses, rows, lines, off, ref) if solved else {},
@@ -739,7 +807,9 @@ def _reference(
     }
 
 
-def _notes(net: Any, v_kv: float, opts: ImportOptions, f_hz: float) -> tuple[str, ...]:
+def _notes(
+    net: Any, v_kv: float, opts: ImportOptions, f_hz: float, sgens: bool = False
+) -> tuple[str, ...]:
     df = opts.frequency_droop_hz if opts.frequency_droop_hz is not None else 0.01 * f_hz
     dv = opts.voltage_droop_v if opts.voltage_droop_v is not None else 0.02 * v_kv * 1e3
     levels = sorted({float(v) for v in net.bus.vn_kv})
@@ -753,4 +823,16 @@ def _notes(net: Any, v_kv: float, opts: ImportOptions, f_hz: float) -> tuple[str
         f"power flow (runpp), kp = 2π·{df:g} Hz/rating,",
         f"kv = {dv:g} V/rating, wf = {opts.wf_rad_s:g} rad/s, coupling reactance {opts.coupling_x_pu:g} pu of the rating"
         + (f", resistance {opts.coupling_r_pu:g} pu." if opts.coupling_r_pu else "."),
+    ) + (_gfl_note(opts) if sgens else ())
+
+
+def _gfl_note(opts: ImportOptions) -> tuple[str, ...]:
+    """The header lines of the sgens' mapping."""
+    if opts.sgen_as != "grid_following":
+        return ("sgens: grid-forming droop inverters as the gens (--sgen-as grid_forming).",)
+    x = opts.coupling_x_pu if opts.coupling_x_pu > 0 else GFL_FILTER_X_PU
+    return (
+        "sgens (a bus of sgens only): grid-following units, their filter the coupling reactance",
+        f"({x:g} pu), SRF-PLL ωn = 2π·{GFL_PLL_HZ:g} Hz, ζ {GFL_PLL_ZETA:g} on a stiff grid, its voltage low-pass",
+        f"{GFL_LOWPASS_RAD_S:g} rad/s, current loop 2π·{GFL_CURRENT_HZ:g} Hz (kpc = α·L, kic = α·R or α²·L/10).",
     )
