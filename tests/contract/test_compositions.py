@@ -118,6 +118,22 @@ def test_a_mixed_composition_meets_the_contract():
     _contract(build_composed(comp, cfg, system))
 
 
+@pytest.mark.parametrize("network", tuple(NETWORKS))
+def test_a_composition_with_a_grid_following_unit_meets_the_contract(network):
+    """DG3 grid-following (its current loop through the coupling inductor on the dynamic
+    network, a current source on the algebraic one), DG1 and DG2 droop inverters: the
+    registry's grid-following component with every network treatment; an all-grid-following
+    composition is refused (it forms no grid)."""
+    cfg = _config("paper_case1_grid_following")
+    system = system_from_config(cfg)
+    slots = (Slots(), Slots(), Slots(outer="grid_following"))
+    level = build_composed(Composition(network, slots), cfg, system)
+    assert [s.group for s in level.model.states].count("pll") == 4
+    _contract(level)
+    with pytest.raises(ConfigError, match="forms the grid"):
+        build_composed(Composition(network, (Slots(outer="grid_following"),) * 3), cfg, system)
+
+
 def _contract(level) -> None:
     model = level.model
     x0 = np.asarray(model.x0)
