@@ -43,9 +43,14 @@ FILTER_EPLL = {"a0_v": 480.0 * np.sqrt(2.0 / 3.0), "chain": "three_phase", "filt
 
 
 def _doc(path: str) -> dict:
+    """A shipped config's document; its grid-following units (which no hand linearization
+    models: their levels are the compositions) as the droop inverters of the same entries, the
+    all-grid-forming network the hand levels are held on (`import --sgen-as grid_forming`)."""
     doc = tomllib.loads(open(path).read())
     doc.pop("design", None)
     doc.pop("sweep", None)
+    for inv in doc.get("inverters", []):
+        inv.pop("grid_following", None)
     return doc
 
 

@@ -659,21 +659,7 @@ def _np_eval(
     z = x[:, 3 * n : 3 * n + 3 * nz].reshape(-1, 3, nz).transpose(0, 2, 1)  # (N, nz, 3)
     fol = mdl.following
     if fol is not None:  # their converter voltages from their currents (network states)
-        g, ts = fol.idx, mdl.omega_star * t[None, :]
-        ig = net.c[g] @ z  # (N, g, 3)
-        blk = x[:, mdl.gfl_offset :].T
-        xpc = numpy_columns()
-        fo, fctx = _following_outputs(
-            fol, xpc, blk, p0[:, g].T, q0[:, g].T,
-            _park([ig[:, :, k].T for k in range(3)], ts, np), mdl.omega_star,
-        )  # fmt: skip
-        ed, eq_ = fo[base.E_D], fo[base.E_Q]  # (g, N)
-        for k in range(3):
-            ph = ts - float(PHASE_SHIFT[k])
-            u[:, g, k] = (SQ23 * (ed * np.cos(ph) - eq_ * np.sin(ph))).T
-        ud0[:, g, :] = 0.0  # no source capacitance at their nodes (checked)
-        dw, e = dw.copy(), e.copy()
-        dw[:, g], e[:, g] = fo[base.DW].T, np.hypot(ed, eq_).T
+        fctx, dw, e = _np_following_sources(mdl, net, t, x, z, p0, q0, u, ud0, dw, e)
     dz = net.a @ z + net.b @ u
     iq = net.c @ z + net.d @ u + net.c_src[:, None] * ud0
     vm = net.mz @ z + net.mu @ u if mdl.coupled else u  # voltages at the measurement points
@@ -686,7 +672,7 @@ def _np_eval(
         qm = q
     de = law.magnitude_rate(e, qm) if not mdl.epll_filter else 0.0 * e
     if fol is not None:
-        de[:, g] = 0.0
+        de[:, fol.idx] = 0.0
     ud = ud0 + SQ23 * de[:, :, None] * cs
     cur = iq + net.c_src[:, None] * SQ23 * de[:, :, None] * cs
     p = np.sum(vm * cur, axis=2)
@@ -707,17 +693,60 @@ def _np_eval(
         for j, d in enumerate((*dv, *di)):
             out[:, 3 * n + 3 * nz + j :: 6] = d
     if fol is not None:
-        out[:, 0 : 3 * n : 3][:, g] = 0.0  # their droop slots are held
-        out[:, 1 : 3 * n : 3][:, g] = 0.0
-        out[:, 2 : 3 * n : 3][:, g] = 0.0
-        vmd, vmq = _park([vm[:, g, k].T for k in range(3)], ts, np)
-        sig = {base.VM_D: vmd, base.VM_Q: vmq, base.IO_D: fctx.signal(base.IO_D)}
-        sig[base.IO_Q] = fctx.signal(base.IO_Q)
-        rates = fol.comp.rates(fctx._replace(signal=sig.__getitem__))
-        out[:, mdl.gfl_offset :] = fol.comp.pack(xpc, rates, g.size).T
+        _np_following_rates(mdl, fctx, t, vm, out)
     vb = net.ez @ z + net.eu @ u  # (N, n_bus, 3)
     il = net.hz @ z + net.hu @ u + net.hd @ ud  # (N, n_load, 3)
     return {"dx": out, "p": p, "q": q, "v_bus": vb, "i_load": il, "dw": dw, "e": e}
+
+
+def _np_following_sources(
+    mdl: _Model,
+    net: EmtNetwork,
+    t: np.ndarray,
+    x: np.ndarray,
+    z: np.ndarray,
+    p0: np.ndarray,
+    q0: np.ndarray,
+    u: np.ndarray,
+    ud0: np.ndarray,
+    dw: np.ndarray,
+    e: np.ndarray,
+) -> tuple[Context, np.ndarray, np.ndarray]:
+    """The grid-following units' converter voltages written into the sources `u` (and 0 into
+    `ud0`: no capacitance at their nodes, checked) from their states and their inductors'
+    currents C_g·z (numpy rows); (their context, Δω and |e| with theirs)."""
+    fol = mdl.following
+    g, ts = fol.idx, mdl.omega_star * t[None, :]
+    ig = net.c[g] @ z  # (N, g, 3)
+    io = _park([ig[:, :, k].T for k in range(3)], ts, np)
+    blk = x[:, mdl.gfl_offset :].T
+    fo, fctx = _following_outputs(
+        fol, numpy_columns(), blk, p0[:, g].T, q0[:, g].T, io, mdl.omega_star
+    )
+    ed, eq_ = fo[base.E_D], fo[base.E_Q]  # (g, N)
+    for k in range(3):
+        ph = ts - float(PHASE_SHIFT[k])
+        u[:, g, k] = (SQ23 * (ed * np.cos(ph) - eq_ * np.sin(ph))).T
+    ud0[:, g, :] = 0.0
+    dw, e = dw.copy(), e.copy()
+    dw[:, g], e[:, g] = fo[base.DW].T, np.hypot(ed, eq_).T
+    return fctx, dw, e
+
+
+def _np_following_rates(
+    mdl: _Model, fctx: Context, t: np.ndarray, vm: np.ndarray, out: np.ndarray
+) -> None:
+    """The grid-following units' rates into `out` (their droop slots held) from their PCC
+    voltages `vm` (N, n, 3)."""
+    fol, n = mdl.following, mdl.n
+    g = fol.idx
+    for j in range(3):
+        out[:, j : 3 * n : 3][:, g] = 0.0
+    vmd, vmq = _park([vm[:, g, k].T for k in range(3)], mdl.omega_star * t[None, :], np)
+    sig = {base.VM_D: vmd, base.VM_Q: vmq}
+    sig |= {k: fctx.signal(k) for k in (base.IO_D, base.IO_Q)}
+    rates = fol.comp.rates(fctx._replace(signal=sig.__getitem__))
+    out[:, mdl.gfl_offset :] = fol.comp.pack(numpy_columns(), rates, g.size).T
 
 
 def _epll_power(mdl: _Model, x: Any, xp: ModuleType) -> tuple[Any, Any]:
@@ -755,16 +784,10 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
     cs = [ca.cos(a) for a in th]
     z = ca.reshape(x[3 * n : 3 * n + 3 * nz], nz, 3)
     fol = mdl.following
+    hold = lambda v: v  # noqa: E731 - the droop slots' rates, held at grid-following units
     if fol is not None:  # their converter voltages from their currents (network states)
-        fo, fctx, keep = _casadi_following(mdl, net, sym, x, z, p0, q0, t)
-        ed, eq_ = fo[base.E_D], fo[base.E_Q]
-        e_src = [
-            keep * (SQ23 * e * c) + _spread(fol, n, SQ23 * (ed * ca.cos(ws * t - float(sh))
-                                                           - eq_ * ca.sin(ws * t - float(sh))))
-            for c, sh in zip(cs, PHASE_SHIFT, strict=True)
-        ]  # fmt: skip
-        u = ca.horzcat(*e_src)
-        ud0 = ca.horzcat(*[keep * (-SQ23 * e * (ws + dw) * ca.sin(a)) for a in th])
+        fctx, keep, u, ud0 = _casadi_following(mdl, net, sym, x, z, par, t, e, dw, th)
+        hold = lambda v: keep * v  # noqa: E731
     else:
         u = ca.horzcat(*[SQ23 * e * c for c in cs])
         ud0 = ca.horzcat(*[-SQ23 * e * (ws + dw) * ca.sin(a) for a in th])
@@ -779,19 +802,13 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
         pm, qm = _epll_power(mdl, x, ca)
     else:
         qm = q
-    de = law.magnitude_rate(e, qm) if not mdl.epll_filter else 0 * e
-    if fol is not None:
-        de = keep * de
+    de = hold(law.magnitude_rate(e, qm) if not mdl.epll_filter else 0 * e)
     cur = iq + ca.mtimes(csrc, ca.horzcat(*[SQ23 * de * c for c in cs]))
     p = sum(vm[:, k] * cur[:, k] for k in range(3))
     if not mdl.epll:
         pm = p
-    ddw = law.frequency_rate(dw, pm) if not mdl.epll_filter else 0 * dw
-    if fol is not None:  # their droop slots are held
-        ddw, dl_rate = keep * ddw, keep * dw
-    else:
-        dl_rate = dw
-    parts = [ca.reshape(ca.horzcat(ddw, de, dl_rate).T, 3 * n, 1), ca.reshape(dz, 3 * nz, 1)]
+    ddw = hold(law.frequency_rate(dw, pm) if not mdl.epll_filter else 0 * dw)
+    parts = [ca.reshape(ca.horzcat(ddw, de, hold(dw)).T, 3 * n, 1), ca.reshape(dz, 3 * nz, 1)]
     if mdl.epll:
         gv = EpllGains(ca.DM(mdl.gains_v.k1), ca.DM(mdl.gains_v.k2), ca.DM(mdl.gains_v.k3))
         gi = EpllGains(ca.DM(mdl.gains_i.k1), ca.DM(mdl.gains_i.k2), ca.DM(mdl.gains_i.k3))
@@ -801,13 +818,18 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
         di = epll_chain_rhs(xi, ai, wi, pi_, ws * t, gi, ca, mdl.spec.combine)
         parts.append(ca.reshape(ca.horzcat(*dv, *di).T, 6 * n, 1))
     if fol is not None:
-        g = [int(k) for k in fol.idx]
-        vmd, vmq = _park([vm[g, k] for k in range(3)], ws * t, ca)
-        sig = {base.VM_D: vmd, base.VM_Q: vmq}
-        sig |= {k: fctx.signal(k) for k in (base.IO_D, base.IO_Q)}
-        rates = fol.comp.rates(fctx._replace(signal=sig.__getitem__))
-        parts.append(fol.comp.pack(casadi_module(sym), rates, len(g)))
+        parts.append(_casadi_following_rates(fol, fctx, vm, ws * t))
     return CasadiRhs(x, par, ca.vertcat(*parts), t)
+
+
+def _casadi_following_rates(fol: _Following, fctx: Context, vm: Any, ts: Any) -> Any:
+    """The grid-following units' rates (casadi) from their PCC voltages (rows of `vm`)."""
+    g = [int(k) for k in fol.idx]
+    vmd, vmq = _park([vm[g, k] for k in range(3)], ts, ca)
+    sig = {base.VM_D: vmd, base.VM_Q: vmq}
+    sig |= {k: fctx.signal(k) for k in (base.IO_D, base.IO_Q)}
+    rates = fol.comp.rates(fctx._replace(signal=sig.__getitem__))
+    return fol.comp.pack(fctx.xp, rates, len(g))
 
 
 def _spread(fol: _Following, n: int, vals: Any) -> Any:
@@ -818,19 +840,37 @@ def _spread(fol: _Following, n: int, vals: Any) -> Any:
 
 
 def _casadi_following(
-    mdl: _Model, net: EmtNetwork, sym: Any, x: Any, z: Any, p0: Any, q0: Any, t: Any
-) -> tuple[dict[str, Any], Context, Any]:
-    """The units' outputs and context (casadi), and the (n × 1) mask of the other inverters."""
-    fol = mdl.following
+    mdl: _Model,
+    net: EmtNetwork,
+    sym: Any,
+    x: Any,
+    z: Any,
+    par: Any,
+    t: Any,
+    e: Any,
+    dw: Any,
+    th: list,
+) -> tuple[Context, Any, Any, Any]:
+    """(the grid-following units' context, the (n × 1) mask of the other inverters, the
+    sources u (n × 3) with their converter voltages, du/dt without theirs) in casadi."""
+    fol, n, ws = mdl.following, mdl.n, mdl.omega_star
     g = [int(k) for k in fol.idx]
     ig = ca.mtimes(ca.DM(net.c[g]), z)  # (g × 3)
-    io = _park([ig[:, k] for k in range(3)], mdl.omega_star * t, ca)
+    io = _park([ig[:, k] for k in range(3)], ws * t, ca)
     block = x[mdl.gfl_offset : mdl.gfl_offset + fol.size]
-    pg, qg = ca.vertcat(*[p0[k] for k in g]), ca.vertcat(*[q0[k] for k in g])
-    fo, ctx = _following_outputs(fol, casadi_module(sym), block, pg, qg, io, mdl.omega_star)
-    keep = np.ones(mdl.n)
+    pg, qg = ca.vertcat(*[par[k] for k in g]), ca.vertcat(*[par[n + k] for k in g])
+    fo, ctx = _following_outputs(fol, casadi_module(sym), block, pg, qg, io, ws)
+    keep = np.ones(n)
     keep[g] = 0.0
-    return fo, ctx, ca.DM(keep)
+    keep = ca.DM(keep)
+    ed, eq_ = fo[base.E_D], fo[base.E_Q]
+    u = ca.horzcat(*[
+        keep * (SQ23 * e * ca.cos(a))
+        + _spread(fol, n, SQ23 * (ed * ca.cos(ws * t - sh) - eq_ * ca.sin(ws * t - sh)))
+        for a, sh in zip(th, (float(v) for v in PHASE_SHIFT), strict=True)
+    ])  # fmt: skip
+    ud0 = ca.horzcat(*[keep * (-SQ23 * e * (ws + dw) * ca.sin(a)) for a in th])
+    return ctx, keep, u, ud0
 
 
 class EmtSimulator:
@@ -925,10 +965,6 @@ def emt_problem(
     w_nom = config.system.omega_rad_s
     mdl = _model(config, system, op, scenario, topo)
     base = _emt_network(config, topo, np.asarray(system.network.load_admittance), set(), w_nom)
-    mdl = replace(mdl, following=_following(given, system, op, scenario, base))
-    x = _initial_state(mdl, base, op) if initial_state is None else np.array(initial_state)
-    if x.shape != (mdl.n_x,):
-        raise ValueError(f"initial_state must have shape ({mdl.n_x},), got {x.shape}")
     segs = segments(config, system, op, scenario)
     nets: list[EmtNetwork] = []
     for k, seg in enumerate(segs):
@@ -937,6 +973,10 @@ def emt_problem(
         nets.append(
             nets[-1] if same else _emt_network(config, topo, load_y, set(seg.tripped), w_nom)
         )
+    mdl = replace(mdl, following=_following(given, op, scenario, base, nets))
+    x = _initial_state(mdl, base, op) if initial_state is None else np.array(initial_state)
+    if x.shape != (mdl.n_x,):
+        raise ValueError(f"initial_state must have shape ({mdl.n_x},), got {x.shape}")
     if mdl.epll_filter and any(np.any(net.c_src != 0.0) for net in nets):
         raise ConfigError(
             "simulation.epll.filter",
@@ -945,8 +985,6 @@ def emt_problem(
         )
     if mdl.epll_filter:
         check_algebraic_setpoints(config, scenario)
-    if mdl.following is not None:
-        _check_following(mdl.following, nets)
     model_key = content_digest(mdl)
     models = [_segment_model(mdl, net, seg, model_key) for seg, net in zip(segs, nets, strict=True)]
     if not mdl.epll_filter:  # with the E-PLL filter Δω, E are algebraic: nothing to jump
@@ -1035,10 +1073,10 @@ def _model(
 
 def _following(
     config: Config,
-    system: DroopSystem,
     op: OperatingPoint,
     scenario: SimulationSpec,
     net: EmtNetwork,
+    nets: list[EmtNetwork],
 ) -> _Following | None:
     """The grid-following units of `config` (None: none), their parameters at `op` on the
     circuit `net` (`_Following`).
@@ -1046,7 +1084,8 @@ def _following(
     Raises
     ------
     ConfigError
-        With E-PLL measurement (the units measure with their own PLL; not combined yet).
+        With E-PLL measurement (the units measure with their own PLL; not combined yet), or a
+        segment's circuit where a unit's current is not its inductor's (`_check_following`).
     """
     idx = np.array([k for k, i in enumerate(config.inverters) if i.outer is not None], int)
     if not idx.size:
@@ -1059,7 +1098,9 @@ def _following(
         )
     comp = component_class("outer", config.inverters[int(idx[0])].outer_component)()
     eq = _emt_equilibrium(op, net)
-    return _Following(idx, comp, MappingProxyType(comp.parameters(config, idx, eq)))
+    fol = _Following(idx, comp, MappingProxyType(comp.parameters(config, idx, eq)))
+    _check_following(fol, nets)
+    return fol
 
 
 def _emt_equilibrium(op: OperatingPoint, net: EmtNetwork) -> Equilibrium:
