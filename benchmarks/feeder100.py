@@ -8,7 +8,7 @@ The steps, as an engineer would type them (DIR the working folder)::
 
     python3 benchmarks/feeder100_net.py DIR/feeder100.json
     droopdesign import DIR/feeder100.json -o DIR/feeder100.toml --coupling-x-pu 0.06 \
-        --coupling-r-pu 0.015
+        --coupling-r-pu 0.015 --sgen-as grid_forming
     # append STUDY (below) to DIR/feeder100.toml: the study's [design], [simulation]
     droopdesign analyze DIR/feeder100.toml --out DIR/analyze
     droopdesign design DIR/feeder100.toml --out DIR/design
@@ -70,8 +70,15 @@ p_step_rel = 0.10
 """
 
 #: The import's options: each site's step-up transformer as its coupling impedance (vk 6 %,
-#: vkr 1.5 % of its rating).
-IMPORT_OPTIONS = ("--coupling-x-pu", "0.06", "--coupling-r-pu", "0.015")
+#: vkr 1.5 % of its rating); its PV-and-battery sites grid-forming, as the study measured them.
+IMPORT_OPTIONS = (
+    "--coupling-x-pu",
+    "0.06",
+    "--coupling-r-pu",
+    "0.015",
+    "--sgen-as",
+    "grid_forming",
+)
 
 #: Thread variables the commands must not inherit (the CLI sets one BLAS thread itself).
 THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
