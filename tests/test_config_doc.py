@@ -114,8 +114,8 @@ VARIANTS = {
     "grid-following": _replace(
         EXAMPLE_TOML,
         (
-            'q_var = 4296.0\nrating_va = 20000.0\n',
-            'q_var = 4296.0\nrating_va = 20000.0\ncoupling_x_ohm = 0.4\ngrid_following = { '
+            "q_var = 4296.0\nrating_va = 20000.0\n",
+            "q_var = 4296.0\nrating_va = 20000.0\ncoupling_x_ohm = 0.4\ngrid_following = { "
             "kp_pll = 0.37, ki_pll = 33.0, wlp_rad_s = 1000.0, kpc = 1.33, kic = 62.8, "
             "dp_w_per_rad_s = 0.0, dq_var_per_v = 0.0 }\n",
         ),
