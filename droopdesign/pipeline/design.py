@@ -270,7 +270,7 @@ def sharing_figures(config: Config, load_step_rel: float) -> dict[str, Any]:
     -------
     dict
         ``frequency_deviation_hz`` (new ω − nominal, Hz), ``voltage_deviation_v`` (largest
-        |ΔE| in the voltage basis, V), ``p_sharing_error`` and ``q_sharing_error`` (largest
+        |ΔE| of the grid-forming inverters in the voltage basis, V), ``p_sharing_error`` and ``q_sharing_error`` (largest
         |ΔP_i/ΣΔP − ideal_i| / ideal_i), ``delta_p_w``, ``delta_q_var`` per inverter, or
         ``error`` when the stepped equilibrium does not exist.
     """
@@ -291,10 +291,11 @@ def sharing_figures(config: Config, load_step_rel: float) -> dict[str, Any]:
         return float(np.max(np.abs(d[k] / total - ideal[k]) / ideal[k])) if abs(total) > 0 else 0.0
 
     c = sys1.basis_scale
+    forms = np.array([i.forms_grid for i in config.inverters])  # E: the droop laws' voltages
     return {
         "load_step_rel": load_step_rel,
         "frequency_deviation_hz": float((op1.omega_rad_s - sys1.omega_nom) / (2 * np.pi)),
-        "voltage_deviation_v": float(np.max(np.abs(c * (np.abs(op1.e) - np.abs(base.e))))),
+        "voltage_deviation_v": float(np.max(np.abs(c * (np.abs(op1.e) - np.abs(base.e)))[forms])),
         "p_sharing_error": err(dp, ideal_p),
         "q_sharing_error": err(dq, ideal_q),
         "sharing_basis": basis,
