@@ -241,7 +241,7 @@ def _ideal_shares(config: Config, system: DroopSystem) -> tuple[np.ndarray, np.n
     """The ideal shares of a load change (P, Q, each summing to 1) and their basis: by
     ``rating_va`` where every inverter gives one, else by the dispatched |S| where every one is
     positive, else by the droop slopes (ΔP_i ∝ 1/kp_i, ΔQ_i ∝ 1/kv_i: what equal frequency
-    and voltage deviations share)."""
+    and voltage deviations share); 0 for a unit that forms no grid (grid-following)."""
     ratings = [i.rating_va for i in config.inverters]
     s = np.hypot([i.p_w for i in config.inverters], [i.q_var for i in config.inverters])
     if all(r is not None for r in ratings):
@@ -253,6 +253,8 @@ def _ideal_shares(config: Config, system: DroopSystem) -> tuple[np.ndarray, np.n
     else:
         p, q = 1.0 / np.asarray(system.gains.kp), 1.0 / np.asarray(system.gains.kv)
         basis = "droop slopes (1/kp, 1/kv)"
+    forms = np.array([i.forms_grid for i in config.inverters])
+    p, q = np.where(forms, p, 0.0), np.where(forms, q, 0.0)  # a grid-following unit holds P, Q
     return p / p.sum(), q / q.sum(), basis
 
 
@@ -268,7 +270,7 @@ def sharing_figures(config: Config, load_step_rel: float) -> dict[str, Any]:
     -------
     dict
         ``frequency_deviation_hz`` (new ω − nominal, Hz), ``voltage_deviation_v`` (largest
-        |ΔE| in the voltage basis, V), ``p_sharing_error`` and ``q_sharing_error`` (largest
+        |ΔE| of the grid-forming inverters in the voltage basis, V), ``p_sharing_error`` and ``q_sharing_error`` (largest
         |ΔP_i/ΣΔP − ideal_i| / ideal_i), ``delta_p_w``, ``delta_q_var`` per inverter, or
         ``error`` when the stepped equilibrium does not exist.
     """
@@ -285,14 +287,15 @@ def sharing_figures(config: Config, load_step_rel: float) -> dict[str, Any]:
     ideal_p, ideal_q, basis = _ideal_shares(config, sys1)
 
     def err(d: np.ndarray, ideal: np.ndarray) -> float:
-        total = d.sum()
-        return float(np.max(np.abs(d / total - ideal) / ideal)) if abs(total) > 0 else 0.0
+        total, k = d.sum(), ideal > 0  # over the units that share (the grid-forming ones)
+        return float(np.max(np.abs(d[k] / total - ideal[k]) / ideal[k])) if abs(total) > 0 else 0.0
 
     c = sys1.basis_scale
+    forms = np.array([i.forms_grid for i in config.inverters])  # E: the droop laws' voltages
     return {
         "load_step_rel": load_step_rel,
         "frequency_deviation_hz": float((op1.omega_rad_s - sys1.omega_nom) / (2 * np.pi)),
-        "voltage_deviation_v": float(np.max(np.abs(c * (np.abs(op1.e) - np.abs(base.e))))),
+        "voltage_deviation_v": float(np.max(np.abs(c * (np.abs(op1.e) - np.abs(base.e)))[forms])),
         "p_sharing_error": err(dp, ideal_p),
         "q_sharing_error": err(dq, ideal_q),
         "sharing_basis": basis,
