@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from droopdesign.errors import InputError
     from droopdesign.pipeline import run_analysis
     from droopdesign.report import analysis_markdown, analysis_text
-    from droopdesign.report.analysis import write_analysis
+    from droopdesign.report.analysis import stability_line, unstable_modes, write_analysis
     from droopdesign.report.files import write_atomic
     from droopdesign.report.run_folder import finish_run, run_in
 
@@ -67,8 +67,9 @@ def run(args: argparse.Namespace) -> int:
     final = f"wrote {out / 'analysis.json'} and {out / 'analysis.md'}\n"
     if args.json:
         sys.stdout.write(data)
-    elif getattr(args, "quiet", False):
-        sys.stdout.write(final)
+    elif getattr(args, "quiet", False):  # one line, the verdict first when it is UNSTABLE
+        unstable = unstable_modes(an.primary.modes).size > 0
+        sys.stdout.write(f"{stability_line(an)}; {final}" if unstable else final)
     else:
         sys.stdout.write(analysis_text(an))
         sys.stdout.write("\n" + final)

@@ -11,14 +11,14 @@ from pathlib import Path
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the ``import`` command."""
-    from droopdesign.io.netimport import DROPPABLE, EXT_GRID_MODES, IMPORT_FORMATS
+    from droopdesign.io.netimport import DROPPABLE, EXT_GRID_MODES, IMPORT_FORMATS, INSTALL_HINT
 
     i = sub.add_parser(
         "import",
         help="turn a pandapower net, a MATPOWER case or a shipped benchmark into a config",
         description="Write the droopdesign config of a network: a pandapower JSON file, a "
         "MATPOWER case (.m, .mat) or a builtin benchmark (cigre_lv). Needs pandapower "
-        "(pip install droopdesign[pandapower]). Every gen, sgen and storage becomes a droop "
+        f"({INSTALL_HINT}). Every gen, sgen and storage becomes a droop "
         "inverter dispatched by pandapower's power flow; what cannot be represented is refused "
         "by name (exit 2) unless an option leaves it out (docs/import.md).",
     )
@@ -123,7 +123,7 @@ def run(args: argparse.Namespace) -> int:
     from droopdesign.errors import ConfigError
     from droopdesign.io import toml
     from droopdesign.io.netimport import ImportOptions, import_network, render
-    from droopdesign.pipeline.import_check import MATCH_TOL, match_power_flow
+    from droopdesign.pipeline.import_check import MATCH_TOL, match_power_flow, stability_at_gains
 
     out = Path(args.out)
     if args.out != "-":
@@ -157,6 +157,9 @@ def run(args: argparse.Namespace) -> int:
             f"the config's operating point differs from pandapower's power flow by more than "
             f"{MATCH_TOL:g} (below)"
         )
+    unstable = _stability_warning(stability_at_gains(config), args)
+    if unstable:
+        warnings.append(unstable)
     for w in warnings:
         print(f"droopdesign: warning: {one_line(w)}", file=sys.stderr)
     if args.out == "-":
@@ -173,6 +176,27 @@ def run(args: argparse.Namespace) -> int:
     if match is not None:
         sys.stdout.write(match.summary() + "\n")
     return 0
+
+
+def _stability_warning(stab: object, args: argparse.Namespace) -> str | None:
+    """The warning of an import whose configured level is unstable at the imported gains
+    (`droopdesign.pipeline.import_check.ImportStability`), naming the option that helps
+    (docs/import.md, "Why the coupling reactance"); None when stable or not computed."""
+    if stab is None or stab.unstable == 0:
+        return None
+    z = stab.rightmost
+    if not args.coupling_x_pu:
+        hint = "droop on resistive feeders needs a coupling reactance: try --coupling-x-pu 0.1"
+    elif not args.coupling_r_pu:
+        hint = "a lossless coupling leaves the network modes undamped: add --coupling-r-pu 0.015"
+    else:
+        hint = (
+            "try a smaller --frequency-droop-hz or --wf, or design the gains (droopdesign design)"
+        )
+    return (
+        f"the imported network is UNSTABLE at its gains ({stab.level}: {stab.unstable} unstable "
+        f"modes, rightmost {z.real:+.3f} ± {z.imag:.3f}j 1/s); {hint} (docs/import.md)"
+    )
 
 
 def _command(args: argparse.Namespace) -> str:

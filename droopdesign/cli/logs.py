@@ -1,4 +1,5 @@
-"""``-q/--quiet``, ``-v/--verbose`` and ``--log-file`` of every command (the logging module).
+"""The global options (``-q/--quiet``, ``-v/--verbose``, ``--log-file``, ``--threads``,
+``--debug``), accepted before or after the command, and the logging they set up.
 
 Messages go to the ``droopdesign`` logger. By default only warnings and errors reach stderr;
 ``-v`` adds the run's steps (INFO), ``-vv`` debugging detail, ``-q`` leaves only errors.
@@ -15,6 +16,7 @@ import os
 import re
 import stat
 import sys
+from types import MappingProxyType
 
 from droopdesign._text import one_line
 from droopdesign.errors import InputError
@@ -24,17 +26,83 @@ LOGGER = "droopdesign"
 PROGRESS = "droopdesign.progress"
 
 
-def add_log_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``-q``, ``-v`` and ``--log-file`` to a command's parser."""
-    g = parser.add_argument_group("output")
+#: The global options' destinations and their values when not given. Each is accepted before
+#: the command and after it (`add_global_arguments`); `merge_global_arguments` combines them.
+GLOBAL_DEFAULTS = MappingProxyType(
+    {"quiet": False, "verbose": 0, "log_file": None, "threads": None, "debug": False}
+)
+#: The prefix of a global option's destination when it is given after the command.
+_AFTER = "after_command_"
+
+
+def add_global_arguments(parser: argparse.ArgumentParser, *, after_command: bool) -> None:
+    """Add ``-q``, ``-v``, ``--log-file``, ``--threads`` and ``--debug`` to `parser`: the
+    program's parser (`after_command` False) or a command's (True; stored apart, so that a
+    value given after the command is not lost to the one given before it)."""
+    pre = _AFTER if after_command else ""
+
+    def default(name: str) -> object:
+        return argparse.SUPPRESS if after_command else GLOBAL_DEFAULTS[name]
+
+    g = parser.add_argument_group("global options (before or after the command)")
     level = g.add_mutually_exclusive_group()
     level.add_argument(
-        "-q", "--quiet", action="store_true", help="print only errors and the one-line result"
+        "-q",
+        "--quiet",
+        dest=pre + "quiet",
+        action="store_true",
+        default=default("quiet"),
+        help="print only errors and the one-line result",
     )
     level.add_argument(
-        "-v", "--verbose", action="count", default=0, help="log the run's steps (-vv: more)"
+        "-v",
+        "--verbose",
+        dest=pre + "verbose",
+        action="count",
+        default=default("verbose"),
+        help="log the run's steps (-vv: more)",
     )
-    g.add_argument("--log-file", metavar="PATH", help="also write every log message to PATH")
+    g.add_argument(
+        "--log-file",
+        dest=pre + "log_file",
+        metavar="PATH",
+        default=default("log_file"),
+        help="also write every log message to PATH",
+    )
+    g.add_argument(
+        "--threads",
+        dest=pre + "threads",
+        type=int,
+        metavar="N",
+        default=default("threads"),
+        help="BLAS threads (default 1, or the count OPENBLAS_NUM_THREADS / OMP_NUM_THREADS set)",
+    )
+    g.add_argument(
+        "--debug",
+        dest=pre + "debug",
+        action="store_true",
+        default=default("debug"),
+        help="show tracebacks of internal errors",
+    )
+
+
+def merge_global_arguments(args: argparse.Namespace) -> str | None:
+    """Fold the global options given after the command into `args` (``-v`` counts add up,
+    a value after the command wins over one before it); returns the argparse-style error of
+    ``-q`` together with ``-v`` (wherever each was given), else None."""
+    for name in GLOBAL_DEFAULTS:
+        if not hasattr(args, _AFTER + name):
+            continue
+        after = getattr(args, _AFTER + name)
+        delattr(args, _AFTER + name)
+        if name == "verbose":
+            after += args.verbose
+        elif name in ("quiet", "debug"):
+            after = after or getattr(args, name)
+        setattr(args, name, after)
+    if args.quiet and args.verbose:
+        return "argument -v/--verbose: not allowed with argument -q/--quiet"
+    return None
 
 
 def _stderr_level(args: argparse.Namespace) -> int:

@@ -18,7 +18,7 @@ from droopdesign import __version__
 from droopdesign._interrupt import InterruptHandler
 from droopdesign._text import one_line
 from droopdesign._threads import limit_blas_threads
-from droopdesign.cli.logs import add_log_arguments, setup_logging
+from droopdesign.cli.logs import add_global_arguments, merge_global_arguments, setup_logging
 from droopdesign.cli.paths import cap_at_cpus
 from droopdesign.errors import DroopDesignError, InputError
 
@@ -52,18 +52,22 @@ def _parser() -> argparse.ArgumentParser:
         description="Design and stability analysis of droop-controlled grid-forming inverters.",
     )
     p.add_argument("--version", action="version", version=f"droopdesign {__version__}")
-    p.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
-    p.add_argument(
-        "--threads",
-        type=int,
-        metavar="N",
-        help="BLAS threads (default 1, or the count OPENBLAS_NUM_THREADS / OMP_NUM_THREADS set)",
-    )
+    add_global_arguments(p, after_command=False)
     sub = p.add_subparsers(dest="command", required=True)
     for name in COMMANDS:
         _module(name).add_parser(sub)
-        add_log_arguments(sub.choices[name])
+        add_global_arguments(sub.choices[name], after_command=True)
     return p
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    """The parsed command line, the global options given after the command folded in."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    conflict = merge_global_arguments(args)
+    if conflict is not None:
+        parser.error(conflict)
+    return args
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -155,7 +159,7 @@ def _main(argv: list[str] | None) -> int:
     """The command's exit code, with the interrupt handler installed around it."""
     handler = InterruptHandler().install()
     try:
-        args = _parser().parse_args(argv)
+        args = _parse(argv)
         if not args.debug:  # numerical warnings would break "one line on stderr"
             warnings.simplefilter("ignore", RuntimeWarning)
         code = _run(args)

@@ -10,7 +10,7 @@ from droopdesign._text import bad_character
 from droopdesign.errors import ConfigError
 
 #: The one-line hint of a missing optional dependency.
-INSTALL_HINT = "pip install droopdesign[pandapower]"
+INSTALL_HINT = 'from the droopdesign clone: python3 -m pip install -e ".[pandapower]"'
 
 #: What becomes of an in-service external grid (an islanded config has no grid).
 EXT_GRID_MODES = ("error", "inverter", "drop")

@@ -2,7 +2,7 @@
 droopdesign configs: a registry of import formats, the options of the conversion and its result.
 
 Every format loads its source as a pandapower net (pandapower is an optional dependency,
-``pip install droopdesign[pandapower]``); one converter (`droopdesign.io.pandapower_net`) maps
+``pip install -e ".[pandapower]"``); one converter (`droopdesign.io.pandapower_net`) maps
 that net onto the config schema (SPEC §6) by the rules of docs/import.md and names what it
 cannot map. A new format is one loader (``module:function``, ``source -> net``) and one entry
 in `IMPORT_FORMATS`; `tests/contract/test_import_formats.py` holds each to the same contract.

@@ -1,7 +1,7 @@
 """An imported config's operating point against the power flow it was imported from
 (`droopdesign.io.netimport.ImportResult.reference`, pandapower's ``runpp``): the largest |V|,
 angle and branch-flow differences, stated by ``droopdesign import`` and warned above
-`MATCH_TOL`."""
+`MATCH_TOL`; and whether the imported gains are stable (`stability_at_gains`), warned when not."""
 
 from __future__ import annotations
 
@@ -11,8 +11,11 @@ from typing import Any
 
 import numpy as np
 
+from droopdesign.analysis.levels import FewModesSpec, model_modes
 from droopdesign.config import Config
+from droopdesign.errors import InputError
 from droopdesign.model import operating_point, system_from_config
+from droopdesign.model.levels import build_level
 from droopdesign.network.ybus import line_admittance
 
 #: Largest accepted difference: |V| (pu), angle (rad) and branch flow (pu of the largest flow).
@@ -105,4 +108,45 @@ def match_power_flow(config: Config, reference: dict[str, Any]) -> PowerFlowMatc
         dflow_line=worst_line,
         n_buses=len(buses),
         n_lines=len(flows),
+    )
+
+
+@dataclass(frozen=True)
+class ImportStability:
+    """The modes of an imported config's configured level (``[model] fidelity``) at the gains
+    it was imported with.
+
+    Attributes
+    ----------
+    level : str
+        The level.
+    unstable : int
+        Modes with Re λ > 0 (1/s), the structural mode excluded; a pair counts twice.
+    rightmost : complex
+        The non-structural eigenvalue of largest real part (1/s; +Im of a pair).
+    """
+
+    level: str
+    unstable: int
+    rightmost: complex
+
+
+def stability_at_gains(config: Config) -> ImportStability | None:
+    """The `ImportStability` of `config` (its own equilibrium, the modes `analyze` computes at
+    the configured level); None where that level cannot be built (``analyze`` says why)."""
+    level = config.model.fidelity
+    try:
+        system = system_from_config(config)
+        model = build_level(level, config, system, sparse=True)
+        modes = model_modes(model, None, FewModesSpec.of(config), level)
+    except InputError:
+        return None
+    lam = np.asarray(modes.eigenvalues)[~np.asarray(modes.structural)]
+    if lam.size == 0:
+        return None
+    top = lam[int(np.argmax(lam.real))]
+    return ImportStability(
+        level=level,
+        unstable=int(np.count_nonzero(lam.real > 0)),
+        rightmost=complex(top.real, abs(top.imag)),
     )

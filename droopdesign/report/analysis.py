@@ -30,6 +30,8 @@ JSON_MATRIX_STATES = 200
 MARKDOWN_SENSITIVITY_INVERTERS = 30
 #: The side file next to ``analysis.json``.
 SIDE_FILE = "analysis.npz"
+#: Unstable modes (pairs once) the stability line names; the others it counts.
+STATUS_MODES = 4
 
 
 def _num(x: float) -> float | None:
@@ -462,6 +464,41 @@ def _few_line(m: Modes) -> str:
     )
 
 
+def unstable_modes(m: Modes) -> np.ndarray:
+    """Indices of the non-structural modes with Re λ > 0, a complex pair by its +Im member,
+    largest real part first."""
+    lam = np.asarray(m.eigenvalues)
+    k = np.flatnonzero((lam.real > 0) & ~np.asarray(m.structural) & (lam.imag >= 0))
+    return k[np.argsort(-lam.real[k], kind="stable")]
+
+
+def stability_line(an: Analysis) -> str:
+    """The verdict on the configured level's modes, the first line of `analysis_text` and of
+    the Markdown report's body: ``UNSTABLE at LEVEL: n unstable modes (λ…)`` or ``stable at
+    LEVEL: decay rate … 1/s, min damping ratio …`` (structural mode excluded)."""
+    m = an.primary.modes
+    bad = unstable_modes(m)
+    if bad.size == 0:
+        return (
+            f"stable at {an.fidelity}: decay rate {m.decay_rate:.4g} 1/s, min damping ratio "
+            f"{m.min_damping:.4f}"
+        )
+    lam = np.asarray(m.eigenvalues)
+    count = int(sum(1 if lam[k].imag == 0 else 2 for k in bad))
+    named = []
+    for k in bad[:STATUS_MODES]:
+        z = lam[k]
+        pair = f" ± {z.imag:.3f}j" if z.imag > 0 else ""
+        label = f", {m.labels[k]}" if m.labels else ""
+        named.append(f"λ{k + 1} = {z.real:+.3f}{pair} 1/s (ζ {m.damping[k]:.4f}{label})")
+    more = f" and {bad.size - STATUS_MODES} more" if bad.size > STATUS_MODES else ""
+    uncertain = "" if m.complete or m.certified_re <= 0 else " (at least: few-modes path)"
+    return (
+        f"UNSTABLE at {an.fidelity}: {count} unstable mode{'s' if count != 1 else ''}"
+        f"{uncertain}: " + "; ".join(named) + more
+    )
+
+
 def analysis_text(an: Analysis) -> str:
     """A readable report: operating point, eigenvalue table (like the paper's Table II, at the
     configured fidelity level), margins, and the fidelity check."""
@@ -469,7 +506,7 @@ def analysis_text(an: Analysis) -> str:
     m = an.primary.modes
     z_dv, d_dv = m.margins()
     head = (
-        f"{an.config.system.name} ({an.config.source})\n"
+        f"{stability_line(an)}\n{an.config.system.name} ({an.config.source})\n"
         f"operating point: {op.mode} mode, f = {op.omega_rad_s / (2 * np.pi):.6f} Hz, "
         f"model {an.fidelity}, voltage basis {an.config.voltage_basis}\n"
     )
@@ -486,6 +523,11 @@ def analysis_text(an: Analysis) -> str:
     )
 
 
+def _markdown_status(line: str) -> str:
+    word, rest = line.split(" ", 1)
+    return f"**{word}** {rest}.\n\n"
+
+
 def analysis_markdown(an: Analysis) -> str:
     """The same report as Markdown, with the eigenvalue sensitivities of every mode."""
     m = an.primary.modes
@@ -496,7 +538,8 @@ def analysis_markdown(an: Analysis) -> str:
         f"# Analysis: {an.config.system.name}\n\n"
         f"Config `{an.config.source}`; droopdesign {__version__}; model `{an.fidelity}`; "
         f"voltage basis `{an.config.voltage_basis}`.\n\n"
-        f"## Operating point ({op.mode} mode, f = {op.omega_rad_s / (2 * np.pi):.6f} Hz)\n\n"
+        + _markdown_status(stability_line(an))
+        + f"## Operating point ({op.mode} mode, f = {op.omega_rad_s / (2 * np.pi):.6f} Hz)\n\n"
         + _table(_OP_HEADER, _op_rows(an), True)
         + f"\n\n## Eigenvalues ({an.fidelity})\n\n"
         + _table(_EIG_HEADER, _eig_rows(m), True)

@@ -179,6 +179,11 @@ def _simulation_summary(
     }
 
 
+def _at(summary: dict[str, Any], point: dict[str, Any]) -> str:
+    """Where a summary's best point lies: ``kp = 0.0005, wf = 75.4``."""
+    return ", ".join(f"{a['name']} = {point[a['name']]:.4g}" for a in summary["axes"])
+
+
 def sweep_text(summary: dict[str, Any], run: Any = None) -> str:
     """A short readable summary (with the run's timing when `run`, a `SweepRun`, is given)."""
     c = summary["status_counts"]
@@ -204,23 +209,24 @@ def sweep_text(summary: dict[str, Any], run: Any = None) -> str:
         f"stable {summary['stable_points']}"
         + (f" ({frac * 100:.1f} % of the ok points)" if frac is not None else "")
     )
-    for key, label in (
-        ("best_decay_rate", "largest decay rate"),
-        ("best_min_damping", "best damping"),
-    ):
-        if key in summary:
-            b = summary[key]
-            at = ", ".join(f"{a['name']} = {b[a['name']]:.4g}" for a in summary["axes"])
-            lines.append(
-                f"{label}: {b['decay_rate']:.4g} 1/s, min damping {b['min_damping']:.3f} at {at}"
-            )
+    if "best_decay_rate" in summary:
+        b = summary["best_decay_rate"]
+        lines.append(
+            f"largest decay rate: {b['decay_rate']:.4g} 1/s (min damping ratio "
+            f"{b['min_damping']:.3f}) at {_at(summary, b)}"
+        )
+    if "best_min_damping" in summary:
+        b = summary["best_min_damping"]
+        lines.append(
+            f"largest min damping ratio: {b['min_damping']:.3f} (decay rate "
+            f"{b['decay_rate']:.4g} 1/s) at {_at(summary, b)}"
+        )
     if "best_min_damping_counted" in summary:
         b = summary["best_min_damping_counted"]
-        at = ", ".join(f"{a['name']} = {b[a['name']]:.4g}" for a in summary["axes"])
         lines.append(
-            f"best damping of the counted droop/voltage modes (share ≥ "
-            f"{summary['count_min_share']:g}): {b['min_damping_counted']:.3f}, decay rate "
-            f"{b['decay_rate_counted']:.4g} 1/s at {at}"
+            f"largest min damping ratio of the counted droop/voltage modes (share ≥ "
+            f"{summary['count_min_share']:g}): {b['min_damping_counted']:.3f} (decay rate "
+            f"{b['decay_rate_counted']:.4g} 1/s) at {_at(summary, b)}"
         )
     for f in summary.get("failure_messages", [])[:3]:
         lines.append(f"  {f['points']} points: {f['message']}")
