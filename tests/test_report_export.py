@@ -388,7 +388,7 @@ def test_cli_report_command(run_dir, tmp_path):
 
 def test_readme_links_the_example_report():
     readme = (ROOT / "README.md").read_text()
-    assert "## Reports" in readme
+    assert "## Reports" in (ROOT / "docs" / "cli.md").read_text()  # the command's reference
     for link in ("docs/example_report/report.html", "docs/example_report/report.md"):
         assert f"({link})" in readme and (ROOT / link).is_file()
     md = (ROOT / "docs" / "example_report" / "report.md").read_text()

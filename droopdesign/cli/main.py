@@ -1,5 +1,5 @@
 """Command-line interface (SPEC §7). Holds no numerics: it parses arguments, calls the pipeline
-and the report layer, and maps errors to exit codes (README, "Exit codes"): 0 ok, 1 internal
+and the report layer, and maps errors to exit codes (docs/cli.md, "Exit codes"): 0 ok, 1 internal
 error, 2 bad input, 3 a ``fail`` verdict or no validated design, 130 interrupted (SIGINT or
 SIGTERM)."""
 
