@@ -144,7 +144,8 @@ def test_readme_python_runs_as_written(workspace):
         timeout=900,
     )
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "decay_rate_1_s" in r.stdout and "True []" in r.stdout  # margins; a passing run
+    assert "decay_rate_1_s" in r.stdout  # an.margins
+    assert re.search(r"^True \(\)$", r.stdout, re.M), r.stdout  # run.passed, no reasons
     _records_valid(workspace.folder)
 
 
