@@ -7,6 +7,10 @@ import argparse
 import shlex
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from droopdesign.pipeline.import_check import ImportStability
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -117,7 +121,6 @@ def _add_inverter_options(i: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``import``; returns the exit code."""
     from droopdesign._files import write_atomic
-    from droopdesign._text import one_line
     from droopdesign.cli.paths import check_target
     from droopdesign.config import build_config
     from droopdesign.errors import ConfigError
@@ -158,16 +161,15 @@ def run(args: argparse.Namespace) -> int:
             f"{MATCH_TOL:g} (below)"
         )
     unstable = _stability_warning(stability_at_gains(config), args)
-    if unstable:
-        warnings.append(unstable)
-    for w in warnings:
-        print(f"droopdesign: warning: {one_line(w)}", file=sys.stderr)
+    warnings += [unstable] if unstable else []
     if args.out == "-":
+        _warn(warnings)
         if match is not None:
             print(f"droopdesign: {match.summary()}", file=sys.stderr)
         sys.stdout.write(text)
         return 0
     write_atomic(out, text)
+    _warn(warnings)  # after the write: a failed one is its one line alone
     doc = result.document
     sys.stdout.write(
         f"wrote {out}: {len(doc['buses'])} buses, {len(doc['lines'])} branches, "
@@ -178,7 +180,14 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _stability_warning(stab: object, args: argparse.Namespace) -> str | None:
+def _warn(warnings: list[str]) -> None:
+    from droopdesign._text import one_line
+
+    for w in warnings:
+        print(f"droopdesign: warning: {one_line(w)}", file=sys.stderr)
+
+
+def _stability_warning(stab: ImportStability | None, args: argparse.Namespace) -> str | None:
     """The warning of an import whose configured level is unstable at the imported gains
     (`droopdesign.pipeline.import_check.ImportStability`), naming the option that helps
     (docs/import.md, "Why the coupling reactance"); None when stable or not computed."""
