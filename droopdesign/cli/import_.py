@@ -7,18 +7,22 @@ import argparse
 import shlex
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from droopdesign.pipeline.import_check import ImportStability
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register the ``import`` command."""
-    from droopdesign.io.netimport import DROPPABLE, EXT_GRID_MODES, IMPORT_FORMATS
+    from droopdesign.io.netimport import DROPPABLE, EXT_GRID_MODES, IMPORT_FORMATS, INSTALL_HINT
 
     i = sub.add_parser(
         "import",
         help="turn a pandapower net, a MATPOWER case or a shipped benchmark into a config",
         description="Write the droopdesign config of a network: a pandapower JSON file, a "
         "MATPOWER case (.m, .mat) or a builtin benchmark (cigre_lv). Needs pandapower "
-        "(pip install droopdesign[pandapower]). Every gen, sgen and storage becomes a droop "
+        f"({INSTALL_HINT}). Every gen, sgen and storage becomes a droop "
         "inverter dispatched by pandapower's power flow; what cannot be represented is refused "
         "by name (exit 2) unless an option leaves it out (docs/import.md).",
     )
@@ -123,13 +127,12 @@ def _add_inverter_options(i: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``import``; returns the exit code."""
     from droopdesign._files import write_atomic
-    from droopdesign._text import one_line
     from droopdesign.cli.paths import check_target
     from droopdesign.config import build_config
     from droopdesign.errors import ConfigError
     from droopdesign.io import toml
     from droopdesign.io.netimport import ImportOptions, import_network, render
-    from droopdesign.pipeline.import_check import MATCH_TOL, match_power_flow
+    from droopdesign.pipeline.import_check import MATCH_TOL, match_power_flow, stability_at_gains
 
     out = Path(args.out)
     if args.out != "-":
@@ -164,14 +167,16 @@ def run(args: argparse.Namespace) -> int:
             f"the config's operating point differs from pandapower's power flow by more than "
             f"{MATCH_TOL:g} (below)"
         )
-    for w in warnings:
-        print(f"droopdesign: warning: {one_line(w)}", file=sys.stderr)
+    unstable = _stability_warning(stability_at_gains(config), args)
+    warnings += [unstable] if unstable else []
     if args.out == "-":
+        _warn(warnings)
         if match is not None:
             print(f"droopdesign: {match.summary()}", file=sys.stderr)
         sys.stdout.write(text)
         return 0
     write_atomic(out, text)
+    _warn(warnings)  # after the write: a failed one is its one line alone
     doc = result.document
     sys.stdout.write(
         f"wrote {out}: {len(doc['buses'])} buses, {len(doc['lines'])} branches, "
@@ -180,6 +185,34 @@ def run(args: argparse.Namespace) -> int:
     if match is not None:
         sys.stdout.write(match.summary() + "\n")
     return 0
+
+
+def _warn(warnings: list[str]) -> None:
+    from droopdesign._text import one_line
+
+    for w in warnings:
+        print(f"droopdesign: warning: {one_line(w)}", file=sys.stderr)
+
+
+def _stability_warning(stab: ImportStability | None, args: argparse.Namespace) -> str | None:
+    """The warning of an import whose configured level is unstable at the imported gains
+    (`droopdesign.pipeline.import_check.ImportStability`), naming the option that helps
+    (docs/import.md, "Why the coupling reactance"); None when stable or not computed."""
+    if stab is None or stab.unstable == 0:
+        return None
+    z = stab.rightmost
+    if not args.coupling_x_pu:
+        hint = "droop on resistive feeders needs a coupling reactance: try --coupling-x-pu 0.1"
+    elif not args.coupling_r_pu:
+        hint = "a lossless coupling leaves the network modes undamped: add --coupling-r-pu 0.015"
+    else:
+        hint = (
+            "try a smaller --frequency-droop-hz or --wf, or design the gains (droopdesign design)"
+        )
+    return (
+        f"the imported network is UNSTABLE at its gains ({stab.level}: {stab.unstable} unstable "
+        f"modes, rightmost {z.real:+.3f} ± {z.imag:.3f}j 1/s); {hint} (docs/import.md)"
+    )
 
 
 def _command(args: argparse.Namespace) -> str:
