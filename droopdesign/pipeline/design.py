@@ -56,11 +56,15 @@ from droopdesign.model.system import DroopSystem
 from droopdesign.model.uncertainty import droop_equivalent, perturbed
 from droopdesign.pipeline.analyze import Analysis, analysis_levels, run_analysis
 from droopdesign.pipeline.response import (
+    LinearScreen,
+    ResponseSearch,
     before_after,
+    linear_screen,
     performance_reasons,
     response_loss,
     response_search,
     scenario_summary,
+    screened_search,
 )
 from droopdesign.pipeline.scenarios import (
     scenario_checks,
@@ -582,14 +586,18 @@ def _scenario_rows(
     return rows, checks
 
 
-def _before_runs(config: Config, spec: DesignSpec, worst: str | None) -> list[SimulationRun]:
+def _before_runs(
+    config: Config, spec: DesignSpec, worst: str | None, first: SimulationRun | None = None
+) -> list[SimulationRun]:
     """The validation scenarios with the config's own gains (the *before* of the record),
-    of the nominal system and, when `worst` names a scenario, of that scenario."""
+    of the nominal system and, when `worst` names a scenario, of that scenario; `first`: the
+    nominal system's first one, already run (the ``response`` search's yardstick)."""
     systems = [config]
     worst_cfg = None if worst is None else worst_config(config, spec, worst)
     if worst_cfg is not None:
         systems.append(worst_cfg)
-    return [run_simulation(cfg) for c in systems for _, cfg in validation_scenarios(c, spec)]
+    cfgs = [cfg for c in systems for _, cfg in validation_scenarios(c, spec)]
+    return [first if j == 0 and first else run_simulation(cfg) for j, cfg in enumerate(cfgs)]
 
 
 def _simulated(
@@ -600,15 +608,16 @@ def _simulated(
     sharing: list[dict[str, Any]],
     timings: dict[str, float],
     worst: str | None,
+    first: SimulationRun | None = None,
 ) -> tuple[list[SimulationRun], list[str], list[SimulationRun], dict[str, Any]]:
-    """The validation runs of the design, the same scenarios with the config's gains, and the
-    record's before/after comparison."""
+    """The validation runs of the design, the same scenarios with the config's gains (`first`:
+    the first of them, already run), and the record's before/after comparison."""
     t0 = time.perf_counter()
     _progress.info("design: validating by simulation (%s)", ", ".join(spec.validate))
     validations, labels = _validations(found, designed, spec, worst)
     timings["validation_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    before_runs = _before_runs(config, spec, worst)
+    before_runs = _before_runs(config, spec, worst, first)
     timings["before_s"] = time.perf_counter() - t0
     compared = before_after(
         tuple(labels),
@@ -625,9 +634,13 @@ def _time_domain(spec: DesignSpec) -> bool:
     return names.objective_info(spec.objective).form == names.TIME_DOMAIN_FORM
 
 
-def _response_result(config: Config, problem: DesignProblem, eigen: MethodResult) -> MethodResult:
-    """The time-domain search of a ``response`` design: the phasor validation scenario with the
-    config's gains is the yardstick, the surrogate's design and the config's gains the starts
+def _response_result(
+    config: Config, problem: DesignProblem, eigen: MethodResult
+) -> tuple[MethodResult, SimulationRun]:
+    """The time-domain search of a ``response`` design and its yardstick, the first validation
+    scenario's run with the config's gains; the surrogate's design and the config's gains are
+    the starts. Screened by the linear step response where the scenario allows it
+    (`droopdesign.pipeline.response.screened_search`), else COBYLA on the simulations
     (`droopdesign.pipeline.response.response_search`)."""
     spec = problem.spec
     label, cfg = validation_scenarios(config, spec)[0]
@@ -637,23 +650,8 @@ def _response_result(config: Config, problem: DesignProblem, eigen: MethodResult
             "design.objective",
             f"the {label} run with the config's gains failed: no yardstick for 'response'",
         )
-    ref = reference.verdict.metrics.summary()
-    variables = problem.variables
-
-    # the E-PLL level's forced validation (emt_epll) asked for: the design must pass it too
-    with_epll = names.level_info(EPLL_LEVEL).forced_validation in spec.validate
-
-    def trial(z: np.ndarray) -> tuple[dict[str, Any] | None, float]:
-        g = variables.gains(z[None])[:, 0]
-        trial = with_design(cfg, g)
-        if with_epll:  # unstable with the E-PLLs: the emt_epll validation cannot pass
-            decay = level_analysis(trial, system_from_config(trial), EPLL_LEVEL).modes.decay_rate
-            if not decay >= EPLL_MIN_DECAY:
-                return None, float(decay - EPLL_MIN_DECAY) if np.isfinite(decay) else -1e3
-        return scenario_summary(trial, reference), 0.0
-
     starts = {"surrogate": np.asarray(eigen.z), "config": np.asarray(problem.z_nominal)}
-    search = response_search(trial, starts, ref, spec.response_evaluations)
+    search = _search(cfg, spec, problem.variables, reference, starts)
     info = dict(eigen.info) | {
         "surrogate": spec.response_surrogate,
         "surrogate_loss": eigen.loss,
@@ -663,10 +661,12 @@ def _response_result(config: Config, problem: DesignProblem, eigen: MethodResult
         "response_reference": search.reference,
         "response_scenario": label,
         "response_simulations": search.evaluations,
+        "response_screened": search.screened,
+        "response_search": search.how,
         "response_ratios": search.ratios,
         "response_binding": search.binding_guards(),
     }
-    return replace(
+    result = replace(
         eigen,
         z=search.z,
         loss=search.loss,
@@ -674,9 +674,64 @@ def _response_result(config: Config, problem: DesignProblem, eigen: MethodResult
         history=search.history,
         evaluations=eigen.evaluations + search.evaluations,
         message=f"{eigen.message}; then {search.evaluations} {label} simulations "
-        f"(COBYLA from the {search.start}'s gains): response loss {search.loss:.4f}",
+        f"({search.how}, from the {search.start}'s gains): response loss {search.loss:.4f}",
         info=info,
     )
+    return result, reference
+
+
+#: Relative difference below which a design's gains are the config's (the unit box's map and
+#: its inverse round to ~1e-15): its run is the yardstick's own.
+SAME_GAINS_RTOL = 1e-12
+
+
+def _search(
+    cfg: Config,
+    spec: DesignSpec,
+    variables: Any,
+    reference: SimulationRun,
+    starts: dict[str, np.ndarray],
+) -> ResponseSearch:
+    """The response search of scenario config `cfg` (the config's gains) from `starts`, its
+    yardstick `reference`: screened by the linear step response (`linear_screen`) where the
+    scenario allows it, else COBYLA on the simulations (the record says why)."""
+    ref = reference.verdict.metrics.summary()
+    # the E-PLL level's forced validation (emt_epll) asked for: the design must pass it too
+    with_epll = names.level_info(EPLL_LEVEL).forced_validation in spec.validate
+
+    def margin(z: np.ndarray) -> float:
+        """The E-PLL level's decay beyond its minimum (≥ 0: the emt_epll validation can
+        pass; 0 without it)."""
+        if not with_epll:
+            return 0.0
+        trial = with_design(cfg, variables.gains(z[None])[:, 0])
+        decay = level_analysis(trial, system_from_config(trial), EPLL_LEVEL).modes.decay_rate
+        return float(decay - EPLL_MIN_DECAY) if np.isfinite(decay) else -1e3
+
+    def simulate(z: np.ndarray) -> dict[str, Any] | None:
+        return scenario_summary(with_design(cfg, variables.gains(z[None])[:, 0]), reference)
+
+    def trial(z: np.ndarray) -> tuple[dict[str, Any] | None, float]:
+        m = margin(z)
+        return (simulate(z), 0.0) if m >= 0 else (None, m)
+
+    screen = linear_screen(cfg, reference, variables.gains)
+    if isinstance(screen, LinearScreen):
+        g = reference.system.gains
+        z = np.clip(np.asarray(starts["config"], float), 0.0, 1.0)
+        # the config's gains (to the unit box's rounding): the yardstick's own run
+        same = np.allclose(
+            variables.gains(z[None])[:, 0],
+            np.stack([g.kp, g.kv, g.wf]),
+            rtol=SAME_GAINS_RTOL,
+            atol=0.0,
+        )
+        known = {z.tobytes(): ref} if same else {}
+        return screened_search(
+            screen, simulate, margin, starts, ref, spec.response_evaluations, known
+        )
+    search = response_search(trial, starts, ref, spec.response_evaluations)
+    return replace(search, how=f"{search.how} (no linear screen: {screen})")
 
 
 def _response_check(
@@ -711,9 +766,10 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
     _log.info("design: %s, objective %s, %d variables", spec.method, spec.objective, problem.d)
     result = method.solve(eigen, workdir=workdir)
     timings["solve_s"] = time.perf_counter() - t0
+    first = None  # the response search's yardstick: the first before run
     if time_domain:
         t0 = time.perf_counter()
-        result = _response_result(config, problem, result)
+        result, first = _response_result(config, problem, result)
         timings["response_search_s"] = time.perf_counter() - t0
     _log.info("design: %s (%.2f s); re-checking", result.message, timings["solve_s"])
 
@@ -741,7 +797,11 @@ def _run_design(config: Config, workdir: Path | None, simulate: bool) -> DesignR
     if certificate is not None:
         timings["certificate_s"] = time.perf_counter() - t0
 
-    sims = _simulated(found, config, designed, spec, sharing, timings, worst) if simulate else None
+    sims = (
+        _simulated(found, config, designed, spec, sharing, timings, worst, first)
+        if simulate
+        else None
+    )
     if sims is None and found.status == "success":
         found.fail("validation_failed", "not validated by simulation")
     validations, labels, before_runs, compared = sims or ([], [], [], {})

@@ -17,19 +17,29 @@ the overshoot, the ISE and the frequency's peak deviation no worse than the conf
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import scipy.optimize
 
+from droopdesign import names
 from droopdesign._arrays import frozen
 from droopdesign._interrupt import native_stderr
+from droopdesign.analysis.linear_response import (
+    OUTPUTS,
+    LinearForm,
+    has_droop_layout,
+    linear_form,
+    step_responses,
+)
 from droopdesign.config import Config
 from droopdesign.config.performance import LIMITS, PerformanceSpec
 from droopdesign.model import operating_point, system_from_config
+from droopdesign.model.levels import build_level
 from droopdesign.pipeline.simulate import SimulationRun
 from droopdesign.simulate import get_simulator
+from droopdesign.simulate.schedule import segments
 from droopdesign.validate import Verdict
 from droopdesign.validate.metrics import WORST, response_metrics
 
@@ -186,10 +196,9 @@ def response_loss(summary: dict[str, Any] | None, reference: dict[str, Any]) -> 
 
 def scenario_summary(config: Config, reference: SimulationRun) -> dict[str, Any] | None:
     """The metric summary of `config`'s run of `reference`'s scenario, judged with the
-    reference run's reference steps (one yardstick for every design); None
+    reference run's reference steps (one yardstick for every design, `judged_summary`); None
     when the run fails. Only the simulator and the metrics: no verdict."""
-    ref = reference.verdict.metrics
-    if ref is None:
+    if reference.verdict.metrics is None:
         return None
     sc = reference.scenario
     system = system_from_config(config)
@@ -198,15 +207,42 @@ def scenario_summary(config: Config, reference: SimulationRun) -> dict[str, Any]
         res = get_simulator(sc.backend, sc.solver).run(config, system, op, sc)
     if res.status != "ok":
         return None
-    t = res.t_s
-    t_first = min([ev.t_s for ev in sc.events], default=0.0)
-    t_last = max([ev.t_s for ev in sc.events], default=0.0)
+    return judged_summary(reference, res.t_s, res.outputs)
+
+
+def judged_outputs(reference: SimulationRun) -> tuple[str, ...]:
+    """The outputs the reference run's metrics judge (P, Q, f, |V| of every inverter)."""
+    ref = reference.verdict.metrics
+    if ref is None:
+        return ()
+    return tuple(dict.fromkeys((*ref.settling_time_s, *ref.f_peak_mhz, *ref.v_deviation_pct)))
+
+
+def event_indices(reference: SimulationRun, t: np.ndarray) -> tuple[int, int]:
+    """(i_first, i_event): the last samples of `t` at or before the first and the last event
+    of the reference run's scenario (docs/metrics.md)."""
+    events = reference.scenario.events
+    t_first = min([ev.t_s for ev in events], default=0.0)
+    t_last = max([ev.t_s for ev in events], default=0.0)
     i_first = max(int(np.searchsorted(t, t_first, side="right")) - 1, 0)
     i_event = max(int(np.searchsorted(t, t_last, side="right")) - 1, 0)
-    judged = (*ref.settling_time_s, *ref.f_peak_mhz, *ref.v_deviation_pct)
-    outs = {k: res.outputs[k] for k in dict.fromkeys(judged)}
+    return i_first, i_event
+
+
+def judged_summary(
+    reference: SimulationRun, t: np.ndarray, outputs: dict[str, np.ndarray]
+) -> dict[str, Any] | None:
+    """The metric summary (`droopdesign.validate.metrics.response_metrics`) of a response
+    `outputs` (output key ↦ samples at `t`, s) of the reference run's scenario, with the
+    reference run's reference steps and nominal values: a simulation's and the linear
+    screen's (`LinearScreen`) alike. None when a judged output is not finite."""
+    ref = reference.verdict.metrics
+    if ref is None:
+        return None
+    outs = {k: outputs[k] for k in judged_outputs(reference)}
     if not all(np.all(np.isfinite(y)) for y in outs.values()):
         return None
+    i_first, i_event = event_indices(reference, t)
     m = response_metrics(
         t,
         outs,
@@ -243,7 +279,12 @@ class ResponseSearch:
         The best design's `figure_ratios` (empty when its run failed).
     fastest : dict
         The `figure_ratios` of the design tried that settled fastest, whatever its guarded
-        figures (what faster settling costs: `binding_guards`).
+        figures (what faster settling costs: `binding_guards`); of a screened search
+        (`screened_search`) the screen's corrected figures of the designs it tried.
+    screened : int
+        Linear step responses the screen evaluated (0: no screen).
+    how : str
+        How the search went (the record's ``response_search``).
     """
 
     z: np.ndarray
@@ -255,6 +296,8 @@ class ResponseSearch:
     history: np.ndarray
     ratios: dict[str, float]
     fastest: dict[str, float]
+    screened: int = 0
+    how: str = "COBYLA on the simulations"
 
     def binding_guards(self) -> dict[str, float]:
         """The guarded figures the fastest-settling design tried made worse (ratio > 1), when
@@ -269,6 +312,11 @@ class ResponseSearch:
 
 #: Initial step of the search (unit-box units; COBYLA's rhobeg).
 SEARCH_STEP = 0.1
+#: How far below 1 COBYLA holds each guarded ratio (not the loss's threshold): 10× the
+#: backends' own disagreement on a ratio (phasor against EMT: ~1e-8 of the frequency peak's
+#: on the paper's case I), so that a design held in the searched scenario holds in the
+#: other validations too; COBYLA otherwise ends on the constraint's boundary.
+GUARD_MARGIN = 1e-7
 
 
 def response_search(
@@ -347,7 +395,7 @@ def _cobyla(trial: Callable, z0: np.ndarray, budget: int) -> None:
         return float(max(settle) + MEAN_WEIGHT * np.mean(settle))
 
     def guard(k: str) -> Callable[[np.ndarray], float]:
-        return lambda z: 1.0 - trial(z)[1].get(k, 2.0)
+        return lambda z: 1.0 - GUARD_MARGIN - trial(z)[1].get(k, 2.0)
 
     cons = [{"type": "ineq", "fun": guard(k)} for k in GUARDED_FIGURES]
     cons.append({"type": "ineq", "fun": lambda z: trial(z)[2]})
@@ -361,3 +409,325 @@ def _cobyla(trial: Callable, z0: np.ndarray, budget: int) -> None:
         constraints=cons,
         options={"rhobeg": SEARCH_STEP, "maxiter": budget, "tol": 1e-4},
     )
+
+
+#: The linear outputs (`droopdesign.analysis.linear_response.OUTPUTS`) as a simulation names
+#: them, with the factor from the linear output's unit: Δω (rad/s) → Δf (Hz).
+SIMULATED = {
+    "p_w": ("p_w", 1.0),
+    "q_var": ("q_var", 1.0),
+    "omega_rad_s": ("f_hz", 1.0 / (2.0 * np.pi)),
+    "e_v": ("v_ll_v", 1.0),
+}
+#: The figures the screen corrects by the simulation's own (`screened_search`).
+SCREENED_FIGURES = (*OBJECTIVE_FIGURES, *GUARDED_FIGURES)
+#: Most designs a screened search confirms by simulation before it takes the simulations'
+#: own COBYLA (`response_search`) for the rest of its budget.
+MAX_CONFIRMATIONS = 4
+#: Linear step responses per COBYLA stage of the screen.
+SCREEN_EVALUATIONS = 60
+
+
+@dataclass(frozen=True)
+class LinearScreen:
+    """The linear step response of the reference run's scenario as a function of the design:
+    the level's linear model in the set-points (`droopdesign.analysis.linear_response`,
+    batched over designs by the level's affine A), on the reference run's output grid, each
+    output its value before the first event plus the linear response, judged by the same
+    metrics as a simulation (`judged_summary`).
+
+    Attributes
+    ----------
+    form : LinearForm
+        The level's (A, B, C, D) as functions of the gains.
+    gains : callable
+        z (k, d) (unit box) → gains (3, k, n): kp (rad/s per W), kv (V per var), wf (rad/s).
+    basis_scale : float
+        kv over the level's kv' (V LL rms per var).
+    steps : tuple of (float, ndarray)
+        The scenario's set-point steps (t_e (s), ΔP0_1, ΔQ0_1, … (W, var)).
+    rows : dict
+        Judged output key → (row of C, factor to its unit).
+    base : dict
+        Judged output key → its value before the first event (the reference run's).
+    reference : SimulationRun
+        The config's gains' run (its grid, events and reference steps).
+    at_config : dict or None
+        The screen's summary at the config's gains.
+    """
+
+    form: LinearForm
+    gains: Callable[[np.ndarray], np.ndarray]
+    basis_scale: float
+    steps: tuple[tuple[float, np.ndarray], ...]
+    rows: dict[str, tuple[int, float]]
+    base: dict[str, float]
+    reference: SimulationRun
+    at_config: dict[str, Any] | None = None
+
+    def summaries(self, z: np.ndarray) -> list[dict[str, Any] | None]:
+        """The metric summary of the linear response of every design z (k, d) (None where
+        its eigenvectors are too ill-conditioned or its response is not finite)."""
+        kp, kv, wf = self.gains(np.atleast_2d(np.asarray(z, float)))
+        return self.at_gains(kp, kv, wf)
+
+    def at_gains(
+        self, kp: np.ndarray, kv: np.ndarray, wf: np.ndarray
+    ) -> list[dict[str, Any] | None]:
+        """`summaries` at the gains (k, n): kp (rad/s per W), kv (V per var), wf (rad/s)."""
+        a, b, d = self.form.matrices(kp, np.asarray(kv, float) / self.basis_scale, wf)
+        t = np.asarray(self.reference.result.t_s, float)
+        # from the first event's sample on: all the metrics read (the response is 0 before)
+        t = t[event_indices(self.reference, t)[0] :]
+        resp = step_responses(a, b, self.form.c, d, t, self.steps)
+        out: list[dict[str, Any] | None] = []
+        for y, ok in zip(resp.y, resp.ok, strict=True):
+            outs = {k: self.base[k] + f * y[row] for k, (row, f) in self.rows.items()}
+            out.append(judged_summary(self.reference, t, outs) if ok else None)
+        return out
+
+
+def linear_screen(
+    config: Config, reference: SimulationRun, gains: Callable[[np.ndarray], np.ndarray]
+) -> LinearScreen | str:
+    """The `LinearScreen` of `reference`'s scenario (`config`: the scenario's config with the
+    config's gains), or why there is none (a str): the scenario is not a phasor run, its
+    equilibrium moves with the gains (``droop`` mode), it switches the network, its level has
+    no droop states to take the set-points from (`has_droop_layout`), a gain is 0, or the
+    screen's response at the config's gains is refused."""
+    sc = reference.scenario
+    if sc.backend != names.PHASOR or reference.verdict.metrics is None:
+        return f"the {sc.backend} scenario is judged by its own model only"
+    system = system_from_config(config)
+    if not system.fixed_equilibrium:
+        return "the equilibrium moves with the gains (droop mode)"
+    op = operating_point(system)
+    segs = segments(config, system, op, sc)
+    if any(seg.network_event >= 0 for seg in segs):
+        return "the scenario switches the network"
+    model = build_level(sc.fidelity, config, system)
+    inverters = system.network.inverter_names
+    if not has_droop_layout(model, inverters):
+        return f"the {sc.fidelity} level has no [Δω, e_d, e_q] states per inverter"
+    try:
+        form = linear_form(model, config.setpoint)
+    except ValueError as exc:
+        return str(exc)
+    t = np.asarray(reference.result.t_s, float)
+    i_first, _ = event_indices(reference, t)
+    index = {f"{inv}.{SIMULATED[q][0]}": (4 * i + j, SIMULATED[q][1])
+             for i, inv in enumerate(inverters) for j, q in enumerate(OUTPUTS)}  # fmt: skip
+    judged = judged_outputs(reference)
+    if not set(judged) <= set(index):
+        return "the scenario judges outputs the linear model does not have"
+    screen = LinearScreen(
+        form=form,
+        gains=gains,
+        basis_scale=float(system.basis_scale),
+        steps=_setpoint_steps(op, segs),
+        rows={k: index[k] for k in judged},
+        base={k: float(reference.result.outputs[k][i_first]) for k in judged},
+        reference=reference,
+    )
+    g = system.gains
+    at = screen.at_gains(*(np.asarray(x, float)[None] for x in (g.kp, g.kv, g.wf)))[0]
+    if at is None:
+        return "the linear response at the config's gains is refused (ill-conditioned)"
+    return replace(screen, at_config=at)
+
+
+def _setpoint_steps(op: Any, segs: list) -> tuple[tuple[float, np.ndarray], ...]:
+    """(t_e, Δu) per segment whose set-points differ from the previous one's (the first
+    segment against the operating point's), Δu = ΔP0_1, ΔQ0_1, ΔP0_2, … (W, var)."""
+    p0, q0 = np.asarray(op.p0_w, float), np.asarray(op.q0_var, float)
+    out = []
+    for seg in segs:
+        dp, dq = np.asarray(seg.p0_w) - p0, np.asarray(seg.q0_var) - q0
+        if np.any(dp != 0) or np.any(dq != 0):
+            out.append((float(seg.t0), frozen(np.ravel(np.column_stack([dp, dq])))))
+        p0, q0 = np.asarray(seg.p0_w, float), np.asarray(seg.q0_var, float)
+    return tuple(out)
+
+
+def screened_search(
+    screen: LinearScreen,
+    simulate: Callable[[np.ndarray], dict[str, Any] | None],
+    margin: Callable[[np.ndarray], float],
+    starts: dict[str, np.ndarray],
+    reference: dict[str, Any],
+    max_evaluations: int,
+    known: dict[bytes, dict[str, Any]] | None = None,
+) -> ResponseSearch:
+    """`response_search` on the linear screen, each design it proposes confirmed by simulation.
+
+    The starts are simulated (as `response_search` does), but for those whose run is `known`
+    (the config's gains: the yardstick's own run). Every `SCREENED_FIGURES` figure F of the
+    screen is corrected by the simulation's own error at the design z_c last simulated (at
+    first the best start): F(z) ≈ F_lin(z) + F_sim(z_c) − F_lin(z_c), exact at z_c. COBYLA
+    (`response_search`) on those figures from z_c finds a design; one simulation confirms it
+    and it becomes z_c, until the screen's best is z_c itself (the corrected screen agrees
+    with the simulation there and finds nothing better nearby) or `MAX_CONFIRMATIONS`
+    designs are simulated. The design is the best simulated one. Where the screen does not
+    settle on the best design simulated, or finds nothing better than the config's gains,
+    the simulations' own COBYLA (`response_search`) goes on from the best of them with the
+    rest of `max_evaluations`: the screen proposes, the simulation always decides.
+
+    Parameters
+    ----------
+    screen : LinearScreen
+    simulate : callable
+        z → the run's metric summary (None when it fails).
+    margin : callable
+        z → the margin of any further requirement (≥ 0 when met; a design below it is not
+        simulated and counts as failed).
+    starts : dict
+        Named designs (unit box) to start from.
+    reference : dict
+        The config's gains' metric summary (the yardstick).
+    max_evaluations : int
+        Most simulations in all.
+    known : dict, optional
+        z.tobytes() (a start, clipped to the box) → the metric summary of its run, already
+        simulated (not counted).
+    """
+    cache: dict[bytes, dict[str, Any] | None] = {}
+    margins: dict[bytes, float] = {}
+    tried: list[dict[str, float]] = []
+    clipped = {k: np.clip(np.asarray(z, float), 0.0, 1.0) for k, z in starts.items()}
+    first = np.stack(list(clipped.values()))
+    for z, s in zip(first, screen.summaries(first), strict=True):  # the starts in one batch
+        cache[z.tobytes()] = s
+
+    def linear(z: np.ndarray) -> dict[str, Any] | None:
+        key = z.tobytes()
+        if key not in cache:
+            cache[key] = screen.summaries(z[None])[0]
+        return cache[key]
+
+    def margin_of(z: np.ndarray) -> float:
+        key = z.tobytes()
+        if key not in margins:
+            margins[key] = float(margin(z))
+        return margins[key]
+
+    def corrected(correction: dict[str, float]) -> Callable:
+        def trial(z: np.ndarray) -> tuple[dict[str, Any] | None, float]:
+            m = margin_of(z)
+            s = linear(z) if m >= 0 else None
+            if s is None:
+                return None, m
+            s = s | {k: float(s[k]) + correction[k] for k in SCREENED_FIGURES}
+            tried.append(figure_ratios(s, reference))
+            return s, m
+
+        return trial
+
+    sims = _Simulations(simulate, margin_of, reference, max_evaluations)
+    for key, summary in (known or {}).items():
+        sims.know(np.frombuffer(key), summary)
+    start_losses = {}
+    for name, z in clipped.items():  # the starts simulated, as `response_search` does
+        sims.run(z)
+        start_losses[name] = sims.runs[z.tobytes()][0]
+    name = min(start_losses, key=start_losses.get)
+    settled = False
+    started, settled = sims.count, False
+    zc = clipped[name]  # the design the screen is corrected at and searches from
+    while sims.count - started < MAX_CONFIRMATIONS and sims.count < max_evaluations:
+        sc, at = sims.runs[zc.tobytes()][2], linear(zc)
+        if sc is None or at is None:
+            break
+        correction = {k: float(sc[k]) - float(at[k]) for k in SCREENED_FIGURES}
+        found = response_search(corrected(correction), {"last": zc}, reference, SCREEN_EVALUATIONS)
+        z = np.asarray(found.z, float)
+        if z.tobytes() == zc.tobytes():  # nothing better by the screen corrected here
+            settled = zc.tobytes() == sims.best_key()
+            break
+        if z.tobytes() in sims.runs:  # back to a design simulated before: no progress
+            break
+        sims.run(z)
+        zc = z
+    confirmed = sims.count - started
+    how = (
+        f"COBYLA on {len(cache)} linear step responses, {confirmed} designs confirmed by simulation"
+    )
+    best = sims.runs[sims.best_key()][0] if sims.runs else FAILED_LOSS
+    if not settled or best >= response_loss(reference, reference):
+        # the screen did not settle, or found nothing better: the simulations decide the rest
+        more = {"screened": sims.runs[sims.best_key()][1]} if sims.runs else clipped
+        before = sims.count
+        response_search(sims.trial, more, reference, max_evaluations)
+        how += f"; then COBYLA on {sims.count - before} more simulations"
+    return sims.result(name, start_losses, tried, how, len(cache))
+
+
+class _Simulations:
+    """The simulations of a screened search: each design run once, at most `limit` runs."""
+
+    def __init__(
+        self, simulate: Callable, margin: Callable, reference: dict[str, Any], limit: int
+    ) -> None:
+        self.simulate, self.margin, self.reference, self.limit = simulate, margin, reference, limit
+        self.runs: dict[bytes, tuple[float, np.ndarray, dict[str, Any] | None]] = {}
+        self.order: list[float] = []
+
+    @property
+    def count(self) -> int:
+        return len(self.order)
+
+    def best_key(self) -> bytes:
+        return min(self.runs, key=lambda k: self.runs[k][0])
+
+    def know(self, z: np.ndarray, summary: dict[str, Any]) -> None:
+        """Design z's run, already simulated (not counted), judged as `run` judges."""
+        m = self.margin(z)
+        loss = response_loss(summary, self.reference) if m >= 0 else FAILED_LOSS - m
+        self.runs[z.tobytes()] = (loss, z, summary if m >= 0 else None)
+
+    def run(self, z: np.ndarray) -> tuple[dict[str, Any] | None, float]:
+        """The summary and margin of design z: simulated once (not at all below its margin;
+        a failed design past `limit` simulations)."""
+        key = z.tobytes()
+        m = self.margin(z)
+        if key not in self.runs:
+            if self.count >= self.limit:
+                return None, -1.0
+            s = self.simulate(z) if m >= 0 else None
+            loss = response_loss(s, self.reference) if m >= 0 else FAILED_LOSS - m
+            self.runs[key] = (loss, z, s)
+            self.order.append(loss)
+        return self.runs[key][2], m
+
+    def trial(self, z: np.ndarray) -> tuple[dict[str, Any] | None, float]:
+        """`response_search`'s trial (z clipped to the box)."""
+        return self.run(np.clip(np.asarray(z, float), 0.0, 1.0))
+
+    def result(
+        self,
+        start: str,
+        start_losses: dict[str, float],
+        tried: list[dict[str, float]],
+        how: str,
+        screened: int,
+    ) -> ResponseSearch:
+        """The `ResponseSearch` of the best design simulated."""
+        loss, z, s = self.runs[self.best_key()]
+        ratios = {} if s is None else figure_ratios(s, self.reference)
+        seen = tried + [figure_ratios(v[2], self.reference) for v in self.runs.values() if v[2]]
+        fastest = min(seen, key=lambda r: max(r[k] for k in OBJECTIVE_FIGURES)) if seen else {}
+        order = np.asarray(self.order, float)
+        return ResponseSearch(
+            z=frozen(z),
+            loss=float(loss),
+            start=start,
+            start_losses=start_losses,
+            reference=self.reference,
+            evaluations=self.count,
+            history=frozen(
+                np.column_stack([np.arange(1, order.size + 1), np.minimum.accumulate(order)])
+            ),
+            ratios=ratios,
+            fastest=dict(fastest),
+            screened=screened,
+            how=how,
+        )
