@@ -59,6 +59,22 @@ def test_main_job_beats_the_paper_gains_in_emt(main_job):
     )
 
 
+def test_main_job_search_is_screened_and_confirmed_by_few_simulations(main_job):
+    """The main job's search runs on the linear step response (issue 26): a few simulations
+    (the starts and the designs it proposes) instead of ~40, and the design it claims is the
+    one a simulation judged: the record's loss is the response loss of the validation run of
+    the same scenario (`_response_check`, recomputed from the verdicts)."""
+    from droopdesign.pipeline.response import MAX_CONFIRMATIONS
+
+    info = main_job.result.info
+    assert "linear step responses" in info["response_search"]
+    assert "more simulations" not in info["response_search"]
+    assert 1 <= info["response_simulations"] <= 2 + MAX_CONFIRMATIONS
+    assert info["response_screened"] > info["response_simulations"]
+    check = next(c for c in main_job.checks if c.name.startswith("response loss"))
+    assert check.value == pytest.approx(main_job.result.loss, rel=1e-9)
+
+
 def _independent_figures(run) -> dict[str, tuple[float, float]]:
     """(settling time, overshoot) of every P and Q output of a run of the paper's step
     (+10 % P0 of DG2, +10 % Q0 of DG3 at 0.5 s), against those commanded steps, written here

@@ -182,3 +182,99 @@ def test_the_batch_equals_the_level_built_at_each_design():
         for j in range(3 * k, 3 * k + 3):
             err = np.max(np.abs(batch.y[j] - one), axis=1)
             assert np.all(err <= 1e-6 * np.max(np.abs(one), axis=1) + 1e-12), (k, j, err)
+
+
+@pytest.fixture(scope="module")
+def screen_case():
+    """The main job's search scenario (phasor, dynamic_network level) with the config's gains:
+    its run, its linear screen and the design variables."""
+    from droopdesign.design.problem import design_problem
+    from droopdesign.pipeline.design import validation_scenarios
+    from droopdesign.pipeline.response import linear_screen
+
+    cfg = load_config(CASE1)
+    problem = design_problem(cfg)
+    _, scenario = validation_scenarios(cfg, problem.spec)[0]
+    reference = run_simulation(scenario)
+    screen = linear_screen(scenario, reference, problem.variables.gains)
+    assert not isinstance(screen, str), screen
+    return problem, reference, screen
+
+
+def test_the_screen_reads_the_simulations_metrics_off_the_linear_response(screen_case):
+    """At the config's gains the screen's figures (the same metric functions on the linear
+    response of the 10 % steps) are the simulation's to the linearization's error: settling
+    within a few samples, the overshoot and the peaks within ~1 % (the steps' share of the
+    inverters' power is 10 %, the remainder a few % of that)."""
+    _, reference, screen = screen_case
+    lin, sim = screen.at_config, reference.verdict.metrics.summary()
+    dt = float(reference.result.t_s[1] - reference.result.t_s[0])
+    for key in ("p_settling_s", "q_settling_s", "f_settling_s"):
+        assert lin[key] == pytest.approx(sim[key], abs=10 * dt), key
+    for key in ("p_overshoot_pct", "q_overshoot_pct", "f_peak_mhz", "p_ise_sum_s", "q_ise_sum_s"):
+        assert lin[key] == pytest.approx(sim[key], rel=1e-2), key
+    assert lin["p_settling_output"] == sim["p_settling_output"]
+
+
+def test_the_simulation_decides_what_the_screen_proposes(screen_case):
+    """`screened_search` with a `simulate` that agrees with the screen settles after a few
+    simulations on a design better than the config's gains; one whose frequency peak grows
+    away from the config's gains (the screen does not see it) makes every proposal fail in
+    simulation: the search falls back to COBYLA on the simulations and the result is judged by
+    `simulate` alone."""
+    from droopdesign.pipeline.response import (
+        MAX_CONFIRMATIONS,
+        response_loss,
+        screened_search,
+    )
+
+    problem, reference, screen = screen_case
+    ref = reference.verdict.metrics.summary()
+    z0 = np.clip(np.asarray(problem.z_nominal), 0.0, 1.0)
+    starts = {"config": z0}
+    calls = []
+
+    def agree(z):
+        calls.append(z)
+        return screen.summaries(z[None])[0]
+
+    s = screened_search(screen, agree, lambda z: 0.0, starts, ref, 40)
+    assert s.evaluations == len(calls) <= 1 + MAX_CONFIRMATIONS
+    assert s.loss == pytest.approx(response_loss(agree(np.asarray(s.z)), ref))
+    assert s.loss < 1.0
+    assert "more simulations" not in s.how
+
+    def peak_grows(z):
+        out = dict(screen.summaries(z[None])[0])
+        out["f_peak_mhz"] = ref["f_peak_mhz"] * (1.0 + float(np.sum(np.abs(z - z0))))
+        return out
+
+    s = screened_search(screen, peak_grows, lambda z: 0.0, starts, ref, 12)
+    assert "more simulations" in s.how
+    assert s.evaluations <= 12
+    assert s.loss == pytest.approx(response_loss(peak_grows(np.asarray(s.z)), ref))
+    assert s.ratios["f_peak_mhz"] <= 1.0 + 1e-9  # only the config's gains hold it
+
+
+def test_no_screen_where_the_scenario_switches_the_network_or_the_equilibrium_moves():
+    """The linear screen needs a fixed equilibrium and one network: a load step or ``droop``
+    mode gets a reason (the search then runs on the simulations)."""
+    from droopdesign.pipeline.response import linear_screen
+
+    cfg = _config()
+    sc = SimulationSpec(
+        backend="phasor",
+        fidelity=LEVEL,
+        t_end_s=0.3,
+        dt_s=1e-3,
+        events=(EventSpec(t_s=0.1, kind="load_scale", target="2", value=1.2),),
+    )
+    stepped = replace(cfg, simulation=sc)
+    run = run_simulation(stepped)
+
+    def gains(z):
+        return np.broadcast_to(np.array([[5e-4], [5e-4], [75.4]])[:, None, :], (3, len(z), 3))
+
+    assert "switches the network" in linear_screen(stepped, run, gains)
+    droop = replace(stepped, operating_point=replace(cfg.operating_point, mode="droop"))
+    assert "droop mode" in linear_screen(droop, run, gains)

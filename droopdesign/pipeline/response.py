@@ -590,39 +590,10 @@ def screened_search(
         z.tobytes() (a start, clipped to the box) → the metric summary of its run, already
         simulated (not counted).
     """
-    cache: dict[bytes, dict[str, Any] | None] = {}
-    margins: dict[bytes, float] = {}
-    tried: list[dict[str, float]] = []
+    scr = _Screened(screen, margin, reference)
     clipped = {k: np.clip(np.asarray(z, float), 0.0, 1.0) for k, z in starts.items()}
-    first = np.stack(list(clipped.values()))
-    for z, s in zip(first, screen.summaries(first), strict=True):  # the starts in one batch
-        cache[z.tobytes()] = s
-
-    def linear(z: np.ndarray) -> dict[str, Any] | None:
-        key = z.tobytes()
-        if key not in cache:
-            cache[key] = screen.summaries(z[None])[0]
-        return cache[key]
-
-    def margin_of(z: np.ndarray) -> float:
-        key = z.tobytes()
-        if key not in margins:
-            margins[key] = float(margin(z))
-        return margins[key]
-
-    def corrected(correction: dict[str, float]) -> Callable:
-        def trial(z: np.ndarray) -> tuple[dict[str, Any] | None, float]:
-            m = margin_of(z)
-            s = linear(z) if m >= 0 else None
-            if s is None:
-                return None, m
-            s = s | {k: float(s[k]) + correction[k] for k in SCREENED_FIGURES}
-            tried.append(figure_ratios(s, reference))
-            return s, m
-
-        return trial
-
-    sims = _Simulations(simulate, margin_of, reference, max_evaluations)
+    scr.batch(np.stack(list(clipped.values())))  # the starts' linear responses in one batch
+    sims = _Simulations(simulate, scr.margin, reference, max_evaluations)
     for key, summary in (known or {}).items():
         sims.know(np.frombuffer(key), summary)
     start_losses = {}
@@ -630,35 +601,83 @@ def screened_search(
         sims.run(z)
         start_losses[name] = sims.runs[z.tobytes()][0]
     name = min(start_losses, key=start_losses.get)
-    settled = False
-    started, settled = sims.count, False
-    zc = clipped[name]  # the design the screen is corrected at and searches from
-    while sims.count - started < MAX_CONFIRMATIONS and sims.count < max_evaluations:
-        sc, at = sims.runs[zc.tobytes()][2], linear(zc)
+    started = sims.count
+    settled = _confirmations(scr, sims, clipped[name])
+    how = (
+        f"COBYLA on {len(scr.cache)} linear step responses, {sims.count - started} designs "
+        "confirmed by simulation"
+    )
+    if not settled or sims.runs[sims.best_key()][0] >= response_loss(reference, reference):
+        # the screen did not settle, or found nothing better: the simulations decide the rest
+        before = sims.count
+        response_search(sims.trial, {"screened": sims.runs[sims.best_key()][1]}, reference,
+                        max_evaluations)  # fmt: skip
+        how += f"; then COBYLA on {sims.count - before} more simulations"
+    return sims.result(name, start_losses, scr.tried, how, len(scr.cache))
+
+
+def _confirmations(scr: _Screened, sims: _Simulations, zc: np.ndarray) -> bool:
+    """The screen's proposals from `zc` on, each simulated and the next z_c (the loop of
+    `screened_search`); whether it settled on the best design simulated."""
+    started = sims.count
+    while sims.count - started < MAX_CONFIRMATIONS and sims.count < sims.limit:
+        sc, at = sims.runs[zc.tobytes()][2], scr.linear(zc)
         if sc is None or at is None:
-            break
+            return False
         correction = {k: float(sc[k]) - float(at[k]) for k in SCREENED_FIGURES}
-        found = response_search(corrected(correction), {"last": zc}, reference, SCREEN_EVALUATIONS)
+        found = response_search(scr.trial(correction), {"last": zc}, scr.reference,
+                                SCREEN_EVALUATIONS)  # fmt: skip
         z = np.asarray(found.z, float)
         if z.tobytes() == zc.tobytes():  # nothing better by the screen corrected here
-            settled = zc.tobytes() == sims.best_key()
-            break
+            return zc.tobytes() == sims.best_key()
         if z.tobytes() in sims.runs:  # back to a design simulated before: no progress
-            break
+            return False
         sims.run(z)
         zc = z
-    confirmed = sims.count - started
-    how = (
-        f"COBYLA on {len(cache)} linear step responses, {confirmed} designs confirmed by simulation"
-    )
-    best = sims.runs[sims.best_key()][0] if sims.runs else FAILED_LOSS
-    if not settled or best >= response_loss(reference, reference):
-        # the screen did not settle, or found nothing better: the simulations decide the rest
-        more = {"screened": sims.runs[sims.best_key()][1]} if sims.runs else clipped
-        before = sims.count
-        response_search(sims.trial, more, reference, max_evaluations)
-        how += f"; then COBYLA on {sims.count - before} more simulations"
-    return sims.result(name, start_losses, tried, how, len(cache))
+    return False
+
+
+class _Screened:
+    """The linear screen of a `screened_search`: each design's linear response once, its
+    margin once, and the designs tried with their corrected figures."""
+
+    def __init__(self, screen: LinearScreen, margin: Callable, reference: dict[str, Any]):
+        self.screen, self._margin, self.reference = screen, margin, reference
+        self.cache: dict[bytes, dict[str, Any] | None] = {}
+        self.margins: dict[bytes, float] = {}
+        self.tried: list[dict[str, float]] = []
+
+    def batch(self, z: np.ndarray) -> None:
+        """The linear responses of the designs z (k, d), in one batch."""
+        for zi, s in zip(z, self.screen.summaries(z), strict=True):
+            self.cache[zi.tobytes()] = s
+
+    def linear(self, z: np.ndarray) -> dict[str, Any] | None:
+        """The screen's metric summary of design z (None: refused)."""
+        key = z.tobytes()
+        if key not in self.cache:
+            self.cache[key] = self.screen.summaries(z[None])[0]
+        return self.cache[key]
+
+    def margin(self, z: np.ndarray) -> float:
+        key = z.tobytes()
+        if key not in self.margins:
+            self.margins[key] = float(self._margin(z))
+        return self.margins[key]
+
+    def trial(self, correction: dict[str, float]) -> Callable:
+        """`response_search`'s trial on the screen's figures plus `correction`."""
+
+        def trial(z: np.ndarray) -> tuple[dict[str, Any] | None, float]:
+            m = self.margin(z)
+            s = self.linear(z) if m >= 0 else None
+            if s is None:
+                return None, m
+            s = s | {k: float(s[k]) + correction[k] for k in SCREENED_FIGURES}
+            self.tried.append(figure_ratios(s, self.reference))
+            return s, m
+
+        return trial
 
 
 class _Simulations:
