@@ -196,7 +196,7 @@ def screen_case():
     problem = design_problem(cfg)
     _, scenario = validation_scenarios(cfg, problem.spec)[0]
     reference = run_simulation(scenario)
-    screen = linear_screen(scenario, reference, problem.variables.gains)
+    screen = linear_screen(scenario, reference, problem.variables.gains, problem.d)
     assert not isinstance(screen, str), screen
     return problem, reference, screen
 
@@ -275,6 +275,11 @@ def test_no_screen_where_the_scenario_switches_the_network_or_the_equilibrium_mo
     def gains(z):
         return np.broadcast_to(np.array([[5e-4], [5e-4], [75.4]])[:, None, :], (3, len(z), 3))
 
-    assert "switches the network" in linear_screen(stepped, run, gains)
+    assert "switches the network" in linear_screen(stepped, run, gains, 1)
     droop = replace(stepped, operating_point=replace(cfg.operating_point, mode="droop"))
-    assert "droop mode" in linear_screen(droop, run, gains)
+    assert "droop mode" in linear_screen(droop, run, gains, 1)
+
+    def with_impedance(z):  # kp, kv, wf, Rv, Lv (`droopdesign.design.nonaffine`)
+        return np.concatenate([gains(z), np.zeros((2, len(z), 3))])
+
+    assert "more than kp, kv and wf" in linear_screen(stepped, run, with_impedance, 1)

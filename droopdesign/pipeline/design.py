@@ -715,7 +715,7 @@ def _search(
         m = margin(z)
         return (simulate(z), 0.0) if m >= 0 else (None, m)
 
-    screen = linear_screen(cfg, reference, variables.gains)
+    screen = linear_screen(cfg, reference, variables.gains, variables.d)
     if isinstance(screen, LinearScreen):
         g = reference.system.gains
         z = np.clip(np.asarray(starts["config"], float), 0.0, 1.0)

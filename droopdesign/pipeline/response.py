@@ -488,13 +488,17 @@ class LinearScreen:
 
 
 def linear_screen(
-    config: Config, reference: SimulationRun, gains: Callable[[np.ndarray], np.ndarray]
+    config: Config, reference: SimulationRun, gains: Callable[[np.ndarray], np.ndarray], d: int
 ) -> LinearScreen | str:
     """The `LinearScreen` of `reference`'s scenario (`config`: the scenario's config with the
-    config's gains), or why there is none (a str): the scenario is not a phasor run, its
-    equilibrium moves with the gains (``droop`` mode), it switches the network, its level has
-    no droop states to take the set-points from (`has_droop_layout`), a gain is 0, or the
-    screen's response at the config's gains is refused."""
+    config's gains; `gains`: the map of the `d` design variables to kp, kv, wf), or why there
+    is none (a str): the design varies more than kp, kv, wf (a virtual impedance), the
+    scenario is not a phasor run, its equilibrium moves with the gains (``droop`` mode), it
+    switches the network, its level has no droop states to take the set-points from
+    (`has_droop_layout`), a gain is 0, or the screen's response at the config's gains is
+    refused."""
+    if np.shape(gains(np.zeros((1, d))))[0] != 3:
+        return "the design varies more than kp, kv and wf"
     sc = reference.scenario
     if sc.backend != names.PHASOR or reference.verdict.metrics is None:
         return f"the {sc.backend} scenario is judged by its own model only"
