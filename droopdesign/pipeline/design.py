@@ -597,7 +597,9 @@ def _before_runs(
     if worst_cfg is not None:
         systems.append(worst_cfg)
     cfgs = [cfg for c in systems for _, cfg in validation_scenarios(c, spec)]
-    return [first if j == 0 and first else run_simulation(cfg) for j, cfg in enumerate(cfgs)]
+    return [
+        first if j == 0 and first is not None else run_simulation(cfg) for j, cfg in enumerate(cfgs)
+    ]
 
 
 def _simulated(

@@ -12,6 +12,10 @@ the verdict (agreement with A).
 
 The ``response`` objective (`response_loss`) improves the worst P and Q settling time and holds
 the overshoot, the ISE and the frequency's peak deviation no worse than the config's gains'.
+Its search (`screened_search`) runs COBYLA on the linear step response of the scenario
+(`LinearScreen`: the level's linear model in the set-points, judged by the same metric
+functions as a simulation, `judged_summary`) and simulates only the designs it proposes; where
+the scenario has no linear screen, COBYLA runs on the simulations (`response_search`).
 """
 
 from __future__ import annotations
