@@ -611,9 +611,10 @@ def screened_search(
     name = min(start_losses, key=start_losses.get)
     started = sims.count
     settled = _confirmations(scr, sims, clipped[name])
+    confirmed = sims.count - started
     how = (
-        f"COBYLA on {len(scr.cache)} linear step responses, {sims.count - started} designs "
-        "confirmed by simulation"
+        f"COBYLA on {len(scr.cache)} linear step responses, {confirmed} "
+        f"design{'' if confirmed == 1 else 's'} confirmed by simulation"
     )
     if not settled or sims.runs[sims.best_key()][0] >= response_loss(reference, reference):
         # the screen did not settle, or found nothing better: the simulations decide the rest
