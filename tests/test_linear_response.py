@@ -106,7 +106,8 @@ def test_linear_step_response_is_the_simulation_to_second_order(kind, column, sh
 def test_step_response_matches_python_control(setpoint):
     """The eigendecomposition's step response against python-control's `forced_response` of
     api `to_statespace` (its own discretization of the same A, B, C, D): both exact up to
-    rounding, so they agree to ~1e-9 of the response (cond(V)·1e-16·N per sample at most)."""
+    rounding (5e-13 of the response here), so they agree to 1e-9 of it (or cond(V)·1e-16·N,
+    the eigendecomposition's worst case, where larger)."""
     import tomllib
 
     import control
@@ -173,15 +174,15 @@ def test_the_batch_equals_the_level_built_at_each_design():
         g = np.stack([kp[k], kv[k], wf[k]])
         model = _model(with_design(cfg, g))
         a1, b1, c1, d1 = lr.state_space(model, model.state_matrix(), cfg.setpoint)
-        scale = np.max(np.abs(a1))
-        np.testing.assert_allclose(a[k], a1, rtol=0, atol=1e-12 * scale)
-        np.testing.assert_allclose(b[k], b1, rtol=1e-6, atol=1e-9 * np.max(np.abs(b1)))
-        np.testing.assert_allclose(d[k], d1, rtol=1e-9, atol=1e-12 * np.max(np.abs(d1)))
-        np.testing.assert_allclose(form.c, c1, rtol=1e-9, atol=1e-9 * np.max(np.abs(c1)))
+        # A: the same basis products; B and D: the central differences of the right-hand
+        # side and the set-point jump at other gains, exact but for rounding (~|x0|·1e-16 per
+        # unit step: ~1e-10 of their largest entry)
+        for ours, theirs in ((a[k], a1), (b[k], b1), (d[k], d1), (form.c, c1)):
+            assert np.max(np.abs(ours - theirs)) <= 1e-8 * np.max(np.abs(theirs))
         one = lr.step_responses(a1[None], b1[None], c1, d1[None], t, [(0.1, du)]).y[0]
         for j in range(3 * k, 3 * k + 3):
             err = np.max(np.abs(batch.y[j] - one), axis=1)
-            assert np.all(err <= 1e-6 * np.max(np.abs(one), axis=1) + 1e-12), (k, j, err)
+            assert np.all(err <= 1e-8 * np.max(np.abs(one), axis=1) + 1e-12), (k, j, err)
 
 
 @pytest.fixture(scope="module")
