@@ -258,18 +258,26 @@ def _growth(lam: np.ndarray, tau: np.ndarray) -> np.ndarray:
 def _modal(lam: np.ndarray, res: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Re Σ_j res[..., j]·φ(λ_j, τ) (k, p, N), φ(λ, τ) = (e^{λτ} − 1)/λ, for λ (k, m) of a
     real A (its complex eigenvalues in conjugate pairs, as LAPACK returns them) and residues
-    `res` (k, p, m): each pair once, twice its real part, as one real product of
-    (res/λ)·e^{λτ} less its value at τ = 0. A slow mode (|λ|·max τ < `SLOW_LAMBDA_TAU`) takes
-    φ itself, expm1(λτ)/λ (no cancellation in e^{λτ} − 1), or τ·(1 + λτ/2) below
-    `SMALL_LAMBDA_TAU` (the structural mode, λ ≈ 0)."""
+    `res` (k, p, m): each pair once, twice its real part (`_pairs`), as one real product of
+    (res/λ)·e^{λτ} less its value at τ = 0. The designs are taken in groups of the same number
+    of kept modes, so that each design's response is the same whatever the batch around it."""
     keep = lam.imag >= 0.0  # a real A: λ̄ is an eigenvalue too, with the conjugate residue
     counts = keep.sum(axis=1)
-    if np.all(counts == counts[0]):  # the same split into real and paired modes everywhere
-        # (else every mode, the sum's real part)
-        order = np.argsort(~keep, axis=1, kind="stable")[:, : int(counts[0])]
-        lam = np.take_along_axis(lam, order, axis=1)
-        res = np.take_along_axis(res, order[:, None, :], axis=2)
-        res = res * np.where(lam.imag > 0.0, 2.0, 1.0)[:, None, :]
+    out = np.empty((lam.shape[0], res.shape[1], tau.size))
+    for count in np.unique(counts):
+        rows = np.flatnonzero(counts == count)
+        order = np.argsort(~keep[rows], axis=1, kind="stable")[:, : int(count)]
+        lam_k = np.take_along_axis(lam[rows], order, axis=1)
+        res_k = np.take_along_axis(res[rows], order[:, None, :], axis=2)
+        res_k = res_k * np.where(lam_k.imag > 0.0, 2.0, 1.0)[:, None, :]
+        out[rows] = _pairs(lam_k, res_k, tau)
+    return out
+
+
+def _pairs(lam: np.ndarray, res: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Re Σ_j res[..., j]·φ(λ_j, τ) (k, p, N) for kept modes λ (k, r), residues (k, p, r).
+    A slow mode (|λ|·max τ < `SLOW_LAMBDA_TAU`) takes φ itself, expm1(λτ)/λ (no cancellation
+    in e^{λτ} − 1), or τ·(1 + λτ/2) below `SMALL_LAMBDA_TAU` (the structural mode, λ ≈ 0)."""
     span = np.abs(lam) * (tau[-1] if tau.size else 0.0)
     slow = span < SLOW_LAMBDA_TAU
     g = _growth(lam, tau)

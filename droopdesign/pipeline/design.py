@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -36,6 +37,7 @@ import numpy as np
 import scipy.optimize
 
 from droopdesign import names
+from droopdesign._threads import limit_blas_threads
 from droopdesign.analysis import Modes
 from droopdesign.analysis.levels import level_analysis
 from droopdesign.config import Config, EpllSpec, EventSpec
@@ -646,6 +648,17 @@ def _response_result(
     (`droopdesign.pipeline.response.response_search`)."""
     spec = problem.spec
     label, cfg = validation_scenarios(config, spec)[0]
+    # one BLAS thread: the screen's arithmetic, and so the COBYLA path it steers, the same
+    # whatever the caller's thread count (the command line runs one, a notebook may run many)
+    with limit_blas_threads(1):
+        return _yardstick_and_search(label, cfg, problem, eigen)
+
+
+def _yardstick_and_search(
+    label: str, cfg: Config, problem: DesignProblem, eigen: MethodResult
+) -> tuple[MethodResult, SimulationRun]:
+    """`_response_result` of the first validation scenario `cfg` (`label`)."""
+    spec = problem.spec
     reference = run_simulation(cfg)
     if reference.verdict.metrics is None:
         raise InputError(
@@ -719,21 +732,29 @@ def _search(
 
     screen = linear_screen(cfg, reference, variables.gains, variables.d)
     if isinstance(screen, LinearScreen):
-        g = reference.system.gains
-        z = np.clip(np.asarray(starts["config"], float), 0.0, 1.0)
-        # the config's gains (to the unit box's rounding): the yardstick's own run
-        same = np.allclose(
-            variables.gains(z[None])[:, 0],
-            np.stack([g.kp, g.kv, g.wf]),
-            rtol=SAME_GAINS_RTOL,
-            atol=0.0,
-        )
-        known = {z.tobytes(): ref} if same else {}
-        return screened_search(
-            screen, simulate, margin, starts, ref, spec.response_evaluations, known
-        )
+        return _screened(screen, variables, reference, starts, spec, (simulate, margin))
     search = response_search(trial, starts, ref, spec.response_evaluations)
     return replace(search, how=f"{search.how} (no linear screen: {screen})")
+
+
+def _screened(
+    screen: LinearScreen,
+    variables: Any,
+    reference: SimulationRun,
+    starts: dict[str, np.ndarray],
+    spec: DesignSpec,
+    runs: tuple[Callable, Callable],
+) -> ResponseSearch:
+    """`screened_search` from `starts` with `runs` (simulate, margin), the config's gains' run
+    known where the config start is the config's gains (to the unit box's rounding): the
+    yardstick's own run."""
+    ref = reference.verdict.metrics.summary()
+    g = reference.system.gains
+    z = np.clip(np.asarray(starts["config"], float), 0.0, 1.0)
+    own = np.stack([g.kp, g.kv, g.wf])
+    same = np.allclose(variables.gains(z[None])[:, 0], own, rtol=SAME_GAINS_RTOL, atol=0.0)
+    known = {z.tobytes(): ref} if same else {}
+    return screened_search(screen, *runs, starts, ref, spec.response_evaluations, known)
 
 
 def _response_check(

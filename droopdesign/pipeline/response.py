@@ -600,7 +600,6 @@ def screened_search(
     """
     scr = _Screened(screen, margin, reference)
     clipped = {k: np.clip(np.asarray(z, float), 0.0, 1.0) for k, z in starts.items()}
-    scr.batch(np.stack(list(clipped.values())))  # the starts' linear responses in one batch
     sims = _Simulations(simulate, scr.margin, reference, max_evaluations)
     for key, summary in (known or {}).items():
         sims.know(np.frombuffer(key), summary)
@@ -656,13 +655,10 @@ class _Screened:
         self.margins: dict[bytes, float] = {}
         self.tried: list[dict[str, float]] = []
 
-    def batch(self, z: np.ndarray) -> None:
-        """The linear responses of the designs z (k, d), in one batch."""
-        for zi, s in zip(z, self.screen.summaries(z), strict=True):
-            self.cache[zi.tobytes()] = s
-
     def linear(self, z: np.ndarray) -> dict[str, Any] | None:
-        """The screen's metric summary of design z (None: refused)."""
+        """The screen's metric summary of design z (None: refused), each design on its own
+        (a batch's BLAS products may round differently with its size, and COBYLA's path
+        follows the last bits: the same design, the same figures, in any run)."""
         key = z.tobytes()
         if key not in self.cache:
             self.cache[key] = self.screen.summaries(z[None])[0]
