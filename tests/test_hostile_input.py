@@ -111,7 +111,10 @@ def test_the_safe_reader_builds_pandapowers_own_tables(tmp_path):
         "multivoltage": pn.example_multivoltage(),
         "cigre_mv_der": pn.create_cigre_network_mv(with_der="all"),
         "case118": pn.case118(),
+        "null_bools": pn.create_cigre_network_mv(with_der="all"),
     }
+    # nulls in a column pandapower types bool, as SimBench's nets have in sgen.controllable
+    nets["null_bools"].sgen["controllable"] = pd.Series([None] * len(nets["null_bools"].sgen))
     for name, net in nets.items():
         path = tmp_path / f"{name}.json"
         pp.to_json(net, str(path))

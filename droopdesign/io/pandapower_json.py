@@ -254,7 +254,8 @@ def _frame(key: str, fields: dict[str, Any], template: Any) -> Any:
     """The pandas frame of one table; a column typed as pandapower's own table types it
     (`template`, its empty table: a file cannot make a float column an integer one, which
     pandapower's power flow would then fail to write), any other column by the file's
-    ``dtype``."""
+    ``dtype``. A bool column of pandapower's that holds nulls in the file (SimBench's
+    ``sgen.controllable``) keeps the file's type, as pandapower's own reader keeps it."""
     import numpy as np
     import pandas as pd
 
@@ -263,6 +264,8 @@ def _frame(key: str, fields: dict[str, Any], template: Any) -> Any:
     cols = {}
     for j, col in enumerate(columns):
         dtype = own.get(col) or str(fields["dtype"].get(col, "object"))
+        if _kind(dtype) == "bool" and any(row[j] is None for row in rows):
+            dtype = str(fields["dtype"].get(col, "object"))
         kind = _kind(dtype)
         values = [_cell(key, idx, col, row[j], kind) for idx, row in zip(index, rows, strict=True)]
         try:
