@@ -42,7 +42,9 @@ RULES: dict[str, tuple[tuple[str, str], ...]] = {
         ("vk_percent", "pos"),
         ("vkr_percent", "nonneg"),
         ("pfe_kw", "nonneg"),
-        ("i0_percent", "nonneg"),
+        # negative in MATPOWER cases converted by pandapower (case118); its power flow takes
+        # the magnitude, |i0|, and so does the import (`pandapower_branches`)
+        ("i0_percent", "finite"),
         ("shift_degree", "finite"),
         ("parallel", "pos"),
     ),
