@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import sys
+from dataclasses import replace
 
 import pytest
 from clirun import ROOT, run_cli
@@ -15,7 +16,13 @@ from clirun import ROOT, run_cli
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 pytest.importorskip("pandapower")
-from networks import CORPUS, compare, reference_net, write_source  # noqa: E402
+from networks import (  # noqa: E402
+    CORPUS,
+    compare,
+    dense_eigenvalues,
+    reference_net,
+    write_source,
+)
 
 from droopdesign.io.netimport import ImportOptions, import_network  # noqa: E402
 
@@ -47,6 +54,39 @@ def test_corpus_net_reproduces_runpp(case, tmp_path):
     assert d["dv_pu"] < TOL, d
     assert math.radians(d["dangle_deg"]) < TOL, d
     assert d["dflow_rel"] < TOL, d
+
+
+def _imported_config(case, tmp_path):
+    from droopdesign.config import build_config
+    from droopdesign.io import toml
+    from droopdesign.io.netimport import render
+
+    result = import_network(write_source(case, tmp_path), ImportOptions(**case.options))
+    return build_config(toml.loads(render(result, "corpus")), "corpus"), result
+
+
+@pytest.mark.parametrize("case", list(_params()))
+def test_corpus_analyze_agrees_with_dense_eigenvalues(case, tmp_path):
+    """``analyze``'s path at the default level (dense up to ``dense_max_states``, else the
+    certified few modes) against LAPACK's eigenvalues of the level's A built densely: every
+    mode it returns is one of A's and its decay rate is A's, to 1e-8 of A's spectral radius
+    (a backward-stable eigenvalue is exact for A + E, ‖E‖ ≈ 1e-16·‖A‖; the few-modes path
+    certifies its residuals far below this)."""
+    import numpy as np
+
+    from droopdesign.analysis.levels import level_analysis
+    from droopdesign.model import system_from_config
+
+    config, _ = _imported_config(case, tmp_path)
+    modes = level_analysis(config, system_from_config(config), config.model.fidelity).modes
+    dense = dense_eigenvalues(config)
+    tol = 1e-8 * np.abs(dense).max()
+    lam = np.asarray(modes.eigenvalues)
+    near = np.array([int(np.argmin(np.abs(dense - z))) for z in lam])
+    assert np.abs(dense[near] - lam).max() <= tol
+    keep = np.ones(dense.size, bool)
+    keep[near[np.asarray(modes.structural)]] = False
+    assert modes.decay_rate == pytest.approx(-dense.real[keep].max(), abs=tol)
 
 
 def _two_islands():
@@ -120,3 +160,28 @@ def test_an_island_without_a_slack_is_droop_dispatched():
     y = np.asarray(system.network.load_admittance)
     load_p = float(np.sum(np.abs(op.bus_voltages) ** 2 * y.real))  # at their voltages
     assert load_p < op.p_w.sum() < 1.05 * load_p  # the loads plus the lines' losses
+
+
+def test_stiff_sites_are_named_and_the_suggested_coupling_stabilizes_them(tmp_path):
+    """CIGRE MV with its DER: 20-30 kVA inverters straight on 20 kV buses. The import names
+    them (`droopdesign.io.stiff_sites`) and the default level is unstable there; with the
+    coupling the hint suggests (0.1 pu, 0.01 pu) every mode is stable. case9's generators,
+    on their own transformers' reactances, are not named."""
+    import numpy as np
+
+    from droopdesign.io.stiff_sites import stiff_sites_warning
+
+    net = [c for c in CORPUS if c.name == "CIGRE MV, all DER"][0]
+    bare = replace(net, options={"ext_grid": "inverter"})
+    config, result = _imported_config(bare, tmp_path)
+    (hint,) = [w for w in result.warnings if "stiff bus" in w]
+    assert hint.startswith("9 of 10 inverters") and "--coupling-x-pu 0.1" in hint
+    assert dense_eigenvalues(config).real.max() > 100.0  # unstable, far from marginal
+    assert net.options["coupling_x_pu"] == 0.1 and net.options["coupling_r_pu"] == 0.01
+    config, result = _imported_config(net, tmp_path)
+    assert stiff_sites_warning(result.document) is None
+    lam = dense_eigenvalues(config)
+    structural = np.abs(lam) < 1e-9 * np.abs(lam).max()
+    assert structural.sum() == 1 and lam.real[~structural].max() < -1e-3
+    case9 = [c for c in CORPUS if c.name == "case9"][0]
+    assert stiff_sites_warning(_imported_config(case9, tmp_path)[1].document) is None

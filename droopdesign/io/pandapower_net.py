@@ -24,6 +24,7 @@ from droopdesign.io.pandapower_branches import (
     line_rows,
     trafo_rows,
 )
+from droopdesign.io.stiff_sites import stiff_sites_warning
 
 #: Longest name the config accepts.
 MAX_NAME = 200
@@ -619,6 +620,9 @@ def net_to_document(net: Any, opts: ImportOptions, default_name: str) -> ImportR
         "lines": lines,
         "inverters": _inverters(by_bus, buses, opts, f_hz, v_kv * 1e3),
     }
+    hint = stiff_sites_warning(doc)
+    if hint:
+        warnings.append(hint)
     ref = min(off[b] for b in buses) if buses else 0.0
     return ImportResult(
         document=doc,
