@@ -18,6 +18,8 @@ import argparse
 import copy
 import json
 import math
+import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -36,7 +38,9 @@ ANALYZE_S = 60
 class NetCase:
     """One net of the corpus: how it is made (`build`, a pandapower net; `fmt`: the file the
     import reads, ``json``, ``mat`` or ``m``), the import options it needs (`options`, the
-    ``ImportOptions`` fields; the flags the import suggests) and whether its test is ``slow``."""
+    ``ImportOptions`` fields; the flags the import suggests) and whether its test is ``slow``.
+    `design`: the status its design ends in (`design_table`; None: not designed in the tests,
+    it takes longer than `DESIGN_S`), `why`: the one-line reason where that is no success."""
 
     name: str
     source: str
@@ -44,6 +48,16 @@ class NetCase:
     options: dict[str, Any] = field(default_factory=dict)
     fmt: str = "json"
     slow: bool = False
+    design: str | None = "success"
+    why: str = ""
+
+
+#: Why the transmission cases' designs fail (checked by giving the loop's branches r = 5 % of
+#: x: every one is then stable at the import's own gains, 7.6–10.9 1/s).
+_LOSSLESS_LOOP = (
+    "a loop of branches with r = 0 ({}) carries a circulating current near ±jω0 that nothing "
+    "but the droop touches: unstable or undamped at every gain"
+)
 
 
 def _pn() -> Any:
@@ -81,6 +95,9 @@ def _simbench(code: str) -> Callable[[], Any]:
 
 
 _EXT = {"ext_grid": "inverter"}
+#: What the import suggests where its inverters sit on stiff buses with no coupling impedance
+#: (`droopdesign.io.stiff_sites`): their filter or site transformer, 0.1 pu with 0.01 pu losses.
+_COUPLED = {**_EXT, "coupling_x_pu": 0.1, "coupling_r_pu": 0.01}
 #: The corpus, in the table's order.
 CORPUS = (
     NetCase("case9", "pandapower.networks.case9", lambda: _pn().case9(), _EXT),
@@ -91,16 +108,39 @@ CORPUS = (
         {**_EXT, "frequency_hz": 60.0},
         fmt="m",
     ),
-    NetCase("case14", "pandapower.networks.case14", lambda: _pn().case14(), _EXT),
+    NetCase(
+        "case14",
+        "pandapower.networks.case14",
+        lambda: _pn().case14(),
+        _EXT,
+        design="unstable_dynamic",
+        why=_LOSSLESS_LOOP.format("transformers 3–6, 3–8, 6–8, pandapower's bus indices"),
+    ),
     NetCase(
         "case14 (.mat)",
         "case14 written by pandapower's to_mpc",
         lambda: _pn().case14(),
         {**_EXT, "frequency_hz": 60.0},
         fmt="mat",
+        design="unstable_dynamic",
+        why=_LOSSLESS_LOOP.format("transformers 3–6, 3–8, 6–8, pandapower's bus indices"),
     ),
-    NetCase("case30", "pandapower.networks.case30", lambda: _pn().case30(), _EXT),
-    NetCase("case_ieee30", "pandapower.networks.case_ieee30", lambda: _pn().case_ieee30(), _EXT),
+    NetCase(
+        "case30",
+        "pandapower.networks.case30",
+        lambda: _pn().case30(),
+        _COUPLED,
+        design="unstable_dynamic",
+        why=_LOSSLESS_LOOP.format("lines 5–8, 5–9, 8–9, pandapower's bus indices"),
+    ),
+    NetCase(
+        "case_ieee30",
+        "pandapower.networks.case_ieee30",
+        lambda: _pn().case_ieee30(),
+        _EXT,
+        design="unstable_dynamic",
+        why=_LOSSLESS_LOOP.format("transformers 5–8, 5–9, 9–8, pandapower's bus indices"),
+    ),
     NetCase("case33bw", "pandapower.networks.case33bw", lambda: _pn().case33bw(), _EXT),
     NetCase("case118", "pandapower.networks.case118", lambda: _pn().case118(), _EXT, slow=True),
     NetCase(
@@ -120,52 +160,52 @@ CORPUS = (
         "CIGRE MV, all DER",
         "create_cigre_network_mv(with_der='all')",
         lambda: _pn().create_cigre_network_mv(with_der="all"),
-        _EXT,
+        _COUPLED,
     ),
     NetCase(
         "CIGRE MV, PV and wind",
         "create_cigre_network_mv(with_der='pv_wind')",
         lambda: _pn().create_cigre_network_mv(with_der="pv_wind"),
-        _EXT,
+        _COUPLED,
     ),
     NetCase(
         "Kerber Dorfnetz + PV",
         "create_kerber_dorfnetz, 30 kVA PV at every 4th load",
         _kerber_dorf,
-        _EXT,
+        _COUPLED,
     ),
     NetCase(
         "Kerber Vorstadtnetz Kabel 1 + PV",
         "create_kerber_vorstadtnetz_kabel_1, 30 kVA PV at every 8th load",
         _kerber_vorstadt,
-        _EXT,
+        _COUPLED,
         slow=True,
     ),
     NetCase(
         "mv_oberrhein, island 1",
         "mv_oberrhein",
         lambda: _pn().mv_oberrhein(),
-        {**_EXT, "island": 1},
+        {**_COUPLED, "island": 1},
         slow=True,
     ),
     NetCase(
         "mv_oberrhein, island 2",
         "mv_oberrhein",
         lambda: _pn().mv_oberrhein(),
-        {**_EXT, "island": 2},
+        {**_COUPLED, "island": 2},
         slow=True,
     ),
     NetCase(
         "SimBench 1-LV-rural1--0-sw",
         "simbench.get_simbench_net",
         _simbench("1-LV-rural1--0-sw"),
-        _EXT,
+        _COUPLED,
     ),
     NetCase(
         "SimBench 1-MV-rural--0-sw",
         "simbench.get_simbench_net",
         _simbench("1-MV-rural--0-sw"),
-        _EXT,
+        _COUPLED,
         slow=True,
     ),
 )
@@ -245,39 +285,154 @@ def compare(result: Any, ref: Any) -> dict[str, float]:
     }
 
 
+def _cli(args: list[str], timeout: float) -> tuple[subprocess.CompletedProcess | None, float]:
+    """``droopdesign ARGS`` as a niced-along process (at most `timeout` s wall): (the finished
+    process or None where it ran out of time, its CPU seconds)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    try:
+        r = subprocess.run(
+            [sys.executable, "-m", "droopdesign", *args],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            cwd=ROOT,
+        )
+    except subprocess.TimeoutExpired:
+        r = None
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+
+
+def _error_line(r: subprocess.CompletedProcess) -> str:
+    msg = (r.stderr.strip().splitlines() or ["?"])[-1].removeprefix("droopdesign: error: ")
+    return msg[:200]
+
+
 def analyze(config_path: Path, out: Path) -> dict[str, Any]:
     """``droopdesign analyze`` of the config at the default level as a process (at most
-    `ANALYZE_S`): its decay rate and ζ, or why not."""
-    cmd = [
-        sys.executable,
-        "-m",
-        "droopdesign",
-        "analyze",
-        str(config_path),
-        "--json",
-        "--out",
-        str(out),
-    ]
-    try:
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=ANALYZE_S, cwd=ROOT)
-    except subprocess.TimeoutExpired:
+    `ANALYZE_S`): its decay rate and ζ, the path it took (dense or few modes), and its
+    eigenvalues against the dense decomposition of the same level's A (`dense_reference`)."""
+    r, cpu = _cli(["analyze", str(config_path), "--json", "--out", str(out)], ANALYZE_S)
+    if r is None:
         return {"analyze": f"over {ANALYZE_S} s"}
     if r.returncode != 0:
-        msg = (r.stderr.strip().splitlines() or ["?"])[-1].removeprefix("droopdesign: error: ")
-        return {"analyze": msg.split(": ", 1)[-1][:160]}
-    m = json.loads(r.stdout)["margins"]
-    return {"decay_1_s": m["decay_rate_1_s"], "zeta": m["min_damping"]}
+        return {"analyze": _error_line(r)}
+    doc = json.loads(r.stdout)
+    m = doc["margins"]
+    lam = [complex(e["re"], e["im"]) for e in doc["eigenvalues"]]
+    structural = [bool(e["structural"]) for e in doc["eigenvalues"]]
+    row = {
+        "decay_1_s": m["decay_rate_1_s"],
+        "zeta": m["min_damping"],
+        "analyze_cpu_s": cpu,
+        "states": len(doc["states"]),
+        "modes": len(lam),
+    }
+    return row | dense_reference(config_path, lam, structural)
+
+
+def dense_reference(
+    config_path: Path, lam: list[complex], structural: list[bool]
+) -> dict[str, float]:
+    """The analysed eigenvalues `lam` against LAPACK's dense eigenvalues of the level's A,
+    built densely (``sparse=False``) here: the largest |Δλ| of each to its nearest dense
+    eigenvalue (1/s), that relative to the largest |λ| of A, and the decay rate's difference
+    (the rightmost dense eigenvalue not nearest a structural one)."""
+    import numpy as np
+
+    from droopdesign.config import load_config
+
+    dense = dense_eigenvalues(load_config(config_path))
+    got = np.asarray(lam)
+    near = np.array([int(np.argmin(np.abs(dense - z))) for z in got])
+    dl = np.abs(dense[near] - got)
+    keep = np.ones(dense.size, bool)
+    keep[near[np.asarray(structural)]] = False
+    decay = -float(np.max(dense.real[keep]))
+    got_decay = -float(np.max(got.real[~np.asarray(structural)]))
+    return {
+        "dlam": float(dl.max()),
+        "dlam_rel": float(dl.max() / np.abs(dense).max()),
+        "ddecay": abs(decay - got_decay),
+        "dense_decay_1_s": decay,
+    }
+
+
+def dense_eigenvalues(config: Any) -> Any:
+    """Every eigenvalue of the default level's A of `config` (1/s), built densely
+    (``sparse=False``) and decomposed by LAPACK (``numpy.linalg.eigvals``)."""
+    import numpy as np
+
+    from droopdesign.model import system_from_config
+    from droopdesign.model.levels import build_level
+
+    system = system_from_config(config)
+    a = build_level(config.model.fidelity, config, system, sparse=False).state_matrix()
+    return np.linalg.eigvals(np.asarray(a))
+
+
+#: Wall-time limit of one ``design`` of the table (s; the environment's
+#: ``DROOPDESIGN_CORPUS_DESIGN_S`` overrides it).
+DESIGN_S = 600
+
+
+def design_table(config_path: Path) -> str:
+    """The ``[simulation]`` and ``[design]`` tables the corpus designs with: the droop at
+    rating Δf in [0.1 %, 2 %] of f0 (the import's 1 % inside) and one wf in [5, 100] rad/s for
+    the best damping of the droop and voltage modes at the default level, validated by the
+    phasor and EMT runs of a +10 % real-power step of the largest inverter at 0.2 s (0.8 s
+    after it: 5.5 time constants of the slowest design's droop modes, 6.9 1/s)."""
+    from droopdesign.config import load_config
+
+    config = load_config(config_path)
+    f0 = config.system.frequency_hz
+    big = max(config.inverters, key=lambda i: i.rating_va or 0.0)
+    return (
+        "\n[simulation]\nbackend = \"phasor\"\nt_end_s = 1.0\ndt_s = 0.0005\n\n"
+        f"[[simulation.events]]\nt_s = 0.2\ninverter = {json.dumps(big.name)}\n"
+        "p_step_rel = 0.1\n\n"
+        f"[design]\nobjective = \"max_damping\"\nfrequency_droop_hz = [{0.001 * f0:g}, "
+        f"{0.02 * f0:g}]\nwf = [5.0, 100.0]\nvalidate = [\"phasor\", \"emt\"]\n"
+    )
+
+
+def design(config_path: Path, out: Path) -> dict[str, Any]:
+    """``droopdesign design`` of the config with `design_table` added, as a process (at most
+    `DESIGN_S`): its status, ζ and decay rate of the counted modes before and after, the
+    validation verdicts, its CPU time, and the first reason where it failed."""
+    cfg = config_path.with_suffix(".design.toml")
+    cfg.write_text(config_path.read_text(encoding="utf-8") + design_table(config_path))
+    limit = float(os.environ.get("DROOPDESIGN_CORPUS_DESIGN_S", DESIGN_S))
+    r, cpu = _cli(["design", str(cfg), "--json", "--figures", "none", "--out", str(out)], limit)
+    if r is None:
+        return {"design": f"over {limit:g} s wall", "design_cpu_s": cpu}
+    if not r.stdout.strip():
+        return {"design": _error_line(r), "design_cpu_s": cpu}
+    doc = json.loads(r.stdout)
+    level = doc["objective"]["fidelity"]
+    before, after = doc["margins"]["before"][level], doc["margins"]["after"][level]
+    return {
+        "design": doc["status"],
+        "design_reason": (doc["reasons"] or [""])[0][:200],
+        "zeta_before": before["min_damping_counted"],
+        "zeta_after": after["min_damping_counted"],
+        "decay_after_1_s": after["decay_rate_all_1_s"],
+        "validation": {k: v.get("verdict") for k, v in (doc.get("validation") or {}).items()},
+        "design_cpu_s": cpu,
+        "design_solve_s": doc["timings"]["solve_s"],
+    }
 
 
 #: The table's extra columns: a name and a function of (case, config path, scratch folder).
 COLUMNS: dict[str, Callable[[NetCase, Path, Path], dict[str, Any]]] = {
-    "analyze": lambda case, cfg, out: analyze(cfg, out),
+    "analyze": lambda case, cfg, out: analyze(cfg, out / "analyze"),
+    "design": lambda case, cfg, out: design(cfg, out / "design"),
 }
 
 
-def run_case(case: NetCase, folder: Path, columns: bool = True) -> dict[str, Any]:
-    """One row: the import and its comparison with runpp, then the `COLUMNS`."""
-    from droopdesign.errors import ConfigError
+def run_case(case: NetCase, folder: Path, columns: tuple[str, ...] = ()) -> dict[str, Any]:
+    """One row: the import and its comparison with runpp, then the `COLUMNS` named."""
+    from droopdesign.errors import ConfigError, DroopDesignError
     from droopdesign.io.netimport import ImportOptions, import_network, render
 
     row: dict[str, Any] = {
@@ -300,12 +455,17 @@ def run_case(case: NetCase, folder: Path, columns: bool = True) -> dict[str, Any
             "inverters": len(doc["inverters"]),
         }
     )
-    row.update(compare(result, reference_net(case, source)))
+    try:
+        row.update(compare(result, reference_net(case, source)))
+    except DroopDesignError as exc:  # the written config's own operating point fails
+        row["import"] = f"the config is refused: {exc}"
+        return row
     if columns:
-        cfg = folder / f"{abs(hash(case.name))}.toml"
+        stem = "".join(ch if ch.isalnum() else "_" for ch in case.name)
+        cfg = folder / f"{stem}.toml"
         cfg.write_text(render(result, "corpus"), encoding="utf-8")
-        for fn in COLUMNS.values():
-            row.update(fn(case, cfg, folder / "out"))
+        for name in columns:
+            row.update(COLUMNS[name](case, cfg, folder / f"{stem}-out"))
     return row
 
 
@@ -315,24 +475,63 @@ def _flags(options: dict[str, Any]) -> str:
         "island": "--island",
         "frequency_hz": "--frequency-hz",
         "coupling_x_pu": "--coupling-x-pu",
+        "coupling_r_pu": "--coupling-r-pu",
     }
     return " ".join(
         f"{flag[k]} {v:g}" if isinstance(v, float) else f"{flag[k]} {v}" for k, v in options.items()
     )
 
 
+#: The table's header (the columns after the import's).
+HEAD = (
+    "| net | import options | import | buses / branches / inverters / states "
+    "| \\|ΔV\\| (pu) | angle (°) | flows | analyze: decay (1/s), ζ (path) "
+    "| vs dense: max \\|Δλ\\| (1/s), Δdecay | design: ζ before → after (decay after, 1/s) "
+    "| validation (phasor, EMT) | design CPU (s) |"
+)
+
+
+def _analyze_cells(r: dict[str, Any]) -> tuple[str, str]:
+    if "decay_1_s" not in r:
+        return r.get("analyze", ""), ""
+    path = "dense" if r["modes"] >= r["states"] else f"{r['modes']} modes"
+    return (
+        f"{r['decay_1_s']:.4g}, {r['zeta']:.4g} ({path})",
+        f"{r['dlam']:.1e}, {r['ddecay']:.1e}",
+    )
+
+
+def _design_cells(r: dict[str, Any]) -> tuple[str, str, str]:
+    if "zeta_before" not in r:
+        return r.get("design", ""), "", _num(r.get("design_cpu_s"), ".0f")
+    cell = (
+        f"{r['design']}: {_num(r['zeta_before'])} → {_num(r['zeta_after'])} "
+        f"({_num(r['decay_after_1_s'])})"
+    )
+    if r.get("design_reason"):
+        cell += f"; {r['design_reason']}"
+    verdicts = ", ".join(str(r["validation"].get(b, "—")) for b in ("phasor", "emt"))
+    return cell, verdicts, _num(r.get("design_cpu_s"), ".0f")
+
+
+def _num(x: Any, fmt: str = ".4g") -> str:
+    return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
+
+
 def table(rows: list[dict[str, Any]]) -> str:
     """The Markdown table of docs/networks.md."""
-    head = "| net | import options | import | buses / branches / inverters | \\|ΔV\\| (pu) | angle (°) | flows | analyze: decay (1/s), ζ |"
-    lines = [head, "|---|---|---|---|---|---|---|---|"]
+    lines = [HEAD, "|---" * 12 + "|"]
     for r in rows:
         if r["import"] != "ok":
-            lines.append(f"| {r['name']} | `{r['options']}` | {r['import']} | | | | | |")
+            lines.append(f"| {r['name']} | `{r['options']}` | {r['import']} |" + " |" * 9)
             continue
-        an = f"{r['decay_1_s']:.4g}, {r['zeta']:.4g}" if "decay_1_s" in r else r.get("analyze", "")
+        an, dense = _analyze_cells(r)
+        des, val, cpu = _design_cells(r)
+        size = f"{r['buses']} / {r['lines']} / {r['inverters']} / {r.get('states', '')}"
         lines.append(
-            f"| {r['name']} | `{r['options']}` | ok | {r['buses']} / {r['lines']} / {r['inverters']} | "
-            f"{r['dv_pu']:.1e} | {r['dangle_deg']:.1e} | {r['dflow_rel']:.1e} | {an} |"
+            f"| {r['name']} | `{r['options']}` | ok | {size} | {r['dv_pu']:.1e} "
+            f"| {r['dangle_deg']:.1e} | {r['dflow_rel']:.1e} | {an} | {dense} | {des} | {val} "
+            f"| {cpu} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -342,13 +541,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=str(ROOT / "docs" / "networks.md"))
     ap.add_argument("--only", nargs="*", help="only these nets (by name)")
     ap.add_argument("--no-analyze", action="store_true", help="the import columns only")
+    ap.add_argument("--no-design", action="store_true", help="no design columns")
+    ap.add_argument("--rows", help="a JSON-lines file of rows (this script's output): the table")
     args = ap.parse_args(argv)
     cases = [c for c in CORPUS if not args.only or c.name in args.only]
+    columns = () if args.no_analyze else ("analyze",) if args.no_design else tuple(COLUMNS)
     rows = []
-    with tempfile.TemporaryDirectory(prefix="droopdesign-corpus-") as tmp:
-        for case in cases:
-            rows.append(run_case(case, Path(tmp), columns=not args.no_analyze))
-            print(json.dumps(rows[-1], default=str), flush=True)
+    if args.rows:
+        done = [json.loads(x) for x in Path(args.rows).read_text(encoding="utf-8").splitlines()]
+        by_name = {r["name"]: r for r in done if "name" in r}
+        rows = [by_name[c.name] for c in cases if c.name in by_name]
+    else:
+        with tempfile.TemporaryDirectory(prefix="droopdesign-corpus-") as tmp:
+            for case in cases:
+                rows.append(run_case(case, Path(tmp), columns=columns))
+                print(json.dumps(rows[-1], default=str), flush=True)
     text = Path(args.out).read_text(encoding="utf-8") if Path(args.out).exists() else ""
     marker = "<!-- table: benchmarks/networks.py -->"
     body = table(rows)

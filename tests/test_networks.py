@@ -20,6 +20,7 @@ from networks import (  # noqa: E402
     CORPUS,
     compare,
     dense_eigenvalues,
+    design_table,
     reference_net,
     write_source,
 )
@@ -87,6 +88,49 @@ def test_corpus_analyze_agrees_with_dense_eigenvalues(case, tmp_path):
     keep = np.ones(dense.size, bool)
     keep[near[np.asarray(modes.structural)]] = False
     assert modes.decay_rate == pytest.approx(-dense.real[keep].max(), abs=tol)
+
+
+def _design_params():
+    for case in CORPUS:
+        marks = [pytest.mark.slow]
+        if case.design is None:
+            marks.append(pytest.mark.skip(reason=f"not designed in the tests: {case.why}"))
+        if case.name.startswith("SimBench"):
+            marks.append(pytest.mark.skipif(_no_simbench(), reason="simbench not installed"))
+        yield pytest.param(case, id=case.name, marks=marks)
+
+
+@pytest.mark.parametrize("case", list(_design_params()))
+def test_corpus_design_ends_as_the_table_says(case, tmp_path):
+    """The real CLI's design of the row (benchmarks/networks.py `design_table`: Δf and wf for
+    the best damping at the default level, validated by phasor and EMT runs) ends in the
+    table's status: a success passes both validations and improves the damping it designs
+    for; a failure is the physics the row names (e.g. the lossless loops of case14)."""
+    import json
+
+    from droopdesign.io.netimport import render
+
+    source = write_source(case, tmp_path)
+    result = import_network(source, ImportOptions(**case.options))
+    cfg = tmp_path / "net.toml"
+    cfg.write_text(render(result, "corpus"), encoding="utf-8")
+    cfg.write_text(cfg.read_text(encoding="utf-8") + design_table(cfg), encoding="utf-8")
+    out = tmp_path / "out"
+    r = run_cli("design", str(cfg), "--json", "--figures", "none", "--out", str(out), timeout=900)
+    assert r.stdout.strip(), r.stderr
+    doc = json.loads(r.stdout)
+    assert doc["status"] == case.design, (doc["reasons"], case.why)
+    level = doc["objective"]["fidelity"]
+    before, after = doc["margins"]["before"][level], doc["margins"]["after"][level]
+    if case.design == "success":
+        assert {k: v["verdict"] for k, v in doc["validation"].items()} == {
+            "phasor": "pass",
+            "emt": "pass",
+        }
+        assert after["min_damping_counted"] >= before["min_damping_counted"] - 1e-9
+        assert after["decay_rate_all_1_s"] > 0
+    elif case.design == "unstable_dynamic":
+        assert after["decay_rate_all_1_s"] <= 0
 
 
 def _two_islands():
