@@ -52,6 +52,21 @@ class NetCase:
     why: str = ""
 
 
+#: Why CIGRE LV's EMT validation fails (one inverter: nothing to design, ζ 1 → 1).
+_CLUSTER = (
+    "the EMT's matrix pencil fits the response, a cluster of network modes at −490 to −650 "
+    "± 314j 1/s, as one mode 6.8 % from the nearest eigenvalue (its rule: 5 %)"
+)
+#: Why SimBench LV's validation fails (not investigated further).
+_STEPS = (
+    "the phasor run stops at CVODES's step bound (over 5,500 steps to one output time just "
+    "after the step at 0.2 s); the EMT run fails too (not investigated)"
+)
+#: Why the larger nets are not designed in the tests.
+_SLOW = (
+    "its design ran over 200 s wall here (2 cores shared, load ≈ 12; 22–31 s of its CPU): the "
+    "screen of 768 starts at 0.35 s a design (540 states) is most of it (issue 24 item 6)"
+)
 #: Why the transmission cases' designs fail (checked by giving the loop's branches r = 5 % of
 #: x: every one is then stable at the import's own gains, 7.6–10.9 1/s).
 _LOSSLESS_LOOP = (
@@ -142,12 +157,22 @@ CORPUS = (
         why=_LOSSLESS_LOOP.format("transformers 5–8, 5–9, 9–8, pandapower's bus indices"),
     ),
     NetCase("case33bw", "pandapower.networks.case33bw", lambda: _pn().case33bw(), _EXT),
-    NetCase("case118", "pandapower.networks.case118", lambda: _pn().case118(), _EXT, slow=True),
+    NetCase(
+        "case118",
+        "pandapower.networks.case118",
+        lambda: _pn().case118(),
+        _EXT,
+        slow=True,
+        design=None,
+        why=_SLOW,
+    ),
     NetCase(
         "CIGRE LV",
         "create_cigre_network_lv (its MV grid as an inverter)",
         lambda: _pn().create_cigre_network_lv(),
         _EXT,
+        design="validation_failed",
+        why=_CLUSTER,
     ),
     NetCase(
         "CIGRE LV microgrid",
@@ -161,18 +186,24 @@ CORPUS = (
         "create_cigre_network_mv(with_der='all')",
         lambda: _pn().create_cigre_network_mv(with_der="all"),
         _COUPLED,
+        design=None,
+        why=_SLOW,
     ),
     NetCase(
         "CIGRE MV, PV and wind",
         "create_cigre_network_mv(with_der='pv_wind')",
         lambda: _pn().create_cigre_network_mv(with_der="pv_wind"),
         _COUPLED,
+        design=None,
+        why=_SLOW,
     ),
     NetCase(
         "Kerber Dorfnetz + PV",
         "create_kerber_dorfnetz, 30 kVA PV at every 4th load",
         _kerber_dorf,
         _COUPLED,
+        design=None,
+        why=_SLOW,
     ),
     NetCase(
         "Kerber Vorstadtnetz Kabel 1 + PV",
@@ -180,6 +211,8 @@ CORPUS = (
         _kerber_vorstadt,
         _COUPLED,
         slow=True,
+        design=None,
+        why=_SLOW,
     ),
     NetCase(
         "mv_oberrhein, island 1",
@@ -187,6 +220,8 @@ CORPUS = (
         lambda: _pn().mv_oberrhein(),
         {**_COUPLED, "island": 1},
         slow=True,
+        design=None,
+        why=_SLOW,
     ),
     NetCase(
         "mv_oberrhein, island 2",
@@ -194,12 +229,16 @@ CORPUS = (
         lambda: _pn().mv_oberrhein(),
         {**_COUPLED, "island": 2},
         slow=True,
+        design=None,
+        why=_SLOW,
     ),
     NetCase(
         "SimBench 1-LV-rural1--0-sw",
         "simbench.get_simbench_net",
         _simbench("1-LV-rural1--0-sw"),
         _COUPLED,
+        design="validation_failed",
+        why=_STEPS,
     ),
     NetCase(
         "SimBench 1-MV-rural--0-sw",
@@ -207,6 +246,8 @@ CORPUS = (
         _simbench("1-MV-rural--0-sw"),
         _COUPLED,
         slow=True,
+        design=None,
+        why=_SLOW,
     ),
 )
 
@@ -388,11 +429,11 @@ def design_table(config_path: Path) -> str:
     f0 = config.system.frequency_hz
     big = max(config.inverters, key=lambda i: i.rating_va or 0.0)
     return (
-        "\n[simulation]\nbackend = \"phasor\"\nt_end_s = 1.0\ndt_s = 0.0005\n\n"
+        '\n[simulation]\nbackend = "phasor"\nt_end_s = 1.0\ndt_s = 0.0005\n\n'
         f"[[simulation.events]]\nt_s = 0.2\ninverter = {json.dumps(big.name)}\n"
         "p_step_rel = 0.1\n\n"
-        f"[design]\nobjective = \"max_damping\"\nfrequency_droop_hz = [{0.001 * f0:g}, "
-        f"{0.02 * f0:g}]\nwf = [5.0, 100.0]\nvalidate = [\"phasor\", \"emt\"]\n"
+        f'[design]\nobjective = "max_damping"\nfrequency_droop_hz = [{0.001 * f0:g}, '
+        f'{0.02 * f0:g}]\nwf = [5.0, 100.0]\nvalidate = ["phasor", "emt"]\n'
     )
 
 
@@ -494,7 +535,9 @@ HEAD = (
 def _analyze_cells(r: dict[str, Any]) -> tuple[str, str]:
     if "decay_1_s" not in r:
         return r.get("analyze", ""), ""
-    path = "dense" if r["modes"] >= r["states"] else f"{r['modes']} modes"
+    from droopdesign.config.types import ModelSpec
+
+    path = "dense" if r["states"] <= ModelSpec().dense_max_states else "few modes"
     return (
         f"{r['decay_1_s']:.4g}, {r['zeta']:.4g} ({path})",
         f"{r['dlam']:.1e}, {r['ddecay']:.1e}",
@@ -508,8 +551,9 @@ def _design_cells(r: dict[str, Any]) -> tuple[str, str, str]:
         f"{r['design']}: {_num(r['zeta_before'])} → {_num(r['zeta_after'])} "
         f"({_num(r['decay_after_1_s'])})"
     )
-    if r.get("design_reason"):
-        cell += f"; {r['design_reason']}"
+    why = next((c.why for c in CORPUS if c.name == r["name"]), "")
+    if why or r.get("design_reason"):
+        cell += f"; {why or r['design_reason']}"
     verdicts = ", ".join(str(r["validation"].get(b, "—")) for b in ("phasor", "emt"))
     return cell, verdicts, _num(r.get("design_cpu_s"), ".0f")
 
