@@ -369,7 +369,10 @@ def analyze(config_path: Path, out: Path) -> dict[str, Any]:
         "states": len(doc["states"]),
         "modes": len(lam),
     }
-    return row | dense_reference(config_path, lam, structural)
+    row |= dense_reference(config_path, lam, structural)
+    # the margin analyze states against the dense one (the listed modes may leave it out)
+    row["ddecay"] = abs(row["dense_decay_1_s"] - row["decay_1_s"])
+    return row
 
 
 def dense_reference(
