@@ -3,13 +3,16 @@
 suggests, and the table of docs/networks.md.
 
     python3 benchmarks/networks.py [--out docs/networks.md] [--only NAME ...] [--no-analyze]
+        [--no-design] [--rows ROWS.jsonl]
 
 Each row: the import (ok, or the one-line reason it gives), the largest |ΔV|, angle and
 branch-flow differences of the imported config's operating point against pandapower's own
-``runpp`` of the net (solved separately here, not the import's), and ``analyze`` at the
-default level (its decay rate and ζ of the least-damped mode; "—" where it did not finish
-within `ANALYZE_S` or says why not). The design and validation columns are to come: a column
-is one entry of `COLUMNS` (a function of the row's imported config).
+``runpp`` of the net (solved separately here, not the import's), ``analyze`` at the default
+level (its decay rate and ζ, or why not, within `ANALYZE_S`) against LAPACK's eigenvalues of
+the same level's A built densely, and ``design`` (`design_table`, within `DESIGN_S`): its
+status, ζ before and after, the phasor and EMT verdicts and its CPU time. A column is one
+entry of `COLUMNS` (a function of the row's imported config); each row is printed as a JSON
+line, and ``--rows`` makes the table from such lines.
 """
 
 from __future__ import annotations
