@@ -180,6 +180,15 @@ SETPOINT_FORMS = (SETPOINT_STEP, SETPOINT_FILTERED)
 #: Whether each form adds the set-points after the low-pass (code asks this, not the name).
 SETPOINT_AFTER_FILTER = MappingProxyType({SETPOINT_STEP: True, SETPOINT_FILTERED: False})
 
+#: ``[droop] law``: the outer control of every inverter, by its registered name (the component
+#: `droopdesign.model.components.registry.COMPONENTS["outer"]`), with the per-inverter
+#: parameters it reads from the config: key → unit (each a number ≥ 0, default 0, given in
+#: ``[droop]`` for every inverter or in an ``[[inverters]]`` entry).
+DROOP_LAW = "droop"
+OUTER_LAWS: MappingProxyType[str, MappingProxyType[str, str]] = MappingProxyType(
+    {DROOP_LAW: MappingProxyType({})}
+)
+
 #: Level names (the ``[model] fidelity`` values).
 QUASI_STATIC = "quasi_static"
 DYNAMIC_NETWORK = "dynamic_network"

@@ -27,6 +27,7 @@ from droopdesign.model.epll_filter import EpllFilterModel
 from droopdesign.model.inverter_level import InverterModel, assemble_inverter_model
 from droopdesign.model.levels import LevelModel, QuasiStaticModel, build_level, get_level
 from droopdesign.model.operating_point import OperatingPoint
+from droopdesign.model.presets import composed_law
 from droopdesign.model.system import DroopSystem
 
 
@@ -357,8 +358,13 @@ def level_evaluator(config: Config, system: DroopSystem, level: str) -> BatchEva
     """
     lv = get_level(level)
     if system.fixed_equilibrium:
-        model = lv.build(config, system)
+        model = build_level(level, config, system)
         return BatchEvaluator.prepare(model.system, dynamic=model)  # type: ignore[arg-type]
+    if composed_law(config):
+        raise ConfigError(
+            "operating_point.mode",
+            f"batched evaluation with [droop] law = {config.droop_law!r} needs dispatch mode",
+        )
     if not lv.info.droop_batch:
         raise ConfigError(
             "operating_point.mode",

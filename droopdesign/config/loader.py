@@ -169,18 +169,21 @@ def _build(data: dict[str, Any], source: str) -> Config:
     defaults: dict[str, Any] = {}
     basis = "line_to_line_rms"
     setpoint = names.SETPOINT_STEP
+    law = names.DROOP_LAW
     if droop is not None:
         for k in GAIN_KEYS:
             if droop.has(k):
                 defaults[k] = droop.number(k, gt=0.0)
         basis = droop.choice("voltage_basis", tuple(VOLTAGE_BASIS_SCALE), default=basis)
         setpoint = droop.choice("setpoint", names.SETPOINT_FORMS, default=setpoint)
+        law = droop.choice("law", tuple(names.OUTER_LAWS), default=law)
+        defaults["outer"] = _outer_params(droop, law)
         defaults["inner"] = read_inverter_tables(droop)
         droop.finish()
     op = _operating_point(root.table("operating_point", required=False))
     buses = tuple(_bus(r) for r in root.tables("buses"))
     lines = _name_parallel_lines([_line(r) for r in root.tables("lines", required=False)])
-    inverters = tuple(_inverter(r, defaults, op.mode) for r in root.tables("inverters"))
+    inverters = tuple(_inverter(r, defaults, op.mode, law) for r in root.tables("inverters"))
     sim = root.table("simulation", required=False)
     simulation = None if sim is None else _simulation(sim, model)
     sw = root.table("sweep", required=False)
@@ -222,6 +225,7 @@ def _build(data: dict[str, Any], source: str) -> Config:
         system=system,
         voltage_basis=basis,
         setpoint=setpoint,
+        droop_law=law,
         operating_point=op,
         buses=buses,
         lines=lines,
@@ -558,7 +562,24 @@ def _name_parallel_lines(lines: list[tuple[LineSpec, bool]]) -> tuple[LineSpec, 
     return tuple(out)
 
 
-def _inverter(r: TableReader, defaults: dict[str, Any], mode: str) -> InverterSpec:
+def _outer_params(
+    r: TableReader, law: str, defaults: dict[str, float] | None = None
+) -> dict[str, float]:
+    """The parameters of the outer control `law` (``[droop] law``) that `r` gives, each a
+    number ≥ 0, over `defaults` (``[droop]``'s); a key of another law is refused by name."""
+    out = dict(defaults or {})
+    for other, keys in names.OUTER_LAWS.items():
+        for key in keys:
+            if other != law and key in names.OUTER_LAWS[law]:
+                continue
+            if other != law and r.contains(key):
+                raise r.error(key, f"only used with [droop] law = {other!r}")
+            if other == law and r.has(key):
+                out[key] = r.number(key, ge=0.0)
+    return out
+
+
+def _inverter(r: TableReader, defaults: dict[str, Any], mode: str, law: str) -> InverterSpec:
     name = r.string("name")
     bus = r.string("bus")
     gains = {}
@@ -584,6 +605,7 @@ def _inverter(r: TableReader, defaults: dict[str, Any], mode: str) -> InverterSp
         for k in ("e0_v", "f0_hz"):
             if r.contains(k):
                 raise r.error(k, "only used with operating_point.mode = 'droop'")
+    outer = _outer_params(r, law, defaults.get("outer"))
     r.finish()
     return InverterSpec(
         name=name,
@@ -596,6 +618,7 @@ def _inverter(r: TableReader, defaults: dict[str, Any], mode: str) -> InverterSp
         **coupling,
         **gains,
         **inner,  # type: ignore[arg-type]
+        outer_params=tuple((k, outer.get(k, 0.0)) for k in names.OUTER_LAWS[law]),
     )
 
 

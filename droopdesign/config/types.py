@@ -176,6 +176,10 @@ class InverterSpec:
         The LC filter and the inner voltage and current loops (``[inverters.filter]``,
         ``[inverters.control]``, `droopdesign.config.inverter`), modelled by the
         ``inverter_dynamics`` level; None (both): the ideal source behind the droop law.
+    outer_params : tuple of (str, float)
+        The parameters of the outer control ``[droop] law`` names, (key, value) in the law's
+        key order (`droopdesign.names.OUTER_LAWS`; e.g. the transient droop's ``kpd``, ``kvd``);
+        `outer_param` reads one.
     """
 
     name: str
@@ -193,6 +197,11 @@ class InverterSpec:
     measure_bus: str | None = None
     filter: InverterFilterSpec | None = None
     control: InverterControlSpec | None = None
+    outer_params: tuple[tuple[str, float], ...] = ()
+
+    def outer_param(self, key: str) -> float:
+        """The outer control's parameter `key` (`outer_params`; 0 where not given)."""
+        return dict(self.outer_params).get(key, 0.0)
 
     @property
     def has_inner_loops(self) -> bool:
@@ -394,6 +403,8 @@ class Config:
     setpoint : {"step", "filtered"}
         ``[droop] setpoint``: where P0, Q0 enter the droop law, after the measurement low-pass
         (``step``, the paper's law) or before it (``filtered``); `droopdesign.names.SETPOINT_FORMS`.
+    droop_law : str
+        ``[droop] law``: every inverter's outer control (`droopdesign.names.OUTER_LAWS`).
     source_text : str or None
         The text the config was parsed from when it came from a string or standard input
         (no file to re-read for the record's hash); None for a file. Not compared.
@@ -411,6 +422,7 @@ class Config:
     design: DesignSpec | None = None
     sweep: SweepSpec | None = None
     setpoint: str = names.SETPOINT_STEP
+    droop_law: str = names.DROOP_LAW
     source_text: str | None = field(default=None, compare=False, repr=False)
 
     def with_gains(self, kp: Sequence[float], kv: Sequence[float], wf: Sequence[float]) -> Config:

@@ -248,6 +248,8 @@ def build_level(
 
     `sparse`: the level's sparse build where it has one (`Level.build_sparse`: its parts and
     A as scipy.sparse matrices above ``[model] dense_max_states`` states, for the analysis).
+    A config whose ``[droop] law`` is not the paper's droop gets the level's preset with that
+    outer control (`droopdesign.model.presets`: A the exact Jacobian of the composition).
 
     Raises
     ------
@@ -255,5 +257,9 @@ def build_level(
         A network or operating point the level cannot model.
     """
     lv = get_level(name)
+    from droopdesign.model import presets  # presets build on the levels' modules
+
+    if presets.composed_law(config):  # an outer control only a composition models
+        return presets.build_preset(presets.level_preset(name, config), config, system, op)
     build = lv.build_sparse if sparse and lv.build_sparse is not None else lv.build
     return build(config, system, op)

@@ -18,7 +18,7 @@ exact Jacobian of the one right-hand side with its gain structure recovered,
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import MappingProxyType
 from typing import Any
 
@@ -85,9 +85,17 @@ if tuple(LEVEL_PRESETS) != names.LEVEL_NAMES:  # pragma: no cover - a registrati
 
 
 def composition(preset: str, config: Config, **options: Any) -> Composition:
-    """The composition of `preset` for `config` (`options`: `Composition.options`)."""
+    """The composition of `preset` for `config` (`options`: `Composition.options`), every
+    inverter's outer control the one ``[droop] law`` names (`Config.droop_law`)."""
     comp = PRESETS[preset](config, len(config.inverters))
-    return Composition(comp.network, comp.inverters, MappingProxyType({**comp.options, **options}))
+    inverters = tuple(replace(s, outer=config.droop_law) for s in comp.inverters)
+    return Composition(comp.network, inverters, MappingProxyType({**comp.options, **options}))
+
+
+def composed_law(config: Config) -> bool:
+    """Whether `config`'s outer control is not the paper's droop law, so that only a
+    composition models it (`droopdesign.model.levels.build_level` builds its preset)."""
+    return config.droop_law != Slots.outer
 
 
 @dataclass(frozen=True)
@@ -202,6 +210,7 @@ __all__ = [
     "ComposedLevelOwnFrame",
     "build_composed",
     "build_preset",
+    "composed_law",
     "composition",
     "level_preset",
 ]
