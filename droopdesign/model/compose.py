@@ -113,7 +113,8 @@ class Group:
 
 
 def check(composition: Composition, inverter_names: Sequence[str]) -> None:
-    """Refuse a composition whose components lack a signal or a fact they need.
+    """Refuse a composition whose components lack a signal or a fact they need, or do not
+    fit the inverter's other components (`Component.misfit`).
 
     Raises
     ------
@@ -128,6 +129,11 @@ def check(composition: Composition, inverter_names: Sequence[str]) -> None:
         for slot, cls in classes.items():
             missing = [x for x in cls.requires if x not in given]
             missing += [x for x in cls.needs if x not in facts]
+            why = cls.misfit(classes)
+            if why is not None:
+                raise ConfigError(
+                    f"model.components.{slot}", f"{cls.name!r} on inverter {inv!r} {why}"
+                )
             if missing:
                 raise ConfigError(
                     f"model.components.{slot}",

@@ -400,6 +400,12 @@ class Component:
         measurement); None: nothing."""
         return None
 
+    @classmethod
+    def misfit(cls, classes: Mapping[str, Any]) -> str | None:
+        """Why it does not fit the inverter's other components (slot → class) beyond a
+        missing signal or fact (`requires`, `needs`), or None: it fits."""
+        return None
+
     def bind(self, eq: Equilibrium) -> Component:
         """The component with what it fixes at the equilibrium (e.g. a quadrature at ω*)."""
         return self
