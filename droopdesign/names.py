@@ -186,7 +186,10 @@ SETPOINT_AFTER_FILTER = MappingProxyType({SETPOINT_STEP: True, SETPOINT_FILTERED
 #: ``[droop]`` for every inverter or in an ``[[inverters]]`` entry).
 DROOP_LAW = "droop"
 OUTER_LAWS: MappingProxyType[str, MappingProxyType[str, str]] = MappingProxyType(
-    {DROOP_LAW: MappingProxyType({})}
+    {
+        DROOP_LAW: MappingProxyType({}),
+        "transient_droop": MappingProxyType({"kpd": "rad/W", "kvd": "V·s/var"}),
+    }
 )
 
 #: Level names (the ``[model] fidelity`` values).

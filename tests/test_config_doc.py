@@ -106,6 +106,12 @@ VARIANTS = {
         ('# name = "1-2"', 'name = "l12"'),
     ),
     "events": EXAMPLE_TOML.replace("[sweep]", _EVENTS + "\n[sweep]", 1),
+    "transient-droop": _replace(
+        EXAMPLE_TOML,
+        ('voltage_basis = "line_to_line_rms"', 'voltage_basis = "line_to_line_rms"\n'
+         'law = "transient_droop"\nkpd = 1e-6\nkvd = 1e-6'),
+        ("p_w = 11073.0", "kpd = 2e-6\nkvd = 0.0\np_w = 11073.0"),
+    ),
     "inverter-loops": _replace(
         EXAMPLE_TOML,
         ("# filter = { lf_h", "filter = { lf_h"),

@@ -18,6 +18,7 @@ derived A on today's levels by `tests/test_presets.py`.
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 import tomllib
 
 import casadi as ca
@@ -43,9 +44,18 @@ THREE = EpllSpec(a0_v=480.0 * np.sqrt(2.0 / 3.0), chain=names.EPLL_THREE_PHASE, 
 
 
 def _config(stem: str):
+    """The config with the transient droop's derivative gains given per inverter (read by the
+    ``transient_droop`` outer control only): kpd·wf = 0.3·kp, kvd·wf = 0.2·kv, so that its
+    derivative terms weigh in A as much as the droop's slopes."""
     doc = tomllib.loads((CONFIGS / f"{stem}.toml").read_text())
     doc.pop("design", None)
     doc.pop("sweep", None)
+    doc["droop"]["law"] = "transient_droop"
+    for inv in doc["inverters"]:
+        kp = inv.get("kp", doc["droop"].get("kp"))
+        kv = inv.get("kv", doc["droop"].get("kv"))
+        wf = inv.get("wf", doc["droop"].get("wf"))
+        inv["kpd"], inv["kvd"] = 0.3 * kp / wf, 0.2 * kv / wf
     return parse_config(to_toml(doc), stem)
 
 
@@ -81,8 +91,13 @@ COMBOS = list(_combinations())
 def test_the_registry_has_the_expected_fitting_combinations():
     names_ = ("a", "b")
     fits = [(net, s) for net, s in COMBOS if _fits(net, s, names_)]
-    # the PI loops and the LC filter only together, and only on the dynamic network
-    assert len(fits) == 9
+    # the PI loops and the LC filter only together, and only on the dynamic network; the
+    # transient droop only after a measurement with the low-pass (not the E-PLL filter)
+    droop = {(net, replace(s, outer="")) for net, s in fits if s.outer == "droop"}
+    transient = {(net, replace(s, outer="")) for net, s in fits if s.outer == "transient_droop"}
+    assert len(droop) == 9
+    assert transient == {(net, s) for net, s in droop if s.measurement != "epll_filter"}
+    assert len(fits) == len(droop) + len(transient)
     assert all((s.inner == "pi_loops") == (s.filter == "lc") for _, s in fits)
     assert all(net == "dynamic" for net, s in fits if s.filter == "lc")
 

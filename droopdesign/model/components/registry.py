@@ -18,11 +18,12 @@ from droopdesign.model.components.measurement.epll_filter import EpllFilter
 from droopdesign.model.components.measurement.lowpass import Lowpass
 from droopdesign.model.components.network import algebraic, dynamic
 from droopdesign.model.components.outer.droop import Droop
+from droopdesign.model.components.outer.transient_droop import TransientDroop
 
 #: slot → {name: component class}.
 COMPONENTS = MappingProxyType(
     {
-        "outer": MappingProxyType({Droop.name: Droop}),
+        "outer": MappingProxyType({Droop.name: Droop, TransientDroop.name: TransientDroop}),
         "measurement": MappingProxyType(
             {Lowpass.name: Lowpass, EpllSeries.name: EpllSeries, EpllFilter.name: EpllFilter}
         ),
