@@ -108,8 +108,10 @@ VARIANTS = {
     "events": EXAMPLE_TOML.replace("[sweep]", _EVENTS + "\n[sweep]", 1),
     "transient-droop": _replace(
         EXAMPLE_TOML,
-        ('voltage_basis = "line_to_line_rms"', 'voltage_basis = "line_to_line_rms"\n'
-         'law = "transient_droop"\nkpd = 1e-6\nkvd = 1e-6'),
+        (
+            'voltage_basis = "line_to_line_rms"',
+            'voltage_basis = "line_to_line_rms"\nlaw = "transient_droop"\nkpd = 1e-6\nkvd = 1e-6',
+        ),
         ("p_w = 11073.0", "kpd = 2e-6\nkvd = 0.0\np_w = 11073.0"),
     ),
     "inverter-loops": _replace(

@@ -18,8 +18,8 @@ derived A on today's levels by `tests/test_presets.py`.
 from __future__ import annotations
 
 import itertools
-from dataclasses import replace
 import tomllib
+from dataclasses import replace
 
 import casadi as ca
 import numpy as np
