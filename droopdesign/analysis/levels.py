@@ -27,7 +27,7 @@ from droopdesign.model.epll_filter import EpllFilterModel
 from droopdesign.model.inverter_level import InverterModel, assemble_inverter_model
 from droopdesign.model.levels import LevelModel, QuasiStaticModel, build_level, get_level
 from droopdesign.model.operating_point import OperatingPoint
-from droopdesign.model.presets import composed_law
+from droopdesign.model.presets import ComposedLevel, composed_law
 from droopdesign.model.system import DroopSystem
 
 
@@ -147,6 +147,24 @@ def _(model: EpllFilterModel, system: DroopSystem, modes: Modes) -> np.ndarray:
     return frozen(sens)
 
 
+@level_sensitivities.register
+def _(model: ComposedLevel, system: DroopSystem, modes: Modes) -> np.ndarray | None:
+    # a composition: its standard parts where it has them, else its basis's gain derivatives
+    if not system.fixed_equilibrium:
+        return None
+    if model.parts is not None:
+        return affine_sensitivities(model, system, modes)
+    g, c = system.gains, system.basis_scale
+    basis = model.basis
+    if not hasattr(basis, "gain_derivatives"):  # pragma: no cover - every non-standard basis
+        return None
+    d = basis.gain_derivatives(g.kp, g.kv / c, g.wf, c)  # (n, 3, m, m)
+    left, right = np.asarray(modes.left), np.asarray(modes.right)
+    sens = np.einsum("rk,igrc,ck->kig", left.conj(), d, right)
+    sens[np.asarray(modes.structural)] = 0.0
+    return frozen(sens)
+
+
 def _state_groups(model: LevelModel) -> tuple[tuple[str, ...], tuple[str, ...]] | None:
     """A model's own (state names, mode groups) when its droop block is not [Δω, e_d, e_q]."""
     groups = getattr(model, "state_groups", None)
@@ -210,6 +228,7 @@ def model_modes(
         "structural": model.structural_vector(),
         "extra_states": model.state_names[3 * model.system.n :],
         "state_groups": _state_groups(model),
+        "extra_groups": getattr(model, "extra_state_groups", None),
     }
     spec = FewModesSpec(*few) if isinstance(few, tuple) else few
     reason = ""

@@ -192,6 +192,7 @@ def modal_analysis(
     structural: np.ndarray | None = None,
     extra_states: tuple[str, ...] = (),
     state_groups: tuple[tuple[str, ...], tuple[str, ...]] | None = None,
+    extra_groups: tuple[str, ...] | None = None,
 ) -> Modes:
     """Eigen-decomposition of A with damping, frequencies, participation factors and labels.
 
@@ -212,6 +213,9 @@ def modal_analysis(
     state_groups : (names, groups), optional
         Every state's name and `MODE_GROUPS` group, for a model whose first 3n states are not
         [ω, e_d, e_q] (then no polar transform; `extra_states` is not used).
+    extra_groups : tuple of str, optional
+        The `MODE_GROUPS` group of each of `extra_states`, where the model states them (a
+        composition's `State.group`); None: from their names.
     """
     lam, vl, vr = scipy.linalg.eig(a, left=True, right=True)
     return modes_from_vectors(
@@ -223,6 +227,7 @@ def modal_analysis(
         structural=structural,
         extra_states=extra_states,
         state_groups=state_groups,
+        extra_groups=extra_groups,
     )
 
 
@@ -237,6 +242,7 @@ def modes_from_vectors(
     extra_states: tuple[str, ...] = (),
     certified_re: float | None = None,
     state_groups: tuple[tuple[str, ...], tuple[str, ...]] | None = None,
+    extra_groups: tuple[str, ...] | None = None,
 ) -> Modes:
     """`Modes` of the eigenpairs (λ_k, left vl[:, k], right vr[:, k]) of an (m × m) A: all of
     them (`certified_re` None), or the few that matter (every eigenvalue with Re λ >
@@ -260,7 +266,8 @@ def modes_from_vectors(
         part = part / part.sum(axis=0, keepdims=True)
     names = tuple(f"{inv}.{s}" for inv in inverter_names for s in ("omega", "angle", "E"))
     names += tuple(extra_states)
-    extra = [_state_group(s) for s in names[n3:]]
+    extra = list(extra_groups) if extra_groups is not None else []
+    extra = extra or [_state_group(s) for s in names[n3:]]
     extra += ["network"] * (m - n3 - len(extra))
     group = np.array(["droop", "droop", "voltage"] * e.size + extra)
     if state_groups is not None:

@@ -147,6 +147,11 @@ class ComposedLevel:
     def structural_vector(self) -> np.ndarray:
         return self.model.structural_vector()
 
+    @property
+    def extra_state_groups(self) -> tuple[str, ...]:
+        """The mode group (`State.group`) of each state after the first 3n."""
+        return tuple(s.group for s in self.model.states[3 * self.model.n :])
+
     def rhs(self, x: np.ndarray) -> np.ndarray:
         return self.model.rhs(x)
 
