@@ -105,9 +105,11 @@ import casadi as ca
 import numpy as np
 
 from droopdesign import names
+from droopdesign._arrays import frozen
 from droopdesign.config import Config, EpllSpec, SimulationSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
+from droopdesign.model.components.base import Equilibrium
 from droopdesign.model.components.droop import DroopLaw, droop_law
 from droopdesign.model.components.epll import (
     EpllGains,
@@ -117,6 +119,8 @@ from droopdesign.model.components.epll import (
     input_gain,
     power_scale,
 )
+from droopdesign.model.components.outer.droop import Droop
+from droopdesign.model.components.registry import component_class
 from droopdesign.model.dynamic_epll import (
     EpllLoopGains,
     operating_point_current_peaks,
@@ -574,10 +578,30 @@ class _Model:
     gains_i: EpllGains
     spec: EpllSpec = EpllSpec()  # the chain: which signals the E-PLLs read (chain_signals)
     epll_filter: bool = False  # epll.filter = "epll": no low-pass, the droop law is algebraic
+    outer: Droop = Droop()  # the outer control ([droop] law): its law in the polar states
+    outer_params: tuple[tuple[str, np.ndarray], ...] = ()  # its parameters (Droop.parameters)
+
+    @property
+    def n_outer(self) -> int:
+        """The outer control's states beyond Δω, E, δ per inverter (`Droop.polar_states`)."""
+        return len(self.outer.polar_states)
+
+    @property
+    def outer_offset(self) -> int:
+        """Where the outer control's own states start (after the E-PLLs')."""
+        return 3 * self.n + 3 * self.n_z + (6 * self.n if self.epll else 0)
 
     @property
     def n_x(self) -> int:
-        return 3 * self.n + 3 * self.n_z + (6 * self.n if self.epll else 0)
+        return self.outer_offset + self.n_outer * self.n
+
+    def outer_extra(self, x: Any, rows: bool) -> list:
+        """The outer control's own states of `x` ((N, n_x) numpy rows, or a casadi column),
+        each per inverter."""
+        k, off = self.n_outer, self.outer_offset
+        if rows:
+            return [x[:, off + j : off + k * self.n : k] for j in range(k)]
+        return [x[off + j : off + k * self.n : k] for j in range(k)]
 
 
 def _np_eval(
@@ -600,18 +624,19 @@ def _np_eval(
     vm = net.mz @ z + net.mu @ u if mdl.coupled else u  # voltages at the measurement points
     q = _inst_q(vm, iq)  # exact: the dE/dt part of a source capacitor's current adds nothing
     if mdl.epll:
-        xe = x[:, 3 * n + 3 * nz :]
+        xe = x[:, 3 * n + 3 * nz : 3 * n + 3 * nz + 6 * n]
         av, wv, pv, ai, wi, pi_ = (xe[:, j::6] for j in range(6))
         pm, qm = _epll_power(mdl, x, np)
     else:
         qm = q
-    de = law.magnitude_rate(e, qm) if not mdl.epll_filter else 0.0 * e
+    extra, par_o = mdl.outer_extra(x, True), dict(mdl.outer_params)
+    de = mdl.outer.polar_magnitude(law, par_o, e, qm, extra) if not mdl.epll_filter else 0.0 * e
     ud = ud0 + SQ23 * de[:, :, None] * cs
     cur = iq + net.c_src[:, None] * SQ23 * de[:, :, None] * cs
     p = np.sum(vm * cur, axis=2)
     if not mdl.epll:
         pm = p
-    ddw = law.frequency_rate(dw, pm) if not mdl.epll_filter else 0.0 * dw
+    ddw = mdl.outer.polar_frequency(law, par_o, dw, pm, extra) if not mdl.epll_filter else 0.0 * dw
     out = np.empty_like(x)
     out[:, 0 : 3 * n : 3] = ddw  # with the E-PLL filter the Δω, E slots are unused (held)
     out[:, 1 : 3 * n : 3] = de
@@ -624,7 +649,10 @@ def _np_eval(
         dv = epll_chain_rhs(xv, av, wv, pv, ref, mdl.gains_v, np, mdl.spec.combine)
         di = epll_chain_rhs(xi, ai, wi, pi_, ref, mdl.gains_i, np, mdl.spec.combine)
         for j, d in enumerate((*dv, *di)):
-            out[:, 3 * n + 3 * nz + j :: 6] = d
+            out[:, 3 * n + 3 * nz + j : 3 * n + 3 * nz + 6 * n : 6] = d
+    k_o = mdl.n_outer
+    for j, d in enumerate(mdl.outer.polar_extra_rates(law, pm, qm, extra)):
+        out[:, mdl.outer_offset + j :: k_o] = d
     vb = net.ez @ z + net.eu @ u  # (N, n_bus, 3)
     il = net.hz @ z + net.hu @ u + net.hd @ ud  # (N, n_load, 3)
     return {"dx": out, "p": p, "q": q, "v_bus": vb, "i_load": il, "dw": dw, "e": e}
@@ -634,9 +662,9 @@ def _epll_power(mdl: _Model, x: Any, xp: ModuleType) -> tuple[Any, Any]:
     """(P_m, Q_m) of the E-PLL states of `x` (rows of a numpy (N, n_x) array, or casadi SX)."""
     off = 3 * mdl.n + 3 * mdl.n_z
     if xp is np:
-        xe = [x[:, off + j :: 6] for j in range(6)]
+        xe = [x[:, off + j : off + 6 * mdl.n : 6] for j in range(6)]
     else:
-        xe = [x[off + j :: 6] for j in range(6)]
+        xe = [x[off + j : off + 6 * mdl.n : 6] for j in range(6)]
     s = power_scale(mdl.spec) * xe[0] * xe[3]
     return s * xp.cos(xe[2] - xe[5]), s * xp.sin(xe[2] - xe[5])
 
@@ -672,17 +700,19 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
     vm = ca.mtimes(ca.DM(net.mz), z) + ca.mtimes(ca.DM(net.mu), u) if mdl.coupled else u
     q = sum((vm[:, (k + 1) % 3] - vm[:, (k + 2) % 3]) * iq[:, k] for k in range(3)) / SQ3
     if mdl.epll:
-        xe = x[3 * n + 3 * nz :]
+        xe = x[3 * n + 3 * nz : 3 * n + 3 * nz + 6 * n]
         av, wv, pv, ai, wi, pi_ = (xe[j::6] for j in range(6))
         pm, qm = _epll_power(mdl, x, ca)
     else:
         qm = q
-    de = law.magnitude_rate(e, qm) if not mdl.epll_filter else 0 * e
+    extra = mdl.outer_extra(x, False)
+    par_o = {k: ca.DM(v) for k, v in mdl.outer_params}
+    de = mdl.outer.polar_magnitude(law, par_o, e, qm, extra) if not mdl.epll_filter else 0 * e
     cur = iq + ca.mtimes(csrc, ca.horzcat(*[SQ23 * de * c for c in cs]))
     p = sum(vm[:, k] * cur[:, k] for k in range(3))
     if not mdl.epll:
         pm = p
-    ddw = law.frequency_rate(dw, pm) if not mdl.epll_filter else 0 * dw
+    ddw = mdl.outer.polar_frequency(law, par_o, dw, pm, extra) if not mdl.epll_filter else 0 * dw
     parts = [ca.reshape(ca.horzcat(ddw, de, dw).T, 3 * n, 1), ca.reshape(dz, 3 * nz, 1)]
     if mdl.epll:
         gv = EpllGains(ca.DM(mdl.gains_v.k1), ca.DM(mdl.gains_v.k2), ca.DM(mdl.gains_v.k3))
@@ -692,6 +722,9 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
         dv = epll_chain_rhs(xv, av, wv, pv, ws * t, gv, ca, mdl.spec.combine)
         di = epll_chain_rhs(xi, ai, wi, pi_, ws * t, gi, ca, mdl.spec.combine)
         parts.append(ca.reshape(ca.horzcat(*dv, *di).T, 6 * n, 1))
+    rates = mdl.outer.polar_extra_rates(law, pm, qm, extra)
+    if rates:
+        parts.append(ca.reshape(ca.horzcat(*rates).T, mdl.n_outer * n, 1))
     return CasadiRhs(x, par, ca.vertcat(*parts), t)
 
 
@@ -734,6 +767,10 @@ class EmtSimulator:
                 for inv in system.network.inverter_names
                 for s in ("v_amp", "v_dw", "v_psi", "i_amp", "i_dw", "i_psi")
             ]
+        outer = component_class("outer", config.droop_law)
+        out += [
+            f"{inv}.{s.name}" for inv in system.network.inverter_names for s in outer.polar_states
+        ]
         return tuple(out)
 
     def run(
@@ -888,7 +925,41 @@ def _model(
         gains_i=loop.current,
         spec=spec,
         epll_filter=filt,
+        **_outer(config, system, op, filt),
     )
+
+
+def _outer(config: Config, system: DroopSystem, op: OperatingPoint, filt: bool) -> dict:
+    """The `_Model` fields of the outer control ``[droop] law`` names (the registered outer
+    component, its polar form and its parameters at `op`).
+
+    Raises
+    ------
+    ConfigError
+        A law with states of its own after the E-PLL as the filter (it differentiates the
+        low-pass measurement, which that chain does not have).
+    """
+    cls = component_class("outer", config.droop_law)
+    outer = cls(setpoint=config.setpoint)
+    if filt and outer.polar_states:
+        raise ConfigError(
+            "droop.law",
+            f"{config.droop_law!r} needs the low-pass measurement, not epll.filter = 'epll'",
+        )
+    e = np.asarray(op.e, complex)
+    eq = Equilibrium(
+        omega=float(op.omega_rad_s),
+        op=op,
+        e=e,
+        vs=e,
+        io=np.zeros_like(e),  # not read by the parameters: EMT measures its own powers
+        vm=e,
+        basis_scale=system.basis_scale,
+        gains=system.gains,
+        inverter_names=system.network.inverter_names,
+    )
+    params = outer.parameters(config, np.arange(system.n), eq)
+    return {"outer": outer, "outer_params": tuple((k, frozen(v)) for k, v in params.items())}
 
 
 def _initial_state(mdl: _Model, net: EmtNetwork, op: OperatingPoint) -> np.ndarray:
@@ -910,7 +981,12 @@ def _initial_state(mdl: _Model, net: EmtNetwork, op: OperatingPoint) -> np.ndarr
         xe = np.empty((n, 6))
         xe[:, 0], xe[:, 1], xe[:, 2] = np.abs(vm), 0.0, np.angle(vm)
         xe[:, 3], xe[:, 4], xe[:, 5] = np.abs(ic), 0.0, np.angle(ic)
-        x[3 * n + 3 * mdl.n_z :] = xe.reshape(-1)
+        x[3 * n + 3 * mdl.n_z : mdl.outer_offset] = xe.reshape(-1)
+    if mdl.n_outer:  # at the instantaneous powers of the periodic steady state
+        x[mdl.outer_offset :] = 0.0
+        par = np.concatenate([op.p0_w, op.q0_var])[None, :]
+        ev = _np_eval(mdl, net, np.zeros(1), x[None, :], par)
+        x[mdl.outer_offset :] = mdl.outer.polar_initial(ev["p"][0], ev["q"][0]).reshape(-1)
     return x
 
 

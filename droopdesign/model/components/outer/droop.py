@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -51,6 +51,9 @@ class Droop(Component):
     requires = (base.P_M, base.Q_M)
     filtered: bool = True
     setpoint: str = names.SETPOINT_STEP
+    #: The states the law keeps besides Δω, |E|, δ in a polar controller (EMT's), per
+    #: inverter (`polar_initial`, `polar_extra_rates`).
+    polar_states: ClassVar[tuple[State, ...]] = ()
 
     @classmethod
     def variant(cls, classes: Mapping[str, Any]) -> bool:
@@ -100,6 +103,29 @@ class Droop(Component):
             return None
         law = law_of(before, self.setpoint)
         return law.enter_setpoints(block, after["p0"], after["q0"])
+
+    # --- the law in the polar states Δω (rad/s), |E| (V), δ (rad) of a controller that
+    # measures the instantaneous P, Q itself (EMT, `droopdesign.simulate.emt`); `params` as
+    # `parameters`, `extra` its `polar_states` (local order); arithmetic only ---
+    def polar_initial(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The `polar_states` (r, k) at the equilibrium powers p (W), q (var), each (r,)."""
+        return np.zeros((np.size(p), 0))
+
+    def polar_frequency(
+        self, law: DroopLaw, params: Mapping[str, Any], dw: Any, p: Any, extra: Sequence
+    ) -> Any:
+        """dΔω/dt (rad/s²) at the power `p` (W) the law's low-pass reads."""
+        return law.frequency_rate(dw, p)
+
+    def polar_magnitude(
+        self, law: DroopLaw, params: Mapping[str, Any], mag: Any, q: Any, extra: Sequence
+    ) -> Any:
+        """d|E|/dt (V/s) at the reactive power `q` (var) the law's low-pass reads."""
+        return law.magnitude_rate(mag, q)
+
+    def polar_extra_rates(self, law: DroopLaw, p: Any, q: Any, extra: Sequence) -> list:
+        """d/dt of the `polar_states` `extra`."""
+        return []
 
     def outputs(self, ctx: Context) -> dict[str, Any]:
         if self.filtered:
