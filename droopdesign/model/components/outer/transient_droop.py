@@ -35,6 +35,7 @@ import numpy as np
 
 from droopdesign.model.components import base
 from droopdesign.model.components.base import ArrayModule, Context, Equilibrium, Param, State
+from droopdesign.model.components.droop import DroopLaw
 from droopdesign.model.components.outer.droop import LOWPASS_STATES, Droop
 
 #: The measured powers the derivative terms read, after the droop's states.
@@ -87,13 +88,31 @@ class TransientDroop(Droop):
     def rates(self, ctx: Context) -> list:
         dw, ed, eq, pm, qm = ctx.states
         p, q = ctx.signal(base.P_M), ctx.signal(base.Q_M)
-        law, par = self.law(ctx), ctx.params
-        wf2 = law.wf * law.wf
+        law, extra = self.law(ctx), (pm, qm)
         mag = (ed * ed + eq * eq) ** 0.5
-        dmag = law.magnitude_rate(mag, q) - par["kvd_ll"] * wf2 * (q - qm)
-        ddw = law.frequency_rate(dw, p) - par["kpd"] * wf2 * (p - pm)
+        dmag = self.polar_magnitude(law, ctx.params, mag, q, extra)
+        ddw = self.polar_frequency(law, ctx.params, dw, p, extra)
         de_d, de_q = ed / mag * dmag - eq * dw, eq / mag * dmag + ed * dw
-        return [ddw, de_d, de_q, law.wf * (p - pm), law.wf * (q - qm)]
+        return [ddw, de_d, de_q, *self.polar_extra_rates(law, p, q, extra)]
+
+    # --- the law (module docstring), also in EMT's polar states Δω, |E|, δ ---
+    polar_states = POWER_STATES
+
+    def polar_initial(self, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        return np.stack([np.asarray(p, float), np.asarray(q, float)], axis=1)
+
+    def polar_frequency(
+        self, law: DroopLaw, params: Mapping[str, Any], dw: Any, p: Any, extra: Sequence
+    ) -> Any:
+        return law.frequency_rate(dw, p) - params["kpd"] * law.wf * law.wf * (p - extra[0])
+
+    def polar_magnitude(
+        self, law: DroopLaw, params: Mapping[str, Any], mag: Any, q: Any, extra: Sequence
+    ) -> Any:
+        return law.magnitude_rate(mag, q) - params["kvd_ll"] * law.wf * law.wf * (q - extra[1])
+
+    def polar_extra_rates(self, law: DroopLaw, p: Any, q: Any, extra: Sequence) -> list:
+        return [law.wf * (p - extra[0]), law.wf * (q - extra[1])]
 
     def outputs(self, ctx: Context) -> dict[str, Any]:
         dw, ed, eq = ctx.states[:3]
