@@ -39,6 +39,7 @@ from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
 from droopdesign.model.components.droop import DroopLaw
 from droopdesign.model.components.inverter import N_INNER, InnerLoops
+from droopdesign.model.components.registry import component_class
 from droopdesign.model.inverter_level import InverterModel, build_inverter_model
 from droopdesign.network import expand_coupling
 from droopdesign.simulate.emt import (
@@ -236,6 +237,12 @@ def emt_inverter_problem(
     ValueError
         For an `initial` state of the wrong shape.
     """
+    if component_class("outer", config.droop_law).polar_states:
+        raise ConfigError(
+            "droop.law",
+            f"{config.droop_law!r} is not simulated with the averaged converter yet (EMT with "
+            "inner loops keeps the paper's droop law); simulate it at an ideal-source level",
+        )
     model = build_inverter_model(config, system)
     config = expand_coupling(config)
     topo = _topology(config, system)
