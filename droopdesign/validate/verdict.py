@@ -45,6 +45,7 @@ from droopdesign.model.dynamic_epll import (
 )
 from droopdesign.model.epll_filter import build_epll_level
 from droopdesign.model.levels import build_level, build_quasi_static_model
+from droopdesign.model.presets import build_preset, composed_law, level_preset
 from droopdesign.names import EPLL, PHASOR, level_info
 from droopdesign.simulate import SimulationResult
 from droopdesign.simulate.schedule import Segment, event_config, segments
@@ -272,9 +273,16 @@ def _judged_model(
         peaks = operating_point_current_peaks(op, system.network.measure_bus)
         v_peaks = operating_point_voltage_peaks(op, system.network.measure_bus)
     new_sys, new_op = predicted_equilibrium(config, system, base, scenario)
+    composed = composed_law(config)  # an outer control only its composition models
+    ends = (peaks, v_peaks)
     if not info.network_dynamics:
+        if composed:
+            model = _composed_end(level, post, new_sys, new_op, scenario, ends)
+            return _Judged(level, new_op, model)
         return _Judged(level, new_op, build_quasi_static_model(post, new_sys, new_op))
     new_op = dynamic_operating_point(new_sys, dynamic_network(post, node_capacitance_f=c_node))[1]
+    if composed:
+        return _Judged(level, new_op, _composed_end(level, post, new_sys, new_op, scenario, ends))
     if info.measurement == EPLL:
         # the E-PLLs keep the run's initial normalization through the events
         model = build_epll_level(
@@ -288,6 +296,30 @@ def _judged_model(
     else:
         model = build_dynamic_model(post, new_sys, node_capacitance_f=c_model)
     return _Judged(level, new_op, model)
+
+
+def _composed_end(
+    level: str,
+    post: Config,
+    system: DroopSystem,
+    op: OperatingPoint,
+    scenario: SimulationSpec,
+    peaks: tuple[np.ndarray, np.ndarray],
+) -> Any:
+    """The post-event model of a config whose outer control only a composition models: the
+    level's preset (its E-PLLs at the run's initial normalization `peaks`, current and
+    voltage), at the quasi-static level on `op`, else at its own equilibrium."""
+    quasi = not level_info(level).network_dynamics
+    opts = {}
+    if level_info(level).measurement == EPLL:
+        opts = {
+            "epll": scenario.epll,
+            "epll_harmonics": post.model.epll_harmonics,
+            "epll_current_peak_a": peaks[0],
+            "epll_voltage_peak_v": peaks[1],
+        }
+    preset = level_preset(level, post, scenario.epll)
+    return build_preset(preset, post, system, op if quasi else None, **opts)
 
 
 def _judged_outputs(system: DroopSystem, result: SimulationResult) -> list[str]:
