@@ -15,10 +15,12 @@ vectorized product (the level's equilibrium has no batched solver).
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from droopdesign import names
+from droopdesign._arrays import frozen
 from droopdesign.analysis.batch import (
     BatchEvaluator,
     BatchResult,
@@ -29,13 +31,17 @@ from droopdesign.analysis.levels import level_evaluator
 from droopdesign.config import Config
 from droopdesign.errors import InputError
 from droopdesign.model.components.inverter import N_INNER, InnerLoops, inner_loops
+from droopdesign.model.compose import compose
 from droopdesign.model.dynamic import DynamicNetwork
 from droopdesign.model.inverter_level import (
     InverterModel,
     assemble_inverter_model,
     inverter_network,
 )
-from droopdesign.model.system import DroopSystem, Gains
+from droopdesign.model.levels import build_level
+from droopdesign.model.linear import state_matrix
+from droopdesign.model.presets import composed_law, composition, level_preset
+from droopdesign.model.system import DroopSystem, Gains, system_from_config
 
 
 def loops_with_impedance(
@@ -167,3 +173,99 @@ def case_evaluator(
     if info.inner_loops and (rebuild or (not system.fixed_equilibrium and not info.droop_batch)):
         return RebuildEvaluator.prepare(config, system)
     return level_evaluator(config, system, level)
+
+
+@dataclass(frozen=True)
+class Rebuilt:
+    """One rebuilt design: A (1/s), its structural vector and its equilibrium."""
+
+    a: np.ndarray
+    structural: np.ndarray
+    op: Any
+
+    def state_matrix(self) -> np.ndarray:
+        return self.a
+
+    def structural_vector(self) -> np.ndarray:
+        return self.structural
+
+
+@dataclass(frozen=True)
+class ConfigRebuildEvaluator:
+    """The evaluator of a design whose rebuilt parameters are a config's (the outer control's,
+    ``[droop] law``): every design's config made by `configure` (its gains (k, n): kp, kv,
+    wf, then the rebuilt rows) and its level's model built from it at its own equilibrium.
+
+    Attributes
+    ----------
+    system : DroopSystem
+        The config's system (its set-points, mode and loads; the gains are the batch's).
+    level : str
+        The level each design is built at (`droopdesign.model.levels.build_level`).
+    configure : callable
+        gains (k, n) → Config.
+    rows : tuple of int
+        The rows past kp, kv, wf a design moves (its rebuilt parameters' rows).
+    """
+
+    system: DroopSystem
+    level: str
+    configure: Any
+    rows: tuple[int, ...] = ()
+
+    def model(self, gains: np.ndarray) -> Any:
+        """One design's model (gains (k, n)): A, the structural vector and the equilibrium
+        (`Rebuilt`); a composition's A its exact Jacobian without its gain structure.
+
+        Raises
+        ------
+        InputError
+            No equilibrium at these gains.
+        """
+        cfg = self.configure(np.asarray(gains, float))
+        system = system_from_config(cfg)
+        if composed_law(cfg):
+            comp = compose(composition(level_preset(self.level, cfg), cfg), cfg, system)
+            return Rebuilt(frozen(state_matrix(comp)), comp.structural_vector(), comp.op)
+        mdl = build_level(self.level, cfg, system)
+        return Rebuilt(mdl.state_matrix(), np.asarray(mdl.structural_vector()), mdl.op)
+
+    def evaluate(
+        self,
+        kp: np.ndarray,
+        kv: np.ndarray,
+        wf: np.ndarray,
+        *,
+        return_a: bool = True,
+        count_min_share: float | None = None,
+        rows: np.ndarray | None = None,
+    ) -> BatchResult:
+        """As `BatchEvaluator.evaluate`, each design rebuilt; `rows` (k − 3, batch, n): each
+        design's rebuilt parameters. A design without an equilibrium is not ok (NaN rows)."""
+        kp, kv, wf = _broadcast_gains(self.system, kp, kv, wf)
+        batch = kp.shape[0]
+        a_all, vec, e_pol, ok = [], [], np.ones((batch, self.system.n), complex), []
+        for b in range(batch):
+            extra = [] if rows is None else list(np.asarray(rows)[:, b])
+            try:
+                mdl = self.model(np.array([kp[b], kv[b], wf[b], *extra]))
+                a = mdl.state_matrix()
+                good = bool(np.all(np.isfinite(a)))
+            except (InputError, np.linalg.LinAlgError):
+                mdl, a, good = None, None, False
+            a_all.append(a if good else None)
+            vec.append(np.asarray(mdl.structural_vector()) if good else None)
+            if good:
+                e_pol[b] = mdl.op.e
+            ok.append(good)
+        m = next((x.shape[0] for x in a_all if x is not None), 1)
+        a_stack = np.stack([np.zeros((m, m)) if a is None else a for a in a_all])
+        v_stack = np.stack([np.ones(m) if v is None else v for v in vec])
+        return stack_spectrum(
+            a_stack,
+            v_stack,
+            np.array(ok),
+            e_pol,
+            return_a=return_a,
+            count_min_share=count_min_share,
+        )

@@ -22,6 +22,7 @@ Example::
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -95,11 +96,13 @@ class GainSpec:
 
 @dataclass(frozen=True)
 class ImpedanceSpec:
-    """The virtual impedance Rv or Lv of the inverters with inner loops as a design variable.
+    """A parameter rebuilt per design as a design variable: the virtual impedance Rv or Lv of
+    the inverters with inner loops, or a parameter of the outer control (``kpd``, ``kvd`` of
+    the transient droop; every inverter).
 
     Attributes
     ----------
-    name : {"rv_ohm", "lv_h"}
+    name : {"rv_ohm", "lv_h"} or a key of `droopdesign.names.OUTER_LAWS`
     lo, hi : tuple of float
         Bounds (ohm or H), one entry when shared, one per inverter with inner loops when per
         inverter (``per_inverter``).
@@ -349,11 +352,11 @@ def _level_and_method(
     return method, fidelity
 
 
-def _per_inverter(r: TableReader) -> list[str]:
+def _per_inverter(r: TableReader, outer: tuple[str, ...] = ()) -> list[str]:
     per_inv = r.value("per_inverter", [])
     if not isinstance(per_inv, list) or not all(isinstance(x, str) for x in per_inv):
         raise r.error("per_inverter", f"must be an array of gain names, got {per_inv!r}")
-    allowed = GAIN_NAMES + IMPEDANCE_NAMES
+    allowed = GAIN_NAMES + IMPEDANCE_NAMES + outer
     for x in per_inv:
         if x not in allowed:
             listed = ", ".join(repr(a) for a in allowed)
@@ -440,6 +443,30 @@ def _impedance(
                 with_loops,
                 IMPEDANCE_UNITS[name],
                 per_inverter=name in per_inv,
+            )
+        )
+    return tuple(out)
+
+
+def _outer_bands(
+    r: TableReader, per_inv: list[str], outer_keys: Mapping[str, str], n: int
+) -> tuple[ImpedanceSpec, ...]:
+    """The outer control's parameters (``[droop] law``'s keys, e.g. the transient droop's
+    ``kpd``, ``kvd``) as bands [lo, hi] (lo ≥ 0) of every inverter; rebuilt per design as the
+    virtual impedance is (`droopdesign.design.nonaffine`)."""
+    out = []
+    for name, unit in outer_keys.items():
+        band = _number_or_band(r, name)
+        if band is None:
+            if name in per_inv:
+                raise r.error("per_inverter", f"{name} is listed but design.{name} gives no band")
+            continue
+        if band[0] == band[1]:
+            raise r.error(name, f"must be a band [lo, hi] (a fixed value is [droop] {name})")
+        k = n if name in per_inv else 1
+        out.append(
+            ImpedanceSpec(
+                name, (band[0],) * k, (band[1],) * k, tuple(range(n)), unit, name in per_inv
             )
         )
     return tuple(out)
@@ -569,6 +596,7 @@ def parse_design(
     network: NetworkNames | None = None,
     epll_wf_band: tuple[float, float] | None = None,
     inner_loops: tuple[bool, ...] = (),
+    outer_keys: Mapping[str, str] | None = None,
 ) -> DesignSpec:
     """Parse a ``[design]`` table.
 
@@ -590,18 +618,23 @@ def parse_design(
         The band of ``wf = "epll"`` (rad/s): the E-PLL's (`EpllSpec.wf_band`).
     inner_loops : tuple of bool
         Per inverter: it has inner loops (for ``rv_ohm`` and ``lv_h``).
+    outer_keys : mapping of str to str, optional
+        The parameters of the config's outer control (``[droop] law``,
+        `droopdesign.names.OUTER_LAWS`): key → unit, each a band like ``rv_ohm``.
     """
     objective = r.choice("objective", DESIGN_OBJECTIVES, default="max_damping")
     method, fidelity = _level_and_method(r, objective, default_fidelity, fidelity_levels)
     seed = _integer(r, "seed", 0, 0, 2**63 - 1)
     min_share = r.number("count_min_share", default=0.1, gt=0.0, le=1.0)
-    per_inv = _per_inverter(r)
+    outer_keys = dict(outer_keys or {})
+    per_inv = _per_inverter(r, tuple(outer_keys))
     gains_per_inv = [g for g in per_inv if g in GAIN_NAMES]
     gains = tuple(
         _gain_spec(r, g, gains_per_inv, inverter_gains, ratings_va, epll_wf_band)
         for g in GAIN_NAMES
     )
     impedance = _impedance(r, per_inv, fidelity, inner_loops)
+    impedance += _outer_bands(r, per_inv, outer_keys, len(ratings_va))
     sigma_min, zeta_min = _region(r, objective)
     targets = _targets(r, objective)
     search = _search(r, objective, method)

@@ -205,6 +205,7 @@ def _build(data: dict[str, Any], source: str) -> Config:
             inverter_gains={k: tuple(getattr(i, k) for i in inverters) for k in GAIN_KEYS},
             ratings_va=tuple(i.rating_va for i in inverters),
             inner_loops=tuple(i.has_inner_loops for i in inverters),
+            outer_keys=names.OUTER_LAWS[law],
             default_fidelity=model.fidelity,
             fidelity_levels=FIDELITY_LEVELS,
             network=NetworkNames(

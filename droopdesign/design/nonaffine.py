@@ -22,8 +22,9 @@ from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
+from droopdesign import names as facts
 from droopdesign._arrays import frozen
-from droopdesign.analysis.inverter_batch import RebuildEvaluator
+from droopdesign.analysis.inverter_batch import ConfigRebuildEvaluator, RebuildEvaluator
 from droopdesign.analysis.moving_sensitivity import REL_STEP
 from droopdesign.config import Config
 from droopdesign.config.design import DesignSpec
@@ -35,16 +36,32 @@ if TYPE_CHECKING:
 #: `droopdesign.design.problem.Variables` (which imports this module).
 Variables = TypeVar("Variables")
 
-#: Rows of the design's gains array past kp, kv, wf: the virtual resistance and inductance.
-RV_ROW, LV_ROW = 3, 4
+#: Rows of the design's gains array past kp, kv, wf: the virtual resistance and inductance,
+#: then the outer control's parameters (``[droop] law``'s keys, `droopdesign.names.OUTER_LAWS`).
+RV_ROW, LV_ROW, OUTER_ROW = 3, 4, 5
+
+
+def outer_keys(config: Config) -> tuple[str, ...]:
+    """The keys of the outer control's parameters, in their rows' order from `OUTER_ROW`."""
+    return tuple(facts.OUTER_LAWS[config.droop_law])
+
+
+def row_of(config: Config, name: str) -> int:
+    """The row of the rebuilt parameter `name` (``rv_ohm``, ``lv_h`` or an outer key)."""
+    if name in ("rv_ohm", "lv_h"):
+        return RV_ROW if name == "rv_ohm" else LV_ROW
+    return OUTER_ROW + outer_keys(config).index(name)
 
 
 def config_impedance(config: Config) -> np.ndarray:
-    """(Rv ohm, Lv H) of every inverter, shape (2, n) (0 without inner loops)."""
-    out = np.zeros((2, len(config.inverters)))
+    """(Rv ohm, Lv H, then the outer control's parameters) of every inverter, shape (2 + k,
+    n) (Rv, Lv 0 without inner loops)."""
+    keys = outer_keys(config)
+    out = np.zeros((2 + len(keys), len(config.inverters)))
     for i, inv in enumerate(config.inverters):
         if inv.has_inner_loops:
-            out[:, i] = inv.control.rv_ohm, inv.control.lv_h
+            out[:2, i] = inv.control.rv_ohm, inv.control.lv_h
+        out[2:, i] = [inv.outer_param(k) for k in keys]
     return out
 
 
@@ -60,12 +77,25 @@ def with_impedance(config: Config, rv: np.ndarray, lv: np.ndarray) -> Config:
     return replace(config, inverters=invs)
 
 
+def with_outer(config: Config, values: np.ndarray) -> Config:
+    """`config` with the outer control's parameters (k, n) (rows in `outer_keys` order)."""
+    keys = outer_keys(config)
+    invs = tuple(
+        replace(inv, outer_params=tuple((k, float(values[j, i])) for j, k in enumerate(keys)))
+        for i, inv in enumerate(config.inverters)
+    )
+    return replace(config, inverters=invs)
+
+
 def with_design(config: Config, gains: np.ndarray) -> Config:
-    """`config` at one design's gains (k, n): kp, kv, wf and, where k = 5, Rv and Lv."""
+    """`config` at one design's gains (k, n): kp, kv, wf and, where k > 3, Rv and Lv, then
+    the outer control's parameters."""
     g = np.asarray(gains)
     out = config.with_gains(g[0], g[1], g[2])
     if g.shape[0] > RV_ROW:
         out = with_impedance(out, g[RV_ROW], g[LV_ROW])
+    if g.shape[0] > OUTER_ROW:
+        out = with_outer(out, g[OUTER_ROW:])
     return out
 
 
@@ -78,14 +108,15 @@ def impedance_variables(
     n = variables.fixed.shape[1]
     inv_names = tuple(inv.name for inv in config.inverters)
     base = config_impedance(config)
+    k_rows = base.shape[0]
     names, units = list(variables.names), list(variables.units)
     lo, hi = list(variables.log_lo), list(variables.log_hi)
     fixed = np.vstack([variables.fixed, base])
-    index = np.vstack([variables.index, np.full((2, n), -1)])
-    ratio = np.vstack([variables.ratio, np.ones((2, n))])
+    index = np.vstack([variables.index, np.full((k_rows, n), -1)])
+    ratio = np.vstack([variables.ratio, np.ones((k_rows, n))])
     z0 = []
     for sp in spec.impedance:
-        row = RV_ROW if sp.name == "rv_ohm" else LV_ROW
+        row = row_of(config, sp.name)
         groups = [(k,) for k in sp.inverters] if sp.per_inverter else [sp.inverters]
         for j, group in enumerate(groups):
             label = sp.name if not sp.per_inverter else f"{sp.name}[{inv_names[group[0]]}]"
@@ -135,5 +166,32 @@ def impedance_sensitivities(
                 a.append(evaluator.model(base, imp[0], wn * imp[1]).state_matrix())
             da = (a[0] - a[1]) / (2.0 * h)
             sens[:, i, row] = np.einsum("ik,ij,jk->k", left.conj(), da, right)
+    sens[np.asarray(modes.structural)] = 0.0
+    return frozen(sens)
+
+
+def rebuild_sensitivities(
+    evaluator: ConfigRebuildEvaluator, gains: np.ndarray, modes: Modes
+) -> np.ndarray:
+    """∂λ/∂(row r of inverter i) (m, n, k − 3) of `modes` (the modes of the model at `gains`
+    (k, n), wᴴv = 1) for the rows past kp, kv, wf the evaluator's designs move (0 for the
+    others), by A rebuilt at the row's value ± h (h =
+    `REL_STEP` of the value, or of the row's largest value (1 where all are 0) at 0), each
+    design's equilibrium its own."""
+    g = np.asarray(gains, float)
+    left, right = np.asarray(modes.left), np.asarray(modes.right)
+    sens = np.zeros((right.shape[1], g.shape[1], g.shape[0] - RV_ROW), complex)
+    for row in evaluator.rows:
+        top = np.max(np.abs(g[row]))
+        for i in range(g.shape[1]):
+            x = g[row, i]
+            h = REL_STEP * (x if x > 0 else (top if top > 0 else 1.0))
+            a = []
+            for sign in (1.0, -1.0):
+                moved = g.copy()
+                moved[row, i] = x + sign * h
+                a.append(evaluator.model(moved).state_matrix())
+            da = (a[0] - a[1]) / (2.0 * h)
+            sens[:, i, row - RV_ROW] = np.einsum("ik,ij,jk->k", left.conj(), da, right)
     sens[np.asarray(modes.structural)] = 0.0
     return frozen(sens)

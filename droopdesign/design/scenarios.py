@@ -16,16 +16,29 @@ re-check from scratch and the validation of the worst scenario all go through it
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from functools import partial
 
 import numpy as np
 
+from droopdesign import names as facts
 from droopdesign._arrays import frozen
 from droopdesign.analysis import BatchEvaluator
-from droopdesign.analysis.inverter_batch import RebuildEvaluator, case_evaluator
+from droopdesign.analysis.inverter_batch import (
+    ConfigRebuildEvaluator,
+    RebuildEvaluator,
+    case_evaluator,
+)
 from droopdesign.analysis.levels import level_analysis
 from droopdesign.config import Config
 from droopdesign.config.scenarios import ScenarioSpec
-from droopdesign.design.nonaffine import LV_ROW, RV_ROW, impedance_sensitivities, with_design
+from droopdesign.design.nonaffine import (
+    LV_ROW,
+    RV_ROW,
+    impedance_sensitivities,
+    rebuild_sensitivities,
+    row_of,
+    with_design,
+)
 from droopdesign.errors import InputError
 from droopdesign.model import system_from_config
 
@@ -93,7 +106,7 @@ class Case:
 
     name: str
     config: Config
-    evaluator: BatchEvaluator | RebuildEvaluator
+    evaluator: BatchEvaluator | RebuildEvaluator | ConfigRebuildEvaluator
     columns: np.ndarray
 
     def gains(self, gains: np.ndarray) -> np.ndarray:
@@ -112,7 +125,9 @@ class Case:
         (gains (3, batch, n)); column 0 is the structural mode (share NaN), rows not ok NaN."""
         g = self.gains(gains)
         extra = {}
-        if g.shape[0] > RV_ROW:  # the virtual impedance designed: a RebuildEvaluator
+        if isinstance(self.evaluator, ConfigRebuildEvaluator):  # outer parameters designed
+            extra = {"rows": g[RV_ROW:]}
+        elif g.shape[0] > RV_ROW:  # the virtual impedance designed: a RebuildEvaluator
             extra = {"rv": g[RV_ROW], "xv": self.config.system.omega_rad_s * g[LV_ROW]}
         res = self.evaluator.evaluate(
             g[0], g[1], g[2], return_a=False, count_min_share=min_share, **extra
@@ -129,7 +144,10 @@ class Case:
         la = level_analysis(cfg, system, level)
         sens = np.asarray(la.sensitivities)
         g = np.asarray(gains)[:, self.columns]
-        if g.shape[0] > RV_ROW:  # and ∂λ/∂(Rv, Lv): (m, n_case, 5)
+        if isinstance(self.evaluator, ConfigRebuildEvaluator):  # and ∂λ/∂(rebuilt rows)
+            imp = rebuild_sensitivities(self.evaluator, g, la.modes)
+            sens = np.concatenate([sens, imp], axis=2)
+        elif g.shape[0] > RV_ROW:  # and ∂λ/∂(Rv, Lv): (m, n_case, 5)
             imp = impedance_sensitivities(self.evaluator, g, la.modes)
             sens = np.concatenate([sens, imp], axis=2)
         return np.asarray(la.modes.eigenvalues), sens
@@ -152,7 +170,12 @@ def build_cases(config: Config, level: str) -> tuple[Case, ...]:
     for sc in (None, *scenarios):
         cfg = scenario_config(config, sc)
         try:
-            ev = case_evaluator(cfg, system_from_config(cfg), level, rebuild=rebuild)
+            system = system_from_config(cfg)
+            if rebuild and not facts.level_info(level).inner_loops:  # the outer's parameters
+                rows = tuple(row_of(cfg, sp.name) for sp in spec.impedance)
+                ev = ConfigRebuildEvaluator(system, level, partial(with_design, cfg), rows)
+            else:
+                ev = case_evaluator(cfg, system, level, rebuild=rebuild)
         except InputError as exc:
             if sc is None:
                 raise

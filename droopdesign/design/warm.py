@@ -25,6 +25,8 @@ def shared_problem(problem: DesignProblem) -> DesignProblem | None:
     ratings) stay as they are.
     """
     spec = problem.spec
+    if spec.impedance:  # rebuilt rows past kp, kv, wf: no smaller problem of the gains alone
+        return None
     gains = []
     for gs in spec.gains:
         if gs.fixed or not gs.per_inverter:

@@ -11,6 +11,7 @@ from droopdesign import __version__, names
 from droopdesign.analysis import Modes
 from droopdesign.config.design import FORCED_VALIDATION
 from droopdesign.design.objectives import objective
+from droopdesign.names import OUTER_LAWS
 from droopdesign.pipeline.design import EPLL_LEVEL, DesignRun, margins
 from droopdesign.report.figures import (
     LEGEND_IN,
@@ -111,7 +112,12 @@ def design_dict(run: DesignRun) -> dict[str, Any]:
         | objective(spec.objective).record(spec, run.problem),
         "inverters": inv_names,
         "gains": {"kp": g[0].tolist(), "kv": g[1].tolist(), "wf": g[2].tolist()}
-        | ({"rv_ohm": g[3].tolist(), "lv_h": g[4].tolist()} if g.shape[0] > 3 else {}),
+        | ({"rv_ohm": g[3].tolist(), "lv_h": g[4].tolist()} if g.shape[0] > 3 else {})
+        | {
+            k: g[5 + j].tolist()
+            for j, k in enumerate(OUTER_LAWS[run.config.droop_law])
+            if g.shape[0] > 5 + j
+        },
         "gains_before": {"kp": before[0], "kv": before[1], "wf": before[2]},
         "variables": {
             "names": list(run.problem.variables.names),
@@ -323,13 +329,18 @@ def design_text(run: DesignRun) -> str:
     lines.append(run.result.message)
     inv_names = [i.name for i in run.config.inverters]
     impedance = run.gains.shape[0] > 3  # the virtual impedance Rv, Lv designed too
+    outer = [
+        (5 + j, f"{k} ({u})") for j, (k, u) in enumerate(OUTER_LAWS[run.config.droop_law].items())
+    ]
+    outer = [(r, label) for r, label in outer if run.gains.shape[0] > r]  # the law's, designed
     head = f"{'inverter':10} {'kp (rad/s/W)':>14} {'kv (V/var)':>12} {'wf (rad/s)':>11}"
-    lines.append(head + (f" {'Rv (ohm)':>10} {'Lv (mH)':>9}" if impedance else ""))
+    head += f" {'Rv (ohm)':>10} {'Lv (mH)':>9}" if impedance else ""
+    lines.append(head + "".join(f" {label:>16}" for _, label in outer))
     for i, nm in enumerate(inv_names):
         row = f"{nm:10} {run.gains[0, i]:14.6g} {run.gains[1, i]:12.6g} {run.gains[2, i]:11.5g}"
         if impedance:
             row += f" {run.gains[3, i]:10.4g} {run.gains[4, i] * 1e3:9.4g}"
-        lines.append(row)
+        lines.append(row + "".join(f" {run.gains[r, i]:16.4g}" for r, _ in outer))
     shown = []
     for level in run.after.levels:
         if level not in run.before.levels:

@@ -9,14 +9,20 @@ from pathlib import Path
 
 import numpy as np
 
-from droopdesign import __version__
+from droopdesign import __version__, names
 from droopdesign.errors import InputError
 from droopdesign.io.toml_edit import set_inverter_values
 from droopdesign.pipeline.design import DesignRun
 from droopdesign.report.files import write_atomic
 
-#: The keys of the rows of `DesignRun.gains` in an inverter's table (Rv, Lv in its control).
+#: The keys of the rows of `DesignRun.gains` in an inverter's table (Rv, Lv in its control;
+#: then the outer control's parameters, `row_keys`).
 GAIN_KEYS = ("kp", "kv", "wf", "control.rv_ohm", "control.lv_h")
+
+
+def row_keys(run: DesignRun) -> tuple[str, ...]:
+    """The key of every row of the run's gains (`GAIN_KEYS`, then ``[droop] law``'s keys)."""
+    return GAIN_KEYS + tuple(names.OUTER_LAWS[run.config.droop_law])
 
 
 def source_text(run: DesignRun) -> str:
@@ -43,8 +49,13 @@ def designed_config_text(run: DesignRun, text: str | None = None) -> str:
     every inverter (kp rad/s/W, kv V/var, wf rad/s and, where designed, Rv ohm, Lv H), a
     header comment saying what was designed and whether it validated."""
     gains = np.asarray(run.gains)
+    keys = row_keys(run)
     values = {
-        inv.name: {GAIN_KEYS[g]: float(gains[g, i]) for g in range(gains.shape[0])}
+        inv.name: {
+            keys[g]: float(gains[g, i])
+            for g in range(gains.shape[0])
+            if inv.has_inner_loops or not keys[g].startswith("control.")
+        }
         for i, inv in enumerate(run.config.inverters)
     }
     spec = run.spec
@@ -52,7 +63,7 @@ def designed_config_text(run: DesignRun, text: str | None = None) -> str:
     header = [
         f"Designed by droopdesign {__version__}: {spec.objective} by {spec.method} at "
         f"{spec.fidelity}, {verdict};",
-        f"the designed {', '.join(k.rpartition('.')[2] for k in GAIN_KEYS[: gains.shape[0]])} "
+        f"the designed {', '.join(k.rpartition('.')[2] for k in keys[: gains.shape[0]])} "
         "of every inverter are written into its [[inverters]] table below.",
     ]
     return set_inverter_values(source_text(run) if text is None else text, values, header)
