@@ -200,3 +200,66 @@ def test_keys_of_the_law_are_refused_elsewhere():
     doc = _doc((-1e-6, 0.0, 0.0))
     with pytest.raises(ConfigError, match=r"inverters\[0\]\.kpd"):
         _config(doc)
+
+
+def test_the_derivative_gains_as_design_variables():
+    """``[design] kpd, kvd`` bands: each design rebuilt from its config gives the level's own
+    eigenvalues at those gains, and ∂λ/∂kpd of the rebuild equals the change of the level's
+    eigenvalues between kpd ± h (an independent difference of two level builds)."""
+    from droopdesign.design.nonaffine import rebuild_sensitivities, with_design
+    from droopdesign.design.scenarios import build_cases
+
+    doc = _doc()
+    doc["design"] = {
+        "objective": "max_damping",
+        "kp": 5e-4,
+        "kv": 5e-4,
+        "wf": [20.0, 300.0],
+        "kpd": [1e-6, 1e-5],
+        "kvd": [1e-6, 1e-5],
+        "per_inverter": ["kpd"],
+    }
+    cfg = _config(doc)
+    assert [s.name for s in cfg.design.impedance] == ["kpd", "kvd"]
+    (case,) = build_cases(cfg, names.DYNAMIC_NETWORK)
+    g = np.zeros((7, 3))
+    g[0], g[1], g[2] = 5e-4, 5e-4, 75.4
+    g[5], g[6] = (3e-6, 4e-6, 5e-6), (2e-6, 2e-6, 2e-6)
+    res = case.evaluator.evaluate(g[0][None], g[1][None], g[2][None], rows=g[3:, None])
+    designed = with_design(cfg, g)
+    assert [i.outer_param("kpd") for i in designed.inverters] == [3e-6, 4e-6, 5e-6]
+    level = build_level(names.DYNAMIC_NETWORK, designed, system_from_config(designed))
+    lam_level = np.linalg.eigvals(level.state_matrix())
+    lam, ref = match(np.asarray(res.eigenvalues)[0], lam_level)
+    assert np.max(np.abs(lam - ref)) < 1e-9 * np.max(np.abs(ref))
+    modes = _modes(level)
+    sens = rebuild_sensitivities(case.evaluator, g, modes)
+    h = 1e-3 * g[5, 1]
+    lam_pm = []
+    for sign in (1.0, -1.0):
+        moved = g.copy()
+        moved[5, 1] += sign * h
+        c = with_design(cfg, moved)
+        lam_pm.append(
+            np.linalg.eigvals(
+                build_level(names.DYNAMIC_NETWORK, c, system_from_config(c)).state_matrix()
+            )
+        )
+    lam_all = np.asarray(modes.eigenvalues)
+    k = int(np.argmax(np.where(np.asarray(modes.structural), -np.inf, lam_all.real)))
+    lam_k = np.asarray(modes.eigenvalues)[k]
+    moved = [x[np.argmin(np.abs(x - lam_k))] for x in lam_pm]
+    fd = (moved[0] - moved[1]) / (2 * h)
+    assert abs(fd) > 1e4  # 1/s per rad/W: the derivative gain moves the least-damped mode
+    assert abs(sens[k, 1, 5 - 3] - fd) < 1e-4 * abs(fd), (sens[k, 1, 2], fd)
+
+
+def _modes(level):
+    from droopdesign.analysis.modes import modal_analysis
+
+    return modal_analysis(
+        level.state_matrix(),
+        level.op.e,
+        level.system.network.inverter_names,
+        structural=level.structural_vector(),
+    )
