@@ -63,10 +63,15 @@ def designed_config_text(run: DesignRun, text: str | None = None) -> str:
     header = [
         f"Designed by droopdesign {__version__}: {spec.objective} by {spec.method} at "
         f"{spec.fidelity}, {verdict};",
-        f"the designed {', '.join(k.rpartition('.')[2] for k in keys[: gains.shape[0]])} "
+        f"the designed {', '.join(k.rpartition('.')[2] for k in _written(values))} "
         "of every inverter are written into its [[inverters]] table below.",
     ]
     return set_inverter_values(source_text(run) if text is None else text, values, header)
+
+
+def _written(values: dict[str, dict[str, float]]) -> list[str]:
+    """The keys written into some inverter's table, in row order."""
+    return list(dict.fromkeys(k for row in values.values() for k in row))
 
 
 def write_designed_config(run: DesignRun, path: str | Path) -> Path:
