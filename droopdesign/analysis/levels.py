@@ -28,7 +28,7 @@ from droopdesign.model.inverter_level import InverterModel, assemble_inverter_mo
 from droopdesign.model.levels import LevelModel, QuasiStaticModel, build_level, get_level
 from droopdesign.model.linear import composed_gain_derivatives
 from droopdesign.model.operating_point import OperatingPoint
-from droopdesign.model.presets import ComposedLevel
+from droopdesign.model.presets import ComposedLevel, composed_law
 from droopdesign.model.system import DroopSystem
 
 
@@ -229,6 +229,7 @@ def model_modes(
         "structural": model.structural_vector(),
         "extra_states": model.state_names[3 * model.system.n :],
         "state_groups": _state_groups(model),
+        "extra_groups": getattr(model, "extra_state_groups", None),
     }
     spec = FewModesSpec(*few) if isinstance(few, tuple) else few
     reason = ""
@@ -377,8 +378,13 @@ def level_evaluator(config: Config, system: DroopSystem, level: str) -> BatchEva
     """
     lv = get_level(level)
     if system.fixed_equilibrium:
-        model = lv.build(config, system)
+        model = build_level(level, config, system)
         return BatchEvaluator.prepare(model.system, dynamic=model)  # type: ignore[arg-type]
+    if composed_law(config):
+        raise ConfigError(
+            "operating_point.mode",
+            f"batched evaluation with [droop] law = {config.droop_law!r} needs dispatch mode",
+        )
     if not lv.info.droop_batch:
         raise ConfigError(
             "operating_point.mode",

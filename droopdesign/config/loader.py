@@ -169,18 +169,21 @@ def _build(data: dict[str, Any], source: str) -> Config:
     defaults: dict[str, Any] = {}
     basis = "line_to_line_rms"
     setpoint = names.SETPOINT_STEP
+    law = names.DROOP_LAW
     if droop is not None:
         for k in GAIN_KEYS:
             if droop.has(k):
                 defaults[k] = droop.number(k, gt=0.0)
         basis = droop.choice("voltage_basis", tuple(VOLTAGE_BASIS_SCALE), default=basis)
         setpoint = droop.choice("setpoint", names.SETPOINT_FORMS, default=setpoint)
+        law = droop.choice("law", tuple(names.OUTER_LAWS), default=law)
+        defaults["outer"] = _outer_params(droop, law)
         defaults["inner"] = read_inverter_tables(droop)
         droop.finish()
     op = _operating_point(root.table("operating_point", required=False))
     buses = tuple(_bus(r) for r in root.tables("buses"))
     lines = _name_parallel_lines([_line(r) for r in root.tables("lines", required=False)])
-    inverters = tuple(_inverter(r, defaults, op.mode) for r in root.tables("inverters"))
+    inverters = tuple(_inverter(r, defaults, op.mode, law) for r in root.tables("inverters"))
     sim = root.table("simulation", required=False)
     simulation = None if sim is None else _simulation(sim, model)
     sw = root.table("sweep", required=False)
@@ -202,6 +205,7 @@ def _build(data: dict[str, Any], source: str) -> Config:
             inverter_gains={k: tuple(getattr(i, k) for i in inverters) for k in GAIN_KEYS},
             ratings_va=tuple(i.rating_va for i in inverters),
             inner_loops=tuple(i.has_inner_loops for i in inverters),
+            outer_keys=names.OUTER_LAWS[law],
             default_fidelity=model.fidelity,
             fidelity_levels=FIDELITY_LEVELS,
             network=NetworkNames(
@@ -214,7 +218,7 @@ def _build(data: dict[str, Any], source: str) -> Config:
     root.finish()
 
     _check_topology(buses, lines, inverters)
-    _check_grid_forming(inverters, op.mode)
+    _check_grid_forming(inverters, op.mode, law)
     _check_distinct_keys(buses, lines, inverters)
     if simulation is not None:
         _check_events(simulation, buses, lines, inverters)
@@ -223,6 +227,7 @@ def _build(data: dict[str, Any], source: str) -> Config:
         system=system,
         voltage_basis=basis,
         setpoint=setpoint,
+        droop_law=law,
         operating_point=op,
         buses=buses,
         lines=lines,
@@ -559,7 +564,24 @@ def _name_parallel_lines(lines: list[tuple[LineSpec, bool]]) -> tuple[LineSpec, 
     return tuple(out)
 
 
-def _inverter(r: TableReader, defaults: dict[str, Any], mode: str) -> InverterSpec:
+def _outer_params(
+    r: TableReader, law: str, defaults: dict[str, float] | None = None
+) -> dict[str, float]:
+    """The parameters of the outer control `law` (``[droop] law``) that `r` gives, each a
+    number ≥ 0, over `defaults` (``[droop]``'s); a key of another law is refused by name."""
+    out = dict(defaults or {})
+    for other, keys in names.OUTER_LAWS.items():
+        for key in keys:
+            if other != law and key in names.OUTER_LAWS[law]:
+                continue
+            if other != law and r.contains(key):
+                raise r.error(key, f"only used with [droop] law = {other!r}")
+            if other == law and r.has(key):
+                out[key] = r.number(key, ge=0.0)
+    return out
+
+
+def _inverter(r: TableReader, defaults: dict[str, Any], mode: str, law: str) -> InverterSpec:
     name = r.string("name")
     bus = r.string("bus")
     gains = {}
@@ -586,6 +608,7 @@ def _inverter(r: TableReader, defaults: dict[str, Any], mode: str) -> InverterSp
         for k in ("e0_v", "f0_hz"):
             if r.contains(k):
                 raise r.error(k, "only used with operating_point.mode = 'droop'")
+    law_params = _outer_params(r, law, defaults.get("outer"))
     r.finish()
     return InverterSpec(
         name=name,
@@ -599,6 +622,7 @@ def _inverter(r: TableReader, defaults: dict[str, Any], mode: str) -> InverterSp
         **gains,
         **inner,  # type: ignore[arg-type]
         outer=outer,
+        outer_params=tuple((k, law_params.get(k, 0.0)) for k in names.OUTER_LAWS[law]),
     )
 
 
@@ -649,13 +673,20 @@ def _check_topology(
         )
 
 
-def _check_grid_forming(inverters: tuple[InverterSpec, ...], mode: str) -> None:
-    """Refuse a network (one island: `_check_topology`) without a grid-forming inverter, and
-    a unit that forms no grid in ``droop`` mode (the droop power flow gives every inverter
-    the droop law's steady state)."""
+def _check_grid_forming(inverters: tuple[InverterSpec, ...], mode: str, law: str) -> None:
+    """Refuse a network (one island: `_check_topology`) without a grid-forming inverter, a
+    unit that forms no grid in ``droop`` mode (the droop power flow gives every inverter
+    the droop law's steady state), and one beside a ``[droop] law`` other than the droop."""
     following = [(i, inv) for i, inv in enumerate(inverters) if not inv.forms_grid]
     if not following:
         return
+    if law != names.DROOP_LAW:
+        i, inv = following[0]
+        raise ConfigError(
+            "droop.law",
+            f"{law!r} is not modelled beside grid-following units yet ({inv.name!r}, "
+            f"inverters[{i}]); use law = {names.DROOP_LAW!r}",
+        )
     if len(following) == len(inverters):
         names_ = ", ".join(repr(inv.name) for _, inv in following)
         raise ConfigError(

@@ -18,7 +18,7 @@ exact Jacobian of the one right-hand side with its gain structure recovered,
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import MappingProxyType
 from typing import Any
 
@@ -97,9 +97,22 @@ if tuple(LEVEL_PRESETS) != names.LEVEL_NAMES:  # pragma: no cover - a registrati
 
 
 def composition(preset: str, config: Config, **options: Any) -> Composition:
-    """The composition of `preset` for `config` (`options`: `Composition.options`)."""
+    """The composition of `preset` for `config` (`options`: `Composition.options`), every
+    grid-forming inverter's outer control the one ``[droop] law`` names (`Config.droop_law`;
+    a unit with an outer control of its own, `InverterSpec.outer`, keeps it)."""
     comp = PRESETS[preset](config, len(config.inverters))
-    return Composition(comp.network, comp.inverters, MappingProxyType({**comp.options, **options}))
+    inverters = tuple(
+        replace(s, outer=config.droop_law) if i.outer is None else s
+        for i, s in zip(config.inverters, comp.inverters, strict=True)
+    )
+    return Composition(comp.network, inverters, MappingProxyType({**comp.options, **options}))
+
+
+def composed_law(config: Config) -> bool:
+    """Whether an outer control of `config` is not the paper's droop law (``[droop] law``,
+    or a unit's own, e.g. grid-following), so that only a composition models it
+    (`droopdesign.model.levels.build_level` builds its preset)."""
+    return config.droop_law != Slots.outer or any(i.outer is not None for i in config.inverters)
 
 
 @dataclass(frozen=True)
@@ -150,6 +163,11 @@ class ComposedLevel:
 
     def structural_vector(self) -> np.ndarray:
         return self.model.structural_vector()
+
+    @property
+    def extra_state_groups(self) -> tuple[str, ...]:
+        """The mode group (`State.group`) of each state after the first 3n."""
+        return tuple(s.group for s in self.model.states[3 * self.model.n :])
 
     def rhs(self, x: np.ndarray) -> np.ndarray:
         return self.model.rhs(x)
@@ -214,6 +232,7 @@ __all__ = [
     "ComposedLevelOwnFrame",
     "build_composed",
     "build_preset",
+    "composed_law",
     "composition",
     "level_preset",
 ]

@@ -113,6 +113,7 @@ import casadi as ca
 import numpy as np
 
 from droopdesign import names
+from droopdesign._arrays import frozen
 from droopdesign.config import Config, EpllSpec, SimulationSpec
 from droopdesign.errors import ConfigError
 from droopdesign.model import DroopSystem, OperatingPoint
@@ -132,6 +133,7 @@ from droopdesign.model.components.epll import (
     input_gain,
     power_scale,
 )
+from droopdesign.model.components.outer.droop import Droop
 from droopdesign.model.components.registry import component_class
 from droopdesign.model.dynamic_epll import (
     EpllLoopGains,
@@ -591,16 +593,35 @@ class _Model:
     spec: EpllSpec = EpllSpec()  # the chain: which signals the E-PLLs read (chain_signals)
     epll_filter: bool = False  # epll.filter = "epll": no low-pass, the droop law is algebraic
     following: _Following | None = None  # the grid-following units, if any
+    outer: Droop = Droop()  # the outer control ([droop] law): its law in the polar states
+    outer_params: tuple[tuple[str, np.ndarray], ...] = ()  # its parameters (Droop.parameters)
 
     @property
-    def n_x(self) -> int:
-        g = 0 if self.following is None else self.following.size
-        return 3 * self.n + 3 * self.n_z + (6 * self.n if self.epll else 0) + g
+    def n_outer(self) -> int:
+        """The outer control's states beyond Δω, E, δ per inverter (`Droop.polar_states`)."""
+        return len(self.outer.polar_states)
+
+    @property
+    def outer_offset(self) -> int:
+        """Where the outer control's own states start (after the E-PLLs')."""
+        return 3 * self.n + 3 * self.n_z + (6 * self.n if self.epll else 0)
 
     @property
     def gfl_offset(self) -> int:
-        """Where the grid-following units' states start (after the E-PLLs')."""
-        return 3 * self.n + 3 * self.n_z + (6 * self.n if self.epll else 0)
+        """Where the grid-following units' states start (after the outer control's own)."""
+        return self.outer_offset + self.n_outer * self.n
+
+    @property
+    def n_x(self) -> int:
+        return self.gfl_offset + (0 if self.following is None else self.following.size)
+
+    def outer_extra(self, x: Any, rows: bool) -> list:
+        """The outer control's own states of `x` ((N, n_x) numpy rows, or a casadi column),
+        each per inverter."""
+        k, off = self.n_outer, self.outer_offset
+        if rows:
+            return [x[:, off + j : off + k * self.n : k] for j in range(k)]
+        return [x[off + j : off + k * self.n : k] for j in range(k)]
 
 
 @dataclass(frozen=True)
@@ -665,12 +686,13 @@ def _np_eval(
     vm = net.mz @ z + net.mu @ u if mdl.coupled else u  # voltages at the measurement points
     q = _inst_q(vm, iq)  # exact: the dE/dt part of a source capacitor's current adds nothing
     if mdl.epll:
-        xe = x[:, 3 * n + 3 * nz :]
+        xe = x[:, 3 * n + 3 * nz : 3 * n + 3 * nz + 6 * n]
         av, wv, pv, ai, wi, pi_ = (xe[:, j::6] for j in range(6))
         pm, qm = _epll_power(mdl, x, np)
     else:
         qm = q
-    de = law.magnitude_rate(e, qm) if not mdl.epll_filter else 0.0 * e
+    extra, par_o = mdl.outer_extra(x, True), dict(mdl.outer_params)
+    de = mdl.outer.polar_magnitude(law, par_o, e, qm, extra) if not mdl.epll_filter else 0.0 * e
     if fol is not None:
         de[:, fol.idx] = 0.0
     ud = ud0 + SQ23 * de[:, :, None] * cs
@@ -678,7 +700,7 @@ def _np_eval(
     p = np.sum(vm * cur, axis=2)
     if not mdl.epll:
         pm = p
-    ddw = law.frequency_rate(dw, pm) if not mdl.epll_filter else 0.0 * dw
+    ddw = mdl.outer.polar_frequency(law, par_o, dw, pm, extra) if not mdl.epll_filter else 0.0 * dw
     out = np.empty_like(x)
     out[:, 0 : 3 * n : 3] = ddw  # with the E-PLL filter the Δω, E slots are unused (held)
     out[:, 1 : 3 * n : 3] = de
@@ -691,7 +713,10 @@ def _np_eval(
         dv = epll_chain_rhs(xv, av, wv, pv, ref, mdl.gains_v, np, mdl.spec.combine)
         di = epll_chain_rhs(xi, ai, wi, pi_, ref, mdl.gains_i, np, mdl.spec.combine)
         for j, d in enumerate((*dv, *di)):
-            out[:, 3 * n + 3 * nz + j :: 6] = d
+            out[:, 3 * n + 3 * nz + j : 3 * n + 3 * nz + 6 * n : 6] = d
+    k_o = mdl.n_outer
+    for j, d in enumerate(mdl.outer.polar_extra_rates(law, pm, qm, extra)):
+        out[:, mdl.outer_offset + j : mdl.gfl_offset : k_o] = d
     if fol is not None:
         _np_following_rates(mdl, fctx, t, vm, out)
     vb = net.ez @ z + net.eu @ u  # (N, n_bus, 3)
@@ -753,9 +778,9 @@ def _epll_power(mdl: _Model, x: Any, xp: ModuleType) -> tuple[Any, Any]:
     """(P_m, Q_m) of the E-PLL states of `x` (rows of a numpy (N, n_x) array, or casadi SX)."""
     off = 3 * mdl.n + 3 * mdl.n_z
     if xp is np:
-        xe = [x[:, off + j :: 6] for j in range(6)]
+        xe = [x[:, off + j : off + 6 * mdl.n : 6] for j in range(6)]
     else:
-        xe = [x[off + j :: 6] for j in range(6)]
+        xe = [x[off + j : off + 6 * mdl.n : 6] for j in range(6)]
     s = power_scale(mdl.spec) * xe[0] * xe[3]
     return s * xp.cos(xe[2] - xe[5]), s * xp.sin(xe[2] - xe[5])
 
@@ -797,17 +822,21 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
     vm = ca.mtimes(ca.DM(net.mz), z) + ca.mtimes(ca.DM(net.mu), u) if mdl.coupled else u
     q = sum((vm[:, (k + 1) % 3] - vm[:, (k + 2) % 3]) * iq[:, k] for k in range(3)) / SQ3
     if mdl.epll:
-        xe = x[3 * n + 3 * nz :]
+        xe = x[3 * n + 3 * nz : 3 * n + 3 * nz + 6 * n]
         av, wv, pv, ai, wi, pi_ = (xe[j::6] for j in range(6))
         pm, qm = _epll_power(mdl, x, ca)
     else:
         qm = q
-    de = hold(law.magnitude_rate(e, qm) if not mdl.epll_filter else 0 * e)
+    extra = mdl.outer_extra(x, False)
+    par_o = {k: ca.DM(v) for k, v in mdl.outer_params}
+    de = mdl.outer.polar_magnitude(law, par_o, e, qm, extra) if not mdl.epll_filter else 0 * e
+    de = hold(de)
     cur = iq + ca.mtimes(csrc, ca.horzcat(*[SQ23 * de * c for c in cs]))
     p = sum(vm[:, k] * cur[:, k] for k in range(3))
     if not mdl.epll:
         pm = p
-    ddw = hold(law.frequency_rate(dw, pm) if not mdl.epll_filter else 0 * dw)
+    ddw = mdl.outer.polar_frequency(law, par_o, dw, pm, extra) if not mdl.epll_filter else 0 * dw
+    ddw = hold(ddw)
     parts = [ca.reshape(ca.horzcat(ddw, de, hold(dw)).T, 3 * n, 1), ca.reshape(dz, 3 * nz, 1)]
     if mdl.epll:
         gv = EpllGains(ca.DM(mdl.gains_v.k1), ca.DM(mdl.gains_v.k2), ca.DM(mdl.gains_v.k3))
@@ -817,6 +846,9 @@ def _casadi_rhs(mdl: _Model, net: EmtNetwork) -> CasadiRhs:
         dv = epll_chain_rhs(xv, av, wv, pv, ws * t, gv, ca, mdl.spec.combine)
         di = epll_chain_rhs(xi, ai, wi, pi_, ws * t, gi, ca, mdl.spec.combine)
         parts.append(ca.reshape(ca.horzcat(*dv, *di).T, 6 * n, 1))
+    rates = mdl.outer.polar_extra_rates(law, pm, qm, extra)
+    if rates:
+        parts.append(ca.reshape(ca.horzcat(*rates).T, mdl.n_outer * n, 1))
     if fol is not None:
         parts.append(_casadi_following_rates(fol, fctx, vm, ws * t))
     return CasadiRhs(x, par, ca.vertcat(*parts), t)
@@ -912,6 +944,10 @@ class EmtSimulator:
                 for inv in system.network.inverter_names
                 for s in ("v_amp", "v_dw", "v_psi", "i_amp", "i_dw", "i_psi")
             ]
+        outer = component_class("outer", config.droop_law)
+        out += [
+            f"{inv}.{s.name}" for inv in system.network.inverter_names for s in outer.polar_states
+        ]
         return tuple(out)
 
     def run(
@@ -1068,6 +1104,7 @@ def _model(
         gains_i=loop.current,
         spec=spec,
         epll_filter=filt,
+        **_outer(config, system, op, filt),
     )
 
 
@@ -1136,6 +1173,39 @@ def _check_following(fol: _Following, nets: list[EmtNetwork]) -> None:
             )
 
 
+def _outer(config: Config, system: DroopSystem, op: OperatingPoint, filt: bool) -> dict:
+    """The `_Model` fields of the outer control ``[droop] law`` names (the registered outer
+    component, its polar form and its parameters at `op`).
+
+    Raises
+    ------
+    ConfigError
+        A law with states of its own after the E-PLL as the filter (it differentiates the
+        low-pass measurement, which that chain does not have).
+    """
+    cls = component_class("outer", config.droop_law)
+    outer = cls(setpoint=config.setpoint)
+    if filt and outer.polar_states:
+        raise ConfigError(
+            "droop.law",
+            f"{config.droop_law!r} needs the low-pass measurement, not epll.filter = 'epll'",
+        )
+    e = np.asarray(op.e, complex)
+    eq = Equilibrium(
+        omega=float(op.omega_rad_s),
+        op=op,
+        e=e,
+        vs=e,
+        io=np.zeros_like(e),  # not read by the parameters: EMT measures its own powers
+        vm=e,
+        basis_scale=system.basis_scale,
+        gains=system.gains,
+        inverter_names=system.network.inverter_names,
+    )
+    params = outer.parameters(config, np.arange(system.n), eq)
+    return {"outer": outer, "outer_params": tuple((k, frozen(v)) for k, v in params.items())}
+
+
 def _initial_state(mdl: _Model, net: EmtNetwork, op: OperatingPoint) -> np.ndarray:
     """The equilibrium `op` with the circuit in periodic steady state and the E-PLLs locked."""
     n = mdl.n
@@ -1155,11 +1225,18 @@ def _initial_state(mdl: _Model, net: EmtNetwork, op: OperatingPoint) -> np.ndarr
         xe = np.empty((n, 6))
         xe[:, 0], xe[:, 1], xe[:, 2] = np.abs(vm), 0.0, np.angle(vm)
         xe[:, 3], xe[:, 4], xe[:, 5] = np.abs(ic), 0.0, np.angle(ic)
-        x[3 * n + 3 * mdl.n_z : mdl.gfl_offset] = xe.reshape(-1)
+        x[3 * n + 3 * mdl.n_z : mdl.outer_offset] = xe.reshape(-1)
     fol = mdl.following
     if fol is not None:
         eq = _emt_equilibrium(op, net)
         x[mdl.gfl_offset :] = fol.comp.pack_values(fol.comp.initial(fol.idx, eq, fol.params))
+    if mdl.n_outer:  # at the instantaneous powers of the periodic steady state
+        x[mdl.outer_offset : mdl.gfl_offset] = 0.0
+        par = np.concatenate([op.p0_w, op.q0_var])[None, :]
+        ev = _np_eval(mdl, net, np.zeros(1), x[None, :], par)
+        x[mdl.outer_offset : mdl.gfl_offset] = mdl.outer.polar_initial(
+            ev["p"][0], ev["q"][0]
+        ).reshape(-1)
     return x
 
 

@@ -19,11 +19,18 @@ from droopdesign.model.components.measurement.lowpass import Lowpass
 from droopdesign.model.components.network import algebraic, dynamic
 from droopdesign.model.components.outer.droop import Droop
 from droopdesign.model.components.outer.grid_following import GridFollowing
+from droopdesign.model.components.outer.transient_droop import TransientDroop
 
 #: slot → {name: component class}.
 COMPONENTS = MappingProxyType(
     {
-        "outer": MappingProxyType({Droop.name: Droop, GridFollowing.name: GridFollowing}),
+        "outer": MappingProxyType(
+            {
+                Droop.name: Droop,
+                GridFollowing.name: GridFollowing,
+                TransientDroop.name: TransientDroop,
+            }
+        ),
         "measurement": MappingProxyType(
             {Lowpass.name: Lowpass, EpllSeries.name: EpllSeries, EpllFilter.name: EpllFilter}
         ),
