@@ -43,15 +43,17 @@ SINGLE = EpllSpec()  # the paper's single-phase chain (one ripple harmonic)
 THREE = EpllSpec(a0_v=480.0 * np.sqrt(2.0 / 3.0), chain=names.EPLL_THREE_PHASE, filter=names.EPLL)
 
 
-def _config(stem: str):
+def _config(stem: str, transient: bool = True):
     """The config with the transient droop's derivative gains given per inverter (read by the
     ``transient_droop`` outer control only): kpd·wf = 0.3·kp, kvd·wf = 0.2·kv, so that its
-    derivative terms weigh in A as much as the droop's slopes."""
+    derivative terms weigh in A as much as the droop's slopes (`transient`: under
+    ``[droop] law = "transient_droop"``, which grid-following units do not sit beside yet)."""
     doc = tomllib.loads((CONFIGS / f"{stem}.toml").read_text())
     doc.pop("design", None)
     doc.pop("sweep", None)
-    doc["droop"]["law"] = "transient_droop"
-    for inv in doc["inverters"]:
+    if transient:
+        doc["droop"]["law"] = "transient_droop"
+    for inv in doc["inverters"] if transient else ():
         kp = inv.get("kp", doc["droop"].get("kp"))
         kv = inv.get("kv", doc["droop"].get("kv"))
         wf = inv.get("wf", doc["droop"].get("wf"))
@@ -139,7 +141,7 @@ def test_a_composition_with_a_grid_following_unit_meets_the_contract(network):
     network, a current source on the algebraic one), DG1 and DG2 droop inverters: the
     registry's grid-following component with every network treatment; an all-grid-following
     composition is refused (it forms no grid)."""
-    cfg = _config("paper_case1_grid_following")
+    cfg = _config("paper_case1_grid_following", transient=False)
     system = system_from_config(cfg)
     slots = (Slots(), Slots(), Slots(outer="grid_following"))
     level = build_composed(Composition(network, slots), cfg, system)
