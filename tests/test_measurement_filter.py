@@ -264,3 +264,34 @@ def test_emt_refuses_the_filter_chain_with_capacitance_at_an_inverter_bus():
     sc = SimulationSpec(backend=names.EMT, measurement=names.EPLL, epll=SPEC, t_end_s=0.01)
     with pytest.raises(ConfigError, match="simulation.epll.filter"):
         get_simulator(names.EMT, "cvodes").run(config, system, operating_point(system), sc)
+
+
+@pytest.mark.parametrize("backend", [names.PHASOR, names.EMT])
+def test_a_growing_filter_chain_run_stops_where_its_droop_law_leaves_the_band(backend):
+    """With the E-PLL as the filter Δω and |E| are the algebraic law of the E-PLLs' powers
+    (EMT holds their state slots): the divergence check reads the law, so a growing run (case I,
+    the paper's gains and ωn = 200 rad/s, A0 LL: +22.96 1/s, docs/measurement_finding.md)
+    stops as diverged with every returned frequency inside the band, not "ok" far outside it
+    (EMT read the held slots: "ok" to 1 s with DG frequencies 37.9 Hz off)."""
+    from droopdesign.simulate.integrate import DIVERGENCE_FREQ_REL
+
+    config = _level_config("paper_case1", a0=480.0 * np.sqrt(2.0))
+    system = system_from_config(config)
+    sc = SimulationSpec(
+        backend=backend,
+        fidelity=names.DYNAMIC_NETWORK_EPLL,
+        measurement=names.EPLL,
+        epll=config.model.epll,
+        t_end_s=1.0,
+        dt_s=1e-4,
+        rtol=1e-8,
+        atol=1e-6,
+        events=(EventSpec(0.02, "p_step_rel", "DG1", 0.01),),
+    )
+    res = get_simulator(backend, "cvodes").run(config, system, operating_point(system), sc)
+    assert res.status == "diverged", (res.status, res.message)
+    f = np.array([res.outputs[f"{inv.name}.f_hz"] for inv in config.inverters])
+    band = DIVERGENCE_FREQ_REL * config.system.frequency_hz
+    dev = np.max(np.abs(f - config.system.frequency_hz))
+    assert 0.5 * band < dev <= band  # it grew to the band (from a 1 % step) and stopped there
+    assert res.t_s[-1] < sc.t_end_s

@@ -586,8 +586,7 @@ def _np_eval(
     """Right-hand side and signals, numpy, vectorized over the rows of `x` (N, n_x) at `t` (N,)."""
     n, nz = mdl.n, mdl.n_z
     dw, e, dl = x[:, 0 : 3 * n : 3], x[:, 1 : 3 * n : 3], x[:, 2 : 3 * n : 3]
-    p0, q0 = par[:, :n], par[:, n:]
-    law = DroopLaw(mdl.kp, mdl.kv, mdl.wf, mdl.omega_star - mdl.omega0, p0, q0, mdl.e0)
+    law = _np_law(mdl, par)
     if mdl.epll_filter:
         dw, e = algebraic_droop(law, *_epll_power(mdl, x, np))
     th = mdl.omega_star * t[:, None, None] + dl[:, :, None] - PHASE_SHIFT
@@ -628,6 +627,21 @@ def _np_eval(
     vb = net.ez @ z + net.eu @ u  # (N, n_bus, 3)
     il = net.hz @ z + net.hu @ u + net.hd @ ud  # (N, n_load, 3)
     return {"dx": out, "p": p, "q": q, "v_bus": vb, "i_load": il, "dw": dw, "e": e}
+
+
+def _np_law(mdl: _Model, par: np.ndarray) -> DroopLaw:
+    """The droop law of the run (numpy) at the set-points `par` = [P0 (W); Q0 (var)] (rows)."""
+    n = mdl.n
+    p0, q0 = par[:, :n], par[:, n:]
+    return DroopLaw(mdl.kp, mdl.kv, mdl.wf, mdl.omega_star - mdl.omega0, p0, q0, mdl.e0)
+
+
+def _filter_watch(mdl: _Model, par: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(|E| (V), Δω (rad/s)) of state rows `x` (N, n_x), each (N, n), with the E-PLL as the
+    filter: the algebraic droop law of the E-PLLs' powers at the segment's set-points `par`
+    (the Δω and E slots of the state are held, so the divergence check must not read them)."""
+    dw, e = algebraic_droop(_np_law(mdl, par), *_epll_power(mdl, x, np))
+    return np.abs(e), dw
 
 
 def _epll_power(mdl: _Model, x: Any, xp: ModuleType) -> tuple[Any, Any]:
@@ -835,6 +849,7 @@ def _segment_model(mdl: _Model, net: EmtNetwork, seg: Segment, model_key: bytes)
         params=par,
         enter=partial(_reinit, mdl, net),
         stiff=bool(net.a.size and np.max(np.abs(np.linalg.eigvals(net.a))) > STIFF_RAD_S),
+        watch=partial(_filter_watch, mdl, par[None, :]) if mdl.epll_filter else None,
     )
 
 

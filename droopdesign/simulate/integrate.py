@@ -319,6 +319,11 @@ class SegmentModel:
         x → x: the state's jump at the switching into this segment (None: continuous).
     stiff : bool
         ``scipy`` integrates with Radau instead of DOP853.
+    watch : callable or None
+        State rows (N, m) → (voltage magnitudes (V), frequency deviations (rad/s)), each (N, n),
+        on this segment, where they depend on its parameters (the E-PLL as the filter in EMT:
+        Δω and |E| are the algebraic droop law of the segment's set-points); None: the
+        problem's `Problem.watch`.
     """
 
     key: bytes
@@ -327,6 +332,7 @@ class SegmentModel:
     params: np.ndarray
     enter: Callable[[np.ndarray], np.ndarray] | None = None
     stiff: bool = False
+    watch: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "params", frozen(self.params, float))
@@ -503,7 +509,7 @@ def _segment(
             raise_if_interrupted()  # CVODES fails its step on a SIGINT: not a failed run
             reason = f"{solver} failed in [{t0:g}, {t1:g}] s: {_reason(exc)}"
             return np.concatenate(ts), np.concatenate(xs), "failed", reason
-        j = _first_bad_row(problem, xk, tout.size)
+        j = _first_bad_row(problem, model, xk, tout.size)
         if j is not None:
             ts.append(tout[:j])
             xs.append(xk[:j])
@@ -545,26 +551,34 @@ def _magnitudes(problem: Problem, x: np.ndarray) -> np.ndarray:
     return np.hypot(x[:, 1 : 3 * n : 3], x[:, 2 : 3 * n : 3])
 
 
-def _watched(problem: Problem, x: np.ndarray) -> np.ndarray:
-    """The inverter voltage magnitudes (V), shape (N, n), of finite state rows `x` (N, m), by
-    the problem's `watch` where it has one."""
-    if problem.watch is None:
+def _watch_of(problem: Problem, model: SegmentModel) -> Callable | None:
+    """The divergence check's view of the states on `model`'s segment: the segment's own
+    `SegmentModel.watch`, else the problem's, else None (the droop states come first)."""
+    return model.watch if model.watch is not None else problem.watch
+
+
+def _watched(problem: Problem, model: SegmentModel, x: np.ndarray) -> np.ndarray:
+    """The inverter voltage magnitudes (V), shape (N, n), of finite state rows `x` (N, m) on
+    `model`'s segment, by its watch (`_watch_of`) where it has one."""
+    watch = _watch_of(problem, model)
+    if watch is None:
         return _magnitudes(problem, x)
     if not np.all(np.isfinite(x)):
         return np.full((x.shape[0], problem.n), np.inf)
-    return problem.watch(x)[0]
+    return watch(x)[0]
 
 
-def _first_bad_row(problem: Problem, xk: np.ndarray, n_out: int) -> int | None:
-    """The first row of `xk` that is not finite, has an inverter voltage above `DIVERGENCE_PU`
-    × nominal or a frequency deviation above `DIVERGENCE_FREQ_REL` × nominal; the row count
-    of `xk` when it has fewer than the `n_out` requested (the scipy guard stopped it); None
-    when every row is fine."""
+def _first_bad_row(problem: Problem, model: SegmentModel, xk: np.ndarray, n_out: int) -> int | None:
+    """The first row of `xk` (states on `model`'s segment) that is not finite, has an inverter
+    voltage above `DIVERGENCE_PU` × nominal or a frequency deviation above
+    `DIVERGENCE_FREQ_REL` × nominal; the row count of `xk` when it has fewer than the `n_out`
+    requested (the scipy guard stopped it); None when every row is fine."""
     finite = np.isfinite(xk).all(axis=1)
-    if problem.watch is None:
+    watch = _watch_of(problem, model)
+    if watch is None:
         mag, dw = _magnitudes(problem, xk), xk[:, 0 : 3 * problem.n : 3]
     else:
-        mag, dw = problem.watch(np.where(finite[:, None], xk, 0.0))
+        mag, dw = watch(np.where(finite[:, None], xk, 0.0))
     bad = (
         ~finite
         | ~(mag <= DIVERGENCE_PU * problem.v_nom_v).all(axis=1)
@@ -635,6 +649,7 @@ class _ScipySegment:
         )
         self._dense: Callable | None = None
         self._problem = problem
+        self._model = model
         self._v_guard = GUARD_FACTOR * DIVERGENCE_PU * problem.v_nom_v
         self._stopped = False
         self._budget = budget
@@ -666,7 +681,8 @@ class _ScipySegment:
             if s.status == "failed":
                 raise RuntimeError(message)
             self._dense = s.dense_output()
-            self._stopped = bool(np.max(_watched(self._problem, s.y[None, :])) > self._v_guard)
+            watched = _watched(self._problem, self._model, s.y[None, :])
+            self._stopped = bool(np.max(watched) > self._v_guard)
         return np.concatenate(rows)
 
 
