@@ -224,7 +224,8 @@ def emt_mode(case: str, variant: str) -> tuple[complex, float]:
 def paper_scenario(case: str, variant: str) -> str:
     """The verdict of the paper's scenario (+10 % P0 of DG2 and +10 % Q0 of DG3 at 0.5 s, EMT
     to 1.0 s, case I's [simulation] table on both cases) with the variant's chain: the slowest
-    2 % settling time after the steps, or the verdict's first reason."""
+    settling time after the steps (docs/metrics.md: P, Q in ±2 % of the commanded step, f in
+    ±10 mHz), or the verdict's first reason."""
     quasi_static = variant == QUASI_STATIC_RUN
     meas, spec, droop, h = VARIANTS["lowpass" if quasi_static else variant]
     cfg = _config(case, spec, droop, h)
@@ -333,7 +334,7 @@ def tables() -> str:
         out.append(f"The paper's scenario in EMT (case I's steps at 0.5 s, to 1.0 s), {label}:\n")
         for v in SCENARIO_VARIANTS:
             out.append(f"- {v}: {paper_scenario(case, v)}")
-        z = _least_damped(run_analysis(_config(case, None, {}, 1)).modes)
+        z = _least_damped(run_analysis(_config(case, None, {}, 1)).paper.modes)
         out.append(f"\nThe paper's A (quasi_static, low-pass): {_fmt(z)}.\n")
     return "\n".join(out) + "\n"
 
@@ -384,7 +385,7 @@ def design_rows() -> str:
         emt = dict(zip(run.validation_labels, run.validations, strict=True))["emt_epll"].verdict
         settle = max(emt.settling_time_s.values()) if emt.settling_time_s else float("nan")
         said = "pass" if emt.passed else "fail: " + emt.reasons[0]
-        said += f" (slowest 2 % settling {1e3 * settle:.0f} ms)" if emt.passed else ""
+        said += f" (slowest settling {1e3 * settle:.0f} ms)" if emt.passed else ""
         out.append(
             f"| {label} | {run.status} | {gains} | {zeta:.3f} / {decay:.2f} | "
             f"{_fmt(_least_damped(modes))} | {said} |"
