@@ -292,6 +292,6 @@ def test_a_growing_filter_chain_run_stops_where_its_droop_law_leaves_the_band(ba
     assert res.status == "diverged", (res.status, res.message)
     f = np.array([res.outputs[f"{inv.name}.f_hz"] for inv in config.inverters])
     band = DIVERGENCE_FREQ_REL * config.system.frequency_hz
-    dev = np.max(np.abs(f - config.system.frequency_hz))
+    dev = np.max(np.abs(f - f[:, :1]))  # Δω/2π: from the equilibrium the run starts at
     assert 0.5 * band < dev <= band  # it grew to the band (from a 1 % step) and stopped there
     assert res.t_s[-1] < sc.t_end_s
