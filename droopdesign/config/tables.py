@@ -15,9 +15,12 @@ from droopdesign.config.types import EpllSpec, EventSpec, SimulationSpec
 
 
 def event_table(ev: EventSpec) -> dict[str, Any]:
-    """The ``[[simulation.events]]`` table of `ev` (its kind as the key, as in a file)."""
+    """The ``[[simulation.events]]`` table of `ev` (its kind as the key, as in a file). An
+    unknown kind names its target ``inverter``, so that the reader refuses the kind by its own
+    rule (one line naming the key), not a KeyError here."""
     value: Any = True if ev.kind == "trip" else ev.value
-    return {"t_s": ev.t_s, ev.kind: value, names.event_kind(ev.kind).target: ev.target}
+    kind = names.EVENT_KINDS.get(ev.kind)
+    return {"t_s": ev.t_s, ev.kind: value, kind.target if kind else "inverter": ev.target}
 
 
 def epll_table(spec: EpllSpec) -> dict[str, Any]:
