@@ -54,6 +54,12 @@ class NetCase:
     design: str | None = "success"
     why: str = ""
 
+    def import_options(self) -> dict[str, Any]:
+        """The `ImportOptions` fields of its import: `options`, every sgen a grid-forming droop
+        inverter (the corpus's table was measured so; the grid-following default makes a
+        composed, dense-only level of these nets, not measured here)."""
+        return {"sgen_as": "grid_forming", **self.options}
+
 
 #: Why CIGRE LV's EMT validation fails (one inverter: nothing to design, ζ 1 → 1).
 _CLUSTER = (
@@ -489,7 +495,7 @@ def run_case(case: NetCase, folder: Path, columns: tuple[str, ...] = ()) -> dict
     }
     source = write_source(case, folder)
     try:
-        result = import_network(source, ImportOptions(**case.options))
+        result = import_network(source, ImportOptions(**case.import_options()))
     except ConfigError as exc:
         row["import"] = str(exc)
         return row
@@ -523,6 +529,7 @@ def _flags(options: dict[str, Any]) -> str:
         "frequency_hz": "--frequency-hz",
         "coupling_x_pu": "--coupling-x-pu",
         "coupling_r_pu": "--coupling-r-pu",
+        "sgen_as": "--sgen-as",
     }
     return " ".join(
         f"{flag[k]} {v:g}" if isinstance(v, float) else f"{flag[k]} {v}" for k, v in options.items()

@@ -50,7 +50,7 @@ def _no_simbench() -> bool:
 @pytest.mark.parametrize("case", list(_params()))
 def test_corpus_net_reproduces_runpp(case, tmp_path):
     source = write_source(case, tmp_path)
-    result = import_network(source, ImportOptions(**case.options))
+    result = import_network(source, ImportOptions(**case.import_options()))
     d = compare(result, reference_net(case, source))
     assert d["dv_pu"] < TOL, d
     assert math.radians(d["dangle_deg"]) < TOL, d
@@ -62,7 +62,7 @@ def _imported_config(case, tmp_path):
     from droopdesign.io import toml
     from droopdesign.io.netimport import render
 
-    result = import_network(write_source(case, tmp_path), ImportOptions(**case.options))
+    result = import_network(write_source(case, tmp_path), ImportOptions(**case.import_options()))
     return build_config(toml.loads(render(result, "corpus")), "corpus"), result
 
 
@@ -111,7 +111,7 @@ def test_corpus_design_ends_as_the_table_says(case, tmp_path):
     from droopdesign.io.netimport import render
 
     source = write_source(case, tmp_path)
-    result = import_network(source, ImportOptions(**case.options))
+    result = import_network(source, ImportOptions(**case.import_options()))
     cfg = tmp_path / "net.toml"
     cfg.write_text(render(result, "corpus"), encoding="utf-8")
     cfg.write_text(cfg.read_text(encoding="utf-8") + design_table(cfg), encoding="utf-8")
