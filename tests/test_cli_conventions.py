@@ -116,11 +116,13 @@ def test_analyze_says_stable_first_with_the_decay_rate(tmp_path):
 
 @pytest.mark.slow
 def test_import_warns_when_unstable_at_its_gains(tmp_path):
-    """CIGRE LV without a coupling reactance is unstable at every gain tried (docs/import.md);
-    with 0.1 pu it is stable. The warning names the option, and `analyze` of the same file
-    agrees with it."""
+    """CIGRE LV with every site a grid-forming droop inverter and no coupling reactance is
+    unstable at every gain tried (docs/import.md); with 0.1 pu it is stable. The warning names
+    the option, and `analyze` of the same file agrees with it. (Its PV sites as grid-following
+    units, the import's default, get a 0.1 pu filter and are stable.)"""
     pytest.importorskip("pandapower")
-    r = run_cli("import", "cigre_lv", "-o", "lv.toml", cwd=tmp_path)
+    gfm = ("--sgen-as", "grid_forming")
+    r = run_cli("import", "cigre_lv", "-o", "lv.toml", *gfm, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     warned = [ln for ln in r.stderr.splitlines() if "UNSTABLE" in ln]
     assert len(warned) == 1 and warned[0].startswith("droopdesign: warning: the imported network")
@@ -129,7 +131,9 @@ def test_import_warns_when_unstable_at_its_gains(tmp_path):
     assert a.returncode == 0 and a.stdout.startswith("UNSTABLE at dynamic_network"), a.stdout
     z = _rightmost(json.loads((tmp_path / "a" / "analysis.json").read_text()))
     assert f"rightmost {z.real:+.3f} ± {z.imag:.3f}j 1/s" in warned[0]
-    r = run_cli("import", "cigre_lv", "-o", "lv1.toml", "--coupling-x-pu", "0.1", cwd=tmp_path)
+    r = run_cli(
+        "import", "cigre_lv", "-o", "lv1.toml", "--coupling-x-pu", "0.1", *gfm, cwd=tmp_path
+    )
     assert r.returncode == 0, r.stderr
     assert "UNSTABLE" not in r.stderr
 
