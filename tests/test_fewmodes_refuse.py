@@ -97,11 +97,14 @@ def _stiff_cable_net(tmp_path) -> None:
     rightmost = lam[order[1]]  # order[0]: the structural λ = 0
     assert abs(lam[order[0]]) < 1e-6 and rightmost.real > fm.certified_re
     # the level's modes: the search within the dense decomposition's time, or that
-    # decomposition (this crowded search takes longer): either way the dense margin
+    # decomposition (this crowded search takes longer): either way the dense margin, within
+    # the search's own bound on that mode (`_tolerances`; the dense path's is far below it)
+    tol = _tolerances(fm, float(np.abs(dense).sum(axis=0).max()), dense.shape[0])
+    bound = tol[int(np.argmin(np.abs(np.asarray(fm.eigenvalues) - rightmost)))]
     modes = model_modes(model, a, FewModesSpec(10, 60), names.DYNAMIC_NETWORK)
-    assert modes.decay_rate == pytest.approx(-rightmost.real, rel=1e-9)
+    assert modes.decay_rate == pytest.approx(-rightmost.real, abs=bound)
     _, decay = modes.margins()
-    assert decay == pytest.approx(-rightmost.real, rel=1e-9)
+    assert decay == pytest.approx(-rightmost.real, abs=bound)
 
 
 def _similar(blocks: list[np.ndarray], seed: int) -> scipy.sparse.csr_matrix:
