@@ -93,9 +93,14 @@ def test_sparse_build_equals_the_dense_build_on_feeders(n_inv, level):
 def test_sparse_build_equals_the_dense_build_on_the_shipped_configs(path):
     """Coupling impedances (the PCC measured), pi-section capacitance nodes, resistive loads
     and the exact elimination of the algebraic buses, as the shipped configs have them (their
-    grid-following units as droop inverters: the sparse build is the hand levels')."""
+    grid-following units as droop inverters, their outer law the droop: the sparse build is
+    the hand levels')."""
     config = load_config(path)
-    config = replace(config, inverters=tuple(replace(i, outer=None) for i in config.inverters))
+    config = replace(
+        config,
+        droop_law=names.DROOP_LAW,
+        inverters=tuple(replace(i, outer=None) for i in config.inverters),
+    )
     for level in LEVELS:
         try:
             sparse_model, dense_model = _both(config, level)

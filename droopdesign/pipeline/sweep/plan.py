@@ -138,6 +138,8 @@ def _definition(
     if names.level_info(spec.fidelity).epll:  # the E-PLL gains set its eigenvalues
         out["epll"] = _epll_definition(epll_spec(config))
         out["epll_harmonics"] = config.model.epll_harmonics
+    if config.droop_law != names.DROOP_LAW:  # absent for the droop: earlier sweeps' hash kept
+        out["droop_law"] = config.droop_law
     if spec.margins == "counted":  # absent otherwise: "all" sweeps keep their earlier hash
         out["sweep"]["margins"] = spec.margins
         out["sweep"]["count_min_share"] = spec.count_min_share
@@ -185,12 +187,13 @@ def _line_definition(line: Any) -> dict[str, Any]:
 
 
 def _inverter_definition(inv: Any) -> dict[str, Any]:
-    """An inverter's part of the sweep definition: the coupling fields and the inner-loop tables
-    (added later) only when used, so a sweep begun before they existed keeps its hash and
-    resumes."""
+    """An inverter's part of the sweep definition: the coupling fields, the inner-loop tables
+    and the outer control's spec and parameters (added later) only when used, so a sweep begun
+    before they existed keeps its hash and resumes."""
     out = asdict(inv)
-    for key in ("coupling_r_ohm", "coupling_x_ohm", "measure_bus", "filter", "control"):
-        if out.get(key) in (0.0, None):
+    optional = ("coupling_r_ohm", "coupling_x_ohm", "measure_bus", "filter", "control", "outer")
+    for key in (*optional, "outer_params"):
+        if out.get(key) in (0.0, None) or (key == "outer_params" and not out.get(key)):
             out.pop(key, None)
     return out
 
