@@ -33,9 +33,9 @@ import casadi
 import numpy as np
 import scipy
 
+import droopdesign.simulate.composed_phasor as qs_mod
 import droopdesign.simulate.integrate as integrate_mod
 import droopdesign.simulate.phasor as phasor_mod
-import droopdesign.simulate.phasor_any as qs_mod
 from droopdesign.config import load_config
 from droopdesign.model import operating_point, system_from_config
 from droopdesign.simulate import get_simulator

@@ -1,5 +1,5 @@
 """The phasor backend's right-hand side (the composition of a level's preset,
-`droopdesign.simulate.phasor_any`) against a level's own numpy right-hand side, written
+`droopdesign.simulate.composed_phasor`) against a level's own numpy right-hand side, written
 separately in `droopdesign.model` (the level's `rhs`, whose Jacobian is its hand A): the states
 matched by name, at a state away from the equilibrium."""
 

@@ -228,7 +228,7 @@ def test_phasor_run_follows_the_emt_run_with_the_same_chain():
         excursion = np.max(np.abs(emt - emt[0]))
         assert np.max(np.abs(ph - emt)) < 0.01 * excursion, key  # measured: 7e-4 of it
     # network events too (the composition's jump acts on the network states alone):
-    # tests/test_phasor_any.py::test_the_epll_filter_composition_follows_emt_through_a_load_step
+    # tests/test_composed_phasor.py::test_the_epll_filter_composition_follows_emt_through_a_load_step
 
 
 def test_a_design_or_sweep_on_the_filter_chains_level_is_accepted():

@@ -43,7 +43,7 @@ def test_casadi_rhs_equals_the_numpy_rhs(paper):
     """The phasor backend's SX right-hand side (the composition of the E-PLL components,
     cvodes path) and `EpllModel.rhs` (written separately in the level's model) agree at random
     states; at the locked equilibrium both vanish. (On every post-event segment the backend's
-    casadi form equals the composition's numpy one: tests/test_phasor_any.py.)"""
+    casadi form equals the composition's numpy one: tests/test_composed_phasor.py.)"""
     from composedref import phasor_rhs_against_level
 
     cfg, system, _ = paper

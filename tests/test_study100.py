@@ -62,8 +62,8 @@ def test_quasi_static_mx_rhs_equals_numpy_rhs_and_sx_run():
     from droopdesign.config import SimulationSpec
     from droopdesign.config.loader import parse_config
     from droopdesign.model import operating_point, phasor_rhs, system_from_config
+    from droopdesign.simulate.composed_phasor import composed_problem
     from droopdesign.simulate.integrate import MX_MIN_INVERTERS
-    from droopdesign.simulate.phasor_any import composed_problem
 
     n = MX_MIN_INVERTERS
     cfg = parse_config(radial_feeder(n, seed=3))

@@ -399,7 +399,7 @@ class Problem:
     watch : callable or None
         State rows (N, m) → (voltage magnitudes (V), frequency deviations (rad/s)), each (N, n),
         what the divergence check reads, for a state vector whose first 3n states are not the
-        droop states above (a composition, `droopdesign.simulate.phasor_any`); None: those.
+        droop states above (a composition, `droopdesign.simulate.composed_phasor`); None: those.
     state_names : tuple of str
         The states' names (`SimulationResult.state_names`; empty where the backend gives
         none).

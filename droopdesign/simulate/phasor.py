@@ -2,7 +2,7 @@
 
 `PhasorSimulator` integrates the composition of ``scenario.fidelity`` (its preset,
 `droopdesign.model.presets`; the one phasor simulator over any composition,
-`droopdesign.simulate.phasor_any`) on the one integration loop
+`droopdesign.simulate.composed_phasor`) on the one integration loop
 (`droopdesign.simulate.integrate`): every level's model is the composed right-hand side of
 its components, whose Jacobian at the equilibrium is the level's A. The quasi-static run
 starts from the computed equilibrium, the dynamic levels' from their own; events are applied
@@ -25,8 +25,8 @@ import numpy as np
 from droopdesign import names
 from droopdesign.config import Config, SimulationSpec
 from droopdesign.model import DroopSystem, OperatingPoint
+from droopdesign.simulate.composed_phasor import composed_problem
 from droopdesign.simulate.integrate import IntegratorCache, Problem, integrate
-from droopdesign.simulate.phasor_any import composed_problem
 from droopdesign.simulate.result import SimulationResult
 
 #: The phasor model of every level: level name → (config, system, op, scenario,

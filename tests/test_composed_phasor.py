@@ -1,4 +1,4 @@
-"""One phasor simulator over any composition (issue 22, item 3; `simulate/phasor_any.py`).
+"""One phasor simulator over any composition (issue 22, item 3; `simulate/composed_phasor.py`).
 
 - Contract, for every registered component combination that fits (and a mixed one): on every
   segment of a run with a set-point step and a load step, the casadi right-hand side the
@@ -25,8 +25,8 @@ from droopdesign.config import SimulationSpec, load_config
 from droopdesign.config.types import EventSpec
 from droopdesign.model import operating_point, system_from_config
 from droopdesign.model.compose import Composition, Slots
+from droopdesign.simulate.composed_phasor import composed_problem
 from droopdesign.simulate.integrate import integrate
-from droopdesign.simulate.phasor_any import composed_problem
 
 EVENTS = {
     "pogaku_design": (
@@ -134,7 +134,7 @@ def test_its_runs_are_the_levels_own_model_integrated(stem, level, kw, solver):
 
     from droopdesign.model.compose import compose
     from droopdesign.model.levels import build_level
-    from droopdesign.simulate.phasor_any import scenario_composition
+    from droopdesign.simulate.composed_phasor import scenario_composition
 
     config, sc = _shipped(stem, level, **kw)
     sc = replace(sc, events=(), t_end_s=0.02, rtol=1e-10, atol=1e-9)
@@ -174,7 +174,7 @@ def test_the_epll_filter_composition_follows_emt_through_a_load_step():
     any composition, the E-PLLs continuous: the run follows the EMT run with the same chain
     (measured: within 7e-6 of each signal's excursion)."""
     from droopdesign.simulate import get_simulator
-    from droopdesign.simulate.phasor_any import ComposedPhasorSimulator
+    from droopdesign.simulate.composed_phasor import ComposedPhasorSimulator
 
     config = load_config(CONFIGS / "paper_case1.toml")
     system = system_from_config(config)

@@ -55,7 +55,7 @@ from droopdesign.simulate.schedule import (
 )
 
 #: The name of the integrators (part of their cache key).
-NAME = "phasor_any"
+NAME = "composed_phasor"
 
 
 def scenario_composition(config: Config, scenario: SimulationSpec) -> Composition:
